@@ -1,0 +1,597 @@
+//! The simulated robot: the nominal model plus declared differences (shared/spec/robot.md).
+//!
+//! A plant is data ([`PlantConfig`], a TOML file in `assets/plants/`): inertia scales and a
+//! payload, its own friction (Stribeck), an actuation delay, torque limits, encoder quantization
+//! and seeded noise. [`Plant::step`] holds the commanded torque for one control period (zero-order
+//! hold) and integrates the task-space dynamics with fixed RK4 sub-steps; [`Plant::read`] returns
+//! what the encoders would. Deterministic for a given seed; allocation-free per step.
+
+use std::path::Path;
+
+use nalgebra::{Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::{BaseParameters, Dynamics, Evaluation};
+use crate::friction::{JointFriction, StribeckFriction};
+use crate::kinematics::{KinematicsError, Mechanism};
+use crate::rng::SplitMix64;
+use crate::robot::RobotDescription;
+
+/// Longest actuation delay supported [control periods].
+pub const MAX_DELAY_CYCLES: usize = 16;
+
+/// Differences of the plant's inertia from the nominal model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantInertia {
+    /// Factor on the rotor inertia [-].
+    pub rotor_inertia_scale: f64,
+    /// Factor on the active link's mass and inertia [-].
+    pub active_link_scale: f64,
+    /// Factor on the passive link's mass and inertia [-].
+    pub passive_link_scale: f64,
+    /// Extra mass at the end-effector [kg].
+    pub payload_kg: f64,
+}
+
+impl Default for PlantInertia {
+    fn default() -> Self {
+        Self {
+            rotor_inertia_scale: 1.0,
+            active_link_scale: 1.0,
+            passive_link_scale: 1.0,
+            payload_kg: 0.0,
+        }
+    }
+}
+
+/// The plant's friction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum PlantFriction {
+    /// Exactly the nominal model's (Coulomb + viscous, same smooth sign).
+    #[default]
+    Nominal,
+    /// No friction.
+    None,
+    /// Coulomb + viscous with given values.
+    CoulombViscous(JointFriction),
+    /// Stribeck friction on every joint.
+    Stribeck(StribeckFriction),
+}
+
+/// Actuation: delay and torque limit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantActuation {
+    /// Control periods between a command and its application [-].
+    pub delay_cycles: usize,
+    /// Torque the actuators can deliver, symmetric [N·m]; `None`: the robot's limit.
+    pub torque_limit_nm: Option<f64>,
+}
+
+impl Default for PlantActuation {
+    fn default() -> Self {
+        Self {
+            delay_cycles: 0,
+            torque_limit_nm: None,
+        }
+    }
+}
+
+/// Encoders on the active joints.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantEncoder {
+    /// Counts per joint revolution; 0 means exact angles [-].
+    pub counts_per_rev: u64,
+    /// Standard deviation of the reading noise [counts] (or of 1 µrad units when exact).
+    pub noise_counts: f64,
+    /// Whether the drive also reports exact joint rates (else velocity must be estimated).
+    pub joint_rate_feedback: bool,
+}
+
+impl Default for PlantEncoder {
+    fn default() -> Self {
+        Self {
+            counts_per_rev: 0,
+            noise_counts: 0.0,
+            joint_rate_feedback: true,
+        }
+    }
+}
+
+/// A whole plant description, as stored in `assets/plants/*.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Name.
+    pub name: String,
+    /// What this plant is for.
+    #[serde(default)]
+    pub description: String,
+    /// Inertia differences.
+    #[serde(default)]
+    pub inertia: PlantInertia,
+    /// Friction.
+    #[serde(default)]
+    pub friction: PlantFriction,
+    /// Delay and limits.
+    #[serde(default)]
+    pub actuation: PlantActuation,
+    /// Encoders.
+    #[serde(default)]
+    pub encoder: PlantEncoder,
+    /// RK4 sub-step [s]; the control period is split into ⌈period/substep⌉ equal steps.
+    #[serde(default = "default_substep")]
+    pub substep_s: f64,
+    /// Seed of the noise.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_substep() -> f64 {
+    1e-4
+}
+
+/// The presets shipped in `assets/plants/`, embedded at build time.
+pub const PRESETS: [(&str, &str); 3] = [
+    ("ideal", include_str!("../../assets/plants/ideal.toml")),
+    (
+        "frictionless",
+        include_str!("../../assets/plants/frictionless.toml"),
+    ),
+    ("paper", include_str!("../../assets/plants/paper.toml")),
+];
+
+/// Why a plant could not be built or stepped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    /// The file could not be read.
+    #[error("cannot read plant {path}: {reason}")]
+    Io {
+        /// File.
+        path: String,
+        /// OS error.
+        reason: String,
+    },
+    /// Not valid TOML, an unknown or missing key (named in the message).
+    #[error("plant description: {0}")]
+    Parse(String),
+    /// No preset of that name and no such file.
+    #[error("unknown plant `{0}`: give a file or one of ideal, frictionless, paper")]
+    Unknown(String),
+    /// A value out of range.
+    #[error("plant description: `{field}` {reason}")]
+    Invalid {
+        /// The field.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The simulated robot left its workspace or hit a singularity.
+    #[error("at t = {t_s:.4} s the simulated robot left its workspace: {error}")]
+    Kinematics {
+        /// Time [s].
+        t_s: f64,
+        /// Why.
+        error: KinematicsError,
+    },
+    /// The state became non-finite.
+    #[error("at t = {t_s:.4} s the simulated state became non-finite")]
+    NonFinite {
+        /// Time [s].
+        t_s: f64,
+    },
+}
+
+fn invalid(field: &str, reason: String) -> PlantError {
+    PlantError::Invalid {
+        field: field.to_string(),
+        reason,
+    }
+}
+
+impl PlantConfig {
+    /// Parse and validate TOML text.
+    pub fn from_toml_str(text: &str) -> Result<Self, PlantError> {
+        let config: Self = toml::from_str(text).map_err(|e| PlantError::Parse(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// A shipped preset by name (`ideal`, `frictionless`, `paper`).
+    pub fn preset(name: &str) -> Result<Self, PlantError> {
+        let (_, text) = PRESETS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or_else(|| PlantError::Unknown(name.to_string()))?;
+        Self::from_toml_str(text)
+    }
+
+    /// A file if `name_or_path` is one, else a preset.
+    pub fn load(name_or_path: &str) -> Result<Self, PlantError> {
+        let path = Path::new(name_or_path);
+        if path.is_file() {
+            let text = std::fs::read_to_string(path).map_err(|e| PlantError::Io {
+                path: name_or_path.to_string(),
+                reason: e.to_string(),
+            })?;
+            Self::from_toml_str(&text)
+        } else {
+            Self::preset(name_or_path)
+        }
+    }
+
+    /// Check every value.
+    pub fn validate(&self) -> Result<(), PlantError> {
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(
+                    field,
+                    format!("must be finite and positive, got {v}"),
+                ))
+            }
+        };
+        let non_negative = |field: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(
+                    field,
+                    format!("must be finite and non-negative, got {v}"),
+                ))
+            }
+        };
+        positive(
+            "inertia.rotor_inertia_scale",
+            self.inertia.rotor_inertia_scale,
+        )?;
+        positive("inertia.active_link_scale", self.inertia.active_link_scale)?;
+        positive(
+            "inertia.passive_link_scale",
+            self.inertia.passive_link_scale,
+        )?;
+        non_negative("inertia.payload_kg", self.inertia.payload_kg)?;
+        match &self.friction {
+            PlantFriction::Nominal | PlantFriction::None => {}
+            PlantFriction::CoulombViscous(f) => {
+                for i in 0..3 {
+                    non_negative("friction.coulomb_nm", f.coulomb_nm[i])?;
+                    non_negative("friction.viscous_nm_s_per_rad", f.viscous_nm_s_per_rad[i])?;
+                }
+                positive("friction.sign_smoothing_rad_s", f.sign_smoothing_rad_s)?;
+            }
+            PlantFriction::Stribeck(f) => {
+                non_negative("friction.coulomb_nm", f.coulomb_nm)?;
+                non_negative("friction.static_nm", f.static_nm)?;
+                positive(
+                    "friction.stribeck_velocity_rad_s",
+                    f.stribeck_velocity_rad_s,
+                )?;
+                non_negative("friction.viscous_nm_s_per_rad", f.viscous_nm_s_per_rad)?;
+                positive("friction.sign_smoothing_rad_s", f.sign_smoothing_rad_s)?;
+            }
+        }
+        if self.actuation.delay_cycles > MAX_DELAY_CYCLES {
+            return Err(invalid(
+                "actuation.delay_cycles",
+                format!(
+                    "must be at most {MAX_DELAY_CYCLES}, got {}",
+                    self.actuation.delay_cycles
+                ),
+            ));
+        }
+        if let Some(limit) = self.actuation.torque_limit_nm {
+            positive("actuation.torque_limit_nm", limit)?;
+        }
+        non_negative("encoder.noise_counts", self.encoder.noise_counts)?;
+        positive("substep_s", self.substep_s)?;
+        Ok(())
+    }
+}
+
+/// What the drive reports each cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EncoderReading {
+    /// Plant time of the reading [s].
+    pub time_s: f64,
+    /// Active-joint angles, wrapped to (−π, π] like an absolute encoder [rad].
+    pub angles_rad: Vector3<f64>,
+    /// Exact joint rates when the plant reports them [rad/s].
+    pub rates_rad_s: Option<Vector3<f64>>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum FrictionModel {
+    None,
+    CoulombViscous(JointFriction),
+    Stribeck(StribeckFriction),
+}
+
+impl FrictionModel {
+    fn torque(&self, rates: &Vector3<f64>) -> Vector3<f64> {
+        match self {
+            Self::None => Vector3::zeros(),
+            Self::CoulombViscous(f) => f.torque(rates),
+            Self::Stribeck(f) => f.torque(rates),
+        }
+    }
+}
+
+/// A simulated robot, stepped once per control period.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    dynamics: Dynamics,
+    friction: FrictionModel,
+    period_s: f64,
+    substeps: usize,
+    torque_limit_nm: f64,
+    delay_cycles: usize,
+    delay_line: [Vector3<f64>; MAX_DELAY_CYCLES],
+    delay_head: usize,
+    encoder: PlantEncoder,
+    rng: SplitMix64,
+    position_m: Vector2<f64>,
+    velocity_m_s: Vector2<f64>,
+    time_s: f64,
+    applied_torque_nm: Vector3<f64>,
+    external_force_n: Vector2<f64>,
+    eval: Evaluation,
+}
+
+impl Plant {
+    /// A plant of `robot` with differences `config`, stepped every `period_s`, at rest at `start_m`.
+    pub fn new(
+        robot: &RobotDescription,
+        config: &PlantConfig,
+        period_s: f64,
+        start_m: Vector2<f64>,
+    ) -> Result<Self, PlantError> {
+        config.validate()?;
+        if !period_s.is_finite() || period_s <= 0.0 {
+            return Err(invalid(
+                "period_s",
+                format!("must be finite and positive, got {period_s}"),
+            ));
+        }
+        let mechanism = Mechanism::from_description(robot);
+        let mut physical = robot.inertial_parameters();
+        physical.reflected_rotor_inertia_kg_m2 *= config.inertia.rotor_inertia_scale;
+        physical.active_link_mass_kg *= config.inertia.active_link_scale;
+        physical.active_link_inertia_kg_m2 *= config.inertia.active_link_scale;
+        physical.passive_link_mass_kg *= config.inertia.passive_link_scale;
+        physical.passive_link_inertia_kg_m2 *= config.inertia.passive_link_scale;
+        let chains =
+            [0, 1, 2].map(|i| BaseParameters::from_physical(&physical, mechanism.active_link_m[i]));
+        let dynamics = Dynamics::new(
+            mechanism,
+            chains,
+            robot.inertia.end_effector_mass_kg + config.inertia.payload_kg,
+        );
+        let friction = match config.friction {
+            PlantFriction::Nominal => FrictionModel::CoulombViscous(robot.joint_friction()),
+            PlantFriction::None => FrictionModel::None,
+            PlantFriction::CoulombViscous(f) => FrictionModel::CoulombViscous(f),
+            PlantFriction::Stribeck(f) => FrictionModel::Stribeck(f),
+        };
+        let substeps = ((period_s / config.substep_s) - 1e-9).ceil().max(1.0) as usize;
+        let mut plant = Self {
+            dynamics,
+            friction,
+            period_s,
+            substeps,
+            torque_limit_nm: config
+                .actuation
+                .torque_limit_nm
+                .unwrap_or(robot.limits.torque_nm),
+            delay_cycles: config.actuation.delay_cycles,
+            delay_line: [Vector3::zeros(); MAX_DELAY_CYCLES],
+            delay_head: 0,
+            encoder: config.encoder,
+            rng: SplitMix64::new(config.seed),
+            position_m: start_m,
+            velocity_m_s: Vector2::zeros(),
+            time_s: 0.0,
+            applied_torque_nm: Vector3::zeros(),
+            external_force_n: Vector2::zeros(),
+            eval: Evaluation::default(),
+        };
+        plant
+            .dynamics
+            .evaluate(&start_m, &Vector2::zeros(), &mut plant.eval)
+            .map_err(|error| PlantError::Kinematics { t_s: 0.0, error })?;
+        Ok(plant)
+    }
+
+    /// Set the velocity (e.g. to start a coasting test) [m/s].
+    pub fn set_velocity(&mut self, velocity_m_s: Vector2<f64>) {
+        self.velocity_m_s = velocity_m_s;
+    }
+
+    /// An external force on the end-effector from now on [N].
+    pub fn set_external_force(&mut self, force_n: Vector2<f64>) {
+        self.external_force_n = force_n;
+    }
+
+    /// True end-effector position [m].
+    pub fn position_m(&self) -> Vector2<f64> {
+        self.position_m
+    }
+    /// True end-effector velocity [m/s].
+    pub fn velocity_m_s(&self) -> Vector2<f64> {
+        self.velocity_m_s
+    }
+    /// Plant time [s].
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+    /// The control period [s].
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+    /// The RK4 sub-steps per period.
+    pub fn substeps(&self) -> usize {
+        self.substeps
+    }
+    /// The torque applied during the last period, after delay and limits [N·m].
+    pub fn applied_torque_nm(&self) -> Vector3<f64> {
+        self.applied_torque_nm
+    }
+    /// The plant's own dynamics (not the controller's model).
+    pub fn dynamics(&self) -> &Dynamics {
+        &self.dynamics
+    }
+
+    /// Kinetic energy ½ q̇ᵀMe q̇ at the current state [J].
+    pub fn kinetic_energy_j(&mut self) -> Result<f64, PlantError> {
+        let t_s = self.time_s;
+        self.dynamics
+            .evaluate(&self.position_m, &self.velocity_m_s, &mut self.eval)
+            .map_err(|error| PlantError::Kinematics { t_s, error })?;
+        Ok(self.eval.kinetic_energy(&self.velocity_m_s))
+    }
+
+    fn acceleration(
+        &mut self,
+        q: &Vector2<f64>,
+        qd: &Vector2<f64>,
+        torque: &Vector3<f64>,
+    ) -> Result<Vector2<f64>, PlantError> {
+        let t_s = self.time_s;
+        self.dynamics
+            .evaluate(q, qd, &mut self.eval)
+            .map_err(|error| PlantError::Kinematics { t_s, error })?;
+        let net = torque - self.friction.torque(&self.eval.active_rates_rad_s);
+        Ok(self
+            .dynamics
+            .acceleration(&self.eval, qd, &net, &self.external_force_n))
+    }
+
+    /// Apply `command_nm` (after the delay and the torque limit) for one period.
+    pub fn step(&mut self, command_nm: &Vector3<f64>) -> Result<(), PlantError> {
+        let mut torque = if self.delay_cycles == 0 {
+            *command_nm
+        } else {
+            let delayed = self.delay_line[self.delay_head];
+            self.delay_line[self.delay_head] = *command_nm;
+            self.delay_head = (self.delay_head + 1) % self.delay_cycles;
+            delayed
+        };
+        if !torque.iter().all(|t| t.is_finite()) {
+            // A non-finite command is not a physical torque: the drive would refuse it.
+            torque = Vector3::zeros();
+        }
+        torque = torque.map(|t| t.clamp(-self.torque_limit_nm, self.torque_limit_nm));
+        self.applied_torque_nm = torque;
+        let h = self.period_s / self.substeps as f64;
+        for _ in 0..self.substeps {
+            let (q, v) = (self.position_m, self.velocity_m_s);
+            let a1 = self.acceleration(&q, &v, &torque)?;
+            let (q2, v2) = (q + v * (h / 2.0), v + a1 * (h / 2.0));
+            let a2 = self.acceleration(&q2, &v2, &torque)?;
+            let (q3, v3) = (q + v2 * (h / 2.0), v + a2 * (h / 2.0));
+            let a3 = self.acceleration(&q3, &v3, &torque)?;
+            let (q4, v4) = (q + v3 * h, v + a3 * h);
+            let a4 = self.acceleration(&q4, &v4, &torque)?;
+            self.position_m = q + (v + 2.0 * v2 + 2.0 * v3 + v4) * (h / 6.0);
+            self.velocity_m_s = v + (a1 + 2.0 * a2 + 2.0 * a3 + a4) * (h / 6.0);
+            self.time_s += h;
+        }
+        if !self
+            .position_m
+            .iter()
+            .chain(self.velocity_m_s.iter())
+            .all(|v| v.is_finite())
+        {
+            return Err(PlantError::NonFinite { t_s: self.time_s });
+        }
+        Ok(())
+    }
+
+    /// What the encoders read now.
+    pub fn read(&mut self) -> Result<EncoderReading, PlantError> {
+        let t_s = self.time_s;
+        self.dynamics
+            .evaluate(&self.position_m, &self.velocity_m_s, &mut self.eval)
+            .map_err(|error| PlantError::Kinematics { t_s, error })?;
+        let mut angles = Vector3::zeros();
+        let resolution = if self.encoder.counts_per_rev > 0 {
+            std::f64::consts::TAU / self.encoder.counts_per_rev as f64
+        } else {
+            1e-6
+        };
+        for i in 0..3 {
+            let mut angle = self.eval.poses[i].active_angle();
+            if self.encoder.noise_counts > 0.0 {
+                angle += self.encoder.noise_counts * resolution * self.rng.normal();
+            }
+            if self.encoder.counts_per_rev > 0 {
+                angle = (angle / resolution).round() * resolution;
+            }
+            angles[i] = crate::kinematics::wrap_to_pi(angle);
+        }
+        Ok(EncoderReading {
+            time_s: t_s,
+            angles_rad: angles,
+            rates_rad_s: self
+                .encoder
+                .joint_rate_feedback
+                .then_some(self.eval.active_rates_rad_s),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_load() {
+        for (name, _) in PRESETS {
+            let p = PlantConfig::preset(name).unwrap();
+            assert_eq!(p.name, name);
+        }
+        assert!(matches!(
+            PlantConfig::load("nonesuch"),
+            Err(PlantError::Unknown(_))
+        ));
+    }
+
+    #[test]
+    fn unknown_plant_key_is_named() {
+        let text = PRESETS[2].1.replace("payload_kg", "payload_kgs");
+        let e = PlantConfig::from_toml_str(&text).unwrap_err();
+        assert!(e.to_string().contains("payload_kgs"), "{e}");
+    }
+
+    #[test]
+    fn delay_holds_the_command_back() {
+        let robot = RobotDescription::default_robot();
+        let mut config = PlantConfig::preset("frictionless").unwrap();
+        config.actuation.delay_cycles = 2;
+        let mut plant = Plant::new(&robot, &config, 0.002, Vector2::new(0.29, 0.25)).unwrap();
+        let cmd = Vector3::new(1.0, 0.0, 0.0);
+        plant.step(&cmd).unwrap();
+        assert_eq!(plant.applied_torque_nm(), Vector3::zeros());
+        plant.step(&Vector3::zeros()).unwrap();
+        assert_eq!(plant.applied_torque_nm(), Vector3::zeros());
+        plant.step(&Vector3::zeros()).unwrap();
+        assert_eq!(plant.applied_torque_nm(), cmd);
+    }
+
+    #[test]
+    fn quantization_rounds_to_counts() {
+        let robot = RobotDescription::default_robot();
+        let mut config = PlantConfig::preset("ideal").unwrap();
+        config.encoder.counts_per_rev = 4096;
+        let mut plant = Plant::new(&robot, &config, 0.002, Vector2::new(0.29, 0.25)).unwrap();
+        let r = plant.read().unwrap();
+        let res = std::f64::consts::TAU / 4096.0;
+        for a in r.angles_rad.iter() {
+            assert!(((a / res) - (a / res).round()).abs() < 1e-6);
+        }
+    }
+}
