@@ -28,6 +28,8 @@ pub struct ExperimentConfig {
     pub estimator: EstimatorConfig,
     /// Time simulated after the trajectory ends [s].
     pub extra_time_s: f64,
+    /// Where the plant starts, at rest [m]; `None`: the trajectory's start.
+    pub start_m: Option<Vector2<f64>>,
 }
 
 impl Default for ExperimentConfig {
@@ -37,6 +39,7 @@ impl Default for ExperimentConfig {
             period_s: 0.002,
             estimator: EstimatorConfig::default(),
             extra_time_s: 0.0,
+            start_m: None,
         }
     }
 }
@@ -161,7 +164,7 @@ pub struct ClosedLoop {
 }
 
 impl ClosedLoop {
-    /// A loop with the plant at rest at the trajectory's start.
+    /// A loop with the plant at rest at `config.start_m` or the trajectory's start.
     pub fn new(
         robot: &RobotDescription,
         plant: &PlantConfig,
@@ -177,7 +180,7 @@ impl ClosedLoop {
         }
         let model = RobotModel::new(robot);
         Ok(Self {
-            plant: Plant::new(robot, plant, config.period_s, trajectory.start_m())?,
+            plant: Plant::new(robot, plant, config.period_s, config.start_m.unwrap_or_else(|| trajectory.start_m()))?,
             estimator: Estimator::new(*model.mechanism(), config.period_s, config.estimator),
             controller: Controller::new(&model, controller)?,
             trajectory,

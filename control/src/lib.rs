@@ -40,6 +40,8 @@
 //! assert!(run.metrics.max_error_m[0] < 5e-5 && run.metrics.max_error_m[1] < 5e-5);
 //! ```
 
+#![forbid(unsafe_code)]
+
 pub mod controller;
 pub mod dynamics;
 pub mod estimation;
