@@ -7,7 +7,8 @@ use nalgebra::Vector2;
 use trident_control::experiment::{self, ExperimentConfig};
 use trident_control::trajectory::{LinePath, Trajectory};
 use trident_control::{
-    ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, MeasuredState, PlantConfig, RobotDescription, RobotModel,
+    ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, MeasuredState,
+    PlantConfig, RobotDescription, RobotModel,
 };
 
 fn input(trajectory: &Trajectory) -> ControlInput {
@@ -26,10 +27,15 @@ fn benches(c: &mut Criterion) {
     let model = RobotModel::new(&robot);
     let line = Trajectory::Line(LinePath::paper());
     let input = input(&line);
-    for (id, gains) in [("nct_update", ControllerGains::NCT_PAPER_1), ("ct_update", ControllerGains::CT_PAPER)] {
+    for (id, gains) in [
+        ("nct_update", ControllerGains::NCT_PAPER_1),
+        ("ct_update", ControllerGains::CT_PAPER),
+    ] {
         let mut controller = Controller::new(&model, ControllerConfig::new(gains)).unwrap();
         let mut out = ControlOutput::default();
-        c.bench_function(id, |b| b.iter(|| black_box(controller.update(black_box(&input), &mut out))));
+        c.bench_function(id, |b| {
+            b.iter(|| black_box(controller.update(black_box(&input), &mut out)))
+        });
     }
     let mut t = 0.0;
     c.bench_function("scurve_sample", |b| {
@@ -42,7 +48,14 @@ fn benches(c: &mut Criterion) {
     let config = ExperimentConfig::default();
     c.bench_function("paper_line_closed_loop", |b| {
         b.iter(|| {
-            experiment::run(&robot, &plant, ControllerConfig::new(ControllerGains::NCT_PAPER_1), black_box(&line), &config).unwrap()
+            experiment::run(
+                &robot,
+                &plant,
+                ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+                black_box(&line),
+                &config,
+            )
+            .unwrap()
         })
     });
 }

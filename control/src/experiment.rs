@@ -180,7 +180,12 @@ impl ClosedLoop {
         }
         let model = RobotModel::new(robot);
         Ok(Self {
-            plant: Plant::new(robot, plant, config.period_s, config.start_m.unwrap_or_else(|| trajectory.start_m()))?,
+            plant: Plant::new(
+                robot,
+                plant,
+                config.period_s,
+                config.start_m.unwrap_or_else(|| trajectory.start_m()),
+            )?,
             estimator: Estimator::new(*model.mechanism(), config.period_s, config.estimator),
             controller: Controller::new(&model, controller)?,
             trajectory,

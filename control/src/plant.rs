@@ -472,6 +472,17 @@ impl Plant {
 
     /// Apply `command_nm` (after the delay and the torque limit) for one period.
     pub fn step(&mut self, command_nm: &Vector3<f64>) -> Result<(), PlantError> {
+        self.step_for(command_nm, self.period_s)
+    }
+
+    /// Apply `command_nm` for `duration_s` instead of one period (a replay of recorded torques
+    /// with their own timing); the delay still counts in calls. The sub-step count follows the
+    /// duration so that the sub-step never exceeds the configured one.
+    pub fn step_for(
+        &mut self,
+        command_nm: &Vector3<f64>,
+        duration_s: f64,
+    ) -> Result<(), PlantError> {
         let mut torque = if self.delay_cycles == 0 {
             *command_nm
         } else {
@@ -486,8 +497,21 @@ impl Plant {
         }
         torque = torque.map(|t| t.clamp(-self.torque_limit_nm, self.torque_limit_nm));
         self.applied_torque_nm = torque;
-        let h = self.period_s / self.substeps as f64;
-        for _ in 0..self.substeps {
+        let substeps = if duration_s == self.period_s {
+            self.substeps
+        } else {
+            ((duration_s / (self.period_s / self.substeps as f64)) - 1e-9)
+                .ceil()
+                .max(1.0) as usize
+        };
+        if !(duration_s > 0.0 && duration_s.is_finite()) {
+            return Err(invalid(
+                "duration_s",
+                format!("must be finite and positive, got {duration_s}"),
+            ));
+        }
+        let h = duration_s / substeps as f64;
+        for _ in 0..substeps {
             let (q, v) = (self.position_m, self.velocity_m_s);
             let a1 = self.acceleration(&q, &v, &torque)?;
             let (q2, v2) = (q + v * (h / 2.0), v + a1 * (h / 2.0));

@@ -10,8 +10,8 @@ use trident_control::controller::ControllerKind;
 use trident_control::experiment::{ClosedLoop, ExperimentConfig, RunSample};
 use trident_control::trajectory::{CirclePath, LinePath, MotionLimits, Trajectory, WaypointPath};
 use trident_control::{
-    ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, Evaluation, MeasuredState, Plant, PlantConfig,
-    RobotDescription, RobotModel,
+    ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, Evaluation,
+    MeasuredState, Plant, PlantConfig, RobotDescription, RobotModel,
 };
 
 struct Counting;
@@ -53,8 +53,15 @@ fn closed_loop_cycles_do_not_allocate() {
         Trajectory::Line(LinePath::paper()),
         Trajectory::Circle(CirclePath::paper()),
         Trajectory::Waypoints(
-            WaypointPath::new(&[Vector2::new(0.26, 0.22), Vector2::new(0.32, 0.22), Vector2::new(0.30, 0.28)], &MotionLimits::PAPER)
-                .unwrap(),
+            WaypointPath::new(
+                &[
+                    Vector2::new(0.26, 0.22),
+                    Vector2::new(0.32, 0.22),
+                    Vector2::new(0.30, 0.28),
+                ],
+                &MotionLimits::PAPER,
+            )
+            .unwrap(),
         ),
     ];
     for kind in ControllerKind::ALL {
@@ -74,7 +81,11 @@ fn closed_loop_cycles_do_not_allocate() {
             for _ in 0..cycles {
                 lp.cycle(&mut sample).unwrap();
             }
-            assert_eq!(allocations() - before, 0, "{kind:?} on trajectory {t} allocated");
+            assert_eq!(
+                allocations() - before,
+                0,
+                "{kind:?} on trajectory {t} allocated"
+            );
         }
     }
 }
@@ -83,17 +94,33 @@ fn closed_loop_cycles_do_not_allocate() {
 fn controller_model_trajectory_and_plant_calls_do_not_allocate() {
     let robot = RobotDescription::default_robot();
     let model = RobotModel::new(&robot);
-    let mut controller = Controller::new(&model, ControllerConfig::new(ControllerGains::NCT_PAPER_1)).unwrap();
+    let mut controller =
+        Controller::new(&model, ControllerConfig::new(ControllerGains::NCT_PAPER_1)).unwrap();
     let trajectory = Trajectory::Circle(CirclePath::paper());
-    let mut plant = Plant::new(&robot, &PlantConfig::preset("paper").unwrap(), 0.002, trajectory.start_m()).unwrap();
+    let mut plant = Plant::new(
+        &robot,
+        &PlantConfig::preset("paper").unwrap(),
+        0.002,
+        trajectory.start_m(),
+    )
+    .unwrap();
     let mut eval = Evaluation::default();
     let mut out = ControlOutput::default();
     let before = allocations();
     for k in 0..10_000 {
         let t = k as f64 * 1e-4;
         let reference = trajectory.sample(t);
-        model.dynamics.evaluate(&reference.position_m, &reference.velocity_m_s, &mut eval).unwrap();
-        let input = ControlInput { reference, measured: MeasuredState { position_m: reference.position_m, velocity_m_s: reference.velocity_m_s } };
+        model
+            .dynamics
+            .evaluate(&reference.position_m, &reference.velocity_m_s, &mut eval)
+            .unwrap();
+        let input = ControlInput {
+            reference,
+            measured: MeasuredState {
+                position_m: reference.position_m,
+                velocity_m_s: reference.velocity_m_s,
+            },
+        };
         let _ = controller.update(&input, &mut out);
         if k % 20 == 0 {
             plant.step(&Vector3::zeros()).unwrap();

@@ -1,1 +1,7 @@
-fn main() {}
+//! The `trident` binary: a thin shell over [`trident::cli`].
+
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    trident::cli::main()
+}

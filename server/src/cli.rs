@@ -1,0 +1,212 @@
+//! Command-line parsing and dispatch.
+//!
+//! Exit codes: 0 success; 2 bad input (a one-line reason on stderr; clap's own usage errors
+//! also exit 2); 1 any other failure (e.g. a file that cannot be written).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use trident_control::RobotDescription;
+
+use crate::commands;
+
+/// Trident: control, monitoring and teleoperation of a three-chain planar parallel manipulator.
+#[derive(Debug, Parser)]
+#[command(name = "trident", version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Reproduce an experiment offline, with CSVs, a summary and figures.
+    Experiment(ExperimentArgs),
+    /// Open-loop replay of a torque recording through a plant.
+    Simulate(SimulateArgs),
+    /// Sample a reference trajectory to CSV after validating it.
+    Trajectory(TrajectoryArgs),
+}
+
+/// Which experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExperimentName {
+    /// The paper's comparison: line and circle × CT, NCT parameters 1, NCT parameters 2.
+    Paper,
+}
+
+/// `trident experiment`.
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// The experiment.
+    pub name: ExperimentName,
+    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Output folder.
+    #[arg(long, default_value = "out/experiment-paper")]
+    pub out: PathBuf,
+    /// Control period [s].
+    #[arg(long, default_value_t = 0.002)]
+    pub period_s: f64,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Skip the PNG figures.
+    #[arg(long)]
+    pub no_figures: bool,
+}
+
+/// `trident simulate`.
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Start position X,Y [m], at rest.
+    #[arg(long)]
+    pub start: String,
+    /// Torque recording: CSV with columns t,tau1,tau2,tau3; each row is held until the next.
+    #[arg(long)]
+    pub torques: PathBuf,
+    /// Output CSV: t,x,y,vx,vy,qa1,qa2,qa3 at every input row.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+}
+
+/// `trident trajectory`.
+#[derive(Debug, clap::Args)]
+pub struct TrajectoryArgs {
+    /// The path.
+    #[command(subcommand)]
+    pub path: TrajectoryPath,
+    /// Sampling period [s].
+    #[arg(long, default_value_t = 0.002, global = true)]
+    pub dt: f64,
+    /// Output CSV: t,x,y,vx,vy,ax,ay.
+    #[arg(long, global = true)]
+    pub out: Option<PathBuf>,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long, global = true)]
+    pub robot: Option<PathBuf>,
+}
+
+/// The trajectory kinds.
+#[derive(Debug, Subcommand)]
+pub enum TrajectoryPath {
+    /// A straight S-curve move.
+    Line {
+        /// Start X,Y [m].
+        #[arg(long)]
+        from: String,
+        /// End X,Y [m].
+        #[arg(long)]
+        to: String,
+        /// Speed limit [m/s].
+        #[arg(long, default_value_t = 0.5)]
+        vmax: f64,
+        /// Acceleration limit [m/s²].
+        #[arg(long, default_value_t = 10.0)]
+        amax: f64,
+        /// Jerk limit [m/s³].
+        #[arg(long, default_value_t = 400.0)]
+        jmax: f64,
+    },
+    /// A circle at constant speed, ramped in and out.
+    Circle {
+        /// Centre X,Y [m].
+        #[arg(long)]
+        center: String,
+        /// Start point X,Y [m] (sets the radius).
+        #[arg(long)]
+        start: String,
+        /// Speed [m/s].
+        #[arg(long, default_value_t = 0.5)]
+        speed: f64,
+        /// Counter-clockwise (the default).
+        #[arg(long, conflicts_with = "cw")]
+        ccw: bool,
+        /// Clockwise.
+        #[arg(long)]
+        cw: bool,
+        /// Revolutions (fractional allowed).
+        #[arg(long, default_value_t = 1.0)]
+        turns: f64,
+        /// Ramp acceleration limit [m/s²].
+        #[arg(long, default_value_t = 10.0)]
+        amax: f64,
+        /// Ramp jerk limit [m/s³].
+        #[arg(long, default_value_t = 400.0)]
+        jmax: f64,
+        /// Start at full speed (the paper's literal experiment) instead of ramping.
+        #[arg(long)]
+        step_start: bool,
+    },
+}
+
+/// A failure, classified for the exit code.
+#[derive(Debug)]
+pub enum CliError {
+    /// Bad input: exit 2.
+    BadInput(String),
+    /// Anything else: exit 1.
+    Failure(anyhow::Error),
+}
+
+impl CliError {
+    /// Bad input with this reason.
+    pub fn bad(reason: impl std::fmt::Display) -> Self {
+        Self::BadInput(reason.to_string())
+    }
+}
+
+impl From<anyhow::Error> for CliError {
+    fn from(e: anyhow::Error) -> Self {
+        Self::Failure(e)
+    }
+}
+
+impl From<std::io::Error> for CliError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Failure(e.into())
+    }
+}
+
+/// The robot of `--robot`, or the shipped one.
+pub fn load_robot(path: Option<&PathBuf>) -> Result<RobotDescription, CliError> {
+    match path {
+        Some(p) => RobotDescription::from_file(p).map_err(CliError::bad),
+        None => Ok(RobotDescription::default_robot()),
+    }
+}
+
+/// Run a parsed command line.
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Experiment(args) => commands::experiment::run(&args),
+        Command::Simulate(args) => commands::simulate::run(&args),
+        Command::Trajectory(args) => commands::trajectory::run(&args),
+    }
+}
+
+/// Parse the process arguments, run, and turn the outcome into an exit code.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(CliError::BadInput(reason)) => {
+            eprintln!("trident: {}", reason.replace('\n', " "));
+            ExitCode::from(2)
+        }
+        Err(CliError::Failure(e)) => {
+            eprintln!("trident: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

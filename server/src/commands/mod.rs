@@ -1,0 +1,5 @@
+//! One module per subcommand.
+
+pub mod experiment;
+pub mod simulate;
+pub mod trajectory;
