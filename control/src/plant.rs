@@ -61,22 +61,13 @@ pub enum PlantFriction {
 }
 
 /// Actuation: delay and torque limit.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlantActuation {
     /// Control periods between a command and its application [-].
     pub delay_cycles: usize,
     /// Torque the actuators can deliver, symmetric [N·m]; `None`: the robot's limit.
     pub torque_limit_nm: Option<f64>,
-}
-
-impl Default for PlantActuation {
-    fn default() -> Self {
-        Self {
-            delay_cycles: 0,
-            torque_limit_nm: None,
-        }
-    }
 }
 
 /// Encoders on the active joints.

@@ -67,7 +67,7 @@ pub struct SimulateArgs {
     #[arg(long, default_value = "paper")]
     pub plant: String,
     /// Start position X,Y [m], at rest.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub start: String,
     /// Torque recording: CSV with columns t,tau1,tau2,tau3; each row is held until the next.
     #[arg(long)]
@@ -103,10 +103,10 @@ pub enum TrajectoryPath {
     /// A straight S-curve move.
     Line {
         /// Start X,Y [m].
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         from: String,
         /// End X,Y [m].
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         to: String,
         /// Speed limit [m/s].
         #[arg(long, default_value_t = 0.5)]
@@ -121,10 +121,10 @@ pub enum TrajectoryPath {
     /// A circle at constant speed, ramped in and out.
     Circle {
         /// Centre X,Y [m].
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         center: String,
         /// Start point X,Y [m] (sets the radius).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         start: String,
         /// Speed [m/s].
         #[arg(long, default_value_t = 0.5)]

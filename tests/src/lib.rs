@@ -1,1 +1,121 @@
-//! x
+//! A small harness for Trident's end-to-end tests: finds (and builds, if needed) the `trident`
+//! binary of this workspace and runs it with arguments, capturing its outcome.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// The `trident` binary under test: `$TRIDENT_BIN` if set, else this workspace's build of it
+/// (built once, with the same profile as the tests, so it is never stale).
+pub fn trident_bin() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        if let Some(bin) = std::env::var_os("TRIDENT_BIN") {
+            return PathBuf::from(bin);
+        }
+        // target/<profile>/deps/e2e-<hash> → target/<profile>/trident
+        let exe = std::env::current_exe().expect("test executable path");
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("target/<profile>")
+            .to_path_buf();
+        let release = profile_dir.file_name().is_some_and(|n| n == "release");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut build = Command::new(cargo);
+        build.args(["build", "--quiet", "-p", "trident", "--bin", "trident"]);
+        if release {
+            build.arg("--release");
+        }
+        let status = build
+            .status()
+            .expect("running cargo build for the trident binary");
+        assert!(
+            status.success(),
+            "cargo build -p trident failed: the end-to-end tests need the binary"
+        );
+        let bin = profile_dir.join(format!("trident{}", std::env::consts::EXE_SUFFIX));
+        assert!(
+            bin.is_file(),
+            "expected the trident binary at {}",
+            bin.display()
+        );
+        bin
+    })
+}
+
+/// The outcome of one run of the binary.
+#[derive(Debug)]
+pub struct Outcome {
+    /// Exit code (-1 if killed by a signal).
+    pub code: i32,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+impl From<Output> for Outcome {
+    fn from(o: Output) -> Self {
+        Self {
+            code: o.status.code().unwrap_or(-1),
+            stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+        }
+    }
+}
+
+/// Run `trident ARGS…` in `dir`.
+pub fn trident(dir: &Path, args: &[&str]) -> Outcome {
+    Command::new(trident_bin())
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("running trident")
+        .into()
+}
+
+/// Run and require success, returning stdout.
+pub fn trident_ok(dir: &Path, args: &[&str]) -> String {
+    let o = trident(dir, args);
+    assert_eq!(o.code, 0, "trident {args:?} failed: {}", o.stderr);
+    o.stdout
+}
+
+/// A parsed CSV: header and numeric rows.
+#[derive(Debug, Clone)]
+pub struct Table {
+    /// Column names.
+    pub header: Vec<String>,
+    /// Rows of numbers.
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// Read a numeric CSV file.
+    pub fn read(path: &Path) -> Table {
+        let text = std::fs::read_to_string(path)
+            .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .expect("header")
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(|v| v.parse().expect("number")).collect())
+            .collect();
+        Table { header, rows }
+    }
+
+    /// The values of one column.
+    pub fn column(&self, name: &str) -> Vec<f64> {
+        let i = self
+            .header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header));
+        self.rows.iter().map(|r| r[i]).collect()
+    }
+}

@@ -1,1 +1,356 @@
+//! End-to-end tests of the `trident` binary (one test binary; the harness is in `src/lib.rs`).
 
+use std::path::Path;
+
+use trident_tests::{Table, trident, trident_ok};
+
+fn is_png(path: &Path) -> bool {
+    let bytes = std::fs::read(path).unwrap_or_default();
+    bytes.len() > 20_000 && bytes.starts_with(b"\x89PNG\r\n\x1a\n")
+}
+
+#[test]
+fn experiment_paper_writes_runs_summary_and_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = trident_ok(
+        dir.path(),
+        &["experiment", "paper", "--plant", "paper", "--out", "out"],
+    );
+    assert!(stdout.contains("| circle | nct-p1 |"), "{stdout}");
+    let out = dir.path().join("out");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let runs = summary["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 6);
+    let mut rms = std::collections::HashMap::new();
+    for r in runs {
+        let (t, c) = (
+            r["trajectory"].as_str().unwrap(),
+            r["controller"].as_str().unwrap(),
+        );
+        assert!(["line", "circle"].contains(&t) && ["ct", "nct-p1", "nct-p2"].contains(&c));
+        assert_eq!(r["rms_error_m"].as_array().unwrap().len(), 2);
+        assert_eq!(r["max_error_m"].as_array().unwrap().len(), 2);
+        assert_eq!(r["peak_torque_nm"].as_array().unwrap().len(), 3);
+        rms.insert(
+            (t.to_string(), c.to_string()),
+            r["rms_error_m"][0].as_f64().unwrap() + r["rms_error_m"][1].as_f64().unwrap(),
+        );
+        let table = Table::read(&out.join(format!("{t}-{c}.csv")));
+        for column in [
+            "t", "xd", "yd", "x", "y", "ex", "ey", "tau1", "tau2", "tau3", "V",
+        ] {
+            assert!(
+                table.header.iter().any(|h| h == column),
+                "{t}-{c}.csv lacks {column}"
+            );
+        }
+        let time = table.column("t");
+        assert!((time[1] - time[0] - 0.002).abs() < 1e-12);
+        assert!(*time.last().unwrap() > 0.4);
+    }
+    for t in ["line", "circle"] {
+        assert!(
+            rms[&(t.to_string(), "nct-p1".to_string())] < rms[&(t.to_string(), "ct".to_string())]
+        );
+        for figure in ["path", "errors", "torques"] {
+            assert!(
+                is_png(&out.join(format!("{t}-{figure}.png"))),
+                "{t}-{figure}.png"
+            );
+        }
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert_eq!(
+        md.lines()
+            .filter(|l| l.starts_with("| line") || l.starts_with("| circle"))
+            .count(),
+        6
+    );
+}
+
+#[test]
+fn trajectory_line_samples_the_paper_line() {
+    let dir = tempfile::tempdir().unwrap();
+    trident_ok(
+        dir.path(),
+        &[
+            "trajectory",
+            "line",
+            "--from",
+            "0.22,0.19",
+            "--to",
+            "0.35,0.29",
+            "--dt",
+            "0.001",
+            "--out",
+            "line.csv",
+        ],
+    );
+    let table = Table::read(&dir.path().join("line.csv"));
+    assert_eq!(table.header, ["t", "x", "y", "vx", "vy", "ax", "ay"]);
+    let t = table.column("t");
+    // 0.164 m at 0.5 m/s with 75 ms ramps (the paper's ≈ 0.403 s).
+    let expected = 0.15 + (0.13f64.hypot(0.10) - 0.0375) / 0.5;
+    assert!(
+        (t.last().unwrap() - expected).abs() < 1e-9,
+        "{} vs {expected}",
+        t.last().unwrap()
+    );
+    let last = table.rows.last().unwrap();
+    assert!((last[1] - 0.35).abs() < 1e-12 && (last[2] - 0.29).abs() < 1e-12);
+    let speed: f64 = table
+        .rows
+        .iter()
+        .map(|r| r[3].hypot(r[4]))
+        .fold(0.0, f64::max);
+    assert!((speed - 0.5).abs() < 1e-9);
+}
+
+#[test]
+fn trajectory_circle_both_directions() {
+    let dir = tempfile::tempdir().unwrap();
+    for (flag, file) in [("--ccw", "ccw.csv"), ("--cw", "cw.csv")] {
+        trident_ok(
+            dir.path(),
+            &[
+                "trajectory",
+                "circle",
+                "--center",
+                "0.29,0.25",
+                "--start",
+                "0.29,0.31",
+                "--speed",
+                "0.5",
+                flag,
+                "--turns",
+                "0.5",
+                "--out",
+                file,
+            ],
+        );
+    }
+    let ccw = Table::read(&dir.path().join("ccw.csv"));
+    let cw = Table::read(&dir.path().join("cw.csv"));
+    let mid = ccw.rows.len() / 4;
+    assert!(ccw.rows[mid][1] < 0.29 && cw.rows[mid][1] > 0.29);
+}
+
+#[test]
+fn rejected_path_exits_2_with_a_one_line_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = trident(
+        dir.path(),
+        &[
+            "trajectory",
+            "line",
+            "--from",
+            "0.29,0.25",
+            "--to",
+            "0.29,0.9",
+            "--out",
+            "x.csv",
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    assert_eq!(o.stderr.trim().lines().count(), 1, "{}", o.stderr);
+    assert!(
+        o.stderr.contains("t = ")
+            && (o.stderr.contains("out of reach") || o.stderr.contains("singularity")),
+        "{}",
+        o.stderr
+    );
+    assert!(!dir.path().join("x.csv").exists());
+    let o = trident(
+        dir.path(),
+        &[
+            "trajectory",
+            "line",
+            "--from",
+            "0.29",
+            "--to",
+            "0.3,0.3",
+            "--out",
+            "x.csv",
+        ],
+    );
+    assert_eq!(o.code, 2);
+    assert!(o.stderr.contains("--from"), "{}", o.stderr);
+    let o = trident(
+        dir.path(),
+        &[
+            "trajectory",
+            "line",
+            "--from",
+            "0.25,0.25",
+            "--to",
+            "0.3,0.3",
+            "--vmax=-1",
+            "--out",
+            "x.csv",
+        ],
+    );
+    assert_eq!(o.code, 2);
+    assert!(o.stderr.contains("vmax"), "{}", o.stderr);
+}
+
+/// Replaying the torques of a closed-loop run on the ideal plant (no delay, exact) open-loop
+/// through the same plant reproduces the run's motion.
+#[test]
+fn simulate_replays_recorded_torques() {
+    let dir = tempfile::tempdir().unwrap();
+    trident_ok(
+        dir.path(),
+        &[
+            "experiment",
+            "paper",
+            "--plant",
+            "ideal",
+            "--out",
+            "ideal",
+            "--no-figures",
+        ],
+    );
+    let recorded = dir.path().join("ideal/line-nct-p1.csv");
+    trident_ok(
+        dir.path(),
+        &[
+            "simulate",
+            "--plant",
+            "ideal",
+            "--start",
+            "0.22,0.19",
+            "--torques",
+            recorded.to_str().unwrap(),
+            "--out",
+            "replay.csv",
+        ],
+    );
+    let run = Table::read(&recorded);
+    let replay = Table::read(&dir.path().join("replay.csv"));
+    assert_eq!(
+        replay.header,
+        ["t", "x", "y", "vx", "vy", "qa1", "qa2", "qa3"]
+    );
+    assert_eq!(replay.rows.len(), run.rows.len());
+    let (x, y) = (run.column("x"), run.column("y"));
+    for (k, row) in replay.rows.iter().enumerate() {
+        assert!(
+            (row[1] - x[k]).abs() < 1e-9 && (row[2] - y[k]).abs() < 1e-9,
+            "row {k}: {row:?} vs ({}, {})",
+            x[k],
+            y[k]
+        );
+    }
+}
+
+#[test]
+fn simulate_bad_inputs_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("bad.csv"), "t,tau1,tau2\n0,1,2\n").unwrap();
+    std::fs::write(
+        dir.path().join("ok.csv"),
+        "t,tau1,tau2,tau3\n0,0,0,0\n0.002,0,0,0\n",
+    )
+    .unwrap();
+    let o = trident(
+        dir.path(),
+        &[
+            "simulate",
+            "--start",
+            "0.29,0.25",
+            "--torques",
+            "bad.csv",
+            "--out",
+            "o.csv",
+        ],
+    );
+    assert_eq!(o.code, 2);
+    assert!(o.stderr.contains("tau3"), "{}", o.stderr);
+    let o = trident(
+        dir.path(),
+        &[
+            "simulate",
+            "--plant",
+            "nonesuch",
+            "--start",
+            "0.29,0.25",
+            "--torques",
+            "ok.csv",
+            "--out",
+            "o.csv",
+        ],
+    );
+    assert_eq!(o.code, 2);
+    assert!(o.stderr.contains("nonesuch"), "{}", o.stderr);
+    let o = trident(
+        dir.path(),
+        &[
+            "simulate",
+            "--start",
+            "5,5",
+            "--torques",
+            "ok.csv",
+            "--out",
+            "o.csv",
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    trident_ok(
+        dir.path(),
+        &[
+            "simulate",
+            "--start",
+            "0.29,0.25",
+            "--torques",
+            "ok.csv",
+            "--out",
+            "o.csv",
+        ],
+    );
+    assert_eq!(Table::read(&dir.path().join("o.csv")).rows.len(), 2);
+}
+
+#[test]
+fn invalid_robot_file_exits_2_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../assets/robots/default.toml"
+    ))
+    .unwrap();
+    std::fs::write(
+        dir.path().join("robot.toml"),
+        shipped.replace("passive_link_m = 0.244", "passive_link_m = 0"),
+    )
+    .unwrap();
+    let o = trident(
+        dir.path(),
+        &["experiment", "paper", "--robot", "robot.toml", "--out", "o"],
+    );
+    assert_eq!(o.code, 2);
+    assert!(o.stderr.contains("chain[0].passive_link_m"), "{}", o.stderr);
+}
+
+#[test]
+fn user_plant_file_is_accepted_without_recompiling() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("heavy.toml"),
+        "name = \"heavy\"\n[inertia]\npayload_kg = 1.0\n[friction]\nkind = \"none\"\n",
+    )
+    .unwrap();
+    let stdout = trident_ok(
+        dir.path(),
+        &[
+            "experiment",
+            "paper",
+            "--plant",
+            "heavy.toml",
+            "--out",
+            "o",
+            "--no-figures",
+        ],
+    );
+    assert!(stdout.contains("plant `heavy`"), "{stdout}");
+}

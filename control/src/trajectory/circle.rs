@@ -41,6 +41,8 @@ pub enum CircleStart {
     Step,
 }
 
+// Both variants live inline: a trajectory is built once and sampled in place, never moved per cycle.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Timing {
     Ramp(ScurveProfile),

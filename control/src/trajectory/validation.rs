@@ -60,7 +60,7 @@ pub fn validate(
     if let Some(current) = current {
         let start = trajectory.start_m();
         let distance_m = (start - current).norm();
-        if !(distance_m <= limits.start_tolerance_m) {
+        if distance_m.is_nan() || distance_m > limits.start_tolerance_m {
             return Err(TrajectoryError::StartTooFar {
                 sx: start.x,
                 sy: start.y,
