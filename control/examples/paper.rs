@@ -1,4 +1,5 @@
-//! Prints the paper's comparison on a plant: `cargo run -p trident-control --example paper -- [plant]`.
+//! Prints the paper's comparison on a plant, through the library alone:
+//! `cargo run -p trident-control --example paper -- [plant] [period_s]`.
 use trident_control::experiment::{self, ExperimentConfig};
 use trident_control::{PlantConfig, RobotDescription};
 
@@ -6,14 +7,15 @@ fn main() {
     let plant_name = std::env::args().nth(1).unwrap_or_else(|| "paper".into());
     let robot = RobotDescription::default_robot();
     let plant = PlantConfig::load(&plant_name).expect("plant");
+    let period_s: f64 = std::env::args()
+        .nth(2)
+        .map_or(0.002, |p| p.parse().expect("period in seconds"));
+    let config = ExperimentConfig {
+        period_s,
+        ..ExperimentConfig::default()
+    };
     for r in experiment::paper_runs() {
-        match experiment::run(
-            &robot,
-            &plant,
-            r.controller,
-            &r.trajectory,
-            &ExperimentConfig::default(),
-        ) {
+        match experiment::run(&robot, &plant, r.controller, &r.trajectory, &config) {
             Ok(run) => {
                 let m = run.metrics;
                 println!(
