@@ -337,17 +337,10 @@ impl RobotModel {
     /// Build the model from a validated description.
     pub fn new(description: &RobotDescription) -> Self {
         let mechanism = Mechanism::from_description(description);
-        let base = BaseParameters::from_physical(
-            &description.inertial_parameters(),
-            mechanism.active_link_m[0],
-        );
-        let mut chains = [base; 3];
-        for (i, chain) in chains.iter_mut().enumerate() {
-            *chain = BaseParameters::from_physical(
-                &description.inertial_parameters(),
-                mechanism.active_link_m[i],
-            );
-        }
+        let physical = description.inertial_parameters();
+        let chains = mechanism
+            .active_link_m
+            .map(|l1| BaseParameters::from_physical(&physical, l1));
         Self {
             dynamics: Dynamics::new(mechanism, chains, description.inertia.end_effector_mass_kg),
             friction: description.joint_friction(),
