@@ -82,6 +82,20 @@ pub fn trident_ok(dir: &Path, args: &[&str]) -> String {
     o.stdout
 }
 
+/// Run `command_line` (arguments separated by spaces) and require the bad-input exit (2) with
+/// `needle` in the reason.
+pub fn trident_bad_input(dir: &Path, command_line: &str, needle: &str) -> Outcome {
+    let args: Vec<&str> = command_line.split_whitespace().collect();
+    let o = trident(dir, &args);
+    assert_eq!(o.code, 2, "trident {args:?} should exit 2: {o:?}");
+    assert!(
+        o.stderr.contains(needle),
+        "trident {args:?}: stderr should name {needle:?}: {}",
+        o.stderr
+    );
+    o
+}
+
 /// A parsed CSV: header and numeric rows.
 #[derive(Debug, Clone)]
 pub struct Table {

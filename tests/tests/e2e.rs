@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use trident_tests::{Table, trident, trident_ok};
+use trident_tests::{Table, trident, trident_bad_input, trident_ok};
 
 fn is_png(path: &Path) -> bool {
     let bytes = std::fs::read(path).unwrap_or_default();
@@ -161,37 +161,16 @@ fn rejected_path_exits_2_with_a_one_line_reason() {
         o.stderr
     );
     assert!(!dir.path().join("x.csv").exists());
-    let o = trident(
+    trident_bad_input(
         dir.path(),
-        &[
-            "trajectory",
-            "line",
-            "--from",
-            "0.29",
-            "--to",
-            "0.3,0.3",
-            "--out",
-            "x.csv",
-        ],
+        "trajectory line --from 0.29 --to 0.3,0.3 --out x.csv",
+        "--from",
     );
-    assert_eq!(o.code, 2);
-    assert!(o.stderr.contains("--from"), "{}", o.stderr);
-    let o = trident(
+    trident_bad_input(
         dir.path(),
-        &[
-            "trajectory",
-            "line",
-            "--from",
-            "0.25,0.25",
-            "--to",
-            "0.3,0.3",
-            "--vmax=-1",
-            "--out",
-            "x.csv",
-        ],
+        "trajectory line --from 0.25,0.25 --to 0.3,0.3 --vmax=-1 --out x.csv",
+        "vmax",
     );
-    assert_eq!(o.code, 2);
-    assert!(o.stderr.contains("vmax"), "{}", o.stderr);
 }
 
 /// Replaying the torques of a closed-loop run on the ideal plant (no delay, exact) open-loop
@@ -253,36 +232,16 @@ fn simulate_bad_inputs_exit_2() {
         "t,tau1,tau2,tau3\n0,0,0,0\n0.002,0,0,0\n",
     )
     .unwrap();
-    let o = trident(
+    trident_bad_input(
         dir.path(),
-        &[
-            "simulate",
-            "--start",
-            "0.29,0.25",
-            "--torques",
-            "bad.csv",
-            "--out",
-            "o.csv",
-        ],
+        "simulate --start 0.29,0.25 --torques bad.csv --out o.csv",
+        "tau3",
     );
-    assert_eq!(o.code, 2);
-    assert!(o.stderr.contains("tau3"), "{}", o.stderr);
-    let o = trident(
+    trident_bad_input(
         dir.path(),
-        &[
-            "simulate",
-            "--plant",
-            "nonesuch",
-            "--start",
-            "0.29,0.25",
-            "--torques",
-            "ok.csv",
-            "--out",
-            "o.csv",
-        ],
+        "simulate --plant nonesuch --start 0.29,0.25 --torques ok.csv --out o.csv",
+        "nonesuch",
     );
-    assert_eq!(o.code, 2);
-    assert!(o.stderr.contains("nonesuch"), "{}", o.stderr);
     let o = trident(
         dir.path(),
         &[

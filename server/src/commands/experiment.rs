@@ -134,29 +134,20 @@ fn draw_figures(out: &Path, trajectory: &str, runs: &[(&str, &Run)]) -> anyhow::
             .map(|s| (s.reference.position_m.x, s.reference.position_m.y))
             .collect(),
     }];
-    let mut deviation = Vec::new();
-    for (k, (name, run)) in runs.iter().enumerate() {
-        path_series.push(Series {
-            label: name.to_string(),
-            color: color(k),
-            dashed: false,
-            points: run
-                .samples
-                .iter()
-                .map(|s| (s.position_m.x, s.position_m.y))
-                .collect(),
-        });
-        deviation.push(Series {
-            label: name.to_string(),
-            color: color(k),
-            dashed: false,
-            points: run
-                .samples
-                .iter()
-                .map(|s| (-s.error_m.x * 1e3, -s.error_m.y * 1e3))
-                .collect(),
-        });
-    }
+    // One series per controller, drawing `f` of each sample.
+    let per_run = |f: &dyn Fn(&experiment::RunSample) -> (f64, f64)| {
+        runs.iter()
+            .enumerate()
+            .map(|(k, (name, run))| Series {
+                label: name.to_string(),
+                color: color(k),
+                dashed: false,
+                points: run.samples.iter().map(f).collect(),
+            })
+            .collect::<Vec<_>>()
+    };
+    path_series.extend(per_run(&|s| (s.position_m.x, s.position_m.y)));
+    let deviation = per_run(&|s| (-s.error_m.x * 1e3, -s.error_m.y * 1e3));
     figures::draw(
         &out.join(format!("{trajectory}-path.png")),
         (1400, 700),
@@ -180,17 +171,7 @@ fn draw_figures(out: &Path, trajectory: &str, runs: &[(&str, &Run)]) -> anyhow::
             },
         ],
     )?;
-    let per_axis = |f: &dyn Fn(&experiment::RunSample) -> f64| {
-        runs.iter()
-            .enumerate()
-            .map(|(k, (name, run))| Series {
-                label: name.to_string(),
-                color: color(k),
-                dashed: false,
-                points: run.samples.iter().map(|s| (s.t_s, f(s))).collect(),
-            })
-            .collect::<Vec<_>>()
-    };
+    let per_axis = |f: &dyn Fn(&experiment::RunSample) -> f64| per_run(&|s| (s.t_s, f(s)));
     let panel = |title: &str, y_label: &str, series| Panel {
         title: title.into(),
         x_label: "t [s]".into(),
