@@ -98,13 +98,19 @@ impl Evaluation {
         0.5 * v.dot(&(self.mass * v))
     }
 
-    /// Minimum-norm actuator torques for a task-space force: τa = (Sᵀ)⁺·f = S(SᵀS)⁻¹f.
-    pub fn distribute(&self, task_force: &Vector2<f64>) -> Vector3<f64> {
+    /// The minimum-norm distribution (Sᵀ)⁺ = S(SᵀS)⁻¹ (3×2): τa = (Sᵀ)⁺·f solves Sᵀτa = f.
+    /// Compute it once per cycle when several forces are distributed.
+    pub fn torque_distribution(&self) -> Matrix3x2<f64> {
         let s = &self.velocity_map;
         let sts = s.transpose() * s;
         let det = sts.determinant();
         let inv = Matrix2::new(sts[(1, 1)], -sts[(0, 1)], -sts[(1, 0)], sts[(0, 0)]) / det;
-        s * (inv * task_force)
+        s * inv
+    }
+
+    /// Minimum-norm actuator torques for a task-space force: τa = (Sᵀ)⁺·f = S(SᵀS)⁻¹f.
+    pub fn distribute(&self, task_force: &Vector2<f64>) -> Vector3<f64> {
+        self.torque_distribution() * task_force
     }
 
     /// Unit vector spanning the null space of Sᵀ (internal forces): n with Sᵀn = 0, |n| = 1.

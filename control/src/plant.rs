@@ -318,7 +318,7 @@ pub struct Plant {
     dynamics: Dynamics,
     friction: FrictionModel,
     period_s: f64,
-    substeps: usize,
+    max_substep_s: f64,
     torque_limit_nm: f64,
     delay_cycles: usize,
     delay_line: [Vector3<f64>; MAX_DELAY_CYCLES],
@@ -368,12 +368,11 @@ impl Plant {
             PlantFriction::CoulombViscous(f) => FrictionModel::CoulombViscous(f),
             PlantFriction::Stribeck(f) => FrictionModel::Stribeck(f),
         };
-        let substeps = ((period_s / config.substep_s) - 1e-9).ceil().max(1.0) as usize;
         let mut plant = Self {
             dynamics,
             friction,
             period_s,
-            substeps,
+            max_substep_s: config.substep_s,
             torque_limit_nm: config
                 .actuation
                 .torque_limit_nm
@@ -425,7 +424,13 @@ impl Plant {
     }
     /// The RK4 sub-steps per period.
     pub fn substeps(&self) -> usize {
-        self.substeps
+        self.substeps_for(self.period_s)
+    }
+
+    /// Equal RK4 sub-steps for `duration_s`, none longer than the configured sub-step.
+    fn substeps_for(&self, duration_s: f64) -> usize {
+        // The tolerance keeps an exact multiple (2 ms / 0.1 ms) from rounding up to one more.
+        ((duration_s / self.max_substep_s) - 1e-9).ceil().max(1.0) as usize
     }
     /// The torque applied during the last period, after delay and limits [N·m].
     pub fn applied_torque_nm(&self) -> Vector3<f64> {
@@ -467,13 +472,19 @@ impl Plant {
     }
 
     /// Apply `command_nm` for `duration_s` instead of one period (a replay of recorded torques
-    /// with their own timing); the delay still counts in calls. The sub-step count follows the
-    /// duration so that the sub-step never exceeds the configured one.
+    /// with their own timing); the delay still counts in calls, and no sub-step exceeds the
+    /// configured one. A bad duration is refused before anything changes.
     pub fn step_for(
         &mut self,
         command_nm: &Vector3<f64>,
         duration_s: f64,
     ) -> Result<(), PlantError> {
+        if !(duration_s > 0.0 && duration_s.is_finite()) {
+            return Err(invalid(
+                "duration_s",
+                format!("must be finite and positive, got {duration_s}"),
+            ));
+        }
         let mut torque = if self.delay_cycles == 0 {
             *command_nm
         } else {
@@ -488,19 +499,7 @@ impl Plant {
         }
         torque = torque.map(|t| t.clamp(-self.torque_limit_nm, self.torque_limit_nm));
         self.applied_torque_nm = torque;
-        let substeps = if duration_s == self.period_s {
-            self.substeps
-        } else {
-            ((duration_s / (self.period_s / self.substeps as f64)) - 1e-9)
-                .ceil()
-                .max(1.0) as usize
-        };
-        if !(duration_s > 0.0 && duration_s.is_finite()) {
-            return Err(invalid(
-                "duration_s",
-                format!("must be finite and positive, got {duration_s}"),
-            ));
-        }
+        let substeps = self.substeps_for(duration_s);
         let h = duration_s / substeps as f64;
         for _ in 0..substeps {
             let (q, v) = (self.position_m, self.velocity_m_s);
@@ -529,9 +528,15 @@ impl Plant {
     /// What the encoders read now.
     pub fn read(&mut self) -> Result<EncoderReading, PlantError> {
         let t_s = self.time_s;
-        self.dynamics
-            .evaluate(&self.position_m, &self.velocity_m_s, &mut self.eval)
-            .map_err(|error| PlantError::Kinematics { t_s, error })?;
+        // Angles and rates need only the kinematics, not the whole dynamics evaluation.
+        let kinematics = |error| PlantError::Kinematics { t_s, error };
+        let mechanism = &self.dynamics.mechanism;
+        let poses = mechanism.poses(&self.position_m).map_err(kinematics)?;
+        let rates = if self.encoder.joint_rate_feedback {
+            Some(mechanism.velocity_map(&poses).map_err(kinematics)? * self.velocity_m_s)
+        } else {
+            None
+        };
         let mut angles = Vector3::zeros();
         let resolution = if self.encoder.counts_per_rev > 0 {
             std::f64::consts::TAU / self.encoder.counts_per_rev as f64
@@ -539,7 +544,7 @@ impl Plant {
             1e-6
         };
         for i in 0..3 {
-            let mut angle = self.eval.poses[i].active_angle();
+            let mut angle = poses[i].active_angle();
             if self.encoder.noise_counts > 0.0 {
                 angle += self.encoder.noise_counts * resolution * self.rng.normal();
             }
@@ -551,10 +556,7 @@ impl Plant {
         Ok(EncoderReading {
             time_s: t_s,
             angles_rad: angles,
-            rates_rad_s: self
-                .encoder
-                .joint_rate_feedback
-                .then_some(self.eval.active_rates_rad_s),
+            rates_rad_s: rates,
         })
     }
 }

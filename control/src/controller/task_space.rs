@@ -1,7 +1,7 @@
 //! The task-space laws: CT and NCT (model at the measured state), APD (model along the
 //! desired trajectory).
 
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{Matrix3x2, Vector2, Vector3};
 
 use super::{ControlInput, ControlOutput, FrictionPlacement};
 use crate::dynamics::Evaluation;
@@ -9,16 +9,17 @@ use crate::kinematics::KinematicsError;
 use crate::npd::NpdAxis;
 use crate::robot::RobotModel;
 
-/// Friction compensation as actuator torques, placed as configured.
+/// Friction compensation as actuator torques, placed as configured; `distribution` is
+/// `eval`'s (Sᵀ)⁺.
 fn friction_part(
     model: &RobotModel,
     eval: &Evaluation,
-    rates: &Vector3<f64>,
+    distribution: &Matrix3x2<f64>,
     placement: FrictionPlacement,
 ) -> Vector3<f64> {
-    let fa = model.friction.torque(rates);
+    let fa = model.friction.torque(&eval.active_rates_rad_s);
     match placement {
-        FrictionPlacement::PseudoInverse => eval.distribute(&(eval.velocity_map.transpose() * fa)),
+        FrictionPlacement::PseudoInverse => distribution * (eval.velocity_map.transpose() * fa),
         FrictionPlacement::Direct => fa,
         FrictionPlacement::Off => Vector3::zeros(),
     }
@@ -42,9 +43,10 @@ pub(super) fn computed_torque(
     let feedback_acc = Vector2::new(axes[0].control(e.x, ed.x), axes[1].control(e.y, ed.y));
     let dynamics =
         eval.mass * input.reference.acceleration_m_s2 + eval.coriolis * measured.velocity_m_s;
-    output.parts.dynamics_nm = eval.distribute(&dynamics);
-    output.parts.feedback_nm = eval.distribute(&(eval.mass * feedback_acc));
-    output.parts.friction_nm = friction_part(model, eval, &eval.active_rates_rad_s, placement);
+    let distribution = eval.torque_distribution();
+    output.parts.dynamics_nm = distribution * dynamics;
+    output.parts.feedback_nm = distribution * (eval.mass * feedback_acc);
+    output.parts.friction_nm = friction_part(model, eval, &distribution, placement);
     output.lyapunov = axes[0].lyapunov(e.x, ed.x) + axes[1].lyapunov(e.y, ed.y);
     Ok(())
 }
@@ -73,14 +75,10 @@ pub(super) fn augmented_pd(
     let force = Vector2::new(axes[0].control(e.x, ed.x), axes[1].control(e.y, ed.y));
     let dynamics = desired_eval.mass * reference.acceleration_m_s2
         + desired_eval.coriolis * reference.velocity_m_s;
-    output.parts.dynamics_nm = desired_eval.distribute(&dynamics);
-    output.parts.feedback_nm = desired_eval.distribute(&force);
-    output.parts.friction_nm = friction_part(
-        model,
-        desired_eval,
-        &desired_eval.active_rates_rad_s,
-        placement,
-    );
+    let distribution = desired_eval.torque_distribution();
+    output.parts.dynamics_nm = distribution * dynamics;
+    output.parts.feedback_nm = distribution * force;
+    output.parts.friction_nm = friction_part(model, desired_eval, &distribution, placement);
     output.lyapunov = 0.5 * ed.dot(&(measured_eval.mass * ed))
         + crate::npd::potential(axes[0].kp, e.x, axes[0].a1, axes[0].d1)
         + crate::npd::potential(axes[1].kp, e.y, axes[1].a1, axes[1].d1);

@@ -1,18 +1,15 @@
 //! `trident simulate`: open-loop replay of recorded torques through a plant.
 
 use nalgebra::Vector2;
-use trident_control::{Mechanism, Plant, PlantConfig};
+use trident_control::{Plant, PlantConfig};
 
 use crate::cli::{CliError, SimulateArgs, load_robot};
 use crate::csv::{TorqueRow, parse_point, parse_torques, write_table};
 
 /// Replay `rows` through `plant` from rest; one output row `t,x,y,vx,vy,qa1,qa2,qa3` per input
 /// row, the state at that row's time (before its torque is applied).
-pub fn replay(
-    plant: &mut Plant,
-    mechanism: &Mechanism,
-    rows: &[TorqueRow],
-) -> Result<Vec<Vec<f64>>, CliError> {
+pub fn replay(plant: &mut Plant, rows: &[TorqueRow]) -> Result<Vec<Vec<f64>>, CliError> {
+    let mechanism = plant.dynamics().mechanism;
     let mut out = Vec::with_capacity(rows.len());
     let mut previous_angles = None;
     for (k, row) in rows.iter().enumerate() {
@@ -45,8 +42,7 @@ pub fn run(args: &SimulateArgs) -> Result<(), CliError> {
     // The plant's nominal period is the recording's first interval (only the delay counts in it).
     let period_s = rows.get(1).map_or(0.002, |r| r.t_s - rows[0].t_s);
     let mut plant = Plant::new(&robot, &config, period_s, start).map_err(CliError::bad)?;
-    let mechanism = Mechanism::from_description(&robot);
-    let table = replay(&mut plant, &mechanism, &rows)?;
+    let table = replay(&mut plant, &rows)?;
     let mut file = std::io::BufWriter::new(std::fs::File::create(&args.out)?);
     write_table(
         &mut file,
