@@ -330,6 +330,7 @@ pub struct Plant {
     time_s: f64,
     applied_torque_nm: Vector3<f64>,
     external_force_n: Vector2<f64>,
+    joint_brake: Option<(usize, f64)>,
     eval: Evaluation,
 }
 
@@ -387,6 +388,7 @@ impl Plant {
             time_s: 0.0,
             applied_torque_nm: Vector3::zeros(),
             external_force_n: Vector2::zeros(),
+            joint_brake: None,
             eval: Evaluation::default(),
         };
         plant
@@ -404,6 +406,13 @@ impl Plant {
     /// An external force on the end-effector from now on [N].
     pub fn set_external_force(&mut self, force_n: Vector2<f64>) {
         self.external_force_n = force_n;
+    }
+
+    /// Block active joint `joint` (0-based) with a viscous brake of `damping_nm_s_per_rad`
+    /// (a clamped or jammed actuator), or release it with `None`. It acts inside the RK4
+    /// sub-steps, so even a stiff brake stays numerically stable.
+    pub fn set_joint_brake(&mut self, brake: Option<(usize, f64)>) {
+        self.joint_brake = brake.filter(|(joint, _)| *joint < 3);
     }
 
     /// True end-effector position [m].
@@ -460,7 +469,10 @@ impl Plant {
         self.dynamics
             .evaluate(q, qd, &mut self.eval)
             .map_err(|error| PlantError::Kinematics { t_s, error })?;
-        let net = torque - self.friction.torque(&self.eval.active_rates_rad_s);
+        let mut net = torque - self.friction.torque(&self.eval.active_rates_rad_s);
+        if let Some((joint, damping)) = self.joint_brake {
+            net[joint] -= damping * self.eval.active_rates_rad_s[joint];
+        }
         Ok(self
             .dynamics
             .acceleration(&self.eval, qd, &net, &self.external_force_n))
@@ -597,6 +609,27 @@ mod tests {
         assert_eq!(plant.applied_torque_nm(), Vector3::zeros());
         plant.step(&Vector3::zeros()).unwrap();
         assert_eq!(plant.applied_torque_nm(), cmd);
+    }
+
+    #[test]
+    fn a_braked_joint_barely_moves_under_a_push() {
+        let robot = RobotDescription::default_robot();
+        let config = PlantConfig::preset("frictionless").unwrap();
+        let start = Vector2::new(0.29, 0.25);
+        let push = Vector3::new(5.0, 0.0, 0.0);
+        let run = |brake| {
+            let mut plant = Plant::new(&robot, &config, 0.002, start).unwrap();
+            plant.set_joint_brake(brake);
+            let before = plant.read().unwrap().angles_rad[0];
+            for _ in 0..50 {
+                plant.step(&push).unwrap();
+            }
+            (plant.read().unwrap().angles_rad[0] - before).abs()
+        };
+        let free = run(None);
+        let braked = run(Some((0, 500.0)));
+        assert!(free > 0.05, "free joint moved {free} rad");
+        assert!(braked < free / 20.0, "braked {braked} vs free {free}");
     }
 
     #[test]

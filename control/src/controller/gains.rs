@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::npd::{GainError, NpdAxis, check_range};
 
 /// Which control law.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ControllerKind {
     /// Joint-space linear PD, one loop per actuator (kinematic control).
@@ -17,7 +17,8 @@ pub enum ControllerKind {
     Apd,
     /// Computed torque, paper eq. (21).
     Ct,
-    /// Nonlinear computed torque, paper eq. (9).
+    /// Nonlinear computed torque, paper eq. (9) (the default: the paper's controller).
+    #[default]
     Nct,
 }
 

@@ -1,0 +1,276 @@
+//! Commands into the loop and their answers.
+//!
+//! A command travels in an [`Envelope`] through a bounded lock-free queue; the loop drains the
+//! queue at the start of each cycle and answers every command through its [`AnswerSlot`]
+//! (atomics only: the loop never wakes, locks or allocates to answer). Whatever the loop lets go
+//! of — envelopes, replaced trajectories and controllers — goes back through a second queue and
+//! is dropped on the caller's side, so no deallocation happens on the control thread either.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector2;
+use serde::Serialize;
+use trident_control::Controller;
+use trident_control::trajectory::Trajectory;
+
+use super::sample::Mode;
+
+/// A trajectory accepted by validation, ready for the loop.
+#[derive(Debug, Clone)]
+pub struct LoadedTrajectory {
+    /// The path.
+    pub trajectory: Trajectory,
+    /// Prepend a jerk-limited move from wherever the robot is to the path's start.
+    pub approach: bool,
+}
+
+/// What the loop can be asked to do.
+#[derive(Debug)]
+pub enum Command {
+    /// Torque on, holding the current position.
+    Enable,
+    /// Torque off.
+    Disable,
+    /// Run the loaded trajectory.
+    Start,
+    /// Decelerate along the path (or end a jog), then hold.
+    Stop,
+    /// Torque off at once, latched until reset.
+    EStop,
+    /// Clear a fault or e-stop; leads to disabled, never to motion.
+    Reset,
+    /// Load a trajectory (blends into it when one is running).
+    Load(Box<LoadedTrajectory>),
+    /// Switch controller or gains (bumpless, at a cycle boundary).
+    SetController(Box<Controller>),
+    /// Jog at a task-space velocity; each jog command is also a heartbeat [m/s].
+    Jog {
+        /// Velocity [m/s].
+        velocity_m_s: Vector2<f64>,
+    },
+    /// Placeholder left behind once the loop took a command's payload.
+    Taken,
+}
+
+impl Command {
+    /// A short name for logs and errors.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Enable => "enable",
+            Command::Disable => "disable",
+            Command::Start => "start",
+            Command::Stop => "stop",
+            Command::EStop => "estop",
+            Command::Reset => "reset",
+            Command::Load(_) => "load",
+            Command::SetController(_) => "set-controller",
+            Command::Jog { .. } => "jog",
+            Command::Taken => "taken",
+        }
+    }
+}
+
+/// Why the loop refused a command.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, thiserror::Error)]
+#[serde(tag = "reason", rename_all = "kebab-case")]
+pub enum Refusal {
+    /// The command needs the robot enabled.
+    #[error("the robot is not enabled (mode {mode})", mode = mode.name())]
+    NotEnabled {
+        /// The mode it is in.
+        mode: Mode,
+    },
+    /// The command is not allowed in this mode.
+    #[error("not allowed in mode {mode}", mode = mode.name())]
+    NotAllowed {
+        /// The mode it is in.
+        mode: Mode,
+    },
+    /// Start with no trajectory loaded.
+    #[error("no trajectory is loaded")]
+    NoTrajectory,
+    /// The path starts away from where the robot is, and no approach move was asked for.
+    #[error(
+        "the path starts {distance_m:.4} m from the current position; load it with an approach move"
+    )]
+    StartAway {
+        /// How far [m].
+        distance_m: f64,
+    },
+    /// A jog faster than allowed.
+    #[error("jog speed {speed_m_s:.3} m/s is above the limit {limit_m_s:.3} m/s")]
+    JogTooFast {
+        /// Asked [m/s].
+        speed_m_s: f64,
+        /// Allowed [m/s].
+        limit_m_s: f64,
+    },
+    /// A trajectory replacement is still blending in.
+    #[error("the previous trajectory change is still blending in; retry shortly")]
+    Blending,
+}
+
+const ACCEPTED: u8 = 1;
+const REFUSED: u8 = 2;
+
+/// Where the loop puts its answer to one command.
+#[derive(Debug, Default)]
+pub struct AnswerSlot {
+    state: AtomicU8,
+    code: AtomicU8,
+    mode: AtomicU8,
+    value: AtomicU64,
+}
+
+/// The loop's answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Answer {
+    /// Done; the value is the new version number where the command makes one (gains,
+    /// trajectory), else 0.
+    Accepted(u64),
+    /// Refused; nothing changed.
+    Refused(Refusal),
+}
+
+impl AnswerSlot {
+    /// Accept (called by the loop).
+    pub fn accept(&self, value: u64) {
+        self.value.store(value, Ordering::Relaxed);
+        self.state.store(ACCEPTED, Ordering::Release);
+    }
+
+    /// Refuse (called by the loop).
+    pub fn refuse(&self, refusal: Refusal) {
+        let (code, mode, value) = match refusal {
+            Refusal::NotEnabled { mode } => (0, mode as u8, 0.0),
+            Refusal::NotAllowed { mode } => (1, mode as u8, 0.0),
+            Refusal::NoTrajectory => (2, 0, 0.0),
+            Refusal::StartAway { distance_m } => (3, 0, distance_m),
+            // The limit is the configured one; the caller knows it, only the speed travels.
+            Refusal::JogTooFast {
+                speed_m_s,
+                limit_m_s,
+            } => (
+                4,
+                (limit_m_s * 100.0).round().clamp(0.0, 255.0) as u8,
+                speed_m_s,
+            ),
+            Refusal::Blending => (5, 0, 0.0),
+        };
+        self.code.store(code, Ordering::Relaxed);
+        self.mode.store(mode, Ordering::Relaxed);
+        self.value.store(f64::to_bits(value), Ordering::Relaxed);
+        self.state.store(REFUSED, Ordering::Release);
+    }
+
+    /// The answer, if the loop has given it.
+    pub fn get(&self) -> Option<Answer> {
+        match self.state.load(Ordering::Acquire) {
+            ACCEPTED => Some(Answer::Accepted(self.value.load(Ordering::Relaxed))),
+            REFUSED => {
+                let mode = Mode::from_code(self.mode.load(Ordering::Relaxed));
+                let value = f64::from_bits(self.value.load(Ordering::Relaxed));
+                Some(Answer::Refused(match self.code.load(Ordering::Relaxed) {
+                    0 => Refusal::NotEnabled { mode },
+                    1 => Refusal::NotAllowed { mode },
+                    2 => Refusal::NoTrajectory,
+                    3 => Refusal::StartAway { distance_m: value },
+                    4 => Refusal::JogTooFast {
+                        speed_m_s: value,
+                        limit_m_s: self.mode.load(Ordering::Relaxed) as f64 / 100.0,
+                    },
+                    _ => Refusal::Blending,
+                }))
+            }
+            _ => None,
+        }
+    }
+}
+
+/// A command with the slot for its answer.
+#[derive(Debug)]
+pub struct Envelope {
+    /// The command (the loop takes its payload, leaving [`Command::Taken`]).
+    pub command: Command,
+    /// Where the answer goes.
+    pub answer: Arc<AnswerSlot>,
+}
+
+/// What the loop hands back to be dropped off the control thread.
+#[derive(Debug)]
+pub enum Garbage {
+    /// An answered command.
+    Envelope(Envelope),
+    /// A trajectory that was replaced.
+    Trajectory(Box<LoadedTrajectory>),
+    /// A controller that was replaced.
+    Controller(Box<Controller>),
+}
+
+/// A command in flight: wait for its answer.
+#[derive(Debug, Clone)]
+pub struct PendingAnswer {
+    slot: Arc<AnswerSlot>,
+}
+
+impl PendingAnswer {
+    pub(crate) fn new(slot: Arc<AnswerSlot>) -> Self {
+        Self { slot }
+    }
+
+    /// The answer if it is there.
+    pub fn try_answer(&self) -> Option<Answer> {
+        self.slot.get()
+    }
+
+    /// Block (polling, off the control thread) until the answer comes or `timeout` passes.
+    pub fn wait(&self, timeout: Duration) -> Option<Answer> {
+        let deadline = Instant::now() + timeout;
+        let mut pause = Duration::from_micros(20);
+        loop {
+            if let Some(a) = self.slot.get() {
+                return Some(a);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(pause);
+            pause = (pause * 2).min(Duration::from_micros(500));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_refusal_survives_the_slot() {
+        let refusals = [
+            Refusal::NotEnabled {
+                mode: Mode::Disabled,
+            },
+            Refusal::NotAllowed {
+                mode: Mode::Running,
+            },
+            Refusal::NoTrajectory,
+            Refusal::StartAway { distance_m: 0.0125 },
+            Refusal::JogTooFast {
+                speed_m_s: 0.4,
+                limit_m_s: 0.25,
+            },
+            Refusal::Blending,
+        ];
+        for r in refusals {
+            let slot = AnswerSlot::default();
+            assert_eq!(slot.get(), None);
+            slot.refuse(r);
+            assert_eq!(slot.get(), Some(Answer::Refused(r)));
+        }
+        let slot = AnswerSlot::default();
+        slot.accept(42);
+        assert_eq!(slot.get(), Some(Answer::Accepted(42)));
+    }
+}

@@ -1,0 +1,370 @@
+//! The runtime's configuration: period, real-time requests, safety limits, fault reactions,
+//! stopping, jogging. Plain data with `Default`; every field carries its unit.
+
+use serde::{Deserialize, Serialize};
+use trident_control::trajectory::MotionLimits;
+
+/// How a fault takes the robot down.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultReaction {
+    /// Torque off in the cycle the fault is found.
+    TorqueOff,
+    /// Decelerate along the path under control, then torque off.
+    StopThenTorqueOff,
+}
+
+/// Requests for the loop thread's scheduling. Each is tried; a refusal is reported, not fatal.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority (1–99), or none to stay in the normal scheduler.
+    pub fifo_priority: Option<u8>,
+    /// Pin the loop thread to this CPU.
+    pub cpu: Option<usize>,
+    /// Lock the process's memory (mlockall) so the loop never waits on a page fault.
+    pub lock_memory: bool,
+}
+
+/// Limits the supervisor enforces.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyLimits {
+    /// Following-error window [m].
+    pub following_error_m: f64,
+    /// How long the error may stay outside the window [s].
+    pub following_error_timeout_s: f64,
+    /// Oldest drive feedback accepted [s].
+    pub feedback_watchdog_s: f64,
+    /// Highest active joint speed [rad/s].
+    pub max_joint_speed_rad_s: f64,
+    /// Torque limit below the robot's own, if any [N·m].
+    pub torque_limit_nm: Option<f64>,
+    /// How long the torque may stay saturated [s].
+    pub torque_saturation_timeout_s: f64,
+    /// The runtime singularity margins as a fraction of the robot's path margins [-]: motion
+    /// is planned with the full margins; the fault trips only well inside them.
+    pub margin_fraction: f64,
+    /// Consecutive overruns tolerated before the overrun fault.
+    pub max_consecutive_overruns: u32,
+    /// How long the drive may take to report enabled [s].
+    pub enable_timeout_s: f64,
+}
+
+impl Default for SafetyLimits {
+    fn default() -> Self {
+        Self {
+            following_error_m: 0.003,
+            following_error_timeout_s: 0.02,
+            feedback_watchdog_s: 0.02,
+            max_joint_speed_rad_s: 12.0,
+            torque_limit_nm: None,
+            torque_saturation_timeout_s: 0.2,
+            margin_fraction: 0.5,
+            max_consecutive_overruns: 20,
+            enable_timeout_s: 1.0,
+        }
+    }
+}
+
+/// The configurable reactions (non-finite values, drive faults and stale feedback always take
+/// torque off at once: without trustworthy feedback there is nothing to control with).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultReactions {
+    /// Following error.
+    pub following_error: FaultReaction,
+    /// Joint speed.
+    pub joint_speed: FaultReaction,
+    /// Torque saturation.
+    pub torque_limit: FaultReaction,
+    /// Workspace or singularity margin.
+    pub workspace: FaultReaction,
+    /// Consecutive overruns.
+    pub overruns: FaultReaction,
+}
+
+impl Default for FaultReactions {
+    fn default() -> Self {
+        Self {
+            following_error: FaultReaction::StopThenTorqueOff,
+            joint_speed: FaultReaction::StopThenTorqueOff,
+            torque_limit: FaultReaction::StopThenTorqueOff,
+            workspace: FaultReaction::TorqueOff,
+            overruns: FaultReaction::StopThenTorqueOff,
+        }
+    }
+}
+
+/// Controlled stops.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StopConfig {
+    /// Peak deceleration along the path [m/s²].
+    pub deceleration_m_s2: f64,
+    /// Peak jerk of the braking [m/s³].
+    pub jerk_m_s3: f64,
+    /// A stop must reach standstill within this time, or it faults [s].
+    pub time_limit_s: f64,
+    /// Speed below which the robot counts as standing still [m/s].
+    pub standstill_speed_m_s: f64,
+}
+
+impl Default for StopConfig {
+    fn default() -> Self {
+        Self {
+            deceleration_m_s2: 10.0,
+            jerk_m_s3: 400.0,
+            time_limit_s: 1.0,
+            standstill_speed_m_s: 0.01,
+        }
+    }
+}
+
+/// Jogging.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JogConfig {
+    /// Highest jog speed [m/s] (at most 0.25).
+    pub max_speed_m_s: f64,
+    /// Peak acceleration [m/s²].
+    pub acceleration_m_s2: f64,
+    /// Peak jerk [m/s³].
+    pub jerk_m_s3: f64,
+    /// Without a heartbeat for this long the jog stops [s].
+    pub heartbeat_timeout_s: f64,
+}
+
+impl Default for JogConfig {
+    fn default() -> Self {
+        Self {
+            max_speed_m_s: 0.25,
+            acceleration_m_s2: 2.0,
+            jerk_m_s3: 50.0,
+            heartbeat_timeout_s: 0.25,
+        }
+    }
+}
+
+/// Everything the runtime needs besides the robot, the drive and the first controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// Control period [s] (0.25–10 ms).
+    pub period_s: f64,
+    /// Scheduling requests.
+    pub realtime: RealtimeConfig,
+    /// Safety limits.
+    pub limits: SafetyLimits,
+    /// Fault reactions.
+    pub reactions: FaultReactions,
+    /// Controlled stops.
+    pub stop: StopConfig,
+    /// Jogging.
+    pub jog: JogConfig,
+    /// Limits of the approach move prepended to a path.
+    pub approach: ApproachLimits,
+    /// Torque blend time when the controller or its gains change [s] (0 = switch in one cycle).
+    pub transfer_s: f64,
+    /// Blend time when a running trajectory is replaced [s].
+    pub blend_s: f64,
+    /// How far a path may start from the current position without an approach move [m].
+    pub start_tolerance_m: f64,
+    /// Velocity filter cut-off for encoder differences [Hz] (none: raw differences).
+    pub velocity_cutoff_hz: Option<f64>,
+    /// Samples the ring keeps for slow readers.
+    pub sample_ring_capacity: usize,
+    /// Events the event ring keeps.
+    pub event_ring_capacity: usize,
+    /// Commands that can wait in the queue.
+    pub command_queue_capacity: usize,
+}
+
+/// S-curve limits of approach moves (a copy of [`MotionLimits`] that TOML can carry).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ApproachLimits {
+    /// [m/s].
+    pub max_velocity_m_s: f64,
+    /// [m/s²].
+    pub max_acceleration_m_s2: f64,
+    /// [m/s³].
+    pub max_jerk_m_s3: f64,
+}
+
+impl Default for ApproachLimits {
+    fn default() -> Self {
+        Self {
+            max_velocity_m_s: 0.1,
+            max_acceleration_m_s2: 1.0,
+            max_jerk_m_s3: 20.0,
+        }
+    }
+}
+
+impl ApproachLimits {
+    /// As the trajectory module's limits.
+    pub fn motion_limits(&self) -> MotionLimits {
+        MotionLimits {
+            max_velocity: self.max_velocity_m_s,
+            max_acceleration: self.max_acceleration_m_s2,
+            max_jerk: self.max_jerk_m_s3,
+        }
+    }
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            period_s: 0.002,
+            realtime: RealtimeConfig::default(),
+            limits: SafetyLimits::default(),
+            reactions: FaultReactions::default(),
+            stop: StopConfig::default(),
+            jog: JogConfig::default(),
+            approach: ApproachLimits::default(),
+            transfer_s: 0.02,
+            blend_s: 0.2,
+            start_tolerance_m: 1e-3,
+            velocity_cutoff_hz: None,
+            sample_ring_capacity: 16_384,
+            event_ring_capacity: 1024,
+            command_queue_capacity: 64,
+        }
+    }
+}
+
+/// A configuration value out of range; names the key.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("`{key}` {reason}")]
+pub struct ConfigError {
+    /// The key, e.g. `limits.following_error_m`.
+    pub key: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            key: key.into(),
+            reason: format!("must be finite and positive, got {v}"),
+        })
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            key: key.into(),
+            reason: format!("must be finite and non-negative, got {v}"),
+        })
+    }
+}
+
+impl RuntimeConfig {
+    /// Check every value; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.period_s.is_finite() && (0.000_25..=0.010).contains(&self.period_s)) {
+            return Err(ConfigError {
+                key: "period_s".into(),
+                reason: format!("must be between 0.00025 and 0.01 s, got {}", self.period_s),
+            });
+        }
+        if let Some(p) = self.realtime.fifo_priority
+            && !(1..=99).contains(&p)
+        {
+            return Err(ConfigError {
+                key: "realtime.fifo_priority".into(),
+                reason: format!("must be 1–99, got {p}"),
+            });
+        }
+        let l = &self.limits;
+        positive("limits.following_error_m", l.following_error_m)?;
+        non_negative(
+            "limits.following_error_timeout_s",
+            l.following_error_timeout_s,
+        )?;
+        positive("limits.feedback_watchdog_s", l.feedback_watchdog_s)?;
+        positive("limits.max_joint_speed_rad_s", l.max_joint_speed_rad_s)?;
+        if let Some(t) = l.torque_limit_nm {
+            positive("limits.torque_limit_nm", t)?;
+        }
+        non_negative(
+            "limits.torque_saturation_timeout_s",
+            l.torque_saturation_timeout_s,
+        )?;
+        if !(l.margin_fraction.is_finite() && (0.0..=1.0).contains(&l.margin_fraction)) {
+            return Err(ConfigError {
+                key: "limits.margin_fraction".into(),
+                reason: format!("must be in [0, 1], got {}", l.margin_fraction),
+            });
+        }
+        positive("limits.enable_timeout_s", l.enable_timeout_s)?;
+        positive("stop.deceleration_m_s2", self.stop.deceleration_m_s2)?;
+        positive("stop.jerk_m_s3", self.stop.jerk_m_s3)?;
+        positive("stop.time_limit_s", self.stop.time_limit_s)?;
+        positive("stop.standstill_speed_m_s", self.stop.standstill_speed_m_s)?;
+        positive("jog.max_speed_m_s", self.jog.max_speed_m_s)?;
+        if self.jog.max_speed_m_s > 0.25 {
+            return Err(ConfigError {
+                key: "jog.max_speed_m_s".into(),
+                reason: format!("must be at most 0.25 m/s, got {}", self.jog.max_speed_m_s),
+            });
+        }
+        positive("jog.acceleration_m_s2", self.jog.acceleration_m_s2)?;
+        positive("jog.jerk_m_s3", self.jog.jerk_m_s3)?;
+        positive("jog.heartbeat_timeout_s", self.jog.heartbeat_timeout_s)?;
+        positive("approach.max_velocity_m_s", self.approach.max_velocity_m_s)?;
+        positive(
+            "approach.max_acceleration_m_s2",
+            self.approach.max_acceleration_m_s2,
+        )?;
+        positive("approach.max_jerk_m_s3", self.approach.max_jerk_m_s3)?;
+        non_negative("transfer_s", self.transfer_s)?;
+        non_negative("blend_s", self.blend_s)?;
+        positive("start_tolerance_m", self.start_tolerance_m)?;
+        if let Some(hz) = self.velocity_cutoff_hz {
+            positive("velocity_cutoff_hz", hz)?;
+        }
+        for (key, n) in [
+            ("sample_ring_capacity", self.sample_ring_capacity),
+            ("event_ring_capacity", self.event_ring_capacity),
+            ("command_queue_capacity", self.command_queue_capacity),
+        ] {
+            if n < 2 {
+                return Err(ConfigError {
+                    key: key.into(),
+                    reason: format!("must be at least 2, got {n}"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_is_valid_and_bad_values_name_their_key() {
+        RuntimeConfig::default().validate().unwrap();
+        let mut c = RuntimeConfig {
+            period_s: 0.02,
+            ..RuntimeConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().key, "period_s");
+        c.period_s = 0.00025;
+        c.validate().unwrap();
+        c.limits.following_error_m = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().key, "limits.following_error_m");
+        c.limits.following_error_m = 0.003;
+        c.jog.max_speed_m_s = 0.3;
+        assert_eq!(c.validate().unwrap_err().key, "jog.max_speed_m_s");
+    }
+}

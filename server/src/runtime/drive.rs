@@ -1,0 +1,111 @@
+//! The drive interface: what the loop needs from the actuators and encoders.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+/// The time of one cycle, as the loop sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CycleTime {
+    /// The loop clock now [ns].
+    pub now_ns: u64,
+    /// Scheduled time since the previous cycle (one period, more after missed deadlines; 0 on
+    /// the first cycle) [s].
+    pub dt_s: f64,
+}
+
+/// The drive's power state, as CiA 402's state machine reduces to for the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DriveState {
+    /// Power stage off ("switch on disabled" / "ready to switch on" / "switched on").
+    #[default]
+    Disabled,
+    /// Asked to enable, on the way to "operation enabled".
+    Enabling,
+    /// "Operation enabled": torque commands are applied.
+    Enabled,
+    /// "Fault": the drive removed torque itself; see the fault code.
+    Fault,
+}
+
+/// One cycle's feedback from the drive.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DriveFeedback {
+    /// When the encoders were latched, on the loop clock [ns]. Feedback that stops advancing
+    /// is stale.
+    pub timestamp_ns: u64,
+    /// Active joint angles [rad] (absolute, from +x).
+    pub angles_rad: Vector3<f64>,
+    /// Joint rates if the drive measures them [rad/s].
+    pub rates_rad_s: Option<Vector3<f64>>,
+    /// Torque the drive reports applying [N·m].
+    pub torque_actual_nm: Vector3<f64>,
+    /// Power state.
+    pub state: DriveState,
+    /// The drive's fault code (CiA 402 object 0x603F), 0 when none.
+    pub fault_code: u16,
+}
+
+/// A per-cycle failure to talk to the drive (plain data: nothing to allocate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DriveError {
+    /// The bus frame did not come back (lost, timed out, working counter wrong).
+    #[error("drive communication failed")]
+    Communication,
+    /// Used before `start` or after `stop`.
+    #[error("drive not started")]
+    NotStarted,
+}
+
+/// What a drive reports when it starts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DriveInfo {
+    /// Human-readable name.
+    pub name: String,
+    /// Its own torque limit [N·m].
+    pub torque_limit_nm: f64,
+    /// Whether it reports joint rates.
+    pub rate_feedback: bool,
+}
+
+/// A set of three servo drives on the active joints, as the loop uses them.
+///
+/// Per-cycle calls (`read`, `write`, `enable`, `disable`, `reset_fault`) run on the real-time
+/// thread: they must not allocate, lock, log or block beyond the bus transfer itself.
+/// `start` and `stop` run once, off the cycle, and may do anything.
+///
+/// # Fitting a real drive: EtherCAT, CiA 402, cyclic synchronous torque
+/// The trait is shaped so that an EtherCAT master (e.g. ethercrab) with three CiA 402 drives in
+/// cyclic synchronous torque mode (CST, mode of operation 10) fits behind it:
+/// - `start`: bring the bus to OP, map the PDOs (RxPDO: controlword 0x6040, target torque 0x6071;
+///   TxPDO: statusword 0x6041, position actual 0x6064, velocity actual 0x606C, torque actual
+///   0x6077, error code 0x603F), configure distributed clocks with the loop's period, set 0x6060 = 10.
+/// - `read`: the process data of the last exchange: scale position counts to radians (through the
+///   gear), velocity likewise, torque in per-mille of rated torque to N·m; the timestamp is the DC
+///   latch time mapped onto the loop clock; `state` from the statusword; a wrong working
+///   counter is [`DriveError::Communication`].
+/// - `write`: the target torque into the RxPDO; the exchange itself happens once per cycle.
+/// - `enable`: step the controlword through shutdown (6) → switch on (7) → enable operation (15),
+///   one step per cycle, reporting [`DriveState::Enabling`] until the statusword says
+///   "operation enabled". `disable`: controlword 0 (power stage off). `reset_fault`: the
+///   controlword's fault-reset edge (0x80).
+/// - `stop`: disable, then take the bus back to INIT.
+///
+/// A drive's own watchdog (the sync manager watchdog) removes torque if the loop stops writing;
+/// the loop's watchdog on `timestamp_ns` catches the other direction.
+pub trait Drive: Send {
+    /// Bring the drive up; torque stays off.
+    fn start(&mut self) -> Result<DriveInfo, String>;
+    /// This cycle's feedback into `feedback`.
+    fn read(&mut self, time: &CycleTime, feedback: &mut DriveFeedback) -> Result<(), DriveError>;
+    /// This cycle's torque command [N·m]; ignored by the drive unless it is enabled.
+    fn write(&mut self, torque_nm: &Vector3<f64>) -> Result<(), DriveError>;
+    /// Ask for torque on; `read` reports when it is.
+    fn enable(&mut self);
+    /// Torque off now.
+    fn disable(&mut self);
+    /// Clear a latched drive fault (torque stays off).
+    fn reset_fault(&mut self);
+    /// Torque off and shut down communication.
+    fn stop(&mut self);
+}

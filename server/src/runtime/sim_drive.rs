@@ -1,0 +1,270 @@
+//! The simulated robot behind the [`Drive`] trait, with fault injection for tests.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, AtomicU64, Ordering};
+
+use nalgebra::{Vector2, Vector3};
+use trident_control::RobotDescription;
+use trident_control::plant::{Plant, PlantConfig, PlantError};
+
+use super::clock::VirtualClock;
+use super::drive::{CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveState};
+
+/// Fault code the simulated drive reports when its plant cannot continue (the mechanism left
+/// its reachable workspace or the state became non-finite).
+pub const SIM_PLANT_FAILURE: u16 = 0xFF01;
+
+/// Damping of a clamped joint's brake [N·m·s/rad]: 0.1 rad/s already needs more than the
+/// actuator limit, so the joint is blocked for practical purposes.
+pub const CLAMP_DAMPING_NM_S_PER_RAD: f64 = 500.0;
+
+/// Faults to inject into a running [`SimDrive`], from any thread (all atomics).
+#[derive(Debug, Default)]
+pub struct FaultInjector {
+    stale_feedback: AtomicBool,
+    frozen_encoder: AtomicBool,
+    nan_feedback: AtomicBool,
+    drive_fault: AtomicU32,
+    stall_write_ns: AtomicU64,
+    clamped_joint: AtomicU8,
+    force_x_bits: AtomicU64,
+    force_y_bits: AtomicU64,
+}
+
+impl FaultInjector {
+    /// Feedback stops updating: the same angles and the same timestamp every cycle.
+    pub fn set_stale_feedback(&self, on: bool) {
+        self.stale_feedback.store(on, Ordering::Release);
+    }
+    /// The encoders stop changing while the timestamp still advances (a broken encoder).
+    pub fn set_frozen_encoder(&self, on: bool) {
+        self.frozen_encoder.store(on, Ordering::Release);
+    }
+    /// The first encoder reads NaN.
+    pub fn set_nan_feedback(&self, on: bool) {
+        self.nan_feedback.store(on, Ordering::Release);
+    }
+    /// The drive faults with `code` (non-zero) at its next read and stays faulted until reset.
+    pub fn trigger_drive_fault(&self, code: u16) {
+        self.drive_fault
+            .store(code.max(1) as u32, Ordering::Release);
+    }
+    /// Every write blocks for `stall_s` (0 to stop) [s].
+    pub fn set_stalled_write(&self, stall_s: f64) {
+        self.stall_write_ns
+            .store((stall_s.max(0.0) * 1e9) as u64, Ordering::Release);
+    }
+    /// Block active joint `joint` (0-based), or free all with `None`.
+    pub fn set_clamped_joint(&self, joint: Option<usize>) {
+        self.clamped_joint
+            .store(joint.map_or(0, |j| (j.min(2) + 1) as u8), Ordering::Release);
+    }
+    /// An external force on the end-effector [N].
+    pub fn set_external_force(&self, force_n: Vector2<f64>) {
+        self.force_x_bits
+            .store(force_n.x.to_bits(), Ordering::Release);
+        self.force_y_bits
+            .store(force_n.y.to_bits(), Ordering::Release);
+    }
+    /// Remove every injected fault (a latched drive fault still needs a reset).
+    pub fn clear(&self) {
+        self.set_stale_feedback(false);
+        self.set_frozen_encoder(false);
+        self.set_nan_feedback(false);
+        self.set_stalled_write(0.0);
+        self.set_clamped_joint(None);
+        self.set_external_force(Vector2::zeros());
+    }
+    fn external_force(&self) -> Vector2<f64> {
+        Vector2::new(
+            f64::from_bits(self.force_x_bits.load(Ordering::Acquire)),
+            f64::from_bits(self.force_y_bits.load(Ordering::Acquire)),
+        )
+    }
+}
+
+/// The plant of the control core as a drive, stepped once per cycle in the loop thread: each
+/// `read` first advances the plant by the cycle's scheduled time under the torque written in
+/// the previous cycle, then reads its encoders.
+pub struct SimDrive {
+    plant: Plant,
+    torque_limit_nm: f64,
+    rate_feedback: bool,
+    faults: Arc<FaultInjector>,
+    state: DriveState,
+    fault_code: u16,
+    command_nm: Vector3<f64>,
+    last: DriveFeedback,
+    frozen_angles: Option<Vector3<f64>>,
+    started: bool,
+    virtual_time: Option<VirtualClock>,
+}
+
+impl SimDrive {
+    /// The robot of `robot` with differences `plant`, at rest at the robot's home position.
+    pub fn new(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        period_s: f64,
+    ) -> Result<Self, PlantError> {
+        let home = Vector2::from(robot.home_m);
+        let plant_model = Plant::new(robot, plant, period_s, home)?;
+        Ok(Self {
+            plant: plant_model,
+            torque_limit_nm: plant
+                .actuation
+                .torque_limit_nm
+                .unwrap_or(robot.limits.torque_nm),
+            rate_feedback: plant.encoder.joint_rate_feedback,
+            faults: Arc::default(),
+            state: DriveState::Disabled,
+            fault_code: 0,
+            command_nm: Vector3::zeros(),
+            last: DriveFeedback::default(),
+            frozen_angles: None,
+            started: false,
+            virtual_time: None,
+        })
+    }
+
+    /// Let a stalled write pass on this virtual clock instead of sleeping.
+    pub fn with_virtual_time(mut self, clock: VirtualClock) -> Self {
+        self.virtual_time = Some(clock);
+        self
+    }
+
+    /// The fault injector (share it with tests or the API).
+    pub fn faults(&self) -> Arc<FaultInjector> {
+        self.faults.clone()
+    }
+
+    /// The plant (true state, for tests).
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    fn fail(&mut self, code: u16) {
+        self.state = DriveState::Fault;
+        self.fault_code = code;
+        self.command_nm = Vector3::zeros();
+    }
+}
+
+impl Drive for SimDrive {
+    fn start(&mut self) -> Result<DriveInfo, String> {
+        self.started = true;
+        Ok(DriveInfo {
+            name: "simulated robot".into(),
+            torque_limit_nm: self.torque_limit_nm,
+            rate_feedback: self.rate_feedback,
+        })
+    }
+
+    fn read(&mut self, time: &CycleTime, feedback: &mut DriveFeedback) -> Result<(), DriveError> {
+        if !self.started {
+            return Err(DriveError::NotStarted);
+        }
+        let faults = self.faults.clone();
+        let injected = faults.drive_fault.swap(0, Ordering::AcqRel);
+        if injected != 0 {
+            self.fail(injected as u16);
+        }
+        let clamp = faults.clamped_joint.load(Ordering::Acquire);
+        self.plant.set_joint_brake(
+            (clamp > 0).then(|| ((clamp - 1) as usize, CLAMP_DAMPING_NM_S_PER_RAD)),
+        );
+        self.plant.set_external_force(faults.external_force());
+        if time.dt_s > 0.0 {
+            let torque = if self.state == DriveState::Enabled {
+                self.command_nm
+            } else {
+                Vector3::zeros()
+            };
+            if self.plant.step_for(&torque, time.dt_s).is_err() {
+                self.fail(SIM_PLANT_FAILURE);
+            }
+        }
+        if self.state == DriveState::Enabling {
+            // CiA 402 takes a few controlword steps; one cycle stands for them here.
+            self.state = DriveState::Enabled;
+        }
+        if faults.stale_feedback.load(Ordering::Acquire) && self.last.timestamp_ns > 0 {
+            *feedback = self.last;
+            return Ok(());
+        }
+        let reading = match self.plant.read() {
+            Ok(r) => r,
+            Err(_) => {
+                self.fail(SIM_PLANT_FAILURE);
+                *feedback = DriveFeedback {
+                    timestamp_ns: time.now_ns,
+                    state: self.state,
+                    fault_code: self.fault_code,
+                    ..self.last
+                };
+                return Ok(());
+            }
+        };
+        let mut angles = reading.angles_rad;
+        if faults.frozen_encoder.load(Ordering::Acquire) {
+            angles = *self.frozen_angles.get_or_insert(angles);
+        } else {
+            self.frozen_angles = None;
+        }
+        if faults.nan_feedback.load(Ordering::Acquire) {
+            angles[0] = f64::NAN;
+        }
+        *feedback = DriveFeedback {
+            timestamp_ns: time.now_ns,
+            angles_rad: angles,
+            rates_rad_s: reading.rates_rad_s,
+            torque_actual_nm: self.plant.applied_torque_nm(),
+            state: self.state,
+            fault_code: self.fault_code,
+        };
+        self.last = *feedback;
+        Ok(())
+    }
+
+    fn write(&mut self, torque_nm: &Vector3<f64>) -> Result<(), DriveError> {
+        if !self.started {
+            return Err(DriveError::NotStarted);
+        }
+        let stall_ns = self.faults.stall_write_ns.load(Ordering::Acquire);
+        if stall_ns > 0 {
+            match &self.virtual_time {
+                Some(clock) => clock.advance_ns(stall_ns),
+                None => std::thread::sleep(std::time::Duration::from_nanos(stall_ns)),
+            }
+        }
+        if self.state == DriveState::Enabled {
+            self.command_nm = *torque_nm;
+        }
+        Ok(())
+    }
+
+    fn enable(&mut self) {
+        if self.state == DriveState::Disabled {
+            self.state = DriveState::Enabling;
+        }
+    }
+
+    fn disable(&mut self) {
+        if self.state != DriveState::Fault {
+            self.state = DriveState::Disabled;
+        }
+        self.command_nm = Vector3::zeros();
+    }
+
+    fn reset_fault(&mut self) {
+        if self.state == DriveState::Fault {
+            self.state = DriveState::Disabled;
+            self.fault_code = 0;
+        }
+    }
+
+    fn stop(&mut self) {
+        self.disable();
+        self.started = false;
+    }
+}

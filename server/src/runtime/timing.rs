@@ -1,0 +1,249 @@
+//! Timing statistics of the loop, kept every cycle without locks.
+//!
+//! [`Histogram`] is log-linear over nanoseconds (32 sub-buckets per power of two: every value is
+//! placed within 3.2 % of itself), with atomic counters, so the loop records into it while any
+//! other thread reads quantiles. [`LoopStats`] holds the loop's histograms and counters.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use serde::Serialize;
+
+const SUB_BITS: u32 = 5;
+const SUB: u64 = 1 << SUB_BITS;
+/// Values up to 2^37 ns (137 s) get their own bucket; larger ones share the last.
+const MAX_EXPONENT: u32 = 37;
+const BUCKETS: usize = (SUB + (MAX_EXPONENT - SUB_BITS + 1) as u64 * SUB) as usize;
+
+/// The bucket of `value_ns`.
+fn bucket_of(value_ns: u64) -> usize {
+    if value_ns < SUB {
+        return value_ns as usize;
+    }
+    let exponent = 63 - value_ns.leading_zeros();
+    if exponent > MAX_EXPONENT {
+        return BUCKETS - 1;
+    }
+    let mantissa = (value_ns >> (exponent - SUB_BITS)) & (SUB - 1);
+    (SUB + (exponent - SUB_BITS) as u64 * SUB + mantissa) as usize
+}
+
+/// The smallest and largest value that land in `bucket`.
+fn bucket_range(bucket: usize) -> (u64, u64) {
+    let b = bucket as u64;
+    if b < SUB {
+        return (b, b);
+    }
+    let exponent = (b - SUB) / SUB + SUB_BITS as u64;
+    let mantissa = (b - SUB) % SUB;
+    let width = 1u64 << (exponent - SUB_BITS as u64);
+    let low = (1u64 << exponent) + mantissa * width;
+    (low, low + width - 1)
+}
+
+/// A concurrent histogram of durations in nanoseconds.
+pub struct Histogram {
+    counts: Box<[AtomicU64]>,
+    total: AtomicU64,
+    max_ns: AtomicU64,
+    sum_ns: AtomicU64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Self {
+            counts: (0..BUCKETS).map(|_| AtomicU64::new(0)).collect(),
+            total: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+/// Quantiles of a histogram [µs].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Quantiles {
+    /// Values recorded.
+    pub count: u64,
+    /// Median [µs].
+    pub p50: f64,
+    /// 99th percentile [µs].
+    pub p99: f64,
+    /// 99.9th percentile [µs].
+    pub p999: f64,
+    /// Largest value, exact [µs].
+    pub max: f64,
+    /// Mean, exact [µs].
+    pub mean: f64,
+}
+
+impl Histogram {
+    /// Record one value. Lock-free and allocation-free.
+    pub fn record(&self, value_ns: u64) {
+        self.counts[bucket_of(value_ns)].fetch_add(1, Ordering::Relaxed);
+        self.total.fetch_add(1, Ordering::Relaxed);
+        self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
+    }
+
+    /// Values recorded.
+    pub fn count(&self) -> u64 {
+        self.total.load(Ordering::Relaxed)
+    }
+
+    /// The value at quantile `q` (0..=1) [ns]: the midpoint of the bucket that holds it, never
+    /// above the exact maximum.
+    pub fn quantile_ns(&self, q: f64) -> u64 {
+        let counts: Vec<u64> = self
+            .counts
+            .iter()
+            .map(|c| c.load(Ordering::Relaxed))
+            .collect();
+        let total: u64 = counts.iter().sum();
+        if total == 0 {
+            return 0;
+        }
+        // The rank of the q-quantile, 1-based (nearest-rank definition).
+        let rank = ((q.clamp(0.0, 1.0) * total as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (bucket, c) in counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                let (low, high) = bucket_range(bucket);
+                return (low + (high - low) / 2).min(self.max_ns.load(Ordering::Relaxed));
+            }
+        }
+        self.max_ns.load(Ordering::Relaxed)
+    }
+
+    /// p50, p99, p99.9, max and mean [µs].
+    pub fn quantiles(&self) -> Quantiles {
+        let count = self.count();
+        let us = |ns: u64| ns as f64 / 1000.0;
+        Quantiles {
+            count,
+            p50: us(self.quantile_ns(0.5)),
+            p99: us(self.quantile_ns(0.99)),
+            p999: us(self.quantile_ns(0.999)),
+            max: us(self.max_ns.load(Ordering::Relaxed)),
+            mean: if count == 0 {
+                0.0
+            } else {
+                self.sum_ns.load(Ordering::Relaxed) as f64 / count as f64 / 1000.0
+            },
+        }
+    }
+
+    /// Non-empty buckets as (upper bound [ns], count), for Prometheus-style export.
+    pub fn buckets(&self) -> Vec<(u64, u64)> {
+        self.counts
+            .iter()
+            .enumerate()
+            .filter_map(|(b, c)| {
+                let c = c.load(Ordering::Relaxed);
+                (c > 0).then(|| (bucket_range(b).1, c))
+            })
+            .collect()
+    }
+}
+
+/// The loop's own accounting, shared with every reader.
+#[derive(Default)]
+pub struct LoopStats {
+    /// Actual cycle start minus its scheduled deadline (cyclictest's "latency") [ns].
+    pub period_error: Histogram,
+    /// Time from the start of a cycle to the end of its publish [ns].
+    pub compute: Histogram,
+    /// Cycles run.
+    pub cycles: AtomicU64,
+    /// Cycles that ended after the next deadline.
+    pub overruns: AtomicU64,
+    /// Deadlines skipped because a cycle ran past them.
+    pub missed_deadlines: AtomicU64,
+    /// The longest run of consecutive overruns.
+    pub max_consecutive_overruns: AtomicU64,
+    /// Commands refused because the command queue was full (counted by senders).
+    pub commands_dropped: AtomicU64,
+    /// Retired objects the loop had to drop itself because the garbage queue was full.
+    pub garbage_overflow: AtomicU64,
+}
+
+/// A plain copy of [`LoopStats`] at one moment.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StatsSnapshot {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles that ended after the next deadline.
+    pub overruns: u64,
+    /// Deadlines skipped.
+    pub missed_deadlines: u64,
+    /// Longest run of consecutive overruns.
+    pub max_consecutive_overruns: u64,
+    /// Period error quantiles [µs].
+    pub period_error_us: Quantiles,
+    /// Compute time quantiles [µs].
+    pub compute_us: Quantiles,
+}
+
+impl LoopStats {
+    /// Counters and quantiles now.
+    pub fn snapshot(&self) -> StatsSnapshot {
+        StatsSnapshot {
+            cycles: self.cycles.load(Ordering::Relaxed),
+            overruns: self.overruns.load(Ordering::Relaxed),
+            missed_deadlines: self.missed_deadlines.load(Ordering::Relaxed),
+            max_consecutive_overruns: self.max_consecutive_overruns.load(Ordering::Relaxed),
+            period_error_us: self.period_error.quantiles(),
+            compute_us: self.compute.quantiles(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use trident_control::rng::SplitMix64;
+
+    #[test]
+    fn buckets_cover_every_value_within_their_width() {
+        for v in (0..5000u64).chain([1 << 20, (1 << 37) - 1, 123_456_789]) {
+            let (lo, hi) = bucket_range(bucket_of(v));
+            assert!(lo <= v && v <= hi, "{v} not in [{lo}, {hi}]");
+            assert!(
+                (hi - lo) as f64 <= (v as f64 / 32.0).max(1.0),
+                "{v}: [{lo}, {hi}]"
+            );
+        }
+        assert_eq!(bucket_of(u64::MAX), BUCKETS - 1);
+    }
+
+    /// Seeded random samples from a heavy-tailed distribution: each quantile is within the
+    /// bucket precision of the exact nearest-rank quantile of the sorted values.
+    #[test]
+    fn quantiles_match_sorted_samples() {
+        let mut rng = SplitMix64::new(7);
+        for case in 0..20 {
+            let h = Histogram::default();
+            let n = 1000 + case * 500;
+            let mut values: Vec<u64> = (0..n)
+                .map(|_| {
+                    let u = rng.uniform().max(1e-12);
+                    (20_000.0 * u.powf(-0.7)) as u64
+                })
+                .collect();
+            for v in &values {
+                h.record(*v);
+            }
+            values.sort_unstable();
+            for q in [0.5, 0.9, 0.99, 0.999] {
+                let rank = ((q * n as f64).ceil() as usize).max(1);
+                let exact = values[rank - 1] as f64;
+                let got = h.quantile_ns(q) as f64;
+                assert!(
+                    (got - exact).abs() <= exact / 32.0 + 1.0,
+                    "q {q}: {got} vs {exact}"
+                );
+            }
+            assert_eq!(h.quantiles().max, *values.last().unwrap() as f64 / 1000.0);
+        }
+    }
+}

@@ -1,0 +1,772 @@
+//! The real-time runtime on a virtual clock (deterministic, as fast as possible), plus one
+//! wall-clock run of the real thread.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use nalgebra::{Vector2, Vector3};
+use trident::runtime::sample::flags;
+use trident::runtime::{
+    self, Answer, Command, CommandError, FaultInjector, FaultKind, Mode, MonotonicClock,
+    ReadOutcome, Refusal, RingReader, Runtime, RuntimeConfig, RuntimeHandle, Sample, SimDrive,
+    Stepper, VirtualClock,
+};
+use trident_control::experiment::{self, ExperimentConfig};
+use trident_control::trajectory::{CirclePath, CircleStart, Direction, LinePath, Trajectory};
+use trident_control::{
+    ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, MeasuredState,
+    PlantConfig, Reference, RobotDescription, RobotModel,
+};
+
+struct Rig {
+    handle: RuntimeHandle,
+    stepper: Stepper,
+    faults: Arc<FaultInjector>,
+    reader: RingReader<Sample>,
+    samples: Vec<Sample>,
+    config: RuntimeConfig,
+}
+
+impl Rig {
+    fn new(plant: &str, config: RuntimeConfig, gains: ControllerGains) -> Self {
+        let robot = RobotDescription::default_robot();
+        let clock = VirtualClock::new();
+        let drive = SimDrive::new(&robot, &PlantConfig::load(plant).unwrap(), config.period_s)
+            .unwrap()
+            .with_virtual_time(clock.clone());
+        let faults = drive.faults();
+        let (control_loop, handle) = runtime::build(
+            config,
+            &robot,
+            Box::new(drive),
+            ControllerConfig::new(gains),
+        )
+        .unwrap();
+        let reader = handle.subscribe();
+        let stepper = Stepper::new(control_loop, &handle, clock);
+        Self {
+            handle,
+            stepper,
+            faults,
+            reader,
+            samples: Vec::new(),
+            config,
+        }
+    }
+
+    fn paper(gains: ControllerGains) -> Self {
+        Self::new("paper", RuntimeConfig::default(), gains)
+    }
+
+    /// Run `n` cycles and collect their samples.
+    fn run(&mut self, n: usize) {
+        self.stepper.run(n);
+        self.collect();
+    }
+
+    fn collect(&mut self) {
+        let mut s = Sample::default();
+        while self.reader.next(&mut s) == ReadOutcome::Record {
+            self.samples.push(s);
+        }
+        assert_eq!(self.reader.lost(), 0, "the test reader fell behind");
+    }
+
+    /// Send, run one cycle, return the answer.
+    fn cmd(&mut self, command: Command) -> Answer {
+        let pending = self.handle.send(command).unwrap();
+        self.run(1);
+        pending.try_answer().expect("answered within the cycle")
+    }
+
+    fn last(&self) -> Sample {
+        *self.samples.last().expect("a sample")
+    }
+
+    /// Run until `done` holds for the last sample, at most `max_s` of control time.
+    fn run_until(&mut self, max_s: f64, done: impl Fn(&Sample) -> bool) -> f64 {
+        let cycles = (max_s / self.config.period_s) as usize;
+        for _ in 0..cycles {
+            self.run(1);
+            if done(&self.last()) {
+                return self.last().time_s;
+            }
+        }
+        panic!(
+            "condition not reached in {max_s} s; last sample {:?}",
+            self.last()
+        );
+    }
+
+    fn enable(&mut self) {
+        assert_eq!(self.cmd(Command::Enable), Answer::Accepted(0));
+        self.run_until(0.1, |s| s.mode == Mode::Enabled);
+    }
+
+    /// Enable, load `trajectory` with an approach, start, and wait until the approach is over.
+    fn start_on_path(&mut self, trajectory: Trajectory) {
+        self.enable();
+        self.handle_load(trajectory, true);
+        assert!(matches!(self.cmd(Command::Start), Answer::Accepted(_)));
+        self.run_until(5.0, |s| s.flags & flags::APPROACH == 0);
+    }
+
+    fn handle_load(&mut self, trajectory: Trajectory, approach: bool) -> Answer {
+        self.handle.check_trajectory(&trajectory, approach).unwrap();
+        self.cmd(Command::Load(Box::new(runtime::LoadedTrajectory {
+            trajectory,
+            approach,
+        })))
+    }
+}
+
+fn circle() -> Trajectory {
+    Trajectory::Circle(CirclePath::paper())
+}
+
+fn max_abs(samples: &[Sample], f: impl Fn(&Sample) -> f64) -> f64 {
+    samples.iter().map(|s| f(s).abs()).fold(0.0, f64::max)
+}
+
+fn rms(samples: &[Sample], f: impl Fn(&Sample) -> f64) -> f64 {
+    (samples.iter().map(|s| f(s).powi(2)).sum::<f64>() / samples.len() as f64).sqrt()
+}
+
+#[test]
+fn the_robot_starts_disabled_at_home_and_enables_holding_there() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.run(5);
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::Disabled);
+    assert!((s.position_m - Vector2::new(0.29, 0.25)).norm() < 1e-5);
+    assert_eq!(s.torque_nm, Vector3::zeros());
+    rig.enable();
+    rig.run(500);
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::Enabled);
+    assert!(
+        s.error_m.norm() < 1e-4,
+        "holding error {}",
+        s.error_m.norm()
+    );
+    assert!(s.flags & flags::TORQUE_ON != 0);
+}
+
+/// The paper's circle through the runtime gives the same tracking as the offline experiment
+/// (a second method over the same plant and controller).
+#[test]
+fn a_trajectory_runs_to_completion_with_the_offline_metrics() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    let path_start = rig.samples.len();
+    let done = rig.run_until(3.0, |s| s.mode == Mode::Enabled);
+    let on_path: Vec<Sample> = rig.samples[path_start..]
+        .iter()
+        .filter(|s| s.mode == Mode::Running)
+        .copied()
+        .collect();
+    assert!(done > 0.0);
+    let offline = experiment::run(
+        &RobotDescription::default_robot(),
+        &PlantConfig::preset("paper").unwrap(),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+        &circle(),
+        &ExperimentConfig::default(),
+    )
+    .unwrap()
+    .metrics;
+    let duration = CirclePath::paper().duration_s();
+    assert!(
+        (on_path.len() as f64 * 0.002 - duration).abs() < 0.01,
+        "{} cycles on the path for {duration} s",
+        on_path.len()
+    );
+    for axis in 0..2 {
+        let max = max_abs(&on_path, |s| s.error_m[axis]);
+        let r = rms(&on_path, |s| s.error_m[axis]);
+        let (offline_max, offline_rms) = (offline.max_error_m[axis], offline.rms_error_m[axis]);
+        assert!(max < 1e-3, "axis {axis}: max {max}");
+        assert!(
+            (max / offline_max - 1.0).abs() < 0.3,
+            "axis {axis}: max {max} vs offline {offline_max}"
+        );
+        assert!(
+            (r / offline_rms - 1.0).abs() < 0.2,
+            "axis {axis}: rms {r} vs offline {offline_rms}"
+        );
+    }
+    // It holds the circle's end afterwards.
+    let end = CirclePath::paper().sample(duration).position_m;
+    assert!((rig.last().reference_m - end).norm() < 1e-9);
+    // Every cycle is there, numbered without gaps.
+    for (k, s) in rig.samples.iter().enumerate() {
+        assert_eq!(s.seq, k as u64);
+    }
+}
+
+#[test]
+fn stop_reaches_standstill_within_its_planned_time_and_distance() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.run(200);
+    let before = rig.last();
+    let speed = before.reference_velocity_m_s.norm();
+    assert!(speed > 0.45, "at speed: {speed}");
+    let plan = runtime::motion::brake_plan(speed, &rig.config.stop);
+    assert_eq!(rig.cmd(Command::Stop), Answer::Accepted(0));
+    assert_eq!(rig.last().mode, Mode::Stopping);
+    let stop_index = rig.samples.len() - 1;
+    let stopped_at = rig.run_until(1.0, |s| s.mode == Mode::Enabled);
+    let elapsed = stopped_at - before.time_s;
+    assert!(
+        elapsed <= plan.duration_s + 0.05,
+        "standstill after {elapsed} s, planned {}",
+        plan.duration_s
+    );
+    assert!(elapsed <= rig.config.stop.time_limit_s);
+    let path: f64 = rig.samples[stop_index..]
+        .windows(2)
+        .map(|w| (w[1].reference_m - w[0].reference_m).norm())
+        .sum();
+    assert!(path <= plan.distance_m + 1e-3, "{path} vs {plan:?}");
+    let travelled = (rig.last().position_m - before.position_m).norm();
+    assert!(
+        travelled <= plan.distance_m + 2e-3,
+        "robot moved {travelled} m"
+    );
+    // Deceleration stayed within the configured limit (plus the path's own curvature).
+    let peak_decel = rig.samples[stop_index..]
+        .iter()
+        .map(|s| s.reference_acceleration_m_s2.norm())
+        .fold(0.0, f64::max);
+    assert!(
+        peak_decel < rig.config.stop.deceleration_m_s2 + 5.0,
+        "{peak_decel}"
+    );
+    rig.run(100);
+    assert_eq!(rig.last().mode, Mode::Enabled);
+    assert!(rig.last().velocity_m_s.norm() < 0.01);
+}
+
+#[test]
+fn estop_gives_zero_torque_on_the_very_next_cycle() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.run(100);
+    assert!(rig.last().torque_nm.norm() > 0.1);
+    assert_eq!(rig.cmd(Command::EStop), Answer::Accepted(0));
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::EStop);
+    assert_eq!(s.torque_nm, Vector3::zeros());
+    rig.run(50);
+    assert!(
+        rig.samples
+            .iter()
+            .rev()
+            .take(50)
+            .all(|s| s.torque_nm == Vector3::zeros())
+    );
+    // Latched: enabling is refused until a reset.
+    assert_eq!(
+        rig.cmd(Command::Enable),
+        Answer::Refused(Refusal::NotAllowed { mode: Mode::EStop })
+    );
+}
+
+#[test]
+fn reset_leads_to_disabled_and_start_without_enable_is_refused() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.cmd(Command::EStop);
+    assert_eq!(rig.cmd(Command::Reset), Answer::Accepted(0));
+    assert_eq!(rig.last().mode, Mode::Disabled);
+    rig.run(100);
+    assert_eq!(
+        rig.last().mode,
+        Mode::Disabled,
+        "a reset never starts motion"
+    );
+    assert_eq!(
+        rig.cmd(Command::Start),
+        Answer::Refused(Refusal::NotEnabled {
+            mode: Mode::Disabled
+        })
+    );
+    // Resetting when nothing is latched is harmless; while enabled it is refused.
+    assert_eq!(rig.cmd(Command::Reset), Answer::Accepted(0));
+    rig.enable();
+    assert_eq!(
+        rig.cmd(Command::Reset),
+        Answer::Refused(Refusal::NotAllowed {
+            mode: Mode::Enabled
+        })
+    );
+}
+
+#[test]
+fn a_path_that_starts_away_is_refused_without_an_approach() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.enable();
+    let line = Trajectory::Line(LinePath::paper());
+    let err = rig.handle.check_trajectory(&line, false).unwrap_err();
+    assert!(
+        matches!(err, CommandError::Refused(Refusal::StartAway { distance_m }) if (distance_m - 0.0922).abs() < 1e-3),
+        "{err:?}"
+    );
+    // The loop checks it too, whatever the caller did.
+    let answer = rig.cmd(Command::Load(Box::new(runtime::LoadedTrajectory {
+        trajectory: line.clone(),
+        approach: false,
+    })));
+    assert!(
+        matches!(answer, Answer::Refused(Refusal::StartAway { .. })),
+        "{answer:?}"
+    );
+    assert_eq!(
+        rig.cmd(Command::Start),
+        Answer::Refused(Refusal::NoTrajectory)
+    );
+    assert!(matches!(rig.handle_load(line, true), Answer::Accepted(1)));
+}
+
+/// Injects `inject` once the robot runs the circle; returns the samples from the injection on.
+fn run_with_fault(
+    inject: impl FnOnce(&FaultInjector),
+    config: RuntimeConfig,
+    within_s: f64,
+    expected: FaultKind,
+) -> (Rig, Vec<Sample>, f64) {
+    let mut rig = Rig::new("paper", config, ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.run(100);
+    let injected_at = rig.last().time_s;
+    let from = rig.samples.len();
+    inject(&rig.faults);
+    let faulted_at = rig.run_until(within_s, |s| s.mode == Mode::Fault);
+    assert_eq!(rig.last().fault, expected, "{:?}", rig.last());
+    let after = rig.samples[from..].to_vec();
+    (rig, after, faulted_at - injected_at)
+}
+
+fn assert_torque_off_at_once(after: &[Sample]) {
+    let first = after.iter().position(|s| s.mode == Mode::Fault).unwrap();
+    assert_eq!(after[first].torque_nm, Vector3::zeros());
+    assert!(after[first].flags & flags::TORQUE_ON == 0);
+}
+
+#[test]
+fn stale_feedback_faults_within_the_watchdog() {
+    let config = RuntimeConfig::default();
+    let (_, after, latency) = run_with_fault(
+        |f| f.set_stale_feedback(true),
+        config,
+        0.2,
+        FaultKind::StaleFeedback,
+    );
+    assert!(
+        latency <= config.limits.feedback_watchdog_s + 2.0 * config.period_s,
+        "{latency}"
+    );
+    assert_torque_off_at_once(&after);
+}
+
+#[test]
+fn a_drive_fault_takes_torque_off_in_the_next_cycle() {
+    let (rig, after, latency) = run_with_fault(
+        |f| f.trigger_drive_fault(0x2310),
+        RuntimeConfig::default(),
+        0.1,
+        FaultKind::Drive,
+    );
+    assert!(latency <= rig.config.period_s + 1e-9, "{latency}");
+    assert_torque_off_at_once(&after);
+    let mut events = rig.handle.subscribe_events();
+    let mut e = runtime::Event::default();
+    let mut fault_detail = None;
+    while events.next(&mut e) == ReadOutcome::Record {
+        if let runtime::EventKind::Fault { kind, detail, .. } = e.kind {
+            fault_detail = Some((kind, detail));
+        }
+    }
+    assert_eq!(fault_detail, Some((FaultKind::Drive, 0x2310 as f64)));
+}
+
+#[test]
+fn nan_feedback_faults_in_the_same_cycle_with_zero_torque() {
+    let (rig, after, latency) = run_with_fault(
+        |f| f.set_nan_feedback(true),
+        RuntimeConfig::default(),
+        0.1,
+        FaultKind::NonFinite,
+    );
+    assert!(latency <= rig.config.period_s + 1e-9, "{latency}");
+    assert_torque_off_at_once(&after);
+    assert!(
+        after
+            .iter()
+            .all(|s| s.position_m.iter().all(|v| v.is_finite()))
+    );
+}
+
+#[test]
+fn a_frozen_encoder_is_caught_by_the_following_error() {
+    let config = RuntimeConfig::default();
+    let (_, after, latency) = run_with_fault(
+        |f| f.set_frozen_encoder(true),
+        config,
+        0.5,
+        FaultKind::FollowingError,
+    );
+    // The error passes 3 mm within ~6 ms at 0.5 m/s, then the 20 ms timeout runs.
+    assert!(latency < 0.06, "{latency}");
+    // Its reaction is a controlled stop, then torque off.
+    let first = after.iter().position(|s| s.mode == Mode::Fault).unwrap();
+    assert!(after[first].flags & flags::FAULT_STOP != 0);
+}
+
+#[test]
+fn a_stalled_write_overruns_until_the_overrun_fault() {
+    // A stall of 2.5 periods per write makes each cycle late; the robot degrades under the
+    // longer effective period, so the overrun limit here is short enough to trip first.
+    let mut config = RuntimeConfig::default();
+    config.limits.max_consecutive_overruns = 4;
+    let (rig, after, _) = run_with_fault(
+        |f| f.set_stalled_write(0.005),
+        config,
+        1.0,
+        FaultKind::Overruns,
+    );
+    let overruns = after.iter().take_while(|s| s.mode != Mode::Fault).count();
+    assert!(
+        overruns as u32 <= config.limits.max_consecutive_overruns + 2,
+        "{overruns} cycles before the fault"
+    );
+    let stats = rig.handle.stats();
+    assert!(stats.overruns > config.limits.max_consecutive_overruns as u64);
+    assert!(stats.missed_deadlines >= stats.overruns);
+}
+
+#[test]
+fn a_clamped_actuator_is_caught() {
+    let (_, after, latency) = run_with_fault(
+        |f| f.set_clamped_joint(Some(0)),
+        RuntimeConfig::default(),
+        1.0,
+        FaultKind::FollowingError,
+    );
+    assert!(latency < 0.3, "{latency}");
+    assert!(after.iter().any(|s| s.flags & flags::FAULT_STOP != 0));
+}
+
+#[test]
+fn a_small_external_force_deflects_and_a_large_one_faults() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.enable();
+    rig.run(100);
+    rig.faults.set_external_force(Vector2::new(20.0, 0.0));
+    rig.run(500);
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::Enabled);
+    assert!(s.error_m.x.abs() > 1e-6, "deflected {:?}", s.error_m);
+    rig.faults.set_external_force(Vector2::new(800.0, 0.0));
+    rig.run_until(1.0, |s| s.mode == Mode::Fault);
+    assert!(matches!(
+        rig.last().fault,
+        FaultKind::FollowingError | FaultKind::TorqueLimit | FaultKind::Workspace
+    ));
+}
+
+#[test]
+fn a_fault_stop_ends_with_torque_off_within_the_stop_time_limit() {
+    let (mut rig, _, _) = run_with_fault(
+        |f| f.set_frozen_encoder(true),
+        RuntimeConfig::default(),
+        0.5,
+        FaultKind::FollowingError,
+    );
+    let limit = rig.config.stop.time_limit_s;
+    let start = rig.last().time_s;
+    let off = rig.run_until(limit + 0.1, |s| s.flags & flags::TORQUE_ON == 0);
+    assert!(off - start <= limit + 0.01);
+    assert_eq!(rig.last().torque_nm, Vector3::zeros());
+    assert_eq!(rig.last().mode, Mode::Fault);
+}
+
+fn torque_of(controller: &mut Controller, s: &Sample) -> Vector3<f64> {
+    let input = ControlInput {
+        reference: Reference {
+            position_m: s.reference_m,
+            velocity_m_s: s.reference_velocity_m_s,
+            acceleration_m_s2: s.reference_acceleration_m_s2,
+        },
+        measured: MeasuredState {
+            position_m: s.position_m,
+            velocity_m_s: s.velocity_m_s,
+        },
+    };
+    let mut out = ControlOutput::default();
+    controller.update(&input, &mut out);
+    out.torque_nm
+}
+
+/// Every sample's torque is exactly what the gains of its own version compute: changes never
+/// mix within a cycle.
+#[test]
+fn gain_changes_never_mix_within_a_cycle() {
+    let config = RuntimeConfig {
+        transfer_s: 0.0,
+        ..RuntimeConfig::default()
+    };
+    let mut rig = Rig::new("paper", config, ControllerGains::CT_PAPER);
+    rig.start_on_path(circle());
+    let model = RobotModel::new(&RobotDescription::default_robot());
+    let mut versions = vec![(1u64, ControllerGains::CT_PAPER)];
+    let choices = [
+        ControllerGains::NCT_PAPER_1,
+        ControllerGains::NCT_PAPER_2,
+        ControllerGains::CT_PAPER,
+    ];
+    for k in 0..12 {
+        let gains = choices[k % 3];
+        let controller = Controller::new(&model, ControllerConfig::new(gains)).unwrap();
+        let version = rig.cmd(Command::SetController(Box::new(controller)));
+        versions.push((versions.len() as u64 + 1, gains));
+        assert_eq!(version, Answer::Accepted(versions.len() as u64));
+        rig.run(17 + k);
+    }
+    let mut controllers: Vec<(u64, Controller)> = versions
+        .iter()
+        .map(|(v, g)| {
+            (
+                *v,
+                Controller::new(&model, ControllerConfig::new(*g)).unwrap(),
+            )
+        })
+        .collect();
+    let mut checked = 0;
+    for s in rig
+        .samples
+        .iter()
+        .filter(|s| s.flags & flags::TORQUE_ON != 0)
+    {
+        let (_, c) = controllers
+            .iter_mut()
+            .find(|(v, _)| *v == s.gains_version)
+            .expect("known version");
+        assert_eq!(torque_of(c, s), s.torque_nm, "sample {}", s.seq);
+        checked += 1;
+    }
+    assert!(checked > 300);
+    let seen: std::collections::BTreeSet<u64> =
+        rig.samples.iter().map(|s| s.gains_version).collect();
+    assert!(seen.len() >= 10, "{seen:?}");
+}
+
+/// With the default transfer time the switch is bumpless: the torque moves over the transfer
+/// instead of stepping.
+#[test]
+fn controller_switches_are_bumpless() {
+    let step_at_switch = |transfer_s: f64| {
+        let config = RuntimeConfig {
+            transfer_s,
+            ..RuntimeConfig::default()
+        };
+        let mut rig = Rig::new("paper", config, ControllerGains::CT_PAPER);
+        rig.start_on_path(circle());
+        rig.run(200);
+        let controller = Controller::new(
+            rig.handle.model(),
+            ControllerConfig::new(ControllerGains::default_for(
+                trident_control::ControllerKind::Pd,
+            )),
+        )
+        .unwrap();
+        let answer = rig.cmd(Command::SetController(Box::new(controller)));
+        assert_eq!(answer, Answer::Accepted(2));
+        rig.run(30);
+        let n = rig.samples.len();
+        let w = &rig.samples[n - 32..];
+        let steps: Vec<f64> = w
+            .windows(2)
+            .map(|p| (p[1].torque_nm - p[0].torque_nm).amax())
+            .collect();
+        let transferred = w.iter().filter(|s| s.flags & flags::TRANSFER != 0).count();
+        (steps.iter().cloned().fold(0.0, f64::max), transferred)
+    };
+    let (abrupt, none) = step_at_switch(0.0);
+    let (smooth, transfer_cycles) = step_at_switch(0.02);
+    assert_eq!(none, 0);
+    assert_eq!(transfer_cycles, 10);
+    assert!(
+        smooth < abrupt / 3.0,
+        "largest torque step {smooth} vs {abrupt} N·m"
+    );
+}
+
+#[test]
+fn losing_jog_heartbeats_stops_the_robot() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.enable();
+    let v = Vector2::new(0.1, 0.0);
+    let mut last_heartbeat = 0.0;
+    for k in 0..25 {
+        let pending = rig.handle.send(Command::Jog { velocity_m_s: v }).unwrap();
+        rig.run(1);
+        assert_eq!(
+            pending.try_answer(),
+            Some(Answer::Accepted(0)),
+            "heartbeat {k}"
+        );
+        last_heartbeat = rig.last().time_s;
+        rig.run(9);
+    }
+    assert_eq!(rig.last().mode, Mode::Jogging);
+    assert!((rig.last().reference_velocity_m_s - v).norm() < 1e-9);
+    let braking = rig.run_until(1.0, |s| s.mode == Mode::Stopping);
+    let timeout = rig.config.jog.heartbeat_timeout_s;
+    assert!(
+        braking - last_heartbeat <= timeout + rig.config.period_s + 1e-9,
+        "braking began {} s after the last heartbeat",
+        braking - last_heartbeat
+    );
+    // It had kept going until then, and stops within a jerk-limited braking time after it.
+    let standstill = rig.run_until(1.0, |s| s.mode == Mode::Enabled);
+    assert!(standstill - braking < 0.15, "{}", standstill - braking);
+    let too_fast = rig.cmd(Command::Jog {
+        velocity_m_s: Vector2::new(0.3, 0.0),
+    });
+    assert!(matches!(
+        too_fast,
+        Answer::Refused(Refusal::JogTooFast { .. })
+    ));
+}
+
+/// Replacing the running trajectory blends: no jump in the reference's position or velocity.
+#[test]
+fn a_replaced_trajectory_blends_without_a_jump() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.run(300);
+    let from = rig.samples.len();
+    let other = Trajectory::Circle(
+        CirclePath::new(
+            Vector2::new(0.29, 0.25),
+            Vector2::new(0.32, 0.25),
+            0.3,
+            1.0,
+            Direction::Cw,
+            CircleStart::Ramp {
+                max_acceleration: 5.0,
+                max_jerk: 200.0,
+            },
+        )
+        .unwrap(),
+    );
+    assert!(matches!(rig.handle_load(other, true), Answer::Accepted(2)));
+    rig.run(400);
+    let window = &rig.samples[from - 1..];
+    assert!(window.iter().any(|s| s.flags & flags::BLEND != 0));
+    let dt = rig.config.period_s;
+    for w in window.windows(2) {
+        let dp = (w[1].reference_m - w[0].reference_m).norm();
+        let dv = (w[1].reference_velocity_m_s - w[0].reference_velocity_m_s).norm();
+        assert!(dp <= 0.7 * dt, "position step {dp} at {}", w[1].seq);
+        assert!(dv <= 20.0 * dt, "velocity step {dv} at {}", w[1].seq);
+    }
+    assert!(window.iter().all(|s| s.mode == Mode::Running));
+    assert!(max_abs(window, |s| s.error_m.norm()) < 1e-3);
+}
+
+/// A reader that never reads only loses samples; the loop runs all its cycles regardless.
+#[test]
+fn a_slow_consumer_never_delays_the_loop() {
+    let robot = RobotDescription::default_robot();
+    let config = RuntimeConfig {
+        sample_ring_capacity: 1024,
+        ..RuntimeConfig::default()
+    };
+    let drive = SimDrive::new(&robot, &PlantConfig::preset("paper").unwrap(), 0.002).unwrap();
+    let (control_loop, handle) = runtime::build(
+        config,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+    )
+    .unwrap();
+    let mut slow = handle.subscribe();
+    let runtime = Runtime::spawn(control_loop, handle.clone(), VirtualClock::new()).unwrap();
+    let consumer = std::thread::spawn(move || {
+        let mut s = Sample::default();
+        let mut read = Vec::new();
+        for _ in 0..5 {
+            std::thread::sleep(Duration::from_millis(40));
+            for _ in 0..10 {
+                if slow.next(&mut s) == ReadOutcome::Record {
+                    read.push(s.seq);
+                }
+            }
+        }
+        (read, slow.lost())
+    });
+    let (read, lost) = consumer.join().unwrap();
+    let stats = runtime.shutdown();
+    assert!(
+        stats.cycles > 5 * 1024,
+        "the loop ran only {} cycles",
+        stats.cycles
+    );
+    assert!(
+        lost > 0 && read.len() as u64 + lost <= stats.cycles,
+        "lost {lost}"
+    );
+    assert!(read.windows(2).all(|w| w[1] > w[0]));
+    assert_eq!(stats.overruns, 0);
+}
+
+/// The real thread on the real clock for two seconds: the statistics are sane (no timing
+/// assertion: these machines are shared and noisy).
+#[test]
+fn the_real_loop_thread_keeps_sane_statistics() {
+    let robot = RobotDescription::default_robot();
+    let config = RuntimeConfig::default();
+    let drive = SimDrive::new(&robot, &PlantConfig::preset("paper").unwrap(), 0.002).unwrap();
+    let (control_loop, handle) = runtime::build(
+        config,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+    )
+    .unwrap();
+    let mut reader = handle.subscribe();
+    let runtime = Runtime::spawn(control_loop, handle.clone(), MonotonicClock).unwrap();
+    handle
+        .command(Command::Enable, Duration::from_secs(2))
+        .unwrap();
+    let mut samples = Vec::new();
+    let t0 = std::time::Instant::now();
+    let mut s = Sample::default();
+    while t0.elapsed() < Duration::from_secs(2) {
+        while reader.next(&mut s) == ReadOutcome::Record {
+            samples.push(s);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let stats = runtime.shutdown();
+    let expected = 2.0 / config.period_s;
+    assert!(
+        stats.cycles as f64 > 0.5 * expected && (stats.cycles as f64) < 1.1 * expected,
+        "{} cycles",
+        stats.cycles
+    );
+    let p = stats.period_error_us;
+    assert_eq!(p.count, stats.cycles);
+    assert!(p.p50 <= p.p99 && p.p99 <= p.p999 && p.p999 <= p.max);
+    assert!(stats.compute_us.p50 > 0.0 && stats.compute_us.p50 < 2000.0);
+    assert!(stats.missed_deadlines >= stats.overruns);
+    assert!(
+        samples
+            .windows(2)
+            .all(|w| w[1].seq == w[0].seq + 1 || reader.lost() > 0)
+    );
+    assert!(samples.iter().any(|s| s.mode == Mode::Enabled));
+}
