@@ -201,6 +201,27 @@ pub struct Blend {
     pub duration_s: f64,
 }
 
+/// One step of a jerk-limited velocity follower on one axis: accelerate towards `target` while
+/// the velocity still to gain exceeds what ramping the acceleration down to zero would add,
+/// else ramp it down; land exactly on the target once within one step. Returns (a, v).
+fn follow_velocity(v: f64, a: f64, target: f64, a_max: f64, j_max: f64, dt: f64) -> (f64, f64) {
+    let error = target - v;
+    let step = j_max * dt;
+    if error.abs() <= (a.abs() + step) * dt && a.abs() <= 2.0 * step {
+        return (0.0, target);
+    }
+    // Velocity added while ramping a to zero at full jerk, continuous-time plus this step.
+    let ramp = a * a.abs() / (2.0 * j_max) + a * dt / 2.0;
+    let direction = (error - ramp).signum();
+    let a_new = (a + direction * step).clamp(-a_max, a_max);
+    let v_new = v + (a + a_new) * dt / 2.0;
+    // Never step past the target: the follower lands on it instead.
+    if (target - v_new) * error < 0.0 {
+        return (0.0, target);
+    }
+    (a_new, v_new)
+}
+
 /// A jerk-limited task-space velocity follower for jogging.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Jog {
@@ -285,29 +306,24 @@ impl Jog {
         }
         let dv = self.target_m_s - self.velocity_m_s;
         let gap = dv.norm();
-        if gap < j_max * dt_s * dt_s && self.acceleration_m_s2.norm() <= j_max * dt_s {
-            // Close enough to land on the target exactly this step.
-            self.position_m += (self.velocity_m_s + self.target_m_s) * (dt_s / 2.0);
-            self.velocity_m_s = self.target_m_s;
-            self.acceleration_m_s2 = Vector2::zeros();
-            return;
+        let v_old = self.velocity_m_s;
+        for axis in 0..2 {
+            // Each axis gets its share of the limits, so both arrive together and the vector
+            // stays within them (a small floor lets an axis with no error unwind its own).
+            let share = if gap > 0.0 { dv[axis].abs() / gap } else { 0.0 };
+            let share = share.max(0.05);
+            let (a, v) = follow_velocity(
+                self.velocity_m_s[axis],
+                self.acceleration_m_s2[axis],
+                self.target_m_s[axis],
+                a_max * share,
+                j_max * share,
+                dt_s,
+            );
+            self.velocity_m_s[axis] = v;
+            self.acceleration_m_s2[axis] = a;
         }
-        // The acceleration that still lets the jerk limit bring it to zero on arrival.
-        let wanted = if gap > 0.0 {
-            dv / gap * a_max.min((2.0 * j_max * gap).sqrt())
-        } else {
-            Vector2::zeros()
-        };
-        let change = wanted - self.acceleration_m_s2;
-        let step = j_max * dt_s;
-        self.acceleration_m_s2 += if change.norm() > step {
-            change * (step / change.norm())
-        } else {
-            change
-        };
-        let v_new = self.velocity_m_s + self.acceleration_m_s2 * dt_s;
-        self.position_m += (self.velocity_m_s + v_new) * (dt_s / 2.0);
-        self.velocity_m_s = v_new;
+        self.position_m += (v_old + self.velocity_m_s) * (dt_s / 2.0);
     }
 
     /// The reference now.
@@ -337,7 +353,11 @@ mod tests {
         }
         let start = c.sample(&circle);
         let plan = c.brake(&circle, &stop);
-        assert!((plan.duration_s - 0.075).abs() < 1e-9, "{plan:?}");
+        // Jerk-bound here: √(6·0.5/400) = 0.0866 s > 1.5·0.5/10 = 0.075 s.
+        assert!(
+            (plan.duration_s - (6.0f64 * 0.5 / 400.0).sqrt()).abs() < 1e-9,
+            "{plan:?}"
+        );
         let mut prev = start;
         let mut travelled = 0.0;
         let mut t = 0.0;
