@@ -57,18 +57,22 @@ pub struct Estimator {
     config: EstimatorConfig,
     period_s: f64,
     previous_angles: Option<Vector3<f64>>,
+    previous_time_s: f64,
     filtered_rates: Vector3<f64>,
     last_position: Option<Vector2<f64>>,
 }
 
 impl Estimator {
-    /// An estimator for readings every `period_s`.
+    /// An estimator for readings every `period_s` (differences use the readings' own time
+    /// stamps when they advance, so a late reading after missed deadlines is not mistaken for
+    /// a fast motion).
     pub fn new(mechanism: Mechanism, period_s: f64, config: EstimatorConfig) -> Self {
         Self {
             mechanism,
             config,
             period_s,
             previous_angles: None,
+            previous_time_s: 0.0,
             filtered_rates: Vector3::zeros(),
             last_position: None,
         }
@@ -91,17 +95,23 @@ impl Estimator {
             .mechanism
             .forward(&reading.angles_rad, self.last_position.as_ref())?;
         let position = fk.position_m;
+        let elapsed = reading.time_s - self.previous_time_s;
+        let dt = if self.previous_angles.is_some() && elapsed > 0.0 && elapsed.is_finite() {
+            elapsed
+        } else {
+            self.period_s
+        };
         let rates = match (reading.rates_rad_s, self.config.velocity) {
             (Some(rates), VelocitySource::Auto) => rates,
             _ => {
                 let differenced = match self.previous_angles {
                     // The difference of absolute angles, wrapped: encoders wrap at ±π.
-                    Some(prev) => (reading.angles_rad - prev).map(wrap_to_pi) / self.period_s,
+                    Some(prev) => (reading.angles_rad - prev).map(wrap_to_pi) / dt,
                     None => Vector3::zeros(),
                 };
                 match self.config.cutoff_hz {
                     Some(fc) if fc > 0.0 => {
-                        let alpha = 1.0 - (-std::f64::consts::TAU * fc * self.period_s).exp();
+                        let alpha = 1.0 - (-std::f64::consts::TAU * fc * dt).exp();
                         self.filtered_rates += alpha * (differenced - self.filtered_rates);
                         self.filtered_rates
                     }
@@ -110,6 +120,7 @@ impl Estimator {
             }
         };
         self.previous_angles = Some(reading.angles_rad);
+        self.previous_time_s = reading.time_s;
         let poses = self.mechanism.poses(&position)?;
         let s = self.mechanism.velocity_map(&poses)?;
         let sts: Matrix2<f64> = s.transpose() * s;
@@ -157,6 +168,36 @@ mod tests {
         est.update(&plant.read().unwrap(), &mut out).unwrap();
         assert!((out.position_m - plant.position_m()).norm() < 1e-12);
         assert!((out.velocity_m_s - plant.velocity_m_s()).norm() < 1e-12);
+    }
+
+    /// Regression: after missed deadlines a reading arrives several periods late; differencing
+    /// over the nominal period made the robot look several times faster than it was (and
+    /// tripped the joint-speed limit).
+    #[test]
+    fn a_late_reading_is_differenced_over_its_real_interval() {
+        let robot = RobotDescription::default_robot();
+        let mut plant = Plant::new(
+            &robot,
+            &PlantConfig::preset("frictionless").unwrap(),
+            0.001,
+            Vector2::new(0.29, 0.25),
+        )
+        .unwrap();
+        plant.set_velocity(Vector2::new(0.1, 0.0));
+        let cfg = EstimatorConfig {
+            velocity: VelocitySource::Differences,
+            cutoff_hz: None,
+        };
+        let mut est = Estimator::new(Mechanism::from_description(&robot), 0.001, cfg);
+        let mut out = Estimate::default();
+        est.update(&plant.read().unwrap(), &mut out).unwrap();
+        plant.step_for(&Vector3::zeros(), 0.006).unwrap();
+        est.update(&plant.read().unwrap(), &mut out).unwrap();
+        assert!(
+            (out.velocity_m_s.norm() - 0.1).abs() < 0.01,
+            "{}",
+            out.velocity_m_s
+        );
     }
 
     #[test]

@@ -29,6 +29,37 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// Sample a reference trajectory to CSV after validating it.
     Trajectory(TrajectoryArgs),
+    /// Run the real-time loop on the simulated robot and print its timing statistics.
+    RtCheck(RtCheckArgs),
+}
+
+/// `trident rt-check`.
+#[derive(Debug, clap::Args)]
+pub struct RtCheckArgs {
+    /// Control period [µs] (250–10000).
+    #[arg(long, default_value_t = 2000)]
+    pub period_us: u32,
+    /// How long to run [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Ask for SCHED_FIFO at this priority (1–99).
+    #[arg(long)]
+    pub fifo_priority: Option<u8>,
+    /// Pin the loop thread to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// Lock the process's memory.
+    #[arg(long)]
+    pub lock_memory: bool,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
 }
 
 /// Which experiment.
@@ -192,6 +223,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Experiment(args) => commands::experiment::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Trajectory(args) => commands::trajectory::run(&args),
+        Command::RtCheck(args) => commands::rt_check::run(&args),
     }
 }
 

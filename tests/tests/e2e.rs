@@ -313,3 +313,42 @@ fn user_plant_file_is_accepted_without_recompiling() {
     );
     assert!(stdout.contains("plant `heavy`"), "{stdout}");
 }
+
+#[test]
+fn rt_check_prints_its_timing_statistics_as_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = trident_ok(
+        dir.path(),
+        &[
+            "rt-check",
+            "--period-us",
+            "1000",
+            "--seconds",
+            "1.5",
+            "--json",
+        ],
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(report["period_us"], 1000);
+    let cycles = report["cycles"].as_u64().unwrap();
+    // A sanity range, not a timing assertion: a stalled machine may lose some cycles.
+    assert!((500..=1600).contains(&cycles), "{cycles} cycles");
+    assert!(report["overruns"].as_u64().is_some());
+    let period = &report["period_error_us"];
+    let [p50, p99, p999, max] = ["p50", "p99", "p999", "max"].map(|k| period[k].as_f64().unwrap());
+    assert!(p50 <= p99 && p99 <= p999 && p999 <= max, "{period}");
+    for k in ["p50", "p99", "max"] {
+        assert!(report["compute_us"][k].as_f64().unwrap() > 0.0);
+    }
+    assert!(report["realtime"]["fifo"]["status"].is_string());
+}
+
+#[test]
+fn rt_check_refuses_a_period_out_of_range() {
+    let dir = tempfile::tempdir().unwrap();
+    trident_bad_input(
+        dir.path(),
+        "rt-check --period-us 20000 --seconds 1",
+        "period_s",
+    );
+}

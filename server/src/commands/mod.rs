@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
 pub mod experiment;
+pub mod rt_check;
 pub mod simulate;
 pub mod trajectory;

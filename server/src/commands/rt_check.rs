@@ -1,0 +1,208 @@
+//! `trident rt-check`: the real loop on the real clock against the simulated robot — holding,
+//! then the paper's circle over and over — and the timing statistics it kept.
+
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use trident_control::trajectory::{CirclePath, Trajectory};
+use trident_control::{ControllerConfig, ControllerGains, PlantConfig};
+
+use crate::cli::{CliError, RtCheckArgs, load_robot};
+use crate::runtime::realtime::Grant;
+use crate::runtime::timing::Quantiles;
+use crate::runtime::{
+    self, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome, RealtimeReport,
+    Runtime, RuntimeConfig, RuntimeHandle, SimDrive, StatsSnapshot,
+};
+
+/// What `--json` prints.
+#[derive(Debug, Serialize)]
+pub struct RtCheckReport {
+    /// The period [µs].
+    pub period_us: u32,
+    /// Wall time run [s].
+    pub seconds: f64,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles that ended after the next deadline.
+    pub overruns: u64,
+    /// Deadlines skipped.
+    pub missed_deadlines: u64,
+    /// Longest run of consecutive overruns.
+    pub max_consecutive_overruns: u64,
+    /// Period error (actual start − deadline) [µs].
+    pub period_error_us: Quantiles,
+    /// Compute time per cycle [µs].
+    pub compute_us: Quantiles,
+    /// Circles completed.
+    pub circles: u64,
+    /// Faults the supervisor latched (each was reset and the run went on).
+    pub faults: Vec<String>,
+    /// What the OS granted the loop thread.
+    pub realtime: RealtimeReport,
+}
+
+/// Follow the events; count completed circles and latched faults.
+fn scan_events(
+    events: &mut runtime::RingReader<Event>,
+    circles: &mut u64,
+    faults: &mut Vec<String>,
+) {
+    let mut e = Event::default();
+    while events.next(&mut e) == ReadOutcome::Record {
+        match e.kind {
+            EventKind::TrajectoryDone { .. } => *circles += 1,
+            EventKind::Fault { kind, detail, .. } => faults.push(format!(
+                "{} at {:.3} s ({} = {detail:.4})",
+                kind.name(),
+                e.time_s,
+                kind.detail_meaning()
+            )),
+            _ => {}
+        }
+    }
+}
+
+/// Get the robot moving again after a fault: reset, enable, start the circle.
+fn recover(handle: &RuntimeHandle) -> Result<(), runtime::CommandError> {
+    let t = runtime::ANSWER_TIMEOUT;
+    handle.command(Command::Reset, t)?;
+    handle.command(Command::Enable, t)?;
+    let deadline = Instant::now() + Duration::from_secs(1);
+    while handle
+        .latest()
+        .is_none_or(|s| s.mode != runtime::Mode::Enabled)
+    {
+        if Instant::now() > deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    handle.load(Trajectory::Circle(CirclePath::paper()), true)?;
+    Ok(())
+}
+
+/// Run the command.
+pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
+    if !(args.seconds.is_finite() && args.seconds > 0.0) {
+        return Err(CliError::bad(format!(
+            "--seconds must be positive, got {}",
+            args.seconds
+        )));
+    }
+    let robot = load_robot(args.robot.as_ref())?;
+    let plant = PlantConfig::load(&args.plant).map_err(CliError::bad)?;
+    let mut config = RuntimeConfig {
+        period_s: args.period_us as f64 * 1e-6,
+        ..RuntimeConfig::default()
+    };
+    config.realtime.fifo_priority = args.fifo_priority;
+    config.realtime.cpu = args.cpu;
+    config.realtime.lock_memory = args.lock_memory;
+    config
+        .validate()
+        .map_err(|e| CliError::bad(format!("--period-us / --fifo-priority: {e}")))?;
+    let drive = SimDrive::new(&robot, &plant, config.period_s).map_err(CliError::bad)?;
+    let (control_loop, handle) = runtime::build(
+        config,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+    )
+    .map_err(CliError::bad)?;
+    let mut events = handle.subscribe_events();
+    let runtime =
+        Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
+    let realtime = runtime.realtime().clone();
+    if !args.json {
+        println!("loop thread: {realtime}");
+    }
+    let started = Instant::now();
+    let total = Duration::from_secs_f64(args.seconds);
+    let failure = |e: runtime::CommandError| CliError::Failure(anyhow::anyhow!("{e}"));
+    let t = runtime::ANSWER_TIMEOUT;
+    handle.command(Command::Enable, t).map_err(failure)?;
+    // Hold for a tenth of the run (at most a second), then circles.
+    std::thread::sleep((total / 10).min(Duration::from_secs(1)));
+    handle
+        .load(Trajectory::Circle(CirclePath::paper()), true)
+        .map_err(failure)?;
+    let (mut circles, mut faults) = (0, Vec::new());
+    while started.elapsed() < total {
+        scan_events(&mut events, &mut circles, &mut faults);
+        match handle.latest().map(|s| (s.mode, s.fault)) {
+            Some((runtime::Mode::Enabled, _)) => {
+                // The circle ends where it starts, so it can go again at once.
+                let _ = handle.command(Command::Start, t);
+            }
+            Some((runtime::Mode::Fault, kind)) if kind != FaultKind::None => {
+                // Wait for a controlled stop to finish before resetting.
+                if handle
+                    .latest()
+                    .is_some_and(|s| s.flags & runtime::sample::flags::TORQUE_ON == 0)
+                {
+                    recover(&handle).map_err(failure)?;
+                }
+            }
+            _ => {}
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let stats: StatsSnapshot = runtime.shutdown();
+    scan_events(&mut events, &mut circles, &mut faults);
+    let report = RtCheckReport {
+        period_us: args.period_us,
+        seconds,
+        cycles: stats.cycles,
+        overruns: stats.overruns,
+        missed_deadlines: stats.missed_deadlines,
+        max_consecutive_overruns: stats.max_consecutive_overruns,
+        period_error_us: stats.period_error_us,
+        compute_us: stats.compute_us,
+        circles,
+        faults,
+        realtime,
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).map_err(|e| CliError::Failure(e.into()))?
+        );
+    } else {
+        print_table(&report);
+    }
+    Ok(())
+}
+
+fn print_table(r: &RtCheckReport) {
+    println!(
+        "period {} µs, {:.1} s: {} cycles, {} overruns ({} missed deadlines, longest run {}), {} circles",
+        r.period_us,
+        r.seconds,
+        r.cycles,
+        r.overruns,
+        r.missed_deadlines,
+        r.max_consecutive_overruns,
+        r.circles
+    );
+    println!(
+        "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "[µs]", "p50", "p99", "p99.9", "max", "mean"
+    );
+    for (name, q) in [
+        ("period error", &r.period_error_us),
+        ("compute", &r.compute_us),
+    ] {
+        println!(
+            "{name:<18} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            q.p50, q.p99, q.p999, q.max, q.mean
+        );
+    }
+    for f in &r.faults {
+        println!("fault: {f}");
+    }
+    if matches!(r.realtime.fifo, Grant::Refused(_)) {
+        println!("note: running without SCHED_FIFO; expect larger period errors");
+    }
+}

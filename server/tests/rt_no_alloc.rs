@@ -1,0 +1,129 @@
+//! The control loop's cycle neither allocates nor frees: a counting global allocator watches
+//! thousands of cycles that run a trajectory, take commands (a controller switch, a blended
+//! trajectory replacement, a stop, a jog), and latch a fault.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use nalgebra::Vector2;
+use trident::runtime::{
+    self, Command, LoadedTrajectory, Mode, RuntimeConfig, SimDrive, Stepper, VirtualClock,
+};
+use trident_control::trajectory::{CirclePath, CircleStart, Direction, Trajectory};
+use trident_control::{
+    Controller, ControllerConfig, ControllerGains, PlantConfig, RobotDescription,
+};
+
+struct Counting;
+
+thread_local! {
+    // Per thread: the stepper runs the loop on the test's own thread.
+    static CALLS: Cell<u64> = const { Cell::new(0) };
+}
+
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        CALLS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        CALLS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        CALLS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn calls() -> u64 {
+    CALLS.with(|c| c.get())
+}
+
+/// Run `n` cycles and return how many allocator calls they made.
+fn counted(stepper: &mut Stepper, n: usize) -> u64 {
+    let before = calls();
+    stepper.run(n);
+    calls() - before
+}
+
+#[test]
+fn control_cycles_neither_allocate_nor_free() {
+    let robot = RobotDescription::default_robot();
+    let clock = VirtualClock::new();
+    let config = RuntimeConfig::default();
+    let drive = SimDrive::new(
+        &robot,
+        &PlantConfig::preset("paper").unwrap(),
+        config.period_s,
+    )
+    .unwrap()
+    .with_virtual_time(clock.clone());
+    let faults = drive.faults();
+    let (control_loop, handle) = runtime::build(
+        config,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(ControllerGains::CT_PAPER),
+    )
+    .unwrap();
+    let mut stepper = Stepper::new(control_loop, &handle, clock);
+    let send = |c: Command| handle.send(c).unwrap();
+
+    send(Command::Enable);
+    assert_eq!(counted(&mut stepper, 10), 0, "enable and hold");
+    send(Command::Load(Box::new(LoadedTrajectory {
+        trajectory: Trajectory::Circle(CirclePath::paper()),
+        approach: true,
+    })));
+    send(Command::Start);
+    assert_eq!(counted(&mut stepper, 600), 0, "approach and circle");
+    assert_eq!(stepper.mode(), Mode::Running);
+
+    // A controller switch (bumpless transfer) and a trajectory replacement (blend) at once.
+    let model = handle.model();
+    let nct = Controller::new(model, ControllerConfig::new(ControllerGains::NCT_PAPER_1)).unwrap();
+    send(Command::SetController(Box::new(nct)));
+    let other = CirclePath::new(
+        Vector2::new(0.29, 0.25),
+        Vector2::new(0.32, 0.25),
+        0.3,
+        2.0,
+        Direction::Cw,
+        CircleStart::Step,
+    )
+    .unwrap();
+    send(Command::Load(Box::new(LoadedTrajectory {
+        trajectory: Trajectory::Circle(other),
+        approach: true,
+    })));
+    assert_eq!(counted(&mut stepper, 300), 0, "transfer and blend");
+    send(Command::Stop);
+    assert_eq!(counted(&mut stepper, 300), 0, "stop");
+    assert_eq!(stepper.mode(), Mode::Enabled);
+
+    for _ in 0..20 {
+        send(Command::Jog {
+            velocity_m_s: Vector2::new(0.0, 0.05),
+        });
+        assert_eq!(counted(&mut stepper, 10), 0, "jog");
+    }
+    assert_eq!(
+        counted(&mut stepper, 300),
+        0,
+        "jog stops without heartbeats"
+    );
+
+    faults.set_nan_feedback(true);
+    assert_eq!(counted(&mut stepper, 50), 0, "fault");
+    assert_eq!(stepper.mode(), Mode::Fault);
+    // What the loop handed back is dropped here, off the control thread.
+    handle.collect_garbage();
+}
