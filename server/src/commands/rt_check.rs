@@ -9,6 +9,7 @@ use trident_control::{ControllerConfig, ControllerGains, PlantConfig};
 
 use crate::cli::{CliError, RtCheckArgs, load_robot};
 use crate::runtime::realtime::Grant;
+use crate::runtime::sample::flags;
 use crate::runtime::timing::Quantiles;
 use crate::runtime::{
     self, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome, RealtimeReport,
@@ -130,19 +131,15 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let (mut circles, mut faults) = (0, Vec::new());
     while started.elapsed() < total {
         scan_events(&mut events, &mut circles, &mut faults);
-        match handle.latest().map(|s| (s.mode, s.fault)) {
-            Some((runtime::Mode::Enabled, _)) => {
+        let latest = handle.latest();
+        match latest.map(|s| (s.mode, s.fault, s.flags & flags::TORQUE_ON != 0)) {
+            Some((runtime::Mode::Enabled, _, _)) => {
                 // The circle ends where it starts, so it can go again at once.
                 let _ = handle.command(Command::Start, t);
             }
-            Some((runtime::Mode::Fault, kind)) if kind != FaultKind::None => {
-                // Wait for a controlled stop to finish before resetting.
-                if handle
-                    .latest()
-                    .is_some_and(|s| s.flags & runtime::sample::flags::TORQUE_ON == 0)
-                {
-                    recover(&handle).map_err(failure)?;
-                }
+            // After a fault (and its controlled stop, if any): reset and go on measuring.
+            Some((runtime::Mode::Fault, kind, false)) if kind != FaultKind::None => {
+                recover(&handle).map_err(failure)?;
             }
             _ => {}
         }
