@@ -54,6 +54,9 @@ pub struct RtCheckArgs {
     /// Lock the process's memory.
     #[arg(long)]
     pub lock_memory: bool,
+    /// Hold a CPU latency request on /dev/cpu_dma_latency [µs] (cyclictest holds 0 by default).
+    #[arg(long)]
+    pub cpu_dma_latency_us: Option<u32>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

@@ -770,3 +770,58 @@ fn the_real_loop_thread_keeps_sane_statistics() {
     );
     assert!(samples.iter().any(|s| s.mode == Mode::Enabled));
 }
+
+#[test]
+fn disable_takes_torque_off_and_the_robot_can_be_enabled_again() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.run(50);
+    assert_eq!(rig.cmd(Command::Disable), Answer::Accepted(0));
+    let s = rig.last();
+    assert_eq!((s.mode, s.torque_nm), (Mode::Disabled, Vector3::zeros()));
+    // Coasting with torque off does not fault; enabling again holds wherever it is then.
+    rig.run(200);
+    assert_eq!(rig.last().mode, Mode::Disabled);
+    rig.enable();
+    rig.run(300);
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::Enabled);
+    assert!(
+        s.velocity_m_s.norm() < 0.01 && s.error_m.norm() < 1e-3,
+        "{s:?}"
+    );
+}
+
+/// Reactions are configuration: the same fault with `torque-off` removes torque in the cycle
+/// it is found instead of stopping first.
+#[test]
+fn a_fault_reaction_can_be_torque_off_at_once() {
+    let mut config = RuntimeConfig::default();
+    config.reactions.following_error = runtime::FaultReaction::TorqueOff;
+    let (_, after, _) = run_with_fault(
+        |f| f.set_frozen_encoder(true),
+        config,
+        0.5,
+        FaultKind::FollowingError,
+    );
+    assert_torque_off_at_once(&after);
+    assert!(after.iter().all(|s| s.flags & flags::FAULT_STOP == 0));
+}
+
+/// Overruns on a stalled machine are counted and flagged, and below the limit the loop goes on
+/// running the path.
+#[test]
+fn occasional_overruns_are_counted_without_a_fault() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(circle());
+    rig.faults.set_stalled_write(0.003);
+    rig.run(3);
+    rig.faults.set_stalled_write(0.0);
+    rig.run(100);
+    let stats = rig.handle.stats();
+    assert_eq!(stats.overruns, 3);
+    assert_eq!(stats.max_consecutive_overruns, 3);
+    assert!(stats.missed_deadlines >= 3);
+    assert!(rig.samples.iter().any(|s| s.flags & flags::OVERRUN != 0));
+    assert_eq!(rig.last().mode, Mode::Running);
+}

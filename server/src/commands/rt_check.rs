@@ -100,6 +100,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     config.realtime.fifo_priority = args.fifo_priority;
     config.realtime.cpu = args.cpu;
     config.realtime.lock_memory = args.lock_memory;
+    config.realtime.cpu_dma_latency_us = args.cpu_dma_latency_us;
     config
         .validate()
         .map_err(|e| CliError::bad(format!("--period-us / --fifo-priority: {e}")))?;

@@ -24,6 +24,9 @@ pub struct RealtimeConfig {
     pub cpu: Option<usize>,
     /// Lock the process's memory (mlockall) so the loop never waits on a page fault.
     pub lock_memory: bool,
+    /// Hold a PM QoS request on `/dev/cpu_dma_latency` with this bound [µs] while the loop
+    /// runs, keeping CPUs out of deep idle states (what cyclictest does by default, with 0).
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// Limits the supervisor enforces.

@@ -492,7 +492,7 @@ impl Runtime {
         let thread = std::thread::Builder::new()
             .name("trident-rt".into())
             .spawn(move || {
-                let report = realtime::apply(&config.realtime);
+                let (report, _guard) = realtime::apply(&config.realtime);
                 let _ = report_tx.send(report);
                 let mut cadence = Cadence::new(config.period_s, stats);
                 while !stop.load(Ordering::Relaxed) {
@@ -505,6 +505,8 @@ impl Runtime {
             fifo: realtime::Grant::Refused("loop thread ended early".into()),
             cpu: realtime::Grant::Refused("loop thread ended early".into()),
             memory_lock: realtime::Grant::Refused("loop thread ended early".into()),
+            cpu_dma_latency: realtime::Grant::Refused("loop thread ended early".into()),
+            timer_slack: realtime::Grant::Refused("loop thread ended early".into()),
         });
         Ok(Self {
             handle,

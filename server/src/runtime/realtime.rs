@@ -42,21 +42,37 @@ pub struct RealtimeReport {
     pub cpu: Grant,
     /// Locked memory.
     pub memory_lock: Grant,
+    /// The PM QoS CPU latency request.
+    pub cpu_dma_latency: Grant,
+    /// Timer slack of 1 ns (always asked for: Linux otherwise lets a normal thread's sleeps end
+    /// up to 50 µs late to batch wake-ups).
+    pub timer_slack: Grant,
 }
 
 impl std::fmt::Display for RealtimeReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "SCHED_FIFO {}, CPU pinning {}, memory lock {}",
-            self.fifo, self.cpu, self.memory_lock
+            "SCHED_FIFO {}, CPU pinning {}, memory lock {}, CPU latency request {}, timer slack {}",
+            self.fifo, self.cpu, self.memory_lock, self.cpu_dma_latency, self.timer_slack
         )
     }
 }
 
-/// Apply `config` to the calling thread (the loop thread, before its first cycle).
-pub fn apply(config: &RealtimeConfig) -> RealtimeReport {
-    RealtimeReport {
+/// What must stay alive while the loop runs (the PM QoS request lasts while its file is open).
+#[derive(Debug, Default)]
+pub struct RealtimeGuard {
+    _cpu_dma_latency: Option<std::fs::File>,
+}
+
+/// Apply `config` to the calling thread (the loop thread, before its first cycle); keep the
+/// guard until the loop ends.
+pub fn apply(config: &RealtimeConfig) -> (RealtimeReport, RealtimeGuard) {
+    let (cpu_dma_latency, file) = match config.cpu_dma_latency_us {
+        None => (Grant::NotRequested, None),
+        Some(us) => request_cpu_latency(us),
+    };
+    let report = RealtimeReport {
         fifo: match config.fifo_priority {
             None => Grant::NotRequested,
             Some(priority) => set_fifo(priority),
@@ -70,6 +86,30 @@ pub fn apply(config: &RealtimeConfig) -> RealtimeReport {
         } else {
             Grant::NotRequested
         },
+        cpu_dma_latency,
+        timer_slack: match nix::sys::prctl::set_timerslack(1) {
+            Ok(()) => Grant::Granted("1 ns".into()),
+            Err(e) => Grant::Refused(e.to_string()),
+        },
+    };
+    (
+        report,
+        RealtimeGuard {
+            _cpu_dma_latency: file,
+        },
+    )
+}
+
+fn request_cpu_latency(us: u32) -> (Grant, Option<std::fs::File>) {
+    use std::io::Write;
+    let path = "/dev/cpu_dma_latency";
+    match std::fs::OpenOptions::new().write(true).open(path) {
+        // The kernel takes the bound as a native-endian 32-bit integer.
+        Ok(mut f) => match f.write_all(&(us as i32).to_ne_bytes()) {
+            Ok(()) => (Grant::Granted(format!("{us} µs")), Some(f)),
+            Err(e) => (Grant::Refused(format!("{path}: {e}")), None),
+        },
+        Err(e) => (Grant::Refused(format!("{path}: {e}")), None),
     }
 }
 
@@ -121,7 +161,7 @@ mod tests {
 
     #[test]
     fn nothing_requested_means_nothing_tried() {
-        let r = apply(&RealtimeConfig::default());
+        let (r, _guard) = apply(&RealtimeConfig::default());
         assert_eq!(r.fifo, Grant::NotRequested);
         assert_eq!(r.cpu, Grant::NotRequested);
         assert_eq!(r.memory_lock, Grant::NotRequested);
@@ -136,7 +176,9 @@ mod tests {
                 fifo_priority: Some(10),
                 cpu: Some(0),
                 lock_memory: false,
+                cpu_dma_latency_us: None,
             })
+            .0
         })
         .join()
         .unwrap();
