@@ -23,6 +23,8 @@
 
 pub mod cli;
 pub mod commands;
+pub mod config;
 pub mod csv;
 pub mod figures;
+pub mod recorder;
 pub mod runtime;

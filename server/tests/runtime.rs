@@ -825,3 +825,26 @@ fn occasional_overruns_are_counted_without_a_fault() {
     assert!(rig.samples.iter().any(|s| s.flags & flags::OVERRUN != 0));
     assert_eq!(rig.last().mode, Mode::Running);
 }
+
+/// A stop or e-stop overtakes the command queue and cancels the motion queued before it.
+#[test]
+fn stop_requests_overtake_and_cancel_queued_motion() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.enable();
+    rig.handle_load(circle(), true);
+    let start = rig.handle.send(Command::Start).unwrap();
+    // The e-stop is raised after the start was queued: the start must not run.
+    let handle = rig.handle.clone();
+    let estop = std::thread::spawn(move || handle.estop(Duration::from_secs(5)));
+    std::thread::sleep(Duration::from_millis(50));
+    rig.run(1);
+    assert!(estop.join().unwrap().is_ok());
+    assert_eq!(
+        start.try_answer(),
+        Some(Answer::Refused(Refusal::Cancelled))
+    );
+    assert_eq!(rig.last().mode, Mode::EStop);
+    // Commands queued after it are handled normally.
+    assert_eq!(rig.cmd(Command::Reset), Answer::Accepted(0));
+    assert_eq!(rig.last().mode, Mode::Disabled);
+}

@@ -110,6 +110,9 @@ pub enum Refusal {
     /// A trajectory replacement is still blending in.
     #[error("the previous trajectory change is still blending in; retry shortly")]
     Blending,
+    /// A stop or e-stop requested after this command was queued cancelled it.
+    #[error("cancelled by a stop requested after it")]
+    Cancelled,
 }
 
 const ACCEPTED: u8 = 1;
@@ -158,6 +161,7 @@ impl AnswerSlot {
                 speed_m_s,
             ),
             Refusal::Blending => (5, 0, 0.0),
+            Refusal::Cancelled => (6, 0, 0.0),
         };
         self.code.store(code, Ordering::Relaxed);
         self.mode.store(mode, Ordering::Relaxed);
@@ -181,7 +185,8 @@ impl AnswerSlot {
                         speed_m_s: value,
                         limit_m_s: self.mode.load(Ordering::Relaxed) as f64 / 100.0,
                     },
-                    _ => Refusal::Blending,
+                    5 => Refusal::Blending,
+                    _ => Refusal::Cancelled,
                 }))
             }
             _ => None,
@@ -194,8 +199,46 @@ impl AnswerSlot {
 pub struct Envelope {
     /// The command (the loop takes its payload, leaving [`Command::Taken`]).
     pub command: Command,
+    /// Its place in the order of requests (see [`StopRequests`]).
+    pub ticket: u64,
     /// Where the answer goes.
     pub answer: Arc<AnswerSlot>,
+}
+
+/// Stop and e-stop requests that overtake the command queue: a sender raises the flag with a
+/// ticket newer than every command queued so far, the loop applies it at the start of its next
+/// cycle (even if the queue is full) and refuses the motion commands queued before it.
+#[derive(Debug, Default)]
+pub struct StopRequests {
+    next_ticket: AtomicU64,
+    stop: AtomicU64,
+    estop: AtomicU64,
+}
+
+impl StopRequests {
+    /// A ticket for a new request.
+    pub fn ticket(&self) -> u64 {
+        self.next_ticket.fetch_add(1, Ordering::AcqRel) + 1
+    }
+    /// Ask for a stop; returns its ticket.
+    pub fn request_stop(&self) -> u64 {
+        let t = self.ticket();
+        self.stop.fetch_max(t, Ordering::AcqRel);
+        t
+    }
+    /// Ask for an e-stop; returns its ticket.
+    pub fn request_estop(&self) -> u64 {
+        let t = self.ticket();
+        self.estop.fetch_max(t, Ordering::AcqRel);
+        t
+    }
+    /// The newest stop and e-stop tickets (0 = none yet).
+    pub fn latest(&self) -> (u64, u64) {
+        (
+            self.stop.load(Ordering::Acquire),
+            self.estop.load(Ordering::Acquire),
+        )
+    }
 }
 
 /// What the loop hands back to be dropped off the control thread.
@@ -262,6 +305,7 @@ mod tests {
                 limit_m_s: 0.25,
             },
             Refusal::Blending,
+            Refusal::Cancelled,
         ];
         for r in refusals {
             let slot = AnswerSlot::default();

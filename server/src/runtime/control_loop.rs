@@ -16,7 +16,7 @@ use trident_control::{
     controller::ControlFault,
 };
 
-use super::command::{Answer, Command, Envelope, Garbage, LoadedTrajectory, Refusal};
+use super::command::{Answer, Command, Envelope, Garbage, LoadedTrajectory, Refusal, StopRequests};
 use super::config::{FaultReaction, RuntimeConfig};
 use super::drive::{CycleTime, Drive, DriveFeedback, DriveState};
 use super::motion::{Blend, Jog, PathCursor, blend};
@@ -86,6 +86,9 @@ pub struct ControlLoop {
     seq: u64,
     queue: Arc<ArrayQueue<Envelope>>,
     garbage: Arc<ArrayQueue<Garbage>>,
+    stops: Arc<StopRequests>,
+    applied_stop: u64,
+    applied_estop: u64,
     samples: RingWriter<Sample>,
     events: RingWriter<Event>,
     stats: Arc<LoopStats>,
@@ -103,6 +106,7 @@ pub(crate) struct LoopParts {
     pub home_m: Vector2<f64>,
     pub queue: Arc<ArrayQueue<Envelope>>,
     pub garbage: Arc<ArrayQueue<Garbage>>,
+    pub stops: Arc<StopRequests>,
     pub samples: RingWriter<Sample>,
     pub events: RingWriter<Event>,
     pub stats: Arc<LoopStats>,
@@ -158,6 +162,9 @@ impl ControlLoop {
             seq: 0,
             queue: p.queue,
             garbage: p.garbage,
+            stops: p.stops,
+            applied_stop: 0,
+            applied_estop: 0,
             samples: p.samples,
             events: p.events,
             stats: p.stats,
@@ -390,7 +397,21 @@ impl ControlLoop {
 
     fn handle(&mut self, mut envelope: Envelope) {
         let mode = self.mode;
+        let cancelled = envelope.ticket < self.applied_stop.max(self.applied_estop)
+            && matches!(
+                envelope.command,
+                Command::Enable | Command::Start | Command::Load(_) | Command::Jog { .. }
+            );
         let answer = match &envelope.command {
+            _ if cancelled => {
+                if let Command::Load(_) = &envelope.command
+                    && let Command::Load(t) =
+                        std::mem::replace(&mut envelope.command, Command::Taken)
+                {
+                    self.retire(Garbage::Trajectory(t));
+                }
+                Answer::Refused(Refusal::Cancelled)
+            }
             Command::Enable => match mode {
                 Mode::Disabled => {
                     self.drive.enable();
@@ -418,15 +439,11 @@ impl ControlLoop {
                 _ => Answer::Refused(Refusal::NotAllowed { mode }),
             },
             Command::Stop => {
-                if matches!(mode, Mode::Running | Mode::Jogging) {
-                    self.begin_stop();
-                    self.set_mode(Mode::Stopping);
-                }
+                self.apply_stop();
                 Answer::Accepted(0)
             }
             Command::EStop => {
-                self.torque_off();
-                self.set_mode(Mode::EStop);
+                self.apply_estop();
                 Answer::Accepted(0)
             }
             Command::Reset => match mode {
@@ -495,6 +512,34 @@ impl ControlLoop {
             Answer::Refused(r) => envelope.answer.refuse(r),
         }
         self.retire(Garbage::Envelope(envelope));
+    }
+
+    fn apply_stop(&mut self) {
+        if matches!(self.mode, Mode::Running | Mode::Jogging) {
+            self.begin_stop();
+            self.set_mode(Mode::Stopping);
+        }
+    }
+
+    fn apply_estop(&mut self) {
+        self.torque_off();
+        self.set_mode(Mode::EStop);
+    }
+
+    /// Stop and e-stop requests that overtook the queue.
+    fn take_stop_requests(&mut self) {
+        let (stop, estop) = self.stops.latest();
+        if estop > self.applied_estop {
+            self.applied_estop = estop;
+            self.apply_estop();
+        }
+        if stop > self.applied_stop {
+            self.applied_stop = stop;
+            self.apply_stop();
+        }
+        self.stats
+            .stop_ticket_applied
+            .fetch_max(stop.max(estop), Ordering::Release);
     }
 
     /// Checks on the feedback and the estimate, before the reference is computed.
@@ -641,6 +686,7 @@ impl ControlLoop {
     /// One control cycle at `time`.
     pub fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming) {
         self.time_s += time.dt_s;
+        self.take_stop_requests();
         for _ in 0..MAX_COMMANDS_PER_CYCLE {
             match self.queue.pop() {
                 Some(envelope) => self.handle(envelope),
@@ -765,6 +811,7 @@ impl ControlLoop {
         let sample = Sample {
             seq: self.seq,
             time_s: self.time_s,
+            timestamp_ns: time.now_ns,
             mode: self.mode,
             fault: self.fault,
             controller: self.controller.kind(),

@@ -58,7 +58,7 @@ pub use sample::{Event, EventKind, FaultKind, Mode, Sample};
 pub use sim_drive::{FaultInjector, SimDrive};
 pub use timing::{LoopStats, StatsSnapshot};
 
-use command::{AnswerSlot, Envelope, Garbage};
+use command::{AnswerSlot, Envelope, Garbage, StopRequests};
 use control_loop::LoopParts;
 
 /// Why the runtime could not be built.
@@ -118,6 +118,7 @@ struct Shared {
     mechanism: Mechanism,
     queue: Arc<ArrayQueue<Envelope>>,
     garbage: Arc<ArrayQueue<Garbage>>,
+    stops: Arc<StopRequests>,
     stats: Arc<LoopStats>,
     samples: RingReader<Sample>,
     events: RingReader<Event>,
@@ -155,6 +156,7 @@ impl RuntimeHandle {
         let answer = Arc::new(AnswerSlot::default());
         let envelope = Envelope {
             command,
+            ticket: self.shared.stops.ticket(),
             answer: answer.clone(),
         };
         if self.shared.queue.push(envelope).is_err() {
@@ -177,6 +179,35 @@ impl RuntimeHandle {
             Some(Answer::Refused(r)) => Err(CommandError::Refused(r)),
             None => Err(CommandError::Timeout(timeout)),
         }
+    }
+
+    /// Stop now: overtakes the queue (works even when it is full), cancels motion commands
+    /// queued before it, and is never refused. Returns once the loop has applied it, or after
+    /// `timeout`.
+    pub fn stop(&self, timeout: Duration) -> Result<(), CommandError> {
+        self.overtake(self.shared.stops.request_stop(), timeout)
+    }
+
+    /// E-stop now: torque off at the loop's next cycle, whatever is queued.
+    pub fn estop(&self, timeout: Duration) -> Result<(), CommandError> {
+        self.overtake(self.shared.stops.request_estop(), timeout)
+    }
+
+    fn overtake(&self, ticket: u64, timeout: Duration) -> Result<(), CommandError> {
+        let deadline = std::time::Instant::now() + timeout;
+        while self
+            .shared
+            .stats
+            .stop_ticket_applied
+            .load(Ordering::Acquire)
+            < ticket
+        {
+            if std::time::Instant::now() >= deadline {
+                return Err(CommandError::Timeout(timeout));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Ok(())
     }
 
     /// Where the robot is or is being held: the reference while under control, else the
@@ -306,6 +337,7 @@ pub fn build(
     let queue = Arc::new(ArrayQueue::new(config.command_queue_capacity));
     // Room for every queued command plus the objects each can retire.
     let garbage = Arc::new(ArrayQueue::new(4 * config.command_queue_capacity + 16));
+    let stops = Arc::new(StopRequests::default());
     let stats = Arc::new(LoopStats::default());
     let (samples, sample_reader) = ring::broadcast_ring(config.sample_ring_capacity);
     let (events, event_reader) = ring::broadcast_ring(config.event_ring_capacity);
@@ -326,6 +358,7 @@ pub fn build(
         home_m: model.home_m,
         queue: queue.clone(),
         garbage: garbage.clone(),
+        stops: stops.clone(),
         samples,
         events,
         stats: stats.clone(),
@@ -337,6 +370,7 @@ pub fn build(
             mechanism,
             queue,
             garbage,
+            stops,
             stats,
             samples: sample_reader,
             events: event_reader,

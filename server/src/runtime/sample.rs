@@ -25,6 +25,7 @@ pub enum Mode {
     /// Following a jog velocity command.
     Jogging = 5,
     /// Emergency stop: torque off, latched until reset.
+    #[serde(rename = "estop")]
     EStop = 6,
     /// A fault latched; torque off (after a controlled stop if its reaction says so).
     Fault = 7,
@@ -57,7 +58,7 @@ impl Mode {
             Mode::Running => "running",
             Mode::Stopping => "stopping",
             Mode::Jogging => "jogging",
-            Mode::EStop => "e-stop",
+            Mode::EStop => "estop",
             Mode::Fault => "fault",
         }
     }
@@ -184,6 +185,9 @@ pub struct Sample {
     pub seq: u64,
     /// Control time: the cycle's scheduled start since the loop started [s].
     pub time_s: f64,
+    /// The loop clock (`CLOCK_MONOTONIC` for the real thread) at the cycle's start [ns], for
+    /// end-to-end latency measurements.
+    pub timestamp_ns: u64,
     /// Mode during this cycle (after this cycle's commands and checks).
     pub mode: Mode,
     /// The latched fault, if any.
@@ -287,12 +291,13 @@ impl Fields<'_> {
 }
 
 impl Record for Sample {
-    const WORDS: usize = 32;
+    const WORDS: usize = 33;
 
     fn encode(&self, words: &mut [u64]) {
         let mut w = Words { words, at: 0 };
         w.u(self.seq);
         w.f(self.time_s);
+        w.u(self.timestamp_ns);
         w.u(self.mode as u64
             | (self.fault as u64) << 8
             | (kind_code(self.controller) as u64) << 16
@@ -320,10 +325,12 @@ impl Record for Sample {
         let mut r = Fields { words, at: 0 };
         let seq = r.u();
         let time_s = r.f();
+        let timestamp_ns = r.u();
         let packed = r.u();
         Self {
             seq,
             time_s,
+            timestamp_ns,
             mode: Mode::from_code(packed as u8),
             fault: FaultKind::from_code((packed >> 8) as u8),
             controller: kind_from_code((packed >> 16) as u8),
@@ -468,6 +475,7 @@ mod tests {
             let s = Sample {
                 seq: k,
                 time_s: r(),
+                timestamp_ns: k * 1_000_003,
                 mode: Mode::from_code((k % 8) as u8),
                 fault: FaultKind::from_code((k % 11) as u8),
                 controller: kind_from_code((k % 5) as u8),

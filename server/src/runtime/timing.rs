@@ -165,6 +165,8 @@ pub struct LoopStats {
     pub commands_dropped: AtomicU64,
     /// Retired objects the loop had to drop itself because the garbage queue was full.
     pub garbage_overflow: AtomicU64,
+    /// The newest stop or e-stop ticket the loop has applied.
+    pub stop_ticket_applied: AtomicU64,
 }
 
 /// A plain copy of [`LoopStats`] at one moment.

@@ -1,0 +1,503 @@
+//! Request bodies of the API, parsed and turned into the control core's types (pure: no I/O).
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+use trident_control::controller::{ApdGains, CtGains, JointPdGains};
+use trident_control::npd::{NPD_BOUNDS, NpdAxis};
+use trident_control::trajectory::{
+    CirclePath, CircleStart, Direction, LinePath, MotionLimits, Trajectory, WaypointPath,
+};
+use trident_control::{ControllerGains, ControllerKind};
+
+use super::error::ApiError;
+
+/// One number for both axes, or one per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Per2 {
+    /// Both.
+    Both(f64),
+    /// x, y.
+    Each([f64; 2]),
+}
+
+impl Per2 {
+    fn values(self) -> [f64; 2] {
+        match self {
+            Per2::Both(v) => [v; 2],
+            Per2::Each(v) => v,
+        }
+    }
+}
+
+/// One number for all three actuators, or one each.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Per3 {
+    /// All.
+    All(f64),
+    /// Actuators 1, 2, 3.
+    Each([f64; 3]),
+}
+
+impl Per3 {
+    fn values(self) -> [f64; 3] {
+        match self {
+            Per3::All(v) => [v; 3],
+            Per3::Each(v) => v,
+        }
+    }
+}
+
+/// NCT gains (task space, per axis).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NctGainsBody {
+    /// Proportional coefficient [1/s² in the linear zone].
+    pub kp: Per2,
+    /// Derivative coefficient [1/s in the linear zone].
+    pub kd: Per2,
+    /// Linear zone of the position error [m].
+    pub d1: Per2,
+    /// Linear zone of the error rate [m/s].
+    pub d2: Per2,
+    /// Position exponent, 0.5–1.
+    pub a1: Per2,
+    /// Rate exponent, 1–1.5.
+    pub a2: Per2,
+}
+
+/// NPD gains (joint space, per actuator).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NpdGainsBody {
+    /// [N·m/rad in the linear zone].
+    pub kp: Per3,
+    /// [N·m·s/rad in the linear zone].
+    pub kd: Per3,
+    /// [rad].
+    pub d1: Per3,
+    /// [rad/s].
+    pub d2: Per3,
+    /// 0.5–1.
+    pub a1: Per3,
+    /// 1–1.5.
+    pub a2: Per3,
+}
+
+/// CT gains.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CtGainsBody {
+    /// Klp [1/s²].
+    pub klp: Per2,
+    /// Kld [1/s].
+    pub kld: Per2,
+}
+
+/// APD gains (task-space force law).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApdGainsBody {
+    /// [N/m].
+    pub kp: Per2,
+    /// [N·s/m].
+    pub kd: Per2,
+}
+
+/// PD gains (joint space).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PdGainsBody {
+    /// [N·m/rad].
+    pub kp: Per3,
+    /// [N·m·s/rad].
+    pub kd: Per3,
+}
+
+/// `PUT /api/controller`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", content = "gains", rename_all = "lowercase", deny_unknown_fields)]
+pub enum ControllerBody {
+    /// NCT.
+    Nct(NctGainsBody),
+    /// CT.
+    Ct(CtGainsBody),
+    /// APD.
+    Apd(ApdGainsBody),
+    /// PD.
+    Pd(PdGainsBody),
+    /// NPD.
+    Npd(NpdGainsBody),
+}
+
+fn npd_axes<const N: usize>(
+    kp: [f64; N],
+    kd: [f64; N],
+    d1: [f64; N],
+    d2: [f64; N],
+    a1: [f64; N],
+    a2: [f64; N],
+) -> [NpdAxis; N] {
+    std::array::from_fn(|i| NpdAxis {
+        kp: kp[i],
+        kd: kd[i],
+        d1: d1[i],
+        d2: d2[i],
+        a1: a1[i],
+        a2: a2[i],
+    })
+}
+
+impl ControllerBody {
+    /// The core's gains, validated; a bad one names its field (`gains.a1`, `gains.kp[1]`).
+    pub fn to_gains(self) -> Result<ControllerGains, ApiError> {
+        let gains = match self {
+            ControllerBody::Nct(g) => ControllerGains::Nct(npd_axes(
+                g.kp.values(),
+                g.kd.values(),
+                g.d1.values(),
+                g.d2.values(),
+                g.a1.values(),
+                g.a2.values(),
+            )),
+            ControllerBody::Npd(g) => ControllerGains::Npd(npd_axes(
+                g.kp.values(),
+                g.kd.values(),
+                g.d1.values(),
+                g.d2.values(),
+                g.a1.values(),
+                g.a2.values(),
+            )),
+            ControllerBody::Ct(g) => ControllerGains::Ct(CtGains {
+                klp: g.klp.values(),
+                kld: g.kld.values(),
+            }),
+            ControllerBody::Apd(g) => ControllerGains::Apd(ApdGains {
+                kp: g.kp.values(),
+                kd: g.kd.values(),
+            }),
+            ControllerBody::Pd(g) => ControllerGains::Pd(JointPdGains {
+                kp: g.kp.values(),
+                kd: g.kd.values(),
+            }),
+        };
+        gains.validate().map_err(|e| {
+            // The core names NPD axes as `a1[0]`; the API's field is the gain.
+            let name = e.field.split('[').next().unwrap_or(&e.field).to_string();
+            ApiError::unprocessable("invalid_gains", e.to_string())
+                .with_field(format!("gains.{name}"))
+        })?;
+        Ok(gains)
+    }
+
+    /// The request form of `gains` (per-axis arrays).
+    pub fn from_gains(gains: &ControllerGains) -> Self {
+        let p2 = |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 2]| Per2::Each([f(&a[0]), f(&a[1])]);
+        let p3 = |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 3]| {
+            Per3::Each([f(&a[0]), f(&a[1]), f(&a[2])])
+        };
+        match gains {
+            ControllerGains::Nct(a) => ControllerBody::Nct(NctGainsBody {
+                kp: p2(|x| x.kp, a),
+                kd: p2(|x| x.kd, a),
+                d1: p2(|x| x.d1, a),
+                d2: p2(|x| x.d2, a),
+                a1: p2(|x| x.a1, a),
+                a2: p2(|x| x.a2, a),
+            }),
+            ControllerGains::Npd(a) => ControllerBody::Npd(NpdGainsBody {
+                kp: p3(|x| x.kp, a),
+                kd: p3(|x| x.kd, a),
+                d1: p3(|x| x.d1, a),
+                d2: p3(|x| x.d2, a),
+                a1: p3(|x| x.a1, a),
+                a2: p3(|x| x.a2, a),
+            }),
+            ControllerGains::Ct(g) => ControllerBody::Ct(CtGainsBody {
+                klp: Per2::Each(g.klp),
+                kld: Per2::Each(g.kld),
+            }),
+            ControllerGains::Apd(g) => ControllerBody::Apd(ApdGainsBody {
+                kp: Per2::Each(g.kp),
+                kd: Per2::Each(g.kd),
+            }),
+            ControllerGains::Pd(g) => ControllerBody::Pd(PdGainsBody {
+                kp: Per3::Each(g.kp),
+                kd: Per3::Each(g.kd),
+            }),
+        }
+    }
+}
+
+/// The allowed range of every gain of `kind`: `(name, min, max)`.
+pub fn gain_bounds(kind: ControllerKind) -> Vec<(&'static str, f64, f64)> {
+    use trident_control::controller::LINEAR_BOUNDS;
+    let linear = |prefix: &str| {
+        LINEAR_BOUNDS
+            .iter()
+            .filter(|(n, _, _)| n.starts_with(prefix))
+            .map(|(n, lo, hi)| (n.split('.').nth(1).unwrap_or(n), *lo, *hi))
+            .collect::<Vec<_>>()
+    };
+    match kind {
+        ControllerKind::Nct | ControllerKind::Npd => NPD_BOUNDS.to_vec(),
+        ControllerKind::Ct => linear("ct."),
+        ControllerKind::Apd => linear("apd."),
+        ControllerKind::Pd => linear("pd."),
+    }
+}
+
+fn point(field: &str, p: [f64; 2]) -> Result<Vector2<f64>, ApiError> {
+    if p.iter().all(|v| v.is_finite()) {
+        Ok(Vector2::from(p))
+    } else {
+        Err(ApiError::unprocessable("invalid_trajectory", format!("`{field}` must be finite"))
+            .with_field(field))
+    }
+}
+
+/// `POST /api/trajectory`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum TrajectoryBody {
+    /// The paper's line.
+    PaperLine {
+        /// Prepend a move from the current position (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
+    /// The paper's circle.
+    PaperCircle {
+        /// Prepend a move from the current position (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
+    /// A straight S-curve move.
+    Line {
+        /// Start [m].
+        from: [f64; 2],
+        /// End [m].
+        to: [f64; 2],
+        /// [m/s].
+        vmax: f64,
+        /// [m/s²].
+        amax: f64,
+        /// [m/s³].
+        jmax: f64,
+        /// Prepend a move from the current position (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
+    /// A circle.
+    Circle {
+        /// Centre [m].
+        center: [f64; 2],
+        /// Start point [m] (sets the radius).
+        start: [f64; 2],
+        /// Speed [m/s].
+        speed: f64,
+        /// Revolutions (default 1).
+        #[serde(default)]
+        turns: Option<f64>,
+        /// `ccw` (default) or `cw`.
+        #[serde(default)]
+        direction: Option<String>,
+        /// Ramp-in acceleration [m/s²] (default 10).
+        #[serde(default)]
+        amax: Option<f64>,
+        /// Ramp-in jerk [m/s³] (default 400).
+        #[serde(default)]
+        jmax: Option<f64>,
+        /// Prepend a move from the current position (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
+    /// Straight segments through waypoints, stopping at each.
+    Waypoints {
+        /// The points [m].
+        points: Vec<[f64; 2]>,
+        /// [m/s].
+        vmax: f64,
+        /// [m/s²].
+        amax: f64,
+        /// [m/s³].
+        jmax: f64,
+        /// Prepend a move from the current position (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
+}
+
+fn trajectory_error(e: trident_control::trajectory::TrajectoryError) -> ApiError {
+    use trident_control::trajectory::TrajectoryError as E;
+    let field = match &e {
+        E::Invalid { field, .. } => Some(field.clone()),
+        _ => None,
+    };
+    let error = ApiError::unprocessable("invalid_trajectory", e.to_string());
+    match field {
+        Some(f) => error.with_field(f),
+        None => error,
+    }
+}
+
+impl TrajectoryBody {
+    /// Whether to prepend the approach move.
+    pub fn approach(&self) -> bool {
+        match self {
+            TrajectoryBody::PaperLine { approach }
+            | TrajectoryBody::PaperCircle { approach }
+            | TrajectoryBody::Line { approach, .. }
+            | TrajectoryBody::Circle { approach, .. }
+            | TrajectoryBody::Waypoints { approach, .. } => approach.unwrap_or(true),
+        }
+    }
+
+    /// A short name for listings.
+    pub fn name(&self) -> &'static str {
+        match self {
+            TrajectoryBody::PaperLine { .. } => "paper-line",
+            TrajectoryBody::PaperCircle { .. } => "paper-circle",
+            TrajectoryBody::Line { .. } => "line",
+            TrajectoryBody::Circle { .. } => "circle",
+            TrajectoryBody::Waypoints { .. } => "waypoints",
+        }
+    }
+
+    /// Build the trajectory (parameter checks; the path is validated against the robot later).
+    pub fn to_trajectory(&self) -> Result<Trajectory, ApiError> {
+        let limits = |vmax: f64, amax: f64, jmax: f64| MotionLimits {
+            max_velocity: vmax,
+            max_acceleration: amax,
+            max_jerk: jmax,
+        };
+        match self {
+            TrajectoryBody::PaperLine { .. } => Ok(Trajectory::Line(LinePath::paper())),
+            TrajectoryBody::PaperCircle { .. } => Ok(Trajectory::Circle(CirclePath::paper())),
+            TrajectoryBody::Line {
+                from,
+                to,
+                vmax,
+                amax,
+                jmax,
+                ..
+            } => LinePath::new(
+                point("from", *from)?,
+                point("to", *to)?,
+                &limits(*vmax, *amax, *jmax),
+            )
+            .map(Trajectory::Line)
+            .map_err(trajectory_error),
+            TrajectoryBody::Circle {
+                center,
+                start,
+                speed,
+                turns,
+                direction,
+                amax,
+                jmax,
+                ..
+            } => {
+                let direction = match direction.as_deref() {
+                    None | Some("ccw") => Direction::Ccw,
+                    Some("cw") => Direction::Cw,
+                    Some(other) => {
+                        return Err(ApiError::unprocessable(
+                            "invalid_trajectory",
+                            format!("`direction` must be \"ccw\" or \"cw\", got {other:?}"),
+                        )
+                        .with_field("direction"));
+                    }
+                };
+                CirclePath::new(
+                    point("center", *center)?,
+                    point("start", *start)?,
+                    *speed,
+                    turns.unwrap_or(1.0),
+                    direction,
+                    CircleStart::Ramp {
+                        max_acceleration: amax.unwrap_or(10.0),
+                        max_jerk: jmax.unwrap_or(400.0),
+                    },
+                )
+                .map(Trajectory::Circle)
+                .map_err(trajectory_error)
+            }
+            TrajectoryBody::Waypoints {
+                points,
+                vmax,
+                amax,
+                jmax,
+                ..
+            } => {
+                let pts = points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| point(&format!("points[{i}]"), *p))
+                    .collect::<Result<Vec<_>, _>>()?;
+                WaypointPath::new(&pts, &limits(*vmax, *amax, *jmax))
+                    .map(Trajectory::Waypoints)
+                    .map_err(trajectory_error)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nct_gains_take_numbers_or_pairs_and_name_a_bad_field() {
+        let body: ControllerBody = serde_json::from_str(
+            r#"{"kind":"nct","gains":{"kp":4000,"kd":[30,31],"d1":0.001,"d2":0.01,"a1":0.7,"a2":1.2}}"#,
+        )
+        .unwrap();
+        let ControllerGains::Nct(axes) = body.to_gains().unwrap() else {
+            panic!("nct")
+        };
+        assert_eq!((axes[0].kp, axes[1].kd), (4000.0, 31.0));
+        let bad: ControllerBody = serde_json::from_str(
+            r#"{"kind":"nct","gains":{"kp":4000,"kd":30,"d1":0.001,"d2":0.01,"a1":2,"a2":1.2}}"#,
+        )
+        .unwrap();
+        let e = bad.to_gains().unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("gains.a1"));
+        assert_eq!(e.status, 422);
+        assert!(serde_json::from_str::<ControllerBody>(
+            r#"{"kind":"ct","gains":{"klp":1,"kld":1,"extra":1}}"#
+        )
+        .is_err());
+        for g in [
+            ControllerGains::NCT_PAPER_1,
+            ControllerGains::CT_PAPER,
+            ControllerGains::default_for(ControllerKind::Npd),
+            ControllerGains::default_for(ControllerKind::Pd),
+            ControllerGains::default_for(ControllerKind::Apd),
+        ] {
+            assert_eq!(ControllerBody::from_gains(&g).to_gains().unwrap(), g);
+        }
+    }
+
+    #[test]
+    fn trajectories_parse_with_their_defaults() {
+        let t: TrajectoryBody = serde_json::from_str(r#"{"kind":"paper-circle"}"#).unwrap();
+        assert!(t.approach());
+        assert_eq!(t.to_trajectory().unwrap(), Trajectory::Circle(CirclePath::paper()));
+        let t: TrajectoryBody = serde_json::from_str(
+            r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.3],"speed":0.3,"turns":0.5,"direction":"cw","approach":false}"#,
+        )
+        .unwrap();
+        assert!(!t.approach());
+        assert!(t.to_trajectory().is_ok());
+        let t: TrajectoryBody = serde_json::from_str(
+            r#"{"kind":"line","from":[0.25,0.2],"to":[0.3,0.2],"vmax":-1,"amax":1,"jmax":1}"#,
+        )
+        .unwrap();
+        let e = t.to_trajectory().unwrap_err();
+        assert_eq!(e.status, 422);
+        assert!(e.field.is_some(), "{e:?}");
+        assert!(serde_json::from_str::<TrajectoryBody>(r#"{"kind":"spiral"}"#).is_err());
+    }
+}

@@ -1,0 +1,302 @@
+//! The server's configuration file (TOML), its defaults and its validation.
+//!
+//! Every key is optional; a missing key takes its default (see `assets/trident.toml`, the
+//! commented default). Unknown keys and out-of-range values stop start-up with the key's name.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use trident_control::ControllerKind;
+
+use crate::runtime::RuntimeConfig;
+
+/// Tokens of the two roles.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AuthConfig {
+    /// Operator token (none: generated at start-up and printed).
+    pub operator_token: Option<String>,
+    /// Viewer token (none: generated at start-up and printed).
+    pub viewer_token: Option<String>,
+}
+
+/// The live stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StreamConfig {
+    /// Origins allowed to open the WebSocket besides the server's own (e.g.
+    /// `http://localhost:5173`). Clients that send no Origin (scripts) are allowed.
+    pub allowed_origins: Vec<String>,
+    /// Frame rate when the client asks for none [Hz].
+    pub default_rate_hz: f64,
+    /// Highest frame rate a client may ask for [Hz].
+    pub max_rate_hz: f64,
+    /// Frames queued per client before new ones are dropped.
+    pub client_queue_frames: usize,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self {
+            allowed_origins: Vec::new(),
+            default_rate_hz: 50.0,
+            max_rate_hz: 500.0,
+            client_queue_frames: 64,
+        }
+    }
+}
+
+/// HTTP limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HttpConfig {
+    /// Largest request body [bytes].
+    pub body_limit_bytes: usize,
+    /// Sustained mutating requests per client [1/s].
+    pub rate_limit_per_s: f64,
+    /// Burst of mutating requests per client.
+    pub rate_limit_burst: f64,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self {
+            body_limit_bytes: 64 * 1024,
+            rate_limit_per_s: 50.0,
+            rate_limit_burst: 100.0,
+        }
+    }
+}
+
+/// The control lease.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LeaseConfig {
+    /// A lease expires this long after it was taken or last renewed [s].
+    pub ttl_s: f64,
+}
+
+impl Default for LeaseConfig {
+    fn default() -> Self {
+        Self { ttl_s: 30.0 }
+    }
+}
+
+/// The run recorder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecorderConfig {
+    /// Data reaches the disk (fsync) at least this often [s]; a crash loses at most this much.
+    pub flush_interval_s: f64,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self {
+            flush_interval_s: 1.0,
+        }
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// Address to listen on (loopback by default).
+    pub listen: String,
+    /// Robot description file (none: the shipped one).
+    pub robot: Option<PathBuf>,
+    /// Plant preset (`ideal`, `frictionless`, `paper`) or plant file for the simulated robot.
+    pub plant: String,
+    /// Where recorded runs go.
+    pub runs_dir: PathBuf,
+    /// The controller at start-up (with its default gains).
+    pub controller: ControllerKind,
+    /// The real-time runtime: period, limits, fault reactions, stop, jog.
+    pub runtime: RuntimeConfig,
+    /// Tokens.
+    pub auth: AuthConfig,
+    /// The WebSocket stream.
+    pub stream: StreamConfig,
+    /// HTTP limits.
+    pub http: HttpConfig,
+    /// The control lease.
+    pub lease: LeaseConfig,
+    /// The run recorder.
+    pub recorder: RecorderConfig,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            listen: "127.0.0.1:8080".into(),
+            robot: None,
+            plant: "paper".into(),
+            runs_dir: "runs".into(),
+            controller: ControllerKind::Nct,
+            runtime: RuntimeConfig::default(),
+            auth: AuthConfig::default(),
+            stream: StreamConfig::default(),
+            http: HttpConfig::default(),
+            lease: LeaseConfig::default(),
+            recorder: RecorderConfig::default(),
+        }
+    }
+}
+
+/// The configuration is unusable; the message names the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFileError {
+    /// The file could not be read.
+    #[error("cannot read configuration {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not valid TOML for this schema (unknown key, wrong type); toml's message names the key.
+    #[error("configuration {path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// toml's message.
+        message: String,
+    },
+    /// A value is out of range.
+    #[error("configuration: `{key}` {reason}")]
+    Invalid {
+        /// The key, e.g. `http.rate_limit_per_s`.
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn invalid(key: &str, reason: impl Into<String>) -> ConfigFileError {
+    ConfigFileError::Invalid {
+        key: key.into(),
+        reason: reason.into(),
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ConfigFileError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            format!("must be finite and positive, got {v}"),
+        ))
+    }
+}
+
+impl ServerConfig {
+    /// Parse TOML text (`path` only names the source in errors).
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigFileError> {
+        toml::from_str(text).map_err(|e| ConfigFileError::Parse {
+            path: path.into(),
+            message: e.to_string().trim().replace('\n', " "),
+        })
+    }
+
+    /// Read and parse a file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigFileError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Read {
+            path: path.into(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Check every value; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ConfigFileError> {
+        if self.listen.parse::<std::net::SocketAddr>().is_err() {
+            return Err(invalid(
+                "listen",
+                format!("must be ADDRESS:PORT, got {:?}", self.listen),
+            ));
+        }
+        self.runtime
+            .validate()
+            .map_err(|e| ConfigFileError::Invalid {
+                key: format!("runtime.{}", e.key),
+                reason: e.reason,
+            })?;
+        for (key, token) in [
+            ("auth.operator_token", &self.auth.operator_token),
+            ("auth.viewer_token", &self.auth.viewer_token),
+        ] {
+            if let Some(t) = token
+                && (t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c.is_control()))
+            {
+                return Err(invalid(key, "must be at least 8 characters without spaces"));
+            }
+        }
+        if self.auth.operator_token.is_some() && self.auth.operator_token == self.auth.viewer_token
+        {
+            return Err(invalid(
+                "auth.viewer_token",
+                "must differ from the operator token",
+            ));
+        }
+        positive("stream.default_rate_hz", self.stream.default_rate_hz)?;
+        positive("stream.max_rate_hz", self.stream.max_rate_hz)?;
+        if self.stream.default_rate_hz > self.stream.max_rate_hz {
+            return Err(invalid(
+                "stream.default_rate_hz",
+                "must not exceed stream.max_rate_hz",
+            ));
+        }
+        if self.stream.client_queue_frames == 0 {
+            return Err(invalid("stream.client_queue_frames", "must be at least 1"));
+        }
+        for (i, origin) in self.stream.allowed_origins.iter().enumerate() {
+            if !(origin.starts_with("http://") || origin.starts_with("https://")) {
+                return Err(invalid(
+                    &format!("stream.allowed_origins[{i}]"),
+                    format!("must start with http:// or https://, got {origin:?}"),
+                ));
+            }
+        }
+        if self.http.body_limit_bytes < 1024 {
+            return Err(invalid("http.body_limit_bytes", "must be at least 1024"));
+        }
+        positive("http.rate_limit_per_s", self.http.rate_limit_per_s)?;
+        if !(self.http.rate_limit_burst.is_finite() && self.http.rate_limit_burst >= 1.0) {
+            return Err(invalid("http.rate_limit_burst", "must be at least 1"));
+        }
+        positive("lease.ttl_s", self.lease.ttl_s)?;
+        positive("recorder.flush_interval_s", self.recorder.flush_interval_s)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_default_file_parses_to_the_defaults() {
+        let text = include_str!("../../assets/trident.toml");
+        let c = ServerConfig::from_toml_str(text, Path::new("trident.toml")).unwrap();
+        c.validate().unwrap();
+        assert_eq!(c, ServerConfig::default());
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let p = Path::new("x.toml");
+        let e = ServerConfig::from_toml_str("[http]\nrate_limit = 5\n", p).unwrap_err();
+        assert!(e.to_string().contains("rate_limit"), "{e}");
+        let c =
+            ServerConfig::from_toml_str("[runtime.limits]\nfollowing_error_m = -1\n", p).unwrap();
+        let e = c.validate().unwrap_err();
+        assert!(
+            e.to_string().contains("runtime.limits.following_error_m"),
+            "{e}"
+        );
+        let c = ServerConfig::from_toml_str("listen = \"localhost\"\n", p).unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("`listen`"));
+    }
+}
