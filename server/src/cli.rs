@@ -15,14 +15,16 @@ use crate::commands;
 #[derive(Debug, Parser)]
 #[command(name = "trident", version, about)]
 pub struct Cli {
-    /// What to do.
+    /// What to do (default: `serve` with its defaults).
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
 }
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the control loop on the simulated robot and the web server (the default).
+    Serve(ServeArgs),
     /// Reproduce an experiment offline, with CSVs, a summary and figures.
     Experiment(ExperimentArgs),
     /// Open-loop replay of a torque recording through a plant.
@@ -31,6 +33,35 @@ pub enum Command {
     Trajectory(TrajectoryArgs),
     /// Run the real-time loop on the simulated robot and print its timing statistics.
     RtCheck(RtCheckArgs),
+}
+
+/// `trident serve`.
+#[derive(Debug, Default, clap::Args)]
+pub struct ServeArgs {
+    /// Configuration file (TOML; see assets/trident.toml). Flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Listen address, ADDRESS:PORT (port 0 picks a free one).
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// Where recorded runs go.
+    #[arg(long)]
+    pub runs_dir: Option<PathBuf>,
+    /// Operator token (else TRIDENT_OPERATOR_TOKEN, the file, or generated).
+    #[arg(long)]
+    pub operator_token: Option<String>,
+    /// Viewer token (else TRIDENT_VIEWER_TOKEN, the file, or generated).
+    #[arg(long)]
+    pub viewer_token: Option<String>,
+    /// Plant preset or file for the simulated robot.
+    #[arg(long)]
+    pub plant: Option<String>,
+    /// Robot description TOML.
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Control period [s].
+    #[arg(long)]
+    pub period_s: Option<f64>,
 }
 
 /// `trident rt-check`.
@@ -222,7 +253,8 @@ pub fn load_robot(path: Option<&PathBuf>) -> Result<RobotDescription, CliError> 
 
 /// Run a parsed command line.
 pub fn run(cli: Cli) -> Result<(), CliError> {
-    match cli.command {
+    match cli.command.unwrap_or(Command::Serve(ServeArgs::default())) {
+        Command::Serve(args) => commands::serve::run(&args),
         Command::Experiment(args) => commands::experiment::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Trajectory(args) => commands::trajectory::run(&args),

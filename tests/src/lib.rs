@@ -133,3 +133,122 @@ impl Table {
         self.rows.iter().map(|r| r[i]).collect()
     }
 }
+
+/// A `trident serve` process on a free port, with its own runs directory.
+pub struct ServerProcess {
+    /// The child.
+    pub child: std::process::Child,
+    /// Where it listens.
+    pub addr: std::net::SocketAddr,
+    /// Its runs directory.
+    pub runs_dir: PathBuf,
+    /// What it printed at start-up.
+    pub banner: String,
+}
+
+/// The operator token the harness starts servers with.
+pub const OPERATOR_TOKEN: &str = "e2e-operator-token";
+/// The viewer token the harness starts servers with.
+pub const VIEWER_TOKEN: &str = "e2e-viewer-token";
+
+impl ServerProcess {
+    /// Start `trident serve` in `dir` on 127.0.0.1:0 and wait for its banner.
+    pub fn start(dir: &Path) -> Self {
+        use std::io::{BufRead, BufReader};
+        let runs_dir = dir.join("runs");
+        let mut child = Command::new(trident_bin())
+            .args(["serve", "--listen", "127.0.0.1:0", "--runs-dir"])
+            .arg(&runs_dir)
+            .args([
+                "--operator-token",
+                OPERATOR_TOKEN,
+                "--viewer-token",
+                VIEWER_TOKEN,
+            ])
+            .current_dir(dir)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .expect("starting trident serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut lines = BufReader::new(stdout).lines();
+        let mut banner = String::new();
+        let mut addr = None;
+        // The banner ends with the "try:" line.
+        loop {
+            let line = lines
+                .next()
+                .expect("trident serve exited before printing its banner")
+                .expect("reading stdout");
+            banner.push_str(&line);
+            banner.push('\n');
+            if let Some(rest) = line.strip_prefix("Trident on http://") {
+                let a = rest.split_whitespace().next().expect("address");
+                addr = Some(a.parse().expect("a socket address"));
+            }
+            if line.trim_start().starts_with("try:") {
+                break;
+            }
+        }
+        let addr = addr.expect("the banner names the address");
+        // Keep draining stdout so the server never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        Self {
+            child,
+            addr,
+            runs_dir,
+            banner,
+        }
+    }
+
+    /// One HTTP/1.1 request; (status, body).
+    pub fn http(
+        &self,
+        method: &str,
+        path: &str,
+        lease: Option<&str>,
+        body: Option<&str>,
+    ) -> (u16, String) {
+        use std::io::{Read, Write};
+        let mut stream = std::net::TcpStream::connect(self.addr).expect("connect");
+        stream
+            .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+            .expect("timeout");
+        let body = body.unwrap_or("");
+        let lease = lease.map_or(String::new(), |l| format!("X-Lease-Id: {l}\r\n"));
+        let request = format!(
+            "{method} {path} HTTP/1.1\r\nHost: {}\r\nAuthorization: Bearer {OPERATOR_TOKEN}\r\n{lease}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            self.addr,
+            body.len()
+        );
+        stream.write_all(request.as_bytes()).expect("write");
+        let mut response = String::new();
+        stream.read_to_string(&mut response).expect("read");
+        let status = response
+            .split_whitespace()
+            .nth(1)
+            .and_then(|s| s.parse().ok())
+            .expect("status line");
+        let body = response
+            .split_once("\r\n\r\n")
+            .map(|(_, b)| b.to_string())
+            .unwrap_or_default();
+        (status, body)
+    }
+
+    /// Send a signal to the process (e.g. "TERM", "KILL").
+    pub fn signal(&self, name: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{name}"), &self.child.id().to_string()])
+            .status()
+            .expect("kill");
+        assert!(status.success());
+    }
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}

@@ -352,3 +352,133 @@ fn rt_check_refuses_a_period_out_of_range() {
         "period_s",
     );
 }
+
+mod serve {
+    use std::time::{Duration, Instant};
+
+    use trident_tests::ServerProcess;
+
+    fn json(text: &str) -> serde_json::Value {
+        // Bodies may come chunked: take the JSON object inside.
+        let start = text.find('{').unwrap_or(0);
+        let end = text.rfind('}').map_or(text.len(), |i| i + 1);
+        serde_json::from_str(&text[start..end]).unwrap_or_else(|e| panic!("{e}: {text}"))
+    }
+
+    const PAPER_CIRCLE: &str = r#"{"kind":"paper-circle"}"#;
+    /// The paper's circle, five times round (a run long enough to be killed in the middle).
+    const LONG_CIRCLE: &str =
+        r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.31],"speed":0.5,"turns":5}"#;
+
+    /// Lease, enable, load `trajectory` and start it.
+    fn start_circle(server: &ServerProcess, trajectory: &str) -> String {
+        let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+        assert_eq!(status, 200, "{body}");
+        let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+        let (status, body) = server.http("POST", "/api/motion/enable", Some(&lease), None);
+        assert_eq!(status, 200, "{body}");
+        std::thread::sleep(Duration::from_millis(100));
+        let (status, body) = server.http("POST", "/api/trajectory", Some(&lease), Some(trajectory));
+        assert_eq!(status, 200, "{body}");
+        let (status, body) = server.http("POST", "/api/motion/start", Some(&lease), None);
+        assert_eq!(status, 200, "{body}");
+        lease
+    }
+
+    fn only_run(runs_dir: &std::path::Path) -> std::path::PathBuf {
+        let runs: Vec<_> = std::fs::read_dir(runs_dir).unwrap().flatten().collect();
+        assert_eq!(runs.len(), 1, "one run recorded");
+        runs[0].path()
+    }
+
+    #[test]
+    fn serve_prints_how_to_log_in_and_answers() {
+        let dir = tempfile::tempdir().unwrap();
+        let server = ServerProcess::start(dir.path());
+        assert!(
+            server.banner.contains("operator token: e2e-operator-token"),
+            "{}",
+            server.banner
+        );
+        assert!(server.banner.contains("viewer token:"));
+        let (status, body) = server.http("GET", "/api/state", None, None);
+        assert_eq!(status, 200, "{body}");
+        assert!(json(&body)["mode"].is_string());
+    }
+
+    #[test]
+    fn a_run_killed_with_sigkill_is_readable_up_to_its_last_flush() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut server = ServerProcess::start(dir.path());
+        start_circle(&server, LONG_CIRCLE);
+        std::thread::sleep(Duration::from_millis(2500));
+        server.signal("KILL");
+        let _ = server.child.wait();
+        let run = only_run(&server.runs_dir);
+        let manifest = json(&std::fs::read_to_string(run.join("manifest.json")).unwrap());
+        assert_eq!(
+            manifest["status"], "recording",
+            "killed before it could close"
+        );
+        let csv = std::fs::read_to_string(run.join("samples.csv")).unwrap();
+        let complete: Vec<&str> = csv.lines().take(csv.matches('\n').count()).collect();
+        assert!(complete[0].starts_with("seq,t,mode,"));
+        // 2.5 s at 2 ms is ~1250 rows; at most the last flush interval (1 s) may be missing.
+        assert!(complete.len() > 500, "{} rows survived", complete.len());
+        let columns = complete[0].split(',').count();
+        let mut previous = None;
+        for row in &complete[1..] {
+            let fields: Vec<&str> = row.split(',').collect();
+            assert_eq!(fields.len(), columns, "a whole row: {row}");
+            let seq: u64 = fields[0].parse().unwrap();
+            if let Some(p) = previous {
+                assert_eq!(seq, p + 1, "no gaps");
+            }
+            previous = Some(seq);
+        }
+    }
+
+    #[test]
+    fn sigterm_during_motion_stops_the_robot_and_completes_the_recording() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut server = ServerProcess::start(dir.path());
+        start_circle(&server, PAPER_CIRCLE);
+        std::thread::sleep(Duration::from_millis(1200));
+        server.signal("TERM");
+        let started = Instant::now();
+        let status = loop {
+            if let Some(s) = server.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                started.elapsed() < Duration::from_secs(10),
+                "did not exit after SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert!(status.success(), "{status:?}");
+        let run = only_run(&server.runs_dir);
+        let manifest = json(&std::fs::read_to_string(run.join("manifest.json")).unwrap());
+        assert_eq!(manifest["status"], "complete");
+        let csv = std::fs::read_to_string(run.join("samples.csv")).unwrap();
+        assert_eq!(
+            csv.lines().count() as u64,
+            manifest["samples"].as_u64().unwrap() + 1
+        );
+        let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+        assert!(
+            ["enabled", "disabled"].contains(&last[2]),
+            "ended {}",
+            last[2]
+        );
+        // Stopped: the robot's speed at the end is small.
+        let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+        let speed = f64::hypot(
+            last[col("vx")].parse().unwrap(),
+            last[col("vy")].parse().unwrap(),
+        );
+        assert!(speed < 0.02, "still moving at {speed} m/s");
+        assert!(manifest["end_reason"].as_str().is_some());
+    }
+}

@@ -50,7 +50,11 @@ pub fn generate_token() -> String {
 
 /// Compare without an early exit, so response time says nothing about the token.
 fn same(a: &str, b: &str) -> bool {
-    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    a.len() == b.len()
+        && a.bytes()
+            .zip(b.bytes())
+            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
+            == 0
 }
 
 impl Tokens {
@@ -289,15 +293,23 @@ mod tests {
         let t = tokens();
         let mut h = HeaderMap::new();
         assert_eq!(t.authenticate(&h, None).unwrap_err().status, 401);
-        h.insert(header::AUTHORIZATION, "Bearer viewer-token".parse().unwrap());
+        h.insert(
+            header::AUTHORIZATION,
+            "Bearer viewer-token".parse().unwrap(),
+        );
         assert_eq!(t.authenticate(&h, None).unwrap().0, Role::Viewer);
         h.insert(header::AUTHORIZATION, "Bearer nope".parse().unwrap());
         assert_eq!(t.authenticate(&h, None).unwrap_err().status, 401);
         assert_eq!(
-            t.authenticate(&HeaderMap::new(), Some("operator-token")).unwrap().0,
+            t.authenticate(&HeaderMap::new(), Some("operator-token"))
+                .unwrap()
+                .0,
             Role::Operator
         );
-        assert_eq!(require(Role::Viewer, Role::Operator).unwrap_err().status, 403);
+        assert_eq!(
+            require(Role::Viewer, Role::Operator).unwrap_err().status,
+            403
+        );
         assert!(require(Role::Operator, Role::Viewer).is_ok());
         assert_ne!(generate_token(), generate_token());
         assert_eq!(generate_token().len(), 32);
@@ -313,15 +325,21 @@ mod tests {
         book.check(Some(&a.id), t0).unwrap();
         assert_eq!(book.check(Some("other"), t0).unwrap_err().status, 409);
         // Renewal keeps the id and moves the expiry.
-        let renewed = book.acquire(Some(&a.id), "alice", ttl, t0 + ttl / 2).unwrap();
+        let renewed = book
+            .acquire(Some(&a.id), "alice", ttl, t0 + ttl / 2)
+            .unwrap();
         assert_eq!(renewed.id, a.id);
         book.check(Some(&a.id), t0 + ttl).unwrap();
         // After expiry anyone may take it.
-        let b = book
-            .acquire(None, "bob", ttl, t0 + ttl * 2)
-            .unwrap();
-        assert_eq!(book.check(Some(&a.id), t0 + ttl * 2).unwrap_err().status, 409);
-        assert_eq!(book.release(Some(&a.id), t0 + ttl * 2).unwrap_err().status, 409);
+        let b = book.acquire(None, "bob", ttl, t0 + ttl * 2).unwrap();
+        assert_eq!(
+            book.check(Some(&a.id), t0 + ttl * 2).unwrap_err().status,
+            409
+        );
+        assert_eq!(
+            book.release(Some(&a.id), t0 + ttl * 2).unwrap_err().status,
+            409
+        );
         book.release(Some(&b.id), t0 + ttl * 2).unwrap();
         assert_eq!(book.view(t0 + ttl * 2), None);
     }
@@ -334,7 +352,10 @@ mod tests {
             r.take("a", t0).unwrap();
         }
         let e = r.take("a", t0).unwrap_err();
-        assert_eq!((e.status, e.retry_after_s), (StatusCode::TOO_MANY_REQUESTS, Some(1)));
+        assert_eq!(
+            (e.status, e.retry_after_s),
+            (StatusCode::TOO_MANY_REQUESTS, Some(1))
+        );
         r.take("b", t0).unwrap();
         r.take("a", t0 + Duration::from_millis(100)).unwrap();
     }

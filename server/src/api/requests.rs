@@ -117,7 +117,12 @@ pub struct PdGainsBody {
 
 /// `PUT /api/controller`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", content = "gains", rename_all = "lowercase", deny_unknown_fields)]
+#[serde(
+    tag = "kind",
+    content = "gains",
+    rename_all = "lowercase",
+    deny_unknown_fields
+)]
 pub enum ControllerBody {
     /// NCT.
     Nct(NctGainsBody),
@@ -194,9 +199,8 @@ impl ControllerBody {
     /// The request form of `gains` (per-axis arrays).
     pub fn from_gains(gains: &ControllerGains) -> Self {
         let p2 = |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 2]| Per2::Each([f(&a[0]), f(&a[1])]);
-        let p3 = |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 3]| {
-            Per3::Each([f(&a[0]), f(&a[1]), f(&a[2])])
-        };
+        let p3 =
+            |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 3]| Per3::Each([f(&a[0]), f(&a[1]), f(&a[2])]);
         match gains {
             ControllerGains::Nct(a) => ControllerBody::Nct(NctGainsBody {
                 kp: p2(|x| x.kp, a),
@@ -252,8 +256,10 @@ fn point(field: &str, p: [f64; 2]) -> Result<Vector2<f64>, ApiError> {
     if p.iter().all(|v| v.is_finite()) {
         Ok(Vector2::from(p))
     } else {
-        Err(ApiError::unprocessable("invalid_trajectory", format!("`{field}` must be finite"))
-            .with_field(field))
+        Err(
+            ApiError::unprocessable("invalid_trajectory", format!("`{field}` must be finite"))
+                .with_field(field),
+        )
     }
 }
 
@@ -465,10 +471,12 @@ mod tests {
         let e = bad.to_gains().unwrap_err();
         assert_eq!(e.field.as_deref(), Some("gains.a1"));
         assert_eq!(e.status, 422);
-        assert!(serde_json::from_str::<ControllerBody>(
-            r#"{"kind":"ct","gains":{"klp":1,"kld":1,"extra":1}}"#
-        )
-        .is_err());
+        assert!(
+            serde_json::from_str::<ControllerBody>(
+                r#"{"kind":"ct","gains":{"klp":1,"kld":1,"extra":1}}"#
+            )
+            .is_err()
+        );
         for g in [
             ControllerGains::NCT_PAPER_1,
             ControllerGains::CT_PAPER,
@@ -484,7 +492,10 @@ mod tests {
     fn trajectories_parse_with_their_defaults() {
         let t: TrajectoryBody = serde_json::from_str(r#"{"kind":"paper-circle"}"#).unwrap();
         assert!(t.approach());
-        assert_eq!(t.to_trajectory().unwrap(), Trajectory::Circle(CirclePath::paper()));
+        assert_eq!(
+            t.to_trajectory().unwrap(),
+            Trajectory::Circle(CirclePath::paper())
+        );
         let t: TrajectoryBody = serde_json::from_str(
             r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.3],"speed":0.3,"turns":0.5,"direction":"cw","approach":false}"#,
         )

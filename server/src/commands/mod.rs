@@ -2,5 +2,6 @@
 
 pub mod experiment;
 pub mod rt_check;
+pub mod serve;
 pub mod simulate;
 pub mod trajectory;

@@ -133,6 +133,22 @@ impl Histogram {
         }
     }
 
+    /// Values recorded at or below `le_ns` (bucket resolution: a bucket counts once its upper
+    /// bound is ≤ `le_ns`), for Prometheus-style cumulative buckets.
+    pub fn cumulative_at(&self, le_ns: u64) -> u64 {
+        self.counts
+            .iter()
+            .enumerate()
+            .take_while(|(b, _)| bucket_range(*b).1 <= le_ns)
+            .map(|(_, c)| c.load(Ordering::Relaxed))
+            .sum()
+    }
+
+    /// The sum of all values [ns].
+    pub fn sum_ns(&self) -> u64 {
+        self.sum_ns.load(Ordering::Relaxed)
+    }
+
     /// Non-empty buckets as (upper bound [ns], count), for Prometheus-style export.
     pub fn buckets(&self) -> Vec<(u64, u64)> {
         self.counts

@@ -1,0 +1,141 @@
+//! `/metrics` in the Prometheus text format.
+
+use std::fmt::Write;
+use std::sync::atomic::Ordering;
+
+use super::AppState;
+use crate::runtime::timing::Histogram;
+use crate::runtime::{FaultKind, Mode};
+
+/// Bucket bounds of the loop histograms [s].
+const BOUNDS_S: [f64; 14] = [
+    1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1, 1.0,
+];
+
+fn histogram(out: &mut String, name: &str, help: &str, h: &Histogram) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} histogram");
+    for le in BOUNDS_S {
+        let _ = writeln!(
+            out,
+            "{name}_bucket{{le=\"{le}\"}} {}",
+            h.cumulative_at((le * 1e9) as u64)
+        );
+    }
+    let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {}", h.count());
+    let _ = writeln!(out, "{name}_sum {}", h.sum_ns() as f64 * 1e-9);
+    let _ = writeln!(out, "{name}_count {}", h.count());
+}
+
+fn scalar(out: &mut String, name: &str, kind: &str, help: &str, value: impl std::fmt::Display) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} {kind}");
+    let _ = writeln!(out, "{name} {value}");
+}
+
+/// The whole exposition.
+pub fn render(state: &AppState) -> String {
+    let mut out = String::with_capacity(8192);
+    let stats = state.runtime.loop_stats();
+    histogram(
+        &mut out,
+        "trident_loop_period_error_seconds",
+        "Cycle start minus its deadline.",
+        &stats.period_error,
+    );
+    histogram(
+        &mut out,
+        "trident_loop_compute_seconds",
+        "Time from cycle start to the end of its publish.",
+        &stats.compute,
+    );
+    let snap = state.runtime.stats();
+    scalar(
+        &mut out,
+        "trident_loop_cycles_total",
+        "counter",
+        "Cycles run.",
+        snap.cycles,
+    );
+    scalar(
+        &mut out,
+        "trident_loop_overruns_total",
+        "counter",
+        "Cycles that ended after the next deadline.",
+        snap.overruns,
+    );
+    scalar(
+        &mut out,
+        "trident_loop_missed_deadlines_total",
+        "counter",
+        "Deadlines skipped.",
+        snap.missed_deadlines,
+    );
+    let latest = state.runtime.latest();
+    let _ = writeln!(
+        out,
+        "# HELP trident_mode The supervisor's mode (1 for the current one)."
+    );
+    let _ = writeln!(out, "# TYPE trident_mode gauge");
+    for m in Mode::ALL {
+        let v = u8::from(latest.is_some_and(|s| s.mode == m));
+        let _ = writeln!(out, "trident_mode{{mode=\"{}\"}} {v}", m.name());
+    }
+    let _ = writeln!(out, "# HELP trident_faults_total Faults latched, by kind.");
+    let _ = writeln!(out, "# TYPE trident_faults_total counter");
+    let faults = state
+        .counters
+        .faults
+        .lock()
+        .map(|f| f.clone())
+        .unwrap_or_default();
+    for k in FaultKind::ALL.iter().skip(1) {
+        let _ = writeln!(
+            out,
+            "trident_faults_total{{kind=\"{}\"}} {}",
+            k.name(),
+            faults.get(k.name()).copied().unwrap_or(0)
+        );
+    }
+    let _ = writeln!(
+        out,
+        "# HELP trident_tracking_error_meters Tracking error of the latest cycle."
+    );
+    let _ = writeln!(out, "# TYPE trident_tracking_error_meters gauge");
+    let e = latest.map(|s| s.error_m).unwrap_or_default();
+    let _ = writeln!(out, "trident_tracking_error_meters{{axis=\"x\"}} {}", e.x);
+    let _ = writeln!(out, "trident_tracking_error_meters{{axis=\"y\"}} {}", e.y);
+    scalar(
+        &mut out,
+        "trident_stream_clients",
+        "gauge",
+        "WebSocket stream clients connected.",
+        state.counters.stream_clients.load(Ordering::Relaxed),
+    );
+    scalar(
+        &mut out,
+        "trident_stream_dropped_frames_total",
+        "counter",
+        "Frames dropped for slow stream clients.",
+        state.counters.stream_dropped_frames.load(Ordering::Relaxed),
+    );
+    let _ = writeln!(
+        out,
+        "# HELP trident_http_requests_total HTTP requests by route and status."
+    );
+    let _ = writeln!(out, "# TYPE trident_http_requests_total counter");
+    let mut requests: Vec<_> = state
+        .counters
+        .requests
+        .lock()
+        .map(|r| r.iter().map(|(k, v)| (k.clone(), *v)).collect())
+        .unwrap_or_default();
+    requests.sort();
+    for ((route, status), n) in requests {
+        let _ = writeln!(
+            out,
+            "trident_http_requests_total{{route=\"{route}\",status=\"{status}\"}} {n}"
+        );
+    }
+    out
+}

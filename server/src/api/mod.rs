@@ -1,0 +1,161 @@
+//! The web server: REST and WebSocket API over the runtime.
+//!
+//! `app(state)` is the whole router (tested in-process with `oneshot`); `run(listener, state,
+//! shutdown)` serves it until `shutdown` resolves, so tests bind port 0.
+//!
+//! - [`error`]: the one error shape.
+//! - [`access`]: tokens and roles, the control lease, the rate limit.
+//! - [`requests`]: request bodies and their conversion (pure).
+//! - [`routes`]: the handlers.
+//! - [`stream`]: the `/api/stream` WebSocket.
+//! - [`metrics`]: Prometheus text.
+//! - [`openapi`]: the OpenAPI 3 description.
+
+pub mod access;
+pub mod error;
+pub mod metrics;
+pub mod openapi;
+pub mod requests;
+pub mod routes;
+pub mod stream;
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use tokio::net::TcpListener;
+use tokio::sync::broadcast;
+use trident_control::RobotDescription;
+
+use crate::config::ServerConfig;
+use crate::recorder::Registry;
+use crate::runtime::{FaultInjector, RuntimeHandle};
+use access::{LeaseBook, RateLimiter, Tokens};
+
+/// Counters for `/metrics` that the API keeps itself.
+#[derive(Debug, Default)]
+pub struct ApiCounters {
+    /// Requests by (route, status).
+    pub requests: Mutex<HashMap<(String, u16), u64>>,
+    /// WebSocket clients connected now.
+    pub stream_clients: AtomicU64,
+    /// Frames dropped for slow stream clients.
+    pub stream_dropped_frames: AtomicU64,
+    /// Faults latched, by kind name.
+    pub faults: Mutex<HashMap<&'static str, u64>>,
+}
+
+/// Everything the handlers share.
+pub struct AppState {
+    /// The configuration in effect.
+    pub config: ServerConfig,
+    /// The robot.
+    pub robot: RobotDescription,
+    /// The runtime.
+    pub runtime: RuntimeHandle,
+    /// Tokens of the two roles.
+    pub tokens: Tokens,
+    /// The control lease.
+    pub lease: Mutex<LeaseBook>,
+    /// Per-client rate limit of mutating requests.
+    pub limiter: Mutex<RateLimiter>,
+    /// Gains and trajectories by version (shared with the recorder).
+    pub registry: Arc<Registry>,
+    /// The runs directory.
+    pub runs_dir: PathBuf,
+    /// API-side counters.
+    pub counters: ApiCounters,
+    /// Events for stream clients, as JSON text.
+    pub events: broadcast::Sender<String>,
+    /// The simulated drive's fault injector, when the drive is simulated.
+    pub faults: Option<Arc<FaultInjector>>,
+    /// What the OS granted the loop thread.
+    pub realtime: Option<crate::runtime::RealtimeReport>,
+    /// Becomes true when the server shuts down (stream clients close).
+    pub shutdown: tokio::sync::watch::Receiver<bool>,
+}
+
+/// Shared state.
+pub type SharedState = Arc<AppState>;
+
+/// The router.
+pub fn app(state: SharedState) -> Router {
+    let limit = state.config.http.body_limit_bytes;
+    routes::router()
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            routes::count_requests,
+        ))
+        .layer(DefaultBodyLimit::max(limit))
+        .with_state(state)
+}
+
+/// Follow the runtime's events: count faults for `/metrics`, fan them out to stream clients.
+pub async fn follow_events(state: SharedState) {
+    let mut events = state.runtime.subscribe_events();
+    events.skip_to_latest();
+    let mut e = crate::runtime::Event::default();
+    loop {
+        while events.next(&mut e) == crate::runtime::ReadOutcome::Record {
+            if let crate::runtime::EventKind::Fault { kind, .. } = e.kind
+                && let Ok(mut f) = state.counters.faults.lock()
+            {
+                *f.entry(kind.name()).or_insert(0) += 1;
+            }
+            let _ = state.events.send(stream::event_json(&e).to_string());
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+/// The kernel send buffer of each connection [bytes] (the kernel doubles it for bookkeeping).
+pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
+
+/// Serve `state` on `listener` until `shutdown` resolves.
+pub async fn run(
+    listener: TcpListener,
+    state: SharedState,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    use axum::serve::ListenerExt;
+    let follower = tokio::spawn(follow_events(state.clone()));
+    let listener = listener.tap_io(|tcp| {
+        // Small frames, sent at once; and a bounded kernel send buffer, so a client that
+        // stops reading backs up into its own frame queue (where frames are dropped and
+        // counted) instead of into megabytes of stale data in the kernel.
+        let _ = tcp.set_nodelay(true);
+        let _ = nix::sys::socket::setsockopt(
+            &*tcp,
+            nix::sys::socket::sockopt::SndBuf,
+            &SEND_BUFFER_BYTES,
+        );
+    });
+    let result = axum::serve(
+        listener,
+        app(state).into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown)
+    .await;
+    follower.abort();
+    result
+}
+
+/// Record a request for `/metrics`.
+pub(crate) fn count(state: &AppState, route: &str, status: u16) {
+    if let Ok(mut r) = state.counters.requests.lock() {
+        *r.entry((route.to_string(), status)).or_insert(0) += 1;
+    }
+}
+
+/// The stream clients counter, kept right even when a client task ends early.
+pub(crate) struct ClientGuard<'a>(pub &'a AtomicU64);
+
+impl Drop for ClientGuard<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}

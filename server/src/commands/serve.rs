@@ -1,0 +1,199 @@
+//! `trident serve`: the loop on the simulated robot, the recorder, and the web server.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
+
+use crate::api::access::{LeaseBook, RateLimiter, Tokens, generate_token};
+use crate::api::{self, ApiCounters, AppState};
+use crate::cli::{CliError, ServeArgs};
+use crate::config::ServerConfig;
+use crate::recorder::{Recorder, RecorderSettings, Registry};
+use crate::runtime::{self, Command, Mode, MonotonicClock, Runtime, SimDrive};
+
+/// The configuration from the file (if any), then the flags and the environment.
+pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
+    let mut config = match &args.config {
+        Some(path) => ServerConfig::from_file(path).map_err(CliError::bad)?,
+        None => ServerConfig::default(),
+    };
+    if let Some(l) = &args.listen {
+        config.listen = l.clone();
+    }
+    if let Some(d) = &args.runs_dir {
+        config.runs_dir = d.clone();
+    }
+    if let Some(p) = &args.plant {
+        config.plant = p.clone();
+    }
+    if let Some(r) = &args.robot {
+        config.robot = Some(r.clone());
+    }
+    if let Some(p) = args.period_s {
+        config.runtime.period_s = p;
+    }
+    let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
+    if let Some(t) = args
+        .operator_token
+        .clone()
+        .or_else(|| env("TRIDENT_OPERATOR_TOKEN"))
+    {
+        config.auth.operator_token = Some(t);
+    }
+    if let Some(t) = args
+        .viewer_token
+        .clone()
+        .or_else(|| env("TRIDENT_VIEWER_TOKEN"))
+    {
+        config.auth.viewer_token = Some(t);
+    }
+    config.validate().map_err(CliError::bad)?;
+    Ok(config)
+}
+
+async fn shutdown_signal() {
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = terminate => {}
+    }
+}
+
+/// Stop the robot under control, then take torque off; waits at most the stop time limit.
+fn stop_robot(handle: &runtime::RuntimeHandle) {
+    let _ = handle.stop(runtime::ANSWER_TIMEOUT);
+    let limit = Duration::from_secs_f64(handle.config().stop.time_limit_s + 0.5);
+    let started = Instant::now();
+    while handle
+        .latest()
+        .is_some_and(|s| matches!(s.mode, Mode::Running | Mode::Stopping | Mode::Jogging))
+        && started.elapsed() < limit
+    {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = handle.command(Command::Disable, runtime::ANSWER_TIMEOUT);
+}
+
+/// Run the command.
+pub fn run(args: &ServeArgs) -> Result<(), CliError> {
+    let config = resolve_config(args)?;
+    let robot = match &config.robot {
+        Some(p) => RobotDescription::from_file(p).map_err(CliError::bad)?,
+        None => RobotDescription::default_robot(),
+    };
+    let plant = PlantConfig::load(&config.plant).map_err(CliError::bad)?;
+    let tokens = Tokens {
+        operator: config
+            .auth
+            .operator_token
+            .clone()
+            .unwrap_or_else(generate_token),
+        viewer: config
+            .auth
+            .viewer_token
+            .clone()
+            .unwrap_or_else(generate_token),
+    };
+    let drive = SimDrive::new(&robot, &plant, config.runtime.period_s).map_err(CliError::bad)?;
+    let faults = drive.faults();
+    let gains = ControllerGains::default_for(config.controller);
+    let (control_loop, handle) = runtime::build(
+        config.runtime,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(gains),
+    )
+    .map_err(CliError::bad)?;
+    let registry = Arc::new(Registry::default());
+    registry
+        .gains
+        .lock()
+        .map_err(|e| CliError::Failure(anyhow::anyhow!("{e}")))?
+        .insert(1, gains);
+    let recorder = Recorder::spawn(
+        handle.subscribe(),
+        RecorderSettings {
+            runs_dir: config.runs_dir.clone(),
+            flush_interval_s: config.recorder.flush_interval_s,
+            configuration: serde_json::to_value(&config)
+                .map(|mut v| {
+                    // Never write the tokens to disk.
+                    v["auth"] = serde_json::json!({});
+                    v
+                })
+                .unwrap_or_default(),
+        },
+        registry.clone(),
+    )
+    .map_err(|e| CliError::bad(format!("runs directory {}: {e}", config.runs_dir.display())))?;
+    let runtime =
+        Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
+    let tokio_runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .worker_threads(2)
+        .build()?;
+    let served = tokio_runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind(&config.listen)
+            .await
+            .map_err(|e| CliError::bad(format!("cannot listen on {}: {e}", config.listen)))?;
+        let addr = listener.local_addr()?;
+        let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
+        println!(
+            "Trident on http://{addr} — simulated robot, plant {}",
+            config.plant
+        );
+        println!("  operator token: {}", tokens.operator);
+        println!("  viewer token:   {}", tokens.viewer);
+        println!("  loop thread: {}", runtime.realtime());
+        println!(
+            "  try: curl -H 'Authorization: Bearer {}' http://{addr}/api/state",
+            tokens.viewer
+        );
+        let state = Arc::new(AppState {
+            limiter: Mutex::new(RateLimiter::new(
+                config.http.rate_limit_per_s,
+                config.http.rate_limit_burst,
+            )),
+            runs_dir: config.runs_dir.clone(),
+            config: config.clone(),
+            robot,
+            runtime: handle.clone(),
+            tokens,
+            lease: Mutex::new(LeaseBook::default()),
+            registry,
+            counters: ApiCounters::default(),
+            events: tokio::sync::broadcast::channel(1024).0,
+            faults: Some(faults),
+            realtime: Some(runtime.realtime().clone()),
+            shutdown: shutdown_rx,
+        });
+        let stopper = handle.clone();
+        let shutdown = async move {
+            shutdown_signal().await;
+            println!("trident: stopping the robot");
+            let _ = tokio::task::spawn_blocking(move || stop_robot(&stopper)).await;
+            let _ = shutdown_tx.send(true);
+        };
+        api::run(listener, state, shutdown).await?;
+        Ok::<(), CliError>(())
+    });
+    tokio_runtime.shutdown_timeout(Duration::from_secs(2));
+    stop_robot(&handle);
+    // Let the recorder see the last samples before it finishes.
+    std::thread::sleep(Duration::from_millis(50));
+    recorder.finish();
+    let stats = runtime.shutdown();
+    println!(
+        "trident: stopped after {} cycles ({} overruns)",
+        stats.cycles, stats.overruns
+    );
+    served
+}

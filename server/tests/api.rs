@@ -1,0 +1,791 @@
+//! The web API in-process (`app(state)` with `oneshot`) and over a real socket on port 0,
+//! against the real loop thread on the simulated robot.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use http_body_util::BodyExt;
+use serde_json::{Value, json};
+use tower::ServiceExt;
+use trident::api::access::{LeaseBook, RateLimiter, Tokens};
+use trident::api::{self, ApiCounters, AppState, SharedState};
+use trident::config::ServerConfig;
+use trident::recorder::{Recorder, RecorderSettings, Registry};
+use trident::runtime::{self, MonotonicClock, Runtime, SimDrive};
+use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
+
+const OPERATOR: &str = "operator-secret";
+const VIEWER: &str = "viewer-secret";
+
+struct Server {
+    state: SharedState,
+    _runtime: Runtime,
+    recorder: Option<Recorder>,
+    dir: tempfile::TempDir,
+    _shutdown: tokio::sync::watch::Sender<bool>,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(r) = self.recorder.take() {
+            r.finish();
+        }
+    }
+}
+
+fn server_with(config: ServerConfig) -> Server {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = RobotDescription::default_robot();
+    let drive = SimDrive::new(
+        &robot,
+        &PlantConfig::preset("paper").unwrap(),
+        config.runtime.period_s,
+    )
+    .unwrap();
+    let faults = drive.faults();
+    let gains = ControllerGains::NCT_PAPER_1;
+    let (control_loop, handle) = runtime::build(
+        config.runtime,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(gains),
+    )
+    .unwrap();
+    let registry = Arc::new(Registry::default());
+    registry.gains.lock().unwrap().insert(1, gains);
+    let recorder = Recorder::spawn(
+        handle.subscribe(),
+        RecorderSettings {
+            runs_dir: dir.path().join("runs"),
+            flush_interval_s: 0.2,
+            configuration: json!({}),
+        },
+        registry.clone(),
+    )
+    .unwrap();
+    let runtime = Runtime::spawn(control_loop, handle.clone(), MonotonicClock).unwrap();
+    let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
+    let state = Arc::new(AppState {
+        limiter: Mutex::new(RateLimiter::new(
+            config.http.rate_limit_per_s,
+            config.http.rate_limit_burst,
+        )),
+        runs_dir: dir.path().join("runs"),
+        config,
+        robot,
+        runtime: handle,
+        tokens: Tokens {
+            operator: OPERATOR.into(),
+            viewer: VIEWER.into(),
+        },
+        lease: Mutex::new(LeaseBook::default()),
+        registry,
+        counters: ApiCounters::default(),
+        events: tokio::sync::broadcast::channel(256).0,
+        faults: Some(faults),
+        realtime: None,
+        shutdown: shutdown_rx,
+    });
+    Server {
+        state,
+        _runtime: runtime,
+        recorder: Some(recorder),
+        dir,
+        _shutdown: shutdown_tx,
+    }
+}
+
+fn server() -> Server {
+    server_with(ServerConfig::default())
+}
+
+/// One request through the router.
+async fn call(
+    s: &Server,
+    method: &str,
+    uri: &str,
+    token: Option<&str>,
+    lease: Option<&str>,
+    body: Option<&str>,
+) -> (StatusCode, Value) {
+    let mut req = Request::builder().method(method).uri(uri);
+    if let Some(t) = token {
+        req = req.header("authorization", format!("Bearer {t}"));
+    }
+    if let Some(l) = lease {
+        req = req.header("x-lease-id", l);
+    }
+    let req = match body {
+        Some(b) => req
+            .header("content-type", "application/json")
+            .body(Body::from(b.to_string())),
+        None => req.body(Body::empty()),
+    }
+    .unwrap();
+    let response = api::app(s.state.clone()).oneshot(req).await.unwrap();
+    let status = response.status();
+    let bytes = response.into_body().collect().await.unwrap().to_bytes();
+    let value = serde_json::from_slice(&bytes)
+        .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(&bytes).into_owned()));
+    (status, value)
+}
+
+async fn lease(s: &Server) -> String {
+    let (status, body) = call(
+        s,
+        "POST",
+        "/api/lease",
+        Some(OPERATOR),
+        None,
+        Some(r#"{"holder":"test"}"#),
+    )
+    .await;
+    assert_eq!(status, 200, "{body}");
+    body["lease_id"].as_str().unwrap().to_string()
+}
+
+async fn wait_mode(s: &Server, mode: &str, within: Duration) {
+    let start = std::time::Instant::now();
+    loop {
+        let (_, state) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        if state["mode"] == mode {
+            return;
+        }
+        assert!(
+            start.elapsed() < within,
+            "mode {} after {within:?}, wanted {mode}",
+            state["mode"]
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route_answers_its_happy_path() {
+    let s = server();
+    let (st, health) = call(&s, "GET", "/healthz", Some(VIEWER), None, None).await;
+    assert_eq!(
+        (st, health["status"].as_str()),
+        (StatusCode::OK, Some("ok"))
+    );
+    let (st, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    assert_eq!(state["mode"], "disabled");
+    assert!(state["loop"]["cycles"].as_u64().is_some());
+    let (st, robot) = call(&s, "GET", "/api/robot", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    assert_eq!(robot["chains"].as_array().unwrap().len(), 3);
+    assert!(robot["workspace_outline_m"].as_array().unwrap().len() > 100);
+    let (st, controller) = call(&s, "GET", "/api/controller", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    assert_eq!(
+        (controller["kind"].as_str(), controller["version"].as_u64()),
+        (Some("nct"), Some(1))
+    );
+    assert_eq!(controller["kinds"].as_array().unwrap().len(), 5);
+    let (st, doc) = call(&s, "GET", "/api/openapi.json", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+    assert!(doc["paths"]["/api/trajectory"]["post"].is_object());
+
+    let id = lease(&s).await;
+    let (st, body) = call(
+        &s,
+        "POST",
+        "/api/motion/enable",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    let (st, preview) = call(
+        &s,
+        "POST",
+        "/api/trajectory?dry_run=true",
+        Some(VIEWER),
+        None,
+        Some(r#"{"kind":"paper-circle"}"#),
+    )
+    .await;
+    assert_eq!(st, 200, "{preview}");
+    assert!(preview["points_m"].as_array().unwrap().len() > 50);
+    assert!(preview["peak_torque_nm"][0].as_f64().unwrap() > 1.0);
+    assert!(preview["approach_m"].as_f64().unwrap() > 0.05);
+    let (st, loaded) = call(
+        &s,
+        "POST",
+        "/api/trajectory",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"kind":"paper-circle"}"#),
+    )
+    .await;
+    assert_eq!(st, 200, "{loaded}");
+    assert_eq!(loaded["version"], 1);
+    let (st, _) = call(
+        &s,
+        "PUT",
+        "/api/controller",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
+    )
+    .await;
+    assert_eq!(st, 200);
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/motion/start",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    assert_eq!(st, 200);
+    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    tokio::time::sleep(Duration::from_millis(900)).await;
+    let (st, _) = call(&s, "POST", "/api/motion/stop", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    wait_mode(&s, "enabled", Duration::from_secs(2)).await;
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/jog",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"velocity":[0.02,0]}"#),
+    )
+    .await;
+    assert_eq!(st, 200);
+    wait_mode(&s, "enabled", Duration::from_secs(2)).await;
+
+    // The run was recorded.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (st, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    let runs = runs["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 1, "{runs:?}");
+    let run_id = runs[0]["id"].as_str().unwrap();
+    assert_eq!(runs[0]["status"], "complete");
+    assert!(runs[0]["summary"]["rms_error_m"][0].as_f64().unwrap() > 0.0);
+    let (st, manifest) = call(
+        &s,
+        "GET",
+        &format!("/api/runs/{run_id}"),
+        Some(VIEWER),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(st, 200);
+    assert_eq!(manifest["gains"]["2"]["kind"], "ct", "{manifest}");
+    assert_eq!(manifest["trajectories"]["1"]["kind"], "paper-circle");
+    let (st, csv) = call(
+        &s,
+        "GET",
+        &format!("/api/runs/{run_id}/samples.csv"),
+        Some(VIEWER),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(st, 200);
+    let csv = csv.as_str().unwrap();
+    let header = csv.lines().next().unwrap();
+    for column in [
+        "seq",
+        "t",
+        "mode",
+        "xd",
+        "yd",
+        "x",
+        "y",
+        "ex",
+        "ey",
+        "tau1",
+        "tau2",
+        "tau3",
+        "V",
+        "gains_version",
+    ] {
+        assert!(
+            header.split(',').any(|h| h == column),
+            "{column} in {header}"
+        );
+    }
+    assert!(csv.lines().nth(1).unwrap().contains(",running,"));
+    assert_eq!(
+        csv.lines().count() as u64,
+        manifest["samples"].as_u64().unwrap() + 1
+    );
+
+    let (st, metrics) = call(&s, "GET", "/metrics", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    let text = metrics.as_str().unwrap();
+    for name in [
+        "trident_loop_period_error_seconds_bucket",
+        "trident_loop_compute_seconds_count",
+        "trident_loop_overruns_total",
+        "trident_mode{mode=\"enabled\"} 1",
+        "trident_faults_total{kind=\"following-error\"}",
+        "trident_tracking_error_meters{axis=\"x\"}",
+        "trident_stream_clients",
+        "trident_stream_dropped_frames_total",
+        "trident_http_requests_total{route=\"/api/state\",status=\"200\"}",
+    ] {
+        assert!(text.contains(name), "{name} missing from /metrics");
+    }
+    let (st, _) = call(&s, "DELETE", "/api/lease", Some(OPERATOR), Some(&id), None).await;
+    assert_eq!(st, 200);
+}
+
+/// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease.
+const ROUTES: [(&str, &str, Option<&str>, u8); 18] = [
+    ("GET", "/healthz", None, 0),
+    ("GET", "/metrics", None, 0),
+    ("GET", "/api/openapi.json", None, 0),
+    ("GET", "/api/state", None, 0),
+    ("GET", "/api/robot", None, 0),
+    ("GET", "/api/controller", None, 0),
+    ("GET", "/api/runs", None, 0),
+    (
+        "POST",
+        "/api/trajectory?dry_run=true",
+        Some(r#"{"kind":"paper-line"}"#),
+        0,
+    ),
+    ("POST", "/api/motion/stop", None, 0),
+    ("POST", "/api/motion/estop", None, 0),
+    ("POST", "/api/lease", None, 1),
+    (
+        "PUT",
+        "/api/controller",
+        Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
+        2,
+    ),
+    (
+        "POST",
+        "/api/trajectory",
+        Some(r#"{"kind":"paper-line"}"#),
+        2,
+    ),
+    ("POST", "/api/motion/enable", None, 2),
+    ("POST", "/api/motion/disable", None, 2),
+    ("POST", "/api/motion/start", None, 2),
+    ("POST", "/api/motion/reset", None, 2),
+    ("POST", "/api/jog", Some(r#"{"velocity":[0,0]}"#), 2),
+];
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_auth_matrix_holds_on_every_route() {
+    let s = server();
+    for (method, path, body, needs) in ROUTES {
+        let (st, e) = call(&s, method, path, None, None, body).await;
+        assert_eq!(st, 401, "{method} {path} without a token: {e}");
+        assert!(e["error"]["code"].is_string());
+        let (st, _) = call(&s, method, path, Some("not-a-token"), None, body).await;
+        assert_eq!(st, 401, "{method} {path} with a bad token");
+        let (st, e) = call(&s, method, path, Some(VIEWER), None, body).await;
+        if needs == 0 {
+            assert!(st.is_success(), "{method} {path} as viewer: {st} {e}");
+        } else {
+            assert_eq!(st, 403, "{method} {path} as viewer: {e}");
+        }
+        if needs == 2 {
+            let (st, e) = call(&s, method, path, Some(OPERATOR), None, body).await;
+            assert_eq!(st, 409, "{method} {path} without the lease: {e}");
+            assert_eq!(e["error"]["code"], "no_lease");
+        }
+    }
+    // Someone else's lease.
+    let id = lease(&s).await;
+    let (st, e) = call(&s, "POST", "/api/lease", Some(OPERATOR), None, None).await;
+    assert_eq!(
+        (st, e["error"]["code"].as_str()),
+        (StatusCode::CONFLICT, Some("lease_held"))
+    );
+    for (method, path, body, needs) in ROUTES {
+        if needs == 2 {
+            let (st, e) = call(&s, method, path, Some(OPERATOR), Some("wrong"), body).await;
+            assert_eq!(st, 409, "{method} {path} with a wrong lease: {e}");
+            assert_eq!(e["error"]["code"], "lease_held");
+        }
+    }
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/motion/reset",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    assert_eq!(st, 200);
+    // A route that does not exist answers in the same error shape.
+    let (st, e) = call(&s, "GET", "/api/nonesuch", Some(VIEWER), None, None).await;
+    assert_eq!(
+        (st, e["error"]["code"].as_str()),
+        (StatusCode::NOT_FOUND, Some("not_found"))
+    );
+}
+
+async fn snapshot(s: &Server) -> (Value, Value) {
+    let (_, c) = call(s, "GET", "/api/controller", Some(VIEWER), None, None).await;
+    let (_, st) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    (
+        json!([c["version"], c["kind"]]),
+        json!([st["mode"], st["trajectory_version"], st["gains_version"]]),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_inputs_get_their_status_and_change_nothing() {
+    let s = server();
+    let id = lease(&s).await;
+    call(
+        &s,
+        "POST",
+        "/api/motion/enable",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    let before = snapshot(&s).await;
+    let huge = format!(
+        r#"{{"kind":"waypoints","points":[{}],"vmax":1,"amax":1,"jmax":1}}"#,
+        vec!["[0.3,0.25]"; 8000].join(",")
+    );
+    let cases: Vec<(&str, &str, String, u16, &str)> = vec![
+        (
+            "PUT",
+            "/api/controller",
+            "{not json".into(),
+            400,
+            "invalid_body",
+        ),
+        (
+            "PUT",
+            "/api/controller",
+            r#"{"kind":"ct","gains":{"klp":1,"kld":1,"kx":1}}"#.into(),
+            400,
+            "invalid_body",
+        ),
+        (
+            "PUT",
+            "/api/controller",
+            r#"{"kind":"ct","gains":{"klp":NaN,"kld":1}}"#.into(),
+            400,
+            "invalid_body",
+        ),
+        (
+            "PUT",
+            "/api/controller",
+            r#"{"kind":"ct","gains":{"klp":1e999,"kld":1}}"#.into(),
+            400,
+            "invalid_body",
+        ),
+        (
+            "PUT",
+            "/api/controller",
+            r#"{"kind":"nct","gains":{"kp":4000,"kd":30,"d1":0.001,"d2":0.01,"a1":2,"a2":1.2}}"#
+                .into(),
+            422,
+            "invalid_gains",
+        ),
+        (
+            "PUT",
+            "/api/controller",
+            r#"{"kind":"warp","gains":{}}"#.into(),
+            400,
+            "invalid_body",
+        ),
+        (
+            "POST",
+            "/api/trajectory",
+            r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#
+                .into(),
+            422,
+            "invalid_trajectory",
+        ),
+        (
+            "POST",
+            "/api/trajectory",
+            r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.5],"speed":0.5}"#.into(),
+            422,
+            "invalid_trajectory",
+        ),
+        (
+            "POST",
+            "/api/trajectory",
+            r#"{"kind":"paper-line","approach":false}"#.into(),
+            422,
+            "start_away",
+        ),
+        ("POST", "/api/trajectory", huge, 413, "body_too_large"),
+        (
+            "POST",
+            "/api/jog",
+            r#"{"velocity":[0.3,0]}"#.into(),
+            422,
+            "jog_too_fast",
+        ),
+    ];
+    for (method, path, body, status, code) in &cases {
+        let (st, e) = call(&s, method, path, Some(OPERATOR), Some(&id), Some(body)).await;
+        assert_eq!(
+            st.as_u16(),
+            *status,
+            "{method} {path} {}: {e}",
+            &body[..body.len().min(80)]
+        );
+        assert_eq!(e["error"]["code"], *code, "{e}");
+        assert!(!e["error"]["message"].as_str().unwrap().is_empty());
+    }
+    let (_, e) = call(
+        &s,
+        "PUT",
+        "/api/controller",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"kind":"nct","gains":{"kp":4000,"kd":30,"d1":0.001,"d2":0.01,"a1":2,"a2":1.2}}"#),
+    )
+    .await;
+    assert_eq!(e["error"]["field"], "gains.a1");
+    let (_, e) = call(
+        &s,
+        "POST",
+        "/api/trajectory",
+        Some(OPERATOR),
+        Some(&id),
+        Some(
+            r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#,
+        ),
+    )
+    .await;
+    let message = e["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("t =") && message.contains('('),
+        "names time and point: {message}"
+    );
+    // Not JSON at all.
+    let req = Request::builder()
+        .method("PUT")
+        .uri("/api/controller")
+        .header("authorization", format!("Bearer {OPERATOR}"))
+        .header("x-lease-id", &id)
+        .header("content-type", "text/plain")
+        .body(Body::from("kind=ct"))
+        .unwrap();
+    let response = api::app(s.state.clone()).oneshot(req).await.unwrap();
+    assert_eq!(response.status(), 415);
+    assert_eq!(
+        snapshot(&s).await,
+        before,
+        "a refused request changed something"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mutating_routes_are_rate_limited_but_stop_is_not() {
+    let mut config = ServerConfig::default();
+    config.http.rate_limit_per_s = 1.0;
+    config.http.rate_limit_burst = 3.0;
+    let s = server_with(config);
+    let id = lease(&s).await;
+    let mut statuses = Vec::new();
+    for _ in 0..4 {
+        let (st, _) = call(
+            &s,
+            "POST",
+            "/api/trajectory?dry_run=true",
+            Some(OPERATOR),
+            Some(&id),
+            Some(r#"{"kind":"paper-line"}"#),
+        )
+        .await;
+        statuses.push(st.as_u16());
+    }
+    assert_eq!(
+        statuses,
+        [200, 200, 429, 429],
+        "the lease took one of the burst"
+    );
+    for _ in 0..10 {
+        let (st, _) = call(&s, "POST", "/api/motion/stop", Some(OPERATOR), None, None).await;
+        assert_eq!(st, 200);
+    }
+}
+
+/// E-stop over REST: in the recorded run, the first e-stop cycle already has zero torque and
+/// follows a running cycle directly.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn estop_shows_zero_torque_in_the_recording_within_one_cycle() {
+    let s = server();
+    let id = lease(&s).await;
+    call(
+        &s,
+        "POST",
+        "/api/motion/enable",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    call(
+        &s,
+        "POST",
+        "/api/trajectory",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"kind":"paper-circle"}"#),
+    )
+    .await;
+    call(
+        &s,
+        "POST",
+        "/api/motion/start",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
+    let csv = trident::recorder::read_samples_csv(&s.dir.path().join("runs"), &run_id).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    let first = rows
+        .iter()
+        .position(|r| r[2] == "estop")
+        .expect("an estop row");
+    assert_eq!(rows[first - 1][2], "running");
+    assert_eq!(&rows[first][9..12], &["0", "0", "0"], "{:?}", rows[first]);
+    assert!(rows[first - 1][9..12].iter().any(|t| *t != "0"));
+}
+
+mod socket {
+    use super::*;
+    use futures_util::StreamExt;
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+    async fn serve(s: &Server) -> std::net::SocketAddr {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let state = s.state.clone();
+        tokio::spawn(api::run(listener, state, std::future::pending()));
+        addr
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_stream_delivers_at_the_chosen_rate() {
+        let s = server();
+        let addr = serve(&s).await;
+        let url = format!("ws://{addr}/api/stream?token={VIEWER}&rate_hz=100");
+        let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+        let start = std::time::Instant::now();
+        let mut frames = 0;
+        let mut samples = 0;
+        while start.elapsed() < Duration::from_secs(2) {
+            let Some(Ok(m)) = ws.next().await else { break };
+            let v: Value = serde_json::from_str(m.to_text().unwrap()).unwrap();
+            if v["type"] == "state" {
+                frames += 1;
+                samples += v["samples"].as_u64().unwrap();
+                assert!(
+                    v["error_min_m"][0].as_f64().unwrap() <= v["error_max_m"][0].as_f64().unwrap()
+                );
+            }
+        }
+        assert!(
+            (150..=230).contains(&frames),
+            "{frames} frames in 2 s at 100 Hz"
+        );
+        // Every cycle is accounted for in some frame (500 cycles/s).
+        assert!(samples > 800, "{samples} samples");
+        // A plain HTTP request on the same server works too, and a bad Origin is refused.
+        let mut request = format!("ws://{addr}/api/stream?token={VIEWER}")
+            .into_client_request()
+            .unwrap();
+        request
+            .headers_mut()
+            .insert("origin", "http://evil.example".parse().unwrap());
+        let refused = tokio_tungstenite::connect_async(request).await;
+        assert!(refused.is_err(), "bad Origin accepted");
+        let no_token = tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream")).await;
+        assert!(no_token.is_err());
+        let too_fast = tokio_tungstenite::connect_async(format!(
+            "ws://{addr}/api/stream?token={VIEWER}&rate_hz=5000"
+        ))
+        .await;
+        assert!(too_fast.is_err());
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_client_that_stops_reading_is_told_how_many_frames_it_lost() {
+        let s = server();
+        let addr = serve(&s).await;
+        let url = format!("ws://{addr}/api/stream?token={VIEWER}&rate_hz=500");
+        // A small receive buffer, so that the kernel does not absorb what the client leaves
+        // unread and the server's per-client queue backs up.
+        let socket = tokio::net::TcpSocket::new_v4().unwrap();
+        socket.set_recv_buffer_size(4096).unwrap();
+        let stream = socket.connect(addr).await.unwrap();
+        let (mut slow, _) = tokio_tungstenite::client_async(url.clone(), stream)
+            .await
+            .unwrap();
+        let (mut fast, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+        // The fast client keeps reading while the slow one sleeps.
+        let reader = tokio::spawn(async move {
+            let start = std::time::Instant::now();
+            let mut n = 0;
+            while start.elapsed() < Duration::from_secs(3) {
+                if let Some(Ok(_)) = fast.next().await {
+                    n += 1;
+                }
+            }
+            n
+        });
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        let fast_frames = reader.await.unwrap();
+        let mut dropped = 0;
+        for _ in 0..5000 {
+            let Some(Ok(m)) = slow.next().await else {
+                break;
+            };
+            let v: Value = serde_json::from_str(m.to_text().unwrap()).unwrap();
+            if v["type"] == "state" {
+                dropped = v["dropped"].as_u64().unwrap();
+                if dropped > 0 {
+                    break;
+                }
+            }
+        }
+        assert!(dropped > 0, "the slow client was not told of drops");
+        assert!(
+            fast_frames > 1000,
+            "the fast client got {fast_frames} frames"
+        );
+        let (_, metrics) = call(&s, "GET", "/metrics", Some(VIEWER), None, None).await;
+        assert!(
+            !metrics
+                .as_str()
+                .unwrap()
+                .contains("trident_stream_dropped_frames_total 0\n")
+        );
+    }
+}
