@@ -158,6 +158,8 @@ pub struct RecorderSettings {
     pub flush_interval_s: f64,
     /// The configuration to record in each manifest.
     pub configuration: serde_json::Value,
+    /// Where to announce runs starting and ending (the stream's event channel), if anywhere.
+    pub events: Option<tokio::sync::broadcast::Sender<String>>,
 }
 
 #[derive(Default)]
@@ -256,6 +258,7 @@ impl Writer {
             summary: None,
         };
         write_manifest(&dir, &manifest)?;
+        self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": manifest.id, "seq": s.seq, "t": s.time_s}));
         self.open = Some(OpenRun {
             dir,
             manifest,
@@ -338,8 +341,22 @@ impl Writer {
             run.manifest.checksum_fnv1a64 = Some(run.hash.hex());
             run.manifest.summary = Some(run.acc.summary());
             write_manifest(&run.dir, &run.manifest)?;
+            self.announce(serde_json::json!({
+                "type": "event",
+                "event": "run-ended",
+                "id": run.manifest.id,
+                "reason": reason,
+                "samples": run.manifest.samples,
+                "summary": run.manifest.summary,
+            }));
         }
         Ok(())
+    }
+
+    fn announce(&self, event: serde_json::Value) {
+        if let Some(tx) = &self.settings.events {
+            let _ = tx.send(event.to_string());
+        }
     }
 }
 

@@ -55,12 +55,14 @@ fn server_with(config: ServerConfig) -> Server {
     .unwrap();
     let registry = Arc::new(Registry::default());
     registry.gains.lock().unwrap().insert(1, gains);
+    let events = tokio::sync::broadcast::channel(256).0;
     let recorder = Recorder::spawn(
         handle.subscribe(),
         RecorderSettings {
             runs_dir: dir.path().join("runs"),
             flush_interval_s: 0.2,
             configuration: json!({}),
+            events: Some(events.clone()),
         },
         registry.clone(),
     )
@@ -83,7 +85,7 @@ fn server_with(config: ServerConfig) -> Server {
         lease: Mutex::new(LeaseBook::default()),
         registry,
         counters: ApiCounters::default(),
-        events: tokio::sync::broadcast::channel(256).0,
+        events,
         faults: Some(faults),
         realtime: None,
         shutdown: shutdown_rx,
@@ -339,6 +341,9 @@ async fn every_route_answers_its_happy_path() {
     ] {
         assert!(text.contains(name), "{name} missing from /metrics");
     }
+    let (st, _) = call(&s, "POST", "/api/motion/disable", Some(OPERATOR), Some(&id), None).await;
+    assert_eq!(st, 200);
+    wait_mode(&s, "disabled", Duration::from_secs(1)).await;
     let (st, _) = call(&s, "DELETE", "/api/lease", Some(OPERATOR), Some(&id), None).await;
     assert_eq!(st, 200);
 }

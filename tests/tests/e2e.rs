@@ -436,6 +436,18 @@ mod serve {
             }
             previous = Some(seq);
         }
+        // A server started again on the same runs directory lists it with what survived.
+        drop(server);
+        let server = ServerProcess::start(dir.path());
+        let id = run.file_name().unwrap().to_string_lossy().to_string();
+        let (status, body) = server.http("GET", &format!("/api/runs/{id}"), None, None);
+        assert_eq!(status, 200, "{body}");
+        let listed = json(&body);
+        assert_eq!(listed["status"], "recording");
+        assert_eq!(listed["samples"].as_u64().unwrap() as usize, complete.len() - 1);
+        let (status, csv) = server.http("GET", &format!("/api/runs/{id}/samples.csv"), None, None);
+        assert_eq!(status, 200);
+        assert!(csv.contains("seq,t,mode,"));
     }
 
     #[test]

@@ -113,6 +113,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     )
     .map_err(CliError::bad)?;
     let registry = Arc::new(Registry::default());
+    let events = tokio::sync::broadcast::channel(1024).0;
     registry
         .gains
         .lock()
@@ -130,6 +131,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                     v
                 })
                 .unwrap_or_default(),
+            events: Some(events.clone()),
         },
         registry.clone(),
     )
@@ -170,7 +172,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             lease: Mutex::new(LeaseBook::default()),
             registry,
             counters: ApiCounters::default(),
-            events: tokio::sync::broadcast::channel(1024).0,
+            events,
             faults: Some(faults),
             realtime: Some(runtime.realtime().clone()),
             shutdown: shutdown_rx,
