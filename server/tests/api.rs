@@ -341,7 +341,15 @@ async fn every_route_answers_its_happy_path() {
     ] {
         assert!(text.contains(name), "{name} missing from /metrics");
     }
-    let (st, _) = call(&s, "POST", "/api/motion/disable", Some(OPERATOR), Some(&id), None).await;
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/motion/disable",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
     assert_eq!(st, 200);
     wait_mode(&s, "disabled", Duration::from_secs(1)).await;
     let (st, _) = call(&s, "DELETE", "/api/lease", Some(OPERATOR), Some(&id), None).await;

@@ -444,7 +444,10 @@ mod serve {
         assert_eq!(status, 200, "{body}");
         let listed = json(&body);
         assert_eq!(listed["status"], "recording");
-        assert_eq!(listed["samples"].as_u64().unwrap() as usize, complete.len() - 1);
+        assert_eq!(
+            listed["samples"].as_u64().unwrap() as usize,
+            complete.len() - 1
+        );
         let (status, csv) = server.http("GET", &format!("/api/runs/{id}/samples.csv"), None, None);
         assert_eq!(status, 200);
         assert!(csv.contains("seq,t,mode,"));
