@@ -288,7 +288,7 @@ fn spawn_rest(
             tick.tick().await;
             k += 1;
             let (addr, rest, errors) = (addr.clone(), rest.clone(), errors.clone());
-            let path = if k % 4 == 0 {
+            let path = if k.is_multiple_of(4) {
                 "/api/controller"
             } else {
                 "/api/state"

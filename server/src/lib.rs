@@ -1,12 +1,18 @@
 //! # trident
 //!
 //! The Trident server and command-line tool for the three-chain planar parallel manipulator.
-//! This crate is the edge around [`trident_control`] (the mathematics): argument parsing, files,
-//! figures. The real-time loop, drives and the web server build on it.
+//! This crate is everything around [`trident_control`] (the mathematics): the real-time loop and
+//! its drives, the web server, the run recorder, argument parsing, files, figures.
 //!
 //! # Layout
 //! - [`cli`]: argument parsing and dispatch, exit codes (0 success, 2 bad input, 1 failure).
-//! - [`commands`]: one module per subcommand: `experiment`, `simulate`, `trajectory`.
+//! - [`commands`]: one module per subcommand: `serve` (the default), `experiment`, `simulate`,
+//!   `trajectory`, `rt-check`.
+//! - [`runtime`]: the real-time loop thread, the `Drive` trait and the simulated drive, the
+//!   supervisor, the lock-free command queue and sample ring, timing statistics.
+//! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
+//! - [`recorder`]: every run recorded every cycle, crash-tolerant.
+//! - [`config`]: the server's TOML configuration.
 //! - [`csv`]: reading and writing the CSV files of runs, torques and references (pure parsing
 //!   separate from I/O).
 //! - [`figures`]: PNG figures drawn with plotters (embedded font, no system fonts needed).

@@ -497,3 +497,25 @@ mod serve {
         assert!(manifest["end_reason"].as_str().is_some());
     }
 }
+
+#[test]
+fn serve_refuses_a_bad_configuration_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("bad.toml"),
+        "[runtime.limits]\nfollowing_error_m = -1\n",
+    )
+    .unwrap();
+    trident_bad_input(
+        dir.path(),
+        "serve --config bad.toml --listen 127.0.0.1:0",
+        "runtime.limits.following_error_m",
+    );
+    std::fs::write(
+        dir.path().join("typo.toml"),
+        "[http]\nrate_limt_per_s = 5\n",
+    )
+    .unwrap();
+    trident_bad_input(dir.path(), "serve --config typo.toml", "rate_limt_per_s");
+    trident_bad_input(dir.path(), "serve --listen nowhere", "listen");
+}
