@@ -356,8 +356,9 @@ async fn every_route_answers_its_happy_path() {
     assert_eq!(st, 200);
 }
 
-/// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease.
-const ROUTES: [(&str, &str, Option<&str>, u8); 18] = [
+/// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
+/// 3 = any token, but the thing does not exist.
+const ROUTES: [(&str, &str, Option<&str>, u8); 20] = [
     ("GET", "/healthz", None, 0),
     ("GET", "/metrics", None, 0),
     ("GET", "/api/openapi.json", None, 0),
@@ -365,6 +366,9 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 18] = [
     ("GET", "/api/robot", None, 0),
     ("GET", "/api/controller", None, 0),
     ("GET", "/api/runs", None, 0),
+    // Runs that do not exist: 404 for a viewer, 401 without a token.
+    ("GET", "/api/runs/run-0-000", None, 3),
+    ("GET", "/api/runs/run-0-000/samples.csv", None, 3),
     (
         "POST",
         "/api/trajectory?dry_run=true",
@@ -405,6 +409,8 @@ async fn the_auth_matrix_holds_on_every_route() {
         let (st, e) = call(&s, method, path, Some(VIEWER), None, body).await;
         if needs == 0 {
             assert!(st.is_success(), "{method} {path} as viewer: {st} {e}");
+        } else if needs == 3 {
+            assert_eq!(st, 404, "{method} {path} as viewer: {e}");
         } else {
             assert_eq!(st, 403, "{method} {path} as viewer: {e}");
         }

@@ -358,9 +358,7 @@ async fn put_controller(
         .lock()
         .map_err(ApiError::internal)?
         .insert(version, gains);
-    let _ = state.events.send(
-        json!({"type": "event", "event": "gains-changed", "version": version, "kind": gains.kind().name()}).to_string(),
-    );
+    // The loop announces the change itself (a gains-changed event with the version).
     let mut out = json!(ControllerBody::from_gains(&gains));
     out["version"] = json!(version);
     Ok(Json(out))
