@@ -148,6 +148,23 @@ async fn lease(s: &Server) -> String {
     body["lease_id"].as_str().unwrap().to_string()
 }
 
+/// Take the lease and enable; returns the lease id.
+async fn enabled_with_lease(s: &Server) -> String {
+    let id = lease(s).await;
+    let (st, body) = call(
+        s,
+        "POST",
+        "/api/motion/enable",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    wait_mode(s, "enabled", Duration::from_secs(1)).await;
+    id
+}
+
 async fn wait_mode(s: &Server, mode: &str, within: Duration) {
     let start = std::time::Instant::now();
     loop {
@@ -464,17 +481,7 @@ async fn snapshot(s: &Server) -> (Value, Value) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_inputs_get_their_status_and_change_nothing() {
     let s = server();
-    let id = lease(&s).await;
-    call(
-        &s,
-        "POST",
-        "/api/motion/enable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    let id = enabled_with_lease(&s).await;
     let before = snapshot(&s).await;
     let huge = format!(
         r#"{{"kind":"waypoints","points":[{}],"vmax":1,"amax":1,"jmax":1}}"#,
@@ -646,17 +653,7 @@ async fn mutating_routes_are_rate_limited_but_stop_is_not() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estop_shows_zero_torque_in_the_recording_within_one_cycle() {
     let s = server();
-    let id = lease(&s).await;
-    call(
-        &s,
-        "POST",
-        "/api/motion/enable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    let id = enabled_with_lease(&s).await;
     call(
         &s,
         "POST",

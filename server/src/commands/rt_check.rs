@@ -10,7 +10,6 @@ use trident_control::{ControllerConfig, ControllerGains, PlantConfig};
 use crate::cli::{CliError, RtCheckArgs, load_robot};
 use crate::runtime::realtime::Grant;
 use crate::runtime::sample::flags;
-use crate::runtime::timing::Quantiles;
 use crate::runtime::{
     self, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome, RealtimeReport,
     Runtime, RuntimeConfig, RuntimeHandle, SimDrive, StatsSnapshot,
@@ -23,18 +22,10 @@ pub struct RtCheckReport {
     pub period_us: u32,
     /// Wall time run [s].
     pub seconds: f64,
-    /// Cycles run.
-    pub cycles: u64,
-    /// Cycles that ended after the next deadline.
-    pub overruns: u64,
-    /// Deadlines skipped.
-    pub missed_deadlines: u64,
-    /// Longest run of consecutive overruns.
-    pub max_consecutive_overruns: u64,
-    /// Period error (actual start − deadline) [µs].
-    pub period_error_us: Quantiles,
-    /// Compute time per cycle [µs].
-    pub compute_us: Quantiles,
+    /// The loop's counters and quantiles (cycles, overruns, missed deadlines, period error and
+    /// compute time in µs).
+    #[serde(flatten)]
+    pub stats: StatsSnapshot,
     /// Circles completed.
     pub circles: u64,
     /// Faults the supervisor latched (each was reset and the run went on).
@@ -152,12 +143,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let report = RtCheckReport {
         period_us: args.period_us,
         seconds,
-        cycles: stats.cycles,
-        overruns: stats.overruns,
-        missed_deadlines: stats.missed_deadlines,
-        max_consecutive_overruns: stats.max_consecutive_overruns,
-        period_error_us: stats.period_error_us,
-        compute_us: stats.compute_us,
+        stats,
         circles,
         faults,
         realtime,
@@ -178,10 +164,10 @@ fn print_table(r: &RtCheckReport) {
         "period {} µs, {:.1} s: {} cycles, {} overruns ({} missed deadlines, longest run {}), {} circles",
         r.period_us,
         r.seconds,
-        r.cycles,
-        r.overruns,
-        r.missed_deadlines,
-        r.max_consecutive_overruns,
+        r.stats.cycles,
+        r.stats.overruns,
+        r.stats.missed_deadlines,
+        r.stats.max_consecutive_overruns,
         r.circles
     );
     println!(
@@ -189,8 +175,8 @@ fn print_table(r: &RtCheckReport) {
         "[µs]", "p50", "p99", "p99.9", "max", "mean"
     );
     for (name, q) in [
-        ("period error", &r.period_error_us),
-        ("compute", &r.compute_us),
+        ("period error", &r.stats.period_error_us),
+        ("compute", &r.stats.compute_us),
     ] {
         println!(
             "{name:<18} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
