@@ -414,6 +414,48 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 20] = [
     ("POST", "/api/jog", Some(r#"{"velocity":[0,0]}"#), 2),
 ];
 
+/// The dashboard's files are public (they hold no data) and carry a strict CSP.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_is_served_without_a_token() {
+    let s = server();
+    for (path, kind) in [
+        ("/", "text/html"),
+        ("/app.js", "text/javascript"),
+        ("/style.css", "text/css"),
+        ("/vendor/uPlot.iife.min.js", "text/javascript"),
+        ("/vendor/uPlot-LICENSE", "text/plain"),
+    ] {
+        let req = Request::builder().uri(path).body(Body::empty()).unwrap();
+        let response = api::app(s.state.clone()).oneshot(req).await.unwrap();
+        assert_eq!(response.status(), 200, "{path}");
+        let headers = response.headers();
+        assert!(
+            headers["content-type"].to_str().unwrap().starts_with(kind),
+            "{path}"
+        );
+        assert!(
+            headers["content-security-policy"]
+                .to_str()
+                .unwrap()
+                .contains("default-src 'self'")
+        );
+    }
+    let (st, e) = call(&s, "GET", "/nonesuch.js", None, None, None).await;
+    assert_eq!(
+        (st, e["error"]["code"].as_str()),
+        (StatusCode::NOT_FOUND, Some("not_found"))
+    );
+    let (_, html) = call(&s, "GET", "/", None, None, None).await;
+    let html = html.as_str().unwrap();
+    for needle in [
+        "role=\"status\"",
+        "aria-label=\"E-stop\"",
+        "<label for=\"token\">Token</label>",
+    ] {
+        assert!(html.contains(needle), "{needle}");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_auth_matrix_holds_on_every_route() {
     let s = server();

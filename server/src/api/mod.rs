@@ -3,6 +3,7 @@
 //! `app(state)` is the whole router (tested in-process with `oneshot`); `run(listener, state,
 //! shutdown)` serves it until `shutdown` resolves, so tests bind port 0.
 //!
+//! - [`assets`]: the dashboard's files, embedded.
 //! - [`error`]: the one error shape.
 //! - [`access`]: tokens and roles, the control lease, the rate limit.
 //! - [`requests`]: request bodies and their conversion (pure).
@@ -12,6 +13,7 @@
 //! - [`openapi`]: the OpenAPI 3 description.
 
 pub mod access;
+pub mod assets;
 pub mod error;
 pub mod metrics;
 pub mod openapi;

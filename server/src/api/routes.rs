@@ -32,6 +32,9 @@ use crate::runtime::{Command, CommandError, Refusal, Sample};
 /// All routes.
 pub fn router() -> axum::Router<SharedState> {
     axum::Router::new()
+        .route("/", get(super::assets::index))
+        .route("/{file}", get(super::assets::file))
+        .route("/vendor/{file}", get(super::assets::vendor))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .route("/api/openapi.json", get(openapi))
@@ -224,7 +227,7 @@ async fn healthz(State(state): State<SharedState>, _caller: Caller) -> Json<Valu
     Json(json!({"status": "ok", "loop_cycles": stats.cycles}))
 }
 
-async fn state(State(state): State<SharedState>, _caller: Caller) -> Result<Json<Value>, ApiError> {
+async fn state(State(state): State<SharedState>, caller: Caller) -> Result<Json<Value>, ApiError> {
     let latest = state.runtime.latest();
     let lease = state
         .lease
@@ -251,6 +254,7 @@ async fn state(State(state): State<SharedState>, _caller: Caller) -> Result<Json
         );
     }
     body["lease"] = json!(lease);
+    body["role"] = json!(caller.role);
     body["loop"] = json!(stats);
     body["stream"] = json!({
         "clients": state.counters.stream_clients.load(std::sync::atomic::Ordering::Relaxed),

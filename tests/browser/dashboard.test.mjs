@@ -1,0 +1,242 @@
+// The dashboard in a real browser: headless Chromium (Debian's package) driven by
+// playwright-core, against a real `trident serve` on a free port. Screenshots of the main states
+// go to out/browser/. Exits non-zero on the first failed check.
+//
+//   node tests/browser/dashboard.test.mjs        (TRIDENT_BIN overrides target/debug/trident)
+
+import { spawn } from 'node:child_process';
+import { mkdirSync, mkdtempSync, existsSync } from 'node:fs';
+import { createServer } from 'node:net';
+import { tmpdir } from 'node:os';
+import { join, dirname } from 'node:path';
+import { fileURLToPath } from 'node:url';
+import assert from 'node:assert/strict';
+import { chromium } from 'playwright-core';
+
+const root = join(dirname(fileURLToPath(import.meta.url)), '..', '..');
+const bin = process.env.TRIDENT_BIN || join(root, 'target', 'debug', 'trident');
+const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
+const shots = join(root, 'out', 'browser');
+const OPERATOR = 'browser-operator-token';
+const VIEWER = 'browser-viewer-token';
+
+for (const [what, path] of [['the trident binary', bin], ['Chromium', chromiumPath]]) {
+  if (!existsSync(path)) {
+    console.error(`browser tests: ${what} is missing at ${path}`);
+    process.exit(1);
+  }
+}
+mkdirSync(shots, { recursive: true });
+
+const freePort = () => new Promise((resolve) => {
+  const s = createServer();
+  s.listen(0, '127.0.0.1', () => { const { port } = s.address(); s.close(() => resolve(port)); });
+});
+
+function startServer(port, runsDir) {
+  return new Promise((resolve, reject) => {
+    const child = spawn(bin, ['serve', '--listen', `127.0.0.1:${port}`, '--runs-dir', runsDir,
+      '--operator-token', OPERATOR, '--viewer-token', VIEWER], { stdio: ['ignore', 'pipe', 'inherit'] });
+    let out = '';
+    child.stdout.on('data', (d) => {
+      out += d;
+      if (out.includes('try:')) resolve(child);
+    });
+    child.on('exit', (code) => reject(new Error(`trident serve exited (${code}): ${out}`)));
+  });
+}
+
+const stopServer = (child) => new Promise((resolve) => {
+  if (child.exitCode !== null) return resolve();
+  child.removeAllListeners('exit');
+  child.on('exit', () => resolve());
+  child.kill('SIGTERM');
+});
+
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+// A whole-page screenshot from the top (the header is sticky).
+async function shot(page, name) {
+  await page.evaluate(() => window.scrollTo(0, 0));
+  await page.screenshot({ fullPage: true, path: join(shots, name) });
+}
+let step = 0;
+async function check(name, fn) {
+  step += 1;
+  const started = Date.now();
+  await fn();
+  console.log(`ok ${step} - ${name} (${Date.now() - started} ms)`);
+}
+
+const port = await freePort();
+const runsDir = mkdtempSync(join(tmpdir(), 'trident-runs-'));
+let server = await startServer(port, runsDir);
+const browser = await chromium.launch({
+  executablePath: chromiumPath,
+  args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+    '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+});
+const url = `http://127.0.0.1:${port}/`;
+let failed = false;
+
+try {
+  const context = await browser.newContext({ viewport: { width: 1600, height: 1000 } });
+  const page = await context.newPage();
+  const pageErrors = [];
+  page.on('pageerror', (e) => pageErrors.push(e.message));
+  const status = page.getByRole('status');
+  const button = (name) => page.getByRole('button', { name, exact: true });
+  const canvasData = (selector) => page.$eval(selector, (c) => c.toDataURL());
+
+  await check('the page loads without a token and asks for one', async () => {
+    await page.goto(url);
+    await page.getByLabel('Token').waitFor();
+    await shot(page, '01-login.png');
+  });
+
+  await check('log in as operator', async () => {
+    await page.getByLabel('Token').fill(OPERATOR);
+    await button('Log in').click();
+    await page.locator('#role', { hasText: 'operator' }).waitFor();
+    await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
+    await page.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    await page.locator('#lease-holder', { hasText: 'dashboard' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('CT first, so that the switch to NCT is visible', async () => {
+    await page.getByLabel('Controller').selectOption('ct');
+    await page.getByLabel('Klp').fill('20000');
+    await page.getByLabel('Kld').fill('150');
+    await button('Apply').click();
+    await page.locator('#gains-version', { hasText: '2' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('load the paper circle, preview drawn', async () => {
+    await page.getByLabel('Trajectory').selectOption('paper-circle');
+    await button('Load').click();
+    await page.locator('#trajectory-info', { hasText: 'loaded as v1' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('start it: running, and the 2D view and the plots change over time', async () => {
+    await button('Start').click();
+    await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    const view1 = await canvasData('#mechanism');
+    const plot1 = await canvasData('#plot-error canvas');
+    await sleep(400);
+    const view2 = await canvasData('#mechanism');
+    const plot2 = await canvasData('#plot-error canvas');
+    assert.notEqual(view1, view2, 'the mechanism view did not change');
+    assert.notEqual(plot1, plot2, 'the error plot did not change');
+    await shot(page, '02-running-ct.png');
+  });
+
+  await check('switch to NCT with the paper\'s parameters 1 mid-way; the gains version changes', async () => {
+    await page.getByLabel('Controller').selectOption('nct');
+    assert.equal(await page.getByLabel('kp', { exact: true }).inputValue(), '2400');
+    assert.equal(await page.getByLabel('a1', { exact: true }).inputValue(), '0.7');
+    assert.equal(await page.getByLabel('d1', { exact: true }).inputValue(), '0.0003');
+    await button('Apply').click();
+    await page.locator('#gains-version', { hasText: '3' }).waitFor({ timeout: 5000 });
+    await page.locator('#controller-kind', { hasText: 'NCT' }).waitFor({ timeout: 5000 });
+    await sleep(300);
+    await shot(page, '03-running-nct.png');
+  });
+
+  await check('e-stop stops the motion and the status says so', async () => {
+    await button('E-stop').click();
+    await status.filter({ hasText: 'estop' }).waitFor({ timeout: 3000 });
+    const torque = await page.evaluate(async (token) => {
+      const r = await fetch('/api/state', { headers: { Authorization: `Bearer ${token}` } });
+      return (await r.json()).torque_nm;
+    }, OPERATOR);
+    assert.deepEqual(torque, [0, 0, 0]);
+    await shot(page, '04-estop.png');
+  });
+
+  await check('a bad gain (a1 = 2) shows the server\'s error next to the field and changes nothing', async () => {
+    const before = await page.locator('#gains-version').textContent();
+    await page.getByLabel('a1', { exact: true }).fill('2');
+    await button('Apply').click();
+    const fieldError = page.locator('.field[data-field="a1"] .error');
+    await fieldError.filter({ hasText: 'a1' }).waitFor({ timeout: 3000 });
+    assert.match(await fieldError.textContent(), /a1/);
+    await sleep(300);
+    assert.equal(await page.locator('#gains-version').textContent(), before);
+    await shot(page, '05-bad-gain.png');
+  });
+
+  await check('reset, jog with the on-screen arrow while held, stop on release', async () => {
+    await button('Reset').click();
+    await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 3000 });
+    await button('Enable').click();
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    const jog = page.getByRole('button', { name: 'Jog +x' });
+    const box = await jog.boundingBox();
+    await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+    await page.mouse.down();
+    await status.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
+    await sleep(400);
+    await page.mouse.up();
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+  });
+
+  await check('Escape is an e-stop', async () => {
+    await button('Start').click();
+    await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    await page.locator('body').click({ position: { x: 5, y: 990 } });
+    await page.keyboard.press('Escape');
+    await status.filter({ hasText: 'estop' }).waitFor({ timeout: 3000 });
+  });
+
+  await check('recorded runs are listed and two compare side by side', async () => {
+    await button('Refresh').click();
+    const rows = page.locator('#runs tr');
+    await rows.nth(1).waitFor({ timeout: 5000 });
+    await page.locator('[data-run]').nth(0).check();
+    await page.locator('[data-run]').nth(1).check();
+    await button('Compare').click();
+    await page.locator('#compare-dialog[open] canvas').first().waitFor({ timeout: 5000 });
+    const table = await page.locator('#compare-table').textContent();
+    assert.match(table, /RMS x/);
+    await shot(page, '06-compare.png');
+    await button('Close').click();
+  });
+
+  await check('the page reconnects by itself after the server restarts', async () => {
+    await stopServer(server);
+    await page.locator('#connection', { hasText: 'reconnecting' }).waitFor({ timeout: 5000 });
+    server = await startServer(port, runsDir);
+    await page.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 15000 });
+    await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('a viewer sees everything but cannot start motion', async () => {
+    const viewer = await (await browser.newContext({ viewport: { width: 1600, height: 1000 } })).newPage();
+    await viewer.goto(url);
+    await viewer.getByLabel('Token').fill(VIEWER);
+    await viewer.getByRole('button', { name: 'Log in', exact: true }).click();
+    await viewer.locator('#role', { hasText: 'viewer' }).waitFor();
+    await viewer.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    const start = viewer.getByRole('button', { name: 'Start', exact: true });
+    assert.equal(await start.isDisabled(), true, 'Start is enabled for a viewer');
+    assert.match(await start.getAttribute('title'), /operator/);
+    assert.equal(await viewer.getByRole('button', { name: 'E-stop', exact: true }).isDisabled(), false);
+    await viewer.locator('#viewer-note').waitFor();
+    // The server refuses it too, whatever the page does.
+    const code = await viewer.evaluate(async (token) => {
+      const r = await fetch('/api/motion/start', { method: 'POST', headers: { Authorization: `Bearer ${token}` } });
+      return r.status;
+    }, VIEWER);
+    assert.equal(code, 403);
+    await shot(viewer, '07-viewer.png');
+  });
+
+  assert.deepEqual(pageErrors, [], 'the page threw errors');
+  console.log(`browser tests: all ${step} passed; screenshots in ${shots}`);
+} catch (e) {
+  failed = true;
+  console.error(`not ok ${step + 1}: ${e.stack || e}`);
+} finally {
+  await browser.close();
+  await stopServer(server);
+}
+process.exit(failed ? 1 : 0);
