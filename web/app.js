@@ -809,6 +809,26 @@ $('compare').addEventListener('click', async () => {
 $('compare-close').addEventListener('click', () => $('compare-dialog').close());
 $('runs-refresh').addEventListener('click', () => loadRuns().catch(() => {}));
 
+// ---- Snapshot --------------------------------------------------------------------------------
+
+$('snapshot').addEventListener('click', async () => {
+  const canvas = $('mechanism');
+  const side = Math.min(4096, Math.max(400, Math.round(canvas.clientWidth * (window.devicePixelRatio || 1))));
+  try {
+    const r = await fetch(`/api/snapshot.png?width=${side}&height=${side}`, { headers: { Authorization: `Bearer ${app.token}` } });
+    if (!r.ok) {
+      const e = await r.json().catch(() => ({}));
+      throw new Error((e.error && e.error.message) || `snapshot: ${r.status}`);
+    }
+    const url = URL.createObjectURL(await r.blob());
+    const stamp = new Date().toISOString().replace(/[:.]/g, '-');
+    Object.assign(document.createElement('a'), { href: url, download: `trident-${stamp}.png` }).click();
+    setTimeout(() => URL.revokeObjectURL(url), 1000);
+  } catch (e) {
+    showError('session-error', e);
+  }
+});
+
 // ---- Start -----------------------------------------------------------------------------------
 
 renderTrajectoryFields();

@@ -33,6 +33,28 @@ pub enum Command {
     Trajectory(TrajectoryArgs),
     /// Run the real-time loop on the simulated robot and print its timing statistics.
     RtCheck(RtCheckArgs),
+    /// Draw the robot (or a recorded run) to a PNG with the GPU (or the software driver).
+    Snapshot(SnapshotArgs),
+}
+
+/// `trident snapshot`.
+#[derive(Debug, clap::Args)]
+pub struct SnapshotArgs {
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A recorded run's folder (with samples.csv); without it, the robot at rest at home.
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Width [px] (1–4096).
+    #[arg(long, default_value_t = 800)]
+    pub width: u32,
+    /// Height [px] (1–4096).
+    #[arg(long, default_value_t = 800)]
+    pub height: u32,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
 }
 
 /// `trident serve`.
@@ -259,6 +281,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Trajectory(args) => commands::trajectory::run(&args),
         Command::RtCheck(args) => commands::rt_check::run(&args),
+        Command::Snapshot(args) => commands::snapshot::run(&args),
     }
 }
 

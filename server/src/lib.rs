@@ -34,4 +34,5 @@ pub mod config;
 pub mod csv;
 pub mod figures;
 pub mod recorder;
+pub mod render;
 pub mod runtime;

@@ -36,6 +36,13 @@ impl Drop for Server {
 }
 
 fn server_with(config: ServerConfig) -> Server {
+    server_with_snapshots(config, Default::default())
+}
+
+fn server_with_snapshots(
+    config: ServerConfig,
+    snapshots: trident::api::snapshot::Snapshots,
+) -> Server {
     let dir = tempfile::tempdir().unwrap();
     let robot = RobotDescription::default_robot();
     let drive = SimDrive::new(
@@ -89,6 +96,7 @@ fn server_with(config: ServerConfig) -> Server {
         faults: Some(faults),
         realtime: None,
         shutdown: shutdown_rx,
+        snapshots,
     });
     Server {
         state,
@@ -413,6 +421,169 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 20] = [
     ("POST", "/api/motion/reset", None, 2),
     ("POST", "/api/jog", Some(r#"{"velocity":[0,0]}"#), 2),
 ];
+
+async fn get_png(s: &Server, uri: &str) -> (StatusCode, Vec<u8>, Option<String>) {
+    let req = Request::builder()
+        .uri(uri)
+        .header("authorization", format!("Bearer {VIEWER}"))
+        .body(Body::empty())
+        .unwrap();
+    let response = api::app(s.state.clone()).oneshot(req).await.unwrap();
+    let status = response.status();
+    let kind = response
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string());
+    let bytes = response
+        .into_body()
+        .collect()
+        .await
+        .unwrap()
+        .to_bytes()
+        .to_vec();
+    (status, bytes, kind)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn snapshots_have_the_requested_size_and_bad_sizes_get_400() {
+    let s = server();
+    let (st, png, kind) = get_png(&s, "/api/snapshot.png?width=320&height=200").await;
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&png));
+    assert_eq!(kind.as_deref(), Some("image/png"));
+    let (w, h, _) = trident::render::decode_png(&png).unwrap();
+    assert_eq!((w, h), (320, 200));
+    let (_, png, _) = get_png(&s, "/api/snapshot.png").await;
+    assert_eq!(
+        trident::render::decode_png(&png).unwrap().0,
+        800,
+        "default 800×800"
+    );
+    for bad in [
+        "width=0",
+        "width=4097",
+        "height=100000",
+        "width=-5",
+        "width=abc",
+    ] {
+        let (st, body, _) = get_png(&s, &format!("/api/snapshot.png?{bad}")).await;
+        assert_eq!(st, 400, "{bad}: {}", String::from_utf8_lossy(&body));
+    }
+    let (st, _, _) = get_png(&s, "/api/runs/run-0-000/snapshot.png").await;
+    assert_eq!(st, 404);
+    // A recorded run draws its whole path.
+    let id = enabled_with_lease(&s).await;
+    call(
+        &s,
+        "POST",
+        "/api/trajectory",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"kind":"paper-line"}"#),
+    )
+    .await;
+    call(
+        &s,
+        "POST",
+        "/api/motion/start",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    wait_mode(&s, "enabled", Duration::from_secs(5)).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
+    let (st, png, _) = get_png(
+        &s,
+        &format!("/api/runs/{run_id}/snapshot.png?width=400&height=400"),
+    )
+    .await;
+    assert_eq!(st, 200);
+    assert_eq!(trident::render::decode_png(&png).unwrap().0, 400);
+}
+
+/// Snapshots eight at a time (the queue's size) for two seconds while the robot runs: the loop
+/// goes on at its rate, without a fault, and its overruns stay a rounding error.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_snapshots_do_not_disturb_the_loop() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    let long =
+        r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.31],"speed":0.5,"turns":8}"#;
+    call(
+        &s,
+        "POST",
+        "/api/trajectory",
+        Some(OPERATOR),
+        Some(&id),
+        Some(long),
+    )
+    .await;
+    call(
+        &s,
+        "POST",
+        "/api/motion/start",
+        Some(OPERATOR),
+        Some(&id),
+        None,
+    )
+    .await;
+    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    let before = s.state.runtime.stats();
+    let started = std::time::Instant::now();
+    let mut rendered = 0;
+    while started.elapsed() < Duration::from_secs(2) {
+        let requests: Vec<_> = (0..trident::api::snapshot::MAX_QUEUED_RENDERS)
+            .map(|_| get_png(&s, "/api/snapshot.png"))
+            .collect();
+        for (st, _, _) in futures_util::future::join_all(requests).await {
+            assert_eq!(st, 200);
+            rendered += 1;
+        }
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    let after = s.state.runtime.stats();
+    let cycles = after.cycles - before.cycles;
+    let overruns = after.overruns - before.overruns;
+    let expected = elapsed / s.state.config.runtime.period_s;
+    assert!(rendered >= 16);
+    assert!(
+        cycles as f64 > 0.9 * expected,
+        "{cycles} cycles in {elapsed:.2} s"
+    );
+    assert!(
+        (overruns as f64) < 0.01 * cycles as f64,
+        "{overruns} overruns in {cycles} cycles"
+    );
+    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    assert_eq!(state["mode"], "running", "{state}");
+    assert!(state["fault"].is_null());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_an_adapter_snapshots_answer_503_and_the_server_keeps_running() {
+    let s = server_with_snapshots(
+        ServerConfig::default(),
+        trident::api::snapshot::Snapshots::unavailable(
+            "snapshots unavailable: no graphics adapter (test)",
+        ),
+    );
+    let (st, body, _) = get_png(&s, "/api/snapshot.png").await;
+    assert_eq!(st, 503);
+    let e: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(e["error"]["code"], "snapshots_unavailable");
+    assert!(
+        e["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("no graphics adapter")
+    );
+    let (st, _) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+}
 
 /// The dashboard's files are public (they hold no data) and carry a strict CSP.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

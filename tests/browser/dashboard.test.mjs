@@ -5,7 +5,7 @@
 //   node tests/browser/dashboard.test.mjs        (TRIDENT_BIN overrides target/debug/trident)
 
 import { spawn } from 'node:child_process';
-import { mkdirSync, mkdtempSync, existsSync } from 'node:fs';
+import { mkdirSync, mkdtempSync, existsSync, readFileSync } from 'node:fs';
 import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
 import { join, dirname } from 'node:path';
@@ -79,7 +79,7 @@ const url = `http://127.0.0.1:${port}/`;
 let failed = false;
 
 try {
-  const context = await browser.newContext({ viewport: { width: 1600, height: 1000 } });
+  const context = await browser.newContext({ viewport: { width: 1600, height: 1000 }, acceptDownloads: true });
   const page = await context.newPage();
   const pageErrors = [];
   page.on('pageerror', (e) => pageErrors.push(e.message));
@@ -139,6 +139,15 @@ try {
     await page.locator('#controller-kind', { hasText: 'NCT' }).waitFor({ timeout: 5000 });
     await sleep(300);
     await shot(page, '03-running-nct.png');
+  });
+
+  await check('a PNG snapshot downloads', async () => {
+    const [download] = await Promise.all([page.waitForEvent('download'), button('Snapshot').click()]);
+    const path = join(shots, 'snapshot-from-dashboard.png');
+    await download.saveAs(path);
+    const bytes = readFileSync(path);
+    assert.equal(bytes.subarray(1, 4).toString(), 'PNG');
+    assert.ok(bytes.length > 10000, `${bytes.length} bytes`);
   });
 
   await check('e-stop stops the motion and the status says so', async () => {

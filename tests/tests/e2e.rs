@@ -519,3 +519,48 @@ fn serve_refuses_a_bad_configuration_naming_the_key() {
     trident_bad_input(dir.path(), "serve --config typo.toml", "rate_limt_per_s");
     trident_bad_input(dir.path(), "serve --listen nowhere", "listen");
 }
+
+#[test]
+fn snapshot_draws_the_robot_and_a_recorded_run_to_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = trident(
+        dir.path(),
+        &[
+            "snapshot", "--out", "home.png", "--width", "640", "--height", "480",
+        ],
+    );
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    let png = std::fs::read(dir.path().join("home.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
+    // IHDR: width and height, big-endian, at bytes 16..24.
+    assert_eq!(u32::from_be_bytes(png[16..20].try_into().unwrap()), 640);
+    assert_eq!(u32::from_be_bytes(png[20..24].try_into().unwrap()), 480);
+    // A run folder as the recorder writes it.
+    let run = dir.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    let mut csv = String::from(
+        "seq,t,mode,xd,yd,x,y,ex,ey,tau1,tau2,tau3,V,gains_version,trajectory_version,vxd,vyd,axd,ayd,vx,vy,qa1,qa2,qa3,fault,flags,period_error_us\n",
+    );
+    for k in 0..200 {
+        let a = k as f64 / 200.0 * std::f64::consts::TAU;
+        let (x, y) = (0.29 + 0.06 * a.sin(), 0.25 + 0.06 * a.cos());
+        csv.push_str(&format!("{k},{},running,{x},{y},{x},{y},0.0001,0,0,0,0,0,1,1,0,0,0,0,0,0,0.9,3.0,-1.2,none,0,0\n", k as f64 * 0.002));
+    }
+    std::fs::write(run.join("samples.csv"), csv).unwrap();
+    trident_ok(
+        dir.path(),
+        &["snapshot", "--out", "run.png", "--run", "run"],
+    );
+    assert!(std::fs::read(dir.path().join("run.png")).unwrap().len() > 10_000);
+    trident_bad_input(dir.path(), "snapshot --out x.png --width 0", "out of range");
+    trident_bad_input(
+        dir.path(),
+        "snapshot --out x.png --width 5000",
+        "out of range",
+    );
+    trident_bad_input(
+        dir.path(),
+        "snapshot --out x.png --run nonesuch",
+        "samples.csv",
+    );
+}

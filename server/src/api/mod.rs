@@ -8,6 +8,7 @@
 //! - [`access`]: tokens and roles, the control lease, the rate limit.
 //! - [`requests`]: request bodies and their conversion (pure).
 //! - [`routes`]: the handlers.
+//! - [`snapshot`]: PNG snapshots (the renderer behind a concurrency limit).
 //! - [`stream`]: the `/api/stream` WebSocket.
 //! - [`metrics`]: Prometheus text.
 //! - [`openapi`]: the OpenAPI 3 description.
@@ -19,6 +20,7 @@ pub mod metrics;
 pub mod openapi;
 pub mod requests;
 pub mod routes;
+pub mod snapshot;
 pub mod stream;
 
 use std::collections::HashMap;
@@ -79,6 +81,8 @@ pub struct AppState {
     pub realtime: Option<crate::runtime::RealtimeReport>,
     /// Becomes true when the server shuts down (stream clients close).
     pub shutdown: tokio::sync::watch::Receiver<bool>,
+    /// The snapshot renderer and the live trail.
+    pub snapshots: snapshot::Snapshots,
 }
 
 /// Shared state.
@@ -125,6 +129,7 @@ pub async fn run(
 ) -> std::io::Result<()> {
     use axum::serve::ListenerExt;
     let follower = tokio::spawn(follow_events(state.clone()));
+    let trail = tokio::spawn(snapshot::follow_trail(state.clone()));
     let listener = listener.tap_io(|tcp| {
         // Small frames, sent at once; and a bounded kernel send buffer, so a client that
         // stops reading backs up into its own frame queue (where frames are dropped and
@@ -143,6 +148,7 @@ pub async fn run(
     .with_graceful_shutdown(shutdown)
     .await;
     follower.abort();
+    trail.abort();
     result
 }
 

@@ -48,6 +48,8 @@ pub fn router() -> axum::Router<SharedState> {
         .route("/api/runs", get(runs))
         .route("/api/runs/{id}", get(run))
         .route("/api/runs/{id}/samples.csv", get(run_csv))
+        .route("/api/runs/{id}/snapshot.png", get(super::snapshot::run))
+        .route("/api/snapshot.png", get(super::snapshot::live))
         .route("/api/stream", get(stream::upgrade))
         .fallback(not_found)
 }

@@ -4,4 +4,5 @@ pub mod experiment;
 pub mod rt_check;
 pub mod serve;
 pub mod simulate;
+pub mod snapshot;
 pub mod trajectory;

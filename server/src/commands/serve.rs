@@ -176,6 +176,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             faults: Some(faults),
             realtime: Some(runtime.realtime().clone()),
             shutdown: shutdown_rx,
+            snapshots: Default::default(),
         });
         let stopper = handle.clone();
         let shutdown = async move {

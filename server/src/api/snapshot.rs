@@ -1,0 +1,295 @@
+//! `GET /api/snapshot.png` and `GET /api/runs/{id}/snapshot.png`: the renderer behind a small
+//! concurrency limit, off the async threads, created on first use and then reused.
+
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Duration;
+
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use tokio::sync::Semaphore;
+
+use super::SharedState;
+use super::error::ApiError;
+use super::requests::TrajectoryBody;
+use super::routes::{Caller, workspace_outline};
+use crate::recorder;
+use crate::render::{RenderError, Renderer, Scene, TrailPoint};
+
+use crate::runtime::{Mode, ReadOutcome, Sample};
+
+/// Snapshot requests waiting or rendering at most; more get 503 "busy".
+pub const MAX_QUEUED_RENDERS: usize = 8;
+/// Trail points kept for the live snapshot (every second cycle of the current run).
+const MAX_TRAIL: usize = 50_000;
+
+struct Job {
+    scene: Scene,
+    width: u32,
+    height: u32,
+    reply: tokio::sync::oneshot::Sender<Result<Vec<u8>, RenderError>>,
+}
+
+/// The render thread (made on first use), the request limit and the live run's trail.
+///
+/// One thread renders, one snapshot at a time, under SCHED_IDLE: it and the software driver's
+/// worker threads (which inherit its policy) only get the CPU the control loop and the server do
+/// not want.
+pub struct Snapshots {
+    jobs: Mutex<Option<std::sync::mpsc::Sender<Job>>>,
+    unavailable: Option<String>,
+    permits: Semaphore,
+    trail: Mutex<Vec<TrailPoint>>,
+    outline: OnceLock<Vec<[f64; 2]>>,
+    adapter: Arc<OnceLock<Result<String, String>>>,
+}
+
+impl Default for Snapshots {
+    fn default() -> Self {
+        Self {
+            jobs: Mutex::new(None),
+            unavailable: None,
+            permits: Semaphore::new(MAX_QUEUED_RENDERS),
+            trail: Mutex::new(Vec::new()),
+            outline: OnceLock::new(),
+            adapter: Arc::new(OnceLock::new()),
+        }
+    }
+}
+
+fn lower_priority() {
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let idle = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    );
+    if idle.is_err() {
+        let _ = thread_priority::set_current_thread_priority(ThreadPriority::Min);
+    }
+}
+
+impl Snapshots {
+    /// Snapshots that always answer 503 with `reason` (a machine without any adapter).
+    pub fn unavailable(reason: &str) -> Self {
+        Self {
+            unavailable: Some(reason.to_string()),
+            ..Self::default()
+        }
+    }
+
+    /// The adapter the render thread uses, once it has started.
+    pub fn adapter(&self) -> Option<Result<String, String>> {
+        self.adapter.get().cloned()
+    }
+
+    fn sender(&self) -> Result<std::sync::mpsc::Sender<Job>, ApiError> {
+        let unavailable = |reason: String| {
+            ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "snapshots_unavailable",
+                reason,
+            )
+        };
+        if let Some(reason) = &self.unavailable {
+            return Err(unavailable(reason.clone()));
+        }
+        let mut jobs = self.jobs.lock().map_err(ApiError::internal)?;
+        if let Some(tx) = jobs.as_ref() {
+            return Ok(tx.clone());
+        }
+        let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        let adapter = self.adapter.clone();
+        std::thread::Builder::new()
+            .name("trident-render".into())
+            .spawn(move || {
+                lower_priority();
+                // Made here, so the driver's worker threads inherit the low priority.
+                let renderer = Renderer::new();
+                let _ = adapter.set(match &renderer {
+                    Ok(r) => Ok(r.adapter().to_string()),
+                    Err(e) => Err(e.to_string()),
+                });
+                for job in rx {
+                    let result = match &renderer {
+                        Ok(r) => r.render_png(&job.scene, job.width, job.height),
+                        Err(e) => Err(e.clone()),
+                    };
+                    let _ = job.reply.send(result);
+                }
+            })
+            .map_err(ApiError::internal)?;
+        *jobs = Some(tx.clone());
+        Ok(tx)
+    }
+}
+
+/// Keep the current run's trail for the live snapshot (a task beside the API).
+pub async fn follow_trail(state: SharedState) {
+    let mut samples = state.runtime.subscribe();
+    let mut s = Sample::default();
+    let mut previous = Mode::Disabled;
+    loop {
+        while samples.next(&mut s) == ReadOutcome::Record {
+            let moving = matches!(s.mode, Mode::Running | Mode::Stopping);
+            if let Ok(mut trail) = state.snapshots.trail.lock() {
+                if s.mode == Mode::Running && !matches!(previous, Mode::Running | Mode::Stopping) {
+                    trail.clear();
+                }
+                if moving && s.seq % 2 == 0 && trail.len() < MAX_TRAIL {
+                    trail.push(TrailPoint {
+                        position_m: [s.position_m.x, s.position_m.y],
+                        error_m: s.error_m.norm(),
+                    });
+                }
+            }
+            previous = s.mode;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// `?width=&height=`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SizeQuery {
+    /// [px], default 800.
+    pub width: Option<u32>,
+    /// [px], default 800.
+    pub height: Option<u32>,
+}
+
+fn size(q: &SizeQuery) -> Result<(u32, u32), ApiError> {
+    let (w, h) = (q.width.unwrap_or(800), q.height.unwrap_or(800));
+    crate::render::check_size(w, h).map_err(|e| {
+        ApiError::bad_request("invalid_size", e.to_string()).with_field(
+            if (1..=4096).contains(&w) {
+                "height"
+            } else {
+                "width"
+            },
+        )
+    })?;
+    Ok((w, h))
+}
+
+fn outline(state: &SharedState) -> Vec<[f64; 2]> {
+    state
+        .snapshots
+        .outline
+        .get_or_init(|| {
+            let m = state.runtime.model();
+            workspace_outline(&m.dynamics.mechanism, &m.margins, m.home_m)
+        })
+        .clone()
+}
+
+async fn render(
+    state: &SharedState,
+    scene: Scene,
+    width: u32,
+    height: u32,
+) -> Result<Response, ApiError> {
+    let _permit = state.snapshots.permits.try_acquire().map_err(|_| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "busy",
+            "too many snapshots at once; retry",
+        )
+    })?;
+    let scale = scene.error_scale_m;
+    let (reply, answer) = tokio::sync::oneshot::channel();
+    state
+        .snapshots
+        .sender()?
+        .send(Job {
+            scene,
+            width,
+            height,
+            reply,
+        })
+        .map_err(ApiError::internal)?;
+    let png = answer
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(|e| match e {
+            RenderError::Size { .. } => ApiError::bad_request("invalid_size", e.to_string()),
+            RenderError::NoAdapter(_) | RenderError::NoDevice(_) => ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "snapshots_unavailable",
+                e.to_string(),
+            ),
+            RenderError::Failed(_) => ApiError::internal(e),
+        })?;
+    let mut response = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+    if let Ok(v) = HeaderValue::from_str(&format!("{scale}")) {
+        // The trail's colour scale runs from 0 to this error [m] (the legend has no text).
+        response.headers_mut().insert("x-trident-error-scale-m", v);
+    }
+    Ok(response)
+}
+
+/// `GET /api/snapshot.png`: the robot now, with the current run's trail and path.
+pub async fn live(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Query(query): Query<SizeQuery>,
+) -> Result<Response, ApiError> {
+    let (width, height) = size(&query)?;
+    let mut scene = Scene::at_rest(&state.robot, outline(&state), state.robot.home_m);
+    if let Some(s) = state.runtime.latest() {
+        scene.angles_rad = [
+            s.joint_angles_rad[0],
+            s.joint_angles_rad[1],
+            s.joint_angles_rad[2],
+        ];
+        scene.position_m = [s.position_m.x, s.position_m.y];
+        if s.mode.is_controlled() {
+            scene.reference_m = Some([s.reference_m.x, s.reference_m.y]);
+            scene.error_m = [s.error_m.x, s.error_m.y];
+        }
+        let body = state
+            .registry
+            .trajectories
+            .lock()
+            .ok()
+            .and_then(|t| t.get(&s.trajectory_version).cloned());
+        if let Some(trajectory) = body
+            .and_then(|b| serde_json::from_value::<TrajectoryBody>(b).ok())
+            .and_then(|b| b.to_trajectory().ok())
+        {
+            let n = 400;
+            let d = trajectory.duration_s();
+            scene.path_m = (0..=n)
+                .map(|k| {
+                    let p = trajectory.sample(d * k as f64 / n as f64).position_m;
+                    [p.x, p.y]
+                })
+                .collect();
+        }
+    }
+    if let Ok(trail) = state.snapshots.trail.lock() {
+        scene.trail = trail.clone();
+    }
+    scene.auto_error_scale();
+    render(&state, scene, width, height).await
+}
+
+/// `GET /api/runs/{id}/snapshot.png`: a recorded run, its whole path.
+pub async fn run(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+    Query(query): Query<SizeQuery>,
+) -> Result<Response, ApiError> {
+    let (width, height) = size(&query)?;
+    let text = recorder::read_samples_csv(&state.runs_dir, &id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let scene = Scene::from_run_csv(&state.robot, outline(&state), &text)
+        .map_err(|e| ApiError::unprocessable("unreadable_run", e))?;
+    render(&state, scene, width, height).await
+}
