@@ -135,6 +135,24 @@ pub fn document() -> Value {
             "/api/runs": {"get": op("Recorded runs with summary metrics", viewer, None, "runs", &[])},
             "/api/runs/{id}": {"get": op("One run's manifest", viewer, None, "manifest", &[404])},
             "/api/runs/{id}/samples.csv": {"get": op("One run's samples as CSV", viewer, None, "CSV", &[404])},
+            "/api/snapshot.png": {"get": {
+                "summary": "PNG of the robot now with the current run's trail and path (GPU, or the software driver)",
+                "description": format!("Needs: {viewer}. The trail's colours run from 0 to the error in the X-Trident-Error-Scale-M header [m]."),
+                "parameters": [
+                    {"name": "width", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 4096, "default": 800}},
+                    {"name": "height", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 4096, "default": 800}},
+                ],
+                "responses": {"200": {"description": "the image", "content": {"image/png": {}}}, "400": {"description": "size out of range"}, "401": {"description": "no token"}, "503": {"description": "no graphics adapter, or busy"}},
+            }},
+            "/api/runs/{id}/snapshot.png": {"get": {
+                "summary": "PNG of a recorded run: its whole path and trail",
+                "parameters": [
+                    {"name": "id", "in": "path", "required": true, "schema": {"type": "string"}},
+                    {"name": "width", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 4096, "default": 800}},
+                    {"name": "height", "in": "query", "schema": {"type": "integer", "minimum": 1, "maximum": 4096, "default": 800}},
+                ],
+                "responses": {"200": {"description": "the image", "content": {"image/png": {}}}, "400": {"description": "size out of range"}, "404": {"description": "no such run"}, "503": {"description": "no graphics adapter, or busy"}},
+            }},
             "/api/stream": {"get": {
                 "summary": "WebSocket: state frames at rate_hz (default 50, up to 500) with per-interval error min/max, and events; send {\"type\":\"jog\",\"velocity\":[vx,vy]} to jog",
                 "parameters": [
