@@ -569,7 +569,7 @@ mod tests {
     }
 
     #[test]
-    fn every_vertex_is_inside_clip_space_and_finite() {
+    fn every_vertex_is_finite_and_within_a_line_width_of_the_image() {
         let mut s = scene();
         s.trail = (0..100)
             .map(|k| TrailPoint {
@@ -584,10 +584,9 @@ mod tests {
         assert_eq!(v.len() % 3, 0);
         assert!(v.len() > 1000);
         for x in &v {
+            // Grid lines at the edge reach half a line width past it; the GPU clips them.
             assert!(
-                x.position
-                    .iter()
-                    .all(|c| c.is_finite() && c.abs() <= 1.0 + 1e-3),
+                x.position.iter().all(|c| c.is_finite() && c.abs() <= 1.01),
                 "{x:?}"
             );
             assert!(x.color.iter().all(|c| (0.0..=1.0).contains(c)));
