@@ -156,6 +156,31 @@ async fn lease(s: &Server) -> String {
     body["lease_id"].as_str().unwrap().to_string()
 }
 
+/// Load `trajectory` and start it; returns once the loop is running.
+async fn load_and_start(s: &Server, lease: &str, trajectory: &str) {
+    let (st, body) = call(
+        s,
+        "POST",
+        "/api/trajectory",
+        Some(OPERATOR),
+        Some(lease),
+        Some(trajectory),
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    let (st, body) = call(
+        s,
+        "POST",
+        "/api/motion/start",
+        Some(OPERATOR),
+        Some(lease),
+        None,
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    wait_mode(s, "running", Duration::from_secs(1)).await;
+}
+
 /// Take the lease and enable; returns the lease id.
 async fn enabled_with_lease(s: &Server) -> String {
     let id = lease(s).await;
@@ -472,25 +497,7 @@ async fn snapshots_have_the_requested_size_and_bad_sizes_get_400() {
     assert_eq!(st, 404);
     // A recorded run draws its whole path.
     let id = enabled_with_lease(&s).await;
-    call(
-        &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(r#"{"kind":"paper-line"}"#),
-    )
-    .await;
-    call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    load_and_start(&s, &id, r#"{"kind":"paper-line"}"#).await;
     wait_mode(&s, "enabled", Duration::from_secs(5)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
@@ -512,25 +519,7 @@ async fn concurrent_snapshots_do_not_disturb_the_loop() {
     let id = enabled_with_lease(&s).await;
     let long =
         r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.31],"speed":0.5,"turns":8}"#;
-    call(
-        &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(long),
-    )
-    .await;
-    call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    load_and_start(&s, &id, long).await;
     tokio::time::sleep(Duration::from_millis(1200)).await;
     let before = s.state.runtime.stats();
     let started = std::time::Instant::now();
@@ -867,25 +856,7 @@ async fn mutating_routes_are_rate_limited_but_stop_is_not() {
 async fn estop_shows_zero_torque_in_the_recording_within_one_cycle() {
     let s = server();
     let id = enabled_with_lease(&s).await;
-    call(
-        &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(r#"{"kind":"paper-circle"}"#),
-    )
-    .await;
-    call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    load_and_start(&s, &id, r#"{"kind":"paper-circle"}"#).await;
     tokio::time::sleep(Duration::from_millis(1000)).await;
     let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);
