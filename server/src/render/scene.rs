@@ -257,6 +257,13 @@ impl Canvas {
         }
     }
 
+    /// A + of two bars, `arm` from the centre, `thickness` wide.
+    fn crosshair(&mut self, p: Px, arm: f64, thickness: f64, color: [f32; 4]) {
+        let t = thickness / 2.0;
+        self.rect(p.x - arm, p.y - t, p.x + arm, p.y + t, color);
+        self.rect(p.x - t, p.y - arm, p.x + t, p.y + arm, color);
+    }
+
     /// A thick line with round ends.
     fn link(&mut self, a: Px, b: Px, width: f64, color: [f32; 4]) {
         self.segment(a, b, width, color);
@@ -456,22 +463,7 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
 
     // Where it should be now.
     if let Some(r) = scene.reference_m {
-        let p = view.px(r);
-        let (l, t) = (12.0 * u, 2.0 * u);
-        c.rect(
-            p.x - l,
-            p.y - t / 2.0,
-            p.x + l,
-            p.y + t / 2.0,
-            rgb(0xc62828, 1.0),
-        );
-        c.rect(
-            p.x - t / 2.0,
-            p.y - l,
-            p.x + t / 2.0,
-            p.y + l,
-            rgb(0xc62828, 1.0),
-        );
+        c.crosshair(view.px(r), 12.0 * u, 2.0 * u, rgb(0xc62828, 1.0));
     }
 
     // The magnifier: the error around the reference, ring = 0.5 mm (and 0.25 mm).
@@ -481,21 +473,7 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
     c.disc(centre, r + 1.5 * u, rgb(0xc5ccd4, 1.0));
     c.disc(centre, r, rgb(0xffffff, 1.0));
     c.ring(centre, r / 2.0, 1.0 * u, rgb(0xe1e6eb, 1.0));
-    let (l, t) = (10.0 * u, 2.0 * u);
-    c.rect(
-        centre.x - l,
-        centre.y - t / 2.0,
-        centre.x + l,
-        centre.y + t / 2.0,
-        rgb(0xc62828, 1.0),
-    );
-    c.rect(
-        centre.x - t / 2.0,
-        centre.y - l,
-        centre.x + t / 2.0,
-        centre.y + l,
-        rgb(0xc62828, 1.0),
-    );
+    c.crosshair(centre, 10.0 * u, 2.0 * u, rgb(0xc62828, 1.0));
     let k = r / INSET_RING_M;
     // The robot is at reference − error: draw it there, clamped to the ring.
     let mut d = Px::new(-scene.error_m[0], scene.error_m[1]) * k;

@@ -421,16 +421,24 @@ mod tests {
         }
     }
 
+    /// The shipped robot's mechanism and margins, default jog limits, a jog at rest at home.
+    fn jog_at_home() -> (Mechanism, SingularityMargins, JogConfig, Jog) {
+        let robot = RobotDescription::default_robot();
+        let margins = SingularityMargins {
+            min_sin_passive: robot.limits.min_sin_passive,
+            sigma_min_u: robot.limits.min_sigma_u,
+        };
+        (
+            Mechanism::from_description(&robot),
+            margins,
+            JogConfig::default(),
+            Jog::new(Vector2::from(robot.home_m), 0.0),
+        )
+    }
+
     #[test]
     fn jog_ramps_to_speed_and_stops_without_overshoot() {
-        let robot = RobotDescription::default_robot();
-        let mechanism = Mechanism::from_description(&robot);
-        let margins = SingularityMargins {
-            min_sin_passive: 0.2,
-            sigma_min_u: 0.3,
-        };
-        let config = JogConfig::default();
-        let mut jog = Jog::new(Vector2::new(0.29, 0.25), 0.0);
+        let (mechanism, margins, config, mut jog) = jog_at_home();
         let dt = 0.002;
         let target = Vector2::new(0.1, 0.0);
         let mut t = 0.0;
@@ -457,14 +465,7 @@ mod tests {
 
     #[test]
     fn jog_stops_before_the_workspace_edge() {
-        let robot = RobotDescription::default_robot();
-        let mechanism = Mechanism::from_description(&robot);
-        let margins = SingularityMargins {
-            min_sin_passive: 0.2,
-            sigma_min_u: 0.3,
-        };
-        let config = JogConfig::default();
-        let mut jog = Jog::new(Vector2::new(0.29, 0.25), 0.0);
+        let (mechanism, margins, config, mut jog) = jog_at_home();
         let dt = 0.002;
         let mut t = 0.0;
         for _ in 0..5000 {
