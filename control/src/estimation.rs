@@ -7,7 +7,7 @@
 
 use nalgebra::{Matrix2, Vector2, Vector3};
 
-use crate::kinematics::{KinematicsError, Mechanism, wrap_to_pi};
+use crate::kinematics::{KinematicsError, Mechanism, SingularityMargins, wrap_to_pi};
 use crate::plant::EncoderReading;
 
 /// Where joint rates come from.
@@ -48,6 +48,8 @@ pub struct Estimate {
     pub residual_m: f64,
     /// Joint rates used [rad/s].
     pub joint_rates_rad_s: Vector3<f64>,
+    /// Singularity margins at the estimated position (from the poses the velocity needs anyway).
+    pub margins: SingularityMargins,
 }
 
 /// Encoders → position and velocity, one reading per control period.
@@ -137,6 +139,7 @@ impl Estimator {
             velocity_m_s: velocity,
             residual_m: fk.residual_m,
             joint_rates_rad_s: rates,
+            margins: self.mechanism.margins(&poses),
         };
         Ok(())
     }
@@ -170,11 +173,8 @@ mod tests {
         assert!((out.velocity_m_s - plant.velocity_m_s()).norm() < 1e-12);
     }
 
-    /// Regression: after missed deadlines a reading arrives several periods late; differencing
-    /// over the nominal period made the robot look several times faster than it was (and
-    /// tripped the joint-speed limit).
-    #[test]
-    fn a_late_reading_is_differenced_over_its_real_interval() {
+    /// A frictionless plant at 1 ms coasting at `velocity`, and an estimator on raw differences.
+    fn differencing(velocity: Vector2<f64>) -> (Plant, Estimator) {
         let robot = RobotDescription::default_robot();
         let mut plant = Plant::new(
             &robot,
@@ -183,12 +183,23 @@ mod tests {
             Vector2::new(0.29, 0.25),
         )
         .unwrap();
-        plant.set_velocity(Vector2::new(0.1, 0.0));
+        plant.set_velocity(velocity);
         let cfg = EstimatorConfig {
             velocity: VelocitySource::Differences,
             cutoff_hz: None,
         };
-        let mut est = Estimator::new(Mechanism::from_description(&robot), 0.001, cfg);
+        (
+            plant,
+            Estimator::new(Mechanism::from_description(&robot), 0.001, cfg),
+        )
+    }
+
+    /// Regression: after missed deadlines a reading arrives several periods late; differencing
+    /// over the nominal period made the robot look several times faster than it was (and
+    /// tripped the joint-speed limit).
+    #[test]
+    fn a_late_reading_is_differenced_over_its_real_interval() {
+        let (mut plant, mut est) = differencing(Vector2::new(0.1, 0.0));
         let mut out = Estimate::default();
         est.update(&plant.read().unwrap(), &mut out).unwrap();
         plant.step_for(&Vector3::zeros(), 0.006).unwrap();
@@ -202,20 +213,7 @@ mod tests {
 
     #[test]
     fn differences_track_velocity_with_half_a_period_of_lag() {
-        let robot = RobotDescription::default_robot();
-        let mut plant = Plant::new(
-            &robot,
-            &PlantConfig::preset("frictionless").unwrap(),
-            0.001,
-            Vector2::new(0.29, 0.25),
-        )
-        .unwrap();
-        plant.set_velocity(Vector2::new(0.1, 0.05));
-        let cfg = EstimatorConfig {
-            velocity: VelocitySource::Differences,
-            cutoff_hz: None,
-        };
-        let mut est = Estimator::new(Mechanism::from_description(&robot), 0.001, cfg);
+        let (mut plant, mut est) = differencing(Vector2::new(0.1, 0.05));
         let mut out = Estimate::default();
         for _ in 0..20 {
             est.update(&plant.read().unwrap(), &mut out).unwrap();

@@ -104,7 +104,7 @@ pub struct JointAngles {
 }
 
 /// Singularity margins a configuration must keep.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SingularityMargins {
     /// min over chains of |sin θb| (serial singularities) [-].
     pub min_sin_passive: f64,

@@ -677,22 +677,31 @@ fn a_replaced_trajectory_blends_without_a_jump() {
     assert!(max_abs(window, |s| s.error_m.norm()) < 1e-3);
 }
 
-/// A reader that never reads only loses samples; the loop runs all its cycles regardless.
-#[test]
-fn a_slow_consumer_never_delays_the_loop() {
+/// The loop and its handle on the paper plant with NCT p1, for the threaded runs.
+fn built(config: RuntimeConfig) -> (runtime::ControlLoop, RuntimeHandle) {
     let robot = RobotDescription::default_robot();
-    let config = RuntimeConfig {
-        sample_ring_capacity: 1024,
-        ..RuntimeConfig::default()
-    };
-    let drive = SimDrive::new(&robot, &PlantConfig::preset("paper").unwrap(), 0.002).unwrap();
-    let (control_loop, handle) = runtime::build(
+    let drive = SimDrive::new(
+        &robot,
+        &PlantConfig::preset("paper").unwrap(),
+        config.period_s,
+    )
+    .unwrap();
+    runtime::build(
         config,
         &robot,
         Box::new(drive),
         ControllerConfig::new(ControllerGains::NCT_PAPER_1),
     )
-    .unwrap();
+    .unwrap()
+}
+
+/// A reader that never reads only loses samples; the loop runs all its cycles regardless.
+#[test]
+fn a_slow_consumer_never_delays_the_loop() {
+    let (control_loop, handle) = built(RuntimeConfig {
+        sample_ring_capacity: 1024,
+        ..RuntimeConfig::default()
+    });
     let mut slow = handle.subscribe();
     let runtime = Runtime::spawn(control_loop, handle.clone(), VirtualClock::new()).unwrap();
     let consumer = std::thread::spawn(move || {
@@ -727,16 +736,8 @@ fn a_slow_consumer_never_delays_the_loop() {
 /// assertion: these machines are shared and noisy).
 #[test]
 fn the_real_loop_thread_keeps_sane_statistics() {
-    let robot = RobotDescription::default_robot();
     let config = RuntimeConfig::default();
-    let drive = SimDrive::new(&robot, &PlantConfig::preset("paper").unwrap(), 0.002).unwrap();
-    let (control_loop, handle) = runtime::build(
-        config,
-        &robot,
-        Box::new(drive),
-        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
-    )
-    .unwrap();
+    let (control_loop, handle) = built(config);
     let mut reader = handle.subscribe();
     let runtime = Runtime::spawn(control_loop, handle.clone(), MonotonicClock).unwrap();
     handle

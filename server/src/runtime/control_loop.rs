@@ -596,20 +596,15 @@ impl ControlLoop {
                 reactions.overruns,
             );
         }
-        match self.mechanism.poses(&self.estimate.position_m) {
-            Err(_) => {
-                return self.latch(FaultKind::Workspace, f64::NAN, reactions.workspace);
-            }
-            Ok(poses) => {
-                let margins = self.mechanism.margins(&poses);
-                if !margins.satisfies(&self.runtime_margins) {
-                    return self.latch(
-                        FaultKind::Workspace,
-                        margins.min_sin_passive,
-                        reactions.workspace,
-                    );
-                }
-            }
+        // The estimator evaluated the margins at this position already (an unreachable
+        // position never gets here: the estimate itself fails).
+        let margins = self.estimate.margins;
+        if !margins.satisfies(&self.runtime_margins) {
+            return self.latch(
+                FaultKind::Workspace,
+                margins.min_sin_passive,
+                reactions.workspace,
+            );
         }
         let joint_speed = self.estimate.joint_rates_rad_s.amax();
         if joint_speed > limits.max_joint_speed_rad_s {
