@@ -40,10 +40,11 @@ fn server_with(config: ServerConfig) -> Server {
 }
 
 fn server_with_snapshots(
-    config: ServerConfig,
+    mut config: ServerConfig,
     snapshots: trident::api::snapshot::Snapshots,
 ) -> Server {
     let dir = tempfile::tempdir().unwrap();
+    config.runs_dir = dir.path().join("runs");
     let robot = RobotDescription::default_robot();
     let drive = SimDrive::new(
         &robot,
@@ -66,7 +67,7 @@ fn server_with_snapshots(
     let recorder = Recorder::spawn(
         handle.subscribe(),
         RecorderSettings {
-            runs_dir: dir.path().join("runs"),
+            runs_dir: config.runs_dir.clone(),
             flush_interval_s: 0.2,
             configuration: json!({}),
             events: Some(events.clone()),
@@ -81,7 +82,6 @@ fn server_with_snapshots(
             config.http.rate_limit_per_s,
             config.http.rate_limit_burst,
         )),
-        runs_dir: dir.path().join("runs"),
         config,
         robot,
         runtime: handle,

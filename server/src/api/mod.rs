@@ -24,7 +24,6 @@ pub mod snapshot;
 pub mod stream;
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -69,8 +68,6 @@ pub struct AppState {
     pub limiter: Mutex<RateLimiter>,
     /// Gains and trajectories by version (shared with the recorder).
     pub registry: Arc<Registry>,
-    /// The runs directory.
-    pub runs_dir: PathBuf,
     /// API-side counters.
     pub counters: ApiCounters,
     /// Events for stream clients, as JSON text.

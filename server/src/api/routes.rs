@@ -600,7 +600,7 @@ async fn release_lease(
 }
 
 async fn runs(State(state): State<SharedState>, _caller: Caller) -> Json<Value> {
-    let runs: Vec<Value> = recorder::list_runs(&state.runs_dir)
+    let runs: Vec<Value> = recorder::list_runs(&state.config.runs_dir)
         .into_iter()
         .map(|m| {
             json!({
@@ -625,7 +625,7 @@ async fn run(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    recorder::read_run(&state.runs_dir, &id)
+    recorder::read_run(&state.config.runs_dir, &id)
         .map(|m| Json(json!(m)))
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))
 }
@@ -635,7 +635,7 @@ async fn run_csv(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let text = recorder::read_samples_csv(&state.runs_dir, &id)
+    let text = recorder::read_samples_csv(&state.config.runs_dir, &id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
     Ok((
         [

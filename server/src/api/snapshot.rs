@@ -1,7 +1,7 @@
 //! `GET /api/snapshot.png` and `GET /api/runs/{id}/snapshot.png`: the renderer behind a small
 //! concurrency limit, off the async threads, created on first use and then reused.
 
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Mutex, OnceLock};
 use std::time::Duration;
 
 use axum::extract::{Path, Query, State};
@@ -42,7 +42,6 @@ pub struct Snapshots {
     permits: Semaphore,
     trail: Mutex<Vec<TrailPoint>>,
     outline: OnceLock<Vec<[f64; 2]>>,
-    adapter: Arc<OnceLock<Result<String, String>>>,
 }
 
 impl Default for Snapshots {
@@ -53,7 +52,6 @@ impl Default for Snapshots {
             permits: Semaphore::new(MAX_QUEUED_RENDERS),
             trail: Mutex::new(Vec::new()),
             outline: OnceLock::new(),
-            adapter: Arc::new(OnceLock::new()),
         }
     }
 }
@@ -82,11 +80,6 @@ impl Snapshots {
         }
     }
 
-    /// The adapter the render thread uses, once it has started.
-    pub fn adapter(&self) -> Option<Result<String, String>> {
-        self.adapter.get().cloned()
-    }
-
     fn sender(&self) -> Result<std::sync::mpsc::Sender<Job>, ApiError> {
         let unavailable = |reason: String| {
             ApiError::new(
@@ -103,17 +96,12 @@ impl Snapshots {
             return Ok(tx.clone());
         }
         let (tx, rx) = std::sync::mpsc::channel::<Job>();
-        let adapter = self.adapter.clone();
         std::thread::Builder::new()
             .name("trident-render".into())
             .spawn(move || {
                 lower_priority();
                 // Made here, so the driver's worker threads inherit the low priority.
                 let renderer = Renderer::new();
-                let _ = adapter.set(match &renderer {
-                    Ok(r) => Ok(r.adapter().to_string()),
-                    Err(e) => Err(e.to_string()),
-                });
                 for job in rx {
                     let result = match &renderer {
                         Ok(r) => r.render_png(&job.scene, job.width, job.height),
@@ -287,7 +275,7 @@ pub async fn run(
     Query(query): Query<SizeQuery>,
 ) -> Result<Response, ApiError> {
     let (width, height) = size(&query)?;
-    let text = recorder::read_samples_csv(&state.runs_dir, &id)
+    let text = recorder::read_samples_csv(&state.config.runs_dir, &id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
     let scene = Scene::from_run_csv(&state.robot, outline(&state), &text)
         .map_err(|e| ApiError::unprocessable("unreadable_run", e))?;

@@ -164,7 +164,6 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                 config.http.rate_limit_per_s,
                 config.http.rate_limit_burst,
             )),
-            runs_dir: config.runs_dir.clone(),
             config: config.clone(),
             robot,
             runtime: handle.clone(),
