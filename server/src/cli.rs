@@ -84,6 +84,9 @@ pub struct ServeArgs {
     /// Control period [s].
     #[arg(long)]
     pub period_s: Option<f64>,
+    /// Every control cycle to rerun: off, spawn, connect, connect=URL or save=FILE.rrd.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<crate::viewer::RerunTarget>,
 }
 
 /// `trident rt-check`.
@@ -116,6 +119,10 @@ pub struct RtCheckArgs {
     /// Robot description TOML (default: the shipped one).
     #[arg(long)]
     pub robot: Option<PathBuf>,
+    /// Run the rerun sink beside the loop (off, spawn, connect[=URL], save=FILE), to see what
+    /// it costs the loop.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<crate::viewer::RerunTarget>,
 }
 
 /// Which experiment.
@@ -145,6 +152,9 @@ pub struct ExperimentArgs {
     /// Skip the PNG figures.
     #[arg(long)]
     pub no_figures: bool,
+    /// Also write every run as a rerun recording (one per run) into this `.rrd` file.
+    #[arg(long, value_name = "FILE")]
+    pub rerun_save: Option<PathBuf>,
 }
 
 /// `trident simulate`.

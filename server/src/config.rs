@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use trident_control::ControllerKind;
 
 use crate::runtime::RuntimeConfig;
+use crate::viewer::RerunTarget;
 
 /// Tokens of the two roles.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -98,6 +99,36 @@ impl Default for RecorderConfig {
     }
 }
 
+/// The rerun sink (`--rerun` on the command line overrides `target`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RerunConfig {
+    /// `off`, `spawn`, `connect`, `connect=URL` or `save=FILE`.
+    pub target: RerunTarget,
+    /// Cycles reach the viewer at least this often [s].
+    pub batch_interval_s: f64,
+    /// Most cycles per batch.
+    pub batch_cycles: usize,
+    /// Data the rerun SDK may hold for a slow viewer before the sink waits and the sample ring
+    /// drops for it [bytes].
+    pub max_bytes_in_flight: u64,
+    /// A lost viewer is dialled again this often, and an unreachable one reported after this
+    /// long [s].
+    pub retry_interval_s: f64,
+}
+
+impl Default for RerunConfig {
+    fn default() -> Self {
+        Self {
+            target: RerunTarget::Off,
+            batch_interval_s: 0.05,
+            batch_cycles: 500,
+            max_bytes_in_flight: 16 << 20,
+            retry_interval_s: 2.0,
+        }
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -124,6 +155,8 @@ pub struct ServerConfig {
     pub lease: LeaseConfig,
     /// The run recorder.
     pub recorder: RecorderConfig,
+    /// The rerun sink.
+    pub rerun: RerunConfig,
 }
 
 impl Default for ServerConfig {
@@ -140,6 +173,7 @@ impl Default for ServerConfig {
             http: HttpConfig::default(),
             lease: LeaseConfig::default(),
             recorder: RecorderConfig::default(),
+            rerun: RerunConfig::default(),
         }
     }
 }
@@ -268,6 +302,33 @@ impl ServerConfig {
         }
         positive("lease.ttl_s", self.lease.ttl_s)?;
         positive("recorder.flush_interval_s", self.recorder.flush_interval_s)?;
+        if !(self.rerun.batch_interval_s.is_finite()
+            && (0.001..=1.0).contains(&self.rerun.batch_interval_s))
+        {
+            return Err(invalid(
+                "rerun.batch_interval_s",
+                format!(
+                    "must be between 0.001 and 1 s, got {}",
+                    self.rerun.batch_interval_s
+                ),
+            ));
+        }
+        if !(1..=100_000).contains(&self.rerun.batch_cycles) {
+            return Err(invalid(
+                "rerun.batch_cycles",
+                "must be between 1 and 100000",
+            ));
+        }
+        if self.rerun.max_bytes_in_flight < 1 << 20 {
+            return Err(invalid(
+                "rerun.max_bytes_in_flight",
+                "must be at least 1 MiB",
+            ));
+        }
+        positive("rerun.retry_interval_s", self.rerun.retry_interval_s)?;
+        if self.rerun.target != RerunTarget::Off && !crate::viewer::AVAILABLE {
+            return Err(invalid("rerun.target", crate::viewer::unavailable().0));
+        }
         Ok(())
     }
 }
@@ -298,5 +359,14 @@ mod tests {
         );
         let c = ServerConfig::from_toml_str("listen = \"localhost\"\n", p).unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("`listen`"));
+        let e = ServerConfig::from_toml_str("[rerun]\ntarget = \"safe=x.rrd\"\n", p).unwrap_err();
+        assert!(e.to_string().contains("save=FILE"), "{e}");
+        let c = ServerConfig::from_toml_str("[rerun]\ntarget = \"save=x.rrd\"\n", p).unwrap();
+        assert_eq!(
+            c.rerun.target,
+            RerunTarget::Save {
+                path: "x.rrd".into()
+            }
+        );
     }
 }

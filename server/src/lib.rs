@@ -12,6 +12,8 @@
 //!   supervisor, the lock-free command queue and sample ring, timing statistics.
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
 //! - [`recorder`]: every run recorded every cycle, crash-tolerant.
+//! - [`render`]: headless wgpu snapshots (PNG) of the robot and of recorded runs.
+//! - [`viewer`]: the rerun sink (every cycle, live or to a file) and `.rrd` exports.
 //! - [`config`]: the server's TOML configuration.
 //! - [`csv`]: reading and writing the CSV files of runs, torques and references (pure parsing
 //!   separate from I/O).
@@ -36,3 +38,4 @@ pub mod figures;
 pub mod recorder;
 pub mod render;
 pub mod runtime;
+pub mod viewer;

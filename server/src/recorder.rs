@@ -71,6 +71,33 @@ pub struct Registry {
     pub trajectories: Mutex<BTreeMap<u64, serde_json::Value>>,
 }
 
+impl Registry {
+    /// `n + 1` points along trajectory `version`'s desired path (its approach included), if that
+    /// version is known and still builds.
+    pub fn path_points(&self, version: u64, n: usize) -> Option<Vec<[f64; 2]>> {
+        let body = self.trajectories.lock().ok()?.get(&version).cloned()?;
+        path_points_of(&body, n)
+    }
+}
+
+/// `n + 1` points along the path of a trajectory request (as the API took it).
+pub fn path_points_of(body: &serde_json::Value, n: usize) -> Option<Vec<[f64; 2]>> {
+    let trajectory = serde_json::from_value::<crate::api::requests::TrajectoryBody>(body.clone())
+        .ok()?
+        .to_trajectory()
+        .ok()?;
+    let d = trajectory.duration_s();
+    let n = n.max(1);
+    Some(
+        (0..=n)
+            .map(|k| {
+                let p = trajectory.sample(d * k as f64 / n as f64).position_m;
+                [p.x, p.y]
+            })
+            .collect(),
+    )
+}
+
 /// Summary metrics of a run.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct RunSummary {

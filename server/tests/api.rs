@@ -97,6 +97,7 @@ fn server_with_snapshots(
         realtime: None,
         shutdown: shutdown_rx,
         snapshots,
+        viewer: None,
     });
     Server {
         state,

@@ -134,6 +134,49 @@ impl Table {
     }
 }
 
+/// The Python interpreter that has rerun's SDK: `$TRIDENT_PYTHON`, else `python3`.
+pub fn python() -> String {
+    std::env::var("TRIDENT_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// The rerun SDK version the recordings are read back with (the Rust SDK's own version).
+pub const RERUN_VERSION: &str = "0.36.3";
+
+/// Read an `.rrd` file back with rerun's own Python SDK (`tests/rerun/read_rrd.py`): the
+/// recordings it holds, per entity the rows and the `cycle` values they cover, and the event
+/// texts. Fails, saying how to get it, when the SDK is missing or of another version.
+pub fn read_rrd(path: &Path) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("rerun/read_rrd.py");
+    let python = python();
+    let out = Command::new(&python)
+        .arg(&script)
+        .arg(path)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run {python} ({e}): reading recordings back needs Python with rerun-sdk=={RERUN_VERSION}; ./scripts/test installs it (or set TRIDENT_PYTHON)"
+            )
+        });
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !stderr.contains("No module named 'rerun'"),
+        "{python} has no rerun module: reading recordings back needs rerun-sdk=={RERUN_VERSION} (./scripts/test installs it into target/rerun-venv; or set TRIDENT_PYTHON)"
+    );
+    assert!(
+        out.status.success(),
+        "read_rrd.py {} failed: {stderr}",
+        path.display()
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("read_rrd.py prints JSON");
+    assert_eq!(
+        summary["rerun_version"], RERUN_VERSION,
+        "read back with rerun-sdk {} but the server links {RERUN_VERSION}",
+        summary["rerun_version"]
+    );
+    summary
+}
+
 /// A `trident serve` process on a free port, with its own runs directory.
 pub struct ServerProcess {
     /// The child.
@@ -154,6 +197,11 @@ pub const VIEWER_TOKEN: &str = "e2e-viewer-token";
 impl ServerProcess {
     /// Start `trident serve` in `dir` on 127.0.0.1:0 and wait for its banner.
     pub fn start(dir: &Path) -> Self {
+        Self::start_with(dir, &[], std::process::Stdio::inherit())
+    }
+
+    /// The same with more arguments, and standard error going to `stderr`.
+    pub fn start_with(dir: &Path, extra: &[&str], stderr: std::process::Stdio) -> Self {
         use std::io::{BufRead, BufReader};
         let runs_dir = dir.join("runs");
         let mut child = Command::new(trident_bin())
@@ -165,9 +213,10 @@ impl ServerProcess {
                 "--viewer-token",
                 VIEWER_TOKEN,
             ])
+            .args(extra)
             .current_dir(dir)
             .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .expect("starting trident serve");
         let stdout = child.stdout.take().expect("stdout");
@@ -209,10 +258,22 @@ impl ServerProcess {
         lease: Option<&str>,
         body: Option<&str>,
     ) -> (u16, String) {
+        let (status, bytes) = self.http_bytes(method, path, lease, body);
+        (status, String::from_utf8_lossy(&bytes).into_owned())
+    }
+
+    /// One HTTP/1.1 request; (status, body bytes).
+    pub fn http_bytes(
+        &self,
+        method: &str,
+        path: &str,
+        lease: Option<&str>,
+        body: Option<&str>,
+    ) -> (u16, Vec<u8>) {
         use std::io::{Read, Write};
         let mut stream = std::net::TcpStream::connect(self.addr).expect("connect");
         stream
-            .set_read_timeout(Some(std::time::Duration::from_secs(10)))
+            .set_read_timeout(Some(std::time::Duration::from_secs(30)))
             .expect("timeout");
         let body = body.unwrap_or("");
         let lease = lease.map_or(String::new(), |l| format!("X-Lease-Id: {l}\r\n"));
@@ -222,18 +283,19 @@ impl ServerProcess {
             body.len()
         );
         stream.write_all(request.as_bytes()).expect("write");
-        let mut response = String::new();
-        stream.read_to_string(&mut response).expect("read");
-        let status = response
+        let mut response = Vec::new();
+        stream.read_to_end(&mut response).expect("read");
+        let head_end = response
+            .windows(4)
+            .position(|w| w == b"\r\n\r\n")
+            .map_or(response.len(), |i| i + 4);
+        let head = String::from_utf8_lossy(&response[..head_end]);
+        let status = head
             .split_whitespace()
             .nth(1)
             .and_then(|s| s.parse().ok())
             .expect("status line");
-        let body = response
-            .split_once("\r\n\r\n")
-            .map(|(_, b)| b.to_string())
-            .unwrap_or_default();
-        (status, body)
+        (status, response[head_end..].to_vec())
     }
 
     /// Send a signal to the process (e.g. "TERM", "KILL").

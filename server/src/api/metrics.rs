@@ -119,6 +119,30 @@ pub fn render(state: &AppState) -> String {
         "Frames dropped for slow stream clients.",
         state.counters.stream_dropped_frames.load(Ordering::Relaxed),
     );
+    if let Some(viewer) = &state.viewer {
+        for (name, kind, help, value) in [
+            (
+                "trident_rerun_cycles_logged_total",
+                "counter",
+                "Control cycles handed to the rerun SDK.",
+                viewer.cycles_logged.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_rerun_cycles_dropped_total",
+                "counter",
+                "Control cycles the rerun sink did not log (fell behind, or no viewer connected).",
+                viewer.cycles_dropped.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_rerun_connected",
+                "gauge",
+                "1 while the rerun sink's data flows (a file, or a connected viewer).",
+                viewer.connected.load(Ordering::Relaxed) as u64,
+            ),
+        ] {
+            scalar(&mut out, name, kind, help, value);
+        }
+    }
     let _ = writeln!(
         out,
         "# HELP trident_http_requests_total HTTP requests by route and status."

@@ -80,6 +80,8 @@ pub struct AppState {
     pub shutdown: tokio::sync::watch::Receiver<bool>,
     /// The snapshot renderer and the live trail.
     pub snapshots: snapshot::Snapshots,
+    /// The rerun sink's counters, when one runs.
+    pub viewer: Option<Arc<crate::viewer::SinkStats>>,
 }
 
 /// Shared state.

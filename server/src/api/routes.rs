@@ -49,6 +49,7 @@ pub fn router() -> axum::Router<SharedState> {
         .route("/api/runs/{id}", get(run))
         .route("/api/runs/{id}/samples.csv", get(run_csv))
         .route("/api/runs/{id}/snapshot.png", get(super::snapshot::run))
+        .route("/api/runs/{id}/recording.rrd", get(run_rrd))
         .route("/api/snapshot.png", get(super::snapshot::live))
         .route("/api/stream", get(stream::upgrade))
         .fallback(not_found)
@@ -648,6 +649,59 @@ async fn run_csv(
         text,
     )
         .into_response())
+}
+
+/// `GET /api/runs/{id}/recording.rrd`: the run as a rerun recording.
+async fn run_rrd(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let manifest = recorder::read_run(&state.config.runs_dir, &id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let text = recorder::read_samples_csv(&state.config.runs_dir, &id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let bytes = export_rrd(state.clone(), manifest, text).await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.rrd\""),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
+#[cfg(feature = "rerun")]
+async fn export_rrd(
+    state: SharedState,
+    manifest: recorder::Manifest,
+    text: String,
+) -> Result<Vec<u8>, ApiError> {
+    let outline = super::snapshot::outline(&state);
+    // Encoding a long run takes a while: off the async workers.
+    tokio::task::spawn_blocking(move || {
+        crate::viewer::export::run_to_rrd(&state.robot, &outline, &manifest, &text)
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(|e| ApiError::unprocessable("unreadable_run", e.0))
+}
+
+#[cfg(not(feature = "rerun"))]
+async fn export_rrd(
+    _state: SharedState,
+    _manifest: recorder::Manifest,
+    _text: String,
+) -> Result<Vec<u8>, ApiError> {
+    Err(ApiError::new(
+        StatusCode::NOT_IMPLEMENTED,
+        "rerun_unavailable",
+        crate::viewer::unavailable().0,
+    ))
 }
 
 async fn metrics(State(state): State<SharedState>, _caller: Caller) -> Response {

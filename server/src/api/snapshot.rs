@@ -12,7 +12,6 @@ use tokio::sync::Semaphore;
 
 use super::SharedState;
 use super::error::ApiError;
-use super::requests::TrajectoryBody;
 use super::routes::{Caller, workspace_outline};
 use crate::recorder;
 use crate::render::{RenderError, Renderer, Scene, TrailPoint};
@@ -165,7 +164,8 @@ fn size(q: &SizeQuery) -> Result<(u32, u32), ApiError> {
     Ok((w, h))
 }
 
-fn outline(state: &SharedState) -> Vec<[f64; 2]> {
+/// The workspace outline for drawing, computed once.
+pub(crate) fn outline(state: &SharedState) -> Vec<[f64; 2]> {
     state
         .snapshots
         .outline
@@ -240,24 +240,8 @@ pub async fn live(
             scene.reference_m = Some([s.reference_m.x, s.reference_m.y]);
             scene.error_m = [s.error_m.x, s.error_m.y];
         }
-        let body = state
-            .registry
-            .trajectories
-            .lock()
-            .ok()
-            .and_then(|t| t.get(&s.trajectory_version).cloned());
-        if let Some(trajectory) = body
-            .and_then(|b| serde_json::from_value::<TrajectoryBody>(b).ok())
-            .and_then(|b| b.to_trajectory().ok())
-        {
-            let n = 400;
-            let d = trajectory.duration_s();
-            scene.path_m = (0..=n)
-                .map(|k| {
-                    let p = trajectory.sample(d * k as f64 / n as f64).position_m;
-                    [p.x, p.y]
-                })
-                .collect();
+        if let Some(path) = state.registry.path_points(s.trajectory_version, 400) {
+            scene.path_m = path;
         }
     }
     if let Ok(trail) = state.snapshots.trail.lock() {

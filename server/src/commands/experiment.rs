@@ -205,8 +205,42 @@ fn draw_figures(out: &Path, trajectory: &str, runs: &[(&str, &Run)]) -> anyhow::
     Ok(())
 }
 
+#[cfg(feature = "rerun")]
+fn write_rerun(
+    path: &Path,
+    robot: &trident_control::RobotDescription,
+    results: &[(&str, &str, Run)],
+) -> Result<(), CliError> {
+    let model = trident_control::RobotModel::new(robot);
+    let outline = crate::api::routes::workspace_outline(
+        &model.dynamics.mechanism,
+        &model.margins,
+        model.home_m,
+    );
+    let runs: Vec<(String, &Run)> = results
+        .iter()
+        .map(|(t, c, run)| (format!("{t} · {c}"), run))
+        .collect();
+    let bytes = crate::viewer::export::experiment_to_rrd(robot, &outline, &runs)
+        .map_err(|e| CliError::Failure(anyhow::anyhow!("rerun recording: {e}")))?;
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(not(feature = "rerun"))]
+fn write_rerun(
+    _path: &Path,
+    _robot: &trident_control::RobotDescription,
+    _results: &[(&str, &str, Run)],
+) -> Result<(), CliError> {
+    Err(CliError::bad(crate::viewer::unavailable().0))
+}
+
 /// Run the command.
 pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
+    if args.rerun_save.is_some() && !crate::viewer::AVAILABLE {
+        return Err(CliError::bad(crate::viewer::unavailable().0));
+    }
     let robot = load_robot(args.robot.as_ref())?;
     let plant = PlantConfig::load(&args.plant).map_err(CliError::bad)?;
     if !(args.period_s.is_finite() && args.period_s > 0.0 && args.period_s <= 0.1) {
@@ -266,6 +300,10 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
                 .collect();
             draw_figures(&args.out, trajectory, &runs)?;
         }
+    }
+    if let Some(path) = &args.rerun_save {
+        write_rerun(path, &robot, &results)?;
+        println!("rerun recording (one per run): {}", path.display());
     }
     print!("{table}");
     println!("\nwrote {}", args.out.display());

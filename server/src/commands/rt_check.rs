@@ -1,6 +1,7 @@
 //! `trident rt-check`: the real loop on the real clock against the simulated robot — holding,
 //! then the paper's circle over and over — and the timing statistics it kept.
 
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -32,6 +33,23 @@ pub struct RtCheckReport {
     pub faults: Vec<String>,
     /// What the OS granted the loop thread.
     pub realtime: RealtimeReport,
+    /// The rerun sink beside the loop, when `--rerun` asked for one.
+    pub rerun: Option<SinkReport>,
+}
+
+/// What the rerun sink did during the check.
+#[derive(Debug, Serialize)]
+pub struct SinkReport {
+    /// Where it sent.
+    pub target: String,
+    /// Cycles logged.
+    pub cycles_logged: u64,
+    /// Cycles not logged (ring overwrote them, or no viewer connected).
+    pub cycles_dropped: u64,
+    /// Batches sent.
+    pub batches: u64,
+    /// Sink-thread time per logged cycle: columns built and handed to the SDK [µs].
+    pub sink_us_per_cycle: f64,
 }
 
 /// Follow the events; count completed circles and latched faults.
@@ -74,6 +92,58 @@ fn recover(handle: &RuntimeHandle) -> Result<(), runtime::CommandError> {
     Ok(())
 }
 
+#[cfg(feature = "rerun")]
+type Sink = crate::viewer::sink::RerunSink;
+#[cfg(not(feature = "rerun"))]
+struct Sink;
+#[cfg(not(feature = "rerun"))]
+impl Sink {
+    fn stats(&self) -> std::sync::Arc<crate::viewer::SinkStats> {
+        Default::default()
+    }
+    fn finish(self) {}
+}
+
+/// The rerun sink `--rerun` asks for, reading the rings from the loop's first cycle.
+fn start_sink(
+    args: &RtCheckArgs,
+    robot: &trident_control::RobotDescription,
+    handle: &RuntimeHandle,
+) -> Result<Option<(String, Sink)>, CliError> {
+    let target = match &args.rerun {
+        None | Some(crate::viewer::RerunTarget::Off) => return Ok(None),
+        Some(t) => t.clone(),
+    };
+    #[cfg(feature = "rerun")]
+    {
+        use crate::viewer::sink::{RerunSink, SinkSettings};
+        let model = handle.model();
+        let outline = crate::api::routes::workspace_outline(
+            &model.dynamics.mechanism,
+            &model.margins,
+            model.home_m,
+        );
+        let sink = RerunSink::spawn(
+            SinkSettings {
+                target: target.clone(),
+                ..SinkSettings::default()
+            },
+            robot,
+            outline,
+            handle.subscribe(),
+            handle.subscribe_events(),
+            Default::default(),
+        )
+        .map_err(|e| CliError::bad(e.0))?;
+        Ok(Some((target.to_string(), sink)))
+    }
+    #[cfg(not(feature = "rerun"))]
+    {
+        let _ = (robot, handle, target);
+        Err(CliError::bad(crate::viewer::unavailable().0))
+    }
+}
+
 /// Run the command.
 pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
@@ -104,6 +174,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     )
     .map_err(CliError::bad)?;
     let mut events = handle.subscribe_events();
+    let sink = start_sink(args, &robot, &handle)?;
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     let realtime = runtime.realtime().clone();
@@ -140,6 +211,19 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let seconds = started.elapsed().as_secs_f64();
     let stats: StatsSnapshot = runtime.shutdown();
     scan_events(&mut events, &mut circles, &mut faults);
+    let rerun = sink.map(|(target, sink)| {
+        let s = sink.stats();
+        sink.finish();
+        let logged = s.cycles_logged.load(Ordering::Relaxed);
+        SinkReport {
+            target,
+            cycles_logged: logged,
+            cycles_dropped: s.cycles_dropped.load(Ordering::Relaxed),
+            batches: s.batches.load(Ordering::Relaxed),
+            sink_us_per_cycle: s.send_ns.load(Ordering::Relaxed) as f64 * 1e-3
+                / logged.max(1) as f64,
+        }
+    });
     let report = RtCheckReport {
         period_us: args.period_us,
         seconds,
@@ -147,6 +231,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         circles,
         faults,
         realtime,
+        rerun,
     };
     if args.json {
         println!(
@@ -185,6 +270,12 @@ fn print_table(r: &RtCheckReport) {
     }
     for f in &r.faults {
         println!("fault: {f}");
+    }
+    if let Some(s) = &r.rerun {
+        println!(
+            "rerun {}: {} cycles logged, {} dropped, {} batches, {:.2} µs per cycle on the sink thread",
+            s.target, s.cycles_logged, s.cycles_dropped, s.batches, s.sink_us_per_cycle
+        );
     }
     if matches!(r.realtime.fifo, Grant::Refused(_)) {
         println!("note: running without SCHED_FIFO; expect larger period errors");

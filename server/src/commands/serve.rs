@@ -11,6 +11,7 @@ use crate::cli::{CliError, ServeArgs};
 use crate::config::ServerConfig;
 use crate::recorder::{Recorder, RecorderSettings, Registry};
 use crate::runtime::{self, Command, Mode, MonotonicClock, Runtime, SimDrive};
+use crate::viewer::RerunTarget;
 
 /// The configuration from the file (if any), then the flags and the environment.
 pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
@@ -32,6 +33,9 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
     }
     if let Some(p) = args.period_s {
         config.runtime.period_s = p;
+    }
+    if let Some(t) = &args.rerun {
+        config.rerun.target = t.clone();
     }
     let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
     if let Some(t) = args
@@ -80,6 +84,71 @@ fn stop_robot(handle: &runtime::RuntimeHandle) {
         std::thread::sleep(Duration::from_millis(5));
     }
     let _ = handle.command(Command::Disable, runtime::ANSWER_TIMEOUT);
+}
+
+#[cfg(feature = "rerun")]
+type Viewer = crate::viewer::sink::RerunSink;
+
+/// The rerun sink, when the configuration asks for one. It reads the rings from the loop's
+/// first cycle; it is never on the loop's path.
+#[cfg(feature = "rerun")]
+fn start_viewer(
+    config: &ServerConfig,
+    robot: &RobotDescription,
+    handle: &runtime::RuntimeHandle,
+    registry: &Arc<Registry>,
+) -> Result<Option<Viewer>, CliError> {
+    use crate::viewer::sink::{RerunSink, SinkSettings};
+    if config.rerun.target == RerunTarget::Off {
+        return Ok(None);
+    }
+    let model = handle.model();
+    let outline = crate::api::routes::workspace_outline(
+        &model.dynamics.mechanism,
+        &model.margins,
+        model.home_m,
+    );
+    let r = &config.rerun;
+    let settings = SinkSettings {
+        target: r.target.clone(),
+        batch_interval_s: r.batch_interval_s,
+        batch_cycles: r.batch_cycles,
+        max_bytes_in_flight: r.max_bytes_in_flight,
+        retry_interval_s: r.retry_interval_s,
+    };
+    // Made before the loop starts, so the reader sees its first cycle.
+    RerunSink::spawn(
+        settings,
+        robot,
+        outline,
+        handle.subscribe(),
+        handle.subscribe_events(),
+        registry.clone(),
+    )
+    .map(Some)
+    .map_err(|e| CliError::bad(e.0))
+}
+
+/// Without the feature there is nothing to start; the configuration refuses a target.
+#[cfg(not(feature = "rerun"))]
+struct Viewer;
+
+#[cfg(not(feature = "rerun"))]
+impl Viewer {
+    fn stats(&self) -> Arc<crate::viewer::SinkStats> {
+        Arc::default()
+    }
+    fn finish(self) {}
+}
+
+#[cfg(not(feature = "rerun"))]
+fn start_viewer(
+    _config: &ServerConfig,
+    _robot: &RobotDescription,
+    _handle: &runtime::RuntimeHandle,
+    _registry: &Arc<Registry>,
+) -> Result<Option<Viewer>, CliError> {
+    Ok(None)
 }
 
 /// Run the command.
@@ -136,6 +205,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         registry.clone(),
     )
     .map_err(|e| CliError::bad(format!("runs directory {}: {e}", config.runs_dir.display())))?;
+    let viewer = start_viewer(&config, &robot, &handle, &registry)?;
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     let tokio_runtime = tokio::runtime::Builder::new_multi_thread()
@@ -155,6 +225,9 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         println!("  operator token: {}", tokens.operator);
         println!("  viewer token:   {}", tokens.viewer);
         println!("  loop thread: {}", runtime.realtime());
+        if config.rerun.target != RerunTarget::Off {
+            println!("  rerun: {} (every cycle)", config.rerun.target);
+        }
         println!(
             "  try: curl -H 'Authorization: Bearer {}' http://{addr}/api/state",
             tokens.viewer
@@ -176,6 +249,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             realtime: Some(runtime.realtime().clone()),
             shutdown: shutdown_rx,
             snapshots: Default::default(),
+            viewer: viewer.as_ref().map(|v| v.stats()),
         });
         let stopper = handle.clone();
         let shutdown = async move {
@@ -192,6 +266,9 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     // Let the recorder see the last samples before it finishes.
     std::thread::sleep(Duration::from_millis(50));
     recorder.finish();
+    if let Some(v) = viewer {
+        v.finish();
+    }
     let stats = runtime.shutdown();
     println!(
         "trident: stopped after {} cycles ({} overruns)",

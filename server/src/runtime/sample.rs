@@ -49,6 +49,11 @@ impl Mode {
         Self::ALL.get(code as usize).copied().unwrap_or_default()
     }
 
+    /// From its [`name`](Self::name).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+
     /// The name used in the API and logs.
     pub fn name(self) -> &'static str {
         match self {
@@ -121,6 +126,11 @@ impl FaultKind {
     /// From its code; unknown codes read as `None`.
     pub fn from_code(code: u8) -> Self {
         Self::ALL.get(code as usize).copied().unwrap_or_default()
+    }
+
+    /// From its [`name`](Self::name).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
     }
 
     /// The name used in the API and logs.

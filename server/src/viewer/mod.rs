@@ -1,0 +1,60 @@
+//! The rerun viewer as a sink for every control cycle, live or to a file, and `.rrd` exports.
+//!
+//! # Layout
+//! - [`target`]: where to send (`off | spawn | connect[=URL] | save=FILE`), pure parsing;
+//!   compiled with or without the `rerun` feature so configuration files always parse.
+//! - `entities`: the recording's entity paths, timelines and static layout.
+//! - `cycles`: a control cycle as a row of columns; batches sent with `send_columns`.
+//! - `sink`: the live sink thread on the sample and event rings (`trident serve --rerun`).
+//! - `export`: a recorded run or the offline experiment as `.rrd` bytes.
+//!
+//! Everything but `target` needs the `rerun` cargo feature (on by default); without it,
+//! asking for a sink or an export is an error that says how to get it.
+
+pub mod target;
+
+#[cfg(feature = "rerun")]
+pub mod cycles;
+#[cfg(feature = "rerun")]
+pub mod entities;
+#[cfg(feature = "rerun")]
+pub mod export;
+#[cfg(feature = "rerun")]
+pub mod sink;
+
+use std::sync::atomic::{AtomicBool, AtomicU64};
+
+pub use target::{DEFAULT_VIEWER_URL, RerunTarget, TargetError};
+
+/// What the sink has done, readable from any thread (for `/api/metrics` and the tests).
+#[derive(Debug, Default)]
+pub struct SinkStats {
+    /// Cycles handed to the SDK.
+    pub cycles_logged: AtomicU64,
+    /// Cycles not logged: overwritten in the ring before the sink read them, or read while no
+    /// viewer was connected.
+    pub cycles_dropped: AtomicU64,
+    /// Batches sent.
+    pub batches: AtomicU64,
+    /// Time spent turning cycles into columns and handing them to the SDK [ns].
+    pub send_ns: AtomicU64,
+    /// Events logged.
+    pub events_logged: AtomicU64,
+    /// Whether data is flowing now (a file is always "connected").
+    pub connected: AtomicBool,
+}
+
+/// The rerun sink or an export failed; the message says what and where.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct ViewerError(pub String);
+
+/// Whether this build has the rerun sink (the `rerun` cargo feature).
+pub const AVAILABLE: bool = cfg!(feature = "rerun");
+
+/// The error for a build without the `rerun` feature.
+pub fn unavailable() -> ViewerError {
+    ViewerError(
+        "this trident was built without rerun support; rebuild with the default features (cargo build --release)".into(),
+    )
+}
