@@ -47,6 +47,7 @@ pub mod dynamics;
 pub mod estimation;
 pub mod experiment;
 pub mod friction;
+pub mod identification;
 pub mod kinematics;
 pub mod npd;
 pub mod plant;

@@ -35,6 +35,69 @@ pub enum Command {
     RtCheck(RtCheckArgs),
     /// Draw the robot (or a recorded run) to a PNG with the GPU (or the software driver).
     Snapshot(SnapshotArgs),
+    /// Identify Coulomb and viscous friction per joint by least squares.
+    Identify(IdentifyArgs),
+    /// Tune the controller's gains by the paper's procedure (and an optimizer).
+    Tune(TuneArgs),
+}
+
+/// `trident identify`.
+#[derive(Debug, clap::Args)]
+pub struct IdentifyArgs {
+    /// Plant preset (ideal, frictionless, paper) or plant TOML file to run the excitation on.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Fit recorded runs instead: a run's folder (with samples.csv) or the CSV itself; repeat
+    /// for several runs (e.g. the segments of a live identification).
+    #[arg(long)]
+    pub run: Vec<PathBuf>,
+    /// Write the result as a robot-description fragment (`[friction]`) to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of a report.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+}
+
+/// `trident tune`.
+#[derive(Debug, clap::Args)]
+pub struct TuneArgs {
+    /// Plant preset (ideal, frictionless, paper) or plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// `paper-line`, `paper-circle`, or a trajectory request JSON file (as the API takes).
+    #[arg(long, default_value = "paper-circle")]
+    pub trajectory: String,
+    /// The law to tune.
+    #[arg(long, value_enum, default_value_t = TuneController::Nct)]
+    pub controller: TuneController,
+    /// After the procedure, refine with Nelder–Mead (robust over perturbed plants).
+    #[arg(long)]
+    pub optimize: bool,
+    /// Output folder for the gains (gains.json), the report and its figures.
+    #[arg(long, default_value = "out/tune")]
+    pub out: PathBuf,
+    /// Print one JSON object instead of the step-by-step report.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Worker threads for the simulations (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Laws `trident tune` tunes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TuneController {
+    /// Nonlinear computed torque (kp, kd, d1, d2, a1, a2).
+    Nct,
+    /// Computed torque (Klp, Kld).
+    Ct,
 }
 
 /// `trident snapshot`.
@@ -292,6 +355,8 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Trajectory(args) => commands::trajectory::run(&args),
         Command::RtCheck(args) => commands::rt_check::run(&args),
         Command::Snapshot(args) => commands::snapshot::run(&args),
+        Command::Identify(args) => commands::identify::run(&args),
+        Command::Tune(args) => commands::tune::run(&args),
     }
 }
 

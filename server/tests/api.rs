@@ -98,6 +98,7 @@ fn server_with_snapshots(
         shutdown: shutdown_rx,
         snapshots,
         viewer: None,
+        identification: Default::default(),
     });
     Server {
         state,
@@ -988,5 +989,98 @@ mod socket {
                 .unwrap()
                 .contains("trident_stream_dropped_frames_total 0\n")
         );
+    }
+}
+
+/// The friction identification started over the API runs its segments under the supervisor
+/// and reports the paper plant's friction; a stop cancels it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn identification_runs_as_motion_and_reports_the_friction() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    // Two speeds (15 s of motion) instead of the CLI's four.
+    let request = r#"{"speeds_m_s":[0.1,0.3],"radius_m":0.06,"max_acceleration_m_s2":5}"#;
+    // A viewer may not start it.
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/identify",
+        Some(VIEWER),
+        None,
+        Some(request),
+    )
+    .await;
+    assert_eq!(st, 403);
+    let (st, body) = call(
+        &s,
+        "POST",
+        "/api/identify",
+        Some(OPERATOR),
+        Some(&id),
+        Some(r#"{"speeds_m_s":[]}"#),
+    )
+    .await;
+    assert_eq!(st, 422, "{body}");
+    let (st, body) = call(
+        &s,
+        "POST",
+        "/api/identify",
+        Some(OPERATOR),
+        Some(&id),
+        Some(request),
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    assert_eq!(body["segments"], 2);
+    let started = std::time::Instant::now();
+    let result = loop {
+        let (_, state) = call(&s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        match state["state"].as_str().unwrap() {
+            "running" => {}
+            "done" => break state["result"].clone(),
+            other => panic!("{other}: {state}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(90), "{state}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    // The paper plant's Coulomb 1.6 N·m and viscous 0.7 N·m·s/rad, within 10 %.
+    for j in result["joints"].as_array().unwrap() {
+        let (c, v) = (
+            j["coulomb_nm"].as_f64().unwrap(),
+            j["viscous_nm_s_per_rad"].as_f64().unwrap(),
+        );
+        assert!((c / 1.6 - 1.0).abs() < 0.1, "Coulomb {c}: {result}");
+        assert!((v / 0.7 - 1.0).abs() < 0.1, "viscous {v}: {result}");
+    }
+    // Each segment was a recorded run.
+    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    assert!(runs["runs"].as_array().unwrap().len() >= 2, "{runs}");
+
+    // Started again and stopped: cancelled, and the robot holds.
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/identify",
+        Some(OPERATOR),
+        Some(&id),
+        Some(request),
+    )
+    .await;
+    assert_eq!(st, 200);
+    wait_mode(&s, "running", Duration::from_secs(2)).await;
+    let (st, _) = call(&s, "POST", "/api/motion/stop", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    let started = std::time::Instant::now();
+    loop {
+        let (_, state) = call(&s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        if state["state"] == "cancelled" {
+            assert!(
+                state["reason"].as_str().unwrap().contains("stopping"),
+                "{state}"
+            );
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(10), "{state}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }

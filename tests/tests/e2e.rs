@@ -126,6 +126,86 @@ fn experiment_rerun_save_writes_one_recording_per_run() {
 }
 
 #[test]
+fn identify_finds_the_paper_plants_friction_and_writes_a_fragment() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = trident_ok(
+        dir.path(),
+        &[
+            "identify",
+            "--plant",
+            "paper",
+            "--json",
+            "--out",
+            "friction.toml",
+        ],
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let joints = report["joints"].as_array().unwrap();
+    assert_eq!(joints.len(), 3);
+    for j in joints {
+        for (fit, truth) in [
+            ("coulomb_nm", "coulomb_nm"),
+            ("viscous_nm_s_per_rad", "viscous_nm_s_per_rad"),
+        ] {
+            let (f, t) = (j[fit].as_f64().unwrap(), j["true"][truth].as_f64().unwrap());
+            assert!((f / t - 1.0).abs() < 0.1, "{fit}: {f} vs {t}");
+        }
+        assert!(j["residual_rms_nm"].as_f64().unwrap() > 0.0);
+    }
+    let fragment = std::fs::read_to_string(dir.path().join("friction.toml")).unwrap();
+    assert!(
+        fragment.contains("[friction]") && fragment.contains("coulomb_nm = ["),
+        "{fragment}"
+    );
+    // The human report says the same.
+    let text = trident_ok(dir.path(), &["identify", "--plant", "paper"]);
+    assert!(
+        text.contains("Coulomb") && text.contains("true (error)"),
+        "{text}"
+    );
+}
+
+#[test]
+fn tune_prints_json_and_writes_gains_report_and_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = trident_ok(
+        dir.path(),
+        &[
+            "tune",
+            "--plant",
+            "paper",
+            "--trajectory",
+            "paper-line",
+            "--json",
+            "--out",
+            "tuned",
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(r["gains"]["kind"], "nct");
+    for key in ["rms_error_m", "baseline_rms_error_m"] {
+        assert_eq!(r[key].as_array().unwrap().len(), 2, "{key}");
+    }
+    assert_eq!(r["peak_torque_nm"].as_array().unwrap().len(), 3);
+    assert!(r["runs"].as_u64().unwrap() > 50);
+    assert_eq!(
+        r["steps"].as_array().unwrap().len(),
+        6,
+        "steps 1, 2, 3, 4-5, 6, 7"
+    );
+    let out = dir.path().join("tuned");
+    let gains: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("gains.json")).unwrap()).unwrap();
+    assert_eq!(gains, r["gains"]);
+    assert!(
+        std::fs::read_to_string(out.join("report.md"))
+            .unwrap()
+            .contains("| 6 |")
+    );
+    assert!(is_png(&out.join("errors.png")));
+}
+
+#[test]
 fn trajectory_line_samples_the_paper_line() {
     let dir = tempfile::tempdir().unwrap();
     trident_ok(
@@ -734,6 +814,66 @@ mod serve {
                 .as_u64()
                 .unwrap()
                 >= 1
+        );
+    }
+
+    #[test]
+    fn a_live_identification_and_its_recorded_runs_give_the_same_friction() {
+        let dir = tempfile::tempdir().unwrap();
+        let server = ServerProcess::start(dir.path());
+        let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+        assert_eq!(status, 200, "{body}");
+        let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+        let (status, _) = server.http("POST", "/api/motion/enable", Some(&lease), None);
+        assert_eq!(status, 200);
+        std::thread::sleep(Duration::from_millis(200));
+        let request = r#"{"speeds_m_s":[0.1,0.3],"radius_m":0.06,"max_acceleration_m_s2":5}"#;
+        let (status, body) = server.http("POST", "/api/identify", Some(&lease), Some(request));
+        assert_eq!(status, 200, "{body}");
+        let started = Instant::now();
+        let live = loop {
+            let (_, body) = server.http("GET", "/api/identify", None, None);
+            let state = json(&body);
+            match state["state"].as_str().unwrap() {
+                "running" => {}
+                "done" => break state["result"].clone(),
+                other => panic!("{other}: {state}"),
+            }
+            assert!(started.elapsed() < Duration::from_secs(90));
+            std::thread::sleep(Duration::from_millis(200));
+        };
+        // The same from the recorder's CSVs of the segments, offline.
+        let mut args: Vec<String> = vec!["identify".into(), "--json".into()];
+        for run in std::fs::read_dir(&server.runs_dir).unwrap().flatten() {
+            args.push("--run".into());
+            args.push(run.path().display().to_string());
+        }
+        assert_eq!(args.len(), 2 + 2 * 2, "two segments recorded: {args:?}");
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let offline: serde_json::Value =
+            serde_json::from_str(trident_tests::trident_ok(dir.path(), &args).trim()).unwrap();
+        for (a, b) in live["joints"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(offline["joints"].as_array().unwrap())
+        {
+            for key in ["coulomb_nm", "viscous_nm_s_per_rad"] {
+                let (a, b) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
+                assert!(
+                    (a / b - 1.0).abs() < 0.03,
+                    "{key}: live {a} vs from the runs {b}"
+                );
+                let truth = if key == "coulomb_nm" { 1.6 } else { 0.7 };
+                assert!(
+                    (b / truth - 1.0).abs() < 0.1,
+                    "{key}: {b} vs the plant's {truth}"
+                );
+            }
+        }
+        assert!(
+            offline["joints"][0].get("true").is_none(),
+            "no truth for a recorded run"
         );
     }
 

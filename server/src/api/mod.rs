@@ -82,6 +82,8 @@ pub struct AppState {
     pub snapshots: snapshot::Snapshots,
     /// The rerun sink's counters, when one runs.
     pub viewer: Option<Arc<crate::viewer::SinkStats>>,
+    /// The live friction identification.
+    pub identification: crate::identification::IdentificationJob,
 }
 
 /// Shared state.

@@ -135,6 +135,11 @@ pub fn document() -> Value {
             "/api/runs": {"get": op("Recorded runs with summary metrics", viewer, None, "runs", &[])},
             "/api/runs/{id}": {"get": op("One run's manifest", viewer, None, "manifest", &[404])},
             "/api/runs/{id}/samples.csv": {"get": op("One run's samples as CSV", viewer, None, "CSV", &[404])},
+            "/api/runs/{id}/recording.rrd": {"get": op("One run as a rerun recording (.rrd)", viewer, None, "the recording", &[404, 422, 501])},
+            "/api/identify": {
+                "post": op("Start the friction identification: the excitation's segments run as motion under the supervisor (body: centre_m, radius_m, speeds_m_s, max_acceleration_m_s2, all optional)", lease, None, "ok, segments", &[400, 403, 409, 422, 429]),
+                "get": op("The identification's state (idle, running, done with the result, cancelled, failed)", viewer, None, "state, result", &[]),
+            },
             "/api/snapshot.png": {"get": {
                 "summary": "PNG of the robot now with the current run's trail and path (GPU, or the software driver)",
                 "description": format!("Needs: {viewer}. The trail's colours run from 0 to the error in the X-Trident-Error-Scale-M header [m]."),

@@ -44,6 +44,7 @@ pub fn router() -> axum::Router<SharedState> {
         .route("/api/trajectory", post(post_trajectory))
         .route("/api/motion/{action}", post(motion))
         .route("/api/jog", post(jog))
+        .route("/api/identify", get(get_identify).post(post_identify))
         .route("/api/lease", post(acquire_lease).delete(release_lease))
         .route("/api/runs", get(runs))
         .route("/api/runs/{id}", get(run))
@@ -507,6 +508,36 @@ async fn motion(
     }
     let mode = state.runtime.latest().map(|s| s.mode.name());
     Ok(Json(json!({"ok": true, "command": action, "mode": mode})))
+}
+
+/// `POST /api/identify`: start the friction identification (operator + lease, robot enabled).
+async fn post_identify(
+    State(state): State<SharedState>,
+    caller: Caller,
+    JsonBody(request): JsonBody<crate::identification::IdentifyRequest>,
+) -> Result<Json<Value>, ApiError> {
+    caller.commanding(&state)?;
+    if state.runtime.latest().map(|s| s.mode) != Some(crate::runtime::Mode::Enabled) {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "not_enabled",
+            "enable the robot (and let it stand still) before identifying",
+        ));
+    }
+    let handle = state.runtime.clone();
+    let segments = state
+        .identification
+        .start(handle, request)
+        .map_err(|e| ApiError::unprocessable("invalid_identification", e))?;
+    let _ = state.events.send(
+        json!({"type": "event", "event": "identify-started", "segments": segments}).to_string(),
+    );
+    Ok(Json(json!({"ok": true, "segments": segments})))
+}
+
+/// `GET /api/identify`: the identification's state and, once done, its result.
+async fn get_identify(State(state): State<SharedState>, _caller: Caller) -> Json<Value> {
+    Json(json!(state.identification.state()))
 }
 
 /// `POST /api/jog`.

@@ -250,6 +250,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             shutdown: shutdown_rx,
             snapshots: Default::default(),
             viewer: viewer.as_ref().map(|v| v.stats()),
+            identification: Default::default(),
         });
         let stopper = handle.clone();
         let shutdown = async move {

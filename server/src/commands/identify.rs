@@ -1,0 +1,369 @@
+//! `trident identify`: Coulomb and viscous friction per joint, by least squares, from an
+//! excitation run on a plant or from a recorded run of the robot.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Context;
+use nalgebra::{Vector2, Vector3};
+use serde::Serialize;
+use trident_control::identification::{
+    FitConfig, FrictionFit, IdentifyConfig, Recording, fit_recordings, identify_on_plant,
+};
+use trident_control::plant::PlantFriction;
+use trident_control::{
+    ControllerConfig, ControllerGains, PlantConfig, RobotDescription, RobotModel,
+};
+
+use crate::cli::{CliError, IdentifyArgs, load_robot};
+
+/// The plant's own friction, where it has Coulomb + viscous parts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrueFriction {
+    /// Coulomb level [N·m].
+    pub coulomb_nm: f64,
+    /// Viscous coefficient [N·m·s/rad].
+    pub viscous_nm_s_per_rad: f64,
+}
+
+/// One joint in `--json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct JointReport {
+    /// Fitted Coulomb level [N·m].
+    pub coulomb_nm: f64,
+    /// Fitted viscous coefficient [N·m·s/rad].
+    pub viscous_nm_s_per_rad: f64,
+    /// RMS residual as joint torque [N·m].
+    pub residual_rms_nm: f64,
+    /// Standard error of the Coulomb level [N·m].
+    pub coulomb_std_nm: f64,
+    /// Standard error of the viscous coefficient [N·m·s/rad].
+    pub viscous_std_nm_s_per_rad: f64,
+    /// The simulated plant's values (absent for a recorded run).
+    #[serde(rename = "true", skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TrueFriction>,
+}
+
+/// What `--json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct IdentifyReport {
+    /// Per active joint.
+    pub joints: Vec<JointReport>,
+    /// Where the data came from: `plant:NAME` or the run's path.
+    pub source: String,
+    /// The torque delay that explained the data best [cycles].
+    pub delay_cycles: usize,
+    /// Cycles used by the fit, and offered.
+    pub samples_used: usize,
+    /// Cycles offered.
+    pub samples_total: usize,
+    /// Excitation time [s] (the run's length for a recorded run).
+    pub duration_s: f64,
+}
+
+/// The true Coulomb and viscous values of a simulated plant.
+pub fn plant_truth(plant: &PlantConfig, robot: &RobotDescription) -> [Option<TrueFriction>; 3] {
+    let nominal = robot.joint_friction();
+    [0, 1, 2].map(|i| match plant.friction {
+        PlantFriction::Nominal => Some(TrueFriction {
+            coulomb_nm: nominal.coulomb_nm[i],
+            viscous_nm_s_per_rad: nominal.viscous_nm_s_per_rad[i],
+        }),
+        PlantFriction::None => Some(TrueFriction {
+            coulomb_nm: 0.0,
+            viscous_nm_s_per_rad: 0.0,
+        }),
+        PlantFriction::CoulombViscous(f) => Some(TrueFriction {
+            coulomb_nm: f.coulomb_nm[i],
+            viscous_nm_s_per_rad: f.viscous_nm_s_per_rad[i],
+        }),
+        PlantFriction::Stribeck(f) => Some(TrueFriction {
+            coulomb_nm: f.coulomb_nm,
+            viscous_nm_s_per_rad: f.viscous_nm_s_per_rad,
+        }),
+    })
+}
+
+/// Build the report from a fit.
+pub fn report(
+    fit: &FrictionFit,
+    delay_cycles: usize,
+    duration_s: f64,
+    source: String,
+    truth: [Option<TrueFriction>; 3],
+) -> IdentifyReport {
+    IdentifyReport {
+        joints: (0..3)
+            .map(|i| {
+                let j = &fit.joints[i];
+                JointReport {
+                    coulomb_nm: j.coulomb_nm,
+                    viscous_nm_s_per_rad: j.viscous_nm_s_per_rad,
+                    residual_rms_nm: j.residual_rms_nm,
+                    coulomb_std_nm: j.coulomb_std_nm,
+                    viscous_std_nm_s_per_rad: j.viscous_std_nm_s_per_rad,
+                    truth: truth[i],
+                }
+            })
+            .collect(),
+        source,
+        delay_cycles,
+        samples_used: fit.samples_used,
+        samples_total: fit.samples_total,
+        duration_s,
+    }
+}
+
+/// The result as a robot-description fragment: a `[friction]` table that replaces the one in
+/// `assets/robots/*.toml` (the smooth-sign width is kept from `robot`).
+pub fn friction_fragment(r: &IdentifyReport, robot: &RobotDescription) -> String {
+    let list = |f: &dyn Fn(&JointReport) -> f64| {
+        r.joints
+            .iter()
+            .map(|j| format!("{:.4}", f(j).max(0.0)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# Friction identified by `trident identify` from {} ({} of {} cycles, torque delay {} cycles).",
+        r.source, r.samples_used, r.samples_total, r.delay_cycles
+    );
+    let _ = writeln!(
+        out,
+        "# Replace the [friction] table of a robot description with this one."
+    );
+    let _ = writeln!(out, "[friction]");
+    let _ = writeln!(out, "coulomb_nm = [{}]", list(&|j| j.coulomb_nm));
+    let _ = writeln!(
+        out,
+        "viscous_nm_s_per_rad = [{}]",
+        list(&|j| j.viscous_nm_s_per_rad)
+    );
+    let _ = writeln!(
+        out,
+        "sign_smoothing_rad_s = {}",
+        robot.friction.sign_smoothing_rad_s
+    );
+    out
+}
+
+/// Replace the `[friction]` table of a robot description's TOML text with `fragment`.
+pub fn with_friction(description_toml: &str, fragment: &str) -> Result<String, String> {
+    let mut doc: toml::Table = description_toml.parse().map_err(|e| format!("{e}"))?;
+    let friction: toml::Table = fragment.parse().map_err(|e| format!("{e}"))?;
+    doc.insert(
+        "friction".into(),
+        friction
+            .get("friction")
+            .cloned()
+            .ok_or("no [friction] table")?,
+    );
+    toml::to_string(&doc).map_err(|e| e.to_string())
+}
+
+/// A recorded run's CSV (the recorder's `samples.csv`, or any CSV with the columns t, x, y,
+/// vx, vy, tau1..3 and optionally mode) as a recording; only cycles under control count.
+pub fn read_run_csv(path: &Path) -> Result<Recording, CliError> {
+    let file = if path.is_dir() {
+        path.join("samples.csv")
+    } else {
+        path.to_path_buf()
+    };
+    let text = std::fs::read_to_string(&file)
+        .map_err(|e| CliError::bad(format!("{}: {e}", file.display())))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| CliError::bad(format!("{}: empty", file.display())))?
+        .split(',')
+        .collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| CliError::bad(format!("{}: no column {name:?}", file.display())))
+    };
+    let [t, x, y, vx, vy, t1, t2, t3] =
+        ["t", "x", "y", "vx", "vy", "tau1", "tau2", "tau3"].map(col);
+    let (t, x, y, vx, vy, t1, t2, t3) = (t?, x?, y?, vx?, vy?, t1?, t2?, t3?);
+    let mode = header.iter().position(|h| *h == "mode");
+    let mut recording = Recording::default();
+    for (k, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() < header.len() {
+            continue; // cut by a crash
+        }
+        // Only cycles under control: with torque off the torques say nothing about friction.
+        if let Some(m) = mode
+            && !matches!(f[m], "running" | "stopping" | "enabled" | "jogging")
+        {
+            continue;
+        }
+        let num = |i: usize| {
+            f[i].parse::<f64>().map_err(|e| {
+                CliError::bad(format!(
+                    "{} line {}: {}: {e}",
+                    file.display(),
+                    k + 2,
+                    header[i]
+                ))
+            })
+        };
+        recording.push(
+            num(t)?,
+            Vector2::new(num(x)?, num(y)?),
+            Vector2::new(num(vx)?, num(vy)?),
+            Vector3::new(num(t1)?, num(t2)?, num(t3)?),
+        );
+    }
+    Ok(recording)
+}
+
+/// Human-readable report.
+pub fn print_report(r: &IdentifyReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "friction from {}: {} of {} cycles used, torque delay {} cycles, {:.1} s of motion",
+        r.source, r.samples_used, r.samples_total, r.delay_cycles, r.duration_s
+    );
+    let _ = writeln!(
+        out,
+        "{:<6} {:>18} {:>24} {:>13} {:>22}",
+        "joint", "Coulomb [N·m]", "viscous [N·m·s/rad]", "residual", "true (error)"
+    );
+    for (i, j) in r.joints.iter().enumerate() {
+        let truth = j.truth.map_or(String::from("—"), |t| {
+            let pct = |fit: f64, t: f64| {
+                if t.abs() > 0.0 {
+                    format!("{:+.1} %", 100.0 * (fit / t - 1.0))
+                } else {
+                    format!("{fit:+.3}")
+                }
+            };
+            format!(
+                "{:.3} ({}), {:.3} ({})",
+                t.coulomb_nm,
+                pct(j.coulomb_nm, t.coulomb_nm),
+                t.viscous_nm_s_per_rad,
+                pct(j.viscous_nm_s_per_rad, t.viscous_nm_s_per_rad)
+            )
+        });
+        let _ = writeln!(
+            out,
+            "{:<6} {:>8.4} ± {:<7.4} {:>12.4} ± {:<9.4} {:>9.4} N·m   {truth}",
+            i + 1,
+            j.coulomb_nm,
+            2.0 * j.coulomb_std_nm,
+            j.viscous_nm_s_per_rad,
+            2.0 * j.viscous_std_nm_s_per_rad,
+            j.residual_rms_nm
+        );
+    }
+    let _ = writeln!(
+        out,
+        "(± two standard errors; cycles slower than {} rad/s on any joint are left out, so a Stribeck \
+breakaway excess does not read as Coulomb friction)",
+        FitConfig::default().min_joint_rate_rad_s
+    );
+    out
+}
+
+/// Run the command.
+pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
+    let robot = load_robot(args.robot.as_ref())?;
+    let report = if !args.run.is_empty() {
+        let recordings = args
+            .run
+            .iter()
+            .map(|p| read_run_csv(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let model = RobotModel::new(&robot);
+        let (fit, delay) = fit_recordings(&model.dynamics, &recordings, 3, &FitConfig::default())
+            .map_err(CliError::bad)?;
+        let duration = recordings
+            .iter()
+            .map(|r| {
+                let t = &r.time_s;
+                t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0)
+            })
+            .sum();
+        let source = args
+            .run
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" + ");
+        report(&fit, delay, duration, source, [None; 3])
+    } else {
+        let plant = PlantConfig::load(&args.plant).map_err(CliError::bad)?;
+        let id = identify_on_plant(
+            &robot,
+            &plant,
+            ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+            &IdentifyConfig::default(),
+        )
+        .map_err(|e| CliError::Failure(anyhow::anyhow!("{e}")))?;
+        report(
+            &id.fit,
+            id.delay_cycles,
+            id.duration_s,
+            format!("plant:{}", plant.name),
+            plant_truth(&plant, &robot),
+        )
+    };
+    if let Some(out) = &args.out {
+        std::fs::write(out, friction_fragment(&report, &robot))
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).map_err(|e| CliError::Failure(e.into()))?
+        );
+    } else {
+        print!("{}", print_report(&report));
+        if let Some(out) = &args.out {
+            println!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fragment_replaces_the_friction_of_a_description_that_then_loads() {
+        let robot = RobotDescription::default_robot();
+        let r = IdentifyReport {
+            joints: (0..3)
+                .map(|i| JointReport {
+                    coulomb_nm: 1.5 + 0.1 * i as f64,
+                    viscous_nm_s_per_rad: 0.7,
+                    residual_rms_nm: 0.1,
+                    coulomb_std_nm: 0.01,
+                    viscous_std_nm_s_per_rad: 0.01,
+                    truth: None,
+                })
+                .collect(),
+            source: "test".into(),
+            delay_cycles: 2,
+            samples_used: 100,
+            samples_total: 200,
+            duration_s: 1.0,
+        };
+        let fragment = friction_fragment(&r, &robot);
+        let text = with_friction(
+            include_str!("../../../assets/robots/default.toml"),
+            &fragment,
+        )
+        .unwrap();
+        let loaded = RobotDescription::from_toml_str(&text).unwrap();
+        assert_eq!(loaded.friction.coulomb_nm.values(), [1.5, 1.6, 1.7]);
+        assert_eq!(loaded.friction.viscous_nm_s_per_rad.values(), [0.7; 3]);
+    }
+}

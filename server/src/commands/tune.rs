@@ -1,0 +1,242 @@
+//! `trident tune`: the paper's tuning procedure on a plant, step by step, then optionally a
+//! robust Nelder–Mead refinement. Writes `gains.json` (the body `PUT /api/controller` takes),
+//! `report.md` and `errors.png` (the error before and after) under `--out`.
+
+use std::fmt::Write as _;
+
+use anyhow::Context;
+use serde::Serialize;
+use trident_control::{ControllerGains, PlantConfig, Trajectory};
+
+use crate::api::requests::{ControllerBody, TrajectoryBody};
+use crate::cli::{CliError, TuneArgs, TuneController, load_robot};
+use crate::figures::{self, PALETTE, Panel, Series};
+use crate::tuning::{Evaluator, Score, StepReport, TuneOptions, TuneResult, tune};
+
+/// What `--json` prints.
+#[derive(Debug, Serialize)]
+pub struct TuneReport {
+    /// The tuned gains, in the API's request form.
+    pub gains: ControllerBody,
+    /// RMS error per axis with them [m].
+    pub rms_error_m: [f64; 2],
+    /// The same with the paper's gains (NCT parameters 1, or the paper's CT) [m].
+    pub baseline_rms_error_m: [f64; 2],
+    /// Peak torque per actuator with the tuned gains [N·m].
+    pub peak_torque_nm: [f64; 3],
+    /// Simulated runs used.
+    pub runs: usize,
+    /// Wall time [s].
+    pub seconds: f64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Each step.
+    pub steps: Vec<StepReport>,
+    /// The tuned gains on the plants perturbed by ±20 % in inertia and friction.
+    pub robustness: Vec<RobustnessReport>,
+}
+
+/// One perturbed plant.
+#[derive(Debug, Serialize)]
+pub struct RobustnessReport {
+    /// Which.
+    pub plant: String,
+    /// Stable (no fault, bounded errors and V).
+    pub stable: bool,
+    /// RMS error per axis [m].
+    pub rms_error_m: [f64; 2],
+    /// Peak torque per actuator [N·m].
+    pub peak_torque_nm: [f64; 3],
+    /// Largest V.
+    pub max_lyapunov: f64,
+}
+
+/// `paper-line`, `paper-circle`, or a trajectory request file.
+pub fn parse_trajectory(text: &str) -> Result<Trajectory, CliError> {
+    let body: TrajectoryBody = match text {
+        "paper-line" | "paper-circle" => {
+            serde_json::from_value(serde_json::json!({ "kind": text })).map_err(CliError::bad)?
+        }
+        path => {
+            let json = std::fs::read_to_string(path)
+                .map_err(|e| CliError::bad(format!("--trajectory {path}: {e}")))?;
+            serde_json::from_str(&json)
+                .map_err(|e| CliError::bad(format!("--trajectory {path}: {e}")))?
+        }
+    };
+    body.to_trajectory()
+        .map_err(|e| CliError::bad(format!("--trajectory: {}", e.message)))
+}
+
+fn mm(v: [f64; 2]) -> String {
+    format!("{:.4} / {:.4}", v[0] * 1e3, v[1] * 1e3)
+}
+
+fn gains_text(g: &ControllerGains) -> String {
+    serde_json::to_string(&ControllerBody::from_gains(g)).unwrap_or_default()
+}
+
+fn markdown(args: &TuneArgs, r: &TuneResult) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# Tuning on plant `{}`, trajectory `{}`\n",
+        args.plant, args.trajectory
+    );
+    md.push_str("| step | what | RMS error x / y [mm] | peak τ [N·m] | ringing | runs |\n");
+    md.push_str("| --- | --- | ---: | ---: | ---: | ---: |\n");
+    for s in &r.steps {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {:.2} | {:.3} | {} |",
+            s.step,
+            s.detail,
+            mm(s.rms_error_m),
+            s.peak_torque_nm.iter().fold(0.0f64, |a, b| a.max(*b)),
+            s.oscillation,
+            s.runs
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nBaseline (the paper's gains): RMS {} mm. Tuned: RMS {} mm, peak torque {:.2} N·m.\n",
+        mm(r.baseline.rms_error_m),
+        mm(r.tuned.rms_error_m),
+        r.tuned.peak_torque_max_nm()
+    );
+    let _ = writeln!(md, "Tuned gains: `{}`\n", gains_text(&r.tuned.gains));
+    md.push_str("| perturbed plant | stable | RMS error x / y [mm] | peak τ [N·m] | max V |\n");
+    md.push_str("| --- | --- | ---: | ---: | ---: |\n");
+    for (name, s) in &r.robustness {
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {:.2} | {:.3e} |",
+            s.stable,
+            mm(s.rms_error_m),
+            s.peak_torque_max_nm(),
+            s.max_lyapunov
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n{} simulated runs in {:.1} s. Figure: `errors.png` (before = the paper's gains, after = tuned).",
+        r.runs, r.seconds
+    );
+    md
+}
+
+fn error_figure(path: &std::path::Path, before: &Score, after: &Score) -> anyhow::Result<()> {
+    let series = |s: &Score, axis: usize, label: &str, k: usize| Series {
+        label: label.into(),
+        color: PALETTE[k],
+        dashed: false,
+        points: s
+            .errors_m
+            .iter()
+            .map(|(t, e)| (*t, e[axis] * 1e3))
+            .collect(),
+    };
+    let panel = |axis: usize, name: &str| Panel {
+        title: format!("error {name}"),
+        x_label: "t [s]".into(),
+        y_label: format!("e{name} [mm]"),
+        series: vec![
+            series(before, axis, "before (paper's gains)", 1),
+            series(after, axis, "after (tuned)", 2),
+        ],
+        equal_aspect: false,
+    };
+    figures::draw(
+        path,
+        (1100, 800),
+        "tracking error before and after tuning",
+        2,
+        1,
+        &[panel(0, "x"), panel(1, "y")],
+    )
+}
+
+/// Run the command.
+pub fn run(args: &TuneArgs) -> Result<(), CliError> {
+    let robot = load_robot(args.robot.as_ref())?;
+    let plant = PlantConfig::load(&args.plant).map_err(CliError::bad)?;
+    let trajectory = parse_trajectory(&args.trajectory)?;
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let evaluator = Evaluator::new(robot, trajectory, threads);
+    let options = TuneOptions {
+        nct: args.controller == TuneController::Nct,
+        optimize: args.optimize,
+        ..TuneOptions::default()
+    };
+    let result = tune(&evaluator, &plant, &options);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let body = ControllerBody::from_gains(&result.tuned.gains);
+    std::fs::write(
+        args.out.join("gains.json"),
+        serde_json::to_string_pretty(&body).map_err(anyhow::Error::from)? + "\n",
+    )?;
+    let md = markdown(args, &result);
+    std::fs::write(args.out.join("report.md"), &md)?;
+    error_figure(
+        &args.out.join("errors.png"),
+        &result.baseline,
+        &result.tuned,
+    )?;
+    if args.json {
+        let report = TuneReport {
+            gains: body,
+            rms_error_m: result.tuned.rms_error_m,
+            baseline_rms_error_m: result.baseline.rms_error_m,
+            peak_torque_nm: result.tuned.peak_torque_nm,
+            runs: result.runs,
+            seconds: result.seconds,
+            threads,
+            steps: result.steps.clone(),
+            robustness: result
+                .robustness
+                .iter()
+                .map(|(name, s)| RobustnessReport {
+                    plant: name.clone(),
+                    stable: s.stable,
+                    rms_error_m: s.rms_error_m,
+                    peak_torque_nm: s.peak_torque_nm,
+                    max_lyapunov: s.max_lyapunov,
+                })
+                .collect(),
+        };
+        println!(
+            "{}",
+            serde_json::to_string(&report).map_err(|e| CliError::Failure(e.into()))?
+        );
+    } else {
+        for s in &result.steps {
+            println!(
+                "step {:<9} {}  → RMS {} mm, peak τ {:.2} N·m, ringing {:.3} ({} runs)",
+                s.step,
+                s.detail,
+                mm(s.rms_error_m),
+                s.peak_torque_nm.iter().fold(0.0f64, |a, b| a.max(*b)),
+                s.oscillation,
+                s.runs
+            );
+        }
+        println!(
+            "baseline (paper's gains): RMS {} mm, peak τ {:.2} N·m, ringing {:.3}; tuned: RMS {} mm",
+            mm(result.baseline.rms_error_m),
+            result.baseline.peak_torque_max_nm(),
+            result.baseline.oscillation,
+            mm(result.tuned.rms_error_m)
+        );
+        println!("gains: {}", gains_text(&result.tuned.gains));
+        println!(
+            "{} runs in {:.1} s on {threads} threads; wrote {}",
+            result.runs,
+            result.seconds,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
