@@ -741,10 +741,11 @@ async function loadRuns() {
       `<td title="${r.id}">${r.id.slice(-9)}${r.status === 'complete' ? '' : ' ⚠'}</td>` +
       `<td>${[...new Set(r.controllers)].join('→')}</td><td>${r.trajectories.join(', ')}</td>` +
       `<td>${um(s.rms_error_m[0])}/${um(s.rms_error_m[1])}</td><td>${um(Math.max(...s.max_error_m))}</td>` +
-      `<td>${Math.max(...s.peak_torque_nm).toFixed(1)}</td><td><a data-csv="${r.id}">CSV</a></td>`;
+      `<td>${Math.max(...s.peak_torque_nm).toFixed(1)}</td><td><a data-csv="${r.id}">CSV</a> <a data-rrd="${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</a></td>`;
     body.appendChild(tr);
   }
   for (const a of body.querySelectorAll('[data-csv]')) a.addEventListener('click', () => downloadCsv(a.dataset.csv));
+  for (const a of body.querySelectorAll('[data-rrd]')) a.addEventListener('click', () => downloadRrd(a.dataset.rrd));
   for (const c of body.querySelectorAll('[data-run]')) c.addEventListener('change', updateCompare);
   updateCompare();
 }
@@ -764,6 +765,15 @@ async function downloadCsv(id) {
   const text = await fetchCsv(id);
   const url = URL.createObjectURL(new Blob([text], { type: 'text/csv' }));
   const a = Object.assign(document.createElement('a'), { href: url, download: `${id}.csv` });
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+async function downloadRrd(id) {
+  const r = await fetch(`/api/runs/${id}/recording.rrd`, { headers: { Authorization: `Bearer ${app.token}` } });
+  if (!r.ok) return;
+  const url = URL.createObjectURL(await r.blob());
+  const a = Object.assign(document.createElement('a'), { href: url, download: `${id}.rrd` });
   a.click();
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }

@@ -210,6 +210,14 @@ try {
     await button('Close').click();
   });
 
+  await check('a recorded run downloads as a rerun recording', async () => {
+    const [download] = await Promise.all([page.waitForEvent('download'), page.locator('[data-rrd]').first().click()]);
+    const path = join(shots, 'run-from-dashboard.rrd');
+    await download.saveAs(path);
+    const bytes = readFileSync(path);
+    assert.equal(bytes.subarray(0, 4).toString(), 'RRF2');
+  });
+
   await check('the page reconnects by itself after the server restarts', async () => {
     await stopServer(server);
     await page.locator('#connection', { hasText: 'reconnecting' }).waitFor({ timeout: 5000 });
