@@ -398,12 +398,16 @@ pub fn identify_on_plant(
         ..crate::experiment::ExperimentConfig::default()
     };
     let mut runs = Vec::new();
+    let limits = crate::trajectory::PathLimits::with_margins(model.margins);
     for trajectory in excitation(
         centre,
         config.radius_m,
         &config.speeds_m_s,
         config.max_acceleration_m_s2,
     )? {
+        // Within the robot's reach and singularity margins, like any motion.
+        crate::trajectory::validate(&trajectory, &model.dynamics.mechanism, &limits, None)
+            .map_err(|e| IdentificationError::Excitation(e.to_string()))?;
         let run = crate::experiment::run(robot, plant, controller, &trajectory, &experiment)
             .map_err(|e| IdentificationError::Excitation(e.to_string()))?;
         runs.push(run);
