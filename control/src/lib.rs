@@ -20,6 +20,7 @@
 //! - [`trajectory`]: S-curve line, circle, waypoints, hold; validation against the robot.
 //! - [`plant`]: the simulated robot; [`estimation`]: encoders → position and velocity.
 //! - [`experiment`]: closed-loop runs and metrics; the paper's comparison.
+//! - [`identification`]: friction by least squares from recorded motion, and its excitation.
 //!
 //! # Example
 //! NCT with the paper's parameters 1 tracking the paper's line on the `ideal` plant:

@@ -7,7 +7,7 @@
 //! # Layout
 //! - [`cli`]: argument parsing and dispatch, exit codes (0 success, 2 bad input, 1 failure).
 //! - [`commands`]: one module per subcommand: `serve` (the default), `experiment`, `simulate`,
-//!   `trajectory`, `rt-check`.
+//!   `trajectory`, `rt-check`, `snapshot`, `identify`, `tune`.
 //! - [`runtime`]: the real-time loop thread, the `Drive` trait and the simulated drive, the
 //!   supervisor, the lock-free command queue and sample ring, timing statistics.
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
@@ -15,6 +15,8 @@
 //! - [`render`]: headless wgpu snapshots (PNG) of the robot and of recorded runs.
 //! - [`viewer`]: the rerun sink (every cycle, live or to a file) and `.rrd` exports.
 //! - [`config`]: the server's TOML configuration.
+//! - [`identification`]: the live friction identification job (`/api/identify`).
+//! - [`tuning`]: the paper's gain-tuning procedure and its robust Nelder–Mead refinement.
 //! - [`csv`]: reading and writing the CSV files of runs, torques and references (pure parsing
 //!   separate from I/O).
 //! - [`figures`]: PNG figures drawn with plotters (embedded font, no system fonts needed).
