@@ -1040,11 +1040,25 @@ mod serve {
         let second_file = dir.path().join("viewer-2.rrd");
         let viewer = receiver(port, &second_file);
         wait_for_metric(&server, "trident_rerun_connected", 1.0);
-        std::thread::sleep(Duration::from_millis(500));
+        // Data flows again: a second's worth of cycles logged since the reconnection.
+        let logged = metric(&server, "trident_rerun_cycles_logged_total");
+        let started = Instant::now();
+        while metric(&server, "trident_rerun_cycles_logged_total") < logged + 500.0 {
+            assert!(
+                started.elapsed() < Duration::from_secs(20),
+                "no data after reconnecting"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
         terminate(&mut server);
         stop_receiver(viewer);
 
         let first = trident_tests::read_rrd(&first_file);
+        assert_eq!(
+            first["recordings"].as_array().map(Vec::len),
+            Some(1),
+            "one recording: {first}"
+        );
         let recording = &first["recordings"][0];
         let (a, b) = (
             manifest["first_seq"].as_u64().unwrap(),
@@ -1054,6 +1068,11 @@ mod serve {
             assert_every_cycle(recording, entity, a, b);
         }
         let second = trident_tests::read_rrd(&second_file);
+        assert_eq!(
+            second["recordings"].as_array().map(Vec::len),
+            Some(1),
+            "one recording after reconnecting: {second}"
+        );
         let recording = &second["recordings"][0];
         assert!(
             recording["entities"]["robot/bases"]["static_rows"]

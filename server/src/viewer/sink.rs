@@ -58,11 +58,14 @@ struct WatchedGrpc(Arc<GrpcSink>);
 
 impl LogSink for WatchedGrpc {
     fn send(&self, msg: rerun::log::LogMsg) {
-        // Never queue toward a viewer that is not there: the SDK would buffer, then block.
-        if matches!(
+        // Never queue data toward a viewer that is not there: the SDK would buffer, then block.
+        // The store's identity (sent once per sink, when it is swapped in, i.e. while it is
+        // still connecting) must get through, or the viewer cannot tell what the data is.
+        let connected = matches!(
             self.0.status(),
             rerun::sink::GrpcSinkConnectionState::Connected
-        ) {
+        );
+        if connected || !matches!(msg, rerun::log::LogMsg::ArrowMsg(..)) {
             self.0.send(msg);
         }
     }
