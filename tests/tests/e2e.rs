@@ -101,12 +101,9 @@ fn experiment_rerun_save_writes_one_recording_per_run() {
             "robot/chains",
             "robot/end_effector",
             "robot/reference",
-            "tracking/error/x",
-            "tracking/error/y",
+            "tracking/error",
             "tracking/lyapunov",
-            "torque/tau1",
-            "torque/tau2",
-            "torque/tau3",
+            "torque",
         ] {
             let e = &r["entities"][entity];
             assert_eq!(e["rows"].as_u64(), Some(rows), "{name}: {entity}");
@@ -670,16 +667,13 @@ mod serve {
     }
 
     /// The entities every source logs once per cycle (the sink's `entities::PER_CYCLE`).
-    const PER_CYCLE: [&str; 10] = [
+    const PER_CYCLE: [&str; 7] = [
         "robot/chains",
         "robot/end_effector",
         "robot/reference",
-        "tracking/error/x",
-        "tracking/error/y",
+        "tracking/error",
         "tracking/lyapunov",
-        "torque/tau1",
-        "torque/tau2",
-        "torque/tau3",
+        "torque",
         "loop/mode",
     ];
 

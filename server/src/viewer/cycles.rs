@@ -84,6 +84,8 @@ pub struct CycleBatch {
     timing_time_s: Vec<f64>,
     period_error_us: Vec<f64>,
     compute_us: Vec<f64>,
+    /// Interleaved values of a multi-series entity (x0, y0, x1, y1, …), reused.
+    interleaved: Vec<f64>,
 }
 
 fn point(v: Vector2<f64>) -> [f32; 2] {
@@ -111,6 +113,7 @@ impl CycleBatch {
             timing_time_s: f(),
             period_error_us: f(),
             compute_us: f(),
+            interleaved: Vec::with_capacity(3 * capacity),
         }
     }
 
@@ -190,7 +193,7 @@ impl CycleBatch {
         result
     }
 
-    fn send_columns(&self, rec: &RecordingStream) -> Result<(), RecordingStreamError> {
+    fn send_columns(&mut self, rec: &RecordingStream) -> Result<(), RecordingStreamError> {
         let n = self.len();
         let index = |seq: &[i64], time_s: &[f64]| {
             [
@@ -226,17 +229,27 @@ impl CycleBatch {
         }
         let scalars =
             |values: &[f64]| Scalars::new(values.iter().copied()).columns_of_unit_batches();
-        for (path, values) in [
-            (ent::ERROR_X, &self.error_mm[0]),
-            (ent::ERROR_Y, &self.error_mm[1]),
-            (ent::LYAPUNOV, &self.lyapunov),
-            (ent::TORQUE[0], &self.torque_nm[0]),
-            (ent::TORQUE[1], &self.torque_nm[1]),
-            (ent::TORQUE[2], &self.torque_nm[2]),
-            (ent::MODE, &self.mode),
-        ] {
+        for (path, values) in [(ent::LYAPUNOV, &self.lyapunov), (ent::MODE, &self.mode)] {
             rec.send_columns(path, cycles(), scalars(values)?)?;
         }
+        // Several series per row: one entity, so the viewer draws them in one plot.
+        let mut interleaved = std::mem::take(&mut self.interleaved);
+        for (path, series) in [
+            (ent::ERROR, &self.error_mm[..]),
+            (ent::TORQUE, &self.torque_nm[..]),
+        ] {
+            interleaved.clear();
+            for k in 0..n {
+                interleaved.extend(series.iter().map(|v| v[k]));
+            }
+            rec.send_columns(
+                path,
+                cycles(),
+                Scalars::new(interleaved.iter().copied())
+                    .columns(std::iter::repeat_n(series.len(), n))?,
+            )?;
+        }
+        self.interleaved = interleaved;
         if !self.timing_seq.is_empty() {
             for (path, values) in [
                 (ent::PERIOD_ERROR, &self.period_error_us),

@@ -5,9 +5,9 @@
 //! robot/chains                          per cycle: three strips base → passive joint → end-effector
 //! robot/end_effector  robot/reference   per cycle: actual (estimated) and desired position
 //! robot/path                            each loaded trajectory's desired path, when loaded
-//! tracking/error/x  tracking/error/y    per cycle [mm]
+//! tracking/error                        per cycle: x and y [mm], one plot
 //! tracking/lyapunov                     per cycle: Theorem 1's V
-//! torque/tau1  torque/tau2  torque/tau3 per cycle [N·m]
+//! torque                                per cycle: τ1, τ2, τ3 [N·m], one plot
 //! loop/mode                             per cycle: the mode's code (0 disabled … 7 fault)
 //! loop/period_error  loop/compute       per cycle [µs] (live and recorded runs)
 //! events                                text log: mode changes, faults, gains, trajectories
@@ -39,14 +39,12 @@ pub const BASES: &str = "robot/bases";
 pub const WORKSPACE: &str = "robot/workspace";
 /// Each loaded trajectory's path.
 pub const PATH: &str = "robot/path";
-/// Tracking error x [mm].
-pub const ERROR_X: &str = "tracking/error/x";
-/// Tracking error y [mm].
-pub const ERROR_Y: &str = "tracking/error/y";
+/// Tracking error x, y [mm] (two series in one entity, so one plot).
+pub const ERROR: &str = "tracking/error";
 /// V.
 pub const LYAPUNOV: &str = "tracking/lyapunov";
-/// Torques [N·m].
-pub const TORQUE: [&str; 3] = ["torque/tau1", "torque/tau2", "torque/tau3"];
+/// Torques τ1, τ2, τ3 [N·m] (three series in one entity, so one plot).
+pub const TORQUE: &str = "torque";
 /// Mode code.
 pub const MODE: &str = "loop/mode";
 /// Period error [µs].
@@ -57,16 +55,13 @@ pub const COMPUTE: &str = "loop/compute";
 pub const EVENTS: &str = "events";
 
 /// The entities that get one row per cycle from every source.
-pub const PER_CYCLE: [&str; 10] = [
+pub const PER_CYCLE: [&str; 7] = [
     CHAINS,
     END_EFFECTOR,
     REFERENCE,
-    ERROR_X,
-    ERROR_Y,
+    ERROR,
     LYAPUNOV,
-    TORQUE[0],
-    TORQUE[1],
-    TORQUE[2],
+    TORQUE,
     MODE,
 ];
 
@@ -124,21 +119,32 @@ pub fn log_static_layout(
             .with_radii([0.0025])
             .with_colors([DESIRED]),
     )?;
-    let series = [
-        (ERROR_X, "error x [mm]", ACTUAL),
-        (ERROR_Y, "error y [mm]", DESIRED),
-        (LYAPUNOV, "V", ACTUAL),
-        (TORQUE[0], "τ1 [N·m]", Rgba32::from_rgb(0x1f, 0x77, 0xb4)),
-        (TORQUE[1], "τ2 [N·m]", Rgba32::from_rgb(0xff, 0x7f, 0x0e)),
-        (TORQUE[2], "τ3 [N·m]", Rgba32::from_rgb(0x2c, 0xa0, 0x2c)),
-        (MODE, "mode (0 disabled … 7 fault)", LINKS),
-        (PERIOD_ERROR, "period error [µs]", ACTUAL),
-        (COMPUTE, "compute [µs]", Rgba32::from_rgb(0xff, 0x7f, 0x0e)),
+    let series: [(&str, &[&str], &[Rgba32]); 6] = [
+        (ERROR, &["error x [mm]", "error y [mm]"], &[ACTUAL, DESIRED]),
+        (LYAPUNOV, &["V"], &[ACTUAL]),
+        (
+            TORQUE,
+            &["τ1 [N·m]", "τ2 [N·m]", "τ3 [N·m]"],
+            &[
+                Rgba32::from_rgb(0x1f, 0x77, 0xb4),
+                Rgba32::from_rgb(0xff, 0x7f, 0x0e),
+                Rgba32::from_rgb(0x2c, 0xa0, 0x2c),
+            ],
+        ),
+        (MODE, &["mode (0 disabled … 7 fault)"], &[LINKS]),
+        (PERIOD_ERROR, &["period error [µs]"], &[ACTUAL]),
+        (
+            COMPUTE,
+            &["compute [µs]"],
+            &[Rgba32::from_rgb(0xff, 0x7f, 0x0e)],
+        ),
     ];
-    for (path, name, colour) in series {
+    for (path, names, colours) in series {
         rec.log_static(
             path,
-            &SeriesLines::new().with_names([name]).with_colors([colour]),
+            &SeriesLines::new()
+                .with_names(names.iter().copied())
+                .with_colors(colours.iter().copied()),
         )?;
     }
     Ok(())
