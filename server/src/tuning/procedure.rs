@@ -149,6 +149,27 @@ impl Tuner<'_> {
             .map(|(c, s)| (*c, s.clone()))
     }
 
+    /// Steps 6 and 7: try each exponent with its gain rescaled by `set` (which keeps the
+    /// small-error gain of `base`, times 1, 1.15 or 1.3); the best acceptable, or `current`.
+    fn exponent_step(
+        &self,
+        current: Nct,
+        score: Score,
+        exponents: &[f64],
+        set: impl Fn(&mut Nct, f64, f64, &Nct),
+    ) -> (Nct, Score) {
+        let mut cands = vec![current];
+        for &exponent in exponents {
+            for scale in [1.0, 1.15, 1.3] {
+                let mut c = current;
+                set(&mut c, exponent, scale, &current);
+                cands.push(c);
+            }
+        }
+        let scores = self.scores(&cands);
+        self.best(&cands, &scores).unwrap_or((current, score))
+    }
+
     fn record(&mut self, step: &str, detail: String, score: &Score) {
         let runs = self.evaluator.runs();
         self.steps.push(StepReport {
@@ -256,21 +277,15 @@ pub fn tune(evaluator: &Evaluator, plant: &PlantConfig, options: &TuneOptions) -
         );
 
         // Step 6: lower a1 with kp: keep (or raise a little) the small-error stiffness kp·d1^(a1−1).
-        let stiffness = current.kp;
-        let mut cands = vec![current];
-        for a1 in [0.9, 0.8, 0.7, 0.6, 0.5] {
-            for s in [1.0, 1.15, 1.3] {
-                let mut c = current;
+        (current, score) = t.exponent_step(
+            current,
+            score,
+            &[0.9, 0.8, 0.7, 0.6, 0.5],
+            |c, a1, s, base| {
                 c.a1 = a1;
-                c.kp = [0, 1].map(|i| s * stiffness[i] * current.d1[i].powf(1.0 - a1));
-                cands.push(c);
-            }
-        }
-        let scores = t.scores(&cands);
-        if let Some((c, s)) = t.best(&cands, &scores) {
-            current = c;
-            score = s;
-        }
+                c.kp = [0, 1].map(|i| s * base.kp[i] * base.d1[i].powf(1.0 - a1));
+            },
+        );
         t.record(
             "6",
             format!(
@@ -281,21 +296,15 @@ pub fn tune(evaluator: &Evaluator, plant: &PlantConfig, options: &TuneOptions) -
         );
 
         // Step 7: raise a2 with kd: keep (or raise a little) the small-rate damping kd·d2^(a2−1).
-        let damping = current.kd;
-        let mut cands = vec![current];
-        for a2 in [1.1, 1.2, 1.3, 1.4, 1.5] {
-            for s in [1.0, 1.15, 1.3] {
-                let mut c = current;
+        (current, score) = t.exponent_step(
+            current,
+            score,
+            &[1.1, 1.2, 1.3, 1.4, 1.5],
+            |c, a2, s, base| {
                 c.a2 = a2;
-                c.kd = [0, 1].map(|i| s * damping[i] * current.d2[i].powf(1.0 - a2));
-                cands.push(c);
-            }
-        }
-        let scores = t.scores(&cands);
-        if let Some((c, s)) = t.best(&cands, &scores) {
-            current = c;
-            score = s;
-        }
+                c.kd = [0, 1].map(|i| s * base.kd[i] * base.d2[i].powf(1.0 - a2));
+            },
+        );
         t.record(
             "7",
             format!(
