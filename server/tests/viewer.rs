@@ -6,19 +6,20 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use trident::config::RerunConfig;
 use trident::recorder::Registry;
 use trident::runtime::{
     self, Answer, Command, Mode, ReadOutcome, RingReader, RuntimeConfig, Sample, SimDrive, Stepper,
     VirtualClock,
 };
 use trident::viewer::RerunTarget;
-use trident::viewer::sink::{RerunSink, SinkSettings};
+use trident::viewer::sink::RerunSink;
 use trident_control::trajectory::{CirclePath, Trajectory};
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
 
 /// The paper's circle from enable to its end, every sample, with or without a sink.
 fn paper_circle(
-    sink: Option<SinkSettings>,
+    sink: Option<RerunConfig>,
 ) -> (Vec<Sample>, u64, Option<Arc<trident::viewer::SinkStats>>) {
     let robot = RobotDescription::default_robot();
     let config = RuntimeConfig::default();
@@ -39,15 +40,7 @@ fn paper_circle(
     .unwrap();
     let mut reader: RingReader<Sample> = handle.subscribe();
     let sink = sink.map(|settings| {
-        RerunSink::spawn(
-            settings,
-            &robot,
-            vec![[0.2, 0.2], [0.4, 0.2], [0.3, 0.35]],
-            handle.subscribe(),
-            handle.subscribe_events(),
-            Arc::new(Registry::default()),
-        )
-        .unwrap()
+        RerunSink::for_runtime(settings, &handle, Arc::new(Registry::default())).unwrap()
     });
     let mut stepper = Stepper::new(control_loop, &handle, clock);
     let mut samples = Vec::new();
@@ -112,10 +105,10 @@ fn an_unreachable_viewer_changes_nothing_in_the_loop() {
     let (plain, plain_overruns, _) = paper_circle(None);
     let url = format!("rerun+http://127.0.0.1:{}/proxy", unused_port());
     let started = Instant::now();
-    let (with_sink, overruns, stats) = paper_circle(Some(SinkSettings {
+    let (with_sink, overruns, stats) = paper_circle(Some(RerunConfig {
         target: RerunTarget::Connect { url },
         retry_interval_s: 0.2,
-        ..SinkSettings::default()
+        ..RerunConfig::default()
     }));
     assert!(plain.iter().any(|s| s.mode == Mode::Running));
     assert_eq!(with_sink.len(), plain.len());
@@ -136,10 +129,10 @@ fn an_unreachable_viewer_changes_nothing_in_the_loop() {
 fn a_file_sink_logs_every_cycle_it_is_given() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("circle.rrd");
-    let (samples, _, stats) = paper_circle(Some(SinkSettings {
+    let (samples, _, stats) = paper_circle(Some(RerunConfig {
         target: RerunTarget::Save { path: path.clone() },
         batch_cycles: 64,
-        ..SinkSettings::default()
+        ..RerunConfig::default()
     }));
     let stats = stats.unwrap();
     assert_eq!(

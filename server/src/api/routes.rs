@@ -268,6 +268,11 @@ async fn state(State(state): State<SharedState>, caller: Caller) -> Result<Json<
     Ok(Json(body))
 }
 
+/// The workspace outline of `model` (its margins, seen from its home) for drawing.
+pub fn outline_of(model: &trident_control::RobotModel) -> Vec<[f64; 2]> {
+    workspace_outline(&model.dynamics.mechanism, &model.margins, model.home_m)
+}
+
 /// Points on the boundary of the region that keeps `margins`, on rays from `centre`.
 pub fn workspace_outline(
     mechanism: &Mechanism,
@@ -310,7 +315,7 @@ async fn robot(State(state): State<SharedState>, _caller: Caller) -> Json<Value>
         "home_m": r.home_m,
         "chains": r.chain,
         "limits": r.limits,
-        "workspace_outline_m": workspace_outline(&model.dynamics.mechanism, &model.margins, model.home_m),
+        "workspace_outline_m": outline_of(model),
     }))
 }
 

@@ -12,7 +12,7 @@ use tokio::sync::Semaphore;
 
 use super::SharedState;
 use super::error::ApiError;
-use super::routes::{Caller, workspace_outline};
+use super::routes::{Caller, outline_of};
 use crate::recorder;
 use crate::render::{RenderError, Renderer, Scene, TrailPoint};
 
@@ -169,10 +169,7 @@ pub(crate) fn outline(state: &SharedState) -> Vec<[f64; 2]> {
     state
         .snapshots
         .outline
-        .get_or_init(|| {
-            let m = state.runtime.model();
-            workspace_outline(&m.dynamics.mechanism, &m.margins, m.home_m)
-        })
+        .get_or_init(|| outline_of(state.runtime.model()))
         .clone()
 }
 

@@ -211,12 +211,7 @@ fn write_rerun(
     robot: &trident_control::RobotDescription,
     results: &[(&str, &str, Run)],
 ) -> Result<(), CliError> {
-    let model = trident_control::RobotModel::new(robot);
-    let outline = crate::api::routes::workspace_outline(
-        &model.dynamics.mechanism,
-        &model.margins,
-        model.home_m,
-    );
+    let outline = crate::api::routes::outline_of(&trident_control::RobotModel::new(robot));
     let runs: Vec<(String, &Run)> = results
         .iter()
         .map(|(t, c, run)| (format!("{t} · {c}"), run))

@@ -15,6 +15,7 @@ use crate::runtime::{
     self, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome, RealtimeReport,
     Runtime, RuntimeConfig, RuntimeHandle, SimDrive, StatsSnapshot,
 };
+use crate::viewer::sink::RerunSink;
 
 /// What `--json` prints.
 #[derive(Debug, Serialize)]
@@ -92,56 +93,22 @@ fn recover(handle: &RuntimeHandle) -> Result<(), runtime::CommandError> {
     Ok(())
 }
 
-#[cfg(feature = "rerun")]
-type Sink = crate::viewer::sink::RerunSink;
-#[cfg(not(feature = "rerun"))]
-struct Sink;
-#[cfg(not(feature = "rerun"))]
-impl Sink {
-    fn stats(&self) -> std::sync::Arc<crate::viewer::SinkStats> {
-        Default::default()
-    }
-    fn finish(self) {}
-}
-
 /// The rerun sink `--rerun` asks for, reading the rings from the loop's first cycle.
 fn start_sink(
     args: &RtCheckArgs,
-    robot: &trident_control::RobotDescription,
     handle: &RuntimeHandle,
-) -> Result<Option<(String, Sink)>, CliError> {
+) -> Result<Option<(String, RerunSink)>, CliError> {
     let target = match &args.rerun {
         None | Some(crate::viewer::RerunTarget::Off) => return Ok(None),
         Some(t) => t.clone(),
     };
-    #[cfg(feature = "rerun")]
-    {
-        use crate::viewer::sink::{RerunSink, SinkSettings};
-        let model = handle.model();
-        let outline = crate::api::routes::workspace_outline(
-            &model.dynamics.mechanism,
-            &model.margins,
-            model.home_m,
-        );
-        let sink = RerunSink::spawn(
-            SinkSettings {
-                target: target.clone(),
-                ..SinkSettings::default()
-            },
-            robot,
-            outline,
-            handle.subscribe(),
-            handle.subscribe_events(),
-            Default::default(),
-        )
+    let settings = crate::config::RerunConfig {
+        target: target.clone(),
+        ..Default::default()
+    };
+    let sink = RerunSink::for_runtime(settings, handle, Default::default())
         .map_err(|e| CliError::bad(e.0))?;
-        Ok(Some((target.to_string(), sink)))
-    }
-    #[cfg(not(feature = "rerun"))]
-    {
-        let _ = (robot, handle, target);
-        Err(CliError::bad(crate::viewer::unavailable().0))
-    }
+    Ok(Some((target.to_string(), sink)))
 }
 
 /// Run the command.
@@ -174,7 +141,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     )
     .map_err(CliError::bad)?;
     let mut events = handle.subscribe_events();
-    let sink = start_sink(args, &robot, &handle)?;
+    let sink = start_sink(args, &handle)?;
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     let realtime = runtime.realtime().clone();

@@ -12,6 +12,7 @@ use crate::config::ServerConfig;
 use crate::recorder::{Recorder, RecorderSettings, Registry};
 use crate::runtime::{self, Command, Mode, MonotonicClock, Runtime, SimDrive};
 use crate::viewer::RerunTarget;
+use crate::viewer::sink::RerunSink;
 
 /// The configuration from the file (if any), then the flags and the environment.
 pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
@@ -86,69 +87,21 @@ fn stop_robot(handle: &runtime::RuntimeHandle) {
     let _ = handle.command(Command::Disable, runtime::ANSWER_TIMEOUT);
 }
 
-#[cfg(feature = "rerun")]
-type Viewer = crate::viewer::sink::RerunSink;
-
-/// The rerun sink, when the configuration asks for one. It reads the rings from the loop's
-/// first cycle; it is never on the loop's path.
-#[cfg(feature = "rerun")]
+/// The rerun sink, when the configuration asks for one (a build without rerun refuses the
+/// target when the configuration is validated). It reads the rings; it is never on the loop's
+/// path.
 fn start_viewer(
     config: &ServerConfig,
-    robot: &RobotDescription,
     handle: &runtime::RuntimeHandle,
     registry: &Arc<Registry>,
-) -> Result<Option<Viewer>, CliError> {
-    use crate::viewer::sink::{RerunSink, SinkSettings};
+) -> Result<Option<RerunSink>, CliError> {
     if config.rerun.target == RerunTarget::Off {
         return Ok(None);
     }
-    let model = handle.model();
-    let outline = crate::api::routes::workspace_outline(
-        &model.dynamics.mechanism,
-        &model.margins,
-        model.home_m,
-    );
-    let r = &config.rerun;
-    let settings = SinkSettings {
-        target: r.target.clone(),
-        batch_interval_s: r.batch_interval_s,
-        batch_cycles: r.batch_cycles,
-        max_bytes_in_flight: r.max_bytes_in_flight,
-        retry_interval_s: r.retry_interval_s,
-    };
-    // Made before the loop starts, so the reader sees its first cycle.
-    RerunSink::spawn(
-        settings,
-        robot,
-        outline,
-        handle.subscribe(),
-        handle.subscribe_events(),
-        registry.clone(),
-    )
-    .map(Some)
-    .map_err(|e| CliError::bad(e.0))
-}
-
-/// Without the feature there is nothing to start; the configuration refuses a target.
-#[cfg(not(feature = "rerun"))]
-struct Viewer;
-
-#[cfg(not(feature = "rerun"))]
-impl Viewer {
-    fn stats(&self) -> Arc<crate::viewer::SinkStats> {
-        Arc::default()
-    }
-    fn finish(self) {}
-}
-
-#[cfg(not(feature = "rerun"))]
-fn start_viewer(
-    _config: &ServerConfig,
-    _robot: &RobotDescription,
-    _handle: &runtime::RuntimeHandle,
-    _registry: &Arc<Registry>,
-) -> Result<Option<Viewer>, CliError> {
-    Ok(None)
+    // Made before the loop starts, so the readers see its first cycle.
+    RerunSink::for_runtime(config.rerun.clone(), handle, registry.clone())
+        .map(Some)
+        .map_err(|e| CliError::bad(e.0))
 }
 
 /// Run the command.
@@ -205,7 +158,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         registry.clone(),
     )
     .map_err(|e| CliError::bad(format!("runs directory {}: {e}", config.runs_dir.display())))?;
-    let viewer = start_viewer(&config, &robot, &handle, &registry)?;
+    let viewer = start_viewer(&config, &handle, &registry)?;
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     let tokio_runtime = tokio::runtime::Builder::new_multi_thread()

@@ -2,7 +2,7 @@
 
 use trident_control::RobotModel;
 
-use crate::api::routes::workspace_outline;
+use crate::api::routes::outline_of;
 use crate::cli::{CliError, SnapshotArgs, load_robot};
 use crate::render::{self, Renderer, Scene};
 
@@ -11,7 +11,7 @@ pub fn run(args: &SnapshotArgs) -> Result<(), CliError> {
     render::check_size(args.width, args.height).map_err(CliError::bad)?;
     let robot = load_robot(args.robot.as_ref())?;
     let model = RobotModel::new(&robot);
-    let outline = workspace_outline(&model.dynamics.mechanism, &model.margins, model.home_m);
+    let outline = outline_of(&model);
     let scene = match &args.run {
         None => Scene::at_rest(&robot, outline, robot.home_m),
         Some(dir) => {

@@ -9,7 +9,7 @@ use nalgebra::{Vector2, Vector3};
 use rerun::{LineStrips2D, Points2D, RecordingStream, RecordingStreamError, Scalars, TimeColumn};
 use trident_control::Mechanism;
 
-use super::entities as ent;
+use super::entities::{self as ent, point};
 use crate::runtime::{Mode, Sample};
 
 /// What one cycle contributes to a recording.
@@ -88,10 +88,6 @@ pub struct CycleBatch {
     interleaved: Vec<f64>,
 }
 
-fn point(v: Vector2<f64>) -> [f32; 2] {
-    [v.x as f32, v.y as f32]
-}
-
 impl CycleBatch {
     /// Empty columns for at most `capacity` cycles of `mechanism` (which places the chains).
     pub fn new(mechanism: Mechanism, capacity: usize) -> Self {
@@ -115,6 +111,11 @@ impl CycleBatch {
             compute_us: f(),
             interleaved: Vec::with_capacity(3 * capacity),
         }
+    }
+
+    /// The mechanism that places the chains.
+    pub fn mechanism(&self) -> &Mechanism {
+        &self.mechanism
     }
 
     /// Cycles held.

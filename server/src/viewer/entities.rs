@@ -69,7 +69,8 @@ const ACTUAL: Rgba32 = Rgba32::from_rgb(0x1f, 0x77, 0xb4);
 const DESIRED: Rgba32 = Rgba32::from_rgb(0xd6, 0x27, 0x28);
 const LINKS: Rgba32 = Rgba32::from_rgb(0x55, 0x5b, 0x66);
 
-fn point(v: Vector2<f64>) -> [f32; 2] {
+/// A position as rerun takes it.
+pub(super) fn point(v: Vector2<f64>) -> [f32; 2] {
     [v.x as f32, v.y as f32]
 }
 
@@ -167,6 +168,14 @@ pub fn log_path(rec: &RecordingStream, points_m: &[[f64; 2]]) -> Result<(), Reco
         &LineStrips2D::new([strip])
             .with_radii([0.0006])
             .with_colors([Rgba32::from_unmultiplied_rgba(0xd6, 0x27, 0x28, 0x99)]),
+    )
+}
+
+/// The text of a gains change.
+pub fn gains_text(version: u64, gains: &trident_control::ControllerGains) -> String {
+    format!(
+        "gains v{version}: {}",
+        serde_json::to_string(gains).unwrap_or_default()
     )
 }
 

@@ -177,11 +177,7 @@ pub fn run_to_rrd(
         if gains_before != row.gains_version
             && let Some(gains) = manifest.gains.get(&row.gains_version)
         {
-            let text = format!(
-                "gains v{}: {}",
-                row.gains_version,
-                serde_json::to_string(gains).unwrap_or_default()
-            );
+            let text = entities::gains_text(row.gains_version, gains);
             entities::log_event(&rec, Level::Info, &text).map_err(err)?;
         }
         if trajectory_before != row.trajectory_version

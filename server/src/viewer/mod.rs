@@ -22,6 +22,40 @@ pub mod export;
 #[cfg(feature = "rerun")]
 pub mod sink;
 
+/// Without the `rerun` feature the sink never starts; it says how to get it.
+#[cfg(not(feature = "rerun"))]
+pub mod sink {
+    use std::sync::Arc;
+
+    use super::{SinkStats, ViewerError, unavailable};
+    use crate::config::RerunConfig;
+    use crate::recorder::Registry;
+    use crate::runtime::RuntimeHandle;
+
+    /// Stands in for the rerun sink in a build without it.
+    #[derive(Debug)]
+    pub struct RerunSink;
+
+    impl RerunSink {
+        /// Always the error that says rerun is not built in.
+        pub fn for_runtime(
+            _settings: RerunConfig,
+            _handle: &RuntimeHandle,
+            _registry: Arc<Registry>,
+        ) -> Result<Self, ViewerError> {
+            Err(unavailable())
+        }
+
+        /// Nothing done.
+        pub fn stats(&self) -> Arc<SinkStats> {
+            Arc::default()
+        }
+
+        /// Nothing to stop.
+        pub fn finish(self) {}
+    }
+}
+
 use std::sync::atomic::{AtomicBool, AtomicU64};
 
 pub use target::{DEFAULT_VIEWER_URL, RerunTarget, TargetError};

@@ -16,41 +16,14 @@ use std::time::{Duration, Instant};
 
 use rerun::sink::{GrpcSink, LogSink, SinkFlushError};
 use rerun::{RecordingStream, RecordingStreamBuilder};
-use trident_control::{Mechanism, RobotDescription};
+use trident_control::Mechanism;
 
 use super::cycles::{CycleBatch, CycleRow};
 use super::entities::{self, Level};
 use super::{RerunTarget, SinkStats, ViewerError};
+use crate::config::RerunConfig;
 use crate::recorder::Registry;
-use crate::runtime::{Event, EventKind, ReadOutcome, RingReader, Sample};
-
-/// How the sink batches and retries (from `[rerun]` in the configuration).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SinkSettings {
-    /// Where to.
-    pub target: RerunTarget,
-    /// Cycles are sent at least this often [s]; a batch is also sent when it is full.
-    pub batch_interval_s: f64,
-    /// Most cycles per batch.
-    pub batch_cycles: usize,
-    /// Data the SDK may hold before the sink thread waits (and the ring drops) [bytes].
-    pub max_bytes_in_flight: u64,
-    /// How often to dial a viewer again after the connection went away [s]; an unreachable
-    /// viewer is reported after this long.
-    pub retry_interval_s: f64,
-}
-
-impl Default for SinkSettings {
-    fn default() -> Self {
-        Self {
-            target: RerunTarget::Off,
-            batch_interval_s: 0.05,
-            batch_cycles: 500,
-            max_bytes_in_flight: 16 << 20,
-            retry_interval_s: 2.0,
-        }
-    }
-}
+use crate::runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
 
 /// Shares one gRPC sink between the recording (which sends through it) and the sink thread
 /// (which watches its connection state).
@@ -183,8 +156,7 @@ pub struct RerunSink {
 struct Worker {
     rec: RecordingStream,
     link: Link,
-    settings: SinkSettings,
-    mechanism: Mechanism,
+    settings: RerunConfig,
     outline_m: Vec<[f64; 2]>,
     registry: Arc<Registry>,
     stats: Arc<SinkStats>,
@@ -221,7 +193,9 @@ impl Worker {
     }
 
     fn send_layout(&mut self) {
-        if let Err(e) = entities::log_static_layout(&self.rec, &self.mechanism, &self.outline_m) {
+        if let Err(e) =
+            entities::log_static_layout(&self.rec, self.batch.mechanism(), &self.outline_m)
+        {
             eprintln!("trident: rerun: {e}");
         }
         if let Some((_, path)) = &self.current_path {
@@ -259,13 +233,12 @@ impl Worker {
                     .gains
                     .lock()
                     .ok()
-                    .and_then(|g| g.get(&version).copied())
-                    .and_then(|g| serde_json::to_string(&g).ok())
-                    .unwrap_or_default();
-                (
-                    Level::Info,
-                    format!("gains v{version}: {} {gains}", kind.name()),
-                )
+                    .and_then(|g| g.get(&version).copied());
+                let text = gains.map_or_else(
+                    || format!("gains v{version}: {}", kind.name()),
+                    |g| entities::gains_text(version, &g),
+                );
+                (Level::Info, text)
             }
             EventKind::TrajectoryLoaded {
                 version,
@@ -397,8 +370,8 @@ impl RerunSink {
     /// `spawn` starts the viewer process first; when it cannot (no `rerun` on `PATH`), that is
     /// reported and the sink waits for a viewer on the default address, like `connect`.
     pub fn spawn(
-        settings: SinkSettings,
-        robot: &RobotDescription,
+        settings: RerunConfig,
+        mechanism: Mechanism,
         outline_m: Vec<[f64; 2]>,
         samples: RingReader<Sample>,
         events: RingReader<Event>,
@@ -440,11 +413,10 @@ impl RerunSink {
         let worker = Worker {
             rec,
             link,
-            mechanism: Mechanism::from_description(robot),
             outline_m,
             registry,
             stats: stats.clone(),
-            batch: CycleBatch::new(Mechanism::from_description(robot), settings.batch_cycles),
+            batch: CycleBatch::new(mechanism, settings.batch_cycles),
             batch_started: Instant::now(),
             current_path: None,
             pending_path: None,
@@ -460,6 +432,24 @@ impl RerunSink {
             stats,
             thread: Some(thread),
         })
+    }
+
+    /// The sink for a runtime: its mechanism and workspace outline, readers on its sample and
+    /// event rings. Make it before the loop starts to see the loop's first cycle.
+    pub fn for_runtime(
+        settings: RerunConfig,
+        handle: &RuntimeHandle,
+        registry: Arc<Registry>,
+    ) -> Result<Self, ViewerError> {
+        let model = handle.model();
+        Self::spawn(
+            settings,
+            model.dynamics.mechanism,
+            crate::api::routes::outline_of(model),
+            handle.subscribe(),
+            handle.subscribe_events(),
+            registry,
+        )
     }
 
     /// What it has done so far.
