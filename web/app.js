@@ -14,6 +14,7 @@ const app = {
   latest: null,
   rateHz: 50,
   path: [],
+  loadedBody: null, // the last trajectory request loaded, planned again when the robot has moved
   trail: [],
   paused: false,
   ws: null,
@@ -506,12 +507,22 @@ async function waitForMode(mode, ms) {
 $('enable').addEventListener('click', () => command(() => motion('enable'), 'motion-error').catch(() => {}));
 $('disable').addEventListener('click', () => command(() => motion('disable'), 'motion-error').catch(() => {}));
 $('reset').addEventListener('click', () => command(() => motion('reset'), 'motion-error').catch(() => {}));
-// Start enables a disabled robot first (the operator asked for motion), then starts.
+// Start enables a disabled robot first (the operator asked for motion), then starts. The server
+// runs only the motion it validated at load time; if the robot has moved since (a jog, a stop),
+// Start is refused with start_away, and the loaded trajectory is planned again from here (its
+// new approach validated and previewed) and started.
 $('start').addEventListener('click', () => command(async () => {
   const mode = app.latest ? app.latest.mode : (await api('GET', '/api/state')).mode;
   if (mode === 'disabled') { await motion('enable'); await waitForMode('enabled', 1500); }
   app.trail = [];
-  return motion('start');
+  try {
+    return await motion('start');
+  } catch (e) {
+    if (e.code !== 'start_away' || !app.loadedBody) throw e;
+    const p = await api('POST', '/api/trajectory', app.loadedBody);
+    showPreview(p, ' — planned again from here');
+    return motion('start');
+  }
 }, 'motion-error').catch(() => {}));
 $('stop').addEventListener('click', () => motion('stop').catch((e) => showError('motion-error', e)));
 const estop = () => motion('estop').catch((e) => showError('motion-error', e));
@@ -647,6 +658,12 @@ function describePreview(p) {
     (p.version ? ` — loaded as v${p.version}` : ' — preview');
 }
 
+function showPreview(p, note) {
+  app.path = p.points_m;
+  $('trajectory-info').textContent = describePreview(p) + note;
+  app.dirty = true;
+}
+
 async function sendTrajectory(dryRun) {
   const box = $('trajectory-fields');
   clearFieldErrors(box);
@@ -656,9 +673,8 @@ async function sendTrajectory(dryRun) {
     const p = dryRun
       ? await api('POST', '/api/trajectory?dry_run=true', body)
       : await command(() => api('POST', '/api/trajectory', body), 'trajectory-error');
-    app.path = p.points_m;
-    $('trajectory-info').textContent = describePreview(p);
-    app.dirty = true;
+    if (!dryRun) app.loadedBody = body;
+    showPreview(p, '');
   } catch (e) {
     showFieldError(box, 'trajectory-error', e);
   }

@@ -21,6 +21,8 @@
 //! - [`plant`]: the simulated robot; [`estimation`]: encoders → position and velocity.
 //! - [`experiment`]: closed-loop runs and metrics; the paper's comparison.
 //! - [`identification`]: friction by least squares from recorded motion, and its excitation.
+//! - [`workspace`]: the outline of the region that keeps the margins; [`preview`]: a motion's
+//!   points, duration and feed-forward torque before it is loaded.
 //!
 //! # Example
 //! NCT with the paper's parameters 1 tracking the paper's line on the `ideal` plant:
@@ -52,10 +54,12 @@ pub mod identification;
 pub mod kinematics;
 pub mod npd;
 pub mod plant;
+pub mod preview;
 pub mod rng;
 pub mod robot;
 pub mod state;
 pub mod trajectory;
+pub mod workspace;
 
 pub use controller::{
     ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, ControllerKind,

@@ -13,9 +13,9 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{Vector2, Vector3};
 use rerun::RecordingStreamBuilder;
 use rerun::sink::{LogSink, SinkFlushError};
-use trident::runtime::Mode;
 use trident::viewer::cycles::{CycleBatch, CycleRow, LoopTiming};
 use trident_control::{Mechanism, RobotDescription};
+use trident_runtime::Mode;
 
 /// Takes everything, keeps nothing.
 struct Discard;

@@ -2,7 +2,6 @@
 //! driver on a machine without a GPU).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use trident::api::routes::workspace_outline;
 use trident::render::{Renderer, Scene, TrailPoint};
 use trident_control::trajectory::CirclePath;
 use trident_control::{RobotDescription, RobotModel};
@@ -10,7 +9,7 @@ use trident_control::{RobotDescription, RobotModel};
 fn scene() -> Scene {
     let robot = RobotDescription::default_robot();
     let m = RobotModel::new(&robot);
-    let outline = workspace_outline(&m.dynamics.mechanism, &m.margins, m.home_m);
+    let outline = m.workspace_outline();
     let circle = CirclePath::paper();
     let d = circle.duration_s();
     let mut scene = Scene::at_rest(&robot, outline, [0.29, 0.31]);

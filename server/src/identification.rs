@@ -10,12 +10,12 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 use trident_control::identification::{FitConfig, Recording, excitation, fit_recordings};
 
-use crate::commands::identify::{IdentifyReport, report};
-use crate::runtime::sample::flags;
-use crate::runtime::{Command, Mode, ReadOutcome, RuntimeHandle, Sample};
+use trident_control::identification::FrictionFit;
+use trident_runtime::sample::flags;
+use trident_runtime::{Command, Mode, ReadOutcome, RuntimeHandle, Sample};
 
 /// What an operator may choose (`POST /api/identify` body; every field optional).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct IdentifyRequest {
     /// Centre of the sweeps (default: the robot's home) [m].
@@ -41,7 +41,7 @@ impl Default for IdentifyRequest {
 }
 
 /// Where a job is.
-#[derive(Debug, Clone, Serialize, Default)]
+#[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
 #[serde(tag = "state", rename_all = "lowercase")]
 pub enum JobState {
     /// None started yet.
@@ -105,9 +105,7 @@ impl IdentificationJob {
         )
         .map_err(|e| e.to_string())?;
         for t in &segments {
-            handle
-                .check_trajectory(t, true)
-                .map_err(|e| e.to_string())?;
+            handle.plan(t.clone(), true).map_err(|e| e.to_string())?;
         }
         let n = segments.len();
         *state = JobState::Running {
@@ -151,7 +149,7 @@ fn run(
                 reason: format!("segment {}: {e}", k + 1),
             };
         }
-        if let Err(e) = handle.command(Command::Start, crate::runtime::ANSWER_TIMEOUT) {
+        if let Err(e) = handle.command(Command::Start, trident_runtime::ANSWER_TIMEOUT) {
             return JobState::Failed {
                 reason: format!("segment {}: {e}", k + 1),
             };
@@ -182,7 +180,7 @@ fn run(
                                 "segment {} ended in {}{}",
                                 k + 1,
                                 sample.mode.name(),
-                                if sample.fault == crate::runtime::FaultKind::None {
+                                if sample.fault == trident_runtime::FaultKind::None {
                                     String::new()
                                 } else {
                                     format!(" ({})", sample.fault.name())
@@ -224,5 +222,79 @@ fn run(
         Err(e) => JobState::Failed {
             reason: e.to_string(),
         },
+    }
+}
+
+/// The plant's own friction, where it has Coulomb + viscous parts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct TrueFriction {
+    /// Coulomb level [N·m].
+    pub coulomb_nm: f64,
+    /// Viscous coefficient [N·m·s/rad].
+    pub viscous_nm_s_per_rad: f64,
+}
+
+/// One joint in `--json`.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct JointReport {
+    /// Fitted Coulomb level [N·m].
+    pub coulomb_nm: f64,
+    /// Fitted viscous coefficient [N·m·s/rad].
+    pub viscous_nm_s_per_rad: f64,
+    /// RMS residual as joint torque [N·m].
+    pub residual_rms_nm: f64,
+    /// Standard error of the Coulomb level [N·m].
+    pub coulomb_std_nm: f64,
+    /// Standard error of the viscous coefficient [N·m·s/rad].
+    pub viscous_std_nm_s_per_rad: f64,
+    /// The simulated plant's values (absent for a recorded run).
+    #[serde(rename = "true", skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TrueFriction>,
+}
+
+/// What `--json` prints.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct IdentifyReport {
+    /// Per active joint.
+    pub joints: Vec<JointReport>,
+    /// Where the data came from: `plant:NAME` or the run's path.
+    pub source: String,
+    /// The torque delay that explained the data best [cycles].
+    pub delay_cycles: usize,
+    /// Cycles used by the fit, and offered.
+    pub samples_used: usize,
+    /// Cycles offered.
+    pub samples_total: usize,
+    /// Excitation time [s] (the run's length for a recorded run).
+    pub duration_s: f64,
+}
+
+/// Build the report from a fit.
+pub fn report(
+    fit: &FrictionFit,
+    delay_cycles: usize,
+    duration_s: f64,
+    source: String,
+    truth: [Option<TrueFriction>; 3],
+) -> IdentifyReport {
+    IdentifyReport {
+        joints: (0..3)
+            .map(|i| {
+                let j = &fit.joints[i];
+                JointReport {
+                    coulomb_nm: j.coulomb_nm,
+                    viscous_nm_s_per_rad: j.viscous_nm_s_per_rad,
+                    residual_rms_nm: j.residual_rms_nm,
+                    coulomb_std_nm: j.coulomb_std_nm,
+                    viscous_std_nm_s_per_rad: j.viscous_std_nm_s_per_rad,
+                    truth: truth[i],
+                }
+            })
+            .collect(),
+        source,
+        delay_cycles,
+        samples_used: fit.samples_used,
+        samples_total: fit.samples_total,
+        duration_s,
     }
 }

@@ -8,10 +8,15 @@
 //! - [`cli`]: argument parsing and dispatch, exit codes (0 success, 2 bad input, 1 failure).
 //! - [`commands`]: one module per subcommand: `serve` (the default), `experiment`, `simulate`,
 //!   `trajectory`, `rt-check`, `snapshot`, `identify`, `tune`.
-//! - [`runtime`]: the real-time loop thread, the `Drive` trait and the simulated drive, the
-//!   supervisor, the lock-free command queue and sample ring, timing statistics.
+//! - The real-time loop itself is the [`trident_runtime`] crate (the `Drive` boundary, the
+//!   simulated drive, the supervisor, the lock-free command queue and sample ring).
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
-//! - [`recorder`]: every run recorded every cycle, crash-tolerant.
+//! - [`recorder`]: every run recorded every cycle, crash-tolerant; the run index and the
+//!   registry of gains and trajectories by version.
+//! - [`run_row`]: the one schema of a run's CSV ([`run_row::RunRow`]).
+//! - [`requests`]: the API's request bodies (also the manifest's record of what ran), parsed
+//!   into the core's types.
+//! - [`logging`]: `tracing` to standard error, human or JSON.
 //! - [`render`]: headless wgpu snapshots (PNG) of the robot and of recorded runs.
 //! - [`viewer`]: the rerun sink (every cycle, live or to a file) and `.rrd` exports.
 //! - [`config`]: the server's TOML configuration.
@@ -38,8 +43,10 @@ pub mod config;
 pub mod csv;
 pub mod figures;
 pub mod identification;
+pub mod logging;
 pub mod recorder;
 pub mod render;
-pub mod runtime;
+pub mod requests;
+pub mod run_row;
 pub mod tuning;
 pub mod viewer;

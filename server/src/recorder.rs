@@ -19,46 +19,20 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 use trident_control::ControllerGains;
+use trident_runtime::{LoadedTrajectory, Mode, ReadOutcome, RingReader, Sample};
+use utoipa::ToSchema;
 
-use crate::runtime::{Mode, ReadOutcome, RingReader, Sample};
+use crate::requests::TrajectoryBody;
+use crate::run_row::{COLUMNS, RunRow};
 
-/// The CSV header of `samples.csv` (and of the API's CSV export).
-pub const CSV_HEADER: &str = "seq,t,mode,xd,yd,x,y,ex,ey,tau1,tau2,tau3,V,gains_version,trajectory_version,vxd,vyd,axd,ayd,vx,vy,qa1,qa2,qa3,fault,flags,period_error_us";
-
-/// One CSV row for `s` (no newline).
-pub fn csv_row(s: &Sample, out: &mut String) {
-    use std::fmt::Write as _;
-    let _ = write!(
-        out,
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-        s.seq,
-        s.time_s,
-        s.mode.name(),
-        s.reference_m.x,
-        s.reference_m.y,
-        s.position_m.x,
-        s.position_m.y,
-        s.error_m.x,
-        s.error_m.y,
-        s.torque_nm[0],
-        s.torque_nm[1],
-        s.torque_nm[2],
-        s.lyapunov,
-        s.gains_version,
-        s.trajectory_version,
-        s.reference_velocity_m_s.x,
-        s.reference_velocity_m_s.y,
-        s.reference_acceleration_m_s2.x,
-        s.reference_acceleration_m_s2.y,
-        s.velocity_m_s.x,
-        s.velocity_m_s.y,
-        s.joint_angles_rad[0],
-        s.joint_angles_rad[1],
-        s.joint_angles_rad[2],
-        s.fault.name(),
-        s.flags,
-        s.period_error_s * 1e6,
-    );
+/// A trajectory as the API took it: the request (what the manifest records), and the motion it
+/// planned (the path and its approach move, validated) — kept as values, never re-parsed.
+#[derive(Debug, Clone)]
+pub struct RegisteredTrajectory {
+    /// The request.
+    pub request: TrajectoryBody,
+    /// The planned motion.
+    pub planned: LoadedTrajectory,
 }
 
 /// What the API remembers about versions, so a manifest can say which gains and which
@@ -67,39 +41,57 @@ pub fn csv_row(s: &Sample, out: &mut String) {
 pub struct Registry {
     /// Gains by gains version.
     pub gains: Mutex<BTreeMap<u64, ControllerGains>>,
-    /// Trajectory requests (as JSON) by trajectory version.
-    pub trajectories: Mutex<BTreeMap<u64, serde_json::Value>>,
+    /// Trajectories by trajectory version.
+    pub trajectories: Mutex<BTreeMap<u64, RegisteredTrajectory>>,
 }
 
 impl Registry {
-    /// `n + 1` points along trajectory `version`'s desired path (its approach included), if that
-    /// version is known and still builds.
+    /// `n + 1` points along trajectory `version`'s planned motion (its approach move
+    /// included), if that version is known.
     pub fn path_points(&self, version: u64, n: usize) -> Option<Vec<[f64; 2]>> {
-        let body = self.trajectories.lock().ok()?.get(&version).cloned()?;
-        path_points_of(&body, n)
+        let planned = self
+            .trajectories
+            .lock()
+            .ok()?
+            .get(&version)?
+            .planned
+            .clone();
+        Some(motion_points(&planned, n))
     }
 }
 
-/// `n + 1` points along the path of a trajectory request (as the API took it).
-pub fn path_points_of(body: &serde_json::Value, n: usize) -> Option<Vec<[f64; 2]>> {
-    let trajectory = serde_json::from_value::<crate::api::requests::TrajectoryBody>(body.clone())
-        .ok()?
-        .to_trajectory()
-        .ok()?;
-    let d = trajectory.duration_s();
+/// `n + 1` points evenly in time along approach and path.
+pub fn motion_points(motion: &LoadedTrajectory, n: usize) -> Vec<[f64; 2]> {
+    let approach_s = motion.approach.map_or(0.0, |a| a.duration_s());
+    let d = approach_s + motion.trajectory.duration_s();
     let n = n.max(1);
-    Some(
-        (0..=n)
-            .map(|k| {
-                let p = trajectory.sample(d * k as f64 / n as f64).position_m;
-                [p.x, p.y]
-            })
-            .collect(),
-    )
+    (0..=n)
+        .map(|k| {
+            let t = d * k as f64 / n as f64;
+            let p = match &motion.approach {
+                Some(a) if t < approach_s => a.sample(t).position_m,
+                _ => motion.trajectory.sample(t - approach_s).position_m,
+            };
+            [p.x, p.y]
+        })
+        .collect()
+}
+
+/// `n + 1` points along the path of a trajectory request (as a manifest records it), if it
+/// still builds.
+pub fn request_points(request: &TrajectoryBody, n: usize) -> Option<Vec<[f64; 2]>> {
+    let trajectory = request.to_trajectory().ok()?;
+    Some(motion_points(
+        &LoadedTrajectory {
+            trajectory,
+            approach: None,
+        },
+        n,
+    ))
 }
 
 /// Summary metrics of a run.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
 pub struct RunSummary {
     /// RMS tracking error x, y over the running cycles [m].
     pub rms_error_m: [f64; 2],
@@ -112,7 +104,7 @@ pub struct RunSummary {
 }
 
 /// `manifest.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Manifest {
     /// The run's id (its folder name).
     pub id: String,
@@ -126,12 +118,15 @@ pub struct Manifest {
     pub end_reason: Option<String>,
     /// The software that recorded it.
     pub software_version: String,
-    /// The server configuration in effect.
+    /// The server configuration in effect (tokens removed).
+    #[schema(value_type = Object)]
     pub configuration: serde_json::Value,
     /// Gains versions that ran, with their gains.
+    #[schema(value_type = BTreeMap<String, Object>)]
     pub gains: BTreeMap<u64, ControllerGains>,
     /// Trajectory versions that ran, with their requests.
-    pub trajectories: BTreeMap<u64, serde_json::Value>,
+    #[schema(value_type = BTreeMap<String, TrajectoryBody>)]
+    pub trajectories: BTreeMap<u64, TrajectoryBody>,
     /// First and last sample sequence numbers.
     pub first_seq: u64,
     /// Last sample's sequence number.
@@ -179,8 +174,6 @@ fn unix_ms() -> u64 {
 /// What the recorder needs to know.
 #[derive(Debug, Clone)]
 pub struct RecorderSettings {
-    /// The runs directory.
-    pub runs_dir: PathBuf,
     /// Longest time data may sit in memory [s].
     pub flush_interval_s: f64,
     /// The configuration to record in each manifest.
@@ -225,11 +218,27 @@ impl Accumulator {
     }
 }
 
+/// The file under the CSV writer: every byte written is hashed on its way to disk.
+struct HashingFile {
+    file: BufWriter<File>,
+    hash: Fnv1a,
+}
+
+impl Write for HashingFile {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(bytes)?;
+        self.hash.update(&bytes[..n]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
 struct OpenRun {
     dir: PathBuf,
     manifest: Manifest,
-    csv: BufWriter<File>,
-    hash: Fnv1a,
+    csv: csv::Writer<HashingFile>,
     acc: Accumulator,
     lost_at_start: u64,
     last_sync: Instant,
@@ -250,8 +259,8 @@ fn write_manifest(dir: &Path, manifest: &Manifest) -> std::io::Result<()> {
 struct Writer {
     settings: RecorderSettings,
     registry: Arc<Registry>,
+    index: Arc<RunIndex>,
     open: Option<OpenRun>,
-    line: String,
     counter: u64,
 }
 
@@ -260,13 +269,17 @@ impl Writer {
         let started = unix_ms();
         self.counter += 1;
         let id = format!("run-{started}-{:03}", self.counter % 1000);
-        let dir = self.settings.runs_dir.join(&id);
+        let dir = self.index.dir().join(&id);
         std::fs::create_dir_all(&dir)?;
-        let mut csv = BufWriter::with_capacity(1 << 16, File::create(dir.join("samples.csv"))?);
-        let mut hash = Fnv1a::default();
-        let header = format!("{CSV_HEADER}\n");
-        csv.write_all(header.as_bytes())?;
-        hash.update(header.as_bytes());
+        let file = HashingFile {
+            file: BufWriter::with_capacity(1 << 16, File::create(dir.join("samples.csv"))?),
+            hash: Fnv1a::default(),
+        };
+        let mut csv = csv::WriterBuilder::new()
+            .has_headers(false)
+            .buffer_capacity(1 << 14)
+            .from_writer(file);
+        csv.write_record(COLUMNS)?;
         let manifest = Manifest {
             id,
             status: "recording".into(),
@@ -285,12 +298,12 @@ impl Writer {
             summary: None,
         };
         write_manifest(&dir, &manifest)?;
+        self.index.put(&manifest);
         self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": manifest.id, "seq": s.seq, "t": s.time_s}));
         self.open = Some(OpenRun {
             dir,
             manifest,
             csv,
-            hash,
             acc: Accumulator {
                 first_t: s.time_s,
                 ..Accumulator::default()
@@ -312,11 +325,7 @@ impl Writer {
         let Some(run) = self.open.as_mut() else {
             return Ok(());
         };
-        self.line.clear();
-        csv_row(s, &mut self.line);
-        self.line.push('\n');
-        run.csv.write_all(self.line.as_bytes())?;
-        run.hash.update(self.line.as_bytes());
+        run.csv.serialize(RunRow::from_sample(s))?;
         run.acc.add(s);
         run.manifest.samples += 1;
         run.manifest.last_seq = s.seq;
@@ -328,15 +337,15 @@ impl Writer {
         }
         if s.trajectory_version > 0
             && let Ok(t) = self.registry.trajectories.lock()
-            && let Some(body) = t.get(&s.trajectory_version)
+            && let Some(registered) = t.get(&s.trajectory_version)
         {
             run.manifest
                 .trajectories
                 .entry(s.trajectory_version)
-                .or_insert_with(|| body.clone());
+                .or_insert_with(|| registered.request.clone());
         }
         if !recording {
-            let reason = if s.fault == crate::runtime::FaultKind::None {
+            let reason = if s.fault == trident_runtime::FaultKind::None {
                 s.mode.name().to_string()
             } else {
                 format!("{}: {}", s.mode.name(), s.fault.name())
@@ -352,8 +361,10 @@ impl Writer {
             && (force || run.last_sync.elapsed() >= interval)
         {
             run.csv.flush()?;
-            run.csv.get_ref().sync_data()?;
+            run.csv.get_ref().file.get_ref().sync_data()?;
             run.last_sync = Instant::now();
+            // What is on disk now is what the listing says.
+            self.index.put(&run.manifest);
         }
         Ok(())
     }
@@ -361,13 +372,14 @@ impl Writer {
     fn close(&mut self, reason: &str) -> std::io::Result<()> {
         if let Some(mut run) = self.open.take() {
             run.csv.flush()?;
-            run.csv.get_ref().sync_all()?;
+            run.csv.get_ref().file.get_ref().sync_all()?;
             run.manifest.status = "complete".into();
             run.manifest.ended_unix_ms = Some(unix_ms());
             run.manifest.end_reason = Some(reason.to_string());
-            run.manifest.checksum_fnv1a64 = Some(run.hash.hex());
+            run.manifest.checksum_fnv1a64 = Some(run.csv.get_ref().hash.hex());
             run.manifest.summary = Some(run.acc.summary());
             write_manifest(&run.dir, &run.manifest)?;
+            self.index.put(&run.manifest);
             self.announce(serde_json::json!({
                 "type": "event",
                 "event": "run-ended",
@@ -394,13 +406,14 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Start recording from `reader`.
+    /// Start recording from `reader` into `index`'s directory, keeping `index` up to date.
     pub fn spawn(
         mut reader: RingReader<Sample>,
         settings: RecorderSettings,
         registry: Arc<Registry>,
+        index: Arc<RunIndex>,
     ) -> std::io::Result<Self> {
-        std::fs::create_dir_all(&settings.runs_dir)?;
+        std::fs::create_dir_all(index.dir())?;
         let stop = Arc::new(AtomicBool::new(false));
         let stopping = stop.clone();
         let thread = std::thread::Builder::new()
@@ -409,8 +422,8 @@ impl Recorder {
                 let mut writer = Writer {
                     settings,
                     registry,
+                    index,
                     open: None,
-                    line: String::with_capacity(512),
                     counter: 0,
                 };
                 let mut s = Sample::default();
@@ -420,15 +433,15 @@ impl Recorder {
                     let last_round = stopping.load(Ordering::Acquire);
                     while reader.next(&mut s) == ReadOutcome::Record {
                         if let Err(e) = writer.write(&s, reader.lost()) {
-                            eprintln!("trident: recorder: {e}");
+                            tracing::error!(target: "trident::recorder", error = %e, "recording failed");
                         }
                     }
                     if let Err(e) = writer.sync_if_due(last_round) {
-                        eprintln!("trident: recorder: {e}");
+                        tracing::error!(target: "trident::recorder", error = %e, "recording failed");
                     }
                     if last_round {
                         if let Err(e) = writer.close("shutdown") {
-                            eprintln!("trident: recorder: {e}");
+                            tracing::error!(target: "trident::recorder", error = %e, "recording failed");
                         }
                         return;
                     }
@@ -460,45 +473,101 @@ impl Drop for Recorder {
     }
 }
 
-/// A run as listed: its manifest, with the sample count recovered from the CSV for a run that
-/// never closed (a crash).
-pub fn read_run(runs_dir: &Path, id: &str) -> Option<Manifest> {
-    if id.is_empty() || !id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
+/// The runs directory's manifests, read once at start-up and then kept up to date by the
+/// recorder, so listing runs reads no file.
+#[derive(Debug)]
+pub struct RunIndex {
+    dir: PathBuf,
+    runs: Mutex<BTreeMap<String, Manifest>>,
+}
+
+/// Whether `id` can name a run folder (no separators, no dots: never a path elsewhere).
+pub fn valid_run_id(id: &str) -> bool {
+    !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+}
+
+impl RunIndex {
+    /// Read every run's manifest in `dir` (a run that never closed — a crash — has its sample
+    /// count recovered from the complete lines of its CSV, once).
+    pub fn load(dir: &Path) -> Self {
+        let runs = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| read_manifest(dir, &e.file_name().to_string_lossy()))
+            .map(|m| (m.id.clone(), m))
+            .collect();
+        Self {
+            dir: dir.to_path_buf(),
+            runs: Mutex::new(runs),
+        }
+    }
+
+    /// The runs directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Every run, newest first.
+    pub fn list(&self) -> Vec<Manifest> {
+        let mut runs: Vec<Manifest> = self
+            .runs
+            .lock()
+            .map(|r| r.values().cloned().collect())
+            .unwrap_or_default();
+        runs.sort_by(|a, b| {
+            b.started_unix_ms
+                .cmp(&a.started_unix_ms)
+                .then(b.id.cmp(&a.id))
+        });
+        runs
+    }
+
+    /// One run's manifest.
+    pub fn get(&self, id: &str) -> Option<Manifest> {
+        if !valid_run_id(id) {
+            return None;
+        }
+        self.runs.lock().ok()?.get(id).cloned()
+    }
+
+    /// The path of a known run's `samples.csv`.
+    pub fn samples_path(&self, id: &str) -> Option<PathBuf> {
+        self.get(id)
+            .map(|m| self.dir.join(m.id).join("samples.csv"))
+    }
+
+    fn put(&self, manifest: &Manifest) {
+        if let Ok(mut runs) = self.runs.lock() {
+            runs.insert(manifest.id.clone(), manifest.clone());
+        }
+    }
+}
+
+/// A run's manifest from disk, with the sample count recovered from the CSV for a run that
+/// never closed.
+fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
+    if !valid_run_id(id) {
         return None;
     }
     let dir = runs_dir.join(id);
     let mut manifest: Manifest =
         serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
     if manifest.status != "complete"
-        && let Ok(text) = std::fs::read_to_string(dir.join("samples.csv"))
+        && let Ok(file) = File::open(dir.join("samples.csv"))
     {
-        // Whole lines only: the last one may have been cut by the crash.
-        let complete_lines = text.matches('\n').count() as u64;
-        manifest.samples = complete_lines.saturating_sub(1);
+        // Whole lines only (the last one may have been cut by the crash), counted while
+        // streaming the file.
+        let mut lines = 0u64;
+        let mut reader = std::io::BufReader::new(file);
+        let mut buf = Vec::with_capacity(512);
+        while std::io::BufRead::read_until(&mut reader, b'\n', &mut buf).is_ok_and(|n| n > 0) {
+            if buf.last() == Some(&b'\n') {
+                lines += 1;
+            }
+            buf.clear();
+        }
+        manifest.samples = lines.saturating_sub(1);
     }
     Some(manifest)
-}
-
-/// Every run, newest first.
-pub fn list_runs(runs_dir: &Path) -> Vec<Manifest> {
-    let mut runs: Vec<Manifest> = std::fs::read_dir(runs_dir)
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| read_run(runs_dir, &e.file_name().to_string_lossy()))
-        .collect();
-    runs.sort_by(|a, b| {
-        b.started_unix_ms
-            .cmp(&a.started_unix_ms)
-            .then(b.id.cmp(&a.id))
-    });
-    runs
-}
-
-/// The complete lines of a run's `samples.csv`.
-pub fn read_samples_csv(runs_dir: &Path, id: &str) -> Option<String> {
-    read_run(runs_dir, id)?;
-    let text = std::fs::read_to_string(runs_dir.join(id).join("samples.csv")).ok()?;
-    let end = text.rfind('\n').map_or(0, |i| i + 1);
-    Some(text[..end].to_string())
 }

@@ -5,17 +5,11 @@
 
 use std::path::PathBuf;
 
-use trident::api::routes::workspace_outline;
-use trident::recorder::{CSV_HEADER, csv_row};
 use trident::render::{Renderer, Scene, TrailPoint, decode_png};
-use trident::runtime::{
-    self, Command, LoadedTrajectory, Mode, ReadOutcome, RuntimeConfig, Sample, SimDrive, Stepper,
-    VirtualClock,
-};
+use trident::run_row::{RunRow, read_rows};
 use trident_control::trajectory::{CirclePath, Trajectory};
-use trident_control::{
-    ControllerConfig, ControllerGains, PlantConfig, RobotDescription, RobotModel,
-};
+use trident_control::{ControllerGains, RobotDescription, RobotModel};
+use trident_runtime::{Command, Mode, ReadOutcome, Sample, SimRig};
 
 fn renderer() -> Renderer {
     Renderer::new().unwrap_or_else(|e| {
@@ -24,8 +18,7 @@ fn renderer() -> Renderer {
 }
 
 fn outline(robot: &RobotDescription) -> Vec<[f64; 2]> {
-    let m = RobotModel::new(robot);
-    workspace_outline(&m.dynamics.mechanism, &m.margins, m.home_m)
+    RobotModel::new(robot).workspace_outline()
 }
 
 /// A fixed robot state: the paper's circle as the path, a trail with a known error pattern.
@@ -57,47 +50,25 @@ fn fixed_scene() -> Scene {
 
 /// The paper's circle run through the real runtime on a virtual clock, as a run's CSV.
 fn recorded_run_csv() -> String {
-    let robot = RobotDescription::default_robot();
-    let clock = VirtualClock::new();
-    let config = RuntimeConfig::default();
-    let drive = SimDrive::new(
-        &robot,
-        &PlantConfig::preset("paper").unwrap(),
-        config.period_s,
-    )
-    .unwrap()
-    .with_virtual_time(clock.clone());
-    let (control_loop, handle) = runtime::build(
-        config,
-        &robot,
-        Box::new(drive),
-        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
-    )
-    .unwrap();
-    let mut reader = handle.subscribe();
-    let mut stepper = Stepper::new(control_loop, &handle, clock);
-    handle.send(Command::Enable).unwrap();
-    stepper.run(5);
-    handle
-        .send(Command::Load(Box::new(LoadedTrajectory {
-            trajectory: Trajectory::Circle(CirclePath::paper()),
-            approach: true,
-        })))
+    let mut rig = SimRig::paper(ControllerGains::NCT_PAPER_1);
+    let mut reader = rig.handle.subscribe();
+    rig.command(Command::Enable).unwrap();
+    rig.stepper.run(5);
+    rig.load(Trajectory::Circle(CirclePath::paper()), true)
         .unwrap();
-    handle.send(Command::Start).unwrap();
-    let mut text = format!("{CSV_HEADER}\n");
+    rig.handle.send(Command::Start).unwrap();
+    let mut text = RunRow::header_line();
     let mut s = Sample::default();
     let mut started = false;
     for _ in 0..2000 {
-        stepper.run(1);
+        rig.stepper.run(1);
         while reader.next(&mut s) == ReadOutcome::Record {
             started |= s.mode == Mode::Running;
             if started {
-                csv_row(&s, &mut text);
-                text.push('\n');
+                RunRow::from_sample(&s).append_to(&mut text).unwrap();
             }
         }
-        if started && stepper.mode() == Mode::Enabled {
+        if started && rig.stepper.mode() == Mode::Enabled {
             break;
         }
     }
@@ -163,7 +134,8 @@ fn a_fixed_robot_state_matches_its_golden_image() {
 #[test]
 fn a_recorded_run_matches_its_golden_image() {
     let robot = RobotDescription::default_robot();
-    let scene = Scene::from_run_csv(&robot, outline(&robot), &recorded_run_csv()).unwrap();
+    let rows = read_rows(recorded_run_csv().as_bytes()).unwrap();
+    let scene = Scene::from_run(&robot, outline(&robot), &rows).unwrap();
     assert!(
         scene.trail.len() > 300,
         "{} trail points",

@@ -8,41 +8,25 @@ use std::time::{Duration, Instant};
 
 use trident::config::RerunConfig;
 use trident::recorder::Registry;
-use trident::runtime::{
-    self, Answer, Command, Mode, ReadOutcome, RingReader, RuntimeConfig, Sample, SimDrive, Stepper,
-    VirtualClock,
-};
 use trident::viewer::RerunTarget;
 use trident::viewer::sink::RerunSink;
+use trident_control::ControllerGains;
 use trident_control::trajectory::{CirclePath, Trajectory};
-use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
+use trident_runtime::{Answer, Command, Mode, ReadOutcome, RingReader, Sample, SimRig, Stepper};
 
 /// The paper's circle from enable to its end, every sample, with or without a sink.
 fn paper_circle(
     sink: Option<RerunConfig>,
 ) -> (Vec<Sample>, u64, Option<Arc<trident::viewer::SinkStats>>) {
-    let robot = RobotDescription::default_robot();
-    let config = RuntimeConfig::default();
-    let clock = VirtualClock::new();
-    let drive = SimDrive::new(
-        &robot,
-        &PlantConfig::load("paper").unwrap(),
-        config.period_s,
-    )
-    .unwrap()
-    .with_virtual_time(clock.clone());
-    let (control_loop, handle) = runtime::build(
-        config,
-        &robot,
-        Box::new(drive),
-        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
-    )
-    .unwrap();
+    let SimRig {
+        handle,
+        mut stepper,
+        ..
+    } = SimRig::paper(ControllerGains::NCT_PAPER_1);
     let mut reader: RingReader<Sample> = handle.subscribe();
     let sink = sink.map(|settings| {
         RerunSink::for_runtime(settings, &handle, Arc::new(Registry::default())).unwrap()
     });
-    let mut stepper = Stepper::new(control_loop, &handle, clock);
     let mut samples = Vec::new();
     let mut step = |stepper: &mut Stepper, n: usize, samples: &mut Vec<Sample>| {
         stepper.run(n);
@@ -61,12 +45,10 @@ fn paper_circle(
         Answer::Accepted(0)
     );
     stepper.run(50);
-    let trajectory = Trajectory::Circle(CirclePath::paper());
-    handle.check_trajectory(&trajectory, true).unwrap();
-    let load = Command::Load(Box::new(runtime::LoadedTrajectory {
-        trajectory,
-        approach: true,
-    }));
+    let planned = handle
+        .plan(Trajectory::Circle(CirclePath::paper()), true)
+        .unwrap();
+    let load = Command::Load(Box::new(planned.loaded));
     assert!(matches!(
         command(&mut stepper, load, &mut samples),
         Answer::Accepted(_)

@@ -2,7 +2,7 @@
 // playwright-core, against a real `trident serve` on a free port. Screenshots of the main states
 // go to out/browser/. Exits non-zero on the first failed check.
 //
-//   node tests/browser/dashboard.test.mjs        (TRIDENT_BIN overrides target/debug/trident)
+//   node tests/browser/dashboard.test.mjs        (TRIDENT_BIN overrides target/release/trident)
 
 import { spawn } from 'node:child_process';
 import { mkdirSync, mkdtempSync, existsSync, readFileSync } from 'node:fs';
@@ -14,7 +14,7 @@ import assert from 'node:assert/strict';
 import { chromium } from 'playwright-core';
 
 const root = join(dirname(fileURLToPath(import.meta.url)), '..', '..');
-const bin = process.env.TRIDENT_BIN || join(root, 'target', 'debug', 'trident');
+const bin = process.env.TRIDENT_BIN || join(root, 'target', 'release', 'trident');
 const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
 const shots = join(root, 'out', 'browser');
 const OPERATOR = 'browser-operator-token';
@@ -188,9 +188,10 @@ try {
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
   });
 
-  await check('Escape is an e-stop', async () => {
+  await check('Start after a jog plans the loaded path again from where the robot is; Escape is an e-stop', async () => {
     await button('Start').click();
     await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    assert.match(await page.locator('#trajectory-info').textContent(), /planned again from here/);
     await page.locator('body').click({ position: { x: 5, y: 990 } });
     await page.keyboard.press('Escape');
     await status.filter({ hasText: 'estop' }).waitFor({ timeout: 3000 });

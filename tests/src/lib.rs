@@ -134,6 +134,21 @@ impl Table {
     }
 }
 
+/// The schemathesis command (an independent OpenAPI fuzzer): `$TRIDENT_SCHEMATHESIS`, else
+/// `schemathesis` on the PATH; a missing one fails the test saying how to get it.
+pub fn schemathesis() -> PathBuf {
+    let command = std::env::var_os("TRIDENT_SCHEMATHESIS")
+        .map_or_else(|| PathBuf::from("schemathesis"), PathBuf::from);
+    let version = Command::new(&command).arg("--version").output();
+    match version {
+        Ok(out) if out.status.success() => command,
+        _ => panic!(
+            "cannot run {} --version: fuzzing the API needs schemathesis (pip install schemathesis==4.32.5; ./scripts/test installs it into a venv beside the build, or set TRIDENT_SCHEMATHESIS)",
+            command.display()
+        ),
+    }
+}
+
 /// The Python interpreter that has rerun's SDK: `$TRIDENT_PYTHON`, else `python3`.
 pub fn python() -> String {
     std::env::var("TRIDENT_PYTHON").unwrap_or_else(|_| "python3".into())
@@ -160,7 +175,7 @@ pub fn read_rrd(path: &Path) -> serde_json::Value {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         !stderr.contains("No module named 'rerun'"),
-        "{python} has no rerun module: reading recordings back needs rerun-sdk=={RERUN_VERSION} (./scripts/test installs it into target/rerun-venv; or set TRIDENT_PYTHON)"
+        "{python} has no rerun module: reading recordings back needs rerun-sdk=={RERUN_VERSION} (./scripts/test installs it into a venv beside the build; or set TRIDENT_PYTHON)"
     );
     assert!(
         out.status.success(),

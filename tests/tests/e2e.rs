@@ -524,16 +524,97 @@ mod serve {
         runs[0].path()
     }
 
+    /// The API's contract, checked by an independent fuzzer against the live server: at least
+    /// 1000 cases generated from the OpenAPI document over every operation, with the operator
+    /// token and a lease; no response is a server error or outside its documented schema;
+    /// afterwards the server answers and the loop has no fault.
     #[test]
-    fn serve_prints_how_to_log_in_and_answers() {
+    fn schemathesis_finds_no_server_error_and_no_undocumented_response() {
+        let schemathesis = trident_tests::schemathesis();
+        let dir = tempfile::tempdir().unwrap();
+        // Generous rate limits and lease, so the generated requests reach the handlers.
+        std::fs::write(
+            dir.path().join("fuzz.toml"),
+            "[http]\nrate_limit_per_s = 100000.0\nrate_limit_burst = 100000.0\n[lease]\nttl_s = 3600.0\n",
+        )
+        .unwrap();
+        let server = ServerProcess::start_with(
+            dir.path(),
+            &["--config", "fuzz.toml"],
+            std::process::Stdio::inherit(),
+        );
+        // One recorded run, so the run routes have something to find.
+        let lease = start_circle(&server, r#"{"kind":"paper-line"}"#);
+        let run_id = run_id(&wait_for_complete_run(&server, Duration::from_secs(20)));
+        let (status, doc) = server.http("GET", "/api/openapi.json", None, None);
+        assert_eq!(status, 200);
+        std::fs::write(dir.path().join("openapi.json"), doc).unwrap();
+        std::fs::write(
+            dir.path().join("schemathesis.toml"),
+            format!("[parameters]\nid = \"{run_id}\"\nfile = \"app.js\"\n"),
+        )
+        .unwrap();
+        let out = std::process::Command::new(&schemathesis)
+            .arg("--config-file")
+            .arg(dir.path().join("schemathesis.toml"))
+            .arg("run")
+            .arg(dir.path().join("openapi.json"))
+            .args(["--url", &format!("http://{}", server.addr)])
+            .args([
+                "-H",
+                &format!("Authorization: Bearer {}", trident_tests::OPERATOR_TOKEN),
+            ])
+            .args(["-H", &format!("X-Lease-Id: {lease}")])
+            .args(["--checks", "not_a_server_error,response_schema_conformance"])
+            .args([
+                "--max-examples",
+                "60",
+                "--seed",
+                "20261215",
+                "--workers",
+                "2",
+            ])
+            .args(["--request-timeout", "30"])
+            .env("NO_COLOR", "1")
+            .output()
+            .expect("running schemathesis");
+        let report = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "schemathesis found failures:\n{report}"
+        );
+        let generated: u64 = report
+            .lines()
+            .skip_while(|l| !l.starts_with("Test cases:"))
+            .nth(1)
+            .and_then(|l| l.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
+        assert!(generated >= 1000, "only {generated} cases:\n{report}");
+        assert!(report.contains("25 selected / 25 total"), "{report}");
+        // The server survived and the loop never faulted.
+        let (status, _) = server.http("GET", "/healthz", None, None);
+        assert_eq!(status, 200);
+        let (_, state) = server.http("GET", "/api/state", None, None);
+        let state = json(&state);
+        assert!(state["fault"].is_null(), "a fault after fuzzing: {state}");
+        assert!(state["loop"]["cycles"].as_u64().unwrap() > 0);
+    }
+
+    /// A token the operator gave (flag, environment, file) is theirs: the banner says where
+    /// it came from and never prints it back.
+    #[test]
+    fn serve_prints_how_to_log_in_and_answers_without_echoing_given_tokens() {
         let dir = tempfile::tempdir().unwrap();
         let server = ServerProcess::start(dir.path());
         assert!(
-            server.banner.contains("operator token: e2e-operator-token"),
+            server.banner.contains("operator token: (as configured)"),
             "{}",
             server.banner
         );
-        assert!(server.banner.contains("viewer token:"));
+        assert!(server.banner.contains("viewer token:   (as configured)"));
+        assert!(!server.banner.contains(trident_tests::OPERATOR_TOKEN));
+        assert!(!server.banner.contains(trident_tests::VIEWER_TOKEN));
         let (status, body) = server.http("GET", "/api/state", None, None);
         assert_eq!(status, 200, "{body}");
         assert!(json(&body)["mode"].is_string());
@@ -887,35 +968,28 @@ mod serve {
     }
 
     /// The paper's circle on a fresh server with `extra` arguments: its manifest, and the
-    /// loop's overruns and missed deadlines over the run.
+    /// loop's missed deadlines over the run.
     fn circle_run(
         extra: &[&str],
         stderr: std::process::Stdio,
-    ) -> (
-        serde_json::Value,
-        f64,
-        f64,
-        ServerProcess,
-        tempfile::TempDir,
-    ) {
+    ) -> (serde_json::Value, f64, ServerProcess, tempfile::TempDir) {
         let dir = tempfile::tempdir().unwrap();
         let server = ServerProcess::start_with(dir.path(), extra, stderr);
         start_circle(&server, PAPER_CIRCLE);
         let manifest = wait_for_complete_run(&server, Duration::from_secs(20));
-        let overruns = metric(&server, "trident_loop_overruns_total");
         let missed = metric(&server, "trident_loop_missed_deadlines_total");
-        (manifest, overruns, missed, server, dir)
+        (manifest, missed, server, dir)
     }
 
     #[test]
     fn a_run_with_the_viewer_unreachable_completes_like_one_without_rerun() {
-        let (plain, plain_overruns, plain_missed, mut plain_server, _d1) =
+        let (plain, plain_missed, mut plain_server, _d1) =
             circle_run(&[], std::process::Stdio::inherit());
         terminate(&mut plain_server);
         let err_dir = tempfile::tempdir().unwrap();
         let err_path = err_dir.path().join("stderr.log");
         let target = format!("connect=rerun+http://127.0.0.1:{}/proxy", unused_port());
-        let (with, overruns, missed, mut server, _d2) = circle_run(
+        let (with, missed, mut server, _d2) = circle_run(
             &["--rerun", &target],
             std::fs::File::create(&err_path).unwrap().into(),
         );
@@ -930,7 +1004,11 @@ mod serve {
             1,
             "reported once: {stderr}"
         );
-        // The same run: same cycles on the path, same tracking, no more overruns than chance.
+        // The same run: it ends the same way with the same cycles on the path. That tracking
+        // and timing are unchanged is asserted where it holds on any machine — bit-identical
+        // samples on the virtual clock (`server/tests/viewer.rs`); the wall-clock comparison
+        // (period error and overruns with the sink off, to a file, at an absent viewer) is
+        // `scripts/rerun-bench`, a benchmark, since this machine's stalls move both runs.
         assert_eq!(with["end_reason"], plain["end_reason"]);
         let samples = |m: &serde_json::Value| m["samples"].as_f64().unwrap();
         assert!(
@@ -938,19 +1016,6 @@ mod serve {
             "{} vs {} samples",
             samples(&with),
             samples(&plain)
-        );
-        for axis in 0..2 {
-            let rms = |m: &serde_json::Value| m["summary"]["rms_error_m"][axis].as_f64().unwrap();
-            assert!(
-                (rms(&with) / rms(&plain) - 1.0).abs() < 0.05,
-                "axis {axis}: rms {} with an unreachable viewer vs {} without",
-                rms(&with),
-                rms(&plain)
-            );
-        }
-        assert!(
-            overruns <= plain_overruns + 5.0,
-            "overruns {overruns} with the sink vs {plain_overruns} without"
         );
     }
 

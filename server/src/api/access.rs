@@ -11,7 +11,7 @@ use serde::Serialize;
 use super::error::ApiError;
 
 /// A caller's role.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
     /// Watches everything, commands nothing (but stop and e-stop).
@@ -29,32 +29,22 @@ pub struct Tokens {
     pub viewer: String,
 }
 
-/// A random token (128 bits from the OS, hex).
-pub fn generate_token() -> String {
-    use std::io::Read;
+/// A random token: 128 bits from the OS's generator (getrandom), as hex. Start-up fails rather
+/// than falling back to anything weaker.
+pub fn generate_token() -> Result<String, getrandom::Error> {
     let mut bytes = [0u8; 16];
-    let filled = std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut bytes))
-        .is_ok();
-    if !filled {
-        // No /dev/urandom: fall back to the std hasher's per-process random keys.
-        use std::hash::{BuildHasher, Hasher};
-        for chunk in bytes.chunks_mut(8) {
-            let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-            h.write_u128(Instant::now().elapsed().as_nanos());
-            chunk.copy_from_slice(&h.finish().to_le_bytes()[..chunk.len()]);
-        }
-    }
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
+    getrandom::fill(&mut bytes)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
-/// Compare without an early exit, so response time says nothing about the token.
-fn same(a: &str, b: &str) -> bool {
-    a.len() == b.len()
-        && a.bytes()
-            .zip(b.bytes())
-            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
-            == 0
+/// Compare in constant time, length included: both sides are hashed to 32 bytes (SHA-256)
+/// and the digests compared with `subtle`, so the time taken says nothing about the token, a
+/// prefix of it, or its length.
+pub fn same(a: &str, b: &str) -> bool {
+    use sha2::{Digest, Sha256};
+    use subtle::ConstantTimeEq;
+    let (da, db) = (Sha256::digest(a.as_bytes()), Sha256::digest(b.as_bytes()));
+    da.as_slice().ct_eq(db.as_slice()).into()
 }
 
 impl Tokens {
@@ -124,7 +114,7 @@ pub struct Lease {
 }
 
 /// What the API says about the lease.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct LeaseView {
     /// The holder's name.
     pub holder: String,
@@ -178,7 +168,7 @@ impl LeaseBook {
                 let lease = Lease {
                     id: match (id, &self.current) {
                         (Some(id), Some(l)) if l.id == id => id.to_string(),
-                        _ => generate_token(),
+                        _ => generate_token().map_err(ApiError::internal)?,
                     },
                     holder: holder.to_string(),
                     expires: now + ttl,
@@ -311,8 +301,12 @@ mod tests {
             403
         );
         assert!(require(Role::Operator, Role::Viewer).is_ok());
-        assert_ne!(generate_token(), generate_token());
-        assert_eq!(generate_token().len(), 32);
+        assert_ne!(generate_token().unwrap(), generate_token().unwrap());
+        assert_eq!(generate_token().unwrap().len(), 32);
+        assert!(same("abc", "abc"));
+        assert!(!same("abc", "abd"));
+        assert!(!same("abc", "abcd"));
+        assert!(!same("", "a"));
     }
 
     #[test]

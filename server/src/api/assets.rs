@@ -6,7 +6,7 @@ use axum::extract::Path;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 
-use super::error::ApiError;
+use super::error::{ApiError, ErrorBody};
 
 /// (path, content type, bytes).
 pub const FILES: [(&str, &str, &[u8]); 6] = [
@@ -66,17 +66,31 @@ fn serve(path: &str) -> Result<Response, ApiError> {
     Ok(response)
 }
 
-/// `GET /`.
+/// The dashboard (no token: it asks for one).
+#[utoipa::path(get, path = "/", tag = "dashboard",
+    responses((status = 200, description = "the dashboard's page", content_type = "text/html", body = String)))]
 pub async fn index() -> Result<Response, ApiError> {
     serve("index.html")
 }
 
-/// `GET /{file}` and `GET /vendor/{file}`.
+/// One of the dashboard's files.
+#[utoipa::path(get, path = "/{file}", tag = "dashboard",
+    params(("file" = String, Path, description = "e.g. app.js, style.css")),
+    responses(
+        (status = 200, description = "the file", content_type = "text/plain", body = String),
+        (status = 404, description = "no such file", body = ErrorBody),
+    ))]
 pub async fn file(Path(path): Path<String>) -> Result<Response, ApiError> {
     serve(&path)
 }
 
-/// `GET /vendor/{file}`.
+/// One of the dashboard's third-party files.
+#[utoipa::path(get, path = "/vendor/{file}", tag = "dashboard",
+    params(("file" = String, Path, description = "e.g. uPlot.iife.min.js")),
+    responses(
+        (status = 200, description = "the file", content_type = "text/plain", body = String),
+        (status = 404, description = "no such file", body = ErrorBody),
+    ))]
 pub async fn vendor(Path(path): Path<String>) -> Result<Response, ApiError> {
     serve(&format!("vendor/{path}"))
 }

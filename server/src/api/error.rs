@@ -21,17 +21,23 @@ pub struct ApiError {
     pub retry_after_s: Option<u64>,
 }
 
-#[derive(Serialize)]
-struct Body<'a> {
-    error: Inner<'a>,
+/// The body of every error response.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// The error.
+    pub error: ErrorDetail,
 }
 
-#[derive(Serialize)]
-struct Inner<'a> {
-    code: &'a str,
-    message: &'a str,
+/// What went wrong.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct ErrorDetail {
+    /// Machine-readable, e.g. `invalid_gains`, `lease_held`, `unauthorized`.
+    pub code: String,
+    /// For a human: what was wrong and where.
+    pub message: String,
+    /// The request field at fault, where there is one (e.g. `gains.a1`).
     #[serde(skip_serializing_if = "Option::is_none")]
-    field: Option<&'a str>,
+    pub field: Option<String>,
 }
 
 impl ApiError {
@@ -74,7 +80,7 @@ impl ApiError {
 
     /// 500, hiding the detail (which is logged).
     pub fn internal(detail: impl std::fmt::Display) -> Self {
-        eprintln!("trident: internal error: {detail}");
+        tracing::error!(%detail, "internal error");
         Self::new(
             StatusCode::INTERNAL_SERVER_ERROR,
             "internal",
@@ -83,13 +89,22 @@ impl ApiError {
     }
 }
 
+impl From<crate::requests::RequestError> for ApiError {
+    fn from(e: crate::requests::RequestError) -> Self {
+        Self {
+            field: e.field,
+            ..Self::unprocessable(e.code, e.message)
+        }
+    }
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let body = Body {
-            error: Inner {
-                code: self.code,
-                message: &self.message,
-                field: self.field.as_deref(),
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: self.code.to_string(),
+                message: self.message,
+                field: self.field,
             },
         };
         let mut response = (self.status, Json(body)).into_response();

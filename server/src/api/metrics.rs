@@ -4,8 +4,8 @@ use std::fmt::Write;
 use std::sync::atomic::Ordering;
 
 use super::AppState;
-use crate::runtime::timing::Histogram;
-use crate::runtime::{FaultKind, Mode};
+use trident_runtime::timing::Histogram;
+use trident_runtime::{FaultKind, Mode};
 
 /// Bucket bounds of the loop histograms [s].
 const BOUNDS_S: [f64; 14] = [
@@ -71,6 +71,18 @@ pub fn render(state: &AppState) -> String {
         "Deadlines skipped.",
         snap.missed_deadlines,
     );
+    let _ = writeln!(
+        out,
+        "# HELP trident_drive_errors_total Failed drive calls, by call (read, write, request)."
+    );
+    let _ = writeln!(out, "# TYPE trident_drive_errors_total counter");
+    for (call, n) in [
+        ("read", snap.drive_read_errors),
+        ("write", snap.drive_write_errors),
+        ("request", snap.drive_request_errors),
+    ] {
+        let _ = writeln!(out, "trident_drive_errors_total{{call=\"{call}\"}} {n}");
+    }
     let latest = state.runtime.latest();
     let _ = writeln!(
         out,

@@ -6,19 +6,19 @@
 //! - [`assets`]: the dashboard's files, embedded.
 //! - [`error`]: the one error shape.
 //! - [`access`]: tokens and roles, the control lease, the rate limit.
-//! - [`requests`]: request bodies and their conversion (pure).
-//! - [`routes`]: the handlers.
+//! - [`responses`]: the response bodies (pure); request bodies are [`crate::requests`].
+//! - [`routes`]: the handlers, each documented where it is registered.
 //! - [`snapshot`]: PNG snapshots (the renderer behind a concurrency limit).
 //! - [`stream`]: the `/api/stream` WebSocket.
 //! - [`metrics`]: Prometheus text.
-//! - [`openapi`]: the OpenAPI 3 description.
+//! - [`openapi`]: the OpenAPI 3.1 document, generated from the handlers and their types.
 
 pub mod access;
 pub mod assets;
 pub mod error;
 pub mod metrics;
 pub mod openapi;
-pub mod requests;
+pub mod responses;
 pub mod routes;
 pub mod snapshot;
 pub mod stream;
@@ -35,9 +35,9 @@ use tokio::sync::broadcast;
 use trident_control::RobotDescription;
 
 use crate::config::ServerConfig;
-use crate::recorder::Registry;
-use crate::runtime::{FaultInjector, RuntimeHandle};
+use crate::recorder::{Registry, RunIndex};
 use access::{LeaseBook, RateLimiter, Tokens};
+use trident_runtime::{FaultInjector, RuntimeHandle};
 
 /// Counters for `/metrics` that the API keeps itself.
 #[derive(Debug, Default)]
@@ -68,6 +68,8 @@ pub struct AppState {
     pub limiter: Mutex<RateLimiter>,
     /// Gains and trajectories by version (shared with the recorder).
     pub registry: Arc<Registry>,
+    /// The recorded runs (kept up to date by the recorder).
+    pub runs: Arc<RunIndex>,
     /// API-side counters.
     pub counters: ApiCounters,
     /// Events for stream clients, as JSON text.
@@ -75,7 +77,7 @@ pub struct AppState {
     /// The simulated drive's fault injector, when the drive is simulated.
     pub faults: Option<Arc<FaultInjector>>,
     /// What the OS granted the loop thread.
-    pub realtime: Option<crate::runtime::RealtimeReport>,
+    pub realtime: Option<trident_runtime::RealtimeReport>,
     /// Becomes true when the server shuts down (stream clients close).
     pub shutdown: tokio::sync::watch::Receiver<bool>,
     /// The snapshot renderer and the live trail.
@@ -92,7 +94,8 @@ pub type SharedState = Arc<AppState>;
 /// The router.
 pub fn app(state: SharedState) -> Router {
     let limit = state.config.http.body_limit_bytes;
-    routes::router()
+    let (router, _doc) = routes::router().split_for_parts();
+    router
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             routes::count_requests,
@@ -105,10 +108,10 @@ pub fn app(state: SharedState) -> Router {
 pub async fn follow_events(state: SharedState) {
     let mut events = state.runtime.subscribe_events();
     events.skip_to_latest();
-    let mut e = crate::runtime::Event::default();
+    let mut e = trident_runtime::Event::default();
     loop {
-        while events.next(&mut e) == crate::runtime::ReadOutcome::Record {
-            if let crate::runtime::EventKind::Fault { kind, .. } = e.kind
+        while events.next(&mut e) == trident_runtime::ReadOutcome::Record {
+            if let trident_runtime::EventKind::Fault { kind, .. } = e.kind
                 && let Ok(mut f) = state.counters.faults.lock()
             {
                 *f.entry(kind.name()).or_insert(0) += 1;

@@ -1,58 +1,66 @@
-//! The REST handlers.
+//! The REST handlers: authenticate, check role, lease and rate, hand the work to the runtime
+//! or the library modules, and answer with a typed body. Every route is registered through
+//! [`utoipa_axum`], so registering a route and documenting it are one act: the OpenAPI
+//! document is generated from these handlers' annotations and their types.
 
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use axum::Json;
+use axum::body::Body;
 use axum::extract::{
     ConnectInfo, FromRequest, FromRequestParts, MatchedPath, Path, Query, Request, State,
 };
 use axum::http::{HeaderMap, StatusCode, header, request::Parts};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
 use nalgebra::Vector2;
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
-use serde_json::{Value, json};
-use trident_control::kinematics::{Mechanism, SingularityMargins};
-use trident_control::trajectory::{LinePath, Trajectory};
-use trident_control::{
-    ControlInput, ControlOutput, Controller, ControllerConfig, ControllerGains, ControllerKind,
-    MeasuredState,
-};
+use trident_control::preview::preview;
+use trident_control::{ControllerConfig, ControllerGains, ControllerKind};
+use trident_runtime::{Command, CommandError, Mode, Refusal};
+use utoipa::{IntoParams, ToSchema};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use super::access::{LEASE_HEADER, Role, require};
-use super::error::ApiError;
-use super::requests::{ControllerBody, TrajectoryBody, gain_bounds};
+use super::error::{ApiError, ErrorBody};
+use super::responses::{
+    Ack, ControllerKindInfo, ControllerResponse, GainBound, Health, IdentifyStarted, JogResponse,
+    LeaseGranted, MotionResponse, Readiness, RobotResponse, RunsResponse, SampleView,
+    StateResponse, StreamCounters, TrajectoryResponse,
+};
 use super::{SharedState, count, stream};
-use crate::recorder;
-use crate::runtime::{Command, CommandError, Refusal, Sample};
+use crate::identification::{IdentifyRequest, JobState};
+use crate::recorder::{Manifest, RegisteredTrajectory};
+use crate::requests::{ControllerBody, TrajectoryBody, gain_bounds};
 
-/// All routes.
-pub fn router() -> axum::Router<SharedState> {
-    axum::Router::new()
-        .route("/", get(super::assets::index))
-        .route("/{file}", get(super::assets::file))
-        .route("/vendor/{file}", get(super::assets::vendor))
-        .route("/healthz", get(healthz))
-        .route("/metrics", get(metrics))
-        .route("/api/openapi.json", get(openapi))
-        .route("/api/state", get(state))
-        .route("/api/robot", get(robot))
-        .route("/api/controller", get(get_controller).put(put_controller))
-        .route("/api/trajectory", post(post_trajectory))
-        .route("/api/motion/{action}", post(motion))
-        .route("/api/jog", post(jog))
-        .route("/api/identify", get(get_identify).post(post_identify))
-        .route("/api/lease", post(acquire_lease).delete(release_lease))
-        .route("/api/runs", get(runs))
-        .route("/api/runs/{id}", get(run))
-        .route("/api/runs/{id}/samples.csv", get(run_csv))
-        .route("/api/runs/{id}/snapshot.png", get(super::snapshot::run))
-        .route("/api/runs/{id}/recording.rrd", get(run_rrd))
-        .route("/api/snapshot.png", get(super::snapshot::live))
-        .route("/api/stream", get(stream::upgrade))
+/// Every route, with its documentation.
+pub fn router() -> OpenApiRouter<SharedState> {
+    OpenApiRouter::with_openapi(super::openapi::base())
+        .routes(routes!(super::assets::index))
+        .routes(routes!(super::assets::file))
+        .routes(routes!(super::assets::vendor))
+        .routes(routes!(healthz))
+        .routes(routes!(readyz))
+        .routes(routes!(metrics))
+        .routes(routes!(openapi))
+        .routes(routes!(state))
+        .routes(routes!(robot))
+        .routes(routes!(get_controller, put_controller))
+        .routes(routes!(post_trajectory))
+        .routes(routes!(motion))
+        .routes(routes!(jog))
+        .routes(routes!(get_identify, post_identify))
+        .routes(routes!(acquire_lease, release_lease))
+        .routes(routes!(runs))
+        .routes(routes!(run))
+        .routes(routes!(run_csv))
+        .routes(routes!(super::snapshot::run))
+        .routes(routes!(run_rrd))
+        .routes(routes!(super::snapshot::live))
+        .routes(routes!(stream::upgrade))
         .fallback(not_found)
 }
 
@@ -60,18 +68,31 @@ async fn not_found() -> ApiError {
     ApiError::not_found("no such route; see /api/openapi.json")
 }
 
-/// Count every request by matched route and status, for `/metrics`.
+/// Every request in a span of its own (method and route), counted by route and status for
+/// `/metrics`, and logged when it ends (debug; warnings for server errors).
 pub async fn count_requests(
     State(state): State<SharedState>,
     request: Request,
     next: Next,
 ) -> Response {
+    use tracing::Instrument;
     let route = request
         .extensions()
         .get::<MatchedPath>()
         .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
-    let response = next.run(request).await;
-    count(&state, &route, response.status().as_u16());
+    let span = tracing::info_span!("request", method = %request.method(), route = %route);
+    let started = Instant::now();
+    let response = next.run(request).instrument(span.clone()).await;
+    let status = response.status().as_u16();
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
+    span.in_scope(|| {
+        if status >= 500 {
+            tracing::warn!(status, elapsed_ms, "request failed");
+        } else {
+            tracing::debug!(status, elapsed_ms, "request");
+        }
+    });
+    count(&state, &route, status);
     response
 }
 
@@ -169,6 +190,15 @@ async fn blocking<T: Send + 'static>(
         .map_err(command_error)
 }
 
+/// Run CPU-bound or file work on tokio's blocking pool, never on the two async workers.
+pub(crate) async fn blocking_io<T: Send + 'static>(
+    f: impl FnOnce() -> T + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(ApiError::internal)
+}
+
 /// A runtime refusal as an API error.
 pub fn command_error(e: CommandError) -> ApiError {
     match e {
@@ -184,6 +214,11 @@ pub fn command_error(e: CommandError) -> ApiError {
         CommandError::Refused(r @ Refusal::StartAway { .. }) => {
             ApiError::unprocessable("start_away", r.to_string())
         }
+        CommandError::Refused(r @ Refusal::Drive { .. }) => ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "drive_error",
+            r.to_string(),
+        ),
         CommandError::Refused(r) => ApiError::conflict("refused", r.to_string()),
         CommandError::QueueFull => ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -198,128 +233,119 @@ pub fn command_error(e: CommandError) -> ApiError {
     }
 }
 
-fn v2(v: &Vector2<f64>) -> [f64; 2] {
-    [v.x, v.y]
-}
-
-/// The state as JSON.
-pub fn sample_json(s: &Sample) -> Value {
-    json!({
-        "seq": s.seq,
-        "t": s.time_s,
-        "mode": s.mode.name(),
-        "fault": if s.fault == crate::runtime::FaultKind::None { Value::Null } else { json!(s.fault.name()) },
-        "controller": s.controller.name(),
-        "gains_version": s.gains_version,
-        "trajectory_version": s.trajectory_version,
-        "trajectory_time_s": s.trajectory_time_s,
-        "reference_m": v2(&s.reference_m),
-        "reference_velocity_m_s": v2(&s.reference_velocity_m_s),
-        "position_m": v2(&s.position_m),
-        "velocity_m_s": v2(&s.velocity_m_s),
-        "error_m": v2(&s.error_m),
-        "torque_nm": [s.torque_nm[0], s.torque_nm[1], s.torque_nm[2]],
-        "lyapunov": s.lyapunov,
-        "joint_angles_rad": [s.joint_angles_rad[0], s.joint_angles_rad[1], s.joint_angles_rad[2]],
-        "period_error_us": s.period_error_s * 1e6,
-        "flags": s.flags,
+/// The process answers (no token: liveness probes send none, and it reveals nothing).
+#[utoipa::path(get, path = "/healthz", tag = "health",
+    responses((status = 200, description = "alive", body = Health)))]
+async fn healthz() -> Json<Health> {
+    Json(Health {
+        status: "ok".into(),
     })
 }
 
-async fn healthz(State(state): State<SharedState>, _caller: Caller) -> Json<Value> {
-    let stats = state.runtime.stats();
-    Json(json!({"status": "ok", "loop_cycles": stats.cycles}))
+/// Whether the control loop is running: it must complete cycles while the probe watches (no
+/// token needed).
+#[utoipa::path(get, path = "/readyz", tag = "health",
+    responses(
+        (status = 200, description = "the loop is running", body = Readiness),
+        (status = 503, description = "the loop is not running", body = Readiness),
+    ))]
+async fn readyz(State(state): State<SharedState>) -> Response {
+    let before = state.runtime.stats().cycles;
+    // A few periods, at least 20 ms: long enough for a running loop to tick, short for a probe.
+    let wait = Duration::from_secs_f64((5.0 * state.config.runtime.period_s).max(0.02));
+    tokio::time::sleep(wait).await;
+    let after = state.runtime.stats().cycles;
+    let ready = after > before;
+    let body = Readiness {
+        ready,
+        loop_cycles: after,
+        mode: state.runtime.latest().map(|s| s.mode),
+    };
+    let status = if ready {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    (status, Json(body)).into_response()
 }
 
-async fn state(State(state): State<SharedState>, caller: Caller) -> Result<Json<Value>, ApiError> {
-    let latest = state.runtime.latest();
+/// The latest cycle, the lease, the loop's statistics and what the OS granted it.
+#[utoipa::path(get, path = "/api/state", tag = "state",
+    responses(
+        (status = 200, description = "the latest cycle", body = StateResponse),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn state(
+    State(state): State<SharedState>,
+    caller: Caller,
+) -> Result<Json<StateResponse>, ApiError> {
+    let latest = state.runtime.latest().unwrap_or_default();
     let lease = state
         .lease
         .lock()
         .map_err(ApiError::internal)?
         .view(Instant::now());
-    let stats = state.runtime.stats();
-    let mut body = latest
-        .as_ref()
-        .map_or_else(|| json!({"mode": "disabled"}), sample_json);
-    if let Some(s) = &latest
-        && let Ok(poses) = state
-            .runtime
-            .model()
-            .dynamics
-            .mechanism
-            .poses(&s.position_m)
-    {
-        body["passive_joints_m"] = json!(
+    let passive_joints_m = state
+        .runtime
+        .model()
+        .dynamics
+        .mechanism
+        .poses(&latest.position_m)
+        .ok()
+        .map(|poses| {
             poses
                 .iter()
-                .map(|p| v2(&p.passive_joint_m))
-                .collect::<Vec<_>>()
-        );
-    }
-    body["lease"] = json!(lease);
-    body["role"] = json!(caller.role);
-    body["loop"] = json!(stats);
-    body["stream"] = json!({
-        "clients": state.counters.stream_clients.load(std::sync::atomic::Ordering::Relaxed),
-        "dropped_frames": state.counters.stream_dropped_frames.load(std::sync::atomic::Ordering::Relaxed),
-    });
-    body["realtime"] = json!(state.realtime);
-    Ok(Json(body))
-}
-
-/// The workspace outline of `model` (its margins, seen from its home) for drawing.
-pub fn outline_of(model: &trident_control::RobotModel) -> Vec<[f64; 2]> {
-    workspace_outline(&model.dynamics.mechanism, &model.margins, model.home_m)
-}
-
-/// Points on the boundary of the region that keeps `margins`, on rays from `centre`.
-pub fn workspace_outline(
-    mechanism: &Mechanism,
-    margins: &SingularityMargins,
-    centre: Vector2<f64>,
-) -> Vec<[f64; 2]> {
-    (0..180)
-        .map(|k| {
-            let angle = std::f64::consts::TAU * k as f64 / 180.0;
-            let dir = Vector2::new(angle.cos(), angle.sin());
-            let (mut inside, mut outside) = (0.0, 0.6);
-            // Coarse march first (the region need not be convex), then bisect.
-            let mut r = 0.0;
-            while r < 0.6 {
-                if !mechanism.contains_with_margins(&(centre + dir * (r + 0.002)), margins) {
-                    outside = r + 0.002;
-                    break;
-                }
-                r += 0.002;
-                inside = r;
-            }
-            for _ in 0..20 {
-                let mid = (inside + outside) / 2.0;
-                if mechanism.contains_with_margins(&(centre + dir * mid), margins) {
-                    inside = mid;
-                } else {
-                    outside = mid;
-                }
-            }
-            v2(&(centre + dir * inside))
-        })
-        .collect()
-}
-
-async fn robot(State(state): State<SharedState>, _caller: Caller) -> Json<Value> {
-    let r = &state.robot;
-    let model = state.runtime.model();
-    Json(json!({
-        "name": r.name,
-        "home_m": r.home_m,
-        "chains": r.chain,
-        "limits": r.limits,
-        "workspace_outline_m": outline_of(model),
+                .map(|p| [p.passive_joint_m.x, p.passive_joint_m.y])
+                .collect()
+        });
+    use std::sync::atomic::Ordering::Relaxed;
+    Ok(Json(StateResponse {
+        latest: SampleView::from(&latest),
+        passive_joints_m,
+        lease,
+        role: caller.role,
+        loop_stats: state.runtime.stats(),
+        stream: StreamCounters {
+            clients: state.counters.stream_clients.load(Relaxed),
+            dropped_frames: state.counters.stream_dropped_frames.load(Relaxed),
+        },
+        realtime: state.realtime.clone(),
     }))
 }
 
-fn controller_json(state: &SharedState) -> Result<Value, ApiError> {
+/// Geometry, limits and the workspace outline, for drawing.
+#[utoipa::path(get, path = "/api/robot", tag = "state",
+    responses(
+        (status = 200, description = "the robot", body = RobotResponse),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn robot(
+    State(state): State<SharedState>,
+    _caller: Caller,
+) -> Result<Json<RobotResponse>, ApiError> {
+    let r = &state.robot;
+    Ok(Json(RobotResponse {
+        name: r.name.clone(),
+        home_m: r.home_m,
+        chains: serde_json::to_value(&r.chain).map_err(ApiError::internal)?,
+        limits: serde_json::to_value(&r.limits).map_err(ApiError::internal)?,
+        workspace_outline_m: state.runtime.workspace_outline().to_vec(),
+    }))
+}
+
+/// The active law, its gains and version, and every law with default gains and bounds.
+#[utoipa::path(get, path = "/api/controller", tag = "controller",
+    responses(
+        (status = 200, description = "the controller in effect", body = ControllerResponse),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn get_controller(
+    State(state): State<SharedState>,
+    _caller: Caller,
+) -> Result<Json<ControllerResponse>, ApiError> {
     let version = state.runtime.latest().map_or(1, |s| s.gains_version);
     let gains = state
         .registry
@@ -329,38 +355,45 @@ fn controller_json(state: &SharedState) -> Result<Value, ApiError> {
         .get(&version)
         .copied()
         .unwrap_or(ControllerGains::default_for(state.config.controller));
-    let kinds: Vec<Value> = ControllerKind::ALL
+    let kinds = ControllerKind::ALL
         .iter()
-        .map(|k| {
-            let bounds: serde_json::Map<String, Value> = gain_bounds(*k)
+        .map(|k| ControllerKindInfo {
+            kind: k.name().to_string(),
+            default: ControllerBody::from_gains(&ControllerGains::default_for(*k)),
+            bounds: gain_bounds(*k)
                 .into_iter()
-                .map(|(n, lo, hi)| (n.to_string(), json!({"min": lo, "max": hi})))
-                .collect();
-            json!({
-                "kind": k.name(),
-                "default": ControllerBody::from_gains(&ControllerGains::default_for(*k)),
-                "bounds": bounds,
-            })
+                .map(|(n, min, max)| (n.to_string(), GainBound { min, max }))
+                .collect(),
         })
         .collect();
-    let mut body = json!(ControllerBody::from_gains(&gains));
-    body["version"] = json!(version);
-    body["kinds"] = json!(kinds);
-    Ok(body)
+    Ok(Json(ControllerResponse {
+        kinds: Some(kinds),
+        ..ControllerResponse::new(&gains, version)
+    }))
 }
 
-async fn get_controller(
-    State(state): State<SharedState>,
-    _caller: Caller,
-) -> Result<Json<Value>, ApiError> {
-    controller_json(&state).map(Json)
-}
-
+/// Replace the law or its gains atomically (bumpless, at a cycle boundary; a new version).
+#[utoipa::path(put, path = "/api/controller", tag = "controller",
+    request_body = ControllerBody,
+    params(("x-lease-id" = String, Header, description = "the control lease")),
+    responses(
+        (status = 200, description = "switched", body = ControllerResponse),
+        (status = 400, description = "malformed body", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 409, description = "the lease is held by another client", body = ErrorBody),
+        (status = 413, description = "body too large", body = ErrorBody),
+        (status = 415, description = "not JSON", body = ErrorBody),
+        (status = 422, description = "a gain out of its bounds (the field names it)", body = ErrorBody),
+        (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+        (status = 503, description = "the loop did not answer", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn put_controller(
     State(state): State<SharedState>,
     caller: Caller,
     JsonBody(body): JsonBody<ControllerBody>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<ControllerResponse>, ApiError> {
     caller.commanding(&state)?;
     let gains = body.to_gains()?;
     let handle = state.runtime.clone();
@@ -372,86 +405,42 @@ async fn put_controller(
         .map_err(ApiError::internal)?
         .insert(version, gains);
     // The loop announces the change itself (a gains-changed event with the version).
-    let mut out = json!(ControllerBody::from_gains(&gains));
-    out["version"] = json!(version);
-    Ok(Json(out))
+    Ok(Json(ControllerResponse::new(&gains, version)))
 }
 
-#[derive(Debug, Deserialize)]
+/// `?dry_run=true`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 struct TrajectoryQuery {
+    /// Validate and preview only; nothing is loaded (any token may).
     #[serde(default)]
     dry_run: bool,
 }
 
-/// Sampled points, duration and the feed-forward torque along `trajectory` after the approach
-/// from `from` (if any).
-fn preview(
-    state: &SharedState,
-    trajectory: &Trajectory,
-    approach_from: Option<Vector2<f64>>,
-) -> Value {
-    let model = state.runtime.model();
-    let approach = approach_from.and_then(|from| {
-        LinePath::new(
-            from,
-            trajectory.start_m(),
-            &state.config.runtime.approach.motion_limits(),
-        )
-        .ok()
-    });
-    let approach_s = approach.as_ref().map_or(0.0, |a| a.duration_s());
-    let duration = approach_s + trajectory.duration_s();
-    let sample = |t: f64| match &approach {
-        Some(a) if t < approach_s => a.sample(t),
-        _ => trajectory.sample(t - approach_s),
-    };
-    // The feed-forward alone: CT with the measured state on the reference.
-    let mut controller = Controller::new(model, ControllerConfig::new(ControllerGains::CT_PAPER))
-        .expect("the paper's gains are valid");
-    let mut out = ControlOutput::default();
-    let mut peak = [0.0f64; 3];
-    let mut peak_speed = 0.0f64;
-    let step = 0.002;
-    let n = (duration / step).ceil() as usize + 1;
-    let stride = (n / 400).max(1);
-    let mut points = Vec::new();
-    for k in 0..n {
-        let t = (k as f64 * step).min(duration);
-        let r = sample(t);
-        peak_speed = peak_speed.max(r.velocity_m_s.norm());
-        let input = ControlInput {
-            reference: r,
-            measured: MeasuredState {
-                position_m: r.position_m,
-                velocity_m_s: r.velocity_m_s,
-            },
-        };
-        controller.update(&input, &mut out);
-        for i in 0..3 {
-            peak[i] = peak[i].max(out.torque_nm[i].abs());
-        }
-        if k % stride == 0 || k + 1 == n {
-            points.push(v2(&r.position_m));
-        }
-    }
-    json!({
-        "duration_s": duration,
-        "approach_s": approach_s,
-        "start_m": v2(&trajectory.start_m()),
-        "end_m": v2(&trajectory.end_m()),
-        "peak_speed_m_s": peak_speed,
-        "peak_torque_nm": peak,
-        "torque_limit_nm": model.torque_limit_nm,
-        "points_m": points,
-    })
-}
-
+/// Validate a trajectory (with its approach move from where the robot is), preview it, and
+/// load exactly that motion.
+#[utoipa::path(post, path = "/api/trajectory", tag = "motion",
+    request_body = TrajectoryBody, params(TrajectoryQuery,
+        ("x-lease-id" = Option<String>, Header, description = "the control lease (not for a dry run)")),
+    responses(
+        (status = 200, description = "validated (and loaded unless a dry run)", body = TrajectoryResponse),
+        (status = 400, description = "malformed body", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 409, description = "the lease is held by another client, or the mode does not allow it", body = ErrorBody),
+        (status = 413, description = "body too large", body = ErrorBody),
+        (status = 415, description = "not JSON", body = ErrorBody),
+        (status = 422, description = "the path is invalid: the message names the time and point, or the field", body = ErrorBody),
+        (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+        (status = 503, description = "the loop did not answer", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn post_trajectory(
     State(state): State<SharedState>,
     caller: Caller,
     Query(query): Query<TrajectoryQuery>,
     JsonBody(body): JsonBody<TrajectoryBody>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<TrajectoryResponse>, ApiError> {
     if query.dry_run {
         caller.within_rate(&state)?;
     } else {
@@ -459,70 +448,131 @@ async fn post_trajectory(
     }
     let trajectory = body.to_trajectory()?;
     let approach = body.approach();
-    let (_summary, approach_m) = state
-        .runtime
-        .check_trajectory(&trajectory, approach)
-        .map_err(command_error)?;
-    let from = approach_m.map(|_| state.runtime.current_position());
-    let mut out = preview(&state, &trajectory, from);
-    out["kind"] = json!(body.name());
-    out["approach_m"] = json!(approach_m);
+    // Planning, validation and the preview are CPU work: off the async workers.
+    let handle = state.runtime.clone();
+    let (planned, shown) = blocking(move || {
+        let planned = handle.plan(trajectory, approach)?;
+        let shown = preview(
+            handle.model(),
+            &planned.loaded.trajectory,
+            planned.loaded.approach.as_ref(),
+        );
+        Ok((planned, shown))
+    })
+    .await?;
+    let mut out = TrajectoryResponse {
+        preview: shown,
+        kind: body.name().to_string(),
+        approach_m: planned.approach_m(),
+        dry_run: None,
+        version: None,
+    };
     if query.dry_run {
-        out["dry_run"] = json!(true);
+        out.dry_run = Some(true);
         return Ok(Json(out));
     }
     let handle = state.runtime.clone();
-    let t = trajectory.clone();
-    let report = blocking(move || handle.load(t, approach)).await?;
+    let registered = RegisteredTrajectory {
+        request: body,
+        planned: planned.loaded.clone(),
+    };
+    let report = blocking(move || handle.load_planned(planned)).await?;
     state
         .registry
         .trajectories
         .lock()
         .map_err(ApiError::internal)?
-        .insert(report.version, json!(body));
-    out["version"] = json!(report.version);
+        .insert(report.version, registered);
+    out.version = Some(report.version);
     Ok(Json(out))
 }
 
+/// A supervisor command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+enum MotionAction {
+    Enable,
+    Disable,
+    Start,
+    Stop,
+    Estop,
+    Reset,
+}
+
+/// Enable, disable, start, reset (operator + lease); stop and e-stop (any token, never
+/// rate-limited: they overtake the command queue and cancel motion queued before them).
+#[utoipa::path(post, path = "/api/motion/{action}", tag = "motion",
+    params(("action" = inline(MotionAction), Path, description = "what to do"),
+        ("x-lease-id" = Option<String>, Header, description = "the control lease (not for stop and estop)")),
+    responses(
+        (status = 200, description = "applied", body = MotionResponse),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 404, description = "no such action", body = ErrorBody),
+        (status = 409, description = "the lease is held by another client, or the mode does not allow it", body = ErrorBody),
+        (status = 422, description = "start: the robot is not where the loaded motion begins", body = ErrorBody),
+        (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+        (status = 503, description = "the loop did not answer, or the drive failed the request", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn motion(
     State(state): State<SharedState>,
     caller: Caller,
     Path(action): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<MotionResponse>, ApiError> {
+    let Ok(parsed) =
+        serde_json::from_value::<MotionAction>(serde_json::Value::String(action.clone()))
+    else {
+        return Err(ApiError::not_found(format!(
+            "no motion command {action:?}: enable, disable, start, stop, estop, reset"
+        )));
+    };
     let handle = state.runtime.clone();
-    let timeout = crate::runtime::ANSWER_TIMEOUT;
-    match action.as_str() {
-        // Any authenticated client, never rate-limited; they overtake queued motion.
-        "stop" => blocking(move || handle.stop(timeout)).await?,
-        "estop" => blocking(move || handle.estop(timeout)).await?,
-        "enable" | "disable" | "start" | "reset" => {
+    let timeout = trident_runtime::ANSWER_TIMEOUT;
+    match parsed {
+        MotionAction::Stop => blocking(move || handle.stop(timeout)).await?,
+        MotionAction::Estop => blocking(move || handle.estop(timeout)).await?,
+        other => {
             caller.commanding(&state)?;
-            let command = match action.as_str() {
-                "enable" => Command::Enable,
-                "disable" => Command::Disable,
-                "start" => Command::Start,
+            let command = match other {
+                MotionAction::Enable => Command::Enable,
+                MotionAction::Disable => Command::Disable,
+                MotionAction::Start => Command::Start,
                 _ => Command::Reset,
             };
             blocking(move || handle.command(command, timeout).map(|_| ())).await?;
         }
-        _ => {
-            return Err(ApiError::not_found(format!(
-                "no motion command {action:?}: enable, disable, start, stop, estop, reset"
-            )));
-        }
     }
-    let mode = state.runtime.latest().map(|s| s.mode.name());
-    Ok(Json(json!({"ok": true, "command": action, "mode": mode})))
+    Ok(Json(MotionResponse {
+        ok: true,
+        command: action,
+        mode: state.runtime.latest().map(|s| s.mode),
+    }))
 }
 
-/// `POST /api/identify`: start the friction identification (operator + lease, robot enabled).
+/// Start the friction identification (operator + lease, robot enabled).
+#[utoipa::path(post, path = "/api/identify", tag = "identification",
+    request_body = IdentifyRequest,
+    params(("x-lease-id" = String, Header, description = "the control lease")),
+    responses(
+        (status = 200, description = "started", body = IdentifyStarted),
+        (status = 400, description = "malformed body", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 409, description = "the lease is held by another client, or the robot is not enabled", body = ErrorBody),
+        (status = 413, description = "body too large", body = ErrorBody),
+        (status = 415, description = "not JSON", body = ErrorBody),
+        (status = 422, description = "the excitation does not fit the robot", body = ErrorBody),
+        (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn post_identify(
     State(state): State<SharedState>,
     caller: Caller,
-    JsonBody(request): JsonBody<crate::identification::IdentifyRequest>,
-) -> Result<Json<Value>, ApiError> {
+    JsonBody(request): JsonBody<IdentifyRequest>,
+) -> Result<Json<IdentifyStarted>, ApiError> {
     caller.commanding(&state)?;
-    if state.runtime.latest().map(|s| s.mode) != Some(crate::runtime::Mode::Enabled) {
+    if state.runtime.latest().map(|s| s.mode) != Some(Mode::Enabled) {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             "not_enabled",
@@ -530,34 +580,59 @@ async fn post_identify(
         ));
     }
     let handle = state.runtime.clone();
-    let segments = state
-        .identification
-        .start(handle, request)
+    let job = state.clone();
+    // Validating the excitation plans every segment: CPU work, off the async workers.
+    let segments = blocking_io(move || job.identification.start(handle, request))
+        .await?
         .map_err(|e| ApiError::unprocessable("invalid_identification", e))?;
     let _ = state.events.send(
-        json!({"type": "event", "event": "identify-started", "segments": segments}).to_string(),
+        serde_json::json!({"type": "event", "event": "identify-started", "segments": segments})
+            .to_string(),
     );
-    Ok(Json(json!({"ok": true, "segments": segments})))
+    Ok(Json(IdentifyStarted { ok: true, segments }))
 }
 
-/// `GET /api/identify`: the identification's state and, once done, its result.
-async fn get_identify(State(state): State<SharedState>, _caller: Caller) -> Json<Value> {
-    Json(json!(state.identification.state()))
+/// The identification's state and, once done, its result.
+#[utoipa::path(get, path = "/api/identify", tag = "identification",
+    responses(
+        (status = 200, description = "where it is", body = JobState),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn get_identify(State(state): State<SharedState>, _caller: Caller) -> Json<JobState> {
+    Json(state.identification.state())
 }
 
 /// `POST /api/jog`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct JogBody {
     /// Task-space velocity [m/s], at most 0.25 m/s; zero to stop.
     pub velocity: [f64; 2],
 }
 
+/// Jog at a task-space velocity; each jog is also the heartbeat that keeps it going.
+#[utoipa::path(post, path = "/api/jog", tag = "motion",
+    request_body = JogBody,
+    params(("x-lease-id" = String, Header, description = "the control lease")),
+    responses(
+        (status = 200, description = "jogging", body = JogResponse),
+        (status = 400, description = "malformed body", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 409, description = "the lease is held by another client, or the mode does not allow it", body = ErrorBody),
+        (status = 413, description = "body too large", body = ErrorBody),
+        (status = 415, description = "not JSON", body = ErrorBody),
+        (status = 422, description = "too fast, or not finite", body = ErrorBody),
+        (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+        (status = 503, description = "the loop did not answer", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn jog(
     State(state): State<SharedState>,
     caller: Caller,
     JsonBody(body): JsonBody<JogBody>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<JogResponse>, ApiError> {
     caller.commanding(&state)?;
     let v = Vector2::from(body.velocity);
     if !v.iter().all(|c| c.is_finite()) {
@@ -568,33 +643,50 @@ async fn jog(
     }
     let handle = state.runtime.clone();
     blocking(move || handle.jog(v)).await?;
-    Ok(Json(
-        json!({"ok": true, "heartbeat_timeout_s": state.config.runtime.jog.heartbeat_timeout_s}),
-    ))
+    Ok(Json(JogResponse {
+        ok: true,
+        heartbeat_timeout_s: state.config.runtime.jog.heartbeat_timeout_s,
+    }))
 }
 
 /// `POST /api/lease`.
-#[derive(Debug, Default, Deserialize)]
+#[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LeaseBody {
-    /// A name for the holder, shown to others.
+    /// A name for the holder, shown to others (at most 64 characters).
     #[serde(default)]
     pub holder: Option<String>,
 }
 
+/// Take the control lease, or renew it with the same id (operator).
+#[utoipa::path(post, path = "/api/lease", tag = "lease",
+    request_body(content = Option<LeaseBody>, description = "optional; an empty body takes the defaults"),
+    params(("x-lease-id" = Option<String>, Header, description = "renew this lease")),
+    responses(
+        (status = 200, description = "held", body = LeaseGranted),
+        (status = 400, description = "malformed body", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 409, description = "held by another client", body = ErrorBody),
+        (status = 413, description = "body too large", body = ErrorBody),
+        (status = 422, description = "holder too long", body = ErrorBody),
+        (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn acquire_lease(
     State(state): State<SharedState>,
     caller: Caller,
     body: axum::body::Bytes,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<LeaseGranted>, ApiError> {
     require(caller.role, Role::Operator)?;
     caller.within_rate(&state)?;
-    // The body is optional: an empty one takes the defaults.
+    // The body is optional: an empty one (or JSON null) takes the defaults.
     let body: LeaseBody = if body.iter().all(u8::is_ascii_whitespace) {
         LeaseBody::default()
     } else {
-        serde_json::from_slice(&body)
+        serde_json::from_slice::<Option<LeaseBody>>(&body)
             .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?
+            .unwrap_or_default()
     };
     let holder = body.holder.unwrap_or_else(|| caller.client.clone());
     if holder.len() > 64 {
@@ -611,69 +703,101 @@ async fn acquire_lease(
         Instant::now(),
     )?;
     let _ = state.events.send(
-        json!({"type": "event", "event": "lease-changed", "holder": lease.holder}).to_string(),
+        serde_json::json!({"type": "event", "event": "lease-changed", "holder": lease.holder})
+            .to_string(),
     );
-    Ok(Json(json!({
-        "lease_id": lease.id,
-        "holder": lease.holder,
-        "expires_in_s": ttl.as_secs_f64(),
-    })))
+    Ok(Json(LeaseGranted {
+        lease_id: lease.id,
+        holder: lease.holder,
+        expires_in_s: ttl.as_secs_f64(),
+    }))
 }
 
+/// Give the lease back (its holder).
+#[utoipa::path(delete, path = "/api/lease", tag = "lease",
+    params(("x-lease-id" = Option<String>, Header, description = "the lease to release")),
+    responses(
+        (status = 200, description = "released (or none was held)", body = Ack),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "needs the operator token", body = ErrorBody),
+        (status = 409, description = "held by another client", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn release_lease(
     State(state): State<SharedState>,
     caller: Caller,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Ack>, ApiError> {
     require(caller.role, Role::Operator)?;
     state
         .lease
         .lock()
         .map_err(ApiError::internal)?
         .release(caller.lease_id.as_deref(), Instant::now())?;
-    let _ = state
-        .events
-        .send(json!({"type": "event", "event": "lease-changed", "holder": null}).to_string());
-    Ok(Json(json!({"ok": true})))
+    let _ = state.events.send(
+        serde_json::json!({"type": "event", "event": "lease-changed", "holder": null}).to_string(),
+    );
+    Ok(Json(Ack { ok: true }))
 }
 
-async fn runs(State(state): State<SharedState>, _caller: Caller) -> Json<Value> {
-    let runs: Vec<Value> = recorder::list_runs(&state.config.runs_dir)
-        .into_iter()
-        .map(|m| {
-            json!({
-                "id": m.id,
-                "status": m.status,
-                "started_unix_ms": m.started_unix_ms,
-                "ended_unix_ms": m.ended_unix_ms,
-                "end_reason": m.end_reason,
-                "samples": m.samples,
-                "dropped_samples": m.dropped_samples,
-                "summary": m.summary,
-                "controllers": m.gains.values().map(|g| g.kind().name()).collect::<Vec<_>>(),
-                "trajectories": m.trajectories.values().filter_map(|t| t["kind"].as_str().map(str::to_string)).collect::<Vec<_>>(),
-            })
-        })
-        .collect();
-    Json(json!({"runs": runs}))
+/// Every recorded run, newest first, with its metrics (from the recorder's index: no file is
+/// read).
+#[utoipa::path(get, path = "/api/runs", tag = "runs",
+    responses(
+        (status = 200, description = "the runs", body = RunsResponse),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn runs(State(state): State<SharedState>, _caller: Caller) -> Json<RunsResponse> {
+    Json(RunsResponse {
+        runs: state.runs.list().iter().map(Into::into).collect(),
+    })
 }
 
+/// One run's manifest.
+#[utoipa::path(get, path = "/api/runs/{id}", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "the manifest", body = Manifest),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 404, description = "no such run", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn run(
     State(state): State<SharedState>,
     _caller: Caller,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
-    recorder::read_run(&state.config.runs_dir, &id)
-        .map(|m| Json(json!(m)))
+) -> Result<Json<Manifest>, ApiError> {
+    state
+        .runs
+        .get(&id)
+        .map(Json)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))
 }
 
+/// A run's every cycle as CSV, streamed from the file (complete rows only).
+#[utoipa::path(get, path = "/api/runs/{id}/samples.csv", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "one row per control cycle (the run schema's columns)", content_type = "text/csv", body = String),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 404, description = "no such run", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn run_csv(
     State(state): State<SharedState>,
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let text = recorder::read_samples_csv(&state.config.runs_dir, &id)
+    let path = state
+        .runs
+        .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let file = tokio::fs::File::open(&path)
+        .await
+        .map_err(|_| ApiError::not_found(format!("no run {id:?}")))?;
+    // Complete rows only: a run still recording (or cut by a crash) may end mid-line.
+    let complete = complete_length(&path).await?;
+    let body = Body::from_stream(tokio_util_like::limited(file, complete));
     Ok((
         [
             (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
@@ -682,22 +806,85 @@ async fn run_csv(
                 format!("attachment; filename=\"{id}.csv\""),
             ),
         ],
-        text,
+        body,
     )
         .into_response())
 }
 
-/// `GET /api/runs/{id}/recording.rrd`: the run as a rerun recording.
+/// The length of `path` up to and including its last newline.
+async fn complete_length(path: &std::path::Path) -> Result<u64, ApiError> {
+    let path = path.to_path_buf();
+    blocking_io(move || -> std::io::Result<u64> {
+        use std::io::{Read, Seek, SeekFrom};
+        let mut f = std::fs::File::open(&path)?;
+        let len = f.metadata()?.len();
+        // Look back from the end for the last newline, a block at a time.
+        let mut end = len;
+        let mut block = [0u8; 4096];
+        while end > 0 {
+            let start = end.saturating_sub(block.len() as u64);
+            f.seek(SeekFrom::Start(start))?;
+            let chunk = &mut block[..(end - start) as usize];
+            f.read_exact(chunk)?;
+            if let Some(i) = chunk.iter().rposition(|b| *b == b'\n') {
+                return Ok(start + i as u64 + 1);
+            }
+            end = start;
+        }
+        Ok(0)
+    })
+    .await?
+    .map_err(ApiError::internal)
+}
+
+/// Streaming a file's first bytes as a body, in chunks.
+mod tokio_util_like {
+    use futures_util::Stream;
+    use tokio::io::AsyncReadExt;
+
+    /// The first `limit` bytes of `file`, 64 KiB at a time.
+    pub fn limited(
+        file: tokio::fs::File,
+        limit: u64,
+    ) -> impl Stream<Item = std::io::Result<Vec<u8>>> + Send {
+        futures_util::stream::unfold((file.take(limit), false), |(mut f, done)| async move {
+            if done {
+                return None;
+            }
+            let mut buf = vec![0u8; 64 * 1024];
+            match f.read(&mut buf).await {
+                Ok(0) => None,
+                Ok(n) => {
+                    buf.truncate(n);
+                    Some((Ok(buf), (f, false)))
+                }
+                Err(e) => Some((Err(e), (f, true))),
+            }
+        })
+    }
+}
+
+/// A run as a rerun recording (`.rrd`).
+#[utoipa::path(get, path = "/api/runs/{id}/recording.rrd", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "open with `rerun FILE.rrd`", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 404, description = "no such run", body = ErrorBody),
+        (status = 422, description = "the run's CSV cannot be read", body = ErrorBody),
+        (status = 501, description = "built without rerun", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn run_rrd(
     State(state): State<SharedState>,
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let manifest = recorder::read_run(&state.config.runs_dir, &id)
+    let manifest = state
+        .runs
+        .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
-    let text = recorder::read_samples_csv(&state.config.runs_dir, &id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
-    let bytes = export_rrd(state.clone(), manifest, text).await?;
+    let bytes = export_rrd(state.clone(), manifest).await?;
     Ok((
         [
             (header::CONTENT_TYPE, "application/octet-stream".to_string()),
@@ -712,27 +899,24 @@ async fn run_rrd(
 }
 
 #[cfg(feature = "rerun")]
-async fn export_rrd(
-    state: SharedState,
-    manifest: recorder::Manifest,
-    text: String,
-) -> Result<Vec<u8>, ApiError> {
+async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, ApiError> {
     let outline = super::snapshot::outline(&state);
-    // Encoding a long run takes a while: off the async workers.
-    tokio::task::spawn_blocking(move || {
-        crate::viewer::export::run_to_rrd(&state.robot, &outline, &manifest, &text)
+    let path = state
+        .runs
+        .samples_path(&manifest.id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.id)))?;
+    // Reading and encoding a long run takes a while: off the async workers.
+    blocking_io(move || {
+        let rows = crate::run_row::read_rows_file(&path)
+            .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
+        crate::viewer::export::run_to_rrd(&state.robot, &outline, &manifest, &rows)
+            .map_err(|e| ApiError::unprocessable("unreadable_run", e.0))
     })
-    .await
-    .map_err(ApiError::internal)?
-    .map_err(|e| ApiError::unprocessable("unreadable_run", e.0))
+    .await?
 }
 
 #[cfg(not(feature = "rerun"))]
-async fn export_rrd(
-    _state: SharedState,
-    _manifest: recorder::Manifest,
-    _text: String,
-) -> Result<Vec<u8>, ApiError> {
+async fn export_rrd(_state: SharedState, _manifest: Manifest) -> Result<Vec<u8>, ApiError> {
     Err(ApiError::new(
         StatusCode::NOT_IMPLEMENTED,
         "rerun_unavailable",
@@ -740,6 +924,13 @@ async fn export_rrd(
     ))
 }
 
+/// Prometheus metrics: the loop's histograms and counters, the API's requests, the sinks.
+#[utoipa::path(get, path = "/metrics", tag = "health",
+    responses(
+        (status = 200, description = "Prometheus text format 0.0.4", content_type = "text/plain", body = String),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 async fn metrics(State(state): State<SharedState>, _caller: Caller) -> Response {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
@@ -748,6 +939,17 @@ async fn metrics(State(state): State<SharedState>, _caller: Caller) -> Response 
         .into_response()
 }
 
-async fn openapi(_caller: Caller) -> Json<Value> {
-    Json(super::openapi::document())
+/// This document (OpenAPI 3.1, generated from the handlers and their types).
+#[utoipa::path(get, path = "/api/openapi.json", tag = "health",
+    responses(
+        (status = 200, description = "the OpenAPI document", body = Object),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn openapi(_caller: Caller) -> Response {
+    (
+        [(header::CONTENT_TYPE, "application/json")],
+        super::openapi::document_json(),
+    )
+        .into_response()
 }

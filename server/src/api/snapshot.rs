@@ -1,7 +1,7 @@
 //! `GET /api/snapshot.png` and `GET /api/runs/{id}/snapshot.png`: the renderer behind a small
 //! concurrency limit, off the async threads, created on first use and then reused.
 
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 use std::time::Duration;
 
 use axum::extract::{Path, Query, State};
@@ -12,11 +12,12 @@ use tokio::sync::Semaphore;
 
 use super::SharedState;
 use super::error::ApiError;
-use super::routes::{Caller, outline_of};
-use crate::recorder;
+use super::error::ErrorBody;
+use super::routes::{Caller, blocking_io};
 use crate::render::{RenderError, Renderer, Scene, TrailPoint};
+use crate::run_row::read_rows_file;
 
-use crate::runtime::{Mode, ReadOutcome, Sample};
+use trident_runtime::{Mode, ReadOutcome, Sample};
 
 /// Snapshot requests waiting or rendering at most; more get 503 "busy".
 pub const MAX_QUEUED_RENDERS: usize = 8;
@@ -40,7 +41,6 @@ pub struct Snapshots {
     unavailable: Option<String>,
     permits: Semaphore,
     trail: Mutex<Vec<TrailPoint>>,
-    outline: OnceLock<Vec<[f64; 2]>>,
 }
 
 impl Default for Snapshots {
@@ -50,7 +50,6 @@ impl Default for Snapshots {
             unavailable: None,
             permits: Semaphore::new(MAX_QUEUED_RENDERS),
             trail: Mutex::new(Vec::new()),
-            outline: OnceLock::new(),
         }
     }
 }
@@ -141,12 +140,15 @@ pub async fn follow_trail(state: SharedState) {
 }
 
 /// `?width=&height=`.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct SizeQuery {
     /// [px], default 800.
+    #[param(minimum = 1, maximum = 4096)]
     pub width: Option<u32>,
     /// [px], default 800.
+    #[param(minimum = 1, maximum = 4096)]
     pub height: Option<u32>,
 }
 
@@ -164,13 +166,9 @@ fn size(q: &SizeQuery) -> Result<(u32, u32), ApiError> {
     Ok((w, h))
 }
 
-/// The workspace outline for drawing, computed once.
+/// The workspace outline for drawing (computed once, with the runtime).
 pub(crate) fn outline(state: &SharedState) -> Vec<[f64; 2]> {
-    state
-        .snapshots
-        .outline
-        .get_or_init(|| outline_of(state.runtime.model()))
-        .clone()
+    state.runtime.workspace_outline().to_vec()
 }
 
 async fn render(
@@ -218,7 +216,15 @@ async fn render(
     Ok(response)
 }
 
-/// `GET /api/snapshot.png`: the robot now, with the current run's trail and path.
+/// The robot now, with the current run's trail and path, as a PNG.
+#[utoipa::path(get, path = "/api/snapshot.png", tag = "snapshots", params(SizeQuery),
+    responses(
+        (status = 200, description = "the picture; `X-Trident-Error-Scale-M` gives the trail colours' full scale [m]", content_type = "image/png", body = Vec<u8>),
+        (status = 400, description = "size out of range (1–4096 px)", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 503, description = "busy (more than 8 at once), or no graphics adapter", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 pub async fn live(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -248,7 +254,18 @@ pub async fn live(
     render(&state, scene, width, height).await
 }
 
-/// `GET /api/runs/{id}/snapshot.png`: a recorded run, its whole path.
+/// A recorded run, its whole path and trail, as a PNG.
+#[utoipa::path(get, path = "/api/runs/{id}/snapshot.png", tag = "runs",
+    params(("id" = String, Path, description = "the run's id"), SizeQuery),
+    responses(
+        (status = 200, description = "the picture", content_type = "image/png", body = Vec<u8>),
+        (status = 400, description = "size out of range (1–4096 px)", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 404, description = "no such run", body = ErrorBody),
+        (status = 422, description = "the run's CSV cannot be read", body = ErrorBody),
+        (status = 503, description = "busy, or no graphics adapter", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 pub async fn run(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -256,9 +273,14 @@ pub async fn run(
     Query(query): Query<SizeQuery>,
 ) -> Result<Response, ApiError> {
     let (width, height) = size(&query)?;
-    let text = recorder::read_samples_csv(&state.config.runs_dir, &id)
+    let path = state
+        .runs
+        .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
-    let scene = Scene::from_run_csv(&state.robot, outline(&state), &text)
+    let rows = blocking_io(move || read_rows_file(&path))
+        .await?
+        .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
+    let scene = Scene::from_run(&state.robot, outline(&state), &rows)
         .map_err(|e| ApiError::unprocessable("unreadable_run", e))?;
     render(&state, scene, width, height).await
 }

@@ -6,6 +6,8 @@
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use axum::extract::rejection::QueryRejection;
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::{HeaderMap, StatusCode, header};
@@ -18,17 +20,20 @@ use tokio::sync::{broadcast, mpsc};
 
 use super::access::{LEASE_HEADER, Role};
 use super::error::ApiError;
-use super::routes::sample_json;
+use super::error::ErrorBody;
+use super::responses::SampleView;
 use super::{ClientGuard, SharedState};
-use crate::runtime::{Event, EventKind, ReadOutcome, Sample};
+use trident_runtime::{Event, EventKind, ReadOutcome, Sample};
 
 /// Query parameters of the upgrade.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct StreamQuery {
     /// The token (browsers cannot set headers on a WebSocket).
     pub token: Option<String>,
-    /// Frames per second.
+    /// Frames per second, from 1 to the configured maximum.
+    #[param(minimum = 1.0)]
     pub rate_hz: Option<f64>,
     /// The control lease, for jog over the socket.
     pub lease_id: Option<String>,
@@ -69,6 +74,12 @@ pub fn event_json(e: &Event) -> Value {
     v
 }
 
+/// A stream rate the server accepts: at least [`MIN_RATE_HZ`] (so `1 / rate` is a sane
+/// interval), at most `max_hz`.
+pub fn rate_ok(rate_hz: f64, max_hz: f64) -> bool {
+    rate_hz.is_finite() && (MIN_RATE_HZ..=max_hz).contains(&rate_hz)
+}
+
 /// Whether a browser at `origin` may open the stream: the server's own origin, or one allowed
 /// by configuration. Clients without an Origin (scripts) are not browsers and pass.
 pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[String]) -> bool {
@@ -80,16 +91,32 @@ pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[Strin
     own || allowed.iter().any(|a| a.trim_end_matches('/') == origin)
 }
 
-/// The upgrade: authenticate (header or `?token=`), check Origin and rate, then stream.
+pub use crate::config::MIN_STREAM_RATE_HZ as MIN_RATE_HZ;
+
+/// The stream: state frames at the client's rate (each with the interval's error min/max and
+/// the frames lost so far), events, and jog over the socket. Authenticates with the header or
+/// `?token=` before anything else, then checks the Origin and the rate.
+#[utoipa::path(get, path = "/api/stream", tag = "stream", params(StreamQuery),
+    responses(
+        (status = 101, description = "switching to the WebSocket protocol"),
+        (status = 400, description = "a bad rate or query, or not a WebSocket upgrade", body = ErrorBody),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 403, description = "origin not allowed", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
 pub async fn upgrade(
     State(state): State<SharedState>,
     headers: HeaderMap,
-    Query(query): Query<StreamQuery>,
-    ws: WebSocketUpgrade,
+    query: Result<Query<StreamQuery>, QueryRejection>,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
+    // The token first: an unauthenticated caller learns nothing, not even what else is wrong.
+    let query_token = query.as_ref().ok().and_then(|q| q.token.clone());
     let (role, _) = state
         .tokens
-        .authenticate(&headers, query.token.as_deref())?;
+        .authenticate(&headers, query_token.as_deref())?;
+    let Query(query) = query.map_err(|e| ApiError::bad_request("invalid_query", e.body_text()))?;
+    let ws = ws.map_err(|e| ApiError::bad_request("not_a_websocket", e.body_text()))?;
     let origin = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok());
     let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
     if !origin_allowed(origin, host, &state.config.stream.allowed_origins) {
@@ -104,10 +131,10 @@ pub async fn upgrade(
     }
     let max = state.config.stream.max_rate_hz;
     let rate = query.rate_hz.unwrap_or(state.config.stream.default_rate_hz);
-    if !(rate.is_finite() && rate > 0.0 && rate <= max) {
+    if !rate_ok(rate, max) {
         return Err(ApiError::bad_request(
             "invalid_rate",
-            format!("rate_hz must be in (0, {max}], got {rate}"),
+            format!("rate_hz must be in [{MIN_RATE_HZ}, {max}], got {rate}"),
         )
         .with_field("rate_hz"));
     }
@@ -152,7 +179,7 @@ impl Decimator {
     /// The frame for the interval (None if no sample came), and reset.
     pub fn frame(&mut self) -> Option<Value> {
         let last = self.last?;
-        let mut v = sample_json(&last);
+        let mut v = serde_json::to_value(SampleView::from(&last)).unwrap_or_default();
         v["type"] = json!("state");
         v["error_min_m"] = json!([self.min.x, self.min.y]);
         v["error_max_m"] = json!([self.max.x, self.max.y]);
@@ -256,12 +283,12 @@ async fn client(
                     Ok(Incoming::Ping) => json!({"type": "pong"}),
                     Ok(Incoming::Rate { rate_hz }) => {
                         let max = state.config.stream.max_rate_hz;
-                        if rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= max {
+                        if rate_ok(rate_hz, max) {
                             interval = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
                             interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
                             json!({"type": "rate", "rate_hz": rate_hz})
                         } else {
-                            json!({"type": "error", "code": "invalid_rate", "message": format!("rate_hz must be in (0, {max}]")})
+                            json!({"type": "error", "code": "invalid_rate", "message": format!("rate_hz must be in [{MIN_RATE_HZ}, {max}]")})
                         }
                     }
                     Ok(Incoming::Jog { velocity }) => {

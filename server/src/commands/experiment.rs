@@ -4,18 +4,52 @@
 //! the figures (`line-path.png`, `line-errors.png`, `line-torques.png`, and the same for the
 //! circle), and prints the summary table.
 
+use clap::ValueEnum;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
+use std::path::PathBuf;
 
 use anyhow::Context;
 use serde::Serialize;
 use trident_control::PlantConfig;
 use trident_control::experiment::{self, ExperimentConfig, Run, paper_runs};
 
-use crate::cli::{CliError, ExperimentArgs, load_robot};
+use super::{CliError, load_robot};
 use crate::csv::write_table;
 use crate::figures::{self, PALETTE, Panel, Series};
+
+/// Which experiment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExperimentName {
+    /// The paper's comparison: line and circle × CT, NCT parameters 1, NCT parameters 2.
+    Paper,
+}
+
+/// `trident experiment`.
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// The experiment.
+    pub name: ExperimentName,
+    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Output folder.
+    #[arg(long, default_value = "out/experiment-paper")]
+    pub out: PathBuf,
+    /// Control period [s].
+    #[arg(long, default_value_t = 0.002)]
+    pub period_s: f64,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Skip the PNG figures.
+    #[arg(long)]
+    pub no_figures: bool,
+    /// Also write every run as a rerun recording (one per run) into this `.rrd` file.
+    #[arg(long, value_name = "FILE")]
+    pub rerun_save: Option<PathBuf>,
+}
 
 /// One line of `summary.json`.
 #[derive(Debug, Clone, Serialize)]
@@ -211,7 +245,7 @@ fn write_rerun(
     robot: &trident_control::RobotDescription,
     results: &[(&str, &str, Run)],
 ) -> Result<(), CliError> {
-    let outline = crate::api::routes::outline_of(&trident_control::RobotModel::new(robot));
+    let outline = trident_control::RobotModel::new(robot).workspace_outline();
     let runs: Vec<(String, &Run)> = results
         .iter()
         .map(|(t, c, run)| (format!("{t} · {c}"), run))

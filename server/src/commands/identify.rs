@@ -3,62 +3,41 @@
 
 use std::fmt::Write as _;
 use std::path::Path;
+use std::path::PathBuf;
 
 use anyhow::Context;
-use nalgebra::{Vector2, Vector3};
-use serde::Serialize;
 use trident_control::identification::{
-    FitConfig, FrictionFit, IdentifyConfig, Recording, fit_recordings, identify_on_plant,
+    FitConfig, IdentifyConfig, Recording, fit_recordings, identify_on_plant,
 };
 use trident_control::plant::PlantFriction;
 use trident_control::{
     ControllerConfig, ControllerGains, PlantConfig, RobotDescription, RobotModel,
 };
 
-use crate::cli::{CliError, IdentifyArgs, load_robot};
+use super::{CliError, load_robot};
+use crate::identification::{IdentifyReport, JointReport, TrueFriction, report};
+use crate::run_row::read_rows_file;
+use trident_runtime::Mode;
 
-/// The plant's own friction, where it has Coulomb + viscous parts.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct TrueFriction {
-    /// Coulomb level [N·m].
-    pub coulomb_nm: f64,
-    /// Viscous coefficient [N·m·s/rad].
-    pub viscous_nm_s_per_rad: f64,
-}
-
-/// One joint in `--json`.
-#[derive(Debug, Clone, Serialize)]
-pub struct JointReport {
-    /// Fitted Coulomb level [N·m].
-    pub coulomb_nm: f64,
-    /// Fitted viscous coefficient [N·m·s/rad].
-    pub viscous_nm_s_per_rad: f64,
-    /// RMS residual as joint torque [N·m].
-    pub residual_rms_nm: f64,
-    /// Standard error of the Coulomb level [N·m].
-    pub coulomb_std_nm: f64,
-    /// Standard error of the viscous coefficient [N·m·s/rad].
-    pub viscous_std_nm_s_per_rad: f64,
-    /// The simulated plant's values (absent for a recorded run).
-    #[serde(rename = "true", skip_serializing_if = "Option::is_none")]
-    pub truth: Option<TrueFriction>,
-}
-
-/// What `--json` prints.
-#[derive(Debug, Clone, Serialize)]
-pub struct IdentifyReport {
-    /// Per active joint.
-    pub joints: Vec<JointReport>,
-    /// Where the data came from: `plant:NAME` or the run's path.
-    pub source: String,
-    /// The torque delay that explained the data best [cycles].
-    pub delay_cycles: usize,
-    /// Cycles used by the fit, and offered.
-    pub samples_used: usize,
-    /// Cycles offered.
-    pub samples_total: usize,
-    /// Excitation time [s] (the run's length for a recorded run).
-    pub duration_s: f64,
+/// `trident identify`.
+#[derive(Debug, clap::Args)]
+pub struct IdentifyArgs {
+    /// Plant preset (ideal, frictionless, paper) or plant TOML file to run the excitation on.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Fit recorded runs instead: a run's folder (with samples.csv) or the CSV itself; repeat
+    /// for several runs (e.g. the segments of a live identification).
+    #[arg(long)]
+    pub run: Vec<PathBuf>,
+    /// Write the result as a robot-description fragment (`[friction]`) to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of a report.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
 }
 
 /// The true Coulomb and viscous values of a simulated plant.
@@ -82,36 +61,6 @@ pub fn plant_truth(plant: &PlantConfig, robot: &RobotDescription) -> [Option<Tru
             viscous_nm_s_per_rad: f.viscous_nm_s_per_rad,
         }),
     })
-}
-
-/// Build the report from a fit.
-pub fn report(
-    fit: &FrictionFit,
-    delay_cycles: usize,
-    duration_s: f64,
-    source: String,
-    truth: [Option<TrueFriction>; 3],
-) -> IdentifyReport {
-    IdentifyReport {
-        joints: (0..3)
-            .map(|i| {
-                let j = &fit.joints[i];
-                JointReport {
-                    coulomb_nm: j.coulomb_nm,
-                    viscous_nm_s_per_rad: j.viscous_nm_s_per_rad,
-                    residual_rms_nm: j.residual_rms_nm,
-                    coulomb_std_nm: j.coulomb_std_nm,
-                    viscous_std_nm_s_per_rad: j.viscous_std_nm_s_per_rad,
-                    truth: truth[i],
-                }
-            })
-            .collect(),
-        source,
-        delay_cycles,
-        samples_used: fit.samples_used,
-        samples_total: fit.samples_total,
-        duration_s,
-    }
 }
 
 /// The result as a robot-description fragment: a `[friction]` table that replaces the one in
@@ -163,60 +112,24 @@ pub fn with_friction(description_toml: &str, fragment: &str) -> Result<String, S
     toml::to_string(&doc).map_err(|e| e.to_string())
 }
 
-/// A recorded run's CSV (the recorder's `samples.csv`, or any CSV with the columns t, x, y,
-/// vx, vy, tau1..3 and optionally mode) as a recording; only cycles under control count.
+/// A recorded run (its folder, or its `samples.csv`) as a recording; only cycles under
+/// control count (with torque off the torques say nothing about friction).
 pub fn read_run_csv(path: &Path) -> Result<Recording, CliError> {
     let file = if path.is_dir() {
         path.join("samples.csv")
     } else {
         path.to_path_buf()
     };
-    let text = std::fs::read_to_string(&file)
-        .map_err(|e| CliError::bad(format!("{}: {e}", file.display())))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| CliError::bad(format!("{}: empty", file.display())))?
-        .split(',')
-        .collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| CliError::bad(format!("{}: no column {name:?}", file.display())))
-    };
-    let [t, x, y, vx, vy, t1, t2, t3] =
-        ["t", "x", "y", "vx", "vy", "tau1", "tau2", "tau3"].map(col);
-    let (t, x, y, vx, vy, t1, t2, t3) = (t?, x?, y?, vx?, vy?, t1?, t2?, t3?);
-    let mode = header.iter().position(|h| *h == "mode");
+    let rows =
+        read_rows_file(&file).map_err(|e| CliError::bad(format!("{}: {e}", file.display())))?;
     let mut recording = Recording::default();
-    for (k, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() < header.len() {
-            continue; // cut by a crash
-        }
-        // Only cycles under control: with torque off the torques say nothing about friction.
-        if let Some(m) = mode
-            && !matches!(f[m], "running" | "stopping" | "enabled" | "jogging")
-        {
-            continue;
-        }
-        let num = |i: usize| {
-            f[i].parse::<f64>().map_err(|e| {
-                CliError::bad(format!(
-                    "{} line {}: {}: {e}",
-                    file.display(),
-                    k + 2,
-                    header[i]
-                ))
-            })
-        };
-        recording.push(
-            num(t)?,
-            Vector2::new(num(x)?, num(y)?),
-            Vector2::new(num(vx)?, num(vy)?),
-            Vector3::new(num(t1)?, num(t2)?, num(t3)?),
-        );
+    for r in rows.iter().filter(|r| {
+        matches!(
+            r.mode,
+            Mode::Running | Mode::Stopping | Mode::Enabled | Mode::Jogging
+        )
+    }) {
+        recording.push(r.t, r.position_m(), r.velocity_m_s(), r.torque_nm());
     }
     Ok(recording)
 }

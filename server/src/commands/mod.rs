@@ -1,4 +1,9 @@
-//! One module per subcommand.
+//! One module per subcommand, each with its arguments (`XArgs`, parsed by [`crate::cli`]) and
+//! its `run`; the shared [`CliError`] and [`load_robot`]. Commands never import from `cli`.
+
+use std::path::PathBuf;
+
+use trident_control::RobotDescription;
 
 pub mod experiment;
 pub mod identify;
@@ -8,3 +13,39 @@ pub mod simulate;
 pub mod snapshot;
 pub mod trajectory;
 pub mod tune;
+
+/// A failure, classified for the exit code.
+#[derive(Debug)]
+pub enum CliError {
+    /// Bad input: exit 2.
+    BadInput(String),
+    /// Anything else: exit 1.
+    Failure(anyhow::Error),
+}
+
+impl CliError {
+    /// Bad input with this reason.
+    pub fn bad(reason: impl std::fmt::Display) -> Self {
+        Self::BadInput(reason.to_string())
+    }
+}
+
+impl From<anyhow::Error> for CliError {
+    fn from(e: anyhow::Error) -> Self {
+        Self::Failure(e)
+    }
+}
+
+impl From<std::io::Error> for CliError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Failure(e.into())
+    }
+}
+
+/// The robot of `--robot`, or the shipped one.
+pub fn load_robot(path: Option<&PathBuf>) -> Result<RobotDescription, CliError> {
+    match path {
+        Some(p) => RobotDescription::from_file(p).map_err(CliError::bad),
+        None => Ok(RobotDescription::default_robot()),
+    }
+}

@@ -1,6 +1,7 @@
 //! `trident rt-check`: the real loop on the real clock against the simulated robot — holding,
 //! then the paper's circle over and over — and the timing statistics it kept.
 
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -8,14 +9,50 @@ use serde::Serialize;
 use trident_control::trajectory::{CirclePath, Trajectory};
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig};
 
-use crate::cli::{CliError, RtCheckArgs, load_robot};
-use crate::runtime::realtime::Grant;
-use crate::runtime::sample::flags;
-use crate::runtime::{
-    self, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome, RealtimeReport,
-    Runtime, RuntimeConfig, RuntimeHandle, SimDrive, StatsSnapshot,
-};
+use super::{CliError, load_robot};
 use crate::viewer::sink::RerunSink;
+use trident_runtime::realtime::Grant;
+use trident_runtime::sample::flags;
+use trident_runtime::{
+    self as runtime, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome,
+    RealtimeReport, Runtime, RuntimeConfig, RuntimeHandle, SimDrive, StatsSnapshot,
+};
+
+/// `trident rt-check`.
+#[derive(Debug, clap::Args)]
+pub struct RtCheckArgs {
+    /// Control period [µs] (250–10000).
+    #[arg(long, default_value_t = 2000)]
+    pub period_us: u32,
+    /// How long to run [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Ask for SCHED_FIFO at this priority (1–99).
+    #[arg(long)]
+    pub fifo_priority: Option<u8>,
+    /// Pin the loop thread to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// Lock the process's memory.
+    #[arg(long)]
+    pub lock_memory: bool,
+    /// Hold a CPU latency request on /dev/cpu_dma_latency [µs] (cyclictest holds 0 by default).
+    #[arg(long)]
+    pub cpu_dma_latency_us: Option<u32>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Run the rerun sink beside the loop (off, spawn, connect[=URL], save=FILE), to see what
+    /// it costs the loop.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<crate::viewer::RerunTarget>,
+}
 
 /// What `--json` prints.
 #[derive(Debug, Serialize)]
@@ -113,6 +150,7 @@ fn start_sink(
 
 /// Run the command.
 pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
+    crate::logging::init(crate::logging::LogFormat::Human);
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
         return Err(CliError::bad(format!(
             "--seconds must be positive, got {}",

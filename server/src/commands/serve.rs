@@ -1,18 +1,54 @@
 //! `trident serve`: the loop on the simulated robot, the recorder, and the web server.
 
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
 
+use super::CliError;
 use crate::api::access::{LeaseBook, RateLimiter, Tokens, generate_token};
 use crate::api::{self, ApiCounters, AppState};
-use crate::cli::{CliError, ServeArgs};
 use crate::config::ServerConfig;
-use crate::recorder::{Recorder, RecorderSettings, Registry};
-use crate::runtime::{self, Command, Mode, MonotonicClock, Runtime, SimDrive};
+use crate::recorder::{Recorder, RecorderSettings, Registry, RunIndex};
 use crate::viewer::RerunTarget;
 use crate::viewer::sink::RerunSink;
+use trident_runtime::{self as runtime, Command, Mode, MonotonicClock, Runtime, SimDrive};
+
+/// `trident serve`.
+#[derive(Debug, Default, clap::Args)]
+pub struct ServeArgs {
+    /// Configuration file (TOML; see assets/trident.toml). Flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Listen address, ADDRESS:PORT (port 0 picks a free one).
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// Where recorded runs go.
+    #[arg(long)]
+    pub runs_dir: Option<PathBuf>,
+    /// Operator token (else TRIDENT_OPERATOR_TOKEN, the file, or generated).
+    #[arg(long)]
+    pub operator_token: Option<String>,
+    /// Viewer token (else TRIDENT_VIEWER_TOKEN, the file, or generated).
+    #[arg(long)]
+    pub viewer_token: Option<String>,
+    /// Plant preset or file for the simulated robot.
+    #[arg(long)]
+    pub plant: Option<String>,
+    /// Robot description TOML.
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Control period [s].
+    #[arg(long)]
+    pub period_s: Option<f64>,
+    /// Every control cycle to rerun: off, spawn, connect, connect=URL or save=FILE.rrd.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<crate::viewer::RerunTarget>,
+    /// Log lines on standard error: human or json (one object per line).
+    #[arg(long, value_name = "FORMAT", default_value = "human")]
+    pub log_format: crate::logging::LogFormat,
+}
 
 /// The configuration from the file (if any), then the flags and the environment.
 pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
@@ -106,23 +142,32 @@ fn start_viewer(
 
 /// Run the command.
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
+    crate::logging::init(args.log_format);
     let config = resolve_config(args)?;
     let robot = match &config.robot {
         Some(p) => RobotDescription::from_file(p).map_err(CliError::bad)?,
         None => RobotDescription::default_robot(),
     };
     let plant = PlantConfig::load(&config.plant).map_err(CliError::bad)?;
-    let tokens = Tokens {
-        operator: config
-            .auth
-            .operator_token
-            .clone()
-            .unwrap_or_else(generate_token),
-        viewer: config
-            .auth
-            .viewer_token
-            .clone()
-            .unwrap_or_else(generate_token),
+    // A token given in the configuration, on the command line or in the environment is the
+    // operator's own secret: never printed back. Generated ones are printed once, below.
+    let token = |given: &Option<String>| -> Result<(String, bool), CliError> {
+        match given {
+            Some(t) => Ok((t.clone(), false)),
+            None => generate_token()
+                .map(|t| (t, true))
+                .map_err(|e| CliError::Failure(anyhow::anyhow!("no random tokens: {e}"))),
+        }
+    };
+    let (operator, operator_generated) = token(&config.auth.operator_token)?;
+    let (viewer, viewer_generated) = token(&config.auth.viewer_token)?;
+    let tokens = Tokens { operator, viewer };
+    let shown = |t: &str, generated: bool| {
+        if generated {
+            t.to_string()
+        } else {
+            "(as configured)".to_string()
+        }
     };
     let drive = SimDrive::new(&robot, &plant, config.runtime.period_s).map_err(CliError::bad)?;
     let faults = drive.faults();
@@ -135,6 +180,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     )
     .map_err(CliError::bad)?;
     let registry = Arc::new(Registry::default());
+    let runs = Arc::new(RunIndex::load(&config.runs_dir));
     let events = tokio::sync::broadcast::channel(1024).0;
     registry
         .gains
@@ -144,7 +190,6 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let recorder = Recorder::spawn(
         handle.subscribe(),
         RecorderSettings {
-            runs_dir: config.runs_dir.clone(),
             flush_interval_s: config.recorder.flush_interval_s,
             configuration: serde_json::to_value(&config)
                 .map(|mut v| {
@@ -156,6 +201,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             events: Some(events.clone()),
         },
         registry.clone(),
+        runs.clone(),
     )
     .map_err(|e| CliError::bad(format!("runs directory {}: {e}", config.runs_dir.display())))?;
     let viewer = start_viewer(&config, &handle, &registry)?;
@@ -175,15 +221,25 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             "Trident on http://{addr} — simulated robot, plant {}",
             config.plant
         );
-        println!("  operator token: {}", tokens.operator);
-        println!("  viewer token:   {}", tokens.viewer);
+        println!(
+            "  operator token: {}",
+            shown(&tokens.operator, operator_generated)
+        );
+        println!(
+            "  viewer token:   {}",
+            shown(&tokens.viewer, viewer_generated)
+        );
         println!("  loop thread: {}", runtime.realtime());
         if config.rerun.target != RerunTarget::Off {
             println!("  rerun: {} (every cycle)", config.rerun.target);
         }
         println!(
             "  try: curl -H 'Authorization: Bearer {}' http://{addr}/api/state",
-            tokens.viewer
+            if viewer_generated {
+                tokens.viewer.as_str()
+            } else {
+                "$VIEWER_TOKEN"
+            }
         );
         let state = Arc::new(AppState {
             limiter: Mutex::new(RateLimiter::new(
@@ -196,6 +252,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             tokens,
             lease: Mutex::new(LeaseBook::default()),
             registry,
+            runs,
             counters: ApiCounters::default(),
             events,
             faults: Some(faults),

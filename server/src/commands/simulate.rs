@@ -1,10 +1,31 @@
 //! `trident simulate`: open-loop replay of recorded torques through a plant.
 
 use nalgebra::Vector2;
+use std::path::PathBuf;
 use trident_control::{Plant, PlantConfig};
 
-use crate::cli::{CliError, SimulateArgs, load_robot};
+use super::{CliError, load_robot};
 use crate::csv::{TorqueRow, parse_point, parse_torques, write_table};
+
+/// `trident simulate`.
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// Start position X,Y [m], at rest.
+    #[arg(long, allow_hyphen_values = true)]
+    pub start: String,
+    /// Torque recording: CSV with columns t,tau1,tau2,tau3; each row is held until the next.
+    #[arg(long)]
+    pub torques: PathBuf,
+    /// Output CSV: t,x,y,vx,vy,qa1,qa2,qa3 at every input row.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+}
 
 /// Replay `rows` through `plant` from rest; one output row `t,x,y,vx,vy,qa1,qa2,qa3` per input
 /// row, the state at that row's time (before its torque is applied).

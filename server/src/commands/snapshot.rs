@@ -1,24 +1,44 @@
 //! `trident snapshot`: the robot, or a recorded run, drawn offscreen to a PNG.
 
+use std::path::PathBuf;
 use trident_control::RobotModel;
 
-use crate::api::routes::outline_of;
-use crate::cli::{CliError, SnapshotArgs, load_robot};
+use super::{CliError, load_robot};
 use crate::render::{self, Renderer, Scene};
+
+/// `trident snapshot`.
+#[derive(Debug, clap::Args)]
+pub struct SnapshotArgs {
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A recorded run's folder (with samples.csv); without it, the robot at rest at home.
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Width [px] (1–4096).
+    #[arg(long, default_value_t = 800)]
+    pub width: u32,
+    /// Height [px] (1–4096).
+    #[arg(long, default_value_t = 800)]
+    pub height: u32,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+}
 
 /// Run the command.
 pub fn run(args: &SnapshotArgs) -> Result<(), CliError> {
     render::check_size(args.width, args.height).map_err(CliError::bad)?;
     let robot = load_robot(args.robot.as_ref())?;
     let model = RobotModel::new(&robot);
-    let outline = outline_of(&model);
+    let outline = model.workspace_outline();
     let scene = match &args.run {
         None => Scene::at_rest(&robot, outline, robot.home_m),
         Some(dir) => {
             let path = dir.join("samples.csv");
-            let text = std::fs::read_to_string(&path)
+            let rows = crate::run_row::read_rows_file(&path)
                 .map_err(|e| CliError::bad(format!("cannot read {}: {e}", path.display())))?;
-            Scene::from_run_csv(&robot, outline, &text)
+            Scene::from_run(&robot, outline, &rows)
                 .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?
         }
     };

@@ -1,13 +1,85 @@
 //! `trident trajectory line|circle`: validate a path against the robot, then sample it.
 
+use clap::Subcommand;
 use nalgebra::Vector2;
+use std::path::PathBuf;
 use trident_control::trajectory::{
     self, CirclePath, CircleStart, Direction, LinePath, MotionLimits, PathLimits, Trajectory,
 };
 use trident_control::{Mechanism, RobotModel};
 
-use crate::cli::{CliError, TrajectoryArgs, TrajectoryPath, load_robot};
+use super::{CliError, load_robot};
 use crate::csv::{parse_point, write_table};
+
+/// `trident trajectory`.
+#[derive(Debug, clap::Args)]
+pub struct TrajectoryArgs {
+    /// The path.
+    #[command(subcommand)]
+    pub path: TrajectoryPath,
+    /// Sampling period [s].
+    #[arg(long, default_value_t = 0.002, global = true)]
+    pub dt: f64,
+    /// Output CSV: t,x,y,vx,vy,ax,ay.
+    #[arg(long, global = true)]
+    pub out: Option<PathBuf>,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long, global = true)]
+    pub robot: Option<PathBuf>,
+}
+
+/// The trajectory kinds.
+#[derive(Debug, Subcommand)]
+pub enum TrajectoryPath {
+    /// A straight S-curve move.
+    Line {
+        /// Start X,Y [m].
+        #[arg(long, allow_hyphen_values = true)]
+        from: String,
+        /// End X,Y [m].
+        #[arg(long, allow_hyphen_values = true)]
+        to: String,
+        /// Speed limit [m/s].
+        #[arg(long, default_value_t = 0.5)]
+        vmax: f64,
+        /// Acceleration limit [m/s²].
+        #[arg(long, default_value_t = 10.0)]
+        amax: f64,
+        /// Jerk limit [m/s³].
+        #[arg(long, default_value_t = 400.0)]
+        jmax: f64,
+    },
+    /// A circle at constant speed, ramped in and out.
+    Circle {
+        /// Centre X,Y [m].
+        #[arg(long, allow_hyphen_values = true)]
+        center: String,
+        /// Start point X,Y [m] (sets the radius).
+        #[arg(long, allow_hyphen_values = true)]
+        start: String,
+        /// Speed [m/s].
+        #[arg(long, default_value_t = 0.5)]
+        speed: f64,
+        /// Counter-clockwise (the default).
+        #[arg(long, conflicts_with = "cw")]
+        ccw: bool,
+        /// Clockwise.
+        #[arg(long)]
+        cw: bool,
+        /// Revolutions (fractional allowed).
+        #[arg(long, default_value_t = 1.0)]
+        turns: f64,
+        /// Ramp acceleration limit [m/s²].
+        #[arg(long, default_value_t = 10.0)]
+        amax: f64,
+        /// Ramp jerk limit [m/s³].
+        #[arg(long, default_value_t = 400.0)]
+        jmax: f64,
+        /// Start at full speed (the paper's literal experiment) instead of ramping.
+        #[arg(long)]
+        step_start: bool,
+    },
+}
 
 /// Build the trajectory a command line describes.
 pub fn build(path: &TrajectoryPath) -> Result<Trajectory, CliError> {

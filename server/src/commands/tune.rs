@@ -2,16 +2,56 @@
 //! robust Nelder–Mead refinement. Writes `gains.json` (the body `PUT /api/controller` takes),
 //! `report.md` and `errors.png` (the error before and after) under `--out`.
 
+use clap::ValueEnum;
 use std::fmt::Write as _;
+use std::path::PathBuf;
 
 use anyhow::Context;
 use serde::Serialize;
 use trident_control::{ControllerGains, PlantConfig, Trajectory};
 
-use crate::api::requests::{ControllerBody, TrajectoryBody};
-use crate::cli::{CliError, TuneArgs, TuneController, load_robot};
+use super::{CliError, load_robot};
 use crate::figures::{self, PALETTE, Panel, Series};
+use crate::requests::{ControllerBody, TrajectoryBody};
 use crate::tuning::{Evaluator, Score, StepReport, TuneOptions, TuneResult, tune};
+
+/// `trident tune`.
+#[derive(Debug, clap::Args)]
+pub struct TuneArgs {
+    /// Plant preset (ideal, frictionless, paper) or plant TOML file.
+    #[arg(long, default_value = "paper")]
+    pub plant: String,
+    /// `paper-line`, `paper-circle`, or a trajectory request JSON file (as the API takes).
+    #[arg(long, default_value = "paper-circle")]
+    pub trajectory: String,
+    /// The law to tune.
+    #[arg(long, value_enum, default_value_t = TuneController::Nct)]
+    pub controller: TuneController,
+    /// After the procedure, refine with Nelder–Mead (robust over perturbed plants).
+    #[arg(long)]
+    pub optimize: bool,
+    /// Output folder for the gains (gains.json), the report and its figures.
+    #[arg(long, default_value = "out/tune")]
+    pub out: PathBuf,
+    /// Print one JSON object instead of the step-by-step report.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot description TOML (default: the shipped one).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Worker threads for the simulations (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Laws `trident tune` tunes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TuneController {
+    /// Nonlinear computed torque (kp, kd, d1, d2, a1, a2).
+    Nct,
+    /// Computed torque (Klp, Kld).
+    Ct,
+}
 
 /// What `--json` prints.
 #[derive(Debug, Serialize)]

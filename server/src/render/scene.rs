@@ -9,6 +9,9 @@
 use nalgebra::Vector2;
 use trident_control::RobotDescription;
 use trident_control::kinematics::Mechanism;
+use trident_runtime::Mode;
+
+use crate::run_row::RunRow;
 
 /// Radius of the magnifier's outer ring in error units [m].
 pub const INSET_RING_M: f64 = 0.0005;
@@ -79,53 +82,28 @@ impl Scene {
         }
     }
 
-    /// A recorded run (its `samples.csv` text): the desired path, the trail while running or
-    /// stopping with its errors, and the pose of the last sample.
-    pub fn from_run_csv(
+    /// A recorded run (its rows): the desired path, the trail while running or stopping with
+    /// its errors, and the pose of the last row.
+    pub fn from_run(
         robot: &RobotDescription,
         outline_m: Vec<[f64; 2]>,
-        text: &str,
+        rows: &[RunRow],
     ) -> Result<Self, String> {
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().ok_or("empty CSV")?.split(',').collect();
-        let col = |name: &str| {
-            header
-                .iter()
-                .position(|h| *h == name)
-                .ok_or_else(|| format!("no column {name:?}"))
-        };
-        let [mode, xd, yd, x, y, ex, ey, q1, q2, q3] = [
-            "mode", "xd", "yd", "x", "y", "ex", "ey", "qa1", "qa2", "qa3",
-        ]
-        .map(col);
-        let (mode, xd, yd, x, y, ex, ey) = (mode?, xd?, yd?, x?, y?, ex?, ey?);
-        let q = [q1?, q2?, q3?];
+        let last = rows.last().ok_or("no samples")?;
         let mut scene = Self::at_rest(robot, outline_m, robot.home_m);
-        let mut last: Option<Vec<&str>> = None;
-        for (k, line) in lines.enumerate() {
-            let f: Vec<&str> = line.split(',').collect();
-            if f.len() < header.len() {
-                continue; // a row cut by a crash
-            }
-            let num = |i: usize| {
-                f[i].parse::<f64>()
-                    .map_err(|e| format!("row {}: column {}: {e}", k + 2, header[i]))
-            };
-            scene.path_m.push([num(xd)?, num(yd)?]);
-            if matches!(f[mode], "running" | "stopping") {
+        for r in rows {
+            scene.path_m.push([r.xd, r.yd]);
+            if matches!(r.mode, Mode::Running | Mode::Stopping) {
                 scene.trail.push(TrailPoint {
-                    position_m: [num(x)?, num(y)?],
-                    error_m: num(ex)?.hypot(num(ey)?),
+                    position_m: [r.x, r.y],
+                    error_m: r.ex.hypot(r.ey),
                 });
             }
-            last = Some(f);
         }
-        let last = last.ok_or("no samples")?;
-        let num = |i: usize| last[i].parse::<f64>().unwrap_or(0.0);
-        scene.angles_rad = q.map(num);
-        scene.position_m = [num(x), num(y)];
-        scene.reference_m = Some([num(xd), num(yd)]);
-        scene.error_m = [num(ex), num(ey)];
+        scene.angles_rad = [last.qa1, last.qa2, last.qa3];
+        scene.position_m = [last.x, last.y];
+        scene.reference_m = Some([last.xd, last.yd]);
+        scene.error_m = [last.ex, last.ey];
         scene.auto_error_scale();
         Ok(scene)
     }

@@ -10,7 +10,7 @@ use rerun::{LineStrips2D, Points2D, RecordingStream, RecordingStreamError, Scala
 use trident_control::Mechanism;
 
 use super::entities::{self as ent, point};
-use crate::runtime::{Mode, Sample};
+use trident_runtime::{Mode, Sample};
 
 /// What one cycle contributes to a recording.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

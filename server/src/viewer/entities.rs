@@ -20,7 +20,7 @@ use rerun::datatypes::Rgba32;
 use rerun::{LineStrips2D, Points2D, RecordingStream, RecordingStreamError, SeriesLines, TextLog};
 use trident_control::Mechanism;
 
-use crate::runtime::Mode;
+use trident_runtime::Mode;
 
 /// The sequence timeline: the loop's cycle number.
 pub const CYCLE_TIMELINE: &str = "cycle";

@@ -2,7 +2,7 @@
 //! for `GET /api/runs/{id}/recording.rrd`) and the offline experiment's runs
 //! (`trident experiment paper --rerun-save FILE`, one recording per run in one file).
 
-use nalgebra::{Vector2, Vector3};
+use nalgebra::Vector3;
 use rerun::sink::MemorySinkStorage;
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use trident_control::experiment::Run;
@@ -12,8 +12,9 @@ use trident_control::{Mechanism, RobotDescription};
 use super::ViewerError;
 use super::cycles::{CycleBatch, CycleRow, LoopTiming};
 use super::entities::{self, Level};
-use crate::recorder::{Manifest, path_points_of};
-use crate::runtime::{FaultKind, Mode};
+use crate::recorder::{Manifest, request_points};
+use crate::run_row::RunRow;
+use trident_runtime::{FaultKind, Mode};
 
 const BATCH_CYCLES: usize = 2000;
 
@@ -31,101 +32,23 @@ fn memory_recording(
         .map_err(err)
 }
 
-/// The columns of a recorded run's CSV that a recording needs.
-struct Columns {
-    seq: usize,
-    t: usize,
-    mode: usize,
-    fault: usize,
-    x: [usize; 2],
-    xd: [usize; 2],
-    e: [usize; 2],
-    tau: [usize; 3],
-    v: usize,
-    q: [usize; 3],
-    gains: usize,
-    trajectory: usize,
-    period_error_us: usize,
-    count: usize,
-}
-
-impl Columns {
-    fn of(header: &str) -> Result<Self, ViewerError> {
-        let names: Vec<&str> = header.split(',').collect();
-        let col = |name: &str| {
-            names
-                .iter()
-                .position(|h| *h == name)
-                .ok_or_else(|| ViewerError(format!("the run's CSV has no column {name:?}")))
-        };
-        Ok(Self {
-            seq: col("seq")?,
-            t: col("t")?,
-            mode: col("mode")?,
-            fault: col("fault")?,
-            x: [col("x")?, col("y")?],
-            xd: [col("xd")?, col("yd")?],
-            e: [col("ex")?, col("ey")?],
-            tau: [col("tau1")?, col("tau2")?, col("tau3")?],
-            v: col("V")?,
-            q: [col("qa1")?, col("qa2")?, col("qa3")?],
-            gains: col("gains_version")?,
-            trajectory: col("trajectory_version")?,
-            period_error_us: col("period_error_us")?,
-            count: names.len(),
-        })
+/// A run's row as a cycle of the recording.
+fn cycle_of(r: &RunRow) -> CycleRow {
+    CycleRow {
+        seq: r.seq,
+        time_s: r.t,
+        mode: r.mode,
+        position_m: r.position_m(),
+        reference_m: r.reference_m(),
+        error_m: r.error_m(),
+        torque_nm: r.torque_nm(),
+        lyapunov: r.lyapunov,
+        joint_angles_rad: r.joint_angles_rad(),
+        timing: Some(LoopTiming {
+            period_error_s: r.period_error_us * 1e-6,
+            compute_s: f64::NAN,
+        }),
     }
-}
-
-/// One parsed CSV row, with what the events need.
-struct CsvRow {
-    cycle: CycleRow,
-    fault: FaultKind,
-    gains_version: u64,
-    trajectory_version: u64,
-}
-
-fn parse_row(c: &Columns, line: &str, line_no: usize) -> Result<Option<CsvRow>, ViewerError> {
-    let f: Vec<&str> = line.split(',').collect();
-    if f.len() < c.count {
-        return Ok(None); // a row cut by a crash
-    }
-    let num = |i: usize| {
-        f[i].parse::<f64>()
-            .map_err(|e| ViewerError(format!("line {line_no}: column {i}: {e}")))
-    };
-    let int = |i: usize| {
-        f[i].parse::<u64>()
-            .map_err(|e| ViewerError(format!("line {line_no}: column {i}: {e}")))
-    };
-    let v2 = |i: [usize; 2]| -> Result<Vector2<f64>, ViewerError> {
-        Ok(Vector2::new(num(i[0])?, num(i[1])?))
-    };
-    let v3 = |i: [usize; 3]| -> Result<Vector3<f64>, ViewerError> {
-        Ok(Vector3::new(num(i[0])?, num(i[1])?, num(i[2])?))
-    };
-    let mode = Mode::from_name(f[c.mode])
-        .ok_or_else(|| ViewerError(format!("line {line_no}: unknown mode {:?}", f[c.mode])))?;
-    Ok(Some(CsvRow {
-        cycle: CycleRow {
-            seq: int(c.seq)?,
-            time_s: num(c.t)?,
-            mode,
-            position_m: v2(c.x)?,
-            reference_m: v2(c.xd)?,
-            error_m: v2(c.e)?,
-            torque_nm: v3(c.tau)?,
-            lyapunov: num(c.v)?,
-            joint_angles_rad: v3(c.q)?,
-            timing: Some(LoopTiming {
-                period_error_s: num(c.period_error_us)? * 1e-6,
-                compute_s: f64::NAN,
-            }),
-        },
-        fault: FaultKind::from_name(f[c.fault]).unwrap_or_default(),
-        gains_version: int(c.gains)?,
-        trajectory_version: int(c.trajectory)?,
-    }))
 }
 
 /// A recorded run as `.rrd` bytes: every row of its CSV as one cycle, its paths when their
@@ -135,24 +58,18 @@ pub fn run_to_rrd(
     robot: &RobotDescription,
     outline_m: &[[f64; 2]],
     manifest: &Manifest,
-    csv: &str,
+    rows: &[RunRow],
 ) -> Result<Vec<u8>, ViewerError> {
     let mechanism = Mechanism::from_description(robot);
     let (rec, storage) = memory_recording("trident", &manifest.id)?;
     entities::log_static_layout(&rec, &mechanism, outline_m).map_err(err)?;
-    let mut lines = csv.lines();
-    let columns = Columns::of(lines.next().ok_or_else(|| err("the run's CSV is empty"))?)?;
     let mut batch = CycleBatch::new(mechanism, BATCH_CYCLES);
-    let mut previous: Option<CsvRow> = None;
-    for (k, line) in lines.enumerate() {
-        let Some(row) = parse_row(&columns, line, k + 2)? else {
-            continue;
-        };
-        let c = &row.cycle;
-        let (mode_before, gains_before, trajectory_before) =
-            previous.as_ref().map_or((None, 0, 0), |p| {
-                (Some(p.cycle.mode), p.gains_version, p.trajectory_version)
-            });
+    let mut previous: Option<&RunRow> = None;
+    for row in rows {
+        let c = &cycle_of(row);
+        let (mode_before, gains_before, trajectory_before) = previous.map_or((None, 0, 0), |p| {
+            (Some(p.mode), p.gains_version, p.trajectory_version)
+        });
         if mode_before != Some(c.mode) || gains_before != row.gains_version {
             entities::set_cycle(&rec, c.seq, c.time_s);
         }
@@ -184,7 +101,7 @@ pub fn run_to_rrd(
             && let Some(path) = manifest
                 .trajectories
                 .get(&row.trajectory_version)
-                .and_then(|body| path_points_of(body, 400))
+                .and_then(|request| request_points(request, 400))
         {
             entities::set_cycle(&rec, c.seq, c.time_s);
             entities::log_path(&rec, &path).map_err(err)?;

@@ -1,17 +1,15 @@
 //! The rerun viewer as a sink for every control cycle, live or to a file, and `.rrd` exports.
 //!
 //! # Layout
-//! - [`target`]: where to send (`off | spawn | connect[=URL] | save=FILE`), pure parsing;
-//!   compiled with or without the `rerun` feature so configuration files always parse.
+//! - Where to send (`off | spawn | connect[=URL] | save=FILE`) is part of the configuration:
+//!   [`crate::config::RerunTarget`], parsed with or without the `rerun` feature.
 //! - `entities`: the recording's entity paths, timelines and static layout.
 //! - `cycles`: a control cycle as a row of columns; batches sent with `send_columns`.
 //! - `sink`: the live sink thread on the sample and event rings (`trident serve --rerun`).
 //! - `export`: a recorded run or the offline experiment as `.rrd` bytes.
 //!
-//! Everything but `target` needs the `rerun` cargo feature (on by default); without it,
+//! Everything here needs the `rerun` cargo feature (on by default); without it,
 //! asking for a sink or an export is an error that says how to get it.
-
-pub mod target;
 
 #[cfg(feature = "rerun")]
 pub mod cycles;
@@ -30,7 +28,7 @@ pub mod sink {
     use super::{SinkStats, ViewerError, unavailable};
     use crate::config::RerunConfig;
     use crate::recorder::Registry;
-    use crate::runtime::RuntimeHandle;
+    use trident_runtime::RuntimeHandle;
 
     /// Stands in for the rerun sink in a build without it.
     #[derive(Debug)]
@@ -58,7 +56,7 @@ pub mod sink {
 
 use std::sync::atomic::{AtomicBool, AtomicU64};
 
-pub use target::{DEFAULT_VIEWER_URL, RerunTarget, TargetError};
+pub use crate::config::{DEFAULT_VIEWER_URL, RerunTarget, TargetError};
 
 /// What the sink has done, readable from any thread (for `/api/metrics` and the tests).
 #[derive(Debug, Default)]
@@ -84,11 +82,9 @@ pub struct SinkStats {
 pub struct ViewerError(pub String);
 
 /// Whether this build has the rerun sink (the `rerun` cargo feature).
-pub const AVAILABLE: bool = cfg!(feature = "rerun");
+pub const AVAILABLE: bool = crate::config::RERUN_AVAILABLE;
 
 /// The error for a build without the `rerun` feature.
 pub fn unavailable() -> ViewerError {
-    ViewerError(
-        "this trident was built without rerun support; rebuild with the default features (cargo build --release)".into(),
-    )
+    ViewerError(crate::config::RERUN_UNAVAILABLE.into())
 }

@@ -23,7 +23,7 @@ use super::entities::{self, Level};
 use super::{RerunTarget, SinkStats, ViewerError};
 use crate::config::RerunConfig;
 use crate::recorder::Registry;
-use crate::runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
+use trident_runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
 
 /// Shares one gRPC sink between the recording (which sends through it) and the sink thread
 /// (which watches its connection state).
@@ -109,7 +109,7 @@ impl Link {
                 if !*was_connected {
                     *was_connected = true;
                     *reported_unreachable = false;
-                    eprintln!("trident: rerun: streaming every cycle to {url}");
+                    tracing::info!(target: "trident::rerun", "streaming every cycle to {url}");
                     return LinkChange::Up;
                 }
             }
@@ -117,8 +117,9 @@ impl Link {
                 // The SDK keeps dialling by itself; say so once.
                 if !*reported_unreachable && dialled.elapsed() >= retry {
                     *reported_unreachable = true;
-                    eprintln!(
-                        "trident: rerun: no viewer at {url} yet; still trying (cycles are dropped meanwhile, the loop is unaffected)"
+                    tracing::warn!(
+                        target: "trident::rerun",
+                        "no viewer at {url} yet; still trying (cycles are dropped meanwhile, the loop is unaffected)"
                     );
                 }
             }
@@ -126,8 +127,9 @@ impl Link {
                 if *was_connected {
                     *was_connected = false;
                     let why = reason.err().map_or("closed".to_string(), |e| e.to_string());
-                    eprintln!(
-                        "trident: rerun: viewer at {url} went away ({why}); redialling every {:.0} s",
+                    tracing::warn!(
+                        target: "trident::rerun",
+                        "viewer at {url} went away ({why}); redialling every {:.0} s",
                         retry.as_secs_f64()
                     );
                     *reported_unreachable = true;
@@ -183,7 +185,7 @@ impl Worker {
             }
             Err(e) => {
                 self.stats.cycles_dropped.fetch_add(n, Ordering::Relaxed);
-                eprintln!("trident: rerun: {e}");
+                tracing::error!(target: "trident::rerun", "{e}");
             }
         }
         self.stats
@@ -196,7 +198,7 @@ impl Worker {
         if let Err(e) =
             entities::log_static_layout(&self.rec, self.batch.mechanism(), &self.outline_m)
         {
-            eprintln!("trident: rerun: {e}");
+            tracing::error!(target: "trident::rerun", "{e}");
         }
         if let Some((_, path)) = &self.current_path {
             let _ = entities::log_path(&self.rec, path);
@@ -262,7 +264,7 @@ impl Worker {
             Ok(()) => {
                 self.stats.events_logged.fetch_add(1, Ordering::Relaxed);
             }
-            Err(err) => eprintln!("trident: rerun: {err}"),
+            Err(err) => tracing::error!(target: "trident::rerun", "{err}"),
         }
     }
 
@@ -340,7 +342,7 @@ impl Worker {
         match self.link {
             Link::File => {
                 if let Err(e) = self.rec.flush_blocking() {
-                    eprintln!("trident: rerun: writing the recording: {e}");
+                    tracing::error!(target: "trident::rerun", "writing the recording: {e}");
                 }
                 // Dropping the stream writes the file's footer.
                 drop(self.rec);
@@ -351,7 +353,7 @@ impl Worker {
                     rerun::sink::GrpcSinkConnectionState::Connected
                 ) && let Err(e) = self.rec.flush_with_timeout(Duration::from_secs(2))
                 {
-                    eprintln!("trident: rerun: the viewer did not take the last data: {e}");
+                    tracing::warn!(target: "trident::rerun", "the viewer did not take the last data: {e}");
                 }
                 // A slow viewer may still hold the SDK's drop (it flushes): not our shutdown's
                 // problem.
@@ -400,8 +402,9 @@ impl RerunSink {
                 let options = rerun::SpawnOptions::default();
                 let url = format!("rerun+http://{}/proxy", options.connect_addr());
                 if let Err(e) = rerun::spawn(&options) {
-                    eprintln!(
-                        "trident: rerun: cannot start the viewer ({e}); install it with `pip install rerun-sdk==0.36.3`. Waiting for one at {url}"
+                    tracing::error!(
+                        target: "trident::rerun",
+                        "cannot start the viewer ({e}); install it with `pip install rerun-sdk==0.36.3`. Waiting for one at {url}"
                     );
                 }
                 let link = grpc_link(&url)?;
@@ -445,7 +448,7 @@ impl RerunSink {
         Self::spawn(
             settings,
             model.dynamics.mechanism,
-            crate::api::routes::outline_of(model),
+            handle.workspace_outline().to_vec(),
             handle.subscribe(),
             handle.subscribe_events(),
             registry,

@@ -61,6 +61,7 @@ impl Default for Histogram {
 
 /// Quantiles of a histogram [µs].
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Quantiles {
     /// Values recorded.
     pub count: u64,
@@ -183,10 +184,17 @@ pub struct LoopStats {
     pub garbage_overflow: AtomicU64,
     /// The newest stop or e-stop ticket the loop has applied.
     pub stop_ticket_applied: AtomicU64,
+    /// `Drive::read` calls that failed.
+    pub drive_read_errors: AtomicU64,
+    /// `Drive::write` calls that failed.
+    pub drive_write_errors: AtomicU64,
+    /// `Drive::enable`, `disable` and `reset_fault` calls that failed.
+    pub drive_request_errors: AtomicU64,
 }
 
 /// A plain copy of [`LoopStats`] at one moment.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StatsSnapshot {
     /// Cycles run.
     pub cycles: u64,
@@ -200,6 +208,12 @@ pub struct StatsSnapshot {
     pub period_error_us: Quantiles,
     /// Compute time quantiles [µs].
     pub compute_us: Quantiles,
+    /// Failed drive reads.
+    pub drive_read_errors: u64,
+    /// Failed drive writes.
+    pub drive_write_errors: u64,
+    /// Failed drive requests (enable, disable, reset).
+    pub drive_request_errors: u64,
 }
 
 impl LoopStats {
@@ -212,6 +226,9 @@ impl LoopStats {
             max_consecutive_overruns: self.max_consecutive_overruns.load(Ordering::Relaxed),
             period_error_us: self.period_error.quantiles(),
             compute_us: self.compute.quantiles(),
+            drive_read_errors: self.drive_read_errors.load(Ordering::Relaxed),
+            drive_write_errors: self.drive_write_errors.load(Ordering::Relaxed),
+            drive_request_errors: self.drive_request_errors.load(Ordering::Relaxed),
         }
     }
 }

@@ -6,13 +6,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use nalgebra::Vector2;
-use trident::runtime::{
-    self, Command, LoadedTrajectory, Mode, RuntimeConfig, SimDrive, Stepper, VirtualClock,
-};
 use trident_control::trajectory::{CirclePath, CircleStart, Direction, Trajectory};
-use trident_control::{
-    Controller, ControllerConfig, ControllerGains, PlantConfig, RobotDescription,
-};
+use trident_control::{Controller, ControllerConfig, ControllerGains};
+use trident_runtime::{Command, Mode, SimRig, Stepper};
 
 struct Counting;
 
@@ -56,33 +52,20 @@ fn counted(stepper: &mut Stepper, n: usize) -> u64 {
 
 #[test]
 fn control_cycles_neither_allocate_nor_free() {
-    let robot = RobotDescription::default_robot();
-    let clock = VirtualClock::new();
-    let config = RuntimeConfig::default();
-    let drive = SimDrive::new(
-        &robot,
-        &PlantConfig::preset("paper").unwrap(),
-        config.period_s,
-    )
-    .unwrap()
-    .with_virtual_time(clock.clone());
-    let faults = drive.faults();
-    let (control_loop, handle) = runtime::build(
-        config,
-        &robot,
-        Box::new(drive),
-        ControllerConfig::new(ControllerGains::CT_PAPER),
-    )
-    .unwrap();
-    let mut stepper = Stepper::new(control_loop, &handle, clock);
+    let SimRig {
+        handle,
+        mut stepper,
+        faults,
+        ..
+    } = SimRig::paper(ControllerGains::CT_PAPER);
     let send = |c: Command| handle.send(c).unwrap();
+    // Planning and validation run on the caller's side (and may allocate there).
+    let plan = |t: Trajectory| Command::Load(Box::new(handle.plan(t, true).unwrap().loaded));
 
     send(Command::Enable);
     assert_eq!(counted(&mut stepper, 10), 0, "enable and hold");
-    send(Command::Load(Box::new(LoadedTrajectory {
-        trajectory: Trajectory::Circle(CirclePath::paper()),
-        approach: true,
-    })));
+    let load = plan(Trajectory::Circle(CirclePath::paper()));
+    send(load);
     send(Command::Start);
     assert_eq!(counted(&mut stepper, 600), 0, "approach and circle");
     assert_eq!(stepper.mode(), Mode::Running);
@@ -100,10 +83,8 @@ fn control_cycles_neither_allocate_nor_free() {
         CircleStart::Step,
     )
     .unwrap();
-    send(Command::Load(Box::new(LoadedTrajectory {
-        trajectory: Trajectory::Circle(other),
-        approach: true,
-    })));
+    let load = plan(Trajectory::Circle(other));
+    send(load);
     assert_eq!(counted(&mut stepper, 300), 0, "transfer and blend");
     send(Command::Stop);
     assert_eq!(counted(&mut stepper, 300), 0, "stop");

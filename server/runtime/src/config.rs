@@ -52,6 +52,9 @@ pub struct SafetyLimits {
     pub max_consecutive_overruns: u32,
     /// How long the drive may take to report enabled [s].
     pub enable_timeout_s: f64,
+    /// Failed drive exchanges (a read or a write) in a row before the communication fault
+    /// takes torque off.
+    pub max_consecutive_drive_errors: u32,
 }
 
 impl Default for SafetyLimits {
@@ -66,6 +69,7 @@ impl Default for SafetyLimits {
             margin_fraction: 0.5,
             max_consecutive_overruns: 20,
             enable_timeout_s: 1.0,
+            max_consecutive_drive_errors: 3,
         }
     }
 }
@@ -173,6 +177,11 @@ pub struct RuntimeConfig {
     pub blend_s: f64,
     /// How far a path may start from the current position without an approach move [m].
     pub start_tolerance_m: f64,
+    /// How far a replacement for a running trajectory may begin from the reference when the
+    /// loop takes it [m]: the caller plans its approach from the reference it last saw, which
+    /// moves on while it validates; the blend (`blend_s`) absorbs this much, beyond it the
+    /// load is refused.
+    pub replace_tolerance_m: f64,
     /// Velocity filter cut-off for encoder differences [Hz] (none: raw differences).
     pub velocity_cutoff_hz: Option<f64>,
     /// Samples the ring keeps for slow readers.
@@ -229,6 +238,7 @@ impl Default for RuntimeConfig {
             transfer_s: 0.02,
             blend_s: 0.2,
             start_tolerance_m: 1e-3,
+            replace_tolerance_m: 0.05,
             velocity_cutoff_hz: None,
             sample_ring_capacity: 16_384,
             event_ring_capacity: 1024,
@@ -308,6 +318,12 @@ impl RuntimeConfig {
             });
         }
         positive("limits.enable_timeout_s", l.enable_timeout_s)?;
+        if l.max_consecutive_drive_errors == 0 {
+            return Err(ConfigError {
+                key: "limits.max_consecutive_drive_errors".into(),
+                reason: "must be at least 1".into(),
+            });
+        }
         positive("stop.deceleration_m_s2", self.stop.deceleration_m_s2)?;
         positive("stop.jerk_m_s3", self.stop.jerk_m_s3)?;
         positive("stop.time_limit_s", self.stop.time_limit_s)?;
@@ -331,6 +347,7 @@ impl RuntimeConfig {
         non_negative("transfer_s", self.transfer_s)?;
         non_negative("blend_s", self.blend_s)?;
         positive("start_tolerance_m", self.start_tolerance_m)?;
+        positive("replace_tolerance_m", self.replace_tolerance_m)?;
         if let Some(hz) = self.velocity_cutoff_hz {
             positive("velocity_cutoff_hz", hz)?;
         }

@@ -46,15 +46,58 @@ pub struct DriveFeedback {
     pub fault_code: u16,
 }
 
-/// A per-cycle failure to talk to the drive (plain data: nothing to allocate).
+/// Why a drive call failed (plain data: nothing to allocate, so the loop can hold and count it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum DriveError {
-    /// The bus frame did not come back (lost, timed out, working counter wrong).
+    /// The bus exchange failed: the frame was lost or timed out, or a working counter was
+    /// wrong.
     #[error("drive communication failed")]
     Communication,
+    /// The drive refused the request (a state transition it does not allow now); the code is
+    /// the drive's own (CiA 402: its error code, 0 when it gives none).
+    #[error("the drive refused the request (code {code:#06x})")]
+    Refused {
+        /// The drive's code.
+        code: u16,
+    },
+    /// The drive is in fault with this code (CiA 402 object 0x603F).
+    #[error("the drive is in fault (code {code:#06x})")]
+    Fault {
+        /// The drive's fault code.
+        code: u16,
+    },
+    /// The drive did not answer or complete the request in time.
+    #[error("the drive did not answer in time")]
+    Timeout,
     /// Used before `start` or after `stop`.
     #[error("drive not started")]
     NotStarted,
+}
+
+impl DriveError {
+    /// A number for the error, carried as the detail of a communication fault: 1
+    /// communication, 2 refused, 3 fault, 4 timeout, 5 not started; plus the drive's code
+    /// × 16 where there is one.
+    pub fn code(self) -> u32 {
+        match self {
+            DriveError::Communication => 1,
+            DriveError::Refused { code } => 2 + 16 * code as u32,
+            DriveError::Fault { code } => 3 + 16 * code as u32,
+            DriveError::Timeout => 4,
+            DriveError::NotStarted => 5,
+        }
+    }
+}
+
+/// Why a drive did not start: the kind, and what the drive said (off the cycle, so it may
+/// allocate).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{error}: {detail}")]
+pub struct DriveStartError {
+    /// What kind of failure.
+    pub error: DriveError,
+    /// The drive's own description (which device, which object).
+    pub detail: String,
 }
 
 /// What a drive reports when it starts.
@@ -93,19 +136,27 @@ pub struct DriveInfo {
 ///
 /// A drive's own watchdog (the sync manager watchdog) removes torque if the loop stops writing;
 /// the loop's watchdog on `timestamp_ns` catches the other direction.
+///
+/// # Errors are never dropped
+/// Every per-cycle call returns a [`DriveError`]. The loop counts each failed call in
+/// [`LoopStats`](crate::LoopStats) (`drive_read_errors`, `drive_write_errors`,
+/// `drive_request_errors`), latches a `communication` fault (torque off) once
+/// `limits.max_consecutive_drive_errors` exchanges in a row have failed, and latches it at once
+/// when a request (enable, disable, reset) fails; [`DriveError::Fault`] latches a `drive` fault
+/// with the drive's code.
 pub trait Drive: Send {
     /// Bring the drive up; torque stays off.
-    fn start(&mut self) -> Result<DriveInfo, String>;
+    fn start(&mut self) -> Result<DriveInfo, DriveStartError>;
     /// This cycle's feedback into `feedback`.
     fn read(&mut self, time: &CycleTime, feedback: &mut DriveFeedback) -> Result<(), DriveError>;
     /// This cycle's torque command [N·m]; ignored by the drive unless it is enabled.
     fn write(&mut self, torque_nm: &Vector3<f64>) -> Result<(), DriveError>;
     /// Ask for torque on; `read` reports when it is.
-    fn enable(&mut self);
+    fn enable(&mut self) -> Result<(), DriveError>;
     /// Torque off now.
-    fn disable(&mut self);
+    fn disable(&mut self) -> Result<(), DriveError>;
     /// Clear a latched drive fault (torque stays off).
-    fn reset_fault(&mut self);
+    fn reset_fault(&mut self) -> Result<(), DriveError>;
     /// Torque off and shut down communication.
     fn stop(&mut self);
 }

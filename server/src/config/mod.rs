@@ -8,8 +8,12 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use trident_control::ControllerKind;
 
-use crate::runtime::RuntimeConfig;
-use crate::viewer::RerunTarget;
+use trident_runtime::RuntimeConfig;
+mod rerun_target;
+
+pub use rerun_target::{
+    DEFAULT_VIEWER_URL, RERUN_AVAILABLE, RERUN_UNAVAILABLE, RerunTarget, TargetError,
+};
 
 /// Tokens of the two roles.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -207,6 +211,10 @@ pub enum ConfigFileError {
     },
 }
 
+/// Lowest stream rate [Hz]: slower clients poll `/api/state` (and `1 / rate` stays a sane
+/// interval).
+pub const MIN_STREAM_RATE_HZ: f64 = 1.0;
+
 fn invalid(key: &str, reason: impl Into<String>) -> ConfigFileError {
     ConfigFileError::Invalid {
         key: key.into(),
@@ -274,8 +282,17 @@ impl ServerConfig {
                 "must differ from the operator token",
             ));
         }
-        positive("stream.default_rate_hz", self.stream.default_rate_hz)?;
-        positive("stream.max_rate_hz", self.stream.max_rate_hz)?;
+        for (key, hz) in [
+            ("stream.default_rate_hz", self.stream.default_rate_hz),
+            ("stream.max_rate_hz", self.stream.max_rate_hz),
+        ] {
+            if !(hz.is_finite() && hz >= MIN_STREAM_RATE_HZ) {
+                return Err(invalid(
+                    key,
+                    format!("must be at least {} Hz, got {hz}", MIN_STREAM_RATE_HZ),
+                ));
+            }
+        }
         if self.stream.default_rate_hz > self.stream.max_rate_hz {
             return Err(invalid(
                 "stream.default_rate_hz",
@@ -326,8 +343,8 @@ impl ServerConfig {
             ));
         }
         positive("rerun.retry_interval_s", self.rerun.retry_interval_s)?;
-        if self.rerun.target != RerunTarget::Off && !crate::viewer::AVAILABLE {
-            return Err(invalid("rerun.target", crate::viewer::unavailable().0));
+        if self.rerun.target != RerunTarget::Off && !RERUN_AVAILABLE {
+            return Err(invalid("rerun.target", RERUN_UNAVAILABLE));
         }
         Ok(())
     }
@@ -339,7 +356,7 @@ mod tests {
 
     #[test]
     fn the_shipped_default_file_parses_to_the_defaults() {
-        let text = include_str!("../../assets/trident.toml");
+        let text = include_str!("../../../assets/trident.toml");
         let c = ServerConfig::from_toml_str(text, Path::new("trident.toml")).unwrap();
         c.validate().unwrap();
         assert_eq!(c, ServerConfig::default());

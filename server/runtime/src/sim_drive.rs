@@ -8,7 +8,9 @@ use trident_control::RobotDescription;
 use trident_control::plant::{Plant, PlantConfig, PlantError};
 
 use super::clock::VirtualClock;
-use super::drive::{CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveState};
+use super::drive::{
+    CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
+};
 
 /// Fault code the simulated drive reports when its plant cannot continue (the mechanism left
 /// its reachable workspace or the state became non-finite).
@@ -29,6 +31,9 @@ pub struct FaultInjector {
     clamped_joint: AtomicU8,
     force_x_bits: AtomicU64,
     force_y_bits: AtomicU64,
+    failed_writes: AtomicU32,
+    failed_reads: AtomicU32,
+    refuse_requests: AtomicBool,
 }
 
 impl FaultInjector {
@@ -66,6 +71,18 @@ impl FaultInjector {
         self.force_y_bits
             .store(force_n.y.to_bits(), Ordering::Release);
     }
+    /// The next `n` writes fail with [`DriveError::Communication`] (the torque is not applied).
+    pub fn fail_writes(&self, n: u32) {
+        self.failed_writes.store(n, Ordering::Release);
+    }
+    /// The next `n` reads fail with [`DriveError::Communication`].
+    pub fn fail_reads(&self, n: u32) {
+        self.failed_reads.store(n, Ordering::Release);
+    }
+    /// Enable, disable and reset requests fail with [`DriveError::Refused`] while on.
+    pub fn set_refuse_requests(&self, on: bool) {
+        self.refuse_requests.store(on, Ordering::Release);
+    }
     /// Remove every injected fault (a latched drive fault still needs a reset).
     pub fn clear(&self) {
         self.set_stale_feedback(false);
@@ -74,6 +91,22 @@ impl FaultInjector {
         self.set_stalled_write(0.0);
         self.set_clamped_joint(None);
         self.set_external_force(Vector2::zeros());
+        self.fail_writes(0);
+        self.fail_reads(0);
+        self.set_refuse_requests(false);
+    }
+    /// Take one injected failure from `counter`, if any is left.
+    fn take(counter: &AtomicU32) -> bool {
+        counter
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| n.checked_sub(1))
+            .is_ok()
+    }
+    fn refused(&self) -> Result<(), DriveError> {
+        if self.refuse_requests.load(Ordering::Acquire) {
+            Err(DriveError::Refused { code: 0 })
+        } else {
+            Ok(())
+        }
     }
     fn external_force(&self) -> Vector2<f64> {
         Vector2::new(
@@ -151,7 +184,7 @@ impl SimDrive {
 }
 
 impl Drive for SimDrive {
-    fn start(&mut self) -> Result<DriveInfo, String> {
+    fn start(&mut self) -> Result<DriveInfo, DriveStartError> {
         self.started = true;
         Ok(DriveInfo {
             name: "simulated robot".into(),
@@ -165,6 +198,9 @@ impl Drive for SimDrive {
             return Err(DriveError::NotStarted);
         }
         let faults = self.faults.clone();
+        if FaultInjector::take(&faults.failed_reads) {
+            return Err(DriveError::Communication);
+        }
         let injected = faults.drive_fault.swap(0, Ordering::AcqRel);
         if injected != 0 {
             self.fail(injected as u16);
@@ -237,34 +273,55 @@ impl Drive for SimDrive {
                 None => std::thread::sleep(std::time::Duration::from_nanos(stall_ns)),
             }
         }
+        if FaultInjector::take(&self.faults.failed_writes) {
+            // A lost frame: the drive keeps its previous command until its own watchdog.
+            return Err(DriveError::Communication);
+        }
         if self.state == DriveState::Enabled {
             self.command_nm = *torque_nm;
         }
         Ok(())
     }
 
-    fn enable(&mut self) {
-        if self.state == DriveState::Disabled {
-            self.state = DriveState::Enabling;
+    fn enable(&mut self) -> Result<(), DriveError> {
+        self.faults.refused()?;
+        match self.state {
+            DriveState::Disabled => self.state = DriveState::Enabling,
+            DriveState::Fault => {
+                return Err(DriveError::Fault {
+                    code: self.fault_code,
+                });
+            }
+            DriveState::Enabling | DriveState::Enabled => {}
         }
+        Ok(())
     }
 
-    fn disable(&mut self) {
+    fn disable(&mut self) -> Result<(), DriveError> {
+        // Torque off always happens on the simulated power stage; a refusal is still reported.
         if self.state != DriveState::Fault {
             self.state = DriveState::Disabled;
         }
         self.command_nm = Vector3::zeros();
+        self.faults.refused()
     }
 
-    fn reset_fault(&mut self) {
+    fn reset_fault(&mut self) -> Result<(), DriveError> {
+        self.faults.refused()?;
         if self.state == DriveState::Fault {
             self.state = DriveState::Disabled;
             self.fault_code = 0;
         }
+        Ok(())
     }
 
     fn stop(&mut self) {
-        self.disable();
+        self.state = if self.state == DriveState::Fault {
+            DriveState::Fault
+        } else {
+            DriveState::Disabled
+        };
+        self.command_nm = Vector3::zeros();
         self.started = false;
     }
 }

@@ -1,4 +1,6 @@
-//! Request bodies of the API, parsed and turned into the control core's types (pure: no I/O).
+//! Request bodies of the API — also the manifest's record of what ran — parsed and turned into
+//! the control core's types (pure: no I/O). Errors are [`RequestError`]s (the API answers them
+//! 422 naming the field).
 
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
@@ -8,11 +10,44 @@ use trident_control::trajectory::{
     CirclePath, CircleStart, Direction, LinePath, MotionLimits, Trajectory, WaypointPath,
 };
 use trident_control::{ControllerGains, ControllerKind};
+use utoipa::ToSchema;
 
-use super::error::ApiError;
+/// The longest path a request may ask for [s]: validation and the preview sample the whole
+/// path, so an unbounded one would be unbounded work.
+pub const MAX_TRAJECTORY_DURATION_S: f64 = 600.0;
+
+/// A request's values are unacceptable: a machine-readable code, what was wrong, and the
+/// field at fault where there is one.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
+pub struct RequestError {
+    /// E.g. `invalid_gains`, `invalid_trajectory`.
+    pub code: &'static str,
+    /// For a human.
+    pub message: String,
+    /// The request field that caused it (e.g. `gains.a1`).
+    pub field: Option<String>,
+}
+
+impl RequestError {
+    /// An error with this code and message.
+    pub fn new(code: &'static str, message: impl Into<String>) -> Self {
+        Self {
+            code,
+            message: message.into(),
+            field: None,
+        }
+    }
+
+    /// Name the field at fault.
+    pub fn with_field(mut self, field: impl Into<String>) -> Self {
+        self.field = Some(field.into());
+        self
+    }
+}
 
 /// One number for both axes, or one per axis.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum Per2 {
     /// Both.
@@ -31,7 +66,7 @@ impl Per2 {
 }
 
 /// One number for all three actuators, or one each.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum Per3 {
     /// All.
@@ -50,7 +85,7 @@ impl Per3 {
 }
 
 /// NCT gains (task space, per axis).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NctGainsBody {
     /// Proportional coefficient [1/s² in the linear zone].
@@ -68,7 +103,7 @@ pub struct NctGainsBody {
 }
 
 /// NPD gains (joint space, per actuator).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NpdGainsBody {
     /// [N·m/rad in the linear zone].
@@ -86,7 +121,7 @@ pub struct NpdGainsBody {
 }
 
 /// CT gains.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CtGainsBody {
     /// Klp [1/s²].
@@ -96,7 +131,7 @@ pub struct CtGainsBody {
 }
 
 /// APD gains (task-space force law).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ApdGainsBody {
     /// [N/m].
@@ -106,7 +141,7 @@ pub struct ApdGainsBody {
 }
 
 /// PD gains (joint space).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PdGainsBody {
     /// [N·m/rad].
@@ -116,7 +151,7 @@ pub struct PdGainsBody {
 }
 
 /// `PUT /api/controller`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(
     tag = "kind",
     content = "gains",
@@ -156,7 +191,7 @@ fn npd_axes<const N: usize>(
 
 impl ControllerBody {
     /// The core's gains, validated; a bad one names its field (`gains.a1`, `gains.kp[1]`).
-    pub fn to_gains(self) -> Result<ControllerGains, ApiError> {
+    pub fn to_gains(self) -> Result<ControllerGains, RequestError> {
         let gains = match self {
             ControllerBody::Nct(g) => ControllerGains::Nct(npd_axes(
                 g.kp.values(),
@@ -190,8 +225,7 @@ impl ControllerBody {
         gains.validate().map_err(|e| {
             // The core names NPD axes as `a1[0]`; the API's field is the gain.
             let name = e.field.split('[').next().unwrap_or(&e.field).to_string();
-            ApiError::unprocessable("invalid_gains", e.to_string())
-                .with_field(format!("gains.{name}"))
+            RequestError::new("invalid_gains", e.to_string()).with_field(format!("gains.{name}"))
         })?;
         Ok(gains)
     }
@@ -252,19 +286,19 @@ pub fn gain_bounds(kind: ControllerKind) -> Vec<(&'static str, f64, f64)> {
     }
 }
 
-fn point(field: &str, p: [f64; 2]) -> Result<Vector2<f64>, ApiError> {
+fn point(field: &str, p: [f64; 2]) -> Result<Vector2<f64>, RequestError> {
     if p.iter().all(|v| v.is_finite()) {
         Ok(Vector2::from(p))
     } else {
         Err(
-            ApiError::unprocessable("invalid_trajectory", format!("`{field}` must be finite"))
+            RequestError::new("invalid_trajectory", format!("`{field}` must be finite"))
                 .with_field(field),
         )
     }
 }
 
 /// `POST /api/trajectory`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum TrajectoryBody {
     /// The paper's line.
@@ -335,13 +369,13 @@ pub enum TrajectoryBody {
     },
 }
 
-fn trajectory_error(e: trident_control::trajectory::TrajectoryError) -> ApiError {
+fn trajectory_error(e: trident_control::trajectory::TrajectoryError) -> RequestError {
     use trident_control::trajectory::TrajectoryError as E;
     let field = match &e {
         E::Invalid { field, .. } => Some(field.clone()),
         _ => None,
     };
-    let error = ApiError::unprocessable("invalid_trajectory", e.to_string());
+    let error = RequestError::new("invalid_trajectory", e.to_string());
     match field {
         Some(f) => error.with_field(f),
         None => error,
@@ -371,8 +405,23 @@ impl TrajectoryBody {
         }
     }
 
-    /// Build the trajectory (parameter checks; the path is validated against the robot later).
-    pub fn to_trajectory(&self) -> Result<Trajectory, ApiError> {
+    /// Build the trajectory (parameter checks, and at most [`MAX_TRAJECTORY_DURATION_S`]; the
+    /// path is validated against the robot later).
+    pub fn to_trajectory(&self) -> Result<Trajectory, RequestError> {
+        let trajectory = self.build()?;
+        let duration_s = trajectory.duration_s();
+        if !(duration_s.is_finite() && duration_s <= MAX_TRAJECTORY_DURATION_S) {
+            return Err(RequestError::new(
+                "invalid_trajectory",
+                format!(
+                    "the path would take {duration_s:.1} s; at most {MAX_TRAJECTORY_DURATION_S} s (raise the speed or shorten the path)"
+                ),
+            ));
+        }
+        Ok(trajectory)
+    }
+
+    fn build(&self) -> Result<Trajectory, RequestError> {
         let limits = |vmax: f64, amax: f64, jmax: f64| MotionLimits {
             max_velocity: vmax,
             max_acceleration: amax,
@@ -409,7 +458,7 @@ impl TrajectoryBody {
                     None | Some("ccw") => Direction::Ccw,
                     Some("cw") => Direction::Cw,
                     Some(other) => {
-                        return Err(ApiError::unprocessable(
+                        return Err(RequestError::new(
                             "invalid_trajectory",
                             format!("`direction` must be \"ccw\" or \"cw\", got {other:?}"),
                         )
@@ -453,6 +502,7 @@ impl TrajectoryBody {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::api::error::ApiError;
 
     #[test]
     fn nct_gains_take_numbers_or_pairs_and_name_a_bad_field() {
@@ -470,7 +520,7 @@ mod tests {
         .unwrap();
         let e = bad.to_gains().unwrap_err();
         assert_eq!(e.field.as_deref(), Some("gains.a1"));
-        assert_eq!(e.status, 422);
+        assert_eq!(ApiError::from(e.clone()).status, 422);
         assert!(
             serde_json::from_str::<ControllerBody>(
                 r#"{"kind":"ct","gains":{"klp":1,"kld":1,"extra":1}}"#
@@ -507,7 +557,7 @@ mod tests {
         )
         .unwrap();
         let e = t.to_trajectory().unwrap_err();
-        assert_eq!(e.status, 422);
+        assert_eq!(ApiError::from(e.clone()).status, 422);
         assert!(e.field.is_some(), "{e:?}");
         assert!(serde_json::from_str::<TrajectoryBody>(r#"{"kind":"spiral"}"#).is_err());
     }

@@ -10,20 +10,35 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use crossbeam_queue::ArrayQueue;
 use nalgebra::Vector2;
 use serde::Serialize;
 use trident_control::Controller;
-use trident_control::trajectory::Trajectory;
+use trident_control::trajectory::{LinePath, Trajectory};
 
 use super::sample::Mode;
+use super::timing::LoopStats;
 
-/// A trajectory accepted by validation, ready for the loop.
+/// A trajectory and the approach move to it, both validated on the caller's side against
+/// reach, singularity margins and limits (see [`RuntimeHandle::plan`](crate::RuntimeHandle::plan)).
+/// The loop runs exactly this motion, or refuses: it never plans a move of its own.
 #[derive(Debug, Clone)]
 pub struct LoadedTrajectory {
     /// The path.
     pub trajectory: Trajectory,
-    /// Prepend a jerk-limited move from wherever the robot is to the path's start.
-    pub approach: bool,
+    /// The jerk-limited move from where the loop held the robot when this was planned to the
+    /// path's start; `None` when the path starts there.
+    pub approach: Option<LinePath>,
+}
+
+impl LoadedTrajectory {
+    /// Where this motion begins: the approach's start, or the path's.
+    pub fn begins_at_m(&self) -> Vector2<f64> {
+        match &self.approach {
+            Some(a) => a.from_m(),
+            None => self.trajectory.start_m(),
+        }
+    }
 }
 
 /// What the loop can be asked to do.
@@ -91,13 +106,13 @@ pub enum Refusal {
     /// Start with no trajectory loaded.
     #[error("no trajectory is loaded")]
     NoTrajectory,
-    /// The path starts away from where the robot is, and no approach move was asked for.
-    #[error(
-        "the path starts {distance_m:.4} m from the current position; load it with an approach move"
-    )]
+    /// The motion does not begin where the robot is.
+    #[error("{}", start_away_text(*distance_m, *cause))]
     StartAway {
         /// How far [m].
         distance_m: f64,
+        /// Why that stops it.
+        cause: StartAwayReason,
     },
     /// A jog faster than allowed.
     #[error("jog speed {speed_m_s:.3} m/s is above the limit {limit_m_s:.3} m/s")]
@@ -113,6 +128,34 @@ pub enum Refusal {
     /// A stop or e-stop requested after this command was queued cancelled it.
     #[error("cancelled by a stop requested after it")]
     Cancelled,
+    /// The drive refused or failed the request (a fault is latched where it must be).
+    #[error("the drive failed the request (drive error {code})")]
+    Drive {
+        /// [`DriveError::code`](crate::DriveError::code).
+        code: u32,
+    },
+}
+
+/// Why a motion that begins away from the robot was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StartAwayReason {
+    /// The path starts away from the robot and no approach move was asked for.
+    NoApproach,
+    /// The robot is no longer where the loaded motion (its approach move, or the path)
+    /// was planned to begin: it moved (jog, stop, fault) since the trajectory was loaded.
+    MovedSinceLoad,
+}
+
+fn start_away_text(distance_m: f64, cause: StartAwayReason) -> String {
+    match cause {
+        StartAwayReason::NoApproach => format!(
+            "the path starts {distance_m:.4} m from the current position; load it with an approach move"
+        ),
+        StartAwayReason::MovedSinceLoad => format!(
+            "the robot is {distance_m:.4} m from where the loaded motion was planned to begin (it moved since the trajectory was loaded); load it again"
+        ),
+    }
 }
 
 const ACCEPTED: u8 = 1;
@@ -150,7 +193,7 @@ impl AnswerSlot {
             Refusal::NotEnabled { mode } => (0, mode as u8, 0.0),
             Refusal::NotAllowed { mode } => (1, mode as u8, 0.0),
             Refusal::NoTrajectory => (2, 0, 0.0),
-            Refusal::StartAway { distance_m } => (3, 0, distance_m),
+            Refusal::StartAway { distance_m, cause } => (3, cause as u8, distance_m),
             // The limit is the configured one; the caller knows it, only the speed travels.
             Refusal::JogTooFast {
                 speed_m_s,
@@ -162,6 +205,7 @@ impl AnswerSlot {
             ),
             Refusal::Blending => (5, 0, 0.0),
             Refusal::Cancelled => (6, 0, 0.0),
+            Refusal::Drive { code } => (7, 0, code as f64),
         };
         self.code.store(code, Ordering::Relaxed);
         self.mode.store(mode, Ordering::Relaxed);
@@ -180,12 +224,20 @@ impl AnswerSlot {
                     0 => Refusal::NotEnabled { mode },
                     1 => Refusal::NotAllowed { mode },
                     2 => Refusal::NoTrajectory,
-                    3 => Refusal::StartAway { distance_m: value },
+                    3 => Refusal::StartAway {
+                        distance_m: value,
+                        cause: if self.mode.load(Ordering::Relaxed) == 0 {
+                            StartAwayReason::NoApproach
+                        } else {
+                            StartAwayReason::MovedSinceLoad
+                        },
+                    },
                     4 => Refusal::JogTooFast {
                         speed_m_s: value,
                         limit_m_s: self.mode.load(Ordering::Relaxed) as f64 / 100.0,
                     },
                     5 => Refusal::Blending,
+                    7 => Refusal::Drive { code: value as u32 },
                     _ => Refusal::Cancelled,
                 }))
             }
@@ -252,6 +304,31 @@ pub enum Garbage {
     Controller(Box<Controller>),
 }
 
+/// The loop's way out for what it lets go of: pushed onto the garbage queue, dropped by the
+/// callers ([`RuntimeHandle::collect_garbage`](crate::RuntimeHandle::collect_garbage)).
+pub(crate) struct Retirer {
+    pub garbage: Arc<ArrayQueue<Garbage>>,
+    pub stats: Arc<LoopStats>,
+}
+
+impl Retirer {
+    /// Hand `garbage` back to be dropped off the control thread.
+    pub fn retire(&self, garbage: Garbage) {
+        if let Err(garbage) = self.garbage.push(garbage) {
+            // The caller side has not collected for a long time; dropping here is the lesser evil.
+            self.stats.garbage_overflow.fetch_add(1, Ordering::Relaxed);
+            drop(garbage);
+        }
+    }
+
+    /// Retire a trajectory, if there is one.
+    pub fn retire_trajectory(&self, trajectory: Option<Box<LoadedTrajectory>>) {
+        if let Some(t) = trajectory {
+            self.retire(Garbage::Trajectory(t));
+        }
+    }
+}
+
 /// A command in flight: wait for its answer.
 #[derive(Debug, Clone)]
 pub struct PendingAnswer {
@@ -299,13 +376,23 @@ mod tests {
                 mode: Mode::Running,
             },
             Refusal::NoTrajectory,
-            Refusal::StartAway { distance_m: 0.0125 },
+            Refusal::StartAway {
+                distance_m: 0.0125,
+                cause: StartAwayReason::NoApproach,
+            },
+            Refusal::StartAway {
+                distance_m: 0.03,
+                cause: StartAwayReason::MovedSinceLoad,
+            },
             Refusal::JogTooFast {
                 speed_m_s: 0.4,
                 limit_m_s: 0.25,
             },
             Refusal::Blending,
             Refusal::Cancelled,
+            Refusal::Drive {
+                code: 2 + 16 * 0x8130,
+            },
         ];
         for r in refusals {
             let slot = AnswerSlot::default();

@@ -10,6 +10,7 @@ use super::ring::Record;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 #[repr(u8)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Mode {
     /// Torque off.
     #[default]
@@ -81,6 +82,7 @@ impl Mode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 #[repr(u8)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum FaultKind {
     /// No fault.
     #[default]
@@ -105,11 +107,13 @@ pub enum FaultKind {
     EnableTimeout = 9,
     /// A controlled stop did not reach standstill in time.
     StopTimeout = 10,
+    /// Drive calls failed: several exchanges in a row, or a request (enable, disable, reset).
+    Communication = 11,
 }
 
 impl FaultKind {
     /// Every kind, in code order.
-    pub const ALL: [FaultKind; 11] = [
+    pub const ALL: [FaultKind; 12] = [
         FaultKind::None,
         FaultKind::FollowingError,
         FaultKind::NonFinite,
@@ -121,6 +125,7 @@ impl FaultKind {
         FaultKind::Overruns,
         FaultKind::EnableTimeout,
         FaultKind::StopTimeout,
+        FaultKind::Communication,
     ];
 
     /// From its code; unknown codes read as `None`.
@@ -147,6 +152,7 @@ impl FaultKind {
             FaultKind::Overruns => "overruns",
             FaultKind::EnableTimeout => "enable-timeout",
             FaultKind::StopTimeout => "stop-timeout",
+            FaultKind::Communication => "communication",
         }
     }
 
@@ -164,6 +170,7 @@ impl FaultKind {
             FaultKind::Overruns => "consecutive overruns",
             FaultKind::EnableTimeout => "waited [s]",
             FaultKind::StopTimeout => "speed at timeout [m/s]",
+            FaultKind::Communication => "DriveError::code of the last failure",
         }
     }
 }

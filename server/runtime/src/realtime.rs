@@ -7,6 +7,7 @@ use super::config::RealtimeConfig;
 /// The outcome of one request.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 #[serde(tag = "status", content = "detail", rename_all = "kebab-case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Grant {
     /// Not asked for.
     NotRequested,
@@ -35,6 +36,7 @@ impl std::fmt::Display for Grant {
 
 /// What the loop thread got.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RealtimeReport {
     /// SCHED_FIFO priority.
     pub fifo: Grant,

@@ -8,6 +8,12 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+/// Whether this build has the rerun sink (the `rerun` cargo feature).
+pub const RERUN_AVAILABLE: bool = cfg!(feature = "rerun");
+
+/// Why a target other than `off` is refused in a build without the `rerun` feature.
+pub const RERUN_UNAVAILABLE: &str = "this trident was built without rerun support; rebuild with the default features (cargo build --release)";
+
 /// rerun's own default: a viewer started with `rerun` listens here.
 pub const DEFAULT_VIEWER_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
 

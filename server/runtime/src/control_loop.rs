@@ -1,0 +1,619 @@
+//! One control cycle: read the drive → estimate → supervise → reference → controller → limits →
+//! write → publish. [`ControlLoop::cycle`] allocates nothing, takes no lock, logs nothing and
+//! does no I/O beyond the drive.
+//!
+//! The loop is made of its parts: the [`Supervisor`] (mode, fault, checks), the
+//! [`ActiveMotion`] (hold, path, jog and the loaded trajectories), the [`ControllerSlot`]
+//! (controller and bumpless transfer), the [`Publisher`] (sample and event rings), and the drive
+//! with the estimator. This file wires them in the cycle's order and applies the supervisor's
+//! verdicts.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+
+use crossbeam_queue::ArrayQueue;
+use nalgebra::{Vector2, Vector3};
+use trident_control::estimation::{Estimate, Estimator};
+use trident_control::kinematics::{Mechanism, SingularityMargins};
+use trident_control::plant::EncoderReading;
+use trident_control::{ControlInput, Controller, MeasuredState, Status, controller::ControlFault};
+
+use super::active_motion::{ActiveMotion, Tolerances};
+use super::command::{Answer, Command, Envelope, Garbage, Refusal, Retirer, StopRequests};
+use super::config::{FaultReaction, RuntimeConfig};
+use super::controller_slot::ControllerSlot;
+use super::drive::{CycleTime, Drive, DriveError, DriveFeedback};
+use super::publish::Publisher;
+use super::ring::RingWriter;
+use super::sample::{Event, EventKind, FaultKind, Mode, Sample, flags};
+use super::supervisor::{Supervisor, Trip, Verdict};
+use super::timing::LoopStats;
+
+/// Commands taken from the queue per cycle at most (the rest wait for the next cycle).
+pub const MAX_COMMANDS_PER_CYCLE: usize = 8;
+
+/// What the scheduler measured about the cycle that is starting.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CycleTiming {
+    /// This cycle's start minus its deadline [s].
+    pub period_error_s: f64,
+    /// The previous cycle's compute time [s].
+    pub previous_compute_s: f64,
+    /// Overruns in a row up to the previous cycle.
+    pub consecutive_overruns: u64,
+}
+
+/// The loop's whole state. Built by [`crate::build`]; run by [`crate::Runtime`] on its own
+/// thread or stepped by [`crate::Stepper`] on a virtual clock.
+pub struct ControlLoop {
+    config: RuntimeConfig,
+    mechanism: Mechanism,
+    path_margins: SingularityMargins,
+    drive: Box<dyn Drive>,
+    estimator: Estimator,
+    feedback: DriveFeedback,
+    previous_timestamp_ns: u64,
+    estimate: Estimate,
+    supervisor: Supervisor,
+    motion: ActiveMotion,
+    controller: ControllerSlot,
+    publisher: Publisher,
+    time_s: f64,
+    queue: Arc<ArrayQueue<Envelope>>,
+    stops: Arc<StopRequests>,
+    applied_stop: u64,
+    applied_estop: u64,
+    out: Retirer,
+}
+
+/// The parts [`ControlLoop::new`] takes.
+pub(crate) struct LoopParts {
+    pub config: RuntimeConfig,
+    pub mechanism: Mechanism,
+    pub path_margins: SingularityMargins,
+    pub torque_limit_nm: f64,
+    pub drive: Box<dyn Drive>,
+    pub estimator: Estimator,
+    pub controller: Box<Controller>,
+    pub home_m: Vector2<f64>,
+    pub queue: Arc<ArrayQueue<Envelope>>,
+    pub garbage: Arc<ArrayQueue<Garbage>>,
+    pub stops: Arc<StopRequests>,
+    pub samples: RingWriter<Sample>,
+    pub events: RingWriter<Event>,
+    pub stats: Arc<LoopStats>,
+}
+
+impl ControlLoop {
+    pub(crate) fn new(p: LoopParts) -> Self {
+        Self {
+            supervisor: Supervisor::new(p.config.limits, p.config.reactions, p.path_margins),
+            motion: ActiveMotion::new(p.home_m),
+            controller: ControllerSlot::new(p.controller, p.torque_limit_nm, p.config.transfer_s),
+            publisher: Publisher::new(p.samples, p.events),
+            path_margins: p.path_margins,
+            config: p.config,
+            mechanism: p.mechanism,
+            drive: p.drive,
+            estimator: p.estimator,
+            feedback: DriveFeedback::default(),
+            previous_timestamp_ns: 0,
+            estimate: Estimate {
+                position_m: p.home_m,
+                ..Estimate::default()
+            },
+            time_s: 0.0,
+            queue: p.queue,
+            stops: p.stops,
+            applied_stop: 0,
+            applied_estop: 0,
+            out: Retirer {
+                garbage: p.garbage,
+                stats: p.stats,
+            },
+        }
+    }
+
+    /// The mode now.
+    pub fn mode(&self) -> Mode {
+        self.supervisor.mode
+    }
+
+    /// The drive (to stop it when the loop ends).
+    pub fn drive_mut(&mut self) -> &mut dyn Drive {
+        self.drive.as_mut()
+    }
+
+    fn stats(&self) -> &LoopStats {
+        &self.out.stats
+    }
+
+    fn event(&mut self, kind: EventKind) {
+        self.publisher.event(self.time_s, kind);
+    }
+
+    fn set_mode(&mut self, mode: Mode) {
+        let from = self.supervisor.mode;
+        if mode != from {
+            self.supervisor.mode = mode;
+            self.event(EventKind::ModeChanged { from, to: mode });
+        }
+    }
+
+    fn tolerances(&self) -> Tolerances {
+        Tolerances {
+            start_m: self.config.start_tolerance_m,
+            replace_m: self.config.replace_tolerance_m,
+        }
+    }
+
+    /// Latch `trip`. A controlled-stop reaction only applies while under control.
+    fn latch(&mut self, trip: Trip) {
+        if !self.supervisor.can_latch() {
+            return;
+        }
+        let controlled = trip.reaction == FaultReaction::StopThenTorqueOff
+            && self.supervisor.mode.is_controlled();
+        self.supervisor.fault = trip.kind;
+        self.set_mode(Mode::Fault);
+        self.event(EventKind::Fault {
+            kind: trip.kind,
+            controlled_stop: controlled,
+            detail: trip.detail,
+        });
+        if controlled {
+            self.supervisor.fault_stop = true;
+            self.begin_stop();
+        } else {
+            self.torque_off();
+        }
+    }
+
+    /// A drive request (enable, disable, reset) failed: counted, and the fault it stands for
+    /// is latched (torque off).
+    fn request_failed(&mut self, error: DriveError) {
+        self.stats()
+            .drive_request_errors
+            .fetch_add(1, Ordering::Relaxed);
+        self.latch(Trip::drive(error));
+    }
+
+    fn torque_off(&mut self) {
+        self.supervisor.fault_stop = false;
+        let disabled = self.drive.disable();
+        self.motion.hold_at(self.estimate.position_m, &self.out);
+        if let Err(e) = disabled {
+            self.request_failed(e);
+        }
+    }
+
+    fn begin_stop(&mut self) {
+        self.supervisor.stop_started_s = self.time_s;
+        self.motion.brake(&self.config.stop);
+    }
+
+    fn answer(result: Result<u64, Refusal>) -> Answer {
+        match result {
+            Ok(v) => Answer::Accepted(v),
+            Err(r) => Answer::Refused(r),
+        }
+    }
+
+    fn handle(&mut self, mut envelope: Envelope) {
+        let mode = self.supervisor.mode;
+        let cancelled = envelope.ticket < self.applied_stop.max(self.applied_estop)
+            && matches!(
+                envelope.command,
+                Command::Enable | Command::Start | Command::Load(_) | Command::Jog { .. }
+            );
+        let answer = match &envelope.command {
+            _ if cancelled => {
+                if let Command::Load(_) = &envelope.command
+                    && let Command::Load(t) =
+                        std::mem::replace(&mut envelope.command, Command::Taken)
+                {
+                    self.out.retire(Garbage::Trajectory(t));
+                }
+                Answer::Refused(Refusal::Cancelled)
+            }
+            Command::Enable => match mode {
+                Mode::Disabled => match self.drive.enable() {
+                    Ok(()) => {
+                        self.supervisor.enable_started_s = self.time_s;
+                        self.set_mode(Mode::Enabling);
+                        Answer::Accepted(0)
+                    }
+                    Err(e) => {
+                        self.request_failed(e);
+                        Answer::Refused(Refusal::Drive { code: e.code() })
+                    }
+                },
+                Mode::Fault | Mode::EStop => Answer::Refused(Refusal::NotAllowed { mode }),
+                _ => Answer::Accepted(0),
+            },
+            Command::Disable => {
+                if self.supervisor.torque_on() || mode == Mode::Enabling {
+                    self.torque_off();
+                }
+                if self.supervisor.can_latch() {
+                    self.set_mode(Mode::Disabled);
+                }
+                Answer::Accepted(0)
+            }
+            Command::Start => match mode {
+                Mode::Enabled => {
+                    let started = self.motion.start(&self.tolerances());
+                    if started.is_ok() {
+                        self.set_mode(Mode::Running);
+                    }
+                    Self::answer(started)
+                }
+                Mode::Disabled | Mode::Enabling | Mode::Fault | Mode::EStop => {
+                    Answer::Refused(Refusal::NotEnabled { mode })
+                }
+                _ => Answer::Refused(Refusal::NotAllowed { mode }),
+            },
+            Command::Stop => {
+                self.apply_stop();
+                Answer::Accepted(0)
+            }
+            Command::EStop => {
+                self.apply_estop();
+                Answer::Accepted(0)
+            }
+            Command::Reset => match mode {
+                Mode::Fault | Mode::EStop => {
+                    if self.supervisor.fault_stop {
+                        self.torque_off();
+                    }
+                    match self.drive.reset_fault() {
+                        Ok(()) => {
+                            self.supervisor.fault = FaultKind::None;
+                            self.set_mode(Mode::Disabled);
+                            Answer::Accepted(0)
+                        }
+                        Err(e) => {
+                            // Counted; the fault stays latched until a reset goes through.
+                            self.stats()
+                                .drive_request_errors
+                                .fetch_add(1, Ordering::Relaxed);
+                            Answer::Refused(Refusal::Drive { code: e.code() })
+                        }
+                    }
+                }
+                Mode::Disabled => Answer::Accepted(0),
+                _ => Answer::Refused(Refusal::NotAllowed { mode }),
+            },
+            Command::Load(_) => {
+                let Command::Load(new) = std::mem::replace(&mut envelope.command, Command::Taken)
+                else {
+                    unreachable!("matched Load above")
+                };
+                let tolerances = self.tolerances();
+                let loaded =
+                    self.motion
+                        .load(new, mode, &tolerances, self.config.blend_s, &self.out);
+                if let Ok(version) = loaded {
+                    self.event(EventKind::TrajectoryLoaded {
+                        version,
+                        duration_s: self.motion.loaded_duration_s(),
+                    });
+                }
+                Self::answer(loaded)
+            }
+            Command::SetController(_) => {
+                let Command::SetController(new) =
+                    std::mem::replace(&mut envelope.command, Command::Taken)
+                else {
+                    unreachable!("matched SetController above")
+                };
+                let version = self
+                    .controller
+                    .replace(new, self.supervisor.torque_on(), &self.out);
+                self.event(EventKind::GainsChanged {
+                    version,
+                    kind: self.controller.kind(),
+                });
+                Answer::Accepted(version)
+            }
+            Command::Jog { velocity_m_s } => {
+                let speed_m_s = velocity_m_s.norm();
+                let limit_m_s = self.config.jog.max_speed_m_s;
+                if speed_m_s.is_nan() || speed_m_s > limit_m_s {
+                    Answer::Refused(Refusal::JogTooFast {
+                        speed_m_s,
+                        limit_m_s,
+                    })
+                } else {
+                    match mode {
+                        Mode::Enabled => {
+                            self.motion.start_jog(*velocity_m_s, self.time_s);
+                            self.set_mode(Mode::Jogging);
+                            Answer::Accepted(0)
+                        }
+                        Mode::Jogging => {
+                            self.motion.command_jog(*velocity_m_s, self.time_s);
+                            Answer::Accepted(0)
+                        }
+                        Mode::Disabled | Mode::Enabling | Mode::Fault | Mode::EStop => {
+                            Answer::Refused(Refusal::NotEnabled { mode })
+                        }
+                        _ => Answer::Refused(Refusal::NotAllowed { mode }),
+                    }
+                }
+            }
+            Command::Taken => Answer::Refused(Refusal::NotAllowed { mode }),
+        };
+        match answer {
+            Answer::Accepted(v) => envelope.answer.accept(v),
+            Answer::Refused(r) => envelope.answer.refuse(r),
+        }
+        self.out.retire(Garbage::Envelope(envelope));
+    }
+
+    fn apply_stop(&mut self) {
+        if matches!(self.supervisor.mode, Mode::Running | Mode::Jogging) {
+            self.begin_stop();
+            self.set_mode(Mode::Stopping);
+        }
+    }
+
+    fn apply_estop(&mut self) {
+        self.torque_off();
+        self.set_mode(Mode::EStop);
+    }
+
+    /// Stop and e-stop requests that overtook the queue.
+    fn take_stop_requests(&mut self) {
+        let (stop, estop) = self.stops.latest();
+        if estop > self.applied_estop {
+            self.applied_estop = estop;
+            self.apply_estop();
+        }
+        if stop > self.applied_stop {
+            self.applied_stop = stop;
+            self.apply_stop();
+        }
+        self.stats()
+            .stop_ticket_applied
+            .fetch_max(stop.max(estop), Ordering::Release);
+    }
+
+    /// Checks on the feedback and the estimate, applied.
+    fn supervise(&mut self, time: &CycleTime, timing: &CycleTiming, estimate_ok: bool) {
+        let estimate = estimate_ok.then_some(&self.estimate);
+        match self
+            .supervisor
+            .check_feedback(time, timing, self.time_s, &self.feedback, estimate)
+        {
+            Verdict::Continue => {}
+            Verdict::Trip(trip) => self.latch(trip),
+            Verdict::DriveEnabled => {
+                self.motion.hold_at(self.estimate.position_m, &self.out);
+                self.supervisor.enabled();
+                self.set_mode(Mode::Enabled);
+            }
+        }
+    }
+
+    /// Move the motion on by `dt_s` and handle its completion.
+    fn advance_motion(&mut self, dt_s: f64) {
+        let now = self.time_s;
+        self.motion.advance(
+            dt_s,
+            now,
+            &self.config.jog,
+            &self.mechanism,
+            &self.path_margins,
+            &self.out,
+        );
+        let speed = self.estimate.velocity_m_s.norm();
+        let standstill = speed < self.config.stop.standstill_speed_m_s;
+        let done = self.motion.is_done();
+        let stopping_too_long =
+            now - self.supervisor.stop_started_s > self.config.stop.time_limit_s;
+        match self.supervisor.mode {
+            Mode::Running if done => {
+                self.motion
+                    .hold_at(self.motion.reference().position_m, &self.out);
+                let version = self.motion.version();
+                self.event(EventKind::TrajectoryDone { version });
+                self.set_mode(Mode::Enabled);
+            }
+            Mode::Jogging if self.motion.jog_braking() => {
+                // Heartbeats stopped: the jog is braking by itself.
+                self.supervisor.stop_started_s = now;
+                self.set_mode(Mode::Stopping);
+            }
+            Mode::Stopping if done && standstill => {
+                self.motion
+                    .hold_at(self.motion.reference().position_m, &self.out);
+                self.set_mode(Mode::Enabled);
+            }
+            Mode::Stopping if stopping_too_long => {
+                self.latch(Trip {
+                    kind: FaultKind::StopTimeout,
+                    detail: speed,
+                    reaction: FaultReaction::TorqueOff,
+                });
+            }
+            Mode::Fault
+                if self.supervisor.fault_stop && ((done && standstill) || stopping_too_long) =>
+            {
+                self.torque_off();
+            }
+            _ => {}
+        }
+    }
+
+    /// Read the drive and update the estimate; the read's result, the sample flags it sets and
+    /// whether the estimate is usable.
+    fn sense(&mut self, time: &CycleTime) -> (Result<(), DriveError>, u32, bool) {
+        let mut sample_flags = 0;
+        let read = self.drive.read(time, &mut self.feedback);
+        if read.is_err() {
+            self.stats()
+                .drive_read_errors
+                .fetch_add(1, Ordering::Relaxed);
+            return (read, flags::STALE, true);
+        }
+        if self.feedback.timestamp_ns == self.previous_timestamp_ns {
+            sample_flags |= flags::STALE;
+        }
+        self.previous_timestamp_ns = self.feedback.timestamp_ns;
+        let reading = EncoderReading {
+            time_s: self.time_s,
+            angles_rad: self.feedback.angles_rad,
+            rates_rad_s: self.feedback.rates_rad_s,
+        };
+        let mut estimate = Estimate::default();
+        match self.estimator.update(&reading, &mut estimate) {
+            Ok(()) if estimate.position_m.iter().all(|v| v.is_finite()) => {
+                self.estimate = estimate;
+                (read, sample_flags, true)
+            }
+            _ => (read, sample_flags, false),
+        }
+    }
+
+    /// The controller's torque for `input` with torque on, zero (and latched faults) when it
+    /// fails; the flags it sets.
+    fn control(&mut self, input: &ControlInput, dt_s: f64) -> (Vector3<f64>, u32) {
+        let mut sample_flags = 0;
+        if !self.supervisor.torque_on() {
+            self.controller.idle(input, &self.out);
+            return (Vector3::zeros(), 0);
+        }
+        let slot = self.controller.update(input, dt_s, &self.out);
+        let mut torque = slot.torque_nm;
+        if slot.transferring {
+            sample_flags |= flags::TRANSFER;
+        }
+        let fault = match slot.status {
+            Status::Fault(ControlFault::Kinematics(_)) => Some((FaultKind::Workspace, f64::NAN)),
+            Status::Fault(_) => Some((FaultKind::NonFinite, 1.0)),
+            Status::Ok | Status::Saturated => None,
+        };
+        let fault = fault
+            .or((!torque.iter().all(|t| t.is_finite())).then_some((FaultKind::NonFinite, 1.0)));
+        if let Some((kind, detail)) = fault {
+            torque = Vector3::zeros();
+            self.latch(Trip {
+                kind,
+                detail,
+                reaction: FaultReaction::TorqueOff,
+            });
+        }
+        if let Some(trip) = self
+            .supervisor
+            .check_tracking(self.time_s, self.controller.output())
+        {
+            self.latch(trip);
+        }
+        if !self.supervisor.torque_on() {
+            torque = Vector3::zeros();
+        }
+        (torque, sample_flags)
+    }
+
+    /// One control cycle at `time`.
+    pub fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming) {
+        self.time_s += time.dt_s;
+        self.take_stop_requests();
+        for _ in 0..MAX_COMMANDS_PER_CYCLE {
+            match self.queue.pop() {
+                Some(envelope) => self.handle(envelope),
+                None => break,
+            }
+        }
+        let mut sample_flags = 0;
+        if timing.consecutive_overruns > 0 {
+            sample_flags |= flags::OVERRUN;
+        }
+
+        // Read and estimate.
+        let (read, sensed_flags, estimate_ok) = self.sense(time);
+        sample_flags |= sensed_flags;
+
+        // Supervise, then the reference.
+        self.supervise(time, timing, estimate_ok);
+        self.advance_motion(time.dt_s);
+        if !self.supervisor.torque_on() && self.supervisor.mode != Mode::Enabling {
+            // Torque off: the reference follows the robot so that enabling starts from here.
+            self.motion.hold_m = self.estimate.position_m;
+        }
+        let reference = self.motion.reference();
+        sample_flags |= self.motion.flags();
+
+        // Controller and limits.
+        let measured = MeasuredState {
+            position_m: self.estimate.position_m,
+            velocity_m_s: self.estimate.velocity_m_s,
+        };
+        let input = ControlInput {
+            reference,
+            measured,
+        };
+        let (torque, control_flags) = self.control(&input, time.dt_s);
+        sample_flags |= control_flags;
+        let output = *self.controller.output();
+        for i in 0..3 {
+            if output.saturated[i] && torque != Vector3::zeros() {
+                sample_flags |= flags::SATURATED[i];
+            }
+        }
+
+        // Write; a cycle whose read or write failed counts towards the communication fault.
+        let written = self.drive.write(&torque);
+        if written.is_err() {
+            self.stats()
+                .drive_write_errors
+                .fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(trip) = self.supervisor.exchange(read.and(written)) {
+            self.latch(trip);
+        }
+        let torque = if self.supervisor.torque_on() {
+            torque
+        } else {
+            Vector3::zeros()
+        };
+        if self.supervisor.torque_on() {
+            sample_flags |= flags::TORQUE_ON;
+        }
+        if self.supervisor.mode == Mode::Fault && self.supervisor.fault_stop {
+            sample_flags |= flags::FAULT_STOP;
+        }
+
+        // Publish.
+        self.publisher.publish(Sample {
+            seq: 0,
+            time_s: self.time_s,
+            timestamp_ns: time.now_ns,
+            mode: self.supervisor.mode,
+            fault: self.supervisor.fault,
+            controller: self.controller.kind(),
+            gains_version: self.controller.version(),
+            trajectory_version: self.motion.version(),
+            trajectory_time_s: self.motion.trajectory_time_s(),
+            reference_m: reference.position_m,
+            reference_velocity_m_s: reference.velocity_m_s,
+            reference_acceleration_m_s2: reference.acceleration_m_s2,
+            position_m: measured.position_m,
+            velocity_m_s: measured.velocity_m_s,
+            error_m: output.error_m,
+            error_rate_m_s: output.error_rate_m_s,
+            torque_nm: torque,
+            lyapunov: if torque == Vector3::zeros() {
+                0.0
+            } else {
+                output.lyapunov
+            },
+            joint_angles_rad: self.feedback.angles_rad,
+            joint_rates_rad_s: self.estimate.joint_rates_rad_s,
+            period_error_s: timing.period_error_s,
+            compute_s: timing.previous_compute_s,
+            flags: sample_flags,
+        });
+    }
+}

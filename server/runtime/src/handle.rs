@@ -1,0 +1,269 @@
+//! [`RuntimeHandle`]: the rest of the system's side of the loop. It validates on the caller's
+//! side (trajectories with their approach move, gains), sends commands through the lock-free
+//! queue, waits for answers, and reads samples, events and statistics.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use crossbeam_queue::ArrayQueue;
+use nalgebra::Vector2;
+use trident_control::kinematics::Mechanism;
+use trident_control::trajectory::{LinePath, PathLimits, PathSummary, Trajectory, validate};
+use trident_control::{Controller, ControllerConfig, RobotModel};
+
+use crate::command::{
+    Answer, AnswerSlot, Command, Envelope, Garbage, LoadedTrajectory, PendingAnswer, Refusal,
+    StartAwayReason, StopRequests,
+};
+use crate::ring::RingReader;
+use crate::sample::{Event, Sample};
+use crate::timing::{LoopStats, StatsSnapshot};
+use crate::{CommandError, config::RuntimeConfig};
+
+/// A loaded trajectory's version and what validation found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoadReport {
+    /// The trajectory version the samples will carry.
+    pub version: u64,
+    /// Validation's summary of the path itself.
+    pub summary: PathSummary,
+    /// Length of the approach move that will be prepended, if any [m].
+    pub approach_m: Option<f64>,
+}
+
+/// A trajectory and its approach move, validated by [`RuntimeHandle::plan`]: what
+/// [`RuntimeHandle::load_planned`] sends, and what a preview should show.
+#[derive(Debug, Clone)]
+pub struct PlannedMotion {
+    /// The path and the approach move to it.
+    pub loaded: LoadedTrajectory,
+    /// Validation's summary of the path itself.
+    pub summary: PathSummary,
+}
+
+impl PlannedMotion {
+    /// Length of the approach move, if there is one [m].
+    pub fn approach_m(&self) -> Option<f64> {
+        self.loaded.approach.map(|a| (a.to_m() - a.from_m()).norm())
+    }
+}
+
+pub(crate) struct Shared {
+    pub config: RuntimeConfig,
+    pub model: RobotModel,
+    pub mechanism: Mechanism,
+    pub queue: Arc<ArrayQueue<Envelope>>,
+    pub garbage: Arc<ArrayQueue<Garbage>>,
+    pub stops: Arc<StopRequests>,
+    pub stats: Arc<LoopStats>,
+    pub samples: RingReader<Sample>,
+    pub events: RingReader<Event>,
+    /// The workspace outline of the model, computed once at build.
+    pub outline_m: Vec<[f64; 2]>,
+}
+
+/// The rest of the system's side of the loop: send commands, read samples, events and
+/// statistics. Cheap to clone; usable from any thread.
+#[derive(Clone)]
+pub struct RuntimeHandle {
+    pub(crate) shared: Arc<Shared>,
+}
+
+/// How long the convenience methods wait for an answer.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+
+impl RuntimeHandle {
+    /// The runtime's configuration.
+    pub fn config(&self) -> &RuntimeConfig {
+        &self.shared.config
+    }
+
+    /// The robot model the loop controls with.
+    pub fn model(&self) -> &RobotModel {
+        &self.shared.model
+    }
+
+    /// The outline of the region that keeps the model's margins, seen from its home [m]
+    /// (computed once, when the runtime was built).
+    pub fn workspace_outline(&self) -> &[[f64; 2]] {
+        &self.shared.outline_m
+    }
+
+    /// Drop whatever the loop handed back.
+    pub fn collect_garbage(&self) {
+        while self.shared.garbage.pop().is_some() {}
+    }
+
+    /// Queue `command`; the answer comes within a cycle or two.
+    pub fn send(&self, command: Command) -> Result<PendingAnswer, CommandError> {
+        self.collect_garbage();
+        let answer = Arc::new(AnswerSlot::default());
+        let envelope = Envelope {
+            command,
+            ticket: self.shared.stops.ticket(),
+            answer: answer.clone(),
+        };
+        if self.shared.queue.push(envelope).is_err() {
+            self.shared
+                .stats
+                .commands_dropped
+                .fetch_add(1, Ordering::Relaxed);
+            return Err(CommandError::QueueFull);
+        }
+        Ok(PendingAnswer::new(answer))
+    }
+
+    /// Send and wait; the accepted value (a version number where the command makes one).
+    pub fn command(&self, command: Command, timeout: Duration) -> Result<u64, CommandError> {
+        let pending = self.send(command)?;
+        let answer = pending.wait(timeout);
+        self.collect_garbage();
+        match answer {
+            Some(Answer::Accepted(v)) => Ok(v),
+            Some(Answer::Refused(r)) => Err(CommandError::Refused(r)),
+            None => Err(CommandError::Timeout(timeout)),
+        }
+    }
+
+    /// Stop now: overtakes the queue (works even when it is full), cancels motion commands
+    /// queued before it, and is never refused. Returns once the loop has applied it, or after
+    /// `timeout`.
+    pub fn stop(&self, timeout: Duration) -> Result<(), CommandError> {
+        self.overtake(self.shared.stops.request_stop(), timeout)
+    }
+
+    /// E-stop now: torque off at the loop's next cycle, whatever is queued.
+    pub fn estop(&self, timeout: Duration) -> Result<(), CommandError> {
+        self.overtake(self.shared.stops.request_estop(), timeout)
+    }
+
+    fn overtake(&self, ticket: u64, timeout: Duration) -> Result<(), CommandError> {
+        let deadline = std::time::Instant::now() + timeout;
+        while self
+            .shared
+            .stats
+            .stop_ticket_applied
+            .load(Ordering::Acquire)
+            < ticket
+        {
+            if std::time::Instant::now() >= deadline {
+                return Err(CommandError::Timeout(timeout));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Ok(())
+    }
+
+    /// Where the robot is or is being held: the reference while under control, else the
+    /// estimate (home before the first cycle).
+    pub fn current_position(&self) -> Vector2<f64> {
+        match self.latest() {
+            Some(s) if s.mode.is_controlled() => s.reference_m,
+            Some(s) => s.position_m,
+            None => self.shared.model.home_m,
+        }
+    }
+
+    /// Plan `trajectory` where the robot is now — the loop's hold position, or its reference
+    /// while it moves — and validate the path and, when it starts away from there and
+    /// `approach` is asked for, the approach move against reach, singularity margins and
+    /// limits. Nothing is sent: [`load_planned`](Self::load_planned) sends exactly this motion,
+    /// and the loop runs it or refuses it, never a motion of its own.
+    pub fn plan(
+        &self,
+        trajectory: Trajectory,
+        approach: bool,
+    ) -> Result<PlannedMotion, CommandError> {
+        let limits = PathLimits {
+            start_tolerance_m: self.shared.config.start_tolerance_m,
+            ..PathLimits::with_margins(self.shared.model.margins)
+        };
+        let here = self.current_position();
+        let summary = validate(&trajectory, &self.shared.mechanism, &limits, None)?;
+        let distance_m = (trajectory.start_m() - here).norm();
+        let approach = if distance_m <= limits.start_tolerance_m {
+            None
+        } else if !approach {
+            return Err(CommandError::Refused(Refusal::StartAway {
+                distance_m,
+                cause: StartAwayReason::NoApproach,
+            }));
+        } else {
+            let line = LinePath::new(
+                here,
+                trajectory.start_m(),
+                &self.shared.config.approach.motion_limits(),
+            )?;
+            validate(
+                &Trajectory::Line(line),
+                &self.shared.mechanism,
+                &limits,
+                None,
+            )?;
+            Some(line)
+        };
+        Ok(PlannedMotion {
+            loaded: LoadedTrajectory {
+                trajectory,
+                approach,
+            },
+            summary,
+        })
+    }
+
+    /// Send a planned motion to the loop.
+    pub fn load_planned(&self, planned: PlannedMotion) -> Result<LoadReport, CommandError> {
+        let approach_m = planned.approach_m();
+        let summary = planned.summary;
+        let version = self.command(Command::Load(Box::new(planned.loaded)), ANSWER_TIMEOUT)?;
+        Ok(LoadReport {
+            version,
+            summary,
+            approach_m,
+        })
+    }
+
+    /// Plan, then load `trajectory`.
+    pub fn load(&self, trajectory: Trajectory, approach: bool) -> Result<LoadReport, CommandError> {
+        self.load_planned(self.plan(trajectory, approach)?)
+    }
+
+    /// Validate `config`, then switch to it; returns the new gains version.
+    pub fn set_controller(&self, config: ControllerConfig) -> Result<u64, CommandError> {
+        let controller = Controller::new(&self.shared.model, config)?;
+        self.command(Command::SetController(Box::new(controller)), ANSWER_TIMEOUT)
+    }
+
+    /// A jog velocity (and heartbeat) [m/s].
+    pub fn jog(&self, velocity_m_s: Vector2<f64>) -> Result<u64, CommandError> {
+        self.command(Command::Jog { velocity_m_s }, ANSWER_TIMEOUT)
+    }
+
+    /// A sample reader that starts with the next sample.
+    pub fn subscribe(&self) -> RingReader<Sample> {
+        let mut r = self.shared.samples.clone();
+        r.skip_to_latest();
+        r
+    }
+
+    /// An event reader that starts with the oldest event still kept.
+    pub fn subscribe_events(&self) -> RingReader<Event> {
+        self.shared.events.clone()
+    }
+
+    /// The latest sample.
+    pub fn latest(&self) -> Option<Sample> {
+        self.shared.samples.clone().latest()
+    }
+
+    /// The loop's statistics now.
+    pub fn stats(&self) -> StatsSnapshot {
+        self.shared.stats.snapshot()
+    }
+
+    /// The live statistics (histogram buckets for export).
+    pub fn loop_stats(&self) -> &LoopStats {
+        &self.shared.stats
+    }
+}

@@ -1,0 +1,215 @@
+//! # trident-runtime
+//!
+//! The real-time runtime of the Trident manipulator: the control loop on its own thread, the
+//! drive boundary, the supervisor, and the lock-free channels to the rest of the system. It
+//! depends on the control core ([`trident_control`]) and on nothing of the server: no async
+//! runtime, no web stack, no renderer.
+//!
+//! # Layout
+//! - [`drive`]: the [`Drive`] trait (shaped for EtherCAT CiA 402 drives), its feedback and its
+//!   typed [`DriveError`].
+//! - [`sim_drive`]: [`SimDrive`], the control core's plant behind that trait, with
+//!   [`FaultInjector`].
+//! - [`clock`]: [`MonotonicClock`] (absolute-deadline sleeps) and [`VirtualClock`] for tests.
+//! - [`config`]: [`RuntimeConfig`]: period, real-time requests, limits, reactions, stop, jog.
+//! - [`control_loop`]: [`ControlLoop::cycle`], the per-cycle pipeline over its parts:
+//!   `supervisor` (mode, fault, checks), `active_motion` (hold, path, jog, the loaded
+//!   trajectories), `controller_slot` (controller and bumpless transfer), `publish` (the
+//!   sample and event rings).
+//! - [`motion`]: the motion primitives: time-scaled paths with braking and blending, jog.
+//! - [`command`]: commands, answers, the garbage hand-back.
+//! - [`handle`]: [`RuntimeHandle`]: plan and validate on the caller's side, send, wait, read.
+//! - [`cadence`], [`stepper`], [`loop_thread`]: the beat; the loop stepped on a virtual clock;
+//!   the loop on its own OS thread.
+//! - [`ring`]: the broadcast sample ring (also the latest-value buffer).
+//! - [`sample`]: [`Sample`], [`Event`], [`Mode`], [`FaultKind`].
+//! - [`timing`]: lock-free histograms and loop counters.
+//! - [`realtime`]: SCHED_FIFO, CPU pinning, mlockall, and the report of what was granted.
+//! - [`sim_rig`]: [`SimRig`], the simulated robot on a virtual clock in one call (tests,
+//!   benchmarks, offline runs).
+//!
+//! Data flow: callers push [`Command`]s through a [`RuntimeHandle`] (validation happens on the
+//! caller's side first); the loop drains them at the start of each cycle, answers each, and
+//! publishes one [`Sample`] per cycle into the ring that any number of readers follow.
+//!
+//! # Example
+//! ```
+//! use trident_control::ControllerGains;
+//! use trident_control::trajectory::{CirclePath, Trajectory};
+//! use trident_runtime::{Command, Mode, SimRig};
+//!
+//! // The simulated robot with the paper's plant, stepped on a virtual clock.
+//! let mut rig = SimRig::paper(ControllerGains::NCT_PAPER_1);
+//! rig.command(Command::Enable).unwrap();
+//! rig.stepper.run(10);
+//! assert_eq!(rig.stepper.mode(), Mode::Enabled);
+//! // Plan the paper's circle with its approach move (validated on this side), load, start.
+//! rig.load(Trajectory::Circle(CirclePath::paper()), true).unwrap();
+//! rig.command(Command::Start).unwrap();
+//! rig.stepper.run_for(1.0);
+//! assert_eq!(rig.stepper.mode(), Mode::Running);
+//! ```
+
+#![forbid(unsafe_code)]
+
+mod active_motion;
+pub mod cadence;
+pub mod clock;
+pub mod command;
+pub mod config;
+pub mod control_loop;
+mod controller_slot;
+pub mod drive;
+pub mod handle;
+pub mod loop_thread;
+pub mod motion;
+mod publish;
+pub mod realtime;
+pub mod ring;
+pub mod sample;
+pub mod sim_drive;
+pub mod sim_rig;
+pub mod stepper;
+mod supervisor;
+pub mod timing;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crossbeam_queue::ArrayQueue;
+use trident_control::estimation::{Estimator, EstimatorConfig, VelocitySource};
+use trident_control::kinematics::Mechanism;
+use trident_control::npd::GainError;
+use trident_control::trajectory::TrajectoryError;
+use trident_control::{Controller, ControllerConfig, RobotDescription, RobotModel};
+
+pub use cadence::Cadence;
+pub use clock::{Clock, MonotonicClock, VirtualClock};
+pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
+pub use config::{FaultReaction, RuntimeConfig};
+pub use control_loop::{ControlLoop, CycleTiming};
+pub use drive::{CycleTime, Drive, DriveError, DriveFeedback, DriveStartError, DriveState};
+pub use handle::{ANSWER_TIMEOUT, LoadReport, PlannedMotion, RuntimeHandle};
+pub use loop_thread::Runtime;
+pub use realtime::RealtimeReport;
+pub use ring::{ReadOutcome, RingReader};
+pub use sample::{Event, EventKind, FaultKind, Mode, Sample};
+pub use sim_drive::{FaultInjector, SimDrive};
+pub use sim_rig::SimRig;
+pub use stepper::Stepper;
+pub use timing::{LoopStats, StatsSnapshot};
+
+use command::StopRequests;
+use control_loop::LoopParts;
+use handle::Shared;
+
+/// Why the runtime could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    /// A configuration value is out of range.
+    #[error("invalid runtime configuration: {0}")]
+    Config(#[from] config::ConfigError),
+    /// The robot description is invalid.
+    #[error("{0}")]
+    Robot(#[from] trident_control::robot::RobotError),
+    /// The first controller's gains are invalid.
+    #[error("invalid controller: {0}")]
+    Gains(#[from] GainError),
+    /// The drive did not start.
+    #[error("the drive did not start: {0}")]
+    Drive(#[from] DriveStartError),
+    /// The simulated plant could not be built.
+    #[error("{0}")]
+    Plant(#[from] trident_control::plant::PlantError),
+    /// The loop thread could not be spawned.
+    #[error("cannot start the loop thread: {0}")]
+    Thread(#[from] std::io::Error),
+}
+
+/// Why a command did not take effect.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandError {
+    /// The trajectory failed validation (on the caller's side; nothing was sent).
+    #[error("{0}")]
+    Trajectory(#[from] TrajectoryError),
+    /// The gains failed validation (nothing was sent).
+    #[error("{0}")]
+    Gains(#[from] GainError),
+    /// The loop refused it; nothing changed.
+    #[error("{0}")]
+    Refused(Refusal),
+    /// The command queue is full.
+    #[error("the command queue is full")]
+    QueueFull,
+    /// No answer in time (the loop is not running?).
+    #[error("no answer from the control loop within {0:?}")]
+    Timeout(Duration),
+}
+
+/// Build the loop and its handle: validates the configuration, starts the drive, builds the
+/// first controller. Nothing runs until [`Runtime::spawn`] or [`Stepper::new`].
+pub fn build(
+    config: RuntimeConfig,
+    robot: &RobotDescription,
+    mut drive: Box<dyn Drive>,
+    controller: ControllerConfig,
+) -> Result<(ControlLoop, RuntimeHandle), RuntimeError> {
+    config.validate()?;
+    robot.validate()?;
+    let model = RobotModel::new(robot);
+    let controller = Box::new(Controller::new(&model, controller)?);
+    let info = drive.start()?;
+    let mechanism = Mechanism::from_description(robot);
+    let estimator = Estimator::new(
+        mechanism,
+        config.period_s,
+        EstimatorConfig {
+            velocity: VelocitySource::Auto,
+            cutoff_hz: config.velocity_cutoff_hz,
+        },
+    );
+    let queue = Arc::new(ArrayQueue::new(config.command_queue_capacity));
+    // Room for every queued command plus the objects each can retire.
+    let garbage = Arc::new(ArrayQueue::new(4 * config.command_queue_capacity + 16));
+    let stops = Arc::new(StopRequests::default());
+    let stats = Arc::new(LoopStats::default());
+    let (samples, sample_reader) = ring::broadcast_ring(config.sample_ring_capacity);
+    let (events, event_reader) = ring::broadcast_ring(config.event_ring_capacity);
+    let torque_limit_nm = config
+        .limits
+        .torque_limit_nm
+        .unwrap_or(f64::INFINITY)
+        .min(model.torque_limit_nm)
+        .min(info.torque_limit_nm);
+    let control_loop = ControlLoop::new(LoopParts {
+        config,
+        mechanism,
+        path_margins: model.margins,
+        torque_limit_nm,
+        drive,
+        estimator,
+        controller,
+        home_m: model.home_m,
+        queue: queue.clone(),
+        garbage: garbage.clone(),
+        stops: stops.clone(),
+        samples,
+        events,
+        stats: stats.clone(),
+    });
+    let handle = RuntimeHandle {
+        shared: Arc::new(Shared {
+            config,
+            model,
+            mechanism,
+            queue,
+            garbage,
+            stops,
+            stats,
+            samples: sample_reader,
+            events: event_reader,
+            outline_m: model.workspace_outline(),
+        }),
+    };
+    Ok((control_loop, handle))
+}

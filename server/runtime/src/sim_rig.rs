@@ -1,0 +1,86 @@
+//! [`SimRig`]: the simulated robot, its loop and a virtual clock in one value — the set-up that
+//! tests, benchmarks and offline runs share.
+
+use std::sync::Arc;
+
+use trident_control::trajectory::Trajectory;
+use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
+
+use crate::clock::VirtualClock;
+use crate::command::{Answer, Command};
+use crate::config::RuntimeConfig;
+use crate::handle::RuntimeHandle;
+use crate::sim_drive::{FaultInjector, SimDrive};
+use crate::stepper::Stepper;
+use crate::{CommandError, RuntimeError};
+
+/// A [`SimDrive`] whose stalls advance a [`VirtualClock`], the loop built over it, and a
+/// [`Stepper`] on that clock.
+pub struct SimRig {
+    /// The handle (plan, send, subscribe).
+    pub handle: RuntimeHandle,
+    /// The loop, stepped in the calling thread.
+    pub stepper: Stepper,
+    /// The simulated drive's fault injector.
+    pub faults: Arc<FaultInjector>,
+    /// The shared virtual clock.
+    pub clock: VirtualClock,
+}
+
+impl SimRig {
+    /// `robot` with plant differences `plant`, the runtime `config` and the first `controller`.
+    pub fn new(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        config: RuntimeConfig,
+        controller: ControllerConfig,
+    ) -> Result<Self, RuntimeError> {
+        let clock = VirtualClock::new();
+        let drive = SimDrive::new(robot, plant, config.period_s)?.with_virtual_time(clock.clone());
+        let faults = drive.faults();
+        let (control_loop, handle) = crate::build(config, robot, Box::new(drive), controller)?;
+        let stepper = Stepper::new(control_loop, &handle, clock.clone());
+        Ok(Self {
+            handle,
+            stepper,
+            faults,
+            clock,
+        })
+    }
+
+    /// The shipped robot with plant preset `plant` (`ideal`, `frictionless`, `paper`) and
+    /// `config`.
+    pub fn with_plant(plant: &str, config: RuntimeConfig, gains: ControllerGains) -> Self {
+        let plant = PlantConfig::load(plant).expect("a shipped plant preset");
+        Self::new(
+            &RobotDescription::default_robot(),
+            &plant,
+            config,
+            ControllerConfig::new(gains),
+        )
+        .expect("the shipped robot, presets and defaults are valid")
+    }
+
+    /// The shipped robot on the `paper` plant with the default configuration.
+    pub fn paper(gains: ControllerGains) -> Self {
+        Self::with_plant("paper", RuntimeConfig::default(), gains)
+    }
+
+    /// Send `command`, run one cycle, and return the loop's answer (the loop answers every
+    /// command in the cycle that takes it).
+    pub fn command(&mut self, command: Command) -> Result<Answer, CommandError> {
+        let pending = self.handle.send(command)?;
+        self.stepper.run(1);
+        self.handle.collect_garbage();
+        Ok(pending
+            .try_answer()
+            .expect("the loop answers a command in the cycle that takes it"))
+    }
+
+    /// Plan `trajectory` from where the robot is (validated, with the approach move when
+    /// `approach`), load it, and run the cycle that takes it.
+    pub fn load(&mut self, trajectory: Trajectory, approach: bool) -> Result<Answer, CommandError> {
+        let planned = self.handle.plan(trajectory, approach)?;
+        self.command(Command::Load(Box::new(planned.loaded)))
+    }
+}

@@ -1,0 +1,246 @@
+//! The supervisor: the loop's mode, its latched fault, and the checks that trip it. It decides;
+//! the loop acts on its verdicts (torque off, controlled stop), so every check is a plain
+//! function of this cycle's data, without side effects beyond the supervisor's own timers.
+
+use trident_control::ControlOutput;
+use trident_control::estimation::Estimate;
+use trident_control::kinematics::SingularityMargins;
+
+use super::config::{FaultReaction, FaultReactions, SafetyLimits};
+use super::control_loop::CycleTiming;
+use super::drive::{CycleTime, DriveError, DriveFeedback, DriveState};
+use super::sample::{FaultKind, Mode};
+
+/// A fault the supervisor found: what, the detail value its event carries (see
+/// [`FaultKind::detail_meaning`]) and how to react.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Trip {
+    pub kind: FaultKind,
+    pub detail: f64,
+    pub reaction: FaultReaction,
+}
+
+impl Trip {
+    fn torque_off(kind: FaultKind, detail: f64) -> Self {
+        Self {
+            kind,
+            detail,
+            reaction: FaultReaction::TorqueOff,
+        }
+    }
+
+    /// The fault a failed drive call stands for: a drive fault with its code, else a
+    /// communication fault; either takes torque off at once.
+    pub fn drive(error: DriveError) -> Self {
+        match error {
+            DriveError::Fault { code } => Self::torque_off(FaultKind::Drive, code as f64),
+            e => Self::torque_off(FaultKind::Communication, e.code() as f64),
+        }
+    }
+}
+
+/// What the feedback checks found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Verdict {
+    /// Nothing to do.
+    Continue,
+    /// The drive reported "operation enabled": start holding.
+    DriveEnabled,
+    /// Latch this fault.
+    Trip(Trip),
+}
+
+/// Mode, fault and the timers of the time-windowed checks.
+#[derive(Debug, Clone)]
+pub(crate) struct Supervisor {
+    /// The mode now.
+    pub mode: Mode,
+    /// The latched fault (`None` outside [`Mode::Fault`]).
+    pub fault: FaultKind,
+    /// A fault reaction is braking under control before torque off.
+    pub fault_stop: bool,
+    /// When the current stop began [s of control time].
+    pub stop_started_s: f64,
+    /// When enabling began [s of control time].
+    pub enable_started_s: f64,
+    following_since_s: Option<f64>,
+    saturated_since_s: Option<f64>,
+    exchange_errors_in_row: u32,
+    runtime_margins: SingularityMargins,
+    limits: SafetyLimits,
+    reactions: FaultReactions,
+}
+
+impl Supervisor {
+    /// Disabled, with the runtime margins a fraction of the path margins.
+    pub fn new(
+        limits: SafetyLimits,
+        reactions: FaultReactions,
+        path_margins: SingularityMargins,
+    ) -> Self {
+        let f = limits.margin_fraction;
+        Self {
+            mode: Mode::Disabled,
+            fault: FaultKind::None,
+            fault_stop: false,
+            stop_started_s: 0.0,
+            enable_started_s: 0.0,
+            following_since_s: None,
+            saturated_since_s: None,
+            exchange_errors_in_row: 0,
+            runtime_margins: SingularityMargins {
+                min_sin_passive: path_margins.min_sin_passive * f,
+                sigma_min_u: path_margins.sigma_min_u * f,
+            },
+            limits,
+            reactions,
+        }
+    }
+
+    /// Torque is commanded this cycle.
+    pub fn torque_on(&self) -> bool {
+        self.mode.is_controlled() || (self.mode == Mode::Fault && self.fault_stop)
+    }
+
+    /// Whether a new fault can latch (not while one, or an e-stop, already is).
+    pub fn can_latch(&self) -> bool {
+        !matches!(self.mode, Mode::Fault | Mode::EStop)
+    }
+
+    /// The drive reached "operation enabled": the windowed checks start afresh.
+    pub fn enabled(&mut self) {
+        self.following_since_s = None;
+        self.saturated_since_s = None;
+    }
+
+    /// One cycle's drive exchange (its read and its write) succeeded or failed: after
+    /// `limits.max_consecutive_drive_errors` failed cycles in a row, the communication fault (a
+    /// drive fault code trips at once).
+    pub fn exchange(&mut self, result: Result<(), DriveError>) -> Option<Trip> {
+        match result {
+            Ok(()) => {
+                self.exchange_errors_in_row = 0;
+                None
+            }
+            Err(e @ DriveError::Fault { .. }) => Some(Trip::drive(e)),
+            Err(e) => {
+                self.exchange_errors_in_row += 1;
+                (self.exchange_errors_in_row >= self.limits.max_consecutive_drive_errors)
+                    .then(|| Trip::drive(e))
+            }
+        }
+    }
+
+    /// Checks on the feedback and the estimate, before the reference is computed.
+    pub fn check_feedback(
+        &self,
+        time: &CycleTime,
+        timing: &CycleTiming,
+        time_s: f64,
+        feedback: &DriveFeedback,
+        estimate: Option<&Estimate>,
+    ) -> Verdict {
+        use Verdict::{Continue, DriveEnabled};
+        if !self.can_latch() {
+            return Continue;
+        }
+        let trip = |t: Trip| Verdict::Trip(t);
+        if feedback.state == DriveState::Fault {
+            return trip(Trip::torque_off(
+                FaultKind::Drive,
+                feedback.fault_code as f64,
+            ));
+        }
+        let Some(estimate) = estimate else {
+            return trip(Trip::torque_off(FaultKind::NonFinite, 0.0));
+        };
+        let watched = self.mode.is_controlled() || self.mode == Mode::Enabling;
+        let age_s = time.now_ns.saturating_sub(feedback.timestamp_ns) as f64 * 1e-9;
+        if watched && age_s > self.limits.feedback_watchdog_s {
+            return trip(Trip::torque_off(FaultKind::StaleFeedback, age_s));
+        }
+        if self.mode == Mode::Enabling {
+            if feedback.state == DriveState::Enabled {
+                return DriveEnabled;
+            }
+            let waited = time_s - self.enable_started_s;
+            if waited > self.limits.enable_timeout_s {
+                return trip(Trip::torque_off(FaultKind::EnableTimeout, waited));
+            }
+            return Continue;
+        }
+        if !self.mode.is_controlled() {
+            return Continue;
+        }
+        if feedback.state != DriveState::Enabled {
+            // The drive dropped torque by itself (safe torque off, power loss).
+            return trip(Trip::torque_off(
+                FaultKind::Drive,
+                feedback.fault_code as f64,
+            ));
+        }
+        let (limits, reactions) = (self.limits, self.reactions);
+        if timing.consecutive_overruns > limits.max_consecutive_overruns as u64 {
+            return trip(Trip {
+                kind: FaultKind::Overruns,
+                detail: timing.consecutive_overruns as f64,
+                reaction: reactions.overruns,
+            });
+        }
+        // The estimator evaluated the margins at this position already (an unreachable
+        // position never gets here: the estimate itself fails).
+        let margins = estimate.margins;
+        if !margins.satisfies(&self.runtime_margins) {
+            return trip(Trip {
+                kind: FaultKind::Workspace,
+                detail: margins.min_sin_passive,
+                reaction: reactions.workspace,
+            });
+        }
+        let joint_speed = estimate.joint_rates_rad_s.amax();
+        if joint_speed > limits.max_joint_speed_rad_s {
+            return trip(Trip {
+                kind: FaultKind::JointSpeed,
+                detail: joint_speed,
+                reaction: reactions.joint_speed,
+            });
+        }
+        Continue
+    }
+
+    /// Following error and torque saturation, which need this cycle's controller output.
+    pub fn check_tracking(&mut self, time_s: f64, output: &ControlOutput) -> Option<Trip> {
+        if !self.mode.is_controlled() {
+            return None;
+        }
+        let (limits, reactions) = (self.limits, self.reactions);
+        let error = output.error_m.norm();
+        if error > limits.following_error_m {
+            let since = *self.following_since_s.get_or_insert(time_s);
+            if time_s - since >= limits.following_error_timeout_s {
+                self.following_since_s = None;
+                return Some(Trip {
+                    kind: FaultKind::FollowingError,
+                    detail: error,
+                    reaction: reactions.following_error,
+                });
+            }
+        } else {
+            self.following_since_s = None;
+        }
+        if output.saturated.iter().any(|s| *s) {
+            let since = *self.saturated_since_s.get_or_insert(time_s);
+            if time_s - since >= limits.torque_saturation_timeout_s {
+                self.saturated_since_s = None;
+                return Some(Trip {
+                    kind: FaultKind::TorqueLimit,
+                    detail: time_s - since,
+                    reaction: reactions.torque_limit,
+                });
+            }
+        } else {
+            self.saturated_since_s = None;
+        }
+        None
+    }
+}

@@ -1,0 +1,322 @@
+//! The API's response bodies: every one a `Serialize` + [`ToSchema`] type, so the OpenAPI
+//! document is generated from exactly what the handlers return (pure: no I/O).
+
+use std::collections::BTreeMap;
+
+use nalgebra::Vector2;
+use serde::Serialize;
+use trident_control::ControllerGains;
+use trident_control::preview::Preview;
+use trident_runtime::{FaultKind, Mode, RealtimeReport, Sample, StatsSnapshot};
+use utoipa::ToSchema;
+
+use super::access::{LeaseView, Role};
+use crate::recorder::{Manifest, RunSummary};
+use crate::requests::ControllerBody;
+
+fn v2(v: &Vector2<f64>) -> [f64; 2] {
+    [v.x, v.y]
+}
+
+/// One control cycle as the API shows it (in `/api/state` and every stream frame).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct SampleView {
+    /// Cycle number since the loop started.
+    pub seq: u64,
+    /// Control time [s].
+    pub t: f64,
+    /// The supervisor's mode.
+    pub mode: Mode,
+    /// The latched fault; null when none.
+    pub fault: Option<FaultKind>,
+    /// The active control law (`nct`, `ct`, `apd`, `pd`, `npd`).
+    pub controller: String,
+    /// Gains version in effect.
+    pub gains_version: u64,
+    /// Trajectory version loaded (0: none yet).
+    pub trajectory_version: u64,
+    /// Time along the current motion [s].
+    pub trajectory_time_s: f64,
+    /// Reference position [m].
+    pub reference_m: [f64; 2],
+    /// Reference velocity [m/s].
+    pub reference_velocity_m_s: [f64; 2],
+    /// Estimated position [m].
+    pub position_m: [f64; 2],
+    /// Estimated velocity [m/s].
+    pub velocity_m_s: [f64; 2],
+    /// Tracking error [m].
+    pub error_m: [f64; 2],
+    /// Commanded torques [N·m].
+    pub torque_nm: [f64; 3],
+    /// Theorem 1's V.
+    pub lyapunov: f64,
+    /// Active joint angles [rad].
+    pub joint_angles_rad: [f64; 3],
+    /// This cycle's start minus its deadline [µs].
+    pub period_error_us: f64,
+    /// Sample flag bits (see the runtime's `sample::flags`).
+    pub flags: u32,
+}
+
+impl From<&Sample> for SampleView {
+    fn from(s: &Sample) -> Self {
+        Self {
+            seq: s.seq,
+            t: s.time_s,
+            mode: s.mode,
+            fault: (s.fault != FaultKind::None).then_some(s.fault),
+            controller: s.controller.name().to_string(),
+            gains_version: s.gains_version,
+            trajectory_version: s.trajectory_version,
+            trajectory_time_s: s.trajectory_time_s,
+            reference_m: v2(&s.reference_m),
+            reference_velocity_m_s: v2(&s.reference_velocity_m_s),
+            position_m: v2(&s.position_m),
+            velocity_m_s: v2(&s.velocity_m_s),
+            error_m: v2(&s.error_m),
+            torque_nm: [s.torque_nm[0], s.torque_nm[1], s.torque_nm[2]],
+            lyapunov: s.lyapunov,
+            joint_angles_rad: [
+                s.joint_angles_rad[0],
+                s.joint_angles_rad[1],
+                s.joint_angles_rad[2],
+            ],
+            period_error_us: s.period_error_s * 1e6,
+            flags: s.flags,
+        }
+    }
+}
+
+/// Stream clients and what they lost.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct StreamCounters {
+    /// Connected now.
+    pub clients: u64,
+    /// Frames dropped for slow clients since start.
+    pub dropped_frames: u64,
+}
+
+/// `GET /api/state`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct StateResponse {
+    /// The latest cycle.
+    #[serde(flatten)]
+    pub latest: SampleView,
+    /// The passive joints at the estimated position [m] (absent where it is out of reach).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub passive_joints_m: Option<Vec<[f64; 2]>>,
+    /// The control lease; null when free.
+    pub lease: Option<LeaseView>,
+    /// The caller's role.
+    pub role: Role,
+    /// The loop's statistics.
+    #[serde(rename = "loop")]
+    pub loop_stats: StatsSnapshot,
+    /// Stream clients.
+    pub stream: StreamCounters,
+    /// What the OS granted the loop thread (null when not known).
+    pub realtime: Option<RealtimeReport>,
+}
+
+/// `GET /api/robot`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct RobotResponse {
+    /// The robot's name.
+    pub name: String,
+    /// Home position [m].
+    pub home_m: [f64; 2],
+    /// The three chains as the robot description gives them (base, link lengths [m], working
+    /// mode).
+    #[schema(value_type = Vec<Object>)]
+    pub chains: serde_json::Value,
+    /// The description's limits (torque [N·m], joint speed, margins).
+    #[schema(value_type = Object)]
+    pub limits: serde_json::Value,
+    /// The outline of the region that keeps the singularity margins [m].
+    pub workspace_outline_m: Vec<[f64; 2]>,
+}
+
+/// A gain's allowed range.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, ToSchema)]
+pub struct GainBound {
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+/// One control law the server offers.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ControllerKindInfo {
+    /// Its name.
+    pub kind: String,
+    /// Its default gains, in the body form `PUT /api/controller` takes.
+    pub default: ControllerBody,
+    /// Every gain's bounds, by name.
+    pub bounds: BTreeMap<String, GainBound>,
+}
+
+/// The controller in effect (`GET`, and the answer to `PUT /api/controller`).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ControllerResponse {
+    /// Law and gains.
+    #[serde(flatten)]
+    pub controller: ControllerBody,
+    /// The gains version.
+    pub version: u64,
+    /// Every law with its default gains and bounds (`GET` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kinds: Option<Vec<ControllerKindInfo>>,
+}
+
+impl ControllerResponse {
+    /// `gains` as version `version`.
+    pub fn new(gains: &ControllerGains, version: u64) -> Self {
+        Self {
+            controller: ControllerBody::from_gains(gains),
+            version,
+            kinds: None,
+        }
+    }
+}
+
+/// `POST /api/trajectory`: the validated motion's preview, and its version once loaded.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct TrajectoryResponse {
+    /// Points, duration and feed-forward torque of exactly the motion that runs.
+    #[serde(flatten)]
+    pub preview: Preview,
+    /// The request's kind.
+    pub kind: String,
+    /// Length of the approach move from the current position [m]; null when none.
+    pub approach_m: Option<f64>,
+    /// True for a dry run (nothing was loaded).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dry_run: Option<bool>,
+    /// The trajectory version samples will carry (when loaded).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub version: Option<u64>,
+}
+
+/// `POST /api/motion/{action}`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct MotionResponse {
+    /// Always true (a refusal is an error).
+    pub ok: bool,
+    /// The action done.
+    pub command: String,
+    /// The mode right after.
+    pub mode: Option<Mode>,
+}
+
+/// `POST /api/jog`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct JogResponse {
+    /// Always true.
+    pub ok: bool,
+    /// Send the next jog within this long or the robot brakes [s].
+    pub heartbeat_timeout_s: f64,
+}
+
+/// `POST /api/identify`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct IdentifyStarted {
+    /// Always true.
+    pub ok: bool,
+    /// Excitation segments that will run.
+    pub segments: usize,
+}
+
+/// `POST /api/lease`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct LeaseGranted {
+    /// Send it back as `X-Lease-Id`.
+    pub lease_id: String,
+    /// The holder's name, as others see it.
+    pub holder: String,
+    /// Renew before this [s].
+    pub expires_in_s: f64,
+}
+
+/// A plain acknowledgement.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Ack {
+    /// Always true.
+    pub ok: bool,
+}
+
+/// A run in the list.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct RunListItem {
+    /// The run's id.
+    pub id: String,
+    /// `recording` or `complete`.
+    pub status: String,
+    /// Start [ms since the Unix epoch].
+    pub started_unix_ms: u64,
+    /// End, when complete.
+    pub ended_unix_ms: Option<u64>,
+    /// Why it ended.
+    pub end_reason: Option<String>,
+    /// Samples written.
+    pub samples: u64,
+    /// Samples lost.
+    pub dropped_samples: u64,
+    /// Metrics, when complete.
+    pub summary: Option<RunSummary>,
+    /// The laws that ran, in gains-version order.
+    pub controllers: Vec<String>,
+    /// The trajectory kinds that ran, in version order.
+    pub trajectories: Vec<String>,
+}
+
+impl From<&Manifest> for RunListItem {
+    fn from(m: &Manifest) -> Self {
+        Self {
+            id: m.id.clone(),
+            status: m.status.clone(),
+            started_unix_ms: m.started_unix_ms,
+            ended_unix_ms: m.ended_unix_ms,
+            end_reason: m.end_reason.clone(),
+            samples: m.samples,
+            dropped_samples: m.dropped_samples,
+            summary: m.summary.clone(),
+            controllers: m
+                .gains
+                .values()
+                .map(|g| g.kind().name().to_string())
+                .collect(),
+            trajectories: m
+                .trajectories
+                .values()
+                .map(|t| t.name().to_string())
+                .collect(),
+        }
+    }
+}
+
+/// `GET /api/runs`.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct RunsResponse {
+    /// Newest first.
+    pub runs: Vec<RunListItem>,
+}
+
+/// `GET /healthz`: the process answers.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Health {
+    /// Always `ok`.
+    pub status: String,
+}
+
+/// `GET /readyz`: whether the control loop is running.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Readiness {
+    /// The loop ran cycles while the probe watched.
+    pub ready: bool,
+    /// Cycles run so far.
+    pub loop_cycles: u64,
+    /// The mode now.
+    pub mode: Option<Mode>,
+}
