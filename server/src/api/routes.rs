@@ -330,7 +330,7 @@ async fn robot(
         name: r.name.clone(),
         home_m: r.home_m,
         chains: serde_json::to_value(&r.chain).map_err(ApiError::internal)?,
-        limits: serde_json::to_value(&r.limits).map_err(ApiError::internal)?,
+        limits: serde_json::to_value(r.limits).map_err(ApiError::internal)?,
         workspace_outline_m: state.runtime.workspace_outline().to_vec(),
     }))
 }
