@@ -4,7 +4,8 @@
 //! thread does. Prints the period error's median and p99, overruns and cycles of each phase,
 //! and their ratios. (A benchmark, not a test: on a shared machine both phases move.)
 //!
-//! `cargo bench -p trident --bench snapshot_load [-- SECONDS]`
+//! `cargo bench -p trident --bench snapshot_load [-- SECONDS] [--fifo]` (`--fifo`: the loop under
+//! SCHED_FIFO 80, as a real deployment runs it).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -40,7 +41,10 @@ fn main() {
         .find_map(|a| a.parse().ok())
         .unwrap_or(if benching { 3.0 } else { 0.3 });
     let robot = RobotDescription::default_robot();
-    let config = RuntimeConfig::default();
+    let mut config = RuntimeConfig::default();
+    if args.iter().any(|a| a == "--fifo") {
+        config.realtime.fifo_priority = Some(80);
+    }
     let drive = SimDrive::new(
         &robot,
         &PlantConfig::preset("paper").unwrap(),
@@ -55,6 +59,7 @@ fn main() {
     )
     .unwrap();
     let runtime = Runtime::spawn(control_loop, handle.clone(), MonotonicClock).unwrap();
+    let scheduling = runtime.realtime().to_string();
     let t = Duration::from_secs(2);
     handle.command(Command::Enable, t).unwrap();
     std::thread::sleep(Duration::from_millis(100));
@@ -138,7 +143,7 @@ fn main() {
     let _ = render_thread.join();
     runtime.shutdown();
     println!(
-        "loop period error with and without snapshots rendering, {seconds} s each (2 ms period)"
+        "loop period error with and without snapshots rendering, {seconds} s each (2 ms period); loop thread: {scheduling}"
     );
     println!("phase              cycles  overruns  p50 [µs]  p99 [µs]  snapshots");
     for (name, p) in [("no snapshots", &idle), ("snapshots (idle)", &loaded)] {

@@ -502,7 +502,6 @@ impl TrajectoryBody {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::api::error::ApiError;
 
     #[test]
     fn nct_gains_take_numbers_or_pairs_and_name_a_bad_field() {
@@ -520,7 +519,7 @@ mod tests {
         .unwrap();
         let e = bad.to_gains().unwrap_err();
         assert_eq!(e.field.as_deref(), Some("gains.a1"));
-        assert_eq!(ApiError::from(e.clone()).status, 422);
+        assert_eq!(e.code, "invalid_gains");
         assert!(
             serde_json::from_str::<ControllerBody>(
                 r#"{"kind":"ct","gains":{"klp":1,"kld":1,"extra":1}}"#
@@ -557,7 +556,7 @@ mod tests {
         )
         .unwrap();
         let e = t.to_trajectory().unwrap_err();
-        assert_eq!(ApiError::from(e.clone()).status, 422);
+        assert_eq!(e.code, "invalid_trajectory");
         assert!(e.field.is_some(), "{e:?}");
         assert!(serde_json::from_str::<TrajectoryBody>(r#"{"kind":"spiral"}"#).is_err());
     }

@@ -116,3 +116,21 @@ impl IntoResponse for ApiError {
         response
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::requests::RequestError;
+
+    #[test]
+    fn a_request_error_is_422_with_its_code_and_field() {
+        let e = ApiError::from(
+            RequestError::new("invalid_gains", "a1 out of range").with_field("gains.a1"),
+        );
+        assert_eq!(e.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            ("invalid_gains", Some("gains.a1"))
+        );
+    }
+}
