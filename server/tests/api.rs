@@ -1126,7 +1126,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 27] = [
+const OPERATIONS: [(&str, &str); 25] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1152,8 +1152,6 @@ const OPERATIONS: [(&str, &str); 27] = [
     ("get", "/api/runs/{id}/recording.rrd"),
     ("get", "/api/snapshot.png"),
     ("get", "/api/stream"),
-    ("get", "/api/runs/{id}/samples.csv"),
-    ("get", "/api/state"),
 ];
 
 /// The OpenAPI document is generated from the router's own registrations: every operation
@@ -1199,7 +1197,6 @@ async fn every_route_is_documented_and_every_documented_route_is_served() {
         .map(|(m, p)| (m.to_string(), p.to_string()))
         .collect();
     expected.sort();
-    expected.dedup();
     documented.sort();
     assert_eq!(documented, expected, "the documented operations");
     // Routes reach the router only through utoipa-axum's `routes!` (documented where they are
