@@ -351,6 +351,9 @@ async fn every_route_answers_its_happy_path() {
     .await;
     assert_eq!(st, 200);
     let csv = csv.as_str().unwrap();
+    // Streamed from the file: byte for byte its complete lines.
+    let on_disk = std::fs::read_to_string(s.state.runs.samples_path(&run_id).unwrap()).unwrap();
+    assert_eq!(csv, &on_disk[..on_disk.rfind('\n').unwrap() + 1]);
     let header = csv.lines().next().unwrap();
     for column in [
         "seq",

@@ -797,7 +797,7 @@ async fn run_csv(
         .map_err(|_| ApiError::not_found(format!("no run {id:?}")))?;
     // Complete rows only: a run still recording (or cut by a crash) may end mid-line.
     let complete = complete_length(&path).await?;
-    let body = Body::from_stream(tokio_util_like::limited(file, complete));
+    let body = Body::from_stream(file_body::first_bytes(file, complete));
     Ok((
         [
             (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
@@ -837,13 +837,13 @@ async fn complete_length(path: &std::path::Path) -> Result<u64, ApiError> {
     .map_err(ApiError::internal)
 }
 
-/// Streaming a file's first bytes as a body, in chunks.
-mod tokio_util_like {
+/// A file's first bytes as a response body, in chunks (never the whole file in memory).
+mod file_body {
     use futures_util::Stream;
     use tokio::io::AsyncReadExt;
 
     /// The first `limit` bytes of `file`, 64 KiB at a time.
-    pub fn limited(
+    pub fn first_bytes(
         file: tokio::fs::File,
         limit: u64,
     ) -> impl Stream<Item = std::io::Result<Vec<u8>>> + Send {
