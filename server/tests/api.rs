@@ -352,7 +352,7 @@ async fn every_route_answers_its_happy_path() {
     assert_eq!(st, 200);
     let csv = csv.as_str().unwrap();
     // Streamed from the file: byte for byte its complete lines.
-    let on_disk = std::fs::read_to_string(s.state.runs.samples_path(&run_id).unwrap()).unwrap();
+    let on_disk = std::fs::read_to_string(s.state.runs.samples_path(run_id).unwrap()).unwrap();
     assert_eq!(csv, &on_disk[..on_disk.rfind('\n').unwrap() + 1]);
     let header = csv.lines().next().unwrap();
     for column in [
@@ -971,6 +971,14 @@ mod socket {
         ))
         .await;
         assert!(too_fast.is_err());
+        // A rate that passed `(0, max]` and then panicked turning 1/rate into an interval.
+        let too_slow = tokio_tungstenite::connect_async(format!(
+            "ws://{addr}/api/stream?token={VIEWER}&rate_hz=1e-300"
+        ))
+        .await;
+        assert!(too_slow.is_err());
+        let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        assert!(state["mode"].is_string());
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1321,4 +1329,39 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     )
     .await;
     assert_eq!(st, 200, "{body}");
+}
+
+/// Errors from any layer come in the one JSON shape: axum's own 405 (with `Allow`), a query it
+/// cannot parse, and the body limit's 413 on `/api/lease` used to answer empty or as plain text.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_errors_outside_the_documented_shape() {
+    let s = server();
+    let req = Request::builder()
+        .method("DELETE")
+        .uri("/api/state")
+        .header("authorization", format!("Bearer {VIEWER}"))
+        .body(Body::empty())
+        .unwrap();
+    let response = api::app(s.state.clone()).oneshot(req).await.unwrap();
+    assert_eq!(response.status(), 405);
+    assert!(response.headers().contains_key("allow"));
+    let body: Value =
+        serde_json::from_slice(&response.into_body().collect().await.unwrap().to_bytes()).unwrap();
+    assert_eq!(body["error"]["code"], "method_not_allowed", "{body}");
+    let (st, body) = call(
+        &s,
+        "GET",
+        "/api/snapshot.png?width=wide",
+        Some(VIEWER),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(st, 400);
+    assert_eq!(body["error"]["code"], "bad_request", "{body}");
+    assert!(body["error"]["message"].as_str().unwrap().contains("width"));
+    let huge = format!(r#"{{"holder":"{}"}}"#, "x".repeat(100_000));
+    let (st, body) = call(&s, "POST", "/api/lease", Some(OPERATOR), None, Some(&huge)).await;
+    assert_eq!(st, 413);
+    assert_eq!(body["error"]["code"], "body_too_large", "{body}");
 }

@@ -101,6 +101,7 @@ pub fn app(state: SharedState) -> Router {
             routes::count_requests,
         ))
         .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn(error::one_shape))
         .with_state(state)
 }
 
