@@ -40,8 +40,16 @@ fn server_with(config: ServerConfig) -> Server {
 }
 
 fn server_with_snapshots(
+    config: ServerConfig,
+    snapshots: trident::api::snapshot::Snapshots,
+) -> Server {
+    server_with_tokens(config, snapshots, OPERATOR)
+}
+
+fn server_with_tokens(
     mut config: ServerConfig,
     snapshots: trident::api::snapshot::Snapshots,
+    operator_token: &str,
 ) -> Server {
     let dir = tempfile::tempdir().unwrap();
     config.runs_dir = dir.path().join("runs");
@@ -87,7 +95,7 @@ fn server_with_snapshots(
         robot,
         runtime: handle,
         tokens: Tokens {
-            operator: OPERATOR.into(),
+            operator: operator_token.into(),
             viewer: VIEWER.into(),
         },
         lease: Mutex::new(LeaseBook::default()),
@@ -1364,4 +1372,32 @@ async fn regression_errors_outside_the_documented_shape() {
     let (st, body) = call(&s, "POST", "/api/lease", Some(OPERATOR), None, Some(&huge)).await;
     assert_eq!(st, 413);
     assert_eq!(body["error"]["code"], "body_too_large", "{body}");
+}
+
+/// A lease taken without a holder name used to show the operator token's first 8 characters
+/// (`"holder":"operator@…"` now) to every viewer in `/api/state`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_the_default_lease_holder_leaks_nothing_of_the_token() {
+    const TOKEN: &str = "Zq7XkP2mW9vR4tLc";
+    let s = server_with_tokens(ServerConfig::default(), Default::default(), TOKEN);
+    let (st, lease) = call(&s, "POST", "/api/lease", Some(TOKEN), None, None).await;
+    assert_eq!(st, 200, "{lease}");
+    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let holder = state["lease"]["holder"].as_str().unwrap().to_string();
+    assert!(holder.starts_with("operator@"), "{holder}");
+    for shown in [holder.as_str(), lease["holder"].as_str().unwrap()] {
+        assert!(!shown.contains(&TOKEN[..4]), "{shown}");
+    }
+    // The lease id is compared like a token: a prefix of it is not the lease.
+    let id = lease["lease_id"].as_str().unwrap();
+    let (st, _) = call(
+        &s,
+        "POST",
+        "/api/motion/enable",
+        Some(TOKEN),
+        Some(&id[..8]),
+        None,
+    )
+    .await;
+    assert_eq!(st, 409);
 }

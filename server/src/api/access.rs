@@ -20,6 +20,16 @@ pub enum Role {
     Operator,
 }
 
+impl Role {
+    /// `viewer` or `operator`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Operator => "operator",
+        }
+    }
+}
+
 /// The configured tokens.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Tokens {
@@ -69,7 +79,7 @@ impl Tokens {
         let header_token = headers
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
+            .and_then(bearer_token)
             .map(str::trim);
         let Some(token) = header_token.or(query_token) else {
             return Err(ApiError::new(
@@ -87,6 +97,18 @@ impl Tokens {
             )),
         }
     }
+}
+
+/// The token of an `Authorization` value whose scheme is `Bearer` in any case (RFC 7235: auth
+/// schemes are case-insensitive).
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.trim_start().split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then_some(token)
+}
+
+/// Whether `sent` is the live lease's id (compared in constant time, like the tokens).
+fn is_lease(lease: &Lease, sent: Option<&str>) -> bool {
+    sent.is_some_and(|id| same(id, &lease.id))
 }
 
 /// 403 unless `role` is at least `needed`.
@@ -156,7 +178,7 @@ impl LeaseBook {
         now: Instant,
     ) -> Result<Lease, ApiError> {
         match self.live(now) {
-            Some(l) if Some(l.id.as_str()) != id => Err(ApiError::conflict(
+            Some(l) if !is_lease(l, id) => Err(ApiError::conflict(
                 "lease_held",
                 format!(
                     "the control lease is held by {:?} for another {:.1} s",
@@ -167,7 +189,7 @@ impl LeaseBook {
             _ => {
                 let lease = Lease {
                     id: match (id, &self.current) {
-                        (Some(id), Some(l)) if l.id == id => id.to_string(),
+                        (Some(id), Some(l)) if same(id, &l.id) => id.to_string(),
                         _ => generate_token().map_err(ApiError::internal)?,
                     },
                     holder: holder.to_string(),
@@ -183,7 +205,7 @@ impl LeaseBook {
     pub fn release(&mut self, id: Option<&str>, now: Instant) -> Result<(), ApiError> {
         match self.live(now) {
             None => Ok(()),
-            Some(l) if Some(l.id.as_str()) == id => {
+            Some(l) if is_lease(l, id) => {
                 self.current = None;
                 Ok(())
             }
@@ -197,7 +219,7 @@ impl LeaseBook {
     /// 409 unless `id` is the live lease.
     pub fn check(&mut self, id: Option<&str>, now: Instant) -> Result<(), ApiError> {
         match self.live(now) {
-            Some(l) if Some(l.id.as_str()) == id => Ok(()),
+            Some(l) if is_lease(l, id) => Ok(()),
             Some(l) => Err(ApiError::conflict(
                 "lease_held",
                 format!(
@@ -307,6 +329,29 @@ mod tests {
         assert!(!same("abc", "abd"));
         assert!(!same("abc", "abcd"));
         assert!(!same("", "a"));
+    }
+
+    /// RFC 7235: the scheme is case-insensitive; the token is not.
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive() {
+        let t = tokens();
+        for value in [
+            "bearer viewer-token",
+            "BEARER viewer-token",
+            "BeArEr viewer-token",
+        ] {
+            let mut h = HeaderMap::new();
+            h.insert(header::AUTHORIZATION, value.parse().unwrap());
+            assert_eq!(t.authenticate(&h, None).unwrap().0, Role::Viewer, "{value}");
+        }
+        let mut h = HeaderMap::new();
+        h.insert(
+            header::AUTHORIZATION,
+            "Bearer VIEWER-TOKEN".parse().unwrap(),
+        );
+        assert!(t.authenticate(&h, None).is_err());
+        h.insert(header::AUTHORIZATION, "Basic viewer-token".parse().unwrap());
+        assert!(t.authenticate(&h, None).is_err());
     }
 
     #[test]

@@ -110,14 +110,16 @@ impl FromRequestParts<SharedState> for Caller {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &SharedState) -> Result<Self, ApiError> {
-        let (role, token) = state.tokens.authenticate(&parts.headers, None)?;
+        let (role, _token) = state.tokens.authenticate(&parts.headers, None)?;
         let peer = parts
             .extensions
             .get::<ConnectInfo<SocketAddr>>()
             .map_or_else(|| "local".to_string(), |c| c.0.ip().to_string());
         Ok(Self {
             role,
-            client: format!("{}@{peer}", &token[..token.len().min(8)]),
+            // Never derived from the secret: the role and the peer (the rate limit keys on
+            // this, and it is the default lease holder others see).
+            client: format!("{}@{peer}", role.name()),
             lease_id: lease_id(&parts.headers),
         })
     }
