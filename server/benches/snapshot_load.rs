@@ -1,5 +1,5 @@
 //! The loop's timing with and without snapshots rendering beside it: the real loop thread on
-//! the real clock runs the paper's circle (many turns) for a few seconds idle, then as long
+//! the real clock runs a circle of many turns for a few seconds idle, then as long
 //! while a SCHED_IDLE thread renders 800×800 snapshots back to back, as the server's render
 //! thread does. Prints the period error's median and p99, overruns and cycles of each phase,
 //! and their ratios. (A benchmark, not a test: on a shared machine both phases move.)
@@ -11,9 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use nalgebra::Vector2;
 use trident::render::{Renderer, Scene};
-use trident_control::trajectory::{CirclePath, CircleStart, Direction, Trajectory};
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
 use trident_runtime::{
     Command, MonotonicClock, ReadOutcome, Runtime, RuntimeConfig, Sample, SimDrive, build,
@@ -63,19 +61,9 @@ fn main() {
     let t = Duration::from_secs(2);
     handle.command(Command::Enable, t).unwrap();
     std::thread::sleep(Duration::from_millis(100));
-    let circle = CirclePath::new(
-        Vector2::new(0.29, 0.25),
-        Vector2::new(0.29, 0.31),
-        0.5,
-        1000.0,
-        Direction::Ccw,
-        CircleStart::Ramp {
-            max_acceleration: 10.0,
-            max_jerk: 400.0,
-        },
-    )
-    .unwrap();
-    handle.load(Trajectory::Circle(circle), true).unwrap();
+    handle
+        .load(trident_runtime::sim_rig::endless_circle(), true)
+        .unwrap();
     handle.command(Command::Start, t).unwrap();
     std::thread::sleep(Duration::from_secs(1));
 

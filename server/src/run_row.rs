@@ -203,10 +203,6 @@ impl RunRow {
     pub fn error_m(&self) -> Vector2<f64> {
         Vector2::new(self.ex, self.ey)
     }
-    /// Reference acceleration [m/s²].
-    pub fn reference_acceleration_m_s2(&self) -> Vector2<f64> {
-        Vector2::new(self.axd, self.ayd)
-    }
     /// Torques [N·m].
     pub fn torque_nm(&self) -> Vector3<f64> {
         Vector3::new(self.tau1, self.tau2, self.tau3)

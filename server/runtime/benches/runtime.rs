@@ -2,10 +2,8 @@
 //! sample published into the ring.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use nalgebra::Vector2;
 use std::hint::black_box;
 use trident_control::ControllerGains;
-use trident_control::trajectory::{CirclePath, CircleStart, Direction, Trajectory};
 use trident_runtime::ring::broadcast_ring;
 use trident_runtime::{Command, RuntimeConfig, Sample, SimRig, Stepper};
 
@@ -17,20 +15,8 @@ fn running_stepper(plant: &str) -> Stepper {
     );
     rig.command(Command::Enable).unwrap();
     rig.stepper.run(5);
-    // Many turns, so that every measured cycle runs on the circle.
-    let circle = CirclePath::new(
-        Vector2::new(0.29, 0.25),
-        Vector2::new(0.29, 0.31),
-        0.5,
-        1000.0,
-        Direction::Ccw,
-        CircleStart::Ramp {
-            max_acceleration: 10.0,
-            max_jerk: 400.0,
-        },
-    )
-    .unwrap();
-    rig.load(Trajectory::Circle(circle), true).unwrap();
+    rig.load(trident_runtime::sim_rig::endless_circle(), true)
+        .unwrap();
     rig.command(Command::Start).unwrap();
     rig.stepper.run(1000);
     rig.stepper

@@ -23,6 +23,7 @@ use super::error::ApiError;
 use super::error::ErrorBody;
 use super::responses::SampleView;
 use super::{ClientGuard, SharedState};
+use crate::config::MIN_STREAM_RATE_HZ;
 use trident_runtime::{Event, EventKind, ReadOutcome, Sample};
 
 /// Query parameters of the upgrade.
@@ -74,10 +75,10 @@ pub fn event_json(e: &Event) -> Value {
     v
 }
 
-/// A stream rate the server accepts: at least [`MIN_RATE_HZ`] (so `1 / rate` is a sane
+/// A stream rate the server accepts: at least [`MIN_STREAM_RATE_HZ`] (so `1 / rate` is a sane
 /// interval), at most `max_hz`.
 pub fn rate_ok(rate_hz: f64, max_hz: f64) -> bool {
-    rate_hz.is_finite() && (MIN_RATE_HZ..=max_hz).contains(&rate_hz)
+    rate_hz.is_finite() && (MIN_STREAM_RATE_HZ..=max_hz).contains(&rate_hz)
 }
 
 /// Whether a browser at `origin` may open the stream: the server's own origin, or one allowed
@@ -90,8 +91,6 @@ pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[Strin
         host.is_some_and(|h| origin == format!("http://{h}") || origin == format!("https://{h}"));
     own || allowed.iter().any(|a| a.trim_end_matches('/') == origin)
 }
-
-pub use crate::config::MIN_STREAM_RATE_HZ as MIN_RATE_HZ;
 
 /// The stream: state frames at the client's rate (each with the interval's error min/max and
 /// the frames lost so far), events, and jog over the socket. Authenticates with the header or
@@ -134,7 +133,7 @@ pub async fn upgrade(
     if !rate_ok(rate, max) {
         return Err(ApiError::bad_request(
             "invalid_rate",
-            format!("rate_hz must be in [{MIN_RATE_HZ}, {max}], got {rate}"),
+            format!("rate_hz must be in [{MIN_STREAM_RATE_HZ}, {max}], got {rate}"),
         )
         .with_field("rate_hz"));
     }
@@ -288,7 +287,7 @@ async fn client(
                             interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
                             json!({"type": "rate", "rate_hz": rate_hz})
                         } else {
-                            json!({"type": "error", "code": "invalid_rate", "message": format!("rate_hz must be in [{MIN_RATE_HZ}, {max}]")})
+                            json!({"type": "error", "code": "invalid_rate", "message": format!("rate_hz must be in [{MIN_STREAM_RATE_HZ}, {max}]")})
                         }
                     }
                     Ok(Incoming::Jog { velocity }) => {
