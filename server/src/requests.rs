@@ -16,6 +16,15 @@ use utoipa::ToSchema;
 /// path, so an unbounded one would be unbounded work.
 pub const MAX_TRAJECTORY_DURATION_S: f64 = 600.0;
 
+/// The most waypoints a `waypoints` path may have.
+pub const MAX_WAYPOINTS: usize = 256;
+
+/// The most samples the preview of one request computes: the path at its step
+/// ([`trident_control::preview::PREVIEW_STEP_S`]) for at most [`MAX_TRAJECTORY_DURATION_S`]
+/// (validation checks as many, at the runtime's check period).
+pub const MAX_PREVIEW_SAMPLES: usize =
+    (MAX_TRAJECTORY_DURATION_S / trident_control::preview::PREVIEW_STEP_S) as usize + 1;
+
 /// A request's values are unacceptable: a machine-readable code, what was wrong, and the
 /// field at fault where there is one.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -355,7 +364,8 @@ pub enum TrajectoryBody {
     },
     /// Straight segments through waypoints, stopping at each.
     Waypoints {
-        /// The points [m].
+        /// The points [m]: 2 to 256.
+        #[schema(min_items = 2, max_items = 256)]
         points: Vec<[f64; 2]>,
         /// [m/s].
         vmax: f64,
@@ -422,6 +432,15 @@ impl TrajectoryBody {
     }
 
     fn build(&self) -> Result<Trajectory, RequestError> {
+        if let TrajectoryBody::Waypoints { points, .. } = self
+            && points.len() > MAX_WAYPOINTS
+        {
+            return Err(RequestError::new(
+                "invalid_trajectory",
+                format!("{} waypoints; at most {MAX_WAYPOINTS}", points.len()),
+            )
+            .with_field("points"));
+        }
         let limits = |vmax: f64, amax: f64, jmax: f64| MotionLimits {
             max_velocity: vmax,
             max_acceleration: amax,

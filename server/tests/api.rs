@@ -109,6 +109,9 @@ fn server_with_tokens(
         snapshots,
         viewer: None,
         identification: Default::default(),
+        jobs: Default::default(),
+        connections: Default::default(),
+        tls: None,
     });
     Server {
         state,

@@ -3,6 +3,9 @@
 //! `app(state)` is the whole router (tested in-process with `oneshot`); `run(listener, state,
 //! shutdown)` serves it until `shutdown` resolves, so tests bind port 0.
 //!
+//! - [`connections`]: the accept loop on its own thread — timeouts, connection caps
+//!   ([`admission`]), TLS ([`tls`]), and stop/e-stop answered there, behind no other work.
+//! - [`jobs`]: CPU and file work, bounded, off the async workers.
 //! - [`assets`]: the dashboard's files, embedded.
 //! - [`error`]: the one error shape.
 //! - [`access`]: tokens and roles, the control lease, the rate limit.
@@ -14,14 +17,18 @@
 //! - [`openapi`]: the OpenAPI 3.1 document, generated from the handlers and their types.
 
 pub mod access;
+pub mod admission;
 pub mod assets;
+pub mod connections;
 pub mod error;
+pub mod jobs;
 pub mod metrics;
 pub mod openapi;
 pub mod responses;
 pub mod routes;
 pub mod snapshot;
 pub mod stream;
+pub mod tls;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -86,6 +93,12 @@ pub struct AppState {
     pub viewer: Option<Arc<crate::viewer::SinkStats>>,
     /// The live friction identification.
     pub identification: crate::identification::IdentificationJob,
+    /// CPU and file work: bounded slots off the async workers.
+    pub jobs: jobs::Jobs,
+    /// The accept loop's counters.
+    pub connections: Arc<connections::ConnectionStats>,
+    /// HTTPS, when configured.
+    pub tls: Option<tls::Tls>,
 }
 
 /// Shared state.
@@ -123,35 +136,31 @@ pub async fn follow_events(state: SharedState) {
     }
 }
 
-/// The kernel send buffer of each connection [bytes] (the kernel doubles it for bookkeeping).
-pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
-
 /// Serve `state` on `listener` until `shutdown` resolves.
+///
+/// Connections are accepted and read on a thread of their own ([`connections`]); requests
+/// other than stop and e-stop are handled on the runtime this is awaited on.
 pub async fn run(
     listener: TcpListener,
     state: SharedState,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    use axum::serve::ListenerExt;
     let follower = tokio::spawn(follow_events(state.clone()));
     let trail = tokio::spawn(snapshot::follow_trail(state.clone()));
-    let listener = listener.tap_io(|tcp| {
-        // Small frames, sent at once; and a bounded kernel send buffer, so a client that
-        // stops reading backs up into its own frame queue (where frames are dropped and
-        // counted) instead of into megabytes of stale data in the kernel.
-        let _ = tcp.set_nodelay(true);
-        let _ = nix::sys::socket::setsockopt(
-            &*tcp,
-            nix::sys::socket::sockopt::SndBuf,
-            &SEND_BUFFER_BYTES,
-        );
-    });
-    let result = axum::serve(
-        listener,
-        app(state).into_make_service_with_connect_info::<std::net::SocketAddr>(),
-    )
-    .with_graceful_shutdown(shutdown)
-    .await;
+    let limits = connections::Limits::new(&state.config.http, connections::fd_limit());
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let serving = connections::Serving {
+        app: app(state.clone()),
+        work: tokio::runtime::Handle::current(),
+        limits,
+        tls: state.tls.clone(),
+        stats: state.connections.clone(),
+    };
+    connections::spawn(serving, listener.into_std()?, stop_rx, done_tx)?;
+    shutdown.await;
+    let _ = stop_tx.send(true);
+    let result = done_rx.await.unwrap_or(Ok(()));
     follower.abort();
     trail.abort();
     result

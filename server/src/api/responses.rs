@@ -208,6 +208,9 @@ pub struct MotionResponse {
     pub command: String,
     /// The mode right after.
     pub mode: Option<Mode>,
+    /// The newest cycle the loop had completed when the request was received (the `seq` of
+    /// recorded rows): a stop or e-stop shows in the recording within a cycle or two of it.
+    pub received_cycle: Option<u64>,
 }
 
 /// `POST /api/jog`.

@@ -192,15 +192,6 @@ async fn blocking<T: Send + 'static>(
         .map_err(command_error)
 }
 
-/// Run CPU-bound or file work on tokio's blocking pool, never on the two async workers.
-pub(crate) async fn blocking_io<T: Send + 'static>(
-    f: impl FnOnce() -> T + Send + 'static,
-) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(f)
-        .await
-        .map_err(ApiError::internal)
-}
-
 /// A runtime refusal as an API error.
 pub fn command_error(e: CommandError) -> ApiError {
     match e {
@@ -452,16 +443,19 @@ async fn post_trajectory(
     let approach = body.approach();
     // Planning, validation and the preview are CPU work: off the async workers.
     let handle = state.runtime.clone();
-    let (planned, shown) = blocking(move || {
-        let planned = handle.plan(trajectory, approach)?;
-        let shown = preview(
-            handle.model(),
-            &planned.loaded.trajectory,
-            planned.loaded.approach.as_ref(),
-        );
-        Ok((planned, shown))
-    })
-    .await?;
+    let (planned, shown) = state
+        .jobs
+        .run(move || {
+            let planned = handle.plan(trajectory, approach)?;
+            let shown = preview(
+                handle.model(),
+                &planned.loaded.trajectory,
+                planned.loaded.approach.as_ref(),
+            );
+            Ok((planned, shown))
+        })
+        .await?
+        .map_err(command_error)?;
     let mut out = TrajectoryResponse {
         preview: shown,
         kind: body.name().to_string(),
@@ -522,6 +516,7 @@ async fn motion(
     caller: Caller,
     Path(action): Path<String>,
 ) -> Result<Json<MotionResponse>, ApiError> {
+    let received_cycle = state.runtime.latest().map(|s| s.seq);
     let Ok(parsed) =
         serde_json::from_value::<MotionAction>(serde_json::Value::String(action.clone()))
     else {
@@ -549,6 +544,7 @@ async fn motion(
         ok: true,
         command: action,
         mode: state.runtime.latest().map(|s| s.mode),
+        received_cycle,
     }))
 }
 
@@ -584,7 +580,9 @@ async fn post_identify(
     let handle = state.runtime.clone();
     let job = state.clone();
     // Validating the excitation plans every segment: CPU work, off the async workers.
-    let segments = blocking_io(move || job.identification.start(handle, request))
+    let segments = state
+        .jobs
+        .run(move || job.identification.start(handle, request))
         .await?
         .map_err(|e| ApiError::unprocessable("invalid_identification", e))?;
     let _ = state.events.send(
@@ -798,7 +796,7 @@ async fn run_csv(
         .await
         .map_err(|_| ApiError::not_found(format!("no run {id:?}")))?;
     // Complete rows only: a run still recording (or cut by a crash) may end mid-line.
-    let complete = complete_length(&path).await?;
+    let complete = complete_length(&state, &path).await?;
     let body = Body::from_stream(file_body::first_bytes(file, complete));
     Ok((
         [
@@ -814,29 +812,31 @@ async fn run_csv(
 }
 
 /// The length of `path` up to and including its last newline.
-async fn complete_length(path: &std::path::Path) -> Result<u64, ApiError> {
+async fn complete_length(state: &SharedState, path: &std::path::Path) -> Result<u64, ApiError> {
     let path = path.to_path_buf();
-    blocking_io(move || -> std::io::Result<u64> {
-        use std::io::{Read, Seek, SeekFrom};
-        let mut f = std::fs::File::open(&path)?;
-        let len = f.metadata()?.len();
-        // Look back from the end for the last newline, a block at a time.
-        let mut end = len;
-        let mut block = [0u8; 4096];
-        while end > 0 {
-            let start = end.saturating_sub(block.len() as u64);
-            f.seek(SeekFrom::Start(start))?;
-            let chunk = &mut block[..(end - start) as usize];
-            f.read_exact(chunk)?;
-            if let Some(i) = chunk.iter().rposition(|b| *b == b'\n') {
-                return Ok(start + i as u64 + 1);
+    state
+        .jobs
+        .run(move || -> std::io::Result<u64> {
+            use std::io::{Read, Seek, SeekFrom};
+            let mut f = std::fs::File::open(&path)?;
+            let len = f.metadata()?.len();
+            // Look back from the end for the last newline, a block at a time.
+            let mut end = len;
+            let mut block = [0u8; 4096];
+            while end > 0 {
+                let start = end.saturating_sub(block.len() as u64);
+                f.seek(SeekFrom::Start(start))?;
+                let chunk = &mut block[..(end - start) as usize];
+                f.read_exact(chunk)?;
+                if let Some(i) = chunk.iter().rposition(|b| *b == b'\n') {
+                    return Ok(start + i as u64 + 1);
+                }
+                end = start;
             }
-            end = start;
-        }
-        Ok(0)
-    })
-    .await?
-    .map_err(ApiError::internal)
+            Ok(0)
+        })
+        .await?
+        .map_err(ApiError::internal)
 }
 
 /// A file's first bytes as a response body, in chunks (never the whole file in memory).
@@ -908,7 +908,8 @@ async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, A
         .samples_path(&manifest.id)
         .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.id)))?;
     // Reading and encoding a long run takes a while: off the async workers.
-    blocking_io(move || {
+    let jobs = state.jobs.clone();
+    jobs.run(move || {
         let rows = crate::run_row::read_rows_file(&path)
             .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
         crate::viewer::export::run_to_rrd(&state.robot, &outline, &manifest, &rows)

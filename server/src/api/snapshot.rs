@@ -13,7 +13,7 @@ use tokio::sync::Semaphore;
 use super::SharedState;
 use super::error::ApiError;
 use super::error::ErrorBody;
-use super::routes::{Caller, blocking_io};
+use super::routes::Caller;
 use crate::render::{RenderError, Renderer, Scene, TrailPoint};
 use crate::run_row::read_rows_file;
 
@@ -277,7 +277,9 @@ pub async fn run(
         .runs
         .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
-    let rows = blocking_io(move || read_rows_file(&path))
+    let rows = state
+        .jobs
+        .run(move || read_rows_file(&path))
         .await?
         .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
     let scene = Scene::from_run(&state.robot, outline(&state), &rows)

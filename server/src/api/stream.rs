@@ -143,8 +143,17 @@ pub async fn upgrade(
             .and_then(|v| v.to_str().ok())
             .map(str::to_string)
     });
+    // A client's messages are a jog, a rate or a ping: tiny. Bounding them bounds what one
+    // connection can make the server buffer.
+    let ws = ws
+        .max_message_size(MAX_CLIENT_MESSAGE_BYTES)
+        .max_frame_size(MAX_CLIENT_MESSAGE_BYTES);
     Ok(ws.on_upgrade(move |socket| client(state, socket, role, rate, lease_id)))
 }
+
+/// The largest message or frame a stream client may send [bytes]; larger ones close the
+/// connection.
+pub const MAX_CLIENT_MESSAGE_BYTES: usize = 64 * 1024;
 
 /// Min/max of the errors and the newest sample over one frame interval.
 #[derive(Debug, Clone, Copy)]
@@ -211,13 +220,16 @@ async fn client(
     let _guard = ClientGuard(&state.counters.stream_clients);
     let (mut sink, mut source) = socket.split();
     let (tx, mut rx) = mpsc::channel::<Message>(state.config.stream.client_queue_frames);
+    // A client that stops reading for the idle timeout is let go (its frames meanwhile are
+    // dropped and counted, below).
+    let idle = Duration::from_secs_f64(state.config.http.idle_timeout_s);
     let writer = tokio::spawn(async move {
         while let Some(m) = rx.recv().await {
-            if sink.send(m).await.is_err() {
-                break;
+            if !matches!(tokio::time::timeout(idle, sink.send(m)).await, Ok(Ok(()))) {
+                return;
             }
         }
-        let _ = sink.close().await;
+        let _ = tokio::time::timeout(idle, sink.close()).await;
     });
     let mut samples = state.runtime.subscribe();
     let mut events = state.events.subscribe();

@@ -8,7 +8,8 @@ use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescr
 
 use super::CliError;
 use crate::api::access::{LeaseBook, RateLimiter, Tokens, generate_token};
-use crate::api::{self, ApiCounters, AppState};
+use crate::api::tls::{self, Tls};
+use crate::api::{self, ApiCounters, AppState, connections};
 use crate::config::ServerConfig;
 use crate::recorder::{Recorder, RecorderSettings, Registry, RunIndex};
 use crate::viewer::RerunTarget;
@@ -45,6 +46,17 @@ pub struct ServeArgs {
     /// Every control cycle to rerun: off, spawn, connect, connect=URL or save=FILE.rrd.
     #[arg(long, value_name = "TARGET")]
     pub rerun: Option<crate::viewer::RerunTarget>,
+    /// PEM certificate chain: serve HTTPS and WSS (with --tls-key).
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// Serve HTTPS with a certificate generated now, for a lab: it is written (without its
+    /// key) to FILE for clients to trust, and its fingerprint is printed.
+    #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "trident-cert.pem",
+        conflicts_with_all = ["tls_cert", "tls_key"])]
+    pub tls_self_signed: Option<PathBuf>,
     /// Log lines on standard error: human or json (one object per line).
     #[arg(long, value_name = "FORMAT", default_value = "human")]
     pub log_format: crate::logging::LogFormat,
@@ -73,6 +85,14 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
     }
     if let Some(t) = &args.rerun {
         config.rerun.target = t.clone();
+    }
+    if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
+        config.http.tls_cert = Some(cert.clone());
+        config.http.tls_key = Some(key.clone());
+    }
+    if args.tls_self_signed.is_some() {
+        config.http.tls_cert = None;
+        config.http.tls_key = None;
     }
     let env = |name: &str| std::env::var(name).ok().filter(|v| !v.is_empty());
     if let Some(t) = args
@@ -123,6 +143,30 @@ fn stop_robot(handle: &runtime::RuntimeHandle) {
     let _ = handle.command(Command::Disable, runtime::ANSWER_TIMEOUT);
 }
 
+/// HTTPS from the configured files, or a certificate generated for `--tls-self-signed` (its
+/// PEM written to the file named, for clients to trust); `None` for plain HTTP.
+fn tls_setup(args: &ServeArgs, config: &ServerConfig) -> Result<Option<Tls>, CliError> {
+    if let Some(file) = &args.tls_self_signed {
+        let host = config
+            .listen
+            .parse::<std::net::SocketAddr>()
+            .map(|a| a.ip().to_string())
+            .unwrap_or_default();
+        let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), "::1".into()];
+        if !host.is_empty() && !names.contains(&host) && host != "0.0.0.0" && host != "::" {
+            names.push(host);
+        }
+        let (tls, pem) = tls::self_signed(&names).map_err(CliError::bad)?;
+        std::fs::write(file, pem)
+            .map_err(|e| CliError::bad(format!("cannot write {}: {e}", file.display())))?;
+        return Ok(Some(tls));
+    }
+    match (&config.http.tls_cert, &config.http.tls_key) {
+        (Some(cert), Some(key)) => tls::load(cert, key).map(Some).map_err(CliError::bad),
+        _ => Ok(None),
+    }
+}
+
 /// The rerun sink, when the configuration asks for one (a build without rerun refuses the
 /// target when the configuration is validated). It reads the rings; it is never on the loop's
 /// path.
@@ -149,6 +193,10 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         None => RobotDescription::default_robot(),
     };
     let plant = PlantConfig::load(&config.plant).map_err(CliError::bad)?;
+    let tls = tls_setup(args, &config)?;
+    // Every connection holds a descriptor: room for the connection caps (which are lowered to
+    // fit whatever limit remains).
+    let fd_limit = connections::raise_fd_limit();
     // A token given in the configuration, on the command line or in the environment is the
     // operator's own secret: never printed back. Generated ones are printed once, below.
     let token = |given: &Option<String>| -> Result<(String, bool), CliError> {
@@ -207,9 +255,22 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let viewer = start_viewer(&config, &handle, &registry)?;
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
+    // The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
+    // accept thread (which also answers stop and e-stop) wins every wake-up against them.
     let tokio_runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)
+        .on_thread_start(|| {
+            use thread_priority::unix::{
+                NormalThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+                thread_native_id,
+            };
+            let _ = set_thread_priority_and_policy(
+                thread_native_id(),
+                thread_priority::ThreadPriority::Crossplatform(0u8.try_into().unwrap_or_default()),
+                ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Batch),
+            );
+        })
         .build()?;
     let served = tokio_runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(&config.listen)
@@ -217,10 +278,28 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             .map_err(|e| CliError::bad(format!("cannot listen on {}: {e}", config.listen)))?;
         let addr = listener.local_addr()?;
         let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
+        let scheme = if tls.is_some() { "https" } else { "http" };
         println!(
-            "Trident on http://{addr} — simulated robot, plant {}",
+            "Trident on {scheme}://{addr} — simulated robot, plant {}",
             config.plant
         );
+        if let Some(t) = &tls {
+            println!("  tls: certificate SHA-256 {}", t.fingerprint);
+            if let Some(file) = &args.tls_self_signed {
+                println!(
+                    "  tls: self-signed; trust {} (e.g. curl --cacert {})",
+                    file.display(),
+                    file.display()
+                );
+            }
+        }
+        if let Some(limit) = fd_limit {
+            let limits = connections::Limits::new(&config.http, Some(limit));
+            println!(
+                "  connections: at most {} ({} per client, {} more to stop); open-file limit {limit}",
+                limits.caps.total, limits.caps.per_client, limits.caps.stop_reserve
+            );
+        }
         println!(
             "  operator token: {}",
             shown(&tokens.operator, operator_generated)
@@ -234,7 +313,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             println!("  rerun: {} (every cycle)", config.rerun.target);
         }
         println!(
-            "  try: curl -H 'Authorization: Bearer {}' http://{addr}/api/state",
+            "  try: curl -H 'Authorization: Bearer {}' {scheme}://{addr}/api/state",
             if viewer_generated {
                 tokens.viewer.as_str()
             } else {
@@ -261,6 +340,9 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             snapshots: Default::default(),
             viewer: viewer.as_ref().map(|v| v.stats()),
             identification: Default::default(),
+            jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
+            connections: Default::default(),
+            tls,
         });
         let stopper = handle.clone();
         let shutdown = async move {

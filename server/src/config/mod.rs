@@ -61,6 +61,31 @@ pub struct HttpConfig {
     pub rate_limit_per_s: f64,
     /// Burst of mutating requests per client.
     pub rate_limit_burst: f64,
+    /// A request's headers must arrive within this long of the connection opening or of the
+    /// previous response (also the keep-alive idle limit) [s].
+    pub header_read_timeout_s: f64,
+    /// A request's body must arrive within this long of its headers [s].
+    pub body_read_timeout_s: f64,
+    /// A connection on which no byte moved either way for this long is closed (downloads and
+    /// WebSockets included: a client that stops reading) [s].
+    pub idle_timeout_s: f64,
+    /// Connections served at once, at most; lowered at start-up to fit the file-descriptor
+    /// limit.
+    pub max_connections: usize,
+    /// Connections from one client address served at once, at most.
+    pub max_connections_per_client: usize,
+    /// Connections beyond the caps that are still read, but only to stop or e-stop (the rest
+    /// answer 503), so the robot can be stopped while the server is full; at most 4 of them
+    /// per client address.
+    pub stop_reserve_connections: usize,
+    /// CPU-bound and file jobs (validation and preview, snapshots, run files) running at once.
+    pub max_jobs: usize,
+    /// Jobs waiting for one of those slots; beyond them a request answers 503 at once.
+    pub max_queued_jobs: usize,
+    /// PEM certificate chain: serve HTTPS and WSS (with `tls_key`).
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of `tls_cert`.
+    pub tls_key: Option<PathBuf>,
 }
 
 impl Default for HttpConfig {
@@ -69,6 +94,16 @@ impl Default for HttpConfig {
             body_limit_bytes: 64 * 1024,
             rate_limit_per_s: 50.0,
             rate_limit_burst: 100.0,
+            header_read_timeout_s: 10.0,
+            body_read_timeout_s: 10.0,
+            idle_timeout_s: 60.0,
+            max_connections: 1024,
+            max_connections_per_client: 256,
+            stop_reserve_connections: 32,
+            max_jobs: 2,
+            max_queued_jobs: 16,
+            tls_cert: None,
+            tls_key: None,
         }
     }
 }
@@ -316,6 +351,43 @@ impl ServerConfig {
         positive("http.rate_limit_per_s", self.http.rate_limit_per_s)?;
         if !(self.http.rate_limit_burst.is_finite() && self.http.rate_limit_burst >= 1.0) {
             return Err(invalid("http.rate_limit_burst", "must be at least 1"));
+        }
+        for (key, s) in [
+            (
+                "http.header_read_timeout_s",
+                self.http.header_read_timeout_s,
+            ),
+            ("http.body_read_timeout_s", self.http.body_read_timeout_s),
+            ("http.idle_timeout_s", self.http.idle_timeout_s),
+        ] {
+            if !(s.is_finite() && (0.1..=3600.0).contains(&s)) {
+                return Err(invalid(
+                    key,
+                    format!("must be between 0.1 and 3600 s, got {s}"),
+                ));
+            }
+        }
+        for (key, n) in [
+            ("http.max_connections", self.http.max_connections),
+            (
+                "http.max_connections_per_client",
+                self.http.max_connections_per_client,
+            ),
+            ("http.max_jobs", self.http.max_jobs),
+        ] {
+            if n == 0 {
+                return Err(invalid(key, "must be at least 1"));
+            }
+        }
+        if self.http.tls_cert.is_some() != self.http.tls_key.is_some() {
+            return Err(invalid(
+                if self.http.tls_cert.is_some() {
+                    "http.tls_key"
+                } else {
+                    "http.tls_cert"
+                },
+                "HTTPS needs both tls_cert and tls_key",
+            ));
         }
         positive("lease.ttl_s", self.lease.ttl_s)?;
         positive("recorder.flush_interval_s", self.recorder.flush_interval_s)?;
