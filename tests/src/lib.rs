@@ -192,6 +192,51 @@ pub fn read_rrd(path: &Path) -> serde_json::Value {
     summary
 }
 
+/// A TCP connection to `addr` from the loopback address `from`.
+pub fn connect_from(from: std::net::IpAddr, addr: std::net::SocketAddr) -> std::net::TcpStream {
+    use socket2::{Domain, Socket, Type};
+    let socket = Socket::new(Domain::IPV4, Type::STREAM, None).expect("socket");
+    socket
+        .bind(&std::net::SocketAddr::new(from, 0).into())
+        .unwrap_or_else(|e| panic!("bind {from}: {e}"));
+    socket.connect(&addr.into()).expect("connect");
+    socket.into()
+}
+
+/// Write one request on `stream` and read the whole answer (`Connection: close`); (status,
+/// body bytes).
+pub fn exchange(
+    mut stream: std::net::TcpStream,
+    token: &str,
+    method: &str,
+    path: &str,
+    extra_headers: &str,
+    body: &str,
+) -> (u16, Vec<u8>) {
+    use std::io::{Read, Write};
+    stream
+        .set_read_timeout(Some(std::time::Duration::from_secs(30)))
+        .expect("timeout");
+    let request = format!(
+        "{method} {path} HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer {token}\r\n{extra_headers}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    stream.write_all(request.as_bytes()).expect("write");
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response).expect("read");
+    let head_end = response
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .map_or(response.len(), |i| i + 4);
+    let head = String::from_utf8_lossy(&response[..head_end]);
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no status line in {head:?}"));
+    (status, response[head_end..].to_vec())
+}
+
 /// A `trident serve` process on a free port, with its own runs directory.
 pub struct ServerProcess {
     /// The child.
@@ -246,7 +291,10 @@ impl ServerProcess {
                 .expect("reading stdout");
             banner.push_str(&line);
             banner.push('\n');
-            if let Some(rest) = line.strip_prefix("Trident on http://") {
+            if let Some(rest) = line
+                .strip_prefix("Trident on http://")
+                .or_else(|| line.strip_prefix("Trident on https://"))
+            {
                 let a = rest.split_whitespace().next().expect("address");
                 addr = Some(a.parse().expect("a socket address"));
             }
@@ -285,32 +333,47 @@ impl ServerProcess {
         lease: Option<&str>,
         body: Option<&str>,
     ) -> (u16, Vec<u8>) {
-        use std::io::{Read, Write};
-        let mut stream = std::net::TcpStream::connect(self.addr).expect("connect");
-        stream
-            .set_read_timeout(Some(std::time::Duration::from_secs(30)))
-            .expect("timeout");
-        let body = body.unwrap_or("");
+        let stream = std::net::TcpStream::connect(self.addr).expect("connect");
         let lease = lease.map_or(String::new(), |l| format!("X-Lease-Id: {l}\r\n"));
-        let request = format!(
-            "{method} {path} HTTP/1.1\r\nHost: {}\r\nAuthorization: Bearer {OPERATOR_TOKEN}\r\n{lease}Content-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-            self.addr,
-            body.len()
-        );
-        stream.write_all(request.as_bytes()).expect("write");
-        let mut response = Vec::new();
-        stream.read_to_end(&mut response).expect("read");
-        let head_end = response
-            .windows(4)
-            .position(|w| w == b"\r\n\r\n")
-            .map_or(response.len(), |i| i + 4);
-        let head = String::from_utf8_lossy(&response[..head_end]);
-        let status = head
-            .split_whitespace()
-            .nth(1)
-            .and_then(|s| s.parse().ok())
-            .expect("status line");
-        (status, response[head_end..].to_vec())
+        exchange(
+            stream,
+            OPERATOR_TOKEN,
+            method,
+            path,
+            &lease,
+            body.unwrap_or(""),
+        )
+    }
+
+    /// One request on a fresh connection from the loopback address `from` (tests play
+    /// several clients: 127.0.0.2, 127.0.0.3, …) with `token`; (status, body).
+    pub fn http_from(
+        &self,
+        from: std::net::IpAddr,
+        token: &str,
+        method: &str,
+        path: &str,
+        body: Option<&str>,
+    ) -> (u16, String) {
+        let stream = connect_from(from, self.addr);
+        let (status, bytes) = exchange(stream, token, method, path, "", body.unwrap_or(""));
+        (status, String::from_utf8_lossy(&bytes).into_owned())
+    }
+
+    /// The server's resident memory now and at its peak [bytes] (`VmRSS`, `VmHWM`).
+    pub fn memory(&self) -> (u64, u64) {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
+            .expect("/proc/PID/status");
+        let field = |name: &str| -> u64 {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(name))
+                .and_then(|v| v.split_whitespace().next())
+                .and_then(|kb| kb.parse::<u64>().ok())
+                .map(|kb| kb * 1024)
+                .unwrap_or_else(|| panic!("no {name} in /proc/PID/status"))
+        };
+        (field("VmRSS:"), field("VmHWM:"))
     }
 
     /// Send a signal to the process (e.g. "TERM", "KILL").

@@ -83,6 +83,72 @@ pub fn render(state: &AppState) -> String {
     ] {
         let _ = writeln!(out, "trident_drive_errors_total{{call=\"{call}\"}} {n}");
     }
+    let c = &state.connections;
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    for (name, kind, help, value) in [
+        (
+            "trident_connections_accepted_total",
+            "counter",
+            "Connections accepted.",
+            load(&c.accepted),
+        ),
+        (
+            "trident_connections_refused_total",
+            "counter",
+            "Connections closed at once: over every cap and the stop reserve.",
+            load(&c.refused),
+        ),
+        (
+            "trident_connections_reserve_total",
+            "counter",
+            "Connections over a cap served only to stop or e-stop.",
+            load(&c.reserve_admitted),
+        ),
+        (
+            "trident_connections_idle_closed_total",
+            "counter",
+            "Connections closed after moving no byte for the idle timeout.",
+            load(&c.idle_closed),
+        ),
+        (
+            "trident_connections_tls_failed_total",
+            "counter",
+            "TLS handshakes that failed or timed out (plain HTTP to the TLS port included).",
+            load(&c.tls_failed),
+        ),
+        (
+            "trident_connections_accept_errors_total",
+            "counter",
+            "Failed accepts (e.g. out of file descriptors).",
+            load(&c.accept_errors),
+        ),
+        (
+            "trident_connections_open",
+            "gauge",
+            "Connections open now, served in full.",
+            load(&c.open_full),
+        ),
+        (
+            "trident_connections_reserve_open",
+            "gauge",
+            "Connections open now that may only stop or e-stop.",
+            load(&c.open_reserve),
+        ),
+        (
+            "trident_jobs_running",
+            "gauge",
+            "CPU and file jobs (previews, snapshots, run files) running now.",
+            state.jobs.running() as u64,
+        ),
+        (
+            "trident_jobs_admitted",
+            "gauge",
+            "CPU and file jobs running or waiting now.",
+            state.jobs.admitted() as u64,
+        ),
+    ] {
+        scalar(&mut out, name, kind, help, value);
+    }
     let latest = state.runtime.latest();
     let _ = writeln!(
         out,

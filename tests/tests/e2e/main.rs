@@ -486,25 +486,27 @@ fn rt_check_refuses_a_period_out_of_range() {
     );
 }
 
+mod hardening;
+
 mod serve {
     use std::time::{Duration, Instant};
 
     use trident_tests::ServerProcess;
 
-    fn json(text: &str) -> serde_json::Value {
+    pub(crate) fn json(text: &str) -> serde_json::Value {
         // Bodies may come chunked: take the JSON object inside.
         let start = text.find('{').unwrap_or(0);
         let end = text.rfind('}').map_or(text.len(), |i| i + 1);
         serde_json::from_str(&text[start..end]).unwrap_or_else(|e| panic!("{e}: {text}"))
     }
 
-    const PAPER_CIRCLE: &str = r#"{"kind":"paper-circle"}"#;
+    pub(crate) const PAPER_CIRCLE: &str = r#"{"kind":"paper-circle"}"#;
     /// The paper's circle, five times round (a run long enough to be killed in the middle).
-    const LONG_CIRCLE: &str =
+    pub(crate) const LONG_CIRCLE: &str =
         r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.31],"speed":0.5,"turns":5}"#;
 
     /// Lease, enable, load `trajectory` and start it.
-    fn start_circle(server: &ServerProcess, trajectory: &str) -> String {
+    pub(crate) fn start_circle(server: &ServerProcess, trajectory: &str) -> String {
         let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
         assert_eq!(status, 200, "{body}");
         let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
@@ -712,7 +714,10 @@ mod serve {
     }
 
     /// Wait until the only run in `runs_dir` is complete; its manifest.
-    fn wait_for_complete_run(server: &ServerProcess, max: Duration) -> serde_json::Value {
+    pub(crate) fn wait_for_complete_run(
+        server: &ServerProcess,
+        max: Duration,
+    ) -> serde_json::Value {
         let started = Instant::now();
         loop {
             if let Ok(entries) = std::fs::read_dir(&server.runs_dir) {
@@ -793,7 +798,7 @@ mod serve {
         );
     }
 
-    fn run_id(manifest: &serde_json::Value) -> String {
+    pub(crate) fn run_id(manifest: &serde_json::Value) -> String {
         manifest["id"].as_str().unwrap().to_string()
     }
 
@@ -957,7 +962,7 @@ mod serve {
         l.local_addr().unwrap().port()
     }
 
-    fn metric(server: &ServerProcess, name: &str) -> f64 {
+    pub(crate) fn metric(server: &ServerProcess, name: &str) -> f64 {
         let (_, text) = server.http("GET", "/metrics", None, None);
         text.lines()
             .find_map(|l| l.strip_prefix(&format!("{name} ")))

@@ -1,0 +1,431 @@
+//! The server under attack and on bad days (issue 14), each test named after the defect it
+//! guards against. Everything talks to `trident serve` on loopback; the several clients are
+//! loopback source addresses (127.0.0.1, .2, .3).
+//!
+//! Latencies are printed, and asserted only far above what a stalled VM shows (1 s; the
+//! defects took 8–15 s): `scripts/stop-latency` prints the medians and tails.
+
+use std::io::{Read, Write};
+use std::net::{IpAddr, TcpStream};
+use std::time::{Duration, Instant};
+
+use trident_tests::{OPERATOR_TOKEN, ServerProcess, VIEWER_TOKEN, connect_from};
+
+use crate::serve::{LONG_CIRCLE, json, metric, start_circle};
+
+fn ip(last: u8) -> IpAddr {
+    IpAddr::from([127, 0, 0, last])
+}
+
+/// The longest a stop may take here and still pass: far above a loaded VM's stalls, far below
+/// what the defects caused.
+const STOP_ANSWER_BOUND: Duration = Duration::from_secs(1);
+
+fn server_with(dir: &std::path::Path, config: &str) -> ServerProcess {
+    std::fs::write(dir.join("hardening.toml"), config).unwrap();
+    ServerProcess::start_with(
+        dir,
+        &["--config", "hardening.toml"],
+        std::process::Stdio::inherit(),
+    )
+}
+
+/// E-stop as a viewer from `from`: (status, body, how long the answer took).
+fn estop_from(server: &ServerProcess, from: IpAddr) -> (u16, serde_json::Value, Duration) {
+    let started = Instant::now();
+    let (status, body) = server.http_from(from, VIEWER_TOKEN, "POST", "/api/motion/estop", None);
+    let took = started.elapsed();
+    (status, json(&body), took)
+}
+
+/// The recorded rows of the only run: (seq, mode, torques).
+fn recorded_rows(server: &ServerProcess) -> Vec<(u64, String, [f64; 3])> {
+    let run = std::fs::read_dir(&server.runs_dir)
+        .unwrap()
+        .flatten()
+        .next()
+        .expect("a run")
+        .path();
+    let csv = std::fs::read_to_string(run.join("samples.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (seq, mode, tau) = (
+        col("seq"),
+        col("mode"),
+        [col("tau1"), col("tau2"), col("tau3")],
+    );
+    lines
+        .filter(|l| l.split(',').count() == header.len())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[seq].parse().unwrap(),
+                f[mode].to_string(),
+                tau.map(|i| f[i].parse().unwrap()),
+            )
+        })
+        .collect()
+}
+
+/// Issue 14, defect 1: eight worst-case previews (600-s paths with an approach, validated
+/// and previewed in full) from a viewer, and a flood of reads and small previews from another
+/// client, then an e-stop from a third: it is answered at once, and the recording shows torque
+/// off within two cycles of the cycle the request arrived in.
+#[test]
+fn regression_a_viewer_cannot_delay_the_estop() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = server_with(
+        dir.path(),
+        "[http]\nrate_limit_per_s = 100000.0\nrate_limit_burst = 100000.0\n[recorder]\nflush_interval_s = 0.2\n",
+    );
+    start_circle(&server, LONG_CIRCLE);
+    std::thread::sleep(Duration::from_millis(300));
+    // 0.05 m at 8.5e-5 m/s: 590 s, just inside the 600-s cap; every sample checked and
+    // previewed.
+    let worst = r#"{"kind":"line","from":[0.29,0.25],"to":[0.29,0.30],"vmax":8.5e-5,"amax":1.0,"jmax":10.0}"#;
+    let addr = server.addr;
+    let previews: Vec<_> = (0..8)
+        .map(|_| {
+            std::thread::spawn(move || {
+                let stream = connect_from(ip(1), addr);
+                let (status, body) = trident_tests::exchange(
+                    stream,
+                    VIEWER_TOKEN,
+                    "POST",
+                    "/api/trajectory?dry_run=true",
+                    "",
+                    worst,
+                );
+                (status, String::from_utf8_lossy(&body).into_owned())
+            })
+        })
+        .collect();
+    let flooding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let floods: Vec<_> = (0..2)
+        .map(|i| {
+            let flooding = flooding.clone();
+            std::thread::spawn(move || {
+                let mut answered = 0u32;
+                while flooding.load(std::sync::atomic::Ordering::Relaxed) {
+                    let (path, body) = if i == 0 {
+                        ("/api/state", "")
+                    } else {
+                        ("/api/trajectory?dry_run=true", r#"{"kind":"paper-line"}"#)
+                    };
+                    let method = if i == 0 { "GET" } else { "POST" };
+                    let stream = connect_from(ip(3), addr);
+                    let (status, _) =
+                        trident_tests::exchange(stream, VIEWER_TOKEN, method, path, "", body);
+                    assert!(status == 200 || status == 503, "flood: {status}");
+                    answered += 1;
+                }
+                answered
+            })
+        })
+        .collect();
+    // The previews are queued or running now.
+    std::thread::sleep(Duration::from_millis(500));
+    let (status, body, took) = estop_from(&server, ip(2));
+    flooding.store(false, std::sync::atomic::Ordering::Relaxed);
+    eprintln!("e-stop answered in {took:?} under 8 worst-case previews and a flood");
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["mode"], "estop", "{body}");
+    assert!(
+        took < STOP_ANSWER_BOUND,
+        "the e-stop took {took:?} behind the previews"
+    );
+    let received = body["received_cycle"].as_u64().expect("received_cycle");
+    let mut outcomes = Vec::new();
+    for p in previews {
+        outcomes.push(p.join().unwrap());
+    }
+    for f in floods {
+        assert!(f.join().unwrap() > 0);
+    }
+    // Every preview was either done or told the server is busy: none failed.
+    for (status, body) in &outcomes {
+        assert!(*status == 200 || *status == 503, "{status}: {body}");
+        if *status == 503 {
+            assert_eq!(json(body)["error"]["code"], "busy", "{body}");
+        }
+    }
+    assert!(
+        outcomes.iter().any(|(s, _)| *s == 200),
+        "at least the first two previews ran: {outcomes:?}"
+    );
+    // The recording: the first e-stop row, torque off, within two cycles of the arrival.
+    std::thread::sleep(Duration::from_millis(800));
+    let rows = recorded_rows(&server);
+    let (seq, _, tau) = rows
+        .iter()
+        .find(|(_, mode, _)| mode == "estop")
+        .expect("an estop row")
+        .clone();
+    assert!(
+        seq <= received + 2,
+        "the e-stop reached the recording at cycle {seq}, received at {received}"
+    );
+    assert_eq!(tau, [0.0; 3], "torque off in the e-stop row");
+    assert!(
+        rows.iter()
+            .filter(|(s, _, _)| *s >= seq)
+            .all(|(_, m, t)| m == "estop" && *t == [0.0; 3]),
+        "torque stays off"
+    );
+}
+
+/// An open connection that sent part of a request's headers and then nothing.
+fn slowloris(from: IpAddr, server: &ServerProcess) -> TcpStream {
+    let mut s = connect_from(from, server.addr);
+    s.write_all(b"GET /api/state HTTP/1.1\r\nHost: localhost\r\nX-Slow: ")
+        .unwrap();
+    s
+}
+
+/// Whether the server has closed `s` (reads end or fail) within `within`.
+fn closed_by_server(s: &mut TcpStream, within: Duration) -> bool {
+    s.set_read_timeout(Some(within)).unwrap();
+    let mut buf = [0u8; 512];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) => return true,
+            Ok(_) => continue, // e.g. a 408 before the close
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionReset => return true,
+            Err(_) => return false,
+        }
+    }
+}
+
+/// Issue 14, defect 2: 200 slowloris connections and a flood of silent ones to the connection
+/// cap, then an e-stop from another client: answered at once on the stop reserve; other
+/// requests on the reserve are told the server is full; the slow connections are closed by the
+/// header timeout, a slow body by the body timeout, and the server serves again afterwards.
+#[test]
+fn regression_slow_and_silent_clients_cannot_hold_the_server() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = server_with(
+        dir.path(),
+        "[http]\nheader_read_timeout_s = 3.0\nbody_read_timeout_s = 1.0\nmax_connections = 300\nmax_connections_per_client = 250\nstop_reserve_connections = 8\n",
+    );
+    // The soft limit on open files was raised to the hard one.
+    let hard = std::process::Command::new("sh")
+        .args(["-c", "ulimit -Hn"])
+        .output()
+        .unwrap();
+    let hard = String::from_utf8_lossy(&hard.stdout).trim().to_string();
+    assert!(
+        server.banner.contains(&format!("open-file limit {hard}")),
+        "{}",
+        server.banner
+    );
+    let mut slow: Vec<TcpStream> = (0..200).map(|_| slowloris(ip(1), &server)).collect();
+    // Silent connections from another client, to the cap and beyond (its 4 reserve places,
+    // then refused).
+    let mut silent: Vec<TcpStream> = (0..110).map(|_| connect_from(ip(3), server.addr)).collect();
+    std::thread::sleep(Duration::from_millis(300));
+    let (status, body, took) = estop_from(&server, ip(2));
+    eprintln!("e-stop answered in {took:?} with the server at its connection cap");
+    assert_eq!(status, 200, "{body}");
+    assert!(took < STOP_ANSWER_BOUND, "the e-stop took {took:?}");
+    let (status, body) = server.http_from(ip(2), VIEWER_TOKEN, "GET", "/api/state", None);
+    assert_eq!(status, 503, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "too_many_connections");
+    // The header timeout (3 s) closes every slow and silent connection.
+    let closed = slow
+        .iter_mut()
+        .chain(silent.iter_mut())
+        .filter_map(|s| closed_by_server(s, Duration::from_secs(8)).then_some(()))
+        .count();
+    assert_eq!(closed, 310, "connections the server closed");
+    let (status, body) = server.http("GET", "/api/state", None, None);
+    assert_eq!(status, 200, "serving again: {body}");
+    assert!(metric(&server, "trident_connections_refused_total") >= 1.0);
+    assert!(metric(&server, "trident_connections_reserve_total") >= 4.0);
+    assert_eq!(
+        metric(&server, "trident_connections_open"),
+        1.0,
+        "only /metrics'"
+    );
+
+    // A body that never comes: 400 after the body timeout (1 s), not a held connection.
+    let mut s = connect_from(ip(1), server.addr);
+    let started = Instant::now();
+    s.write_all(
+        format!("POST /api/lease HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer {OPERATOR_TOKEN}\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{{").as_bytes(),
+    )
+    .unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let mut answer = String::new();
+    let _ = s.read_to_string(&mut answer);
+    eprintln!("a stalled body was answered after {:?}", started.elapsed());
+    assert!(answer.starts_with("HTTP/1.1 400"), "{answer}");
+    assert!(answer.contains("did not arrive within"), "{answer}");
+}
+
+/// Issue 14, defect 8 (what hyper answered itself): a long URI and large headers answer in
+/// the one JSON shape.
+#[test]
+fn regression_414_and_431_come_in_the_error_shape() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(dir.path());
+    let long = format!("/api/state?{}", "a".repeat(9000));
+    let (status, body) = server.http("GET", &long, None, None);
+    assert_eq!(status, 414, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "uri_too_long");
+    let stream = TcpStream::connect(server.addr).unwrap();
+    let filler: String = (0..20)
+        .map(|i| format!("X-Filler-{i}: {}\r\n", "b".repeat(1000)))
+        .collect();
+    let (status, body) =
+        trident_tests::exchange(stream, VIEWER_TOKEN, "GET", "/api/state", &filler, "");
+    let body = String::from_utf8_lossy(&body);
+    assert_eq!(status, 431, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "headers_too_large");
+}
+
+fn curl(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new("curl")
+        .args(["--silent", "--show-error", "--max-time", "20"])
+        .args(args)
+        .output()
+        .expect("running curl (apt-get install curl)");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// TLS: `--tls-self-signed` serves HTTPS with a certificate curl trusts through `--cacert`
+/// (and only then), prints its fingerprint, and tells a plain-HTTP client to use HTTPS.
+#[test]
+fn https_serves_the_api_with_a_self_signed_certificate_and_refuses_plain_http() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--tls-self-signed", "lab-cert.pem"],
+        std::process::Stdio::inherit(),
+    );
+    assert!(
+        server.banner.contains("Trident on https://"),
+        "{}",
+        server.banner
+    );
+    let cert = dir.path().join("lab-cert.pem");
+    let pem = std::fs::read_to_string(&cert).unwrap();
+    assert!(pem.starts_with("-----BEGIN CERTIFICATE-----"));
+    assert!(!pem.contains("PRIVATE KEY"), "the key never leaves memory");
+    // The fingerprint printed is the certificate's, as openssl computes it.
+    let out = std::process::Command::new("openssl")
+        .args(["x509", "-noout", "-fingerprint", "-sha256", "-in"])
+        .arg(&cert)
+        .output()
+        .expect("openssl");
+    let openssl = String::from_utf8_lossy(&out.stdout);
+    let fingerprint = openssl.trim().rsplit('=').next().unwrap().to_string();
+    assert!(
+        server
+            .banner
+            .contains(&format!("certificate SHA-256 {fingerprint}")),
+        "{openssl} vs {}",
+        server.banner
+    );
+    let url = format!("https://localhost:{}/api/state", server.addr.port());
+    let auth = format!("Authorization: Bearer {VIEWER_TOKEN}");
+    let (code, body, err) = curl(&["--cacert", cert.to_str().unwrap(), "-H", &auth, &url]);
+    assert_eq!(code, 0, "curl over HTTPS: {err}");
+    assert!(json(&body)["mode"].is_string(), "{body}");
+    let (code, _, err) = curl(&["-H", &auth, &url]);
+    assert_eq!(
+        code, 60,
+        "an untrusted certificate is refused by curl: {err}"
+    );
+    // Plain HTTP to the TLS port: told so, in the error shape, and closed.
+    let (status, body) = server.http("GET", "/api/state", None, None);
+    assert_eq!(status, 400, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "https_required");
+    assert!(metric_https(&server, &cert) >= 1.0);
+}
+
+fn metric_https(server: &ServerProcess, cert: &std::path::Path) -> f64 {
+    let url = format!("https://localhost:{}/metrics", server.addr.port());
+    let auth = format!("Authorization: Bearer {VIEWER_TOKEN}");
+    let (_, text, _) = curl(&["--cacert", cert.to_str().unwrap(), "-H", &auth, &url]);
+    text.lines()
+        .find_map(|l| l.strip_prefix("trident_connections_tls_failed_total "))
+        .unwrap_or_else(|| panic!("no TLS counter in {text}"))
+        .trim()
+        .parse()
+        .unwrap()
+}
+
+/// TLS files that cannot be used stop start-up with the file named.
+#[test]
+fn unusable_tls_files_stop_start_up_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("cert.pem"), "not a certificate").unwrap();
+    std::fs::write(dir.path().join("key.pem"), "not a key").unwrap();
+    let o = trident_tests::trident(
+        dir.path(),
+        &[
+            "serve",
+            "--listen",
+            "127.0.0.1:0",
+            "--tls-cert",
+            "cert.pem",
+            "--tls-key",
+            "key.pem",
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(o.stderr.contains("cert.pem"), "{}", o.stderr);
+    // A real certificate with another certificate's key.
+    let openssl = |args: &[&str]| {
+        let s = std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(s.status.success(), "{s:?}");
+    };
+    for name in ["a", "b"] {
+        openssl(&[
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+            "-subj",
+            "/CN=localhost",
+            "-days",
+            "1",
+            "-keyout",
+            &format!("{name}.key"),
+            "-out",
+            &format!("{name}.pem"),
+        ]);
+    }
+    let o = trident_tests::trident(
+        dir.path(),
+        &[
+            "serve",
+            "--listen",
+            "127.0.0.1:0",
+            "--tls-cert",
+            "a.pem",
+            "--tls-key",
+            "b.key",
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(
+        o.stderr.contains("a.pem")
+            && o.stderr.contains("b.key")
+            && o.stderr.contains("do not go together"),
+        "{}",
+        o.stderr
+    );
+}
