@@ -528,6 +528,46 @@ async fn snapshots_have_the_requested_size_and_bad_sizes_get_400() {
     assert_eq!(trident::render::decode_png(&png).unwrap().0, 400);
 }
 
+/// Issue 14, defect 3: a snapshot of a 100 000-row run renders (its path and trail thinned to
+/// what the image shows), and a render that fails as a driver crash would (a panic on the
+/// render thread) is followed by a working snapshot from a rebuilt renderer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_a_long_run_or_a_failed_render_does_not_kill_the_renderer() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    load_and_start(&s, &id, r#"{"kind":"paper-line"}"#).await;
+    wait_mode(&s, "enabled", Duration::from_secs(5)).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
+    // Lengthen the run to 100 000 rows: its recorded cycles again and again, numbered on.
+    let csv_path = s.state.runs.samples_path(&run_id).unwrap();
+    let text = std::fs::read_to_string(&csv_path).unwrap();
+    let rows: Vec<&str> = text.lines().skip(1).filter(|l| !l.is_empty()).collect();
+    let mut out = String::from(text.lines().next().unwrap());
+    out.push('\n');
+    for seq in 0..100_000usize {
+        let row = rows[seq % rows.len()];
+        let rest = &row[row.find(',').unwrap()..];
+        out.push_str(&format!("{seq}{rest}\n"));
+    }
+    std::fs::write(&csv_path, out).unwrap();
+    let url = format!("/api/runs/{run_id}/snapshot.png?width=800&height=800");
+    let (st, png, _) = get_png(&s, &url).await;
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&png));
+    assert_eq!(trident::render::decode_png(&png).unwrap().0, 800);
+    assert_eq!(s.state.snapshots.renderers_built(), 1);
+
+    s.state.snapshots.inject_failure();
+    let (st, body, _) = get_png(&s, "/api/snapshot.png").await;
+    assert_eq!(st, 500, "{}", String::from_utf8_lossy(&body));
+    for _ in 0..2 {
+        let (st, png, _) = get_png(&s, &url).await;
+        assert_eq!(st, 200, "{}", String::from_utf8_lossy(&png));
+    }
+    assert_eq!(s.state.snapshots.renderers_built(), 2, "rebuilt once");
+}
+
 /// Snapshots eight at a time (the queue's size) while the robot runs: every one answers, the
 /// render thread runs under SCHED_IDLE (so it only gets the CPU the loop does not want), and the
 /// loop goes on running without a fault. How much the loop's timing moves with and without

@@ -38,6 +38,8 @@ struct Job {
 /// not want.
 pub struct Snapshots {
     jobs: Mutex<Option<std::sync::mpsc::Sender<Job>>>,
+    drill: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    built: std::sync::Arc<std::sync::atomic::AtomicU64>,
     unavailable: Option<String>,
     permits: Semaphore,
     trail: Mutex<Vec<TrailPoint>>,
@@ -47,6 +49,8 @@ impl Default for Snapshots {
     fn default() -> Self {
         Self {
             jobs: Mutex::new(None),
+            drill: Default::default(),
+            built: Default::default(),
             unavailable: None,
             permits: Semaphore::new(MAX_QUEUED_RENDERS),
             trail: Mutex::new(Vec::new()),
@@ -94,23 +98,81 @@ impl Snapshots {
             return Ok(tx.clone());
         }
         let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        let (drill, built) = (self.drill.clone(), self.built.clone());
         std::thread::Builder::new()
             .name("trident-render".into())
-            .spawn(move || {
-                lower_priority();
-                // Made here, so the driver's worker threads inherit the low priority.
-                let renderer = Renderer::new();
-                for job in rx {
-                    let result = match &renderer {
-                        Ok(r) => r.render_png(&job.scene, job.width, job.height),
-                        Err(e) => Err(e.clone()),
-                    };
-                    let _ = job.reply.send(result);
-                }
-            })
+            .spawn(move || render_thread(rx, drill, built))
             .map_err(ApiError::internal)?;
         *jobs = Some(tx.clone());
         Ok(tx)
+    }
+
+    /// Send a job to the render thread, starting a new thread if the last one is gone.
+    fn submit(&self, mut job: Job) -> Result<(), ApiError> {
+        for _ in 0..2 {
+            match self.sender()?.send(job) {
+                Ok(()) => return Ok(()),
+                Err(std::sync::mpsc::SendError(back)) => {
+                    job = back;
+                    *self.jobs.lock().map_err(ApiError::internal)? = None;
+                }
+            }
+        }
+        Err(ApiError::internal("the render thread cannot be started"))
+    }
+
+    /// Make the next render fail as a driver crash would (a panic on the render thread): for
+    /// tests and drills of the recovery.
+    pub fn inject_failure(&self) {
+        self.drill.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Renderers built so far (1 after the first snapshot; one more after each failure).
+    pub fn renderers_built(&self) -> u64 {
+        self.built.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// The render thread: one job at a time; a renderer built on first use, and built again after
+/// any failure of it (a panic inside wgpu or the driver, a lost device), so one bad snapshot
+/// never takes the others down.
+fn render_thread(
+    jobs: std::sync::mpsc::Receiver<Job>,
+    drill: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    built: std::sync::Arc<std::sync::atomic::AtomicU64>,
+) {
+    use std::panic::{AssertUnwindSafe, catch_unwind};
+    lower_priority();
+    let mut renderer: Option<Result<Renderer, RenderError>> = None;
+    for job in jobs {
+        // Made here, so the driver's worker threads inherit the low priority.
+        let r = renderer.get_or_insert_with(|| {
+            built.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            Renderer::new()
+        });
+        let result = match r {
+            Ok(r) => catch_unwind(AssertUnwindSafe(|| {
+                if drill.swap(false, std::sync::atomic::Ordering::Relaxed) {
+                    panic!("injected render failure");
+                }
+                r.render_png(&job.scene, job.width, job.height)
+            }))
+            .unwrap_or_else(|panic| {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into());
+                Err(RenderError::Failed(format!("the renderer failed: {what}")))
+            }),
+            Err(e) => Err(e.clone()),
+        };
+        // Anything but a bad size may have left the device unusable: start afresh.
+        if !matches!(result, Ok(_) | Err(RenderError::Size { .. })) {
+            tracing::warn!(error = %result.as_ref().err().map(ToString::to_string).unwrap_or_default(), "snapshot failed; the renderer is rebuilt for the next one");
+            renderer = None;
+        }
+        let _ = job.reply.send(result);
     }
 }
 
@@ -186,16 +248,12 @@ async fn render(
     })?;
     let scale = scene.error_scale_m;
     let (reply, answer) = tokio::sync::oneshot::channel();
-    state
-        .snapshots
-        .sender()?
-        .send(Job {
-            scene,
-            width,
-            height,
-            reply,
-        })
-        .map_err(ApiError::internal)?;
+    state.snapshots.submit(Job {
+        scene,
+        width,
+        height,
+        reply,
+    })?;
     let png = answer
         .await
         .map_err(ApiError::internal)?
@@ -277,12 +335,16 @@ pub async fn run(
         .runs
         .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
-    let rows = state
+    let job = state.clone();
+    // Reading the file and building the scene are CPU and file work: a job.
+    let scene = state
         .jobs
-        .run(move || read_rows_file(&path))
-        .await?
-        .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
-    let scene = Scene::from_run(&state.robot, outline(&state), &rows)
-        .map_err(|e| ApiError::unprocessable("unreadable_run", e))?;
+        .run(move || {
+            let rows = read_rows_file(&path)
+                .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
+            Scene::from_run(&job.robot, outline(&job), &rows)
+                .map_err(|e| ApiError::unprocessable("unreadable_run", e))
+        })
+        .await??;
     render(&state, scene, width, height).await
 }

@@ -62,6 +62,8 @@ pub struct Renderer {
     queue: wgpu::Queue,
     pipeline: wgpu::RenderPipeline,
     adapter: String,
+    /// Set by wgpu when the device is lost: every later render fails, and the owner rebuilds.
+    lost: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl std::fmt::Debug for Renderer {
@@ -137,12 +139,23 @@ impl Renderer {
             multiview_mask: None,
             cache: None,
         });
+        let lost = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = lost.clone();
+        device.set_device_lost_callback(move |_, _| {
+            flag.store(true, std::sync::atomic::Ordering::Relaxed);
+        });
         Ok(Self {
             device,
             queue,
             pipeline,
             adapter: format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type),
+            lost,
         })
+    }
+
+    /// Whether wgpu reported the device lost (the renderer must be rebuilt).
+    pub fn is_lost(&self) -> bool {
+        self.lost.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// The adapter in use, for logs.
@@ -158,10 +171,22 @@ impl Renderer {
         height: u32,
     ) -> Result<Vec<u8>, RenderError> {
         check_size(width, height)?;
+        if self.is_lost() {
+            return Err(RenderError::Failed("the graphics device was lost".into()));
+        }
         let vertices = scene::tessellate(scene, width, height);
         let mut bytes = Vec::with_capacity(vertices.len() * scene::VERTEX_BYTES);
         for v in &vertices {
             v.write(&mut bytes);
+        }
+        // The tessellation is bounded (see scene::MAX_DRAWN_POINTS); this is the last guard
+        // before wgpu, which would panic.
+        let max = self.device.limits().max_buffer_size;
+        if bytes.len() as u64 > max {
+            return Err(RenderError::Failed(format!(
+                "the scene needs {} bytes of vertices, over the device's {max}",
+                bytes.len()
+            )));
         }
         let vertex_buffer = self
             .device

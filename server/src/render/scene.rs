@@ -341,6 +341,47 @@ impl View {
     }
 }
 
+/// The most points of the path, and of the trail, one image draws: with the spacings below,
+/// a bound on the vertices (and so on the vertex buffer) whatever the run's length.
+pub const MAX_DRAWN_POINTS: usize = 20_000;
+/// The desired path is drawn through points at least this far apart [px].
+const PATH_SPACING_PX: f64 = 0.5;
+/// The trail is drawn through points at least this far apart [px].
+const TRAIL_SPACING_PX: f64 = 1.0;
+
+/// The indices of `points` (in pixels) to draw: runs of consecutive points within
+/// `spacing_px` of the run's first are each drawn as one point, the one of largest `weight`;
+/// the first and last points are always kept. The spacing grows so that at most
+/// [`MAX_DRAWN_POINTS`] (+1) are kept.
+pub(crate) fn decimate(
+    points: &[Px],
+    weight: impl Fn(usize) -> f64,
+    spacing_px: f64,
+) -> Vec<usize> {
+    let n = points.len();
+    if n <= 2 {
+        return (0..n).collect();
+    }
+    let length: f64 = points.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+    let spacing = spacing_px.max(length / MAX_DRAWN_POINTS as f64);
+    let mut kept = vec![0];
+    let (mut start, mut best) = (1, 1);
+    for i in 1..n - 1 {
+        if (points[i] - points[start]).norm() >= spacing {
+            kept.push(best);
+            (start, best) = (i, i);
+        } else if weight(i) > weight(best) {
+            best = i;
+        }
+    }
+    if start < n - 1 {
+        kept.push(best);
+    }
+    kept.push(n - 1);
+    kept.dedup();
+    kept
+}
+
 /// Tessellate `scene` for a `width` × `height` image.
 pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
     let (w, h) = (width as f64, height as f64);
@@ -402,18 +443,25 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
         }
     }
 
-    // Desired path, dashed.
+    // Desired path, dashed; thinned to what the image can show.
     let path: Vec<Px> = scene.path_m.iter().map(|p| view.px(*p)).collect();
+    let path: Vec<Px> = decimate(&path, |_| 0.0, PATH_SPACING_PX)
+        .into_iter()
+        .map(|i| path[i])
+        .collect();
     c.dashed(&path, 2.0 * u, 8.0 * u, 5.0 * u, rgb(0x5d6b7a, 1.0));
 
-    // Actual trail.
-    for w2 in scene.trail.windows(2) {
+    // Actual trail, thinned to a point per pixel of its length, each kept point the largest
+    // error of those it stands for (so the picture keeps the error's peaks).
+    let trail: Vec<Px> = scene.trail.iter().map(|p| view.px(p.position_m)).collect();
+    let kept = decimate(&trail, |i| scene.trail[i].error_m, TRAIL_SPACING_PX);
+    for w2 in kept.windows(2) {
         let color = if scene.colour_by_error {
-            error_colour(w2[1].error_m / scene.error_scale_m)
+            error_colour(scene.trail[w2[1]].error_m / scene.error_scale_m)
         } else {
             rgb(0xe07b00, 1.0)
         };
-        let (a, b) = (view.px(w2[0].position_m), view.px(w2[1].position_m));
+        let (a, b) = (trail[w2[0]], trail[w2[1]]);
         c.segment(a, b, 3.0 * u, color);
         c.disc(b, 1.5 * u, color);
     }
@@ -512,6 +560,74 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Seeded random walks of every length: the kept indices rise, include both ends and the
+    /// largest weight, leave no dropped point farther than twice the spacing from a kept one,
+    /// and stay within the bound.
+    #[test]
+    fn decimation_keeps_ends_peaks_and_shape_within_its_bound() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..300 {
+            let n = [0, 1, 2, 3, 10, 1000, 30_000][case % 7];
+            let step = [0.01, 0.3, 2.0][case % 3];
+            let mut p = Px::new(400.0, 400.0);
+            let mut points = Vec::with_capacity(n);
+            let mut weights = Vec::with_capacity(n);
+            for _ in 0..n {
+                p += Px::new(next() - 0.5, next() - 0.5) * step;
+                points.push(p);
+                weights.push(next());
+            }
+            let kept = decimate(&points, |i| weights[i], 1.0);
+            if n == 0 {
+                assert!(kept.is_empty());
+                continue;
+            }
+            assert_eq!((kept[0], *kept.last().unwrap()), (0, n - 1));
+            assert!(kept.windows(2).all(|w| w[0] < w[1]));
+            assert!(kept.len() <= MAX_DRAWN_POINTS + 3);
+            let peak = (0..n)
+                .max_by(|a, b| weights[*a].total_cmp(&weights[*b]))
+                .unwrap();
+            assert!(kept.contains(&peak), "the largest weight is kept");
+            let length: f64 = points.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+            let spacing = 1.0f64.max(length / MAX_DRAWN_POINTS as f64);
+            for (i, q) in points.iter().enumerate() {
+                // Within the spacing of its run's first point, as the kept one is.
+                let near = kept
+                    .iter()
+                    .any(|k| (points[*k] - q).norm() <= 2.0 * spacing + 1e-9);
+                assert!(near, "point {i} of {n} is near a kept one");
+            }
+        }
+    }
+
+    /// Issue 14, defect 3: a 100 000-point trail (a 200-s run) tessellates to a bounded
+    /// vertex buffer, far under wgpu's 256 MiB.
+    #[test]
+    fn regression_a_long_run_needs_a_bounded_vertex_buffer() {
+        let robot = RobotDescription::default_robot();
+        let mut scene = Scene::at_rest(&robot, Vec::new(), robot.home_m);
+        scene.trail = (0..100_000)
+            .map(|k| {
+                let a = k as f64 * 0.004;
+                TrailPoint {
+                    position_m: [0.29 + 0.06 * a.cos(), 0.25 + 0.06 * a.sin()],
+                    error_m: 1e-4 * (1.0 + (k as f64 * 0.01).sin()),
+                }
+            })
+            .collect();
+        scene.path_m = scene.trail.iter().map(|p| p.position_m).collect();
+        let vertices = tessellate(&scene, 4096, 4096);
+        let bytes = vertices.len() * VERTEX_BYTES;
+        assert!(bytes < 64 << 20, "{bytes} bytes of vertices");
+    }
 
     fn scene() -> Scene {
         let robot = RobotDescription::default_robot();
