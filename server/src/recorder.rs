@@ -7,6 +7,14 @@
 //! (completion, stop, fault, e-stop, disable); the sample that ends it is the run's last row.
 //! The recorder is a thread of its own reading the sample ring; if it falls behind, the ring
 //! overwrites and the manifest counts the dropped samples.
+//!
+//! A run that cannot be written (a full disk, any I/O error) is never lost silently: the
+//! recorder stops writing it, counts every later sample as dropped, raises an alarm, sends a
+//! `run-failed` event and logs once; when the run ends its CSV is cut to its last whole row and
+//! the manifest says `failed` with the reason, the rows that survived and their checksum (room
+//! for that manifest is reserved when the run starts). A run cut by a crash is closed as
+//! `interrupted` the same way at the next start-up. [`RecorderHealth`] holds the counters and
+//! the alarm.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -108,7 +116,9 @@ pub struct RunSummary {
 pub struct Manifest {
     /// The run's id (its folder name).
     pub id: String,
-    /// `recording` while it runs (and after a crash), `complete` once closed.
+    /// `recording` while it runs; `complete` once closed whole; `failed` when it could not be
+    /// written to the end (see `failure`); `interrupted` when the server stopped without
+    /// closing it (closed at the next start-up with what survived).
     pub status: String,
     /// Wall-clock start [ms since the Unix epoch].
     pub started_unix_ms: u64,
@@ -116,6 +126,10 @@ pub struct Manifest {
     pub ended_unix_ms: Option<u64>,
     /// Why it ended: the mode it went to, and the fault if one.
     pub end_reason: Option<String>,
+    /// Why it is not whole (`failed`: e.g. "disk full"; `interrupted`: the server stopped
+    /// without closing it); the rows before it are intact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
     /// The software that recorded it.
     pub software_version: String,
     /// The server configuration in effect (tokens removed).
@@ -180,6 +194,10 @@ pub struct RecorderSettings {
     pub configuration: serde_json::Value,
     /// Where to announce runs starting and ending (the stream's event channel), if anywhere.
     pub events: Option<tokio::sync::broadcast::Sender<String>>,
+    /// A run starts being recorded only with this much free space [bytes].
+    pub min_free_bytes: u64,
+    /// Runs kept (0: all); see [`crate::config::RecorderConfig::max_runs`].
+    pub max_runs: usize,
 }
 
 #[derive(Default)]
@@ -207,6 +225,21 @@ impl Accumulator {
         self.last_t = s.time_s;
     }
 
+    fn add_row(&mut self, r: &RunRow) {
+        if r.mode == Mode::Running {
+            let e = [r.ex, r.ey];
+            for i in 0..2 {
+                self.sum_sq[i] += e[i] * e[i];
+                self.max_abs[i] = self.max_abs[i].max(e[i].abs());
+            }
+            self.running += 1;
+        }
+        for (i, tau) in [r.tau1, r.tau2, r.tau3].into_iter().enumerate() {
+            self.peak_torque[i] = self.peak_torque[i].max(tau.abs());
+        }
+        self.last_t = r.t;
+    }
+
     fn summary(&self) -> RunSummary {
         let n = self.running.max(1) as f64;
         RunSummary {
@@ -218,21 +251,174 @@ impl Accumulator {
     }
 }
 
-/// The file under the CSV writer: every byte written is hashed on its way to disk.
+/// The file under the CSV writer: every byte written is hashed on its way to disk. Once
+/// abandoned (after a failed write) it discards everything, so no buffered bytes reach the
+/// file later, after its end was cut to the last whole row.
 struct HashingFile {
-    file: BufWriter<File>,
+    file: Option<BufWriter<File>>,
     hash: Fnv1a,
+    /// Set when the run is abandoned; shared with [`OpenRun`] (the CSV writer owns this).
+    abandoned: Arc<AtomicBool>,
+}
+
+impl HashingFile {
+    fn file(&self) -> std::io::Result<&File> {
+        self.file
+            .as_ref()
+            .map(BufWriter::get_ref)
+            .ok_or_else(|| std::io::Error::other("the run's file was abandoned"))
+    }
+
+    /// After abandonment: drop the buffered bytes and the file, without writing them.
+    fn discard_if_abandoned(&mut self) -> bool {
+        if self.abandoned.load(Ordering::Relaxed) {
+            if let Some(w) = self.file.take() {
+                let _ = w.into_parts();
+            }
+            return true;
+        }
+        false
+    }
 }
 
 impl Write for HashingFile {
     fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-        let n = self.file.write(bytes)?;
+        if self.discard_if_abandoned() {
+            return Ok(bytes.len());
+        }
+        let Some(file) = self.file.as_mut() else {
+            return Ok(bytes.len());
+        };
+        let n = file.write(bytes)?;
         self.hash.update(&bytes[..n]);
         Ok(n)
     }
     fn flush(&mut self) -> std::io::Result<()> {
-        self.file.flush()
+        if self.discard_if_abandoned() {
+            return Ok(());
+        }
+        self.file.as_mut().map_or(Ok(()), Write::flush)
     }
+}
+
+impl Drop for HashingFile {
+    fn drop(&mut self) {
+        self.discard_if_abandoned();
+    }
+}
+
+/// Space set aside when a run starts for its closing manifest, so a full disk cannot keep it
+/// from being written [bytes].
+const MANIFEST_RESERVE_BYTES: usize = 64 * 1024;
+
+/// The recorder's health, shared with the API: counters for `/metrics` and the alarm.
+#[derive(Debug, Default)]
+pub struct RecorderHealth {
+    /// Writes that failed (rows, flushes, manifests, run folders).
+    pub write_errors: std::sync::atomic::AtomicU64,
+    /// Runs that failed (or could not start) being recorded.
+    pub runs_failed: std::sync::atomic::AtomicU64,
+    /// Samples of failed or unrecorded runs that were not written.
+    pub samples_not_recorded: std::sync::atomic::AtomicU64,
+    /// Old runs deleted to keep `recorder.max_runs`.
+    pub runs_pruned: std::sync::atomic::AtomicU64,
+    alarm: Mutex<Option<String>>,
+}
+
+impl RecorderHealth {
+    /// The recording alarm, while one is raised: what failed. Cleared when a run is recorded
+    /// whole again.
+    pub fn alarm(&self) -> Option<String> {
+        self.alarm.lock().ok().and_then(|a| a.clone())
+    }
+
+    fn raise(&self, message: String) {
+        if let Ok(mut a) = self.alarm.lock() {
+            *a = Some(message);
+        }
+    }
+
+    fn clear(&self) {
+        if let Ok(mut a) = self.alarm.lock() {
+            *a = None;
+        }
+    }
+
+    fn count(counter: &std::sync::atomic::AtomicU64, n: u64) {
+        counter.fetch_add(n, Ordering::Relaxed);
+    }
+}
+
+/// Free space for an unprivileged writer in the file system holding `dir` [bytes].
+pub fn free_bytes(dir: &Path) -> Option<u64> {
+    let s = nix::sys::statvfs::statvfs(dir).ok()?;
+    Some(s.blocks_available() as u64 * s.fragment_size() as u64)
+}
+
+/// A short reason for an I/O error: "disk full" for ENOSPC (and quota), else the error.
+fn reason(e: &std::io::Error) -> String {
+    match e.raw_os_error() {
+        Some(code) if code == nix::errno::Errno::ENOSPC as i32 => "disk full".into(),
+        Some(code) if code == nix::errno::Errno::EDQUOT as i32 => "disk quota exceeded".into(),
+        _ => e.to_string(),
+    }
+}
+
+/// Close a run from what its folder holds: cut `samples.csv` to its last whole row, and set
+/// the manifest's rows, last sequence number, checksum and summary from the file.
+fn close_from_disk(dir: &Path, manifest: &mut Manifest) -> std::io::Result<()> {
+    use std::io::{BufRead, BufReader};
+    let path = dir.join("samples.csv");
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&path)?;
+    let mut reader = BufReader::with_capacity(1 << 16, &file);
+    let (mut whole, mut rows, mut hash) = (0u64, 0u64, Fnv1a::default());
+    let mut last_row = Vec::new();
+    let mut line = Vec::with_capacity(512);
+    loop {
+        line.clear();
+        let n = reader.read_until(b'\n', &mut line)?;
+        if n == 0 || line.last() != Some(&b'\n') {
+            break;
+        }
+        if whole > 0 {
+            rows += 1;
+        }
+        whole += n as u64;
+        hash.update(&line);
+        std::mem::swap(&mut last_row, &mut line);
+    }
+    // The summary from the whole rows, streamed.
+    let mut acc: Option<Accumulator> = None;
+    {
+        use std::io::{Read, Seek};
+        let mut f = &file;
+        f.seek(std::io::SeekFrom::Start(0))?;
+        let mut csv = csv::Reader::from_reader(BufReader::new(f.take(whole)));
+        for r in csv.deserialize::<RunRow>().flatten() {
+            acc.get_or_insert_with(|| Accumulator {
+                first_t: r.t,
+                ..Accumulator::default()
+            })
+            .add_row(&r);
+        }
+    }
+    drop(reader);
+    file.set_len(whole)?;
+    file.sync_all()?;
+    manifest.samples = rows;
+    if let Some(seq) = std::str::from_utf8(&last_row)
+        .ok()
+        .and_then(|l| l.split(',').next())
+        .and_then(|s| s.parse().ok())
+    {
+        manifest.last_seq = seq;
+    }
+    manifest.checksum_fnv1a64 = Some(hash.hex());
+    manifest.summary = acc.map(|a| a.summary());
+    Ok(())
 }
 
 struct OpenRun {
@@ -242,6 +428,12 @@ struct OpenRun {
     acc: Accumulator,
     lost_at_start: u64,
     last_sync: Instant,
+    /// Samples of this run seen (written or not).
+    seen: u64,
+    /// Why the run stopped being written, once it has.
+    failure: Option<String>,
+    /// Tells the file under the CSV writer to write nothing more.
+    abandoned: Arc<AtomicBool>,
 }
 
 fn write_manifest(dir: &Path, manifest: &Manifest) -> std::io::Result<()> {
@@ -256,140 +448,336 @@ fn write_manifest(dir: &Path, manifest: &Manifest) -> std::io::Result<()> {
     std::fs::rename(&tmp, dir.join("manifest.json"))
 }
 
+/// Set aside room for the run's closing manifest (see [`MANIFEST_RESERVE_BYTES`]).
+fn reserve_room(dir: &Path) -> std::io::Result<()> {
+    let mut f = File::create(dir.join("manifest.reserve"))?;
+    f.write_all(&[0u8; MANIFEST_RESERVE_BYTES])?;
+    f.sync_all()
+}
+
+/// Give the reserved room back, just before the closing manifest is written.
+fn release_room(dir: &Path) {
+    let _ = std::fs::remove_file(dir.join("manifest.reserve"));
+}
+
+/// What the recorder is doing with the run under way.
+enum Recording {
+    /// No run.
+    Idle,
+    /// A run being written.
+    Open(Box<OpenRun>),
+    /// A run that could not even start being recorded (no room, or its folder could not be
+    /// made): its samples are counted until it ends.
+    Unrecorded {
+        /// Why.
+        reason: String,
+        /// Samples not recorded.
+        samples: u64,
+    },
+}
+
 struct Writer {
     settings: RecorderSettings,
     registry: Arc<Registry>,
     index: Arc<RunIndex>,
-    open: Option<OpenRun>,
+    health: Arc<RecorderHealth>,
+    recording: Recording,
+    /// Closing manifests the disk refused, retried until written.
+    pending: Vec<(PathBuf, Manifest)>,
     counter: u64,
 }
 
 impl Writer {
-    fn open_run(&mut self, s: &Sample, lost: u64) -> std::io::Result<()> {
+    fn open_run(&mut self, s: &Sample, lost: u64) -> Result<OpenRun, String> {
         let started = unix_ms();
         self.counter += 1;
         let id = format!("run-{started}-{:03}", self.counter % 1000);
         let dir = self.index.dir().join(&id);
-        std::fs::create_dir_all(&dir)?;
-        let file = HashingFile {
-            file: BufWriter::with_capacity(1 << 16, File::create(dir.join("samples.csv"))?),
-            hash: Fnv1a::default(),
-        };
-        let mut csv = csv::WriterBuilder::new()
-            .has_headers(false)
-            .buffer_capacity(1 << 14)
-            .from_writer(file);
-        csv.write_record(COLUMNS)?;
-        let manifest = Manifest {
-            id,
-            status: "recording".into(),
-            started_unix_ms: started,
-            ended_unix_ms: None,
-            end_reason: None,
-            software_version: env!("CARGO_PKG_VERSION").into(),
-            configuration: self.settings.configuration.clone(),
-            gains: BTreeMap::new(),
-            trajectories: BTreeMap::new(),
-            first_seq: s.seq,
-            last_seq: s.seq,
-            samples: 0,
-            dropped_samples: 0,
-            checksum_fnv1a64: None,
-            summary: None,
-        };
-        write_manifest(&dir, &manifest)?;
-        self.index.put(&manifest);
-        self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": manifest.id, "seq": s.seq, "t": s.time_s}));
-        self.open = Some(OpenRun {
-            dir,
-            manifest,
-            csv,
-            acc: Accumulator {
-                first_t: s.time_s,
-                ..Accumulator::default()
-            },
-            lost_at_start: lost,
-            last_sync: Instant::now(),
-        });
-        Ok(())
-    }
-
-    fn write(&mut self, s: &Sample, lost: u64) -> std::io::Result<()> {
-        let recording = matches!(s.mode, Mode::Running | Mode::Stopping);
-        if self.open.is_none() {
-            if s.mode != Mode::Running {
-                return Ok(());
-            }
-            self.open_run(s, lost)?;
-        }
-        let Some(run) = self.open.as_mut() else {
-            return Ok(());
-        };
-        run.csv.serialize(RunRow::from_sample(s))?;
-        run.acc.add(s);
-        run.manifest.samples += 1;
-        run.manifest.last_seq = s.seq;
-        run.manifest.dropped_samples = lost - run.lost_at_start;
-        if let Ok(g) = self.registry.gains.lock()
-            && let Some(gains) = g.get(&s.gains_version)
+        if let Some(free) = free_bytes(self.index.dir())
+            && free < self.settings.min_free_bytes
         {
-            run.manifest.gains.entry(s.gains_version).or_insert(*gains);
+            return Err(format!(
+                "only {free} bytes free in the runs directory (recorder.min_free_bytes is {})",
+                self.settings.min_free_bytes
+            ));
         }
-        if s.trajectory_version > 0
-            && let Ok(t) = self.registry.trajectories.lock()
-            && let Some(registered) = t.get(&s.trajectory_version)
-        {
-            run.manifest
-                .trajectories
-                .entry(s.trajectory_version)
-                .or_insert_with(|| registered.request.clone());
-        }
-        if !recording {
-            let reason = if s.fault == trident_runtime::FaultKind::None {
-                s.mode.name().to_string()
-            } else {
-                format!("{}: {}", s.mode.name(), s.fault.name())
+        let io = |e: std::io::Error| reason(&e);
+        std::fs::create_dir_all(&dir).map_err(io)?;
+        let made = (|| -> std::io::Result<OpenRun> {
+            reserve_room(&dir)?;
+            let abandoned = Arc::new(AtomicBool::new(false));
+            let file = HashingFile {
+                file: Some(BufWriter::with_capacity(
+                    1 << 16,
+                    File::create(dir.join("samples.csv"))?,
+                )),
+                hash: Fnv1a::default(),
+                abandoned: abandoned.clone(),
             };
-            self.close(&reason)?;
-        }
-        Ok(())
+            let mut csv = csv::WriterBuilder::new()
+                .has_headers(false)
+                .buffer_capacity(1 << 14)
+                .from_writer(file);
+            csv.write_record(COLUMNS)?;
+            let manifest = Manifest {
+                id: id.clone(),
+                status: "recording".into(),
+                started_unix_ms: started,
+                ended_unix_ms: None,
+                end_reason: None,
+                failure: None,
+                software_version: env!("CARGO_PKG_VERSION").into(),
+                configuration: self.settings.configuration.clone(),
+                gains: BTreeMap::new(),
+                trajectories: BTreeMap::new(),
+                first_seq: s.seq,
+                last_seq: s.seq,
+                samples: 0,
+                dropped_samples: 0,
+                checksum_fnv1a64: None,
+                summary: None,
+            };
+            write_manifest(&dir, &manifest)?;
+            Ok(OpenRun {
+                dir: dir.clone(),
+                manifest,
+                csv,
+                acc: Accumulator {
+                    first_t: s.time_s,
+                    ..Accumulator::default()
+                },
+                lost_at_start: lost,
+                last_sync: Instant::now(),
+                seen: 0,
+                failure: None,
+                abandoned,
+            })
+        })();
+        made.map_err(|e| {
+            // Nothing of it is worth keeping: no manifest, no rows.
+            let _ = std::fs::remove_dir_all(&dir);
+            io(e)
+        })
     }
 
-    fn sync_if_due(&mut self, force: bool) -> std::io::Result<()> {
+    fn write(&mut self, s: &Sample, lost: u64) {
+        let recording = matches!(s.mode, Mode::Running | Mode::Stopping);
+        if matches!(self.recording, Recording::Idle) {
+            if s.mode != Mode::Running {
+                return;
+            }
+            self.recording = match self.open_run(s, lost) {
+                Ok(run) => {
+                    self.index.put(&run.manifest);
+                    self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": run.manifest.id, "seq": s.seq, "t": s.time_s}));
+                    Recording::Open(Box::new(run))
+                }
+                Err(why) => {
+                    let message = format!("a run is not being recorded: {why}");
+                    tracing::error!(target: "trident::recorder", "{message}");
+                    RecorderHealth::count(&self.health.runs_failed, 1);
+                    RecorderHealth::count(&self.health.write_errors, 1);
+                    self.health.raise(message.clone());
+                    self.announce(serde_json::json!({"type": "event", "event": "run-unrecorded", "level": "error", "reason": why, "seq": s.seq}));
+                    self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
+                    Recording::Unrecorded {
+                        reason: why,
+                        samples: 0,
+                    }
+                }
+            };
+        }
+        match &mut self.recording {
+            Recording::Idle => {}
+            Recording::Unrecorded { samples, reason } => {
+                *samples += 1;
+                RecorderHealth::count(&self.health.samples_not_recorded, 1);
+                if !recording {
+                    let (samples, reason) = (*samples, reason.clone());
+                    tracing::error!(target: "trident::recorder", samples, %reason, "the run ended unrecorded");
+                    self.recording = Recording::Idle;
+                }
+            }
+            Recording::Open(run) => {
+                run.seen += 1;
+                if run.failure.is_none() {
+                    if let Err(e) = run.csv.serialize(RunRow::from_sample(s)) {
+                        let e = match e.into_kind() {
+                            csv::ErrorKind::Io(e) => e,
+                            other => std::io::Error::other(format!("{other:?}")),
+                        };
+                        self.fail(&e);
+                    } else if let Recording::Open(run) = &mut self.recording {
+                        run.acc.add(s);
+                        run.manifest.samples += 1;
+                        run.manifest.last_seq = s.seq;
+                    }
+                } else {
+                    RecorderHealth::count(&self.health.samples_not_recorded, 1);
+                }
+                let Recording::Open(run) = &mut self.recording else {
+                    return;
+                };
+                // Lost in the ring, and (after a failure) not written.
+                run.manifest.dropped_samples =
+                    (lost - run.lost_at_start) + (run.seen - run.manifest.samples);
+                if let Ok(g) = self.registry.gains.lock()
+                    && let Some(gains) = g.get(&s.gains_version)
+                {
+                    run.manifest.gains.entry(s.gains_version).or_insert(*gains);
+                }
+                if s.trajectory_version > 0
+                    && let Ok(t) = self.registry.trajectories.lock()
+                    && let Some(registered) = t.get(&s.trajectory_version)
+                {
+                    run.manifest
+                        .trajectories
+                        .entry(s.trajectory_version)
+                        .or_insert_with(|| registered.request.clone());
+                }
+                if !recording {
+                    let reason = if s.fault == trident_runtime::FaultKind::None {
+                        s.mode.name().to_string()
+                    } else {
+                        format!("{}: {}", s.mode.name(), s.fault.name())
+                    };
+                    self.close(&reason);
+                }
+            }
+        }
+    }
+
+    /// The open run cannot be written: stop writing it (once), and say so once.
+    fn fail(&mut self, e: &std::io::Error) {
+        let Recording::Open(run) = &mut self.recording else {
+            return;
+        };
+        RecorderHealth::count(&self.health.write_errors, 1);
+        if run.failure.is_some() {
+            return;
+        }
+        let why = reason(e);
+        run.abandoned.store(true, Ordering::Relaxed);
+        run.failure = Some(why.clone());
+        run.manifest.failure = Some(why.clone());
+        self.index.put(&run.manifest);
+        // The samples from here on are not written.
+        let unwritten = run.seen - run.manifest.samples;
+        RecorderHealth::count(&self.health.samples_not_recorded, unwritten);
+        RecorderHealth::count(&self.health.runs_failed, 1);
+        let id = run.manifest.id.clone();
+        let message = format!("run {id} is no longer being recorded: {why}");
+        tracing::error!(target: "trident::recorder", run = %id, error = %e, "{message}");
+        self.health.raise(message.clone());
+        self.announce(serde_json::json!({"type": "event", "event": "run-failed", "level": "error", "id": id, "reason": why}));
+        self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
+    }
+
+    fn sync_if_due(&mut self, force: bool) {
         let interval = Duration::from_secs_f64(self.settings.flush_interval_s);
-        if let Some(run) = self.open.as_mut()
-            && (force || run.last_sync.elapsed() >= interval)
-        {
-            run.csv.flush()?;
-            run.csv.get_ref().file.get_ref().sync_data()?;
-            run.last_sync = Instant::now();
-            // What is on disk now is what the listing says.
-            self.index.put(&run.manifest);
+        self.retry_pending();
+        let Recording::Open(run) = &mut self.recording else {
+            return;
+        };
+        if run.failure.is_some() || !(force || run.last_sync.elapsed() >= interval) {
+            return;
         }
-        Ok(())
+        let synced = run
+            .csv
+            .flush()
+            .and_then(|()| run.csv.get_ref().file()?.sync_data());
+        match synced {
+            Ok(()) => {
+                run.last_sync = Instant::now();
+                // What is on disk now is what the listing says.
+                self.index.put(&run.manifest);
+            }
+            Err(e) => self.fail(&e),
+        }
     }
 
-    fn close(&mut self, reason: &str) -> std::io::Result<()> {
-        if let Some(mut run) = self.open.take() {
-            run.csv.flush()?;
-            run.csv.get_ref().file.get_ref().sync_all()?;
-            run.manifest.status = "complete".into();
-            run.manifest.ended_unix_ms = Some(unix_ms());
-            run.manifest.end_reason = Some(reason.to_string());
-            run.manifest.checksum_fnv1a64 = Some(run.csv.get_ref().hash.hex());
-            run.manifest.summary = Some(run.acc.summary());
-            write_manifest(&run.dir, &run.manifest)?;
-            self.index.put(&run.manifest);
-            self.announce(serde_json::json!({
-                "type": "event",
-                "event": "run-ended",
-                "id": run.manifest.id,
-                "reason": reason,
-                "samples": run.manifest.samples,
-                "summary": run.manifest.summary,
-            }));
+    fn close(&mut self, reason: &str) {
+        let Recording::Open(run) = std::mem::replace(&mut self.recording, Recording::Idle) else {
+            return;
+        };
+        let mut run = *run;
+        if run.failure.is_none() {
+            let synced = run
+                .csv
+                .flush()
+                .and_then(|()| run.csv.get_ref().file()?.sync_all());
+            if let Err(e) = synced {
+                self.recording = Recording::Open(Box::new(run));
+                self.fail(&e);
+                let Recording::Open(back) = std::mem::replace(&mut self.recording, Recording::Idle)
+                else {
+                    return;
+                };
+                run = *back;
+            }
         }
-        Ok(())
+        run.manifest.ended_unix_ms = Some(unix_ms());
+        run.manifest.end_reason = Some(reason.to_string());
+        match run.failure.clone() {
+            None => {
+                run.manifest.status = "complete".into();
+                run.manifest.checksum_fnv1a64 = Some(run.csv.get_ref().hash.hex());
+                run.manifest.summary = Some(run.acc.summary());
+            }
+            Some(why) => {
+                run.abandoned.store(true, Ordering::Relaxed);
+                run.manifest.status = "failed".into();
+                run.manifest.failure = Some(why);
+                // The file is the truth: its whole rows, their checksum and summary.
+                if let Err(e) = close_from_disk(&run.dir, &mut run.manifest) {
+                    RecorderHealth::count(&self.health.write_errors, 1);
+                    tracing::error!(target: "trident::recorder", run = %run.manifest.id, error = %e, "cannot read the failed run back");
+                }
+                run.manifest.dropped_samples = run.seen.saturating_sub(run.manifest.samples);
+                tracing::error!(target: "trident::recorder", run = %run.manifest.id, samples = run.manifest.samples, dropped = run.manifest.dropped_samples, "the run ended with part of it unrecorded");
+            }
+        }
+        release_room(&run.dir);
+        if let Err(e) = write_manifest(&run.dir, &run.manifest) {
+            RecorderHealth::count(&self.health.write_errors, 1);
+            tracing::error!(target: "trident::recorder", run = %run.manifest.id, error = %e, "cannot write the closing manifest; retrying");
+            self.pending.push((run.dir.clone(), run.manifest.clone()));
+        }
+        self.index.put(&run.manifest);
+        if run.manifest.status == "complete" {
+            self.health.clear();
+        }
+        self.announce(serde_json::json!({
+            "type": "event",
+            "event": "run-ended",
+            "id": run.manifest.id,
+            "status": run.manifest.status,
+            "reason": reason,
+            "samples": run.manifest.samples,
+            "dropped_samples": run.manifest.dropped_samples,
+            "summary": run.manifest.summary,
+        }));
+        self.prune();
+    }
+
+    fn retry_pending(&mut self) {
+        self.pending
+            .retain(|(dir, manifest)| write_manifest(dir, manifest).is_err());
+    }
+
+    /// Keep at most `max_runs` closed runs: delete the oldest.
+    fn prune(&mut self) {
+        let keep = self.settings.max_runs;
+        if keep == 0 {
+            return;
+        }
+        let runs = self.index.list();
+        for old in runs.iter().filter(|m| m.status != "recording").skip(keep) {
+            if std::fs::remove_dir_all(self.index.dir().join(&old.id)).is_ok() {
+                self.index.remove(&old.id);
+                RecorderHealth::count(&self.health.runs_pruned, 1);
+            }
+        }
     }
 
     fn announce(&self, event: serde_json::Value) {
@@ -403,6 +791,7 @@ impl Writer {
 pub struct Recorder {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
+    health: Arc<RecorderHealth>,
 }
 
 impl Recorder {
@@ -416,6 +805,8 @@ impl Recorder {
         std::fs::create_dir_all(index.dir())?;
         let stop = Arc::new(AtomicBool::new(false));
         let stopping = stop.clone();
+        let health = Arc::new(RecorderHealth::default());
+        let shared = health.clone();
         let thread = std::thread::Builder::new()
             .name("trident-recorder".into())
             .spawn(move || {
@@ -423,7 +814,9 @@ impl Recorder {
                     settings,
                     registry,
                     index,
-                    open: None,
+                    health,
+                    recording: Recording::Idle,
+                    pending: Vec::new(),
                     counter: 0,
                 };
                 let mut s = Sample::default();
@@ -432,17 +825,12 @@ impl Recorder {
                     // set is written.
                     let last_round = stopping.load(Ordering::Acquire);
                     while reader.next(&mut s) == ReadOutcome::Record {
-                        if let Err(e) = writer.write(&s, reader.lost()) {
-                            tracing::error!(target: "trident::recorder", error = %e, "recording failed");
-                        }
+                        writer.write(&s, reader.lost());
                     }
-                    if let Err(e) = writer.sync_if_due(last_round) {
-                        tracing::error!(target: "trident::recorder", error = %e, "recording failed");
-                    }
+                    writer.sync_if_due(last_round);
                     if last_round {
-                        if let Err(e) = writer.close("shutdown") {
-                            tracing::error!(target: "trident::recorder", error = %e, "recording failed");
-                        }
+                        writer.close("shutdown");
+                        writer.retry_pending();
                         return;
                     }
                     std::thread::sleep(Duration::from_millis(20));
@@ -451,7 +839,13 @@ impl Recorder {
         Ok(Self {
             stop,
             thread: Some(thread),
+            health: shared,
         })
+    }
+
+    /// The recorder's counters and alarm.
+    pub fn health(&self) -> Arc<RecorderHealth> {
+        self.health.clone()
     }
 
     /// Write what is left, close an open run, stop.
@@ -487,8 +881,8 @@ pub fn valid_run_id(id: &str) -> bool {
 }
 
 impl RunIndex {
-    /// Read every run's manifest in `dir` (a run that never closed — a crash — has its sample
-    /// count recovered from the complete lines of its CSV, once).
+    /// Read every run's manifest in `dir`; a run that never closed (a crash) is closed as
+    /// `interrupted` with the whole rows that survived.
     pub fn load(dir: &Path) -> Self {
         let runs = std::fs::read_dir(dir)
             .into_iter()
@@ -537,6 +931,12 @@ impl RunIndex {
             .map(|m| self.dir.join(m.id).join("samples.csv"))
     }
 
+    fn remove(&self, id: &str) {
+        if let Ok(mut runs) = self.runs.lock() {
+            runs.remove(id);
+        }
+    }
+
     fn put(&self, manifest: &Manifest) {
         if let Ok(mut runs) = self.runs.lock() {
             runs.insert(manifest.id.clone(), manifest.clone());
@@ -544,8 +944,9 @@ impl RunIndex {
     }
 }
 
-/// A run's manifest from disk, with the sample count recovered from the CSV for a run that
-/// never closed.
+/// A run's manifest from disk. A run left `recording` (the server stopped without closing
+/// it) is closed now as `interrupted`: its CSV cut to the last whole row, the manifest
+/// rewritten with what survived.
 fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
     if !valid_run_id(id) {
         return None;
@@ -553,21 +954,16 @@ fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
     let dir = runs_dir.join(id);
     let mut manifest: Manifest =
         serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
-    if manifest.status != "complete"
-        && let Ok(file) = File::open(dir.join("samples.csv"))
-    {
-        // Whole lines only (the last one may have been cut by the crash), counted while
-        // streaming the file.
-        let mut lines = 0u64;
-        let mut reader = std::io::BufReader::new(file);
-        let mut buf = Vec::with_capacity(512);
-        while std::io::BufRead::read_until(&mut reader, b'\n', &mut buf).is_ok_and(|n| n > 0) {
-            if buf.last() == Some(&b'\n') {
-                lines += 1;
-            }
-            buf.clear();
+    if manifest.status == "recording" {
+        manifest.status = "interrupted".into();
+        manifest.failure = Some("the server stopped without closing the run".into());
+        if close_from_disk(&dir, &mut manifest).is_err() {
+            manifest.samples = 0;
         }
-        manifest.samples = lines.saturating_sub(1);
+        release_room(&dir);
+        if let Err(e) = write_manifest(&dir, &manifest) {
+            tracing::error!(target: "trident::recorder", run = %id, error = %e, "cannot close the interrupted run's manifest");
+        }
     }
     Some(manifest)
 }

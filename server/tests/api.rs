@@ -79,6 +79,8 @@ fn server_with_tokens(
             flush_interval_s: 0.2,
             configuration: json!({}),
             events: Some(events.clone()),
+            min_free_bytes: config.recorder.min_free_bytes,
+            max_runs: config.recorder.max_runs,
         },
         registry.clone(),
         runs.clone(),
@@ -112,6 +114,7 @@ fn server_with_tokens(
         jobs: Default::default(),
         connections: Default::default(),
         tls: None,
+        recorder: recorder.health(),
     });
     Server {
         state,

@@ -149,6 +149,47 @@ pub fn render(state: &AppState) -> String {
     ] {
         scalar(&mut out, name, kind, help, value);
     }
+    let r = &state.recorder;
+    for (name, help, value) in [
+        (
+            "trident_recorder_write_errors_total",
+            "Recorder writes that failed (rows, flushes, manifests, run folders).",
+            load(&r.write_errors),
+        ),
+        (
+            "trident_recorder_runs_failed_total",
+            "Runs not recorded whole (a failed write, or no room to start).",
+            load(&r.runs_failed),
+        ),
+        (
+            "trident_recorder_samples_not_recorded_total",
+            "Samples of failed or unrecorded runs that were not written.",
+            load(&r.samples_not_recorded),
+        ),
+        (
+            "trident_recorder_runs_pruned_total",
+            "Old runs deleted to keep recorder.max_runs.",
+            load(&r.runs_pruned),
+        ),
+    ] {
+        scalar(&mut out, name, "counter", help, value);
+    }
+    if let Some(free) = crate::recorder::free_bytes(state.runs.dir()) {
+        scalar(
+            &mut out,
+            "trident_recorder_free_bytes",
+            "gauge",
+            "Free space in the runs directory's file system.",
+            free,
+        );
+    }
+    scalar(
+        &mut out,
+        "trident_recorder_alarm",
+        "gauge",
+        "1 while runs are not being recorded whole.",
+        u8::from(r.alarm().is_some()),
+    );
     let latest = state.runtime.latest();
     let _ = writeln!(
         out,

@@ -99,6 +99,8 @@ pub struct AppState {
     pub connections: Arc<connections::ConnectionStats>,
     /// HTTPS, when configured.
     pub tls: Option<tls::Tls>,
+    /// The recorder's counters and alarm.
+    pub recorder: Arc<crate::recorder::RecorderHealth>,
 }
 
 /// Shared state.

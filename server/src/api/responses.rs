@@ -117,6 +117,17 @@ pub struct StateResponse {
     pub stream: StreamCounters,
     /// What the OS granted the loop thread (null when not known).
     pub realtime: Option<RealtimeReport>,
+    /// Conditions an operator must see (e.g. runs not being recorded); empty when all is well.
+    pub alarms: Vec<Alarm>,
+}
+
+/// A condition an operator must see.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Alarm {
+    /// Machine-readable: `recording_failed`.
+    pub code: String,
+    /// For a human.
+    pub message: String,
 }
 
 /// `GET /api/robot`.

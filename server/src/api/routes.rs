@@ -27,8 +27,8 @@ use utoipa_axum::routes;
 use super::access::{LEASE_HEADER, Role, require};
 use super::error::{ApiError, ErrorBody};
 use super::responses::{
-    Ack, ControllerKindInfo, ControllerResponse, GainBound, Health, IdentifyStarted, JogResponse,
-    LeaseGranted, MotionResponse, Readiness, RobotResponse, RunsResponse, SampleView,
+    Ack, Alarm, ControllerKindInfo, ControllerResponse, GainBound, Health, IdentifyStarted,
+    JogResponse, LeaseGranted, MotionResponse, Readiness, RobotResponse, RunsResponse, SampleView,
     StateResponse, StreamCounters, TrajectoryResponse,
 };
 use super::{SharedState, count, stream};
@@ -304,6 +304,15 @@ async fn state(
             dropped_frames: state.counters.stream_dropped_frames.load(Relaxed),
         },
         realtime: state.realtime.clone(),
+        alarms: state
+            .recorder
+            .alarm()
+            .map(|message| Alarm {
+                code: "recording_failed".into(),
+                message,
+            })
+            .into_iter()
+            .collect(),
     }))
 }
 
@@ -509,6 +518,7 @@ enum MotionAction {
         (status = 422, description = "start: the robot is not where the loaded motion begins", body = ErrorBody),
         (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
         (status = 503, description = "the loop did not answer, or the drive failed the request", body = ErrorBody),
+        (status = 507, description = "start: too little free space to record the run", body = ErrorBody),
     ),
     security(("bearer" = [])))]
 async fn motion(
@@ -531,6 +541,9 @@ async fn motion(
         MotionAction::Estop => blocking(move || handle.estop(timeout)).await?,
         other => {
             caller.commanding(&state)?;
+            if other == MotionAction::Start {
+                room_to_record(&state)?;
+            }
             let command = match other {
                 MotionAction::Enable => Command::Enable,
                 MotionAction::Disable => Command::Disable,
@@ -548,6 +561,24 @@ async fn motion(
     }))
 }
 
+/// Start only with room to record the run (`recorder.min_free_bytes`), unless the
+/// configuration allows unrecorded runs: 507 saying how much is free.
+fn room_to_record(state: &SharedState) -> Result<(), ApiError> {
+    let needed = state.config.recorder.min_free_bytes;
+    match crate::recorder::free_bytes(state.runs.dir()) {
+        Some(free) if free < needed && !state.config.recorder.allow_unrecorded => {
+            Err(ApiError::new(
+                StatusCode::INSUFFICIENT_STORAGE,
+                "insufficient_storage",
+                format!(
+                    "the runs directory has {free} bytes free; recording a run needs {needed} (recorder.min_free_bytes): free some space, or set recorder.allow_unrecorded to run without a recording"
+                ),
+            ))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Start the friction identification (operator + lease, robot enabled).
 #[utoipa::path(post, path = "/api/identify", tag = "identification",
     request_body = IdentifyRequest,
@@ -562,6 +593,7 @@ async fn motion(
         (status = 415, description = "not JSON", body = ErrorBody),
         (status = 422, description = "the excitation does not fit the robot", body = ErrorBody),
         (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
+        (status = 507, description = "too little free space to record the runs", body = ErrorBody),
     ),
     security(("bearer" = [])))]
 async fn post_identify(
@@ -577,6 +609,7 @@ async fn post_identify(
             "enable the robot (and let it stand still) before identifying",
         ));
     }
+    room_to_record(&state)?;
     let handle = state.runtime.clone();
     let job = state.clone();
     // Validating the excitation plans every segment: CPU work, off the async workers.

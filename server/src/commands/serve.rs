@@ -247,6 +247,8 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                 })
                 .unwrap_or_default(),
             events: Some(events.clone()),
+            min_free_bytes: config.recorder.min_free_bytes,
+            max_runs: config.recorder.max_runs,
         },
         registry.clone(),
         runs.clone(),
@@ -343,6 +345,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
             connections: Default::default(),
             tls,
+            recorder: recorder.health(),
         });
         let stopper = handle.clone();
         let shutdown = async move {

@@ -128,12 +128,23 @@ impl Default for LeaseConfig {
 pub struct RecorderConfig {
     /// Data reaches the disk (fsync) at least this often [s]; a crash loses at most this much.
     pub flush_interval_s: f64,
+    /// Free space the runs directory must have for a run to start [bytes].
+    pub min_free_bytes: u64,
+    /// With less than that free: `false` refuses Start (507, saying why); `true` lets the robot
+    /// run without a recording (an alarm and an event say so).
+    pub allow_unrecorded: bool,
+    /// Recorded runs kept: when a run ends beyond this many, the oldest are deleted (0: keep
+    /// every run).
+    pub max_runs: usize,
 }
 
 impl Default for RecorderConfig {
     fn default() -> Self {
         Self {
             flush_interval_s: 1.0,
+            min_free_bytes: 64 << 20,
+            allow_unrecorded: false,
+            max_runs: 0,
         }
     }
 }

@@ -429,3 +429,160 @@ fn unusable_tls_files_stop_start_up_naming_the_file() {
         o.stderr
     );
 }
+
+/// Unmounts a file system when dropped (after the server using it).
+struct Mounted(std::path::PathBuf);
+
+impl Drop for Mounted {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
+    }
+}
+
+/// FNV-1a 64 of `bytes`, hex (the manifest's checksum).
+fn fnv1a64(bytes: &[u8]) -> String {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// Issue 14, defect 4: the runs directory on a 512 KiB tmpfs that fills during a run. The run
+/// is marked `failed: disk full` with exactly the rows on disk (whole, contiguous, their
+/// checksum) and the rest counted as dropped; an alarm, an event, `/metrics` and one log line
+/// say so; Start is refused while there is too little room; once space returns, the next run
+/// is recorded whole and the alarm clears.
+#[test]
+fn regression_a_full_disk_never_loses_a_run_silently() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    std::fs::create_dir(&runs).unwrap();
+    let mount = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=512k", "tmpfs"])
+        .arg(&runs)
+        .output()
+        .expect("running mount");
+    assert!(
+        mount.status.success(),
+        "this test mounts a 512 KiB tmpfs as the runs directory, which needs root (CI runs as root): {}",
+        String::from_utf8_lossy(&mount.stderr)
+    );
+    let _mounted = Mounted(runs.clone());
+    // Room for the run to start (over min_free_bytes), not for it to finish.
+    std::fs::write(runs.join("filler.bin"), vec![0u8; 300 * 1024]).unwrap();
+    std::fs::write(
+        dir.path().join("disk.toml"),
+        "[recorder]\nmin_free_bytes = 100000\nflush_interval_s = 0.2\n",
+    )
+    .unwrap();
+    let log = std::fs::File::create(dir.path().join("stderr.log")).unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--config", "disk.toml"],
+        std::process::Stdio::from(log),
+    );
+    let lease = start_circle(&server, LONG_CIRCLE);
+    let started = Instant::now();
+    let alarm = loop {
+        let (_, state) = server.http("GET", "/api/state", None, None);
+        let state = json(&state);
+        if let Some(a) = state["alarms"].as_array().and_then(|a| a.first()) {
+            break a.clone();
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(15),
+            "no alarm: {state}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(alarm["code"], "recording_failed", "{alarm}");
+    assert!(
+        alarm["message"].as_str().unwrap().contains("disk full"),
+        "{alarm}"
+    );
+    let (status, body) = server.http("POST", "/api/motion/stop", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    // The run closes as failed.
+    let started = Instant::now();
+    let manifest = loop {
+        let (_, listed) = server.http("GET", "/api/runs", None, None);
+        let listed = json(&listed);
+        let run = listed["runs"][0].clone();
+        if run["status"] == "failed" {
+            break run;
+        }
+        assert!(started.elapsed() < Duration::from_secs(15), "{listed}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let id = manifest["id"].as_str().unwrap().to_string();
+    let (_, full) = server.http("GET", &format!("/api/runs/{id}"), None, None);
+    let full = json(&full);
+    assert_eq!(full["failure"], "disk full", "{full}");
+    // The manifest on disk says the same, and is true to the CSV.
+    let on_disk = json(&std::fs::read_to_string(runs.join(&id).join("manifest.json")).unwrap());
+    assert_eq!(on_disk["status"], "failed");
+    let csv = std::fs::read(runs.join(&id).join("samples.csv")).unwrap();
+    assert!(csv.ends_with(b"\n"), "cut to its last whole row");
+    let text = String::from_utf8(csv.clone()).unwrap();
+    let seqs: Vec<u64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(!seqs.is_empty());
+    assert_eq!(on_disk["samples"].as_u64(), Some(seqs.len() as u64));
+    assert_eq!(on_disk["first_seq"].as_u64(), Some(seqs[0]));
+    assert_eq!(on_disk["last_seq"].as_u64(), seqs.last().copied());
+    assert!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "no gap in what is kept"
+    );
+    assert_eq!(
+        on_disk["checksum_fnv1a64"].as_str(),
+        Some(fnv1a64(&csv).as_str())
+    );
+    assert!(
+        on_disk["dropped_samples"].as_u64().unwrap() > 0,
+        "{on_disk}"
+    );
+    assert!(metric(&server, "trident_recorder_write_errors_total") >= 1.0);
+    assert_eq!(metric(&server, "trident_recorder_runs_failed_total"), 1.0);
+    assert!(metric(&server, "trident_recorder_samples_not_recorded_total") > 0.0);
+    assert!(metric(&server, "trident_recorder_free_bytes") < 100_000.0);
+    assert_eq!(metric(&server, "trident_recorder_alarm"), 1.0);
+    // No room: Start is refused, saying why.
+    let line =
+        r#"{"kind":"line","from":[0.29,0.25],"to":[0.29,0.27],"vmax":0.2,"amax":5.0,"jmax":200.0}"#;
+    let (status, body) = server.http("POST", "/api/trajectory", Some(&lease), Some(line));
+    assert_eq!(status, 200, "{body}");
+    let (status, body) = server.http("POST", "/api/motion/start", Some(&lease), None);
+    assert_eq!(status, 507, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "insufficient_storage");
+    // Space returns: the next run is recorded whole and the alarm clears.
+    std::fs::remove_file(runs.join("filler.bin")).unwrap();
+    let (status, body) = server.http("POST", "/api/motion/start", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    let started = Instant::now();
+    loop {
+        let (_, listed) = server.http("GET", "/api/runs", None, None);
+        let listed = json(&listed);
+        if listed["runs"][0]["status"] == "complete" {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(15), "{listed}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(metric(&server, "trident_recorder_alarm"), 0.0);
+    let (_, state) = server.http("GET", "/api/state", None, None);
+    assert_eq!(json(&state)["alarms"], serde_json::json!([]));
+    // The log said it once, not once per sample.
+    let log = std::fs::read_to_string(dir.path().join("stderr.log")).unwrap();
+    let said = log.matches("is no longer being recorded").count();
+    assert_eq!(said, 1, "{log}");
+    assert!(log.lines().count() < 20, "{log}");
+}

@@ -622,6 +622,8 @@ mod serve {
         assert!(json(&body)["mode"].is_string());
     }
 
+    /// A run cut by SIGKILL is readable up to its last flush, and the next start-up closes it
+    /// as `interrupted` with what survived (issue 14, defect 10).
     #[test]
     fn a_run_killed_with_sigkill_is_readable_up_to_its_last_flush() {
         let dir = tempfile::tempdir().unwrap();
@@ -659,10 +661,29 @@ mod serve {
         let (status, body) = server.http("GET", &format!("/api/runs/{id}"), None, None);
         assert_eq!(status, 200, "{body}");
         let listed = json(&body);
-        assert_eq!(listed["status"], "recording");
+        // Closed at start-up as interrupted, with exactly the whole rows that survived.
+        assert_eq!(listed["status"], "interrupted", "{listed}");
         assert_eq!(
             listed["samples"].as_u64().unwrap() as usize,
             complete.len() - 1
+        );
+        let on_disk = json(&std::fs::read_to_string(run.join("manifest.json")).unwrap());
+        assert_eq!(on_disk["status"], "interrupted");
+        let last_seq: u64 = complete
+            .last()
+            .unwrap()
+            .split(',')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert_eq!(on_disk["last_seq"].as_u64(), Some(last_seq));
+        assert!(on_disk["checksum_fnv1a64"].is_string());
+        assert!(
+            std::fs::read(run.join("samples.csv"))
+                .unwrap()
+                .ends_with(b"\n"),
+            "the cut row is gone"
         );
         let (status, csv) = server.http("GET", &format!("/api/runs/{id}/samples.csv"), None, None);
         assert_eq!(status, 200);
