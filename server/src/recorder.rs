@@ -53,7 +53,30 @@ pub struct Registry {
     pub trajectories: Mutex<BTreeMap<u64, RegisteredTrajectory>>,
 }
 
+/// Versions of gains, and of trajectories, the registry remembers: the newest ones (the one in
+/// effect is always among them: versions only grow, and each load or switch makes the newest).
+pub const REMEMBERED_VERSIONS: usize = 64;
+
+fn remember<T>(map: &Mutex<BTreeMap<u64, T>>, version: u64, value: T) {
+    if let Ok(mut m) = map.lock() {
+        m.insert(version, value);
+        while m.len() > REMEMBERED_VERSIONS {
+            m.pop_first();
+        }
+    }
+}
+
 impl Registry {
+    /// Remember gains `version` (forgetting the oldest beyond [`REMEMBERED_VERSIONS`]).
+    pub fn remember_gains(&self, version: u64, gains: ControllerGains) {
+        remember(&self.gains, version, gains);
+    }
+
+    /// Remember trajectory `version` (forgetting the oldest beyond [`REMEMBERED_VERSIONS`]).
+    pub fn remember_trajectory(&self, version: u64, trajectory: RegisteredTrajectory) {
+        remember(&self.trajectories, version, trajectory);
+    }
+
     /// `n + 1` points along trajectory `version`'s planned motion (its approach move
     /// included), if that version is known.
     pub fn path_points(&self, version: u64, n: usize) -> Option<Vec<[f64; 2]>> {
@@ -966,4 +989,26 @@ fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
         }
     }
     Some(manifest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 14, defect 10: a thousand loads leave the registry at its bound, holding the
+    /// newest versions.
+    #[test]
+    fn regression_the_registry_does_not_grow_without_bound() {
+        let registry = Registry::default();
+        for version in 1..=1000 {
+            registry.remember_gains(version, ControllerGains::NCT_PAPER_1);
+        }
+        let gains = registry.gains.lock().unwrap();
+        assert_eq!(gains.len(), REMEMBERED_VERSIONS);
+        assert_eq!(gains.keys().next_back(), Some(&1000));
+        assert_eq!(
+            gains.keys().next(),
+            Some(&(1000 - REMEMBERED_VERSIONS as u64 + 1))
+        );
+    }
 }

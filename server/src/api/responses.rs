@@ -315,6 +315,10 @@ impl From<&Manifest> for RunListItem {
 pub struct RunsResponse {
     /// Newest first.
     pub runs: Vec<RunListItem>,
+    /// Runs recorded in all.
+    pub total: usize,
+    /// The `offset` of the next page; null on the last.
+    pub next_offset: Option<usize>,
 }
 
 /// `GET /healthz`: the process answers.

@@ -400,12 +400,7 @@ async fn put_controller(
     let gains = body.to_gains()?;
     let handle = state.runtime.clone();
     let version = blocking(move || handle.set_controller(ControllerConfig::new(gains))).await?;
-    state
-        .registry
-        .gains
-        .lock()
-        .map_err(ApiError::internal)?
-        .insert(version, gains);
+    state.registry.remember_gains(version, gains);
     // The loop announces the change itself (a gains-changed event with the version).
     Ok(Json(ControllerResponse::new(&gains, version)))
 }
@@ -484,10 +479,7 @@ async fn post_trajectory(
     let report = blocking(move || handle.load_planned(planned)).await?;
     state
         .registry
-        .trajectories
-        .lock()
-        .map_err(ApiError::internal)?
-        .insert(report.version, registered);
+        .remember_trajectory(report.version, registered);
     out.version = Some(report.version);
     Ok(Json(out))
 }
@@ -772,18 +764,59 @@ async fn release_lease(
     Ok(Json(Ack { ok: true }))
 }
 
-/// Every recorded run, newest first, with its metrics (from the recorder's index: no file is
-/// read).
-#[utoipa::path(get, path = "/api/runs", tag = "runs",
+/// `?offset=&limit=` of `/api/runs`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+struct RunsQuery {
+    /// Runs to skip, newest first (default 0).
+    #[serde(default)]
+    offset: usize,
+    /// Runs in this page: 1 to 1000 (default 100).
+    #[param(minimum = 1, maximum = 1000)]
+    limit: Option<usize>,
+}
+
+/// The most runs one page of `/api/runs` holds.
+pub const MAX_RUNS_PAGE: usize = 1000;
+
+/// Recorded runs, newest first, a page at a time, with their metrics (from the recorder's
+/// index: no file is read).
+#[utoipa::path(get, path = "/api/runs", tag = "runs", params(RunsQuery),
     responses(
-        (status = 200, description = "the runs", body = RunsResponse),
+        (status = 200, description = "a page of runs; `next_offset` asks for the next", body = RunsResponse),
+        (status = 400, description = "a bad offset or limit", body = ErrorBody),
         (status = 401, description = "no or unknown token", body = ErrorBody),
     ),
     security(("bearer" = [])))]
-async fn runs(State(state): State<SharedState>, _caller: Caller) -> Json<RunsResponse> {
-    Json(RunsResponse {
-        runs: state.runs.list().iter().map(Into::into).collect(),
-    })
+async fn runs(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    query: Result<Query<RunsQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<RunsResponse>, ApiError> {
+    let Query(query) = query.map_err(|e| ApiError::bad_request("invalid_query", e.body_text()))?;
+    let limit = query.limit.unwrap_or(100);
+    if !(1..=MAX_RUNS_PAGE).contains(&limit) {
+        return Err(ApiError::bad_request(
+            "invalid_query",
+            format!("limit must be 1 to {MAX_RUNS_PAGE}"),
+        )
+        .with_field("limit"));
+    }
+    let all = state.runs.list();
+    let total = all.len();
+    let page: Vec<_> = all
+        .iter()
+        .skip(query.offset)
+        .take(limit)
+        .map(Into::into)
+        .collect();
+    let end = query.offset.saturating_add(page.len());
+    Ok(Json(RunsResponse {
+        runs: page,
+        total,
+        next_offset: (end < total).then_some(end),
+    }))
 }
 
 /// One run's manifest.

@@ -586,3 +586,153 @@ fn regression_a_full_disk_never_loses_a_run_silently() {
     assert_eq!(said, 1, "{log}");
     assert!(log.lines().count() < 20, "{log}");
 }
+
+/// Issue 14, defect 6: four parallel downloads of a 200 MB run keep the server's resident
+/// memory within 100 MB of what it was before them (the file is streamed, never held).
+#[test]
+fn regression_four_downloads_of_a_200_mb_run_do_not_hold_it_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    // A real run, lengthened on disk to 200 MB (its rows again and again, numbered on).
+    let id = {
+        let server = ServerProcess::start(dir.path());
+        start_circle(&server, r#"{"kind":"paper-line"}"#);
+        crate::serve::run_id(&crate::serve::wait_for_complete_run(
+            &server,
+            Duration::from_secs(20),
+        ))
+    };
+    let csv_path = dir.path().join("runs").join(&id).join("samples.csv");
+    let text = std::fs::read_to_string(&csv_path).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().to_string();
+    let rows: Vec<&str> = lines.collect();
+    {
+        let mut out = std::io::BufWriter::new(std::fs::File::create(&csv_path).unwrap());
+        writeln!(out, "{header}").unwrap();
+        let (mut written, mut seq) = (0usize, 0usize);
+        while written < 200_000_000 {
+            let row = rows[seq % rows.len()];
+            let line = format!("{seq}{}\n", &row[row.find(',').unwrap()..]);
+            out.write_all(line.as_bytes()).unwrap();
+            written += line.len();
+            seq += 1;
+        }
+    }
+    let size = std::fs::metadata(&csv_path).unwrap().len();
+    let server = ServerProcess::start(dir.path());
+    let (baseline, _) = server.memory();
+    let addr = server.addr;
+    let path = format!("/api/runs/{id}/samples.csv");
+    let downloads: Vec<_> = (0..4)
+        .map(|_| {
+            let path = path.clone();
+            std::thread::spawn(move || {
+                let mut s = TcpStream::connect(addr).unwrap();
+                s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+                write!(
+                    s,
+                    "GET {path} HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer {VIEWER_TOKEN}\r\nConnection: close\r\n\r\n"
+                )
+                .unwrap();
+                let mut buf = vec![0u8; 1 << 16];
+                let mut total = 0u64;
+                loop {
+                    match s.read(&mut buf) {
+                        Ok(0) => break total,
+                        Ok(n) => total += n as u64,
+                        Err(e) => panic!("download: {e}"),
+                    }
+                }
+            })
+        })
+        .collect();
+    for d in downloads {
+        let received = d.join().unwrap();
+        assert!(received >= size, "{received} of {size} bytes");
+    }
+    let (_, peak) = server.memory();
+    let growth_mb = (peak.saturating_sub(baseline)) as f64 / 1e6;
+    eprintln!(
+        "RSS before {:.1} MB, peak {:.1} MB: +{growth_mb:.1} MB for 4 × {:.0} MB",
+        baseline as f64 / 1e6,
+        peak as f64 / 1e6,
+        size as f64 / 1e6
+    );
+    assert!(growth_mb <= 100.0, "the peak grew {growth_mb:.1} MB");
+}
+
+/// Issue 14, defect 10: `/api/runs` comes in pages, and `recorder.max_runs` keeps the runs
+/// directory bounded (the oldest deleted when a run ends).
+#[test]
+fn regression_runs_are_paged_and_pruned() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = {
+        let server = ServerProcess::start(dir.path());
+        start_circle(&server, r#"{"kind":"paper-line"}"#);
+        crate::serve::run_id(&crate::serve::wait_for_complete_run(
+            &server,
+            Duration::from_secs(20),
+        ))
+    };
+    // Five older copies of it.
+    let runs = dir.path().join("runs");
+    let manifest = json(&std::fs::read_to_string(runs.join(&id).join("manifest.json")).unwrap());
+    for k in 1..=5u64 {
+        let copy = format!("run-{k}-000");
+        std::fs::create_dir(runs.join(&copy)).unwrap();
+        std::fs::copy(
+            runs.join(&id).join("samples.csv"),
+            runs.join(&copy).join("samples.csv"),
+        )
+        .unwrap();
+        let mut m = manifest.clone();
+        m["id"] = copy.clone().into();
+        m["started_unix_ms"] = k.into();
+        std::fs::write(runs.join(&copy).join("manifest.json"), m.to_string()).unwrap();
+    }
+    std::fs::write(dir.path().join("keep.toml"), "[recorder]\nmax_runs = 3\n").unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--config", "keep.toml"],
+        std::process::Stdio::inherit(),
+    );
+    let page = |query: &str| {
+        let (status, body) = server.http("GET", &format!("/api/runs{query}"), None, None);
+        (status, json(&body))
+    };
+    let (status, first) = page("?limit=2");
+    assert_eq!(status, 200, "{first}");
+    assert_eq!(first["total"], 6);
+    assert_eq!(first["runs"].as_array().unwrap().len(), 2);
+    assert_eq!(first["runs"][0]["id"], id.as_str(), "newest first");
+    assert_eq!(first["next_offset"], 2);
+    let (_, last) = page("?offset=4&limit=2");
+    assert_eq!(last["runs"][1]["id"], "run-1-000");
+    assert!(last["next_offset"].is_null(), "{last}");
+    for bad in ["?limit=0", "?limit=5000", "?offset=-1", "?page=2"] {
+        let (status, body) = page(bad);
+        assert_eq!(status, 400, "{bad}: {body}");
+    }
+    // One more run ends: only the newest three remain, on disk and listed.
+    start_circle(&server, r#"{"kind":"paper-line"}"#);
+    let started = Instant::now();
+    loop {
+        let (_, listed) = page("");
+        if listed["total"] == 3 && listed["runs"][0]["status"] == "complete" {
+            let ids: Vec<&str> = listed["runs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r["id"].as_str().unwrap())
+                .collect();
+            assert_eq!(ids[1], id.as_str(), "{ids:?}");
+            assert_eq!(ids[2], "run-5-000", "{ids:?}");
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(20), "{listed}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let on_disk = std::fs::read_dir(&runs).unwrap().count();
+    assert_eq!(on_disk, 3);
+    assert_eq!(metric(&server, "trident_recorder_runs_pruned_total"), 4.0);
+}
