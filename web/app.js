@@ -176,6 +176,9 @@ async function pollState() {
     $('lease-holder').textContent = s.lease ? `${s.lease.holder}${s.lease.holder === 'dashboard' && app.lease ? ' (you)' : ''}` : 'free';
     $('loop-p99').textContent = `${s.loop.period_error_us.p99.toFixed(0)} µs`;
     $('loop-overruns').textContent = s.loop.overruns;
+    const alarm = $('alarm');
+    alarm.hidden = !s.alarms || s.alarms.length === 0;
+    alarm.textContent = alarm.hidden ? '' : `alarm: ${s.alarms.map((a) => a.message).join('; ')}`;
     if (!app.ws || app.ws.readyState !== WebSocket.OPEN) {
       setMode(s.mode, s.fault);
       $('gains-version').textContent = s.gains_version ?? '—';
@@ -220,7 +223,8 @@ function onMessage(msg) {
 function onEvent(e) {
   if (e.event === 'fault') app.faultDetail = e.detail == null ? '' : `${e.detail_meaning} ${Number(e.detail).toPrecision(3)}`;
   if (e.event === 'gains-changed') loadController();
-  if (e.event === 'run-ended') loadRuns();
+  if (e.event === 'run-ended') { loadRuns(); pollState(); }
+  if (e.event === 'alarm' || e.event === 'run-failed' || e.event === 'run-unrecorded') pollState();
   if (e.event === 'lease-changed') pollState();
   if (e.event === 'mode-changed' && e.to === 'disabled') app.faultDetail = '';
 }

@@ -5,6 +5,7 @@
 //   node tests/browser/dashboard.test.mjs        (TRIDENT_BIN overrides target/release/trident)
 
 import { spawn } from 'node:child_process';
+import { createHash, X509Certificate } from 'node:crypto';
 import { mkdirSync, mkdtempSync, existsSync, readFileSync } from 'node:fs';
 import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
@@ -33,10 +34,10 @@ const freePort = () => new Promise((resolve) => {
   s.listen(0, '127.0.0.1', () => { const { port } = s.address(); s.close(() => resolve(port)); });
 });
 
-function startServer(port, runsDir) {
+function startServer(port, runsDir, extra = []) {
   return new Promise((resolve, reject) => {
     const child = spawn(bin, ['serve', '--listen', `127.0.0.1:${port}`, '--runs-dir', runsDir,
-      '--operator-token', OPERATOR, '--viewer-token', VIEWER], { stdio: ['ignore', 'pipe', 'inherit'] });
+      '--operator-token', OPERATOR, '--viewer-token', VIEWER, ...extra], { stdio: ['ignore', 'pipe', 'inherit'] });
     let out = '';
     child.stdout.on('data', (d) => {
       out += d;
@@ -246,6 +247,41 @@ try {
     }, VIEWER);
     assert.equal(code, 403);
     await shot(viewer, '07-viewer.png');
+  });
+
+  await check('over HTTPS (a self-signed certificate, trusted by its key) the page and its WSS stream work', async () => {
+    const tlsPort = await freePort();
+    const certFile = join(runsDir, '..', `trident-cert-${tlsPort}.pem`);
+    const tlsServer = await startServer(tlsPort, mkdtempSync(join(tmpdir(), 'trident-runs-')),
+      ['--tls-self-signed', certFile]);
+    try {
+      const spki = createHash('sha256')
+        .update(new X509Certificate(readFileSync(certFile)).publicKey.export({ type: 'spki', format: 'der' }))
+        .digest('base64');
+      const secure = await chromium.launch({
+        executablePath: chromiumPath,
+        args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+          `--ignore-certificate-errors-spki-list=${spki}`],
+      });
+      try {
+        const p = await (await secure.newContext({ viewport: { width: 1600, height: 1000 } })).newPage();
+        const errors = [];
+        p.on('pageerror', (e) => errors.push(e.message));
+        await p.goto(`https://localhost:${tlsPort}/`);
+        assert.equal(new URL(p.url()).protocol, 'https:');
+        await p.getByLabel('Token').fill(VIEWER);
+        await p.getByRole('button', { name: 'Log in', exact: true }).click();
+        await p.locator('#role', { hasText: 'viewer' }).waitFor();
+        await p.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+        await p.getByRole('status').filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
+        assert.deepEqual(errors, [], 'the page threw errors over HTTPS');
+        await shot(p, '08-https.png');
+      } finally {
+        await secure.close();
+      }
+    } finally {
+      await stopServer(tlsServer);
+    }
   });
 
   assert.deepEqual(pageErrors, [], 'the page threw errors');
