@@ -912,7 +912,13 @@ impl RunIndex {
             .flatten()
             .flatten()
             .filter_map(|e| read_manifest(dir, &e.file_name().to_string_lossy()))
-            .map(|m| (m.id.clone(), m))
+            .map(|m| {
+                let slim = Manifest {
+                    configuration: serde_json::Value::Null,
+                    ..m
+                };
+                (slim.id.clone(), slim)
+            })
             .collect();
         Self {
             dir: dir.to_path_buf(),
@@ -940,12 +946,19 @@ impl RunIndex {
         runs
     }
 
-    /// One run's manifest.
+    /// One run's manifest: from its file (the index keeps them without the configuration, so
+    /// a long-running server's memory does not grow with every run's copy of it), else as
+    /// indexed.
     pub fn get(&self, id: &str) -> Option<Manifest> {
         if !valid_run_id(id) {
             return None;
         }
-        self.runs.lock().ok()?.get(id).cloned()
+        let indexed = self.runs.lock().ok()?.get(id).cloned()?;
+        let on_disk = std::fs::read(self.dir.join(id).join("manifest.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+            .filter(|m| m.status == indexed.status && m.samples == indexed.samples);
+        Some(on_disk.unwrap_or(indexed))
     }
 
     /// The path of a known run's `samples.csv`.
@@ -962,7 +975,11 @@ impl RunIndex {
 
     fn put(&self, manifest: &Manifest) {
         if let Ok(mut runs) = self.runs.lock() {
-            runs.insert(manifest.id.clone(), manifest.clone());
+            let slim = Manifest {
+                configuration: serde_json::Value::Null,
+                ..manifest.clone()
+            };
+            runs.insert(manifest.id.clone(), slim);
         }
     }
 }
