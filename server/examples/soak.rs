@@ -147,7 +147,7 @@ async fn request_mix(addr: String, until: Instant, counters: Arc<Counters>) {
             _ => ("GET", "/metrics", ""),
         };
         request(&addr, method, path, body, &counters).await;
-        if k % 50 == 0 && !skipped("snapshots") {
+        if k.is_multiple_of(50) && !skipped("snapshots") {
             let (status, _) =
                 get_bytes(&addr, "/api/snapshot.png?width=400&height=400", VIEWER).await;
             count(&counters.requests, 1);
@@ -158,7 +158,7 @@ async fn request_mix(addr: String, until: Instant, counters: Arc<Counters>) {
                 eprintln!("soak: a snapshot answered {status}");
             }
         }
-        if k % 150 == 0 && !skipped("downloads") {
+        if k.is_multiple_of(150) && !skipped("downloads") {
             let runs = json(&request(&addr, "GET", "/api/runs?limit=5", "", &counters).await);
             let complete = runs["runs"]
                 .as_array()
@@ -189,51 +189,73 @@ fn fnv1a64(bytes: &[u8]) -> String {
     format!("{h:016x}")
 }
 
-/// Every run's manifest against its CSV: (runs checked, what is wrong).
-fn check_runs(runs_dir: &std::path::Path) -> (usize, Vec<String>) {
-    let mut wrong = Vec::new();
-    let mut checked = 0;
-    for entry in std::fs::read_dir(runs_dir).into_iter().flatten().flatten() {
-        let dir = entry.path();
-        let id = entry.file_name().to_string_lossy().to_string();
-        let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) else {
-            continue;
-        };
-        checked += 1;
-        let m: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
-        let csv = std::fs::read(dir.join("samples.csv")).unwrap_or_default();
-        let body = String::from_utf8_lossy(&csv);
-        let seqs: Vec<u64> = body
-            .lines()
-            .skip(1)
-            .filter_map(|l| l.split(',').next()?.parse().ok())
-            .collect();
-        let mut problems = Vec::new();
-        if m["status"] != "complete" {
-            problems.push(format!("status {}", m["status"]));
-        }
-        if m["samples"].as_u64() != Some(seqs.len() as u64) {
-            problems.push(format!("samples {} but {} rows", m["samples"], seqs.len()));
-        }
-        if m["first_seq"].as_u64() != seqs.first().copied()
-            || m["last_seq"].as_u64() != seqs.last().copied()
-        {
-            problems.push("first/last seq differ from the rows".into());
-        }
-        if !seqs.windows(2).all(|w| w[1] == w[0] + 1) {
-            problems.push("a gap in the rows".into());
-        }
-        if m["dropped_samples"].as_u64() != Some(0) {
-            problems.push(format!("{} dropped samples", m["dropped_samples"]));
-        }
-        if m["checksum_fnv1a64"].as_str() != Some(fnv1a64(&csv).as_str()) {
-            problems.push("checksum differs".into());
-        }
-        if !problems.is_empty() {
-            wrong.push(format!("{id}: {}", problems.join(", ")));
+/// Runs checked so far: each run's manifest against its CSV, once it has closed (the server
+/// prunes old runs, so they are checked while they are on disk).
+#[derive(Default)]
+struct Checker {
+    seen: std::collections::HashSet<String>,
+    checked: usize,
+    wrong: Vec<String>,
+}
+
+impl Checker {
+    /// Check the runs in `runs_dir` not checked yet; with `all`, those still `recording` too.
+    fn scan(&mut self, runs_dir: &std::path::Path, all: bool) {
+        for entry in std::fs::read_dir(runs_dir).into_iter().flatten().flatten() {
+            let id = entry.file_name().to_string_lossy().to_string();
+            if self.seen.contains(&id) {
+                continue;
+            }
+            let Ok(text) = std::fs::read_to_string(entry.path().join("manifest.json")) else {
+                continue;
+            };
+            let m: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+            if m["status"] == "recording" && !all {
+                continue;
+            }
+            self.seen.insert(id.clone());
+            if let Some(problem) = check_run(&entry.path(), &m) {
+                self.wrong.push(format!("{id}: {problem}"));
+            }
+            self.checked += 1;
         }
     }
-    (checked, wrong)
+}
+
+/// What is wrong with a closed run's manifest `m`, measured against its CSV.
+fn check_run(dir: &std::path::Path, m: &Value) -> Option<String> {
+    let csv = std::fs::read(dir.join("samples.csv")).unwrap_or_default();
+    let body = String::from_utf8_lossy(&csv);
+    let seqs: Vec<u64> = body
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next()?.parse().ok())
+        .collect();
+    let mut problems = Vec::new();
+    if m["status"] != "complete" {
+        problems.push(format!("status {}", m["status"]));
+    }
+    if m["samples"].as_u64() != Some(seqs.len() as u64) {
+        problems.push(format!("samples {} but {} rows", m["samples"], seqs.len()));
+    }
+    if m["first_seq"].as_u64() != seqs.first().copied()
+        || m["last_seq"].as_u64() != seqs.last().copied()
+    {
+        problems.push("first/last seq differ from the rows".into());
+    }
+    if !seqs.windows(2).all(|w| w[1] == w[0] + 1) {
+        problems.push("a gap in the rows".into());
+    }
+    if m["dropped_samples"].as_u64() != Some(0) {
+        problems.push(format!("{} dropped samples", m["dropped_samples"]));
+    }
+    if m["checksum_fnv1a64"].as_str() != Some(fnv1a64(&csv).as_str()) {
+        problems.push("checksum differs".into());
+    }
+    if problems.is_empty() {
+        return None;
+    }
+    Some(problems.join(", "))
 }
 
 #[tokio::main]
@@ -243,10 +265,18 @@ async fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(30.0);
     let bin = std::env::var("TRIDENT_BIN").unwrap_or_else(|_| "target/release/trident".into());
+    // A long-running deployment bounds its runs directory; the run index (and so the memory)
+    // is proportional to the runs kept.
+    let max_runs: usize = std::env::var("SOAK_MAX_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
     let server = start_server_with(
         &bin,
         false,
-        "[http]\nrate_limit_per_s = 1000.0\nrate_limit_burst = 1000.0\n[lease]\nttl_s = 36000.0\n",
+        &format!(
+            "[http]\nrate_limit_per_s = 1000.0\nrate_limit_burst = 1000.0\n[lease]\nttl_s = 36000.0\n[recorder]\nmax_runs = {max_runs}\n"
+        ),
     );
     let pid = server.child.id();
     let addr = server.addr.clone();
@@ -274,9 +304,12 @@ async fn main() {
             counters.clone(),
         )));
     }
+    let runs_dir = server.dir.path().join("runs");
+    let mut checker = Checker::default();
     let mut rss = Vec::new();
     while Instant::now() < until {
         rss.push((started.elapsed(), rss_bytes(pid)));
+        checker.scan(&runs_dir, false);
         tokio::time::sleep(Duration::from_secs(5)).await;
     }
     for t in tasks {
@@ -297,17 +330,17 @@ async fn main() {
         .sum();
     // Let the last run close, then stop the server and check every run.
     tokio::time::sleep(Duration::from_secs(3)).await;
-    let runs_dir = server.dir.path().join("runs");
     let mut server = server;
     let _ = std::process::Command::new("kill")
         .args(["-TERM", &pid.to_string()])
         .status();
     let _ = server.child.wait();
-    let (checked, wrong) = check_runs(&runs_dir);
+    checker.scan(&runs_dir, true);
+    let (checked, wrong) = (checker.checked, checker.wrong);
     let growth_mb = (end_rss as f64 - warm_rss as f64) / 1e6;
     let c = &counters;
     let load = |a: &AtomicU64| a.load(Ordering::Relaxed);
-    println!("soak: {minutes} min ({bin})");
+    println!("soak: {minutes} min ({bin}), recorder.max_runs = {max_runs}");
     println!(
         "  RSS after warm-up {:.1} MB, at the end {:.1} MB (growth {growth_mb:+.2} MB), peak {:.1} MB",
         warm_rss as f64 / 1e6,

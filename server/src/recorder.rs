@@ -761,12 +761,13 @@ impl Writer {
             }
         }
         release_room(&run.dir);
-        if let Err(e) = write_manifest(&run.dir, &run.manifest) {
+        let written = write_manifest(&run.dir, &run.manifest);
+        if let Err(e) = &written {
             RecorderHealth::count(&self.health.write_errors, 1);
             tracing::error!(target: "trident::recorder", run = %run.manifest.id, error = %e, "cannot write the closing manifest; retrying");
             self.pending.push((run.dir.clone(), run.manifest.clone()));
         }
-        self.index.put(&run.manifest);
+        self.index.put_closed(&run.manifest, written.is_ok());
         if run.manifest.status == "complete" {
             self.health.clear();
         }
@@ -784,8 +785,14 @@ impl Writer {
     }
 
     fn retry_pending(&mut self) {
-        self.pending
-            .retain(|(dir, manifest)| write_manifest(dir, manifest).is_err());
+        let index = &self.index;
+        self.pending.retain(|(dir, manifest)| {
+            let failed = write_manifest(dir, manifest).is_err();
+            if !failed {
+                index.put_closed(manifest, true);
+            }
+            failed
+        });
     }
 
     /// Keep at most `max_runs` closed runs: delete the oldest.
@@ -890,12 +897,60 @@ impl Drop for Recorder {
     }
 }
 
-/// The runs directory's manifests, read once at start-up and then kept up to date by the
-/// recorder, so listing runs reads no file.
+/// What the index keeps of a run: what a listing shows (a few hundred bytes; the manifest
+/// itself is read from its file when asked for).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunEntry {
+    /// The run's id.
+    pub id: String,
+    /// See [`Manifest::status`].
+    pub status: String,
+    /// Start [ms since the Unix epoch].
+    pub started_unix_ms: u64,
+    /// End, once closed.
+    pub ended_unix_ms: Option<u64>,
+    /// Why it ended.
+    pub end_reason: Option<String>,
+    /// Why it is not whole, if it is not.
+    pub failure: Option<String>,
+    /// Samples written.
+    pub samples: u64,
+    /// Samples lost.
+    pub dropped_samples: u64,
+    /// Metrics, once closed.
+    pub summary: Option<RunSummary>,
+    /// The laws that ran, in gains-version order.
+    pub controllers: Vec<&'static str>,
+    /// The trajectory kinds that ran, in version order.
+    pub trajectories: Vec<&'static str>,
+}
+
+impl From<&Manifest> for RunEntry {
+    fn from(m: &Manifest) -> Self {
+        Self {
+            id: m.id.clone(),
+            status: m.status.clone(),
+            started_unix_ms: m.started_unix_ms,
+            ended_unix_ms: m.ended_unix_ms,
+            end_reason: m.end_reason.clone(),
+            failure: m.failure.clone(),
+            samples: m.samples,
+            dropped_samples: m.dropped_samples,
+            summary: m.summary.clone(),
+            controllers: m.gains.values().map(|g| g.kind().name()).collect(),
+            trajectories: m.trajectories.values().map(TrajectoryBody::name).collect(),
+        }
+    }
+}
+
+/// The recorded runs, read once at start-up and then kept up to date by the recorder, so
+/// listing runs reads no file. It holds a [`RunEntry`] per run, and whole manifests only where
+/// the file is not current (the run being recorded, a closing manifest the disk refused).
 #[derive(Debug)]
 pub struct RunIndex {
     dir: PathBuf,
-    runs: Mutex<BTreeMap<String, Manifest>>,
+    runs: Mutex<BTreeMap<String, RunEntry>>,
+    not_on_disk: Mutex<BTreeMap<String, Manifest>>,
 }
 
 /// Whether `id` can name a run folder (no separators, no dots: never a path elsewhere).
@@ -912,17 +967,12 @@ impl RunIndex {
             .flatten()
             .flatten()
             .filter_map(|e| read_manifest(dir, &e.file_name().to_string_lossy()))
-            .map(|m| {
-                let slim = Manifest {
-                    configuration: serde_json::Value::Null,
-                    ..m
-                };
-                (slim.id.clone(), slim)
-            })
+            .map(|m| (m.id.clone(), RunEntry::from(&m)))
             .collect();
         Self {
             dir: dir.to_path_buf(),
             runs: Mutex::new(runs),
+            not_on_disk: Mutex::new(BTreeMap::new()),
         }
     }
 
@@ -932,8 +982,8 @@ impl RunIndex {
     }
 
     /// Every run, newest first.
-    pub fn list(&self) -> Vec<Manifest> {
-        let mut runs: Vec<Manifest> = self
+    pub fn list(&self) -> Vec<RunEntry> {
+        let mut runs: Vec<RunEntry> = self
             .runs
             .lock()
             .map(|r| r.values().cloned().collect())
@@ -946,40 +996,51 @@ impl RunIndex {
         runs
     }
 
-    /// One run's manifest: from its file (the index keeps them without the configuration, so
-    /// a long-running server's memory does not grow with every run's copy of it), else as
-    /// indexed.
+    /// One run's manifest: the current one where its file is not (a run being recorded),
+    /// else its file.
     pub fn get(&self, id: &str) -> Option<Manifest> {
-        if !valid_run_id(id) {
+        if !valid_run_id(id) || !self.runs.lock().ok()?.contains_key(id) {
             return None;
         }
-        let indexed = self.runs.lock().ok()?.get(id).cloned()?;
-        let on_disk = std::fs::read(self.dir.join(id).join("manifest.json"))
+        if let Some(m) = self.not_on_disk.lock().ok()?.get(id) {
+            return Some(m.clone());
+        }
+        std::fs::read(self.dir.join(id).join("manifest.json"))
             .ok()
             .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
-            .filter(|m| m.status == indexed.status && m.samples == indexed.samples);
-        Some(on_disk.unwrap_or(indexed))
     }
 
     /// The path of a known run's `samples.csv`.
     pub fn samples_path(&self, id: &str) -> Option<PathBuf> {
-        self.get(id)
-            .map(|m| self.dir.join(m.id).join("samples.csv"))
+        (valid_run_id(id) && self.runs.lock().ok()?.contains_key(id))
+            .then(|| self.dir.join(id).join("samples.csv"))
     }
 
     fn remove(&self, id: &str) {
         if let Ok(mut runs) = self.runs.lock() {
             runs.remove(id);
         }
+        if let Ok(mut m) = self.not_on_disk.lock() {
+            m.remove(id);
+        }
     }
 
+    /// A run being recorded (its file holds the manifest as it started).
     fn put(&self, manifest: &Manifest) {
+        self.put_closed(manifest, false);
+    }
+
+    /// A run's manifest, `on_disk` when its file now says the same.
+    fn put_closed(&self, manifest: &Manifest, on_disk: bool) {
         if let Ok(mut runs) = self.runs.lock() {
-            let slim = Manifest {
-                configuration: serde_json::Value::Null,
-                ..manifest.clone()
-            };
-            runs.insert(manifest.id.clone(), slim);
+            runs.insert(manifest.id.clone(), RunEntry::from(manifest));
+        }
+        if let Ok(mut m) = self.not_on_disk.lock() {
+            if on_disk {
+                m.remove(&manifest.id);
+            } else {
+                m.insert(manifest.id.clone(), manifest.clone());
+            }
         }
     }
 }

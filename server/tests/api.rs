@@ -1035,6 +1035,42 @@ mod socket {
         assert!(state["mode"].is_string());
     }
 
+    /// Issue 14, defect 6: a stream client's message over 64 KiB closes its connection (the
+    /// server never buffers 64 MiB for one), and the server goes on serving others.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn regression_a_stream_message_over_64_kib_closes_the_connection() {
+        use futures_util::SinkExt;
+        use tokio_tungstenite::tungstenite::Message;
+        let s = server();
+        let addr = serve(&s).await;
+        let url = format!("ws://{addr}/api/stream?token={VIEWER}");
+        let (mut ws, _) = tokio_tungstenite::connect_async(url.clone()).await.unwrap();
+        let huge = format!(
+            r#"{{"type":"ping","pad":"{}"}}"#,
+            "x".repeat(trident::api::stream::MAX_CLIENT_MESSAGE_BYTES)
+        );
+        let _ = ws.send(Message::Text(huge.into())).await;
+        let closed = tokio::time::timeout(Duration::from_secs(20), async {
+            loop {
+                match ws.next().await {
+                    None | Some(Err(_)) | Some(Ok(Message::Close(_))) => return true,
+                    Some(Ok(_)) => {}
+                }
+            }
+        })
+        .await;
+        assert_eq!(closed, Ok(true), "the connection stayed open");
+        // Small messages are fine, on a new connection.
+        let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+        ws.send(Message::Text(r#"{"type":"ping"}"#.into()))
+            .await
+            .unwrap();
+        let Some(Ok(m)) = ws.next().await else {
+            panic!("no frame")
+        };
+        assert!(m.is_text());
+    }
+
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_client_that_stops_reading_is_told_how_many_frames_it_lost() {
         let s = server();

@@ -11,7 +11,7 @@ use trident_runtime::{FaultKind, Mode, RealtimeReport, Sample, StatsSnapshot};
 use utoipa::ToSchema;
 
 use super::access::{LeaseView, Role};
-use crate::recorder::{Manifest, RunSummary};
+use crate::recorder::{RunEntry, RunSummary};
 use crate::requests::ControllerBody;
 
 fn v2(v: &Vector2<f64>) -> [f64; 2] {
@@ -265,14 +265,17 @@ pub struct Ack {
 pub struct RunListItem {
     /// The run's id.
     pub id: String,
-    /// `recording` or `complete`.
+    /// `recording`, `complete`, `failed` or `interrupted`.
     pub status: String,
     /// Start [ms since the Unix epoch].
     pub started_unix_ms: u64,
-    /// End, when complete.
+    /// End, when closed.
     pub ended_unix_ms: Option<u64>,
     /// Why it ended.
     pub end_reason: Option<String>,
+    /// Why it is not whole (`failed`, `interrupted`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
     /// Samples written.
     pub samples: u64,
     /// Samples lost.
@@ -285,27 +288,20 @@ pub struct RunListItem {
     pub trajectories: Vec<String>,
 }
 
-impl From<&Manifest> for RunListItem {
-    fn from(m: &Manifest) -> Self {
+impl From<&RunEntry> for RunListItem {
+    fn from(m: &RunEntry) -> Self {
         Self {
             id: m.id.clone(),
             status: m.status.clone(),
             started_unix_ms: m.started_unix_ms,
             ended_unix_ms: m.ended_unix_ms,
             end_reason: m.end_reason.clone(),
+            failure: m.failure.clone(),
             samples: m.samples,
             dropped_samples: m.dropped_samples,
             summary: m.summary.clone(),
-            controllers: m
-                .gains
-                .values()
-                .map(|g| g.kind().name().to_string())
-                .collect(),
-            trajectories: m
-                .trajectories
-                .values()
-                .map(|t| t.name().to_string())
-                .collect(),
+            controllers: m.controllers.iter().map(|c| c.to_string()).collect(),
+            trajectories: m.trajectories.iter().map(|t| t.to_string()).collect(),
         }
     }
 }
