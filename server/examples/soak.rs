@@ -1,8 +1,9 @@
 //! Soak test of `trident serve` (run by hand: `scripts/soak MINUTES`; not part of CI).
 //!
 //! Circles back to back for MINUTES, with 20 stream clients at 50 Hz, a snapshot every 5 s, a
-//! run download every 15 s and a bounded mix of reads and previews (10 requests/s). At the
-//! end: the server's resident memory growth after warm-up (the first 10 %, at most 2 min),
+//! run download every 15 s and a bounded mix of reads and previews (10 requests/s); the loop
+//! under SCHED_FIFO 80 as deployed (`--no-fifo`: the normal scheduler). At the end: the
+//! server's resident memory growth after warm-up (a sixth of the soak, at most 5 min),
 //! faults, frames lost to the stream clients, the loop's overruns, request failures, and every
 //! recorded run's manifest checked against its CSV (rows, first and last sequence numbers, no
 //! gap, checksum). Exits 1 if RSS grew more than 1 MB after warm-up, a fault latched, or a
@@ -271,9 +272,11 @@ async fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(200);
+    // The loop as a deployment runs it: SCHED_FIFO 80 (`--no-fifo` for the normal scheduler).
+    let fifo = !std::env::args().any(|a| a == "--no-fifo");
     let server = start_server_with(
         &bin,
-        false,
+        fifo,
         &format!(
             "[http]\nrate_limit_per_s = 1000.0\nrate_limit_burst = 1000.0\n[lease]\nttl_s = 36000.0\n[recorder]\nmax_runs = {max_runs}\n"
         ),
@@ -281,7 +284,9 @@ async fn main() {
     let pid = server.child.id();
     let addr = server.addr.clone();
     let total = Duration::from_secs_f64(minutes * 60.0);
-    let warm_up = (total / 10).min(Duration::from_secs(120));
+    // Warm-up: until the bounded parts are full (the run index holds max_runs after ~3 min
+    // of back-to-back circles) — a sixth of the soak, at most 5 min.
+    let warm_up = (total / 6).min(Duration::from_secs(300));
     let started = Instant::now();
     let until = started + total;
     eprintln!("soak: {minutes} min on {addr}; warm-up {warm_up:?}");
@@ -323,11 +328,16 @@ async fn main() {
     let peak_rss = rss.iter().map(|r| r.1).max().unwrap_or(end_rss);
     let state = json(&http(&addr, "GET", "/api/state", VIEWER, None, "").await.1);
     let metrics = http(&addr, "GET", "/metrics", VIEWER, None, "").await.1;
-    let faults: f64 = metrics
+    let fault_lines: Vec<(String, f64)> = metrics
         .lines()
         .filter(|l| l.starts_with("trident_faults_total{"))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum();
+        .filter_map(|l| {
+            let (name, n) = l.rsplit_once(' ')?;
+            Some((name.to_string(), n.parse::<f64>().ok()?))
+        })
+        .filter(|(_, n)| *n > 0.0)
+        .collect();
+    let faults: f64 = fault_lines.iter().map(|f| f.1).sum();
     // Let the last run close, then stop the server and check every run.
     tokio::time::sleep(Duration::from_secs(3)).await;
     let mut server = server;
@@ -340,7 +350,14 @@ async fn main() {
     let growth_mb = (end_rss as f64 - warm_rss as f64) / 1e6;
     let c = &counters;
     let load = |a: &AtomicU64| a.load(Ordering::Relaxed);
-    println!("soak: {minutes} min ({bin}), recorder.max_runs = {max_runs}");
+    println!(
+        "soak: {minutes} min ({bin}), recorder.max_runs = {max_runs}, loop {}",
+        if fifo {
+            "SCHED_FIFO 80"
+        } else {
+            "normal scheduler"
+        }
+    );
     println!(
         "  RSS after warm-up {:.1} MB, at the end {:.1} MB (growth {growth_mb:+.2} MB), peak {:.1} MB",
         warm_rss as f64 / 1e6,
@@ -360,7 +377,7 @@ async fn main() {
         at(0.5),
         at(0.75)
     );
-    println!("  faults latched: {faults}");
+    println!("  faults latched: {faults} {fault_lines:?}");
     println!(
         "  loop: {} cycles, {} overruns, period error p99 {} µs, max {} µs",
         state["loop"]["cycles"],
