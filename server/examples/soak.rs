@@ -181,13 +181,11 @@ async fn request_mix(addr: String, until: Instant, counters: Arc<Counters>) {
     }
 }
 
+/// The manifest's checksum of `bytes` (the recorder's own FNV-1a).
 fn fnv1a64(bytes: &[u8]) -> String {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    let mut hash = trident::recorder::Fnv1a::default();
+    hash.update(bytes);
+    hash.hex()
 }
 
 /// Runs checked so far: each run's manifest against its CSV, once it has closed (the server

@@ -11,64 +11,33 @@
 //! time. (That the e-stop's row is within two cycles of its arrival is a test's:
 //! `regression_a_viewer_cannot_delay_the_estop`.) A benchmark, not a test: these VMs stall at times.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::{IpAddr, SocketAddr, TcpStream};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-const OPERATOR: &str = "bench-operator-token";
-const VIEWER: &str = "bench-viewer-token";
 const CIRCLE: &str =
     r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.31],"speed":0.5,"turns":50}"#;
 const WORST: &str =
     r#"{"kind":"line","from":[0.29,0.25],"to":[0.29,0.30],"vmax":8.5e-5,"amax":1.0,"jmax":10.0}"#;
 
-struct Server {
-    child: Child,
-    addr: SocketAddr,
-    _dir: tempfile::TempDir,
-}
+#[path = "support/mod.rs"]
+mod support;
 
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+use support::{OPERATOR, Server, VIEWER};
 
 fn start(bin: &str) -> Server {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let config = dir.path().join("bench.toml");
-    std::fs::write(
-        &config,
+    support::start_server_with(
+        bin,
+        false,
         "[http]\nrate_limit_per_s = 100000.0\nrate_limit_burst = 100000.0\n[lease]\nttl_s = 3600.0\n",
     )
-    .expect("config");
-    let mut child = Command::new(bin)
-        .args(["serve", "--listen", "127.0.0.1:0", "--config"])
-        .arg(&config)
-        .args(["--runs-dir"])
-        .arg(dir.path().join("runs"))
-        .args(["--operator-token", OPERATOR, "--viewer-token", VIEWER])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{bin}: {e}"));
-    let mut lines = BufReader::new(child.stdout.take().expect("stdout")).lines();
-    let addr = loop {
-        let line = lines.next().expect("banner").expect("stdout");
-        if let Some(rest) = line.strip_prefix("Trident on http://") {
-            break rest.split_whitespace().next().unwrap().parse().unwrap();
-        }
-    };
-    std::thread::spawn(move || for _ in lines {});
-    Server {
-        child,
-        addr,
-        _dir: dir,
-    }
+}
+
+/// Where `server` listens.
+fn addr(server: &Server) -> SocketAddr {
+    server.addr.parse().expect("a socket address")
 }
 
 fn connect_from(from: IpAddr, addr: SocketAddr) -> TcpStream {
@@ -119,7 +88,7 @@ fn ip(last: u8) -> IpAddr {
 }
 
 fn lease(server: &Server) -> String {
-    let (_, body) = request(ip(1), server.addr, OPERATOR, "", "POST /api/lease", "{}");
+    let (_, body) = request(ip(1), addr(server), OPERATOR, "", "POST /api/lease", "{}");
     let start = body.find('{').unwrap();
     let v: serde_json::Value = serde_json::from_str(&body[start..]).unwrap();
     v["lease_id"].as_str().unwrap().to_string()
@@ -132,7 +101,7 @@ fn run_circle(server: &Server, lease: &str) {
         ("POST /api/trajectory", CIRCLE),
         ("POST /api/motion/start", ""),
     ] {
-        let (status, answer) = request(ip(1), server.addr, OPERATOR, lease, line, body);
+        let (status, answer) = request(ip(1), addr(server), OPERATOR, lease, line, body);
         if line.ends_with("enable") {
             std::thread::sleep(Duration::from_millis(100));
         }
@@ -237,12 +206,18 @@ fn main() {
             run_circle(&server, &id);
             let load = match phase {
                 "idle" => None,
-                p if p.starts_with('8') => Some(previews(server.addr)),
-                _ => Some(connections(server.addr)),
+                p if p.starts_with('8') => Some(previews(addr(&server))),
+                _ => Some(connections(addr(&server))),
             };
             let started = Instant::now();
-            let (status, body) =
-                request(ip(2), server.addr, VIEWER, "", "POST /api/motion/estop", "");
+            let (status, body) = request(
+                ip(2),
+                addr(&server),
+                VIEWER,
+                "",
+                "POST /api/motion/estop",
+                "",
+            );
             let took = started.elapsed().as_secs_f64() * 1e3;
             drop(load);
             if status != 200 {

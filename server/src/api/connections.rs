@@ -257,13 +257,13 @@ fn admit(front: &Arc<Front>, tcp: TcpStream, peer: SocketAddr, stop: &watch::Rec
             _slot: slot,
         };
         match front.tls.clone() {
-            None => serve(io, peer, admit, activity, &front, stop, false).await,
+            None => serve(io, peer, admit, activity, &front, stop).await,
             Some(tls) => {
                 let Some(io) = handshake(io, &tls, &front).await else {
                     front.stats.tls_failed.fetch_add(1, Ordering::Relaxed);
                     return;
                 };
-                serve(io, peer, admit, activity, &front, stop, true).await;
+                serve(io, peer, admit, activity, &front, stop).await;
             }
         }
     });
@@ -303,7 +303,6 @@ async fn serve<I>(
     activity: Arc<Activity>,
     front: &Arc<Front>,
     mut stop: watch::Receiver<bool>,
-    https: bool,
 ) where
     I: AsyncRead + AsyncWrite + Unpin + Send + 'static,
 {
@@ -322,9 +321,7 @@ async fn serve<I>(
     let dispatch = front.clone();
     let service = hyper::service::service_fn(move |request: Request<Incoming>| {
         let front = dispatch.clone();
-        async move {
-            Ok::<_, Infallible>(dispatch_request(front, peer, stop_only, https, request).await)
-        }
+        async move { Ok::<_, Infallible>(dispatch_request(front, peer, stop_only, request).await) }
     });
     let connection = builder
         .serve_connection(TokioIo::new(io), service)
@@ -386,7 +383,6 @@ async fn dispatch_request(
     front: Arc<Front>,
     peer: SocketAddr,
     stop_only: bool,
-    https: bool,
     request: Request<Incoming>,
 ) -> Response {
     if let Some(e) = oversized(&request) {
@@ -410,9 +406,6 @@ async fn dispatch_request(
     }
     let (mut parts, body) = request.into_parts();
     parts.extensions.insert(ConnectInfo(peer));
-    if https {
-        parts.extensions.insert(Https);
-    }
     let body = axum::body::Body::new(DeadlineBody::new(body, front.limits.body_read_timeout));
     let request = Request::from_parts(parts, body);
     let app = front.app.clone();
@@ -425,10 +418,6 @@ async fn dispatch_request(
         Err(e) => ApiError::internal(e).into_response(),
     }
 }
-
-/// Marks a request that came over TLS (a request extension).
-#[derive(Debug, Clone, Copy)]
-pub struct Https;
 
 /// A connection's slot in [`Admission`], given back when the connection (or the WebSocket it
 /// became) closes.
