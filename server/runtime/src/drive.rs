@@ -109,6 +109,11 @@ pub struct DriveInfo {
     pub torque_limit_nm: f64,
     /// Whether it reports joint rates.
     pub rate_feedback: bool,
+    /// `sim` or `ethercat`.
+    pub kind: &'static str,
+    /// What it said about itself at start-up, a line each (identities, distributed clocks,
+    /// scalings), for the log and the API.
+    pub details: Vec<String>,
 }
 
 /// A set of three servo drives on the active joints, as the loop uses them.
@@ -159,4 +164,7 @@ pub trait Drive: Send {
     fn reset_fault(&mut self) -> Result<(), DriveError>;
     /// Torque off and shut down communication.
     fn stop(&mut self);
+    /// What the drive publishes per axis (and per bus) for operators; the same monitor for the
+    /// drive's whole life.
+    fn monitor(&self) -> std::sync::Arc<crate::DriveMonitor>;
 }

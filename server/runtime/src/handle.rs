@@ -61,6 +61,10 @@ pub(crate) struct Shared {
     pub events: RingReader<Event>,
     /// The workspace outline of the model, computed once at build.
     pub outline_m: Vec<[f64; 2]>,
+    /// What the drive publishes per axis and per bus.
+    pub drive_monitor: Arc<crate::DriveMonitor>,
+    /// What the drive said at start-up.
+    pub drive_info: crate::DriveInfo,
 }
 
 /// The rest of the system's side of the loop: send commands, read samples, events and
@@ -88,6 +92,16 @@ impl RuntimeHandle {
     /// (computed once, when the runtime was built).
     pub fn workspace_outline(&self) -> &[[f64; 2]] {
         &self.shared.outline_m
+    }
+
+    /// The drive's per-axis and bus status, published each cycle.
+    pub fn drive_monitor(&self) -> &Arc<crate::DriveMonitor> {
+        &self.shared.drive_monitor
+    }
+
+    /// What the drive said at start-up (kind, name, details).
+    pub fn drive_info(&self) -> &crate::DriveInfo {
+        &self.shared.drive_info
     }
 
     /// Drop whatever the loop handed back.

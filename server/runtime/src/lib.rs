@@ -8,6 +8,9 @@
 //! # Layout
 //! - [`drive`]: the [`Drive`] trait (shaped for EtherCAT CiA 402 drives), its feedback and its
 //!   typed [`DriveError`].
+//! - [`cia402`]: CiA 402 states from the statusword, controlword commands, error-code texts.
+//! - [`drive_monitor`]: [`DriveMonitor`], what a drive publishes per axis and per bus, in
+//!   atomics.
 //! - [`sim_drive`]: [`SimDrive`], the control core's plant behind that trait, with
 //!   [`FaultInjector`].
 //! - [`clock`]: [`MonotonicClock`] (absolute-deadline sleeps) and [`VirtualClock`] for tests.
@@ -54,10 +57,12 @@
 
 mod active_motion;
 pub mod cadence;
+pub mod cia402;
 pub mod clock;
 pub mod command;
 pub mod config;
 pub mod control_loop;
+pub mod drive_monitor;
 mod controller_slot;
 pub mod drive;
 pub mod handle;
@@ -88,7 +93,11 @@ pub use clock::{Clock, MonotonicClock, VirtualClock};
 pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
 pub use config::{FaultReaction, RuntimeConfig};
 pub use control_loop::{ControlLoop, CycleTiming};
-pub use drive::{CycleTime, Drive, DriveError, DriveFeedback, DriveStartError, DriveState};
+pub use cia402::Cia402State;
+pub use drive::{
+    CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
+};
+pub use drive_monitor::{AxisStatus, BusSnapshot, DriveMonitor};
 pub use handle::{ANSWER_TIMEOUT, LoadReport, PlannedMotion, RuntimeHandle};
 pub use loop_thread::Runtime;
 pub use realtime::RealtimeReport;
@@ -159,6 +168,7 @@ pub fn build(
     let model = RobotModel::new(robot);
     let controller = Box::new(Controller::new(&model, controller)?);
     let info = drive.start()?;
+    let drive_monitor = drive.monitor();
     let mechanism = Mechanism::from_description(robot);
     let estimator = Estimator::new(
         mechanism,
@@ -209,6 +219,8 @@ pub fn build(
             samples: sample_reader,
             events: event_reader,
             outline_m: model.workspace_outline(),
+            drive_monitor,
+            drive_info: info.clone(),
         }),
     };
     Ok((control_loop, handle))

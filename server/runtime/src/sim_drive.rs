@@ -8,9 +8,11 @@ use trident_control::RobotDescription;
 use trident_control::plant::{Plant, PlantConfig, PlantError};
 
 use super::clock::VirtualClock;
+use super::cia402::Cia402State;
 use super::drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };
+use super::drive_monitor::DriveMonitor;
 
 /// Fault code the simulated drive reports when its plant cannot continue (the mechanism left
 /// its reachable workspace or the state became non-finite).
@@ -131,6 +133,7 @@ pub struct SimDrive {
     frozen_angles: Option<Vector3<f64>>,
     started: bool,
     virtual_time: Option<VirtualClock>,
+    monitor: Arc<DriveMonitor>,
 }
 
 impl SimDrive {
@@ -157,6 +160,7 @@ impl SimDrive {
             frozen_angles: None,
             started: false,
             virtual_time: None,
+            monitor: Arc::new(DriveMonitor::new(false)),
         })
     }
 
@@ -176,6 +180,27 @@ impl SimDrive {
         &self.plant
     }
 
+    /// The three axes as CiA 402 drives would show them (one power state for all).
+    fn publish(&self) {
+        let state = match self.state {
+            DriveState::Disabled => Cia402State::SwitchOnDisabled,
+            DriveState::Enabling => Cia402State::SwitchedOn,
+            DriveState::Enabled => Cia402State::OperationEnabled,
+            DriveState::Fault => Cia402State::Fault,
+        };
+        let statusword = match state {
+            Cia402State::SwitchOnDisabled => 0x0240,
+            Cia402State::SwitchedOn => 0x0233,
+            Cia402State::OperationEnabled => 0x0237,
+            _ => 0x0208,
+        };
+        let torque = self.plant.applied_torque_nm();
+        for axis in 0..3 {
+            self.monitor
+                .publish_axis(axis, statusword, self.fault_code, torque[axis]);
+        }
+    }
+
     fn fail(&mut self, code: u16) {
         self.state = DriveState::Fault;
         self.fault_code = code;
@@ -190,6 +215,8 @@ impl Drive for SimDrive {
             name: "simulated robot".into(),
             torque_limit_nm: self.torque_limit_nm,
             rate_feedback: self.rate_feedback,
+            kind: "sim",
+            details: vec!["the control core's plant, stepped in the loop thread".into()],
         })
     }
 
@@ -259,6 +286,7 @@ impl Drive for SimDrive {
             fault_code: self.fault_code,
         };
         self.last = *feedback;
+        self.publish();
         Ok(())
     }
 
@@ -313,6 +341,10 @@ impl Drive for SimDrive {
             self.fault_code = 0;
         }
         Ok(())
+    }
+
+    fn monitor(&self) -> Arc<DriveMonitor> {
+        self.monitor.clone()
     }
 
     fn stop(&mut self) {

@@ -21,6 +21,7 @@
 //! - [`servo`]: the CiA 402 drive: object dictionary and state machine.
 //! - [`segment`]: three drives, the plant, fault injection, the socket thread.
 //! - [`socket`]: a raw `AF_PACKET` socket, optionally inside a network namespace.
+//! - [`link`]: a veth pair with its far end in a namespace of its own, for tests.
 //!
 //! # Example
 //! A frame through a segment without a socket: a broadcast read of the type register counts
@@ -41,10 +42,12 @@
 pub mod coe;
 pub mod esc;
 pub mod frame;
+pub mod link;
 pub mod segment;
 pub mod servo;
 pub mod sii;
 pub mod socket;
 
 pub use segment::{RunningSegment, Segment, SegmentConfig, SegmentFaults, SegmentStats};
+pub use link::Link;
 pub use servo::{Identity, ServoConfig, State402};

@@ -95,6 +95,7 @@ pub fn image(identity: &Identity, name: &str) -> Vec<u8> {
     push_category(&mut image, category::STRINGS, strings);
 
     let mut general = vec![0u8; 32];
+    general[2] = 1; // order code: string 1 (what masters show as the name)
     general[3] = 1; // name: string 1
     // CoE details: SDO, SDO info, PDO assign, PDO configuration (no complete access).
     general[5] = 0b0000_1111;

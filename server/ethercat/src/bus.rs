@@ -1,0 +1,759 @@
+//! The bus: ethercrab's main device on a raw socket with its TX/RX thread, the bring-up of three
+//! CiA 402 drives to OP (identity, modes, PDO mapping by SDO in PRE-OP, scalings, watchdog,
+//! distributed clocks), the per-cycle exchange, and `scan`.
+
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use ethercrab::std::{ethercat_now, tx_rx_task};
+use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp};
+use ethercrab::{
+    DcSync, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup,
+    SubDeviceState, Timeouts,
+};
+use serde::Serialize;
+
+use crate::config::{AxisConfig, DcMode, DriveConfig, IdentityMatch};
+use crate::pdo::{self, RX_BYTES, TX_BYTES};
+use crate::scaling::AxisScaling;
+
+/// Slaves a bus may have (Trident drives exactly its three; the room is for `scan`).
+pub const MAX_SUBDEVICES: usize = 16;
+/// Bytes of process data image.
+pub const MAX_PDI: usize = 512;
+const MAX_FRAMES: usize = 16;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
+
+type Storage = PduStorage<MAX_FRAMES, MAX_PDU_DATA>;
+type Group<S, DC> = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, S, DC>;
+
+/// Why the bus could not be used: the operator's explanation.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BusError {
+    /// The raw socket could not be opened.
+    #[error("cannot open EtherCAT interface {interface}: {reason}")]
+    Interface {
+        /// The interface.
+        interface: String,
+        /// Why (missing privileges are spelled out).
+        reason: String,
+    },
+    /// Something on the bus failed or did not answer.
+    #[error("{what}: {reason}")]
+    Bus {
+        /// What was being done.
+        what: String,
+        /// ethercrab's error.
+        reason: String,
+    },
+    /// The bus is not what the configuration describes.
+    #[error("{0}")]
+    Refused(String),
+}
+
+fn bus_err(what: impl Into<String>) -> impl FnOnce(ethercrab::error::Error) -> BusError {
+    let what = what.into();
+    move |e| BusError::Bus {
+        what,
+        reason: e.to_string(),
+    }
+}
+
+/// A drive's identity (0x1018).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Identity {
+    /// 0x1018:1.
+    pub vendor_id: u32,
+    /// 0x1018:2.
+    pub product_code: u32,
+    /// 0x1018:3.
+    pub revision: u32,
+    /// 0x1018:4.
+    pub serial: u32,
+}
+
+impl Identity {
+    fn matches(&self, m: &IdentityMatch) -> bool {
+        self.vendor_id == m.vendor_id
+            && self.product_code == m.product_code
+            && m.revision.is_none_or(|r| r == self.revision)
+            && m.serial.is_none_or(|s| s == self.serial)
+    }
+}
+
+impl std::fmt::Display for Identity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "vendor {:#010x}, product {:#010x}, revision {:#010x}, serial {}",
+            self.vendor_id, self.product_code, self.revision, self.serial
+        )
+    }
+}
+
+/// Which bus position each configured axis is (pure: the configuration against the identities
+/// found, in bus order). Every drive on the bus must be one of the axes.
+pub fn resolve_axes(axes: &[AxisConfig], found: &[Identity]) -> Result<Vec<usize>, String> {
+    if found.len() != axes.len() {
+        return Err(format!(
+            "found {} EtherCAT slaves, the configuration has {} axes (Trident drives a bus of \
+             exactly its drives)",
+            found.len(),
+            axes.len()
+        ));
+    }
+    let mut taken = vec![false; found.len()];
+    let mut positions = vec![usize::MAX; axes.len()];
+    // Fixed positions first, then identities, then the list order for the rest.
+    for (i, a) in axes.iter().enumerate() {
+        if let Some(p) = a.position {
+            let p = p as usize;
+            let Some(id) = found.get(p) else {
+                return Err(format!("axis {i}: no drive at bus position {p}"));
+            };
+            if let Some(m) = &a.identity
+                && !id.matches(m)
+            {
+                return Err(format!(
+                    "axis {i}: the drive at bus position {p} is {id}, the configuration expects \
+                     vendor {:#010x}, product {:#010x}{}{}",
+                    m.vendor_id,
+                    m.product_code,
+                    m.revision
+                        .map(|r| format!(", revision {r:#010x}"))
+                        .unwrap_or_default(),
+                    m.serial.map(|s| format!(", serial {s}")).unwrap_or_default()
+                ));
+            }
+            taken[p] = true;
+            positions[i] = p;
+        }
+    }
+    for (i, a) in axes.iter().enumerate() {
+        if positions[i] != usize::MAX {
+            continue;
+        }
+        if let Some(m) = &a.identity {
+            let hits: Vec<usize> = (0..found.len())
+                .filter(|&p| !taken[p] && found[p].matches(m))
+                .collect();
+            match hits.as_slice() {
+                [p] => {
+                    taken[*p] = true;
+                    positions[i] = *p;
+                }
+                [] => {
+                    return Err(format!(
+                        "axis {i}: no drive on the bus has vendor {:#010x}, product {:#010x}{}",
+                        m.vendor_id,
+                        m.product_code,
+                        m.serial.map(|s| format!(", serial {s}")).unwrap_or_default()
+                    ));
+                }
+                _ => {
+                    return Err(format!(
+                        "axis {i}: {} drives match its identity; add the serial or the position",
+                        hits.len()
+                    ));
+                }
+            }
+        }
+    }
+    for i in 0..axes.len() {
+        if positions[i] == usize::MAX {
+            if taken[i] {
+                return Err(format!(
+                    "axis {i}: bus position {i} belongs to another axis; give its position or \
+                     identity"
+                ));
+            }
+            taken[i] = true;
+            positions[i] = i;
+        }
+    }
+    Ok(positions)
+}
+
+/// What start-up learned of one axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AxisSetup {
+    /// Bus position.
+    pub position: usize,
+    /// The joint it turns.
+    pub joint: usize,
+    /// The conversion.
+    pub scaling: AxisScaling,
+    /// Its identity.
+    pub identity: Identity,
+}
+
+/// The running bus.
+pub struct Bus {
+    maindevice: Option<Arc<MainDevice<'static>>>,
+    group: Option<OpGroup>,
+    txrx: Option<JoinHandle<()>>,
+    /// One entry per configured axis.
+    pub axes: Vec<AxisSetup>,
+    /// Whether SYNC0 runs at the loop period.
+    pub distributed_clocks: bool,
+    /// Working counter every exchange must return.
+    pub expected_wkc: u16,
+    /// What start-up found, a line each.
+    pub details: Vec<String>,
+}
+
+enum OpGroup {
+    Dc(Group<Op, HasDc>),
+    Free(Group<Op, NoDc>),
+}
+
+/// One exchange's outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exchange {
+    /// The working counter.
+    pub working_counter: u16,
+    /// Every slave reported OP.
+    pub all_op: bool,
+    /// DC: system time into the SYNC0 cycle [ns].
+    pub dc_cycle_offset_ns: u64,
+}
+
+fn timeouts(config: &DriveConfig) -> Timeouts {
+    Timeouts {
+        pdu: Duration::from_secs_f64(config.frame_timeout_s),
+        state_transition: Duration::from_secs(5),
+        wait_loop_delay: Duration::from_millis(1),
+        mailbox_echo: Duration::from_millis(200),
+        mailbox_response: Duration::from_millis(1000),
+        ..Timeouts::default()
+    }
+}
+
+fn open(interface: &str, config: &DriveConfig) -> Result<(Arc<MainDevice<'static>>, JoinHandle<()>), BusError> {
+    // One storage per bus brought up, for the process's life (a few tens of KiB): ethercrab
+    // needs it 'static, and a server brings its bus up once.
+    let storage: &'static Storage = Box::leak(Box::new(Storage::new()));
+    let (tx, rx, pdu_loop) = storage.try_split().map_err(|_| BusError::Bus {
+        what: "PDU storage".into(),
+        reason: "already split".into(),
+    })?;
+    let task = tx_rx_task(interface, tx, rx).map_err(|e| BusError::Interface {
+        interface: interface.into(),
+        reason: if e.kind() == std::io::ErrorKind::PermissionDenied {
+            "permission denied: raw sockets need root or CAP_NET_RAW (e.g. `sudo setcap \
+             cap_net_raw,cap_net_admin+ep $(command -v trident)`)"
+                .into()
+        } else {
+            e.to_string()
+        },
+    })?;
+    let txrx = std::thread::Builder::new()
+        .name("ecat-txrx".into())
+        .spawn(move || {
+            if let Err(e) = futures_lite::future::block_on(task) {
+                tracing::error!(error = %e, "EtherCAT TX/RX task ended");
+            }
+        })
+        .map_err(|e| BusError::Bus {
+            what: "TX/RX thread".into(),
+            reason: e.to_string(),
+        })?;
+    let maindevice = Arc::new(MainDevice::new(
+        pdu_loop,
+        timeouts(config),
+        MainDeviceConfig {
+            dc_static_sync_iterations: 1000,
+            retry_behaviour: RetryBehaviour::Count(2),
+        },
+    ));
+    Ok((maindevice, txrx))
+}
+
+async fn read_identity<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    position: usize,
+) -> Result<(Identity, u32), BusError> {
+    let what = |o: &str| format!("reading {o} of the drive at bus position {position}");
+    let device_type: u32 = sd.sdo_read(0x1000, 0).await.map_err(bus_err(what("0x1000")))?;
+    let mut v = [0u32; 4];
+    for (i, slot) in v.iter_mut().enumerate() {
+        *slot = sd
+            .sdo_read(0x1018, i as u8 + 1)
+            .await
+            .map_err(bus_err(what("0x1018")))?;
+    }
+    Ok((
+        Identity {
+            vendor_id: v[0],
+            product_code: v[1],
+            revision: v[2],
+            serial: v[3],
+        },
+        device_type,
+    ))
+}
+
+async fn write_mapping<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    assign: u16,
+    pdo: u16,
+    entries: &[pdo::MappedObject],
+    position: usize,
+) -> Result<(), BusError> {
+    let what = |o: u16| format!("mapping PDO {pdo:#06x} of the drive at bus position {position} (object {o:#06x})");
+    sd.sdo_write(assign, 0, 0u8).await.map_err(bus_err(what(assign)))?;
+    sd.sdo_write(pdo, 0, 0u8).await.map_err(bus_err(what(pdo)))?;
+    for (i, e) in entries.iter().enumerate() {
+        sd.sdo_write(pdo, i as u8 + 1, pdo::mapping_entry(*e))
+            .await
+            .map_err(bus_err(what(pdo)))?;
+    }
+    sd.sdo_write(pdo, 0, entries.len() as u8)
+        .await
+        .map_err(bus_err(what(pdo)))?;
+    sd.sdo_write(assign, 1, pdo).await.map_err(bus_err(what(assign)))?;
+    sd.sdo_write(assign, 0, 1u8).await.map_err(bus_err(what(assign)))?;
+    Ok(())
+}
+
+/// Read `index:sub` as u32, `None` when the drive does not have it.
+async fn optional_u32<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    index: u16,
+    sub: u8,
+) -> Option<u32> {
+    sd.sdo_read::<u32>(index, sub).await.ok()
+}
+
+async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    axis: &AxisConfig,
+    i: usize,
+) -> Result<AxisScaling, BusError> {
+    let ratio = |a: Option<u32>, b: Option<u32>| match (a, b) {
+        (Some(a), Some(b)) if a > 0 && b > 0 => Some(a as f64 / b as f64),
+        _ => None,
+    };
+    let counts = ratio(optional_u32(sd, 0x608F, 1).await, optional_u32(sd, 0x608F, 2).await);
+    let gear = ratio(optional_u32(sd, 0x6091, 1).await, optional_u32(sd, 0x6091, 2).await);
+    let rated = optional_u32(sd, 0x6076, 0)
+        .await
+        .filter(|&t| t > 0)
+        .map(|t| t as f64 * 1e-3);
+    let pick = |name: &str, object: &str, configured: Option<f64>, read: Option<f64>, tolerance: f64| {
+        match (configured, read) {
+            (Some(c), Some(r)) if ((c - r) / r).abs() > tolerance => Err(BusError::Refused(format!(
+                "axis {i}: `drive.axes[{i}].{name}` is {c} but the drive's {object} says {r}"
+            ))),
+            (Some(c), _) => Ok(c),
+            (None, Some(r)) => Ok(r),
+            (None, None) => Err(BusError::Refused(format!(
+                "axis {i}: the drive has no {object}; set `drive.axes[{i}].{name}`"
+            ))),
+        }
+    };
+    Ok(AxisScaling {
+        counts_per_revolution: pick(
+            "counts_per_revolution",
+            "0x608F (position encoder resolution)",
+            axis.counts_per_revolution.map(f64::from),
+            counts,
+            1e-9,
+        )?,
+        gear_ratio: pick("gear_ratio", "0x6091 (gear ratio)", axis.gear_ratio, gear, 1e-9)?,
+        rated_torque_nm: pick(
+            "rated_torque_nm",
+            "0x6076 (motor rated torque)",
+            axis.rated_torque_nm,
+            rated,
+            1e-3,
+        )?,
+        direction: axis.direction as f64,
+        zero_offset_rad: axis.zero_offset_rad,
+    })
+}
+
+impl Bus {
+    /// Bring the bus on `config.interface` up to OP with the loop's `period_s`; torque stays
+    /// off (controlwords 0 until the drive is enabled).
+    pub fn start(config: &DriveConfig, period_s: f64) -> Result<Self, BusError> {
+        let interface = config.interface.clone().unwrap_or_default();
+        let (md, txrx) = open(&interface, config)?;
+        let mut bus = Bus {
+            maindevice: Some(md.clone()),
+            group: None,
+            txrx: Some(txrx),
+            axes: Vec::new(),
+            distributed_clocks: false,
+            expected_wkc: 0,
+            details: Vec::new(),
+        };
+        futures_lite::future::block_on(bus.bring_up(&md, config, period_s, &interface))?;
+        Ok(bus)
+    }
+
+    async fn bring_up(
+        &mut self,
+        md: &MainDevice<'static>,
+        config: &DriveConfig,
+        period_s: f64,
+        interface: &str,
+    ) -> Result<(), BusError> {
+        let mut group: Group<PreOp, NoDc> = md
+            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
+            .await
+            .map_err(bus_err(format!("discovering the EtherCAT bus on {interface}")))?;
+        let mut identities = Vec::new();
+        for (p, sd) in group.iter(md).enumerate() {
+            let (identity, device_type) = read_identity(&sd, p).await?;
+            if device_type & 0xFFFF != 0x0192 {
+                return Err(BusError::Refused(format!(
+                    "the slave at bus position {p} ({}, {identity}) is not a CiA 402 drive \
+                     (device type 0x1000 = {device_type:#010x})",
+                    sd.name()
+                )));
+            }
+            identities.push(identity);
+        }
+        let positions = resolve_axes(&config.axes, &identities).map_err(BusError::Refused)?;
+        let all_dc = group.iter(md).all(|sd| sd.dc_support().any());
+        let use_dc = match config.dc {
+            DcMode::Off => false,
+            DcMode::On if !all_dc => {
+                return Err(BusError::Refused(
+                    "drive.dc = \"on\" but a drive on the bus has no distributed clocks".into(),
+                ));
+            }
+            DcMode::On => true,
+            DcMode::Auto => all_dc,
+        };
+        self.details.push(if use_dc {
+            format!("distributed clocks: SYNC0 every {:.3} ms", period_s * 1e3)
+        } else if all_dc {
+            "distributed clocks: off by configuration (free run)".into()
+        } else {
+            "distributed clocks: not supported by every drive (free run)".into()
+        });
+        let (divider, watchdog) = config.watchdog_registers();
+        let mut setups = Vec::new();
+        for (p, mut sd) in group.iter_mut(md).enumerate() {
+            let i = positions
+                .iter()
+                .position(|&q| q == p)
+                .expect("every bus position is an axis");
+            let axis = &config.axes[i];
+            let modes: u32 = sd
+                .sdo_read(0x6502, 0)
+                .await
+                .map_err(bus_err(format!("reading 0x6502 (supported modes) at bus position {p}")))?;
+            if modes & (1 << 9) == 0 {
+                return Err(BusError::Refused(format!(
+                    "axis {i}: the drive at bus position {p} ({}) does not offer cyclic \
+                     synchronous torque (0x6502 = {modes:#010x})",
+                    identities[p]
+                )));
+            }
+            write_mapping(&sd, pdo::RX_ASSIGN, pdo::RX_PDO, &pdo::RX_MAPPING, p).await?;
+            write_mapping(&sd, pdo::TX_ASSIGN, pdo::TX_PDO, &pdo::TX_MAPPING, p).await?;
+            sd.sdo_write(0x6060, 0, 10i8)
+                .await
+                .map_err(bus_err(format!("setting CST (0x6060 = 10) at bus position {p}")))?;
+            let scaling = scaling(&sd, axis, i).await?;
+            sd.register_write(0x0400u16, divider)
+                .await
+                .map_err(bus_err("setting the watchdog divider"))?;
+            sd.register_write(0x0420u16, watchdog)
+                .await
+                .map_err(bus_err("setting the process-data watchdog"))?;
+            if use_dc {
+                sd.set_dc_sync(DcSync::Sync0);
+            }
+            self.details.push(format!(
+                "axis {i} → joint {}: bus position {p}, {} ({}), {} counts/rev, gear {}, rated \
+                 {:.3} N·m, direction {:+}",
+                axis.joint,
+                sd.name(),
+                identities[p],
+                scaling.counts_per_revolution,
+                scaling.gear_ratio,
+                scaling.rated_torque_nm,
+                axis.direction
+            ));
+            setups.push(AxisSetup {
+                position: p,
+                joint: axis.joint,
+                scaling,
+                identity: identities[p],
+            });
+        }
+        // In the configuration's axis order.
+        setups.sort_by_key(|a: &AxisSetup| positions.iter().position(|&q| q == a.position));
+        self.axes = setups;
+        let group = group
+            .into_pre_op_pdi(md)
+            .await
+            .map_err(bus_err("configuring the process data (PRE-OP)"))?;
+        let mut expected = 0;
+        for sd in group.iter(md) {
+            let io = sd.io_raw();
+            let (inputs, outputs) = (io.inputs().len(), io.outputs().len());
+            if inputs < TX_BYTES || outputs < RX_BYTES {
+                return Err(BusError::Refused(format!(
+                    "the drive at {:#06x} mapped {inputs} input and {outputs} output bytes, \
+                     Trident needs {TX_BYTES} and {RX_BYTES}",
+                    sd.configured_address()
+                )));
+            }
+            expected += 3;
+        }
+        self.expected_wkc = expected;
+        let period = Duration::from_secs_f64(period_s);
+        self.group = Some(if use_dc {
+            let group = group
+                .configure_dc_sync(
+                    md,
+                    DcConfiguration {
+                        start_delay: Duration::from_millis(100),
+                        sync0_period: period,
+                        sync0_shift: Duration::ZERO,
+                    },
+                )
+                .await
+                .map_err(bus_err("configuring SYNC0"))?;
+            let group = group
+                .into_safe_op(md)
+                .await
+                .map_err(bus_err("PRE-OP → SAFE-OP"))?;
+            OpGroup::Dc(group.into_op(md).await.map_err(bus_err("SAFE-OP → OP"))?)
+        } else {
+            let group = group
+                .into_safe_op(md)
+                .await
+                .map_err(bus_err("PRE-OP → SAFE-OP"))?;
+            OpGroup::Free(group.into_op(md).await.map_err(bus_err("SAFE-OP → OP"))?)
+        });
+        self.distributed_clocks = use_dc;
+        Ok(())
+    }
+
+    /// One process-data exchange: `outputs` out (per bus position), `inputs` back.
+    pub fn exchange(
+        &self,
+        outputs: &[[u8; RX_BYTES]; 3],
+        inputs: &mut [[u8; TX_BYTES]; 3],
+    ) -> Result<Exchange, ethercrab::error::Error> {
+        let md: &MainDevice<'_> = self.maindevice.as_deref().ok_or(ethercrab::error::Error::Internal)?;
+        macro_rules! run {
+            ($group:expr, $txrx:ident, $offset:expr) => {{
+                let group = $group;
+                for (p, out) in outputs.iter().enumerate() {
+                    let sd = group.subdevice(md, p)?;
+                    sd.outputs_raw_mut()[..RX_BYTES].copy_from_slice(out);
+                }
+                let response = futures_lite::future::block_on(group.$txrx(md))?;
+                for (p, input) in inputs.iter_mut().enumerate() {
+                    let sd = group.subdevice(md, p)?;
+                    input.copy_from_slice(&sd.inputs_raw()[..TX_BYTES]);
+                }
+                Exchange {
+                    working_counter: response.working_counter,
+                    all_op: response.all_op(),
+                    dc_cycle_offset_ns: $offset(&response),
+                }
+            }};
+        }
+        Ok(match self.group.as_ref().ok_or(ethercrab::error::Error::Internal)? {
+            OpGroup::Dc(g) => run!(g, tx_rx_dc, |r: &ethercrab::TxRxResponse<MAX_SUBDEVICES, ethercrab::subdevice_group::CycleInfo>| r.extra.cycle_start_offset.as_nanos() as u64),
+            OpGroup::Free(g) => run!(g, tx_rx, |_r: &ethercrab::TxRxResponse<MAX_SUBDEVICES>| 0u64),
+        })
+    }
+
+    /// Take the bus back to INIT and close it.
+    pub fn stop(&mut self) {
+        if let (Some(group), Some(md)) = (self.group.take(), self.maindevice.as_deref()) {
+            let down = async {
+                match group {
+                    OpGroup::Dc(g) => {
+                        let g = g.into_safe_op(md).await?;
+                        g.into_pre_op(md).await?.into_init(md).await.map(|_| ())
+                    }
+                    OpGroup::Free(g) => {
+                        let g = g.into_safe_op(md).await?;
+                        g.into_pre_op(md).await?.into_init(md).await.map(|_| ())
+                    }
+                }
+            };
+            if let Err(e) = futures_lite::future::block_on(down) {
+                tracing::warn!(error = %e, "EtherCAT bus did not reach INIT cleanly");
+            }
+        }
+        self.close();
+    }
+
+    fn close(&mut self) {
+        if let Some(md) = self.maindevice.take()
+            && let Ok(md) = Arc::try_unwrap(md)
+        {
+            // SAFETY: the group is gone (taken above or never built) and this call is the last
+            // use of the main device; no frame is in flight since every exchange is awaited.
+            #[allow(unsafe_code)]
+            let _ = unsafe { md.release_all() };
+        }
+        if let Some(t) = self.txrx.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Bus {
+    fn drop(&mut self) {
+        self.close();
+    }
+}
+
+/// One slave as `trident drive scan` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SlaveReport {
+    /// Bus position.
+    pub position: usize,
+    /// Configured station address.
+    pub address: u16,
+    /// Name from the SII.
+    pub name: String,
+    /// 0x1018, where the slave has CoE.
+    pub identity: Option<Identity>,
+    /// 0x1000.
+    pub device_type: Option<u32>,
+    /// 0x6502.
+    pub supported_modes: Option<u32>,
+    /// Whether 0x6502 offers cyclic synchronous torque.
+    pub cst: bool,
+    /// AL state (`PRE-OP` after a scan).
+    pub state: String,
+    /// Distributed clocks.
+    pub distributed_clocks: bool,
+    /// RxPDOs assigned (0x1C12) with their entries (index, sub-index, bits).
+    pub rx_pdos: Vec<(u16, Vec<(u16, u8, u8)>)>,
+    /// TxPDOs assigned (0x1C13) with their entries.
+    pub tx_pdos: Vec<(u16, Vec<(u16, u8, u8)>)>,
+}
+
+async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+    sd: &ethercrab::SubDeviceRef<'_, S>,
+    assign: u16,
+) -> Vec<(u16, Vec<(u16, u8, u8)>)> {
+    let mut pdos = Vec::new();
+    let Ok(n) = sd.sdo_read::<u8>(assign, 0).await else {
+        return pdos;
+    };
+    for slot in 1..=n {
+        let Ok(pdo) = sd.sdo_read::<u16>(assign, slot).await else {
+            continue;
+        };
+        let mut entries = Vec::new();
+        if let Ok(m) = sd.sdo_read::<u8>(pdo, 0).await {
+            for sub in 1..=m {
+                if let Ok(e) = sd.sdo_read::<u32>(pdo, sub).await {
+                    entries.push(((e >> 16) as u16, (e >> 8) as u8, e as u8));
+                }
+            }
+        }
+        pdos.push((pdo, entries));
+    }
+    pdos
+}
+
+/// Discover the slaves on `config.interface` and read what `trident drive scan` shows; the bus
+/// is left in INIT.
+pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
+    let interface = config.interface.clone().unwrap_or_default();
+    let (md, txrx) = open(&interface, config)?;
+    let mut bus = Bus {
+        maindevice: Some(md.clone()),
+        group: None,
+        txrx: Some(txrx),
+        axes: Vec::new(),
+        distributed_clocks: false,
+        expected_wkc: 0,
+        details: Vec::new(),
+    };
+    let reports = futures_lite::future::block_on(async {
+        let group: Group<PreOp, NoDc> = md
+            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
+            .await
+            .map_err(bus_err(format!("discovering the EtherCAT bus on {interface}")))?;
+        let mut reports = Vec::new();
+        for (position, sd) in group.iter(&md).enumerate() {
+            let identity = read_identity(&sd, position).await.ok();
+            let state = sd
+                .status()
+                .await
+                .map(|(s, _)| s)
+                .unwrap_or(SubDeviceState::None);
+            let supported_modes = optional_u32(&sd, 0x6502, 0).await;
+            reports.push(SlaveReport {
+                position,
+                address: sd.configured_address(),
+                name: sd.name().to_string(),
+                identity: identity.map(|(i, _)| i),
+                device_type: identity.map(|(_, t)| t),
+                supported_modes,
+                cst: supported_modes.is_some_and(|m| m & (1 << 9) != 0),
+                state: state.to_string(),
+                distributed_clocks: sd.dc_support().any(),
+                rx_pdos: assignment(&sd, pdo::RX_ASSIGN).await,
+                tx_pdos: assignment(&sd, pdo::TX_ASSIGN).await,
+            });
+        }
+        if let Err(e) = group.into_init(&md).await {
+            tracing::warn!(error = %e, "scan: the bus did not go back to INIT");
+        }
+        Ok::<_, BusError>(reports)
+    });
+    drop(md);
+    bus.close();
+    reports
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn id(serial: u32) -> Identity {
+        Identity {
+            vendor_id: 0xE51,
+            product_code: 0x402,
+            revision: 1,
+            serial,
+        }
+    }
+
+    fn by_serial(serial: u32) -> Option<IdentityMatch> {
+        Some(IdentityMatch {
+            vendor_id: 0xE51,
+            product_code: 0x402,
+            revision: None,
+            serial: Some(serial),
+        })
+    }
+
+    #[test]
+    fn axes_resolve_by_position_identity_or_order() {
+        let found = [id(7), id(8), id(9)];
+        let mut axes = crate::config::DriveConfig::default().axes;
+        assert_eq!(resolve_axes(&axes, &found).unwrap(), vec![0, 1, 2]);
+        axes[0].identity = by_serial(9);
+        axes[2].position = Some(0);
+        // axis 2 takes position 0, axis 0 finds serial 9 at 2, axis 1 takes its own index.
+        assert_eq!(resolve_axes(&axes, &found).unwrap(), vec![2, 1, 0]);
+        axes[2].identity = by_serial(8);
+        let e = resolve_axes(&axes, &found).unwrap_err();
+        assert!(e.contains("axis 2") && e.contains("serial 8"), "{e}");
+        let e = resolve_axes(&axes, &found[..2]).unwrap_err();
+        assert!(e.contains("found 2 EtherCAT slaves"), "{e}");
+        let mut axes = crate::config::DriveConfig::default().axes;
+        axes[1].identity = by_serial(1);
+        assert!(resolve_axes(&axes, &found).unwrap_err().contains("no drive on the bus"));
+    }
+}

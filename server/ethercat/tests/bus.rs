@@ -1,0 +1,70 @@
+//! The master against the simulated segment over a veth pair (root: the test creates the
+//! namespace and the pair).
+
+use std::sync::atomic::Ordering;
+
+use nalgebra::Vector3;
+use trident_ecat_sim::{Link, RunningSegment, SegmentConfig};
+use trident_ethercat::config::{DriveConfig, DriveKind};
+use trident_ethercat::EthercatDrive;
+use trident_runtime::{CycleTime, Drive, DriveFeedback, DriveState};
+
+fn setup() -> (Link, RunningSegment, DriveConfig) {
+    let link = Link::create().expect("a veth pair");
+    let segment = RunningSegment::spawn(
+        &link.segment,
+        Some(link.netns_path()),
+        &SegmentConfig::robot("paper").unwrap(),
+    )
+    .expect("the simulated segment");
+    let config = DriveConfig {
+        kind: DriveKind::Ethercat,
+        interface: Some(link.master.clone()),
+        frame_timeout_s: 0.05,
+        ..DriveConfig::default()
+    };
+    (link, segment, config)
+}
+
+fn cycle(drive: &mut EthercatDrive, n: u64, torque: Vector3<f64>) -> DriveFeedback {
+    let mut fb = DriveFeedback::default();
+    drive
+        .read(&CycleTime { now_ns: n * 2_000_000, dt_s: 0.002 }, &mut fb)
+        .unwrap();
+    let _ = drive.write(&torque);
+    fb
+}
+
+#[test]
+fn the_master_brings_three_drives_up_and_enables_them() {
+    let (_link, segment, config) = setup();
+    let mut drive = EthercatDrive::new(config, 0.002, 30.0);
+    let info = drive.start().expect("the bus comes up");
+    eprintln!("{info:#?}");
+    for n in 0..5 {
+        cycle(&mut drive, n, Vector3::zeros());
+    }
+    drive.enable().unwrap();
+    let mut state = DriveState::Disabled;
+    for n in 5..30 {
+        state = cycle(&mut drive, n, Vector3::zeros()).state;
+        if state == DriveState::Enabled {
+            break;
+        }
+    }
+    assert_eq!(state, DriveState::Enabled);
+    for n in 30..60 {
+        cycle(&mut drive, n, Vector3::new(1.0, -1.0, 0.5));
+    }
+    let applied: Vec<f64> = (0..3).map(|p| segment.stats.applied_nm(p)).collect();
+    assert!((applied[0] - 1.0).abs() < 0.02 && (applied[1] + 1.0).abs() < 0.02, "{applied:?}");
+    let bus = drive.monitor().bus.snapshot();
+    assert_eq!(bus.working_counter_errors, 0);
+    assert_eq!(bus.lost_frames, 0);
+    drive.disable().unwrap();
+    cycle(&mut drive, 61, Vector3::zeros());
+    cycle(&mut drive, 62, Vector3::zeros());
+    assert_eq!(segment.stats.applied_nm(0), 0.0);
+    assert_eq!(segment.stats.controlword[0].load(Ordering::Acquire), 0);
+    drive.stop();
+}

@@ -1,0 +1,220 @@
+//! [`DriveMonitor`]: what a drive publishes for operators each cycle — per axis its CiA 402
+//! statusword, error code and actual torque, and for a bus its frame counters and exchange
+//! times — in atomics, written by the loop thread without locks and read by anyone.
+
+use std::sync::atomic::{AtomicU8, AtomicU32, AtomicU64, Ordering};
+
+use serde::Serialize;
+
+use crate::cia402::{self, Cia402State};
+
+/// Upper bounds of the exchange-time histogram's buckets [µs] (the last bucket is open).
+pub const EXCHANGE_BUCKETS_US: [u64; 10] = [25, 50, 100, 200, 300, 500, 1000, 2000, 5000, 20000];
+
+#[derive(Debug, Default)]
+struct AxisCell {
+    statusword: AtomicU32,
+    error_code: AtomicU32,
+    torque_actual_bits: AtomicU64,
+    joint: AtomicU8,
+}
+
+/// Frame counters and exchange times of a fieldbus.
+#[derive(Debug, Default)]
+pub struct BusCounters {
+    /// Process-data exchanges attempted.
+    pub frames: AtomicU64,
+    /// Exchanges that came back with the wrong working counter.
+    pub working_counter_errors: AtomicU64,
+    /// Exchanges that did not come back in time (lost frames).
+    pub lost_frames: AtomicU64,
+    /// Exchanges where a slave was not in OP.
+    pub state_errors: AtomicU64,
+    /// Sum of exchange times [ns].
+    pub exchange_ns_sum: AtomicU64,
+    /// Longest exchange [ns].
+    pub exchange_ns_max: AtomicU64,
+    /// Exchanges per [`EXCHANGE_BUCKETS_US`] bucket (the last counts the rest).
+    pub exchange_buckets: [AtomicU64; EXCHANGE_BUCKETS_US.len() + 1],
+    /// Distributed clocks: the bus's system time minus the start of its SYNC0 cycle at the
+    /// last exchange [ns] (0 without DC).
+    pub dc_cycle_offset_ns: AtomicU64,
+}
+
+impl BusCounters {
+    /// Count one exchange that took `ns`.
+    pub fn exchanged(&self, ns: u64) {
+        self.frames.fetch_add(1, Ordering::Relaxed);
+        self.exchange_ns_sum.fetch_add(ns, Ordering::Relaxed);
+        self.exchange_ns_max.fetch_max(ns, Ordering::Relaxed);
+        let us = ns / 1000;
+        let bucket = EXCHANGE_BUCKETS_US
+            .iter()
+            .position(|&b| us < b)
+            .unwrap_or(EXCHANGE_BUCKETS_US.len());
+        self.exchange_buckets[bucket].fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// A copy of the counters.
+    pub fn snapshot(&self) -> BusSnapshot {
+        let r = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        BusSnapshot {
+            frames: r(&self.frames),
+            working_counter_errors: r(&self.working_counter_errors),
+            lost_frames: r(&self.lost_frames),
+            state_errors: r(&self.state_errors),
+            exchange_s_sum: r(&self.exchange_ns_sum) as f64 * 1e-9,
+            exchange_s_max: r(&self.exchange_ns_max) as f64 * 1e-9,
+            exchange_buckets: self.exchange_buckets.iter().map(r).collect(),
+            dc_cycle_offset_s: r(&self.dc_cycle_offset_ns) as f64 * 1e-9,
+        }
+    }
+}
+
+/// A copy of [`BusCounters`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct BusSnapshot {
+    /// Process-data exchanges attempted.
+    pub frames: u64,
+    /// Exchanges with the wrong working counter.
+    pub working_counter_errors: u64,
+    /// Exchanges that did not come back in time.
+    pub lost_frames: u64,
+    /// Exchanges where a slave was not in OP.
+    pub state_errors: u64,
+    /// Sum of exchange times [s].
+    pub exchange_s_sum: f64,
+    /// Longest exchange [s].
+    pub exchange_s_max: f64,
+    /// Exchanges per bucket of [`EXCHANGE_BUCKETS_US`] (one more: the rest).
+    pub exchange_buckets: Vec<u64>,
+    /// Distributed clocks: system time into the SYNC0 cycle at the last exchange [s].
+    pub dc_cycle_offset_s: f64,
+}
+
+/// One axis as an operator sees it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct AxisStatus {
+    /// The drive's place on the bus (0 first).
+    pub axis: u8,
+    /// The active joint it turns (0, 1, 2).
+    pub joint: u8,
+    /// CiA 402 state from the statusword.
+    pub state: Cia402State,
+    /// The statusword (0x6041).
+    pub statusword: u16,
+    /// The error code (0x603F), 0 when none.
+    pub error_code: u16,
+    /// The code's standard meaning.
+    pub error_text: String,
+    /// Torque the drive reports at the joint [N·m].
+    pub torque_actual_nm: f64,
+}
+
+/// What a drive publishes (see the module docs).
+#[derive(Debug, Default)]
+pub struct DriveMonitor {
+    axes: [AxisCell; 3],
+    /// The bus counters; all zero for a drive without a bus.
+    pub bus: BusCounters,
+    has_bus: bool,
+}
+
+impl DriveMonitor {
+    /// A monitor for three axes on joints 0, 1, 2; `has_bus`: whether [`bus`](Self::bus) is
+    /// meaningful.
+    pub fn new(has_bus: bool) -> Self {
+        let m = Self {
+            has_bus,
+            ..Self::default()
+        };
+        for j in 0..3 {
+            m.axes[j].joint.store(j as u8, Ordering::Relaxed);
+        }
+        m
+    }
+
+    /// Whether the drive is on a fieldbus.
+    pub fn has_bus(&self) -> bool {
+        self.has_bus
+    }
+
+    /// The axis at `axis` turns `joint`.
+    pub fn set_joint(&self, axis: usize, joint: usize) {
+        self.axes[axis].joint.store(joint as u8, Ordering::Relaxed);
+    }
+
+    /// This cycle's state of `axis`.
+    pub fn publish_axis(&self, axis: usize, statusword: u16, error_code: u16, torque_nm: f64) {
+        let a = &self.axes[axis];
+        a.statusword.store(statusword as u32, Ordering::Relaxed);
+        a.error_code.store(error_code as u32, Ordering::Relaxed);
+        a.torque_actual_bits
+            .store(torque_nm.to_bits(), Ordering::Relaxed);
+    }
+
+    /// The three axes now.
+    pub fn axes(&self) -> Vec<AxisStatus> {
+        self.axes
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                let statusword = a.statusword.load(Ordering::Relaxed) as u16;
+                let error_code = a.error_code.load(Ordering::Relaxed) as u16;
+                AxisStatus {
+                    axis: i as u8,
+                    joint: a.joint.load(Ordering::Relaxed),
+                    state: Cia402State::from_statusword(statusword),
+                    statusword,
+                    error_code,
+                    error_text: cia402::error_text(error_code).to_string(),
+                    torque_actual_nm: f64::from_bits(a.torque_actual_bits.load(Ordering::Relaxed)),
+                }
+            })
+            .collect()
+    }
+
+    /// The first axis not in "operation enabled", with its state, for "enable timed out"
+    /// messages.
+    pub fn first_axis_not_enabled(&self) -> Option<AxisStatus> {
+        self.axes()
+            .into_iter()
+            .find(|a| a.state != Cia402State::OperationEnabled)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exchanges_land_in_their_buckets() {
+        let m = DriveMonitor::new(true);
+        m.bus.exchanged(10_000); // 10 µs
+        m.bus.exchanged(150_000); // 150 µs
+        m.bus.exchanged(90_000_000); // 90 ms: the open bucket
+        let s = m.bus.snapshot();
+        assert_eq!(s.frames, 3);
+        assert_eq!(s.exchange_buckets[0], 1);
+        assert_eq!(s.exchange_buckets[3], 1);
+        assert_eq!(s.exchange_buckets[EXCHANGE_BUCKETS_US.len()], 1);
+        assert!((s.exchange_s_max - 0.09).abs() < 1e-12);
+    }
+
+    #[test]
+    fn axes_decode_their_statuswords() {
+        let m = DriveMonitor::new(false);
+        m.set_joint(0, 2);
+        m.publish_axis(0, 0x0237, 0, 1.5);
+        m.publish_axis(1, 0x0208, 0x2310, 0.0);
+        m.publish_axis(2, 0x0233, 0, 0.0);
+        let axes = m.axes();
+        assert_eq!(axes[0].state, Cia402State::OperationEnabled);
+        assert_eq!(axes[0].joint, 2);
+        assert_eq!(axes[1].state, Cia402State::Fault);
+        assert_eq!(axes[1].error_text, "continuous over-current");
+        assert_eq!(m.first_axis_not_enabled().unwrap().axis, 1);
+    }
+}
