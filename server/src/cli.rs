@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 use crate::commands;
 pub use crate::commands::CliError;
+use crate::commands::drive::DriveArgs;
 use crate::commands::experiment::ExperimentArgs;
 use crate::commands::identify::IdentifyArgs;
 use crate::commands::rt_check::RtCheckArgs;
@@ -30,15 +31,19 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Run the control loop on the simulated robot and the web server (the default).
+    /// Run the control loop (on the simulated robot, or EtherCAT drives) and the web server
+    /// (the default).
     Serve(ServeArgs),
+    /// EtherCAT drives: `drive scan --interface IFACE` lists the slaves on a bus.
+    Drive(DriveArgs),
     /// Reproduce an experiment offline, with CSVs, a summary and figures.
     Experiment(ExperimentArgs),
     /// Open-loop replay of a torque recording through a plant.
     Simulate(SimulateArgs),
     /// Sample a reference trajectory to CSV after validating it.
     Trajectory(TrajectoryArgs),
-    /// Run the real-time loop on the simulated robot and print its timing statistics.
+    /// Run the real-time loop (simulated robot or EtherCAT drives) and print its timing
+    /// statistics.
     RtCheck(RtCheckArgs),
     /// Draw the robot (or a recorded run) to a PNG with the GPU (or the software driver).
     Snapshot(SnapshotArgs),
@@ -52,6 +57,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command.unwrap_or(Command::Serve(ServeArgs::default())) {
         Command::Serve(args) => commands::serve::run(&args),
+        Command::Drive(args) => commands::drive::run(&args),
         Command::Experiment(args) => commands::experiment::run(&args),
         Command::Simulate(args) => commands::simulate::run(&args),
         Command::Trajectory(args) => commands::trajectory::run(&args),

@@ -3,10 +3,9 @@
 //! distributed clocks), the per-cycle exchange, and `scan`.
 
 use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::Duration;
 
-use ethercrab::std::{ethercat_now, tx_rx_task};
+use ethercrab::std::ethercat_now;
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp};
 use ethercrab::{
     DcSync, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup,
@@ -17,6 +16,7 @@ use serde::Serialize;
 use crate::config::{AxisConfig, DcMode, DriveConfig, IdentityMatch};
 use crate::pdo::{self, RX_BYTES, TX_BYTES};
 use crate::scaling::AxisScaling;
+use crate::txrx::{TxRx, TxRxCounters};
 
 /// Slaves a bus may have (Trident drives exactly its three; the room is for `scan`).
 pub const MAX_SUBDEVICES: usize = 16;
@@ -123,7 +123,9 @@ pub fn resolve_axes(axes: &[AxisConfig], found: &[Identity]) -> Result<Vec<usize
                     m.revision
                         .map(|r| format!(", revision {r:#010x}"))
                         .unwrap_or_default(),
-                    m.serial.map(|s| format!(", serial {s}")).unwrap_or_default()
+                    m.serial
+                        .map(|s| format!(", serial {s}"))
+                        .unwrap_or_default()
                 ));
             }
             taken[p] = true;
@@ -148,7 +150,9 @@ pub fn resolve_axes(axes: &[AxisConfig], found: &[Identity]) -> Result<Vec<usize
                         "axis {i}: no drive on the bus has vendor {:#010x}, product {:#010x}{}",
                         m.vendor_id,
                         m.product_code,
-                        m.serial.map(|s| format!(", serial {s}")).unwrap_or_default()
+                        m.serial
+                            .map(|s| format!(", serial {s}"))
+                            .unwrap_or_default()
                     ));
                 }
                 _ => {
@@ -192,7 +196,7 @@ pub struct AxisSetup {
 pub struct Bus {
     maindevice: Option<Arc<MainDevice<'static>>>,
     group: Option<OpGroup>,
-    txrx: Option<JoinHandle<()>>,
+    txrx: Option<TxRx>,
     /// One entry per configured axis.
     pub axes: Vec<AxisSetup>,
     /// Whether SYNC0 runs at the loop period.
@@ -201,6 +205,13 @@ pub struct Bus {
     pub expected_wkc: u16,
     /// What start-up found, a line each.
     pub details: Vec<String>,
+}
+
+impl Bus {
+    /// The TX/RX thread's counters (late frames among them).
+    pub fn txrx_counters(&self) -> Option<Arc<TxRxCounters>> {
+        self.txrx.as_ref().map(|t| t.counters.clone())
+    }
 }
 
 enum OpGroup {
@@ -230,7 +241,10 @@ fn timeouts(config: &DriveConfig) -> Timeouts {
     }
 }
 
-fn open(interface: &str, config: &DriveConfig) -> Result<(Arc<MainDevice<'static>>, JoinHandle<()>), BusError> {
+fn open(
+    interface: &str,
+    config: &DriveConfig,
+) -> Result<(Arc<MainDevice<'static>>, TxRx), BusError> {
     // One storage per bus brought up, for the process's life (a few tens of KiB): ethercrab
     // needs it 'static, and a server brings its bus up once.
     let storage: &'static Storage = Box::leak(Box::new(Storage::new()));
@@ -238,7 +252,7 @@ fn open(interface: &str, config: &DriveConfig) -> Result<(Arc<MainDevice<'static
         what: "PDU storage".into(),
         reason: "already split".into(),
     })?;
-    let task = tx_rx_task(interface, tx, rx).map_err(|e| BusError::Interface {
+    let txrx = TxRx::spawn(interface, tx, rx).map_err(|e| BusError::Interface {
         interface: interface.into(),
         reason: if e.kind() == std::io::ErrorKind::PermissionDenied {
             "permission denied: raw sockets need root or CAP_NET_RAW (e.g. `sudo setcap \
@@ -248,17 +262,6 @@ fn open(interface: &str, config: &DriveConfig) -> Result<(Arc<MainDevice<'static
             e.to_string()
         },
     })?;
-    let txrx = std::thread::Builder::new()
-        .name("ecat-txrx".into())
-        .spawn(move || {
-            if let Err(e) = futures_lite::future::block_on(task) {
-                tracing::error!(error = %e, "EtherCAT TX/RX task ended");
-            }
-        })
-        .map_err(|e| BusError::Bus {
-            what: "TX/RX thread".into(),
-            reason: e.to_string(),
-        })?;
     let maindevice = Arc::new(MainDevice::new(
         pdu_loop,
         timeouts(config),
@@ -275,7 +278,10 @@ async fn read_identity<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     position: usize,
 ) -> Result<(Identity, u32), BusError> {
     let what = |o: &str| format!("reading {o} of the drive at bus position {position}");
-    let device_type: u32 = sd.sdo_read(0x1000, 0).await.map_err(bus_err(what("0x1000")))?;
+    let device_type: u32 = sd
+        .sdo_read(0x1000, 0)
+        .await
+        .map_err(bus_err(what("0x1000")))?;
     let mut v = [0u32; 4];
     for (i, slot) in v.iter_mut().enumerate() {
         *slot = sd
@@ -301,9 +307,15 @@ async fn write_mapping<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     entries: &[pdo::MappedObject],
     position: usize,
 ) -> Result<(), BusError> {
-    let what = |o: u16| format!("mapping PDO {pdo:#06x} of the drive at bus position {position} (object {o:#06x})");
-    sd.sdo_write(assign, 0, 0u8).await.map_err(bus_err(what(assign)))?;
-    sd.sdo_write(pdo, 0, 0u8).await.map_err(bus_err(what(pdo)))?;
+    let what = |o: u16| {
+        format!("mapping PDO {pdo:#06x} of the drive at bus position {position} (object {o:#06x})")
+    };
+    sd.sdo_write(assign, 0, 0u8)
+        .await
+        .map_err(bus_err(what(assign)))?;
+    sd.sdo_write(pdo, 0, 0u8)
+        .await
+        .map_err(bus_err(what(pdo)))?;
     for (i, e) in entries.iter().enumerate() {
         sd.sdo_write(pdo, i as u8 + 1, pdo::mapping_entry(*e))
             .await
@@ -312,8 +324,12 @@ async fn write_mapping<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     sd.sdo_write(pdo, 0, entries.len() as u8)
         .await
         .map_err(bus_err(what(pdo)))?;
-    sd.sdo_write(assign, 1, pdo).await.map_err(bus_err(what(assign)))?;
-    sd.sdo_write(assign, 0, 1u8).await.map_err(bus_err(what(assign)))?;
+    sd.sdo_write(assign, 1, pdo)
+        .await
+        .map_err(bus_err(what(assign)))?;
+    sd.sdo_write(assign, 0, 1u8)
+        .await
+        .map_err(bus_err(what(assign)))?;
     Ok(())
 }
 
@@ -335,17 +351,29 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
         (Some(a), Some(b)) if a > 0 && b > 0 => Some(a as f64 / b as f64),
         _ => None,
     };
-    let counts = ratio(optional_u32(sd, 0x608F, 1).await, optional_u32(sd, 0x608F, 2).await);
-    let gear = ratio(optional_u32(sd, 0x6091, 1).await, optional_u32(sd, 0x6091, 2).await);
+    let counts = ratio(
+        optional_u32(sd, 0x608F, 1).await,
+        optional_u32(sd, 0x608F, 2).await,
+    );
+    let gear = ratio(
+        optional_u32(sd, 0x6091, 1).await,
+        optional_u32(sd, 0x6091, 2).await,
+    );
     let rated = optional_u32(sd, 0x6076, 0)
         .await
         .filter(|&t| t > 0)
         .map(|t| t as f64 * 1e-3);
-    let pick = |name: &str, object: &str, configured: Option<f64>, read: Option<f64>, tolerance: f64| {
+    let pick = |name: &str,
+                object: &str,
+                configured: Option<f64>,
+                read: Option<f64>,
+                tolerance: f64| {
         match (configured, read) {
-            (Some(c), Some(r)) if ((c - r) / r).abs() > tolerance => Err(BusError::Refused(format!(
-                "axis {i}: `drive.axes[{i}].{name}` is {c} but the drive's {object} says {r}"
-            ))),
+            (Some(c), Some(r)) if ((c - r) / r).abs() > tolerance => {
+                Err(BusError::Refused(format!(
+                    "axis {i}: `drive.axes[{i}].{name}` is {c} but the drive's {object} says {r}"
+                )))
+            }
             (Some(c), _) => Ok(c),
             (None, Some(r)) => Ok(r),
             (None, None) => Err(BusError::Refused(format!(
@@ -361,7 +389,13 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
             counts,
             1e-9,
         )?,
-        gear_ratio: pick("gear_ratio", "0x6091 (gear ratio)", axis.gear_ratio, gear, 1e-9)?,
+        gear_ratio: pick(
+            "gear_ratio",
+            "0x6091 (gear ratio)",
+            axis.gear_ratio,
+            gear,
+            1e-9,
+        )?,
         rated_torque_nm: pick(
             "rated_torque_nm",
             "0x6076 (motor rated torque)",
@@ -403,7 +437,9 @@ impl Bus {
         let mut group: Group<PreOp, NoDc> = md
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
             .await
-            .map_err(bus_err(format!("discovering the EtherCAT bus on {interface}")))?;
+            .map_err(bus_err(format!(
+                "discovering the EtherCAT bus on {interface}"
+            )))?;
         let mut identities = Vec::new();
         for (p, sd) in group.iter(md).enumerate() {
             let (identity, device_type) = read_identity(&sd, p).await?;
@@ -443,10 +479,9 @@ impl Bus {
                 .position(|&q| q == p)
                 .expect("every bus position is an axis");
             let axis = &config.axes[i];
-            let modes: u32 = sd
-                .sdo_read(0x6502, 0)
-                .await
-                .map_err(bus_err(format!("reading 0x6502 (supported modes) at bus position {p}")))?;
+            let modes: u32 = sd.sdo_read(0x6502, 0).await.map_err(bus_err(format!(
+                "reading 0x6502 (supported modes) at bus position {p}"
+            )))?;
             if modes & (1 << 9) == 0 {
                 return Err(BusError::Refused(format!(
                     "axis {i}: the drive at bus position {p} ({}) does not offer cyclic \
@@ -458,7 +493,9 @@ impl Bus {
             write_mapping(&sd, pdo::TX_ASSIGN, pdo::TX_PDO, &pdo::TX_MAPPING, p).await?;
             sd.sdo_write(0x6060, 0, 10i8)
                 .await
-                .map_err(bus_err(format!("setting CST (0x6060 = 10) at bus position {p}")))?;
+                .map_err(bus_err(format!(
+                    "setting CST (0x6060 = 10) at bus position {p}"
+                )))?;
             let scaling = scaling(&sd, axis, i).await?;
             sd.register_write(0x0400u16, divider)
                 .await
@@ -543,7 +580,10 @@ impl Bus {
         outputs: &[[u8; RX_BYTES]; 3],
         inputs: &mut [[u8; TX_BYTES]; 3],
     ) -> Result<Exchange, ethercrab::error::Error> {
-        let md: &MainDevice<'_> = self.maindevice.as_deref().ok_or(ethercrab::error::Error::Internal)?;
+        let md: &MainDevice<'_> = self
+            .maindevice
+            .as_deref()
+            .ok_or(ethercrab::error::Error::Internal)?;
         macro_rules! run {
             ($group:expr, $txrx:ident, $offset:expr) => {{
                 let group = $group;
@@ -563,10 +603,24 @@ impl Bus {
                 }
             }};
         }
-        Ok(match self.group.as_ref().ok_or(ethercrab::error::Error::Internal)? {
-            OpGroup::Dc(g) => run!(g, tx_rx_dc, |r: &ethercrab::TxRxResponse<MAX_SUBDEVICES, ethercrab::subdevice_group::CycleInfo>| r.extra.cycle_start_offset.as_nanos() as u64),
-            OpGroup::Free(g) => run!(g, tx_rx, |_r: &ethercrab::TxRxResponse<MAX_SUBDEVICES>| 0u64),
-        })
+        Ok(
+            match self
+                .group
+                .as_ref()
+                .ok_or(ethercrab::error::Error::Internal)?
+            {
+                OpGroup::Dc(g) => {
+                    run!(g, tx_rx_dc, |r: &ethercrab::TxRxResponse<
+                        MAX_SUBDEVICES,
+                        ethercrab::subdevice_group::CycleInfo,
+                    >| r.extra.cycle_start_offset.as_nanos()
+                        as u64)
+                }
+                OpGroup::Free(g) => run!(g, tx_rx, |_r: &ethercrab::TxRxResponse<
+                    MAX_SUBDEVICES,
+                >| 0u64),
+            },
+        )
     }
 
     /// Take the bus back to INIT and close it.
@@ -600,8 +654,8 @@ impl Bus {
             #[allow(unsafe_code)]
             let _ = unsafe { md.release_all() };
         }
-        if let Some(t) = self.txrx.take() {
-            let _ = t.join();
+        if let Some(mut t) = self.txrx.take() {
+            t.stop();
         }
     }
 }
@@ -682,7 +736,9 @@ pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
         let group: Group<PreOp, NoDc> = md
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
             .await
-            .map_err(bus_err(format!("discovering the EtherCAT bus on {interface}")))?;
+            .map_err(bus_err(format!(
+                "discovering the EtherCAT bus on {interface}"
+            )))?;
         let mut reports = Vec::new();
         for (position, sd) in group.iter(&md).enumerate() {
             let identity = read_identity(&sd, position).await.ok();
@@ -754,6 +810,10 @@ mod tests {
         assert!(e.contains("found 2 EtherCAT slaves"), "{e}");
         let mut axes = crate::config::DriveConfig::default().axes;
         axes[1].identity = by_serial(1);
-        assert!(resolve_axes(&axes, &found).unwrap_err().contains("no drive on the bus"));
+        assert!(
+            resolve_axes(&axes, &found)
+                .unwrap_err()
+                .contains("no drive on the bus")
+        );
     }
 }

@@ -113,6 +113,9 @@ pub struct DriveConfig {
     /// Report the drives' velocity actual (0x606C, in increments per second) as joint rates;
     /// otherwise the loop differentiates the positions.
     pub use_velocity_actual: bool,
+    /// Carry each position forward to the time of the read with the rate between the last two
+    /// exchanges (the feedback is one exchange old: see `trident_ethercat::drive`).
+    pub extrapolate_feedback: bool,
     /// Bring-up attempts before `serve` gives up (a bus that answers late on a loaded machine).
     pub startup_attempts: u32,
     /// The three axes.
@@ -129,6 +132,7 @@ impl Default for DriveConfig {
             frame_timeout_s: 0.002,
             torque_off: TorqueOff::DisableVoltage,
             use_velocity_actual: false,
+            extrapolate_feedback: true,
             startup_attempts: 3,
             axes: (0..3)
                 .map(|j| AxisConfig {
@@ -160,8 +164,7 @@ fn bad(key: impl Into<String>, reason: impl Into<String>) -> DriveConfigError {
 impl DriveConfig {
     /// Check every value; the error names the first bad key.
     pub fn validate(&self) -> Result<(), DriveConfigError> {
-        if self.kind == DriveKind::Ethercat && self.interface.as_deref().unwrap_or("").is_empty()
-        {
+        if self.kind == DriveKind::Ethercat && self.interface.as_deref().unwrap_or("").is_empty() {
             return Err(bad("interface", "is needed for kind = \"ethercat\""));
         }
         if !(self.watchdog_s.is_finite() && (0.0001..=6.5).contains(&self.watchdog_s)) {
@@ -170,11 +173,13 @@ impl DriveConfig {
                 format!("must be between 0.0001 and 6.5 s, got {}", self.watchdog_s),
             ));
         }
-        if !(self.frame_timeout_s.is_finite() && (0.0001..=1.0).contains(&self.frame_timeout_s))
-        {
+        if !(self.frame_timeout_s.is_finite() && (0.0001..=1.0).contains(&self.frame_timeout_s)) {
             return Err(bad(
                 "frame_timeout_s",
-                format!("must be between 0.0001 and 1 s, got {}", self.frame_timeout_s),
+                format!(
+                    "must be between 0.0001 and 1 s, got {}",
+                    self.frame_timeout_s
+                ),
             ));
         }
         if !(1..=10).contains(&self.startup_attempts) {
@@ -191,10 +196,16 @@ impl DriveConfig {
         for (i, a) in self.axes.iter().enumerate() {
             let key = |k: &str| format!("axes[{i}].{k}");
             if a.joint > 2 {
-                return Err(bad(key("joint"), format!("must be 0, 1 or 2, got {}", a.joint)));
+                return Err(bad(
+                    key("joint"),
+                    format!("must be 0, 1 or 2, got {}", a.joint),
+                ));
             }
             if std::mem::replace(&mut joints[a.joint], true) {
-                return Err(bad(key("joint"), format!("joint {} is given twice", a.joint)));
+                return Err(bad(
+                    key("joint"),
+                    format!("joint {} is given twice", a.joint),
+                ));
             }
             if let Some(p) = a.position {
                 if positions.contains(&p) {
@@ -230,7 +241,10 @@ impl DriveConfig {
     /// The process-data watchdog in the ESC's units: (divider, time) with a 100 µs base
     /// (divider 2498 on the 25 MHz clock), as registers 0x0400 and 0x0420 take them.
     pub fn watchdog_registers(&self) -> (u16, u16) {
-        (2498, (self.watchdog_s / 100e-6).round().clamp(1.0, 65535.0) as u16)
+        (
+            2498,
+            (self.watchdog_s / 100e-6).round().clamp(1.0, 65535.0) as u16,
+        )
     }
 }
 

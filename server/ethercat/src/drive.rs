@@ -10,6 +10,13 @@
 //! inherent delay (the simulated plant's one-period torque delay stands for the same thing).
 //! The timestamp of the feedback is the loop time of the `read` that first returns it, so a
 //! lost frame leaves it unchanged and the loop's feedback watchdog sees it.
+//!
+//! With `drive.extrapolate_feedback` (the default), `read` carries each position forward over
+//! the feedback's age (from the exchange that brought it to the read, bounded at three periods)
+//! with the rate measured between the last two exchanges: the controller then compares the
+//! reference at the cycle's time with the position at that time, as it does on the simulated
+//! robot, and a missed deadline (two periods between exchanges) does not show as a jump of one
+//! period of motion in the error.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -71,6 +78,11 @@ pub struct EthercatDrive {
     fresh: bool,
     timestamp_ns: u64,
     monitor: Arc<DriveMonitor>,
+    late: Option<Arc<crate::txrx::TxRxCounters>>,
+    /// When the last good exchange came back, and the positions it brought [counts].
+    exchanged_at: Option<(Instant, [i32; 3])>,
+    /// Per axis, the position's rate between the last two good exchanges [counts/s].
+    rate_counts_s: [f64; 3],
 }
 
 impl EthercatDrive {
@@ -92,6 +104,9 @@ impl EthercatDrive {
             fresh: false,
             timestamp_ns: 0,
             monitor: Arc::new(DriveMonitor::new(true)),
+            late: None,
+            exchanged_at: None,
+            rate_counts_s: [0.0; 3],
         }
     }
 
@@ -150,8 +165,19 @@ impl Drive for EthercatDrive {
                         .iter()
                         .map(|a| (a.scaling.nm_per_permille() * i16::MAX as f64).abs())
                         .fold(self.torque_limit_nm, f64::min);
+                    self.late = bus.txrx_counters();
                     self.bus = Some(bus);
                     self.request = Request::Off;
+                    // The first inputs, so that the loop's first read has the drives' positions.
+                    let first = (0..50).any(|_| self.write(&Vector3::zeros()).is_ok());
+                    if !first {
+                        self.stop();
+                        last = Some(BusError::Bus {
+                            what: "the first process-data exchange".into(),
+                            reason: "no valid answer in 50 tries".into(),
+                        });
+                        continue;
+                    }
                     return Ok(DriveInfo {
                         name: format!(
                             "EtherCAT: three CiA 402 drives on {}",
@@ -184,6 +210,13 @@ impl Drive for EthercatDrive {
             self.timestamp_ns = time.now_ns;
         }
         let bus = self.bus.as_ref().expect("checked above");
+        // Feedback age: from the exchange that brought it to now (one period in steady state,
+        // more after a missed deadline or a lost frame), bounded so that a dead bus is not
+        // extrapolated far.
+        let age_s = match (self.config.extrapolate_feedback, self.exchanged_at) {
+            (true, Some((at, _))) => at.elapsed().as_secs_f64().min(3.0 * self.period_s),
+            _ => 0.0,
+        };
         let mut angles = Vector3::zeros();
         let mut rates = Vector3::zeros();
         let mut torque = Vector3::zeros();
@@ -191,7 +224,8 @@ impl Drive for EthercatDrive {
             let i = &self.decoded[axis];
             let s = &bus.axes[axis].scaling;
             let joint = self.joints[axis];
-            angles[joint] = s.angle_rad(i.position);
+            angles[joint] =
+                s.angle_rad(i.position) + s.rad_per_count() * self.rate_counts_s[axis] * age_s;
             rates[joint] = s.rate_rad_s(i.velocity);
             torque[joint] = s.torque_nm(i.torque);
             self.monitor
@@ -243,10 +277,16 @@ impl Drive for EthercatDrive {
         let started = Instant::now();
         let exchanged = bus.exchange(&self.outputs, &mut self.inputs);
         counters.exchanged(started.elapsed().as_nanos() as u64);
+        if let Some(late) = &self.late {
+            use std::sync::atomic::Ordering::Relaxed;
+            counters.late_frames.store(late.late.load(Relaxed), Relaxed);
+        }
         match exchanged {
             Ok(x) => {
                 use std::sync::atomic::Ordering::Relaxed;
-                counters.dc_cycle_offset_ns.store(x.dc_cycle_offset_ns, Relaxed);
+                counters
+                    .dc_cycle_offset_ns
+                    .store(x.dc_cycle_offset_ns, Relaxed);
                 if x.working_counter != bus.expected_wkc {
                     counters.working_counter_errors.fetch_add(1, Relaxed);
                     return Err(DriveError::Communication);
@@ -262,6 +302,18 @@ impl Drive for EthercatDrive {
                         self.decoded[axis] = i;
                     }
                 }
+                let now = Instant::now();
+                let positions = [0, 1, 2].map(|a| self.decoded[a].position);
+                if let Some((at, before)) = self.exchanged_at {
+                    let dt_s = now.duration_since(at).as_secs_f64();
+                    if dt_s > 0.0 {
+                        for a in 0..3 {
+                            let moved = positions[a].wrapping_sub(before[a]);
+                            self.rate_counts_s[a] = moved as f64 / dt_s;
+                        }
+                    }
+                }
+                self.exchanged_at = Some((now, positions));
                 self.fresh = true;
                 Ok(())
             }
@@ -271,7 +323,10 @@ impl Drive for EthercatDrive {
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 Err(DriveError::Communication)
             }
-            Err(_) => {
+            Err(e) => {
+                if std::env::var_os("TRIDENT_ECAT_DEBUG").is_some() {
+                    eprintln!("exchange: {e:?}");
+                }
                 counters
                     .lost_frames
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -351,6 +406,10 @@ mod tests {
             .rev()
             .map(|n| controlword_for(Request::Reset(n), Fault, dv))
             .collect();
-        assert_eq!(words, vec![0x00, 0x80, 0x80], "low first, then the rising edge");
+        assert_eq!(
+            words,
+            vec![0x00, 0x80, 0x80],
+            "low first, then the rising edge"
+        );
     }
 }

@@ -19,6 +19,7 @@
 //! - [`scaling`]: increments and per-mille to joint radians and N·m.
 //! - [`bus`]: ethercrab's main device, bring-up to OP, the exchange, and [`scan`](bus::scan).
 //! - [`drive`]: [`EthercatDrive`], the CiA 402 sequencing per axis and the faults.
+//! - [`txrx`]: the TX/RX thread on a [`raw_socket`] (late frames are counted, not fatal).
 //!
 //! # Example
 //! Converting one drive's inputs without a bus:
@@ -46,7 +47,9 @@ pub mod bus;
 pub mod config;
 pub mod drive;
 pub mod pdo;
+pub mod raw_socket;
 pub mod scaling;
+pub mod txrx;
 
 pub use bus::{BusError, SlaveReport, scan};
 pub use config::{DriveConfig, DriveKind};

@@ -79,7 +79,8 @@ impl Inputs {
             return None;
         }
         let u16_at = |i: usize| u16::from_le_bytes([data[i], data[i + 1]]);
-        let i32_at = |i: usize| i32::from_le_bytes([data[i], data[i + 1], data[i + 2], data[i + 3]]);
+        let i32_at =
+            |i: usize| i32::from_le_bytes([data[i], data[i + 1], data[i + 2], data[i + 3]]);
         Some(Self {
             statusword: u16_at(0),
             position: i32_at(2),
@@ -121,7 +122,10 @@ mod tests {
         data[12..14].copy_from_slice(&0x2310u16.to_le_bytes());
         data[14] = 10;
         let i = Inputs::unpack(&data).unwrap();
-        assert_eq!((i.statusword, i.position, i.velocity), (0x0237, -123_456, 7_000));
+        assert_eq!(
+            (i.statusword, i.position, i.velocity),
+            (0x0237, -123_456, 7_000)
+        );
         assert_eq!((i.torque, i.error_code, i.mode_display), (-31, 0x2310, 10));
         assert!(Inputs::unpack(&data[..14]).is_none());
     }

@@ -33,7 +33,11 @@ impl AxisScaling {
     pub fn angle_rad(&self, counts: i32) -> f64 {
         let a = self.zero_offset_rad + counts as f64 * self.rad_per_count();
         let wrapped = (a + PI).rem_euclid(TAU) - PI;
-        if wrapped <= -PI { wrapped + TAU } else { wrapped }
+        if wrapped <= -PI {
+            wrapped + TAU
+        } else {
+            wrapped
+        }
     }
 
     /// Joint rate [rad/s] from increments per second.

@@ -5,8 +5,8 @@ use std::sync::atomic::Ordering;
 
 use nalgebra::Vector3;
 use trident_ecat_sim::{Link, RunningSegment, SegmentConfig};
-use trident_ethercat::config::{DriveConfig, DriveKind};
 use trident_ethercat::EthercatDrive;
+use trident_ethercat::config::{DriveConfig, DriveKind};
 use trident_runtime::{CycleTime, Drive, DriveFeedback, DriveState};
 
 fn setup() -> (Link, RunningSegment, DriveConfig) {
@@ -29,7 +29,13 @@ fn setup() -> (Link, RunningSegment, DriveConfig) {
 fn cycle(drive: &mut EthercatDrive, n: u64, torque: Vector3<f64>) -> DriveFeedback {
     let mut fb = DriveFeedback::default();
     drive
-        .read(&CycleTime { now_ns: n * 2_000_000, dt_s: 0.002 }, &mut fb)
+        .read(
+            &CycleTime {
+                now_ns: n * 2_000_000,
+                dt_s: 0.002,
+            },
+            &mut fb,
+        )
         .unwrap();
     let _ = drive.write(&torque);
     fb
@@ -57,7 +63,10 @@ fn the_master_brings_three_drives_up_and_enables_them() {
         cycle(&mut drive, n, Vector3::new(1.0, -1.0, 0.5));
     }
     let applied: Vec<f64> = (0..3).map(|p| segment.stats.applied_nm(p)).collect();
-    assert!((applied[0] - 1.0).abs() < 0.02 && (applied[1] + 1.0).abs() < 0.02, "{applied:?}");
+    assert!(
+        (applied[0] - 1.0).abs() < 0.02 && (applied[1] + 1.0).abs() < 0.02,
+        "{applied:?}"
+    );
     let bus = drive.monitor().bus.snapshot();
     assert_eq!(bus.working_counter_errors, 0);
     assert_eq!(bus.lost_frames, 0);

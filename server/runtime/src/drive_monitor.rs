@@ -30,6 +30,8 @@ pub struct BusCounters {
     pub lost_frames: AtomicU64,
     /// Exchanges where a slave was not in OP.
     pub state_errors: AtomicU64,
+    /// Frames that came back after their exchange had given up on them.
+    pub late_frames: AtomicU64,
     /// Sum of exchange times [ns].
     pub exchange_ns_sum: AtomicU64,
     /// Longest exchange [ns].
@@ -63,6 +65,7 @@ impl BusCounters {
             working_counter_errors: r(&self.working_counter_errors),
             lost_frames: r(&self.lost_frames),
             state_errors: r(&self.state_errors),
+            late_frames: r(&self.late_frames),
             exchange_s_sum: r(&self.exchange_ns_sum) as f64 * 1e-9,
             exchange_s_max: r(&self.exchange_ns_max) as f64 * 1e-9,
             exchange_buckets: self.exchange_buckets.iter().map(r).collect(),
@@ -83,6 +86,8 @@ pub struct BusSnapshot {
     pub lost_frames: u64,
     /// Exchanges where a slave was not in OP.
     pub state_errors: u64,
+    /// Frames that came back after their exchange had given up on them.
+    pub late_frames: u64,
     /// Sum of exchange times [s].
     pub exchange_s_sum: f64,
     /// Longest exchange [s].

@@ -62,9 +62,9 @@ pub mod clock;
 pub mod command;
 pub mod config;
 pub mod control_loop;
-pub mod drive_monitor;
 mod controller_slot;
 pub mod drive;
+pub mod drive_monitor;
 pub mod handle;
 pub mod loop_thread;
 pub mod motion;
@@ -89,11 +89,11 @@ use trident_control::trajectory::TrajectoryError;
 use trident_control::{Controller, ControllerConfig, RobotDescription, RobotModel};
 
 pub use cadence::Cadence;
+pub use cia402::Cia402State;
 pub use clock::{Clock, MonotonicClock, VirtualClock};
 pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
 pub use config::{FaultReaction, RuntimeConfig};
 pub use control_loop::{ControlLoop, CycleTiming};
-pub use cia402::Cia402State;
 pub use drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };

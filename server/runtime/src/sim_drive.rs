@@ -7,8 +7,8 @@ use nalgebra::{Vector2, Vector3};
 use trident_control::RobotDescription;
 use trident_control::plant::{Plant, PlantConfig, PlantError};
 
-use super::clock::VirtualClock;
 use super::cia402::Cia402State;
+use super::clock::VirtualClock;
 use super::drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };

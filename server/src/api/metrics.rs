@@ -33,6 +33,63 @@ fn scalar(out: &mut String, name: &str, kind: &str, help: &str, value: impl std:
     let _ = writeln!(out, "{name} {value}");
 }
 
+/// The fieldbus: exchanges, their errors, and the exchange-time histogram.
+fn bus_metrics(out: &mut String, b: &trident_runtime::BusSnapshot) {
+    for (name, help, value) in [
+        (
+            "trident_bus_frames_total",
+            "Process-data exchanges attempted.",
+            b.frames,
+        ),
+        (
+            "trident_bus_working_counter_errors_total",
+            "Exchanges that came back with the wrong working counter.",
+            b.working_counter_errors,
+        ),
+        (
+            "trident_bus_lost_frames_total",
+            "Exchanges that did not come back in time.",
+            b.lost_frames,
+        ),
+        (
+            "trident_bus_late_frames_total",
+            "Frames that came back after their exchange had timed out.",
+            b.late_frames,
+        ),
+        (
+            "trident_bus_state_errors_total",
+            "Exchanges in which a drive was not in OP.",
+            b.state_errors,
+        ),
+    ] {
+        scalar(out, name, "counter", help, value);
+    }
+    let name = "trident_bus_exchange_seconds";
+    let _ = writeln!(
+        out,
+        "# HELP {name} Time of one process-data exchange (frame out and back)."
+    );
+    let _ = writeln!(out, "# TYPE {name} histogram");
+    let mut cumulative = 0;
+    for (i, n) in b.exchange_buckets.iter().enumerate() {
+        cumulative += n;
+        match trident_runtime::drive_monitor::EXCHANGE_BUCKETS_US.get(i) {
+            Some(us) => {
+                let _ = writeln!(
+                    out,
+                    "{name}_bucket{{le=\"{}\"}} {cumulative}",
+                    *us as f64 * 1e-6
+                );
+            }
+            None => {
+                let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {cumulative}");
+            }
+        }
+    }
+    let _ = writeln!(out, "{name}_sum {}", b.exchange_s_sum);
+    let _ = writeln!(out, "{name}_count {cumulative}");
+}
+
 /// The whole exposition.
 pub fn render(state: &AppState) -> String {
     let mut out = String::with_capacity(8192);
@@ -82,6 +139,10 @@ pub fn render(state: &AppState) -> String {
         ("request", snap.drive_request_errors),
     ] {
         let _ = writeln!(out, "trident_drive_errors_total{{call=\"{call}\"}} {n}");
+    }
+    let monitor = state.runtime.drive_monitor();
+    if monitor.has_bus() {
+        bus_metrics(&mut out, &monitor.bus.snapshot());
     }
     let c = &state.connections;
     let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);

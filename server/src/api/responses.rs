@@ -119,6 +119,27 @@ pub struct StateResponse {
     pub realtime: Option<RealtimeReport>,
     /// Conditions an operator must see (e.g. runs not being recorded); empty when all is well.
     pub alarms: Vec<Alarm>,
+    /// The drive: per axis its CiA 402 state, statusword, actual torque and error code; the
+    /// bus counters for EtherCAT.
+    pub drive: DriveView,
+}
+
+/// The drive as `/api/state` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct DriveView {
+    /// `sim` or `ethercat`.
+    pub kind: String,
+    /// What the drive is.
+    pub name: String,
+    /// What it reported at start-up, a line each.
+    pub details: Vec<String>,
+    /// The three axes in bus order.
+    pub axes: Vec<trident_runtime::AxisStatus>,
+    /// Frames, working-counter errors, lost frames and exchange times (EtherCAT only).
+    pub bus: Option<trident_runtime::BusSnapshot>,
+    /// Where the latched fault comes from, for a human: the axis, its CiA 402 state and code
+    /// (null without a drive-related fault).
+    pub fault_detail: Option<String>,
 }
 
 /// A condition an operator must see.

@@ -27,9 +27,9 @@ use utoipa_axum::routes;
 use super::access::{LEASE_HEADER, Role, require};
 use super::error::{ApiError, ErrorBody};
 use super::responses::{
-    Ack, Alarm, ControllerKindInfo, ControllerResponse, GainBound, Health, IdentifyStarted,
-    JogResponse, LeaseGranted, MotionResponse, Readiness, RobotResponse, RunsResponse, SampleView,
-    StateResponse, StreamCounters, TrajectoryResponse,
+    Ack, Alarm, ControllerKindInfo, ControllerResponse, DriveView, GainBound, Health,
+    IdentifyStarted, JogResponse, LeaseGranted, MotionResponse, Readiness, RobotResponse,
+    RunsResponse, SampleView, StateResponse, StreamCounters, TrajectoryResponse,
 };
 use super::{SharedState, count, stream};
 use crate::identification::{IdentifyRequest, JobState};
@@ -313,7 +313,60 @@ async fn state(
             })
             .into_iter()
             .collect(),
+        drive: drive_view(&state.runtime, latest.fault),
     }))
+}
+
+/// The drive's axes and bus for `/api/state`, with the axis behind a drive-related fault.
+fn drive_view(
+    runtime: &trident_runtime::RuntimeHandle,
+    fault: trident_runtime::FaultKind,
+) -> DriveView {
+    let monitor = runtime.drive_monitor();
+    let info = runtime.drive_info();
+    let axes = monitor.axes();
+    let describe = |a: &trident_runtime::AxisStatus| {
+        format!(
+            "axis {} (joint {}): {} (statusword {:#06x}), error {:#06x} {}",
+            a.axis,
+            a.joint,
+            a.state.name(),
+            a.statusword,
+            a.error_code,
+            a.error_text
+        )
+    };
+    let fault_detail = match fault {
+        trident_runtime::FaultKind::Drive => axes
+            .iter()
+            .find(|a| a.state.is_fault() || a.error_code != 0)
+            .map(describe),
+        trident_runtime::FaultKind::EnableTimeout => monitor.first_axis_not_enabled().map(|a| {
+            format!(
+                "axis {} (joint {}) stuck in {} (statusword {:#06x})",
+                a.axis,
+                a.joint,
+                a.state.name(),
+                a.statusword
+            )
+        }),
+        trident_runtime::FaultKind::Communication if monitor.has_bus() => {
+            let b = monitor.bus.snapshot();
+            Some(format!(
+                "bus: {} working-counter errors, {} lost frames, {} exchanges with a drive not in OP",
+                b.working_counter_errors, b.lost_frames, b.state_errors
+            ))
+        }
+        _ => None,
+    };
+    DriveView {
+        kind: info.kind.to_string(),
+        name: info.name.clone(),
+        details: info.details.clone(),
+        axes,
+        bus: monitor.has_bus().then(|| monitor.bus.snapshot()),
+        fault_detail,
+    }
 }
 
 /// Geometry, limits and the workspace outline, for drawing.

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use trident_control::RobotDescription;
 
+pub mod drive;
 pub mod experiment;
 pub mod identify;
 pub mod rt_check;

@@ -15,7 +15,7 @@ use trident_runtime::realtime::Grant;
 use trident_runtime::sample::flags;
 use trident_runtime::{
     self as runtime, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome,
-    RealtimeReport, Runtime, RuntimeConfig, RuntimeHandle, SimDrive, StatsSnapshot,
+    RealtimeReport, Runtime, RuntimeConfig, RuntimeHandle, StatsSnapshot,
 };
 
 /// `trident rt-check`.
@@ -48,6 +48,13 @@ pub struct RtCheckArgs {
     /// Robot description TOML (default: the shipped one).
     #[arg(long)]
     pub robot: Option<PathBuf>,
+    /// The drive (--drive sim|ethercat, --interface IFACE); flags override the `[drive]` table
+    /// of --config.
+    #[command(flatten)]
+    pub drive: super::drive::DriveFlags,
+    /// A server configuration file whose `[drive]` table describes the EtherCAT axes.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Run the rerun sink beside the loop (off, spawn, connect[=URL], save=FILE), to see what
     /// it costs the loop.
     #[arg(long, value_name = "TARGET")]
@@ -73,6 +80,10 @@ pub struct RtCheckReport {
     pub realtime: RealtimeReport,
     /// The rerun sink beside the loop, when `--rerun` asked for one.
     pub rerun: Option<SinkReport>,
+    /// `sim` or `ethercat`.
+    pub drive: String,
+    /// The bus's frame counters and exchange times (EtherCAT only).
+    pub bus: Option<runtime::BusSnapshot>,
 }
 
 /// What the rerun sink did during the check.
@@ -170,11 +181,20 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     config
         .validate()
         .map_err(|e| CliError::bad(format!("--period-us / --fifo-priority: {e}")))?;
-    let drive = SimDrive::new(&robot, &plant, config.period_s).map_err(CliError::bad)?;
+    let mut drive_config = match &args.config {
+        Some(path) => {
+            crate::config::ServerConfig::from_file(path)
+                .map_err(CliError::bad)?
+                .drive
+        }
+        None => trident_ethercat::DriveConfig::default(),
+    };
+    args.drive.apply(&mut drive_config);
+    let (drive, _) = super::drive::open_drive(&drive_config, &robot, &plant, &config)?;
     let (control_loop, handle) = runtime::build(
         config,
         &robot,
-        Box::new(drive),
+        drive,
         ControllerConfig::new(ControllerGains::NCT_PAPER_1),
     )
     .map_err(CliError::bad)?;
@@ -237,6 +257,11 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         faults,
         realtime,
         rerun,
+        drive: handle.drive_info().kind.to_string(),
+        bus: handle
+            .drive_monitor()
+            .has_bus()
+            .then(|| handle.drive_monitor().bus.snapshot()),
     };
     if args.json {
         println!(
@@ -271,6 +296,17 @@ fn print_table(r: &RtCheckReport) {
         println!(
             "{name:<18} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
             q.p50, q.p99, q.p999, q.max, q.mean
+        );
+    }
+    if let Some(b) = &r.bus {
+        println!(
+            "bus: {} exchanges, {} working-counter errors, {} lost, {} not in OP; exchange mean {:.1} µs, max {:.1} µs",
+            b.frames,
+            b.working_counter_errors,
+            b.lost_frames,
+            b.state_errors,
+            b.exchange_s_sum / b.frames.max(1) as f64 * 1e6,
+            b.exchange_s_max * 1e6
         );
     }
     for f in &r.faults {

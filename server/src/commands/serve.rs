@@ -14,7 +14,7 @@ use crate::config::ServerConfig;
 use crate::recorder::{Recorder, RecorderSettings, Registry, RunIndex};
 use crate::viewer::RerunTarget;
 use crate::viewer::sink::RerunSink;
-use trident_runtime::{self as runtime, Command, Mode, MonotonicClock, Runtime, SimDrive};
+use trident_runtime::{self as runtime, Command, Mode, MonotonicClock, Runtime};
 
 /// `trident serve`.
 #[derive(Debug, Default, clap::Args)]
@@ -57,6 +57,9 @@ pub struct ServeArgs {
     #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "trident-cert.pem",
         conflicts_with_all = ["tls_cert", "tls_key"])]
     pub tls_self_signed: Option<PathBuf>,
+    /// The drive (--drive sim|ethercat, --interface IFACE); flags override `[drive]`.
+    #[command(flatten)]
+    pub drive: super::drive::DriveFlags,
     /// Log lines on standard error: human or json (one object per line).
     #[arg(long, value_name = "FORMAT", default_value = "human")]
     pub log_format: crate::logging::LogFormat,
@@ -86,6 +89,7 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
     if let Some(t) = &args.rerun {
         config.rerun.target = t.clone();
     }
+    args.drive.apply(&mut config.drive);
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
         config.http.tls_cert = Some(cert.clone());
         config.http.tls_key = Some(key.clone());
@@ -217,16 +221,11 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             "(as configured)".to_string()
         }
     };
-    let drive = SimDrive::new(&robot, &plant, config.runtime.period_s).map_err(CliError::bad)?;
-    let faults = drive.faults();
+    let (drive, faults) = super::drive::open_drive(&config.drive, &robot, &plant, &config.runtime)?;
     let gains = ControllerGains::default_for(config.controller);
-    let (control_loop, handle) = runtime::build(
-        config.runtime,
-        &robot,
-        Box::new(drive),
-        ControllerConfig::new(gains),
-    )
-    .map_err(CliError::bad)?;
+    let (control_loop, handle) =
+        runtime::build(config.runtime, &robot, drive, ControllerConfig::new(gains))
+            .map_err(CliError::bad)?;
     let registry = Arc::new(Registry::default());
     let runs = Arc::new(RunIndex::load(&config.runs_dir));
     let events = tokio::sync::broadcast::channel(1024).0;
@@ -281,10 +280,18 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         let addr = listener.local_addr()?;
         let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
         let scheme = if tls.is_some() { "https" } else { "http" };
-        println!(
-            "Trident on {scheme}://{addr} — simulated robot, plant {}",
-            config.plant
-        );
+        let info = handle.drive_info();
+        if info.kind == "sim" {
+            println!(
+                "Trident on {scheme}://{addr} — simulated robot, plant {}",
+                config.plant
+            );
+        } else {
+            println!("Trident on {scheme}://{addr} — {}", info.name);
+            for line in &info.details {
+                println!("  drive: {line}");
+            }
+        }
         if let Some(t) = &tls {
             println!("  tls: certificate SHA-256 {}", t.fingerprint);
             if let Some(file) = &args.tls_self_signed {
@@ -336,7 +343,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             runs,
             counters: ApiCounters::default(),
             events,
-            faults: Some(faults),
+            faults,
             realtime: Some(runtime.realtime().clone()),
             shutdown: shutdown_rx,
             snapshots: Default::default(),

@@ -207,6 +207,8 @@ pub struct ServerConfig {
     pub recorder: RecorderConfig,
     /// The rerun sink.
     pub rerun: RerunConfig,
+    /// The drive: the simulated robot or EtherCAT servo drives.
+    pub drive: trident_ethercat::DriveConfig,
 }
 
 impl Default for ServerConfig {
@@ -224,6 +226,7 @@ impl Default for ServerConfig {
             lease: LeaseConfig::default(),
             recorder: RecorderConfig::default(),
             rerun: RerunConfig::default(),
+            drive: trident_ethercat::DriveConfig::default(),
         }
     }
 }
@@ -419,6 +422,12 @@ impl ServerConfig {
                 "must be between 1 and 100000",
             ));
         }
+        self.drive
+            .validate()
+            .map_err(|e| ConfigFileError::Invalid {
+                key: format!("drive.{}", e.key),
+                reason: e.reason,
+            })?;
         if self.rerun.max_bytes_in_flight < 1 << 20 {
             return Err(invalid(
                 "rerun.max_bytes_in_flight",

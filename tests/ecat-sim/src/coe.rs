@@ -109,17 +109,37 @@ mod tests {
     fn expedited_upload_download_and_abort() {
         let mut servo = Servo::new(ServoConfig::robot_axis(2));
         let mut response = vec![0u8; 128];
-        assert!(serve(&mut servo, true, &request(0x40, 0x1018, 4, [0; 4]), &mut response));
+        assert!(serve(
+            &mut servo,
+            true,
+            &request(0x40, 0x1018, 4, [0; 4]),
+            &mut response
+        ));
         assert_eq!(response[8], 0x43, "expedited, size indicated, 4 bytes");
         assert_eq!(&response[12..16], &3u32.to_le_bytes());
         assert_eq!(response[5], 0x13, "CoE, the request's counter");
         // Download 1 byte (n = 3 unused).
-        assert!(serve(&mut servo, true, &request(0x2F, 0x6060, 0, [10, 0, 0, 0]), &mut response));
+        assert!(serve(
+            &mut servo,
+            true,
+            &request(0x2F, 0x6060, 0, [10, 0, 0, 0]),
+            &mut response
+        ));
         assert_eq!(response[8], 0x60);
-        serve(&mut servo, true, &request(0x40, 0x6060, 0, [0; 4]), &mut response);
+        serve(
+            &mut servo,
+            true,
+            &request(0x40, 0x6060, 0, [0; 4]),
+            &mut response,
+        );
         assert_eq!((response[8], response[12]), (0x4F, 10));
         // A read-only object aborts with its code.
-        serve(&mut servo, true, &request(0x2B, 0x6041, 0, [0; 4]), &mut response);
+        serve(
+            &mut servo,
+            true,
+            &request(0x2B, 0x6041, 0, [0; 4]),
+            &mut response,
+        );
         assert_eq!(response[8], 0x80);
         assert_eq!(&response[12..16], &abort::READ_ONLY.to_le_bytes());
     }
@@ -128,7 +148,12 @@ mod tests {
     fn a_long_value_comes_in_a_normal_upload() {
         let mut servo = Servo::new(ServoConfig::robot_axis(0));
         let mut response = vec![0u8; 128];
-        serve(&mut servo, true, &request(0x40, 0x1008, 0, [0; 4]), &mut response);
+        serve(
+            &mut servo,
+            true,
+            &request(0x40, 0x1008, 0, [0; 4]),
+            &mut response,
+        );
         assert_eq!(response[8], 0x41);
         let size = u32::from_le_bytes(response[12..16].try_into().unwrap()) as usize;
         assert_eq!(&response[16..16 + size], b"Trident sim servo 1");

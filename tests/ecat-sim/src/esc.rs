@@ -467,7 +467,14 @@ impl Esc {
     /// A logical command over `data` at logical address `logical`: read, write or both
     /// (`read`, `write`); returns the working-counter increment (ETG.1000.4 §5.4: +1 for a
     /// read, +2 for a write).
-    pub fn logical(&mut self, logical: u32, data: &mut [u8], read: bool, write: bool, now_ns: u64) -> u16 {
+    pub fn logical(
+        &mut self,
+        logical: u32,
+        data: &mut [u8],
+        read: bool,
+        write: bool,
+        now_ns: u64,
+    ) -> u16 {
         let (mut did_read, mut did_write) = (false, false);
         let start = logical as u64;
         let end = start + data.len() as u64;

@@ -48,6 +48,6 @@ pub mod servo;
 pub mod sii;
 pub mod socket;
 
-pub use segment::{RunningSegment, Segment, SegmentConfig, SegmentFaults, SegmentStats};
 pub use link::Link;
+pub use segment::{RunningSegment, Segment, SegmentConfig, SegmentFaults, SegmentStats};
 pub use servo::{Identity, ServoConfig, State402};

@@ -53,7 +53,16 @@ impl Link {
             netns: format!("trident-ecat-{tag}"),
         };
         ip(&["netns", "add", &link.netns])?;
-        ip(&["link", "add", &link.master, "type", "veth", "peer", "name", &link.segment])?;
+        ip(&[
+            "link",
+            "add",
+            &link.master,
+            "type",
+            "veth",
+            "peer",
+            "name",
+            &link.segment,
+        ])?;
         ip(&["link", "set", &link.segment, "netns", &link.netns])?;
         ip(&["link", "set", &link.master, "up"])?;
         ip(&["-n", &link.netns, "link", "set", &link.segment, "up"])?;

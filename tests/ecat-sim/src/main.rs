@@ -45,7 +45,10 @@ fn main() -> anyhow::Result<()> {
         servo.distributed_clocks = !args.no_dc;
     }
     let segment = RunningSegment::spawn(&args.interface, args.netns.clone(), &config)?;
-    eprintln!("trident-ecat-sim: three drives answering on {}", args.interface);
+    eprintln!(
+        "trident-ecat-sim: three drives answering on {}",
+        args.interface
+    );
     loop {
         std::thread::sleep(std::time::Duration::from_secs_f64(args.report_s.max(0.5)));
         if args.report_s > 0.0 {

@@ -26,8 +26,8 @@ pub struct SegmentConfig {
     pub servos: Vec<ServoConfig>,
     /// The robot.
     pub robot: RobotDescription,
-    /// The plant behind the drives. Its torque delay is taken out (`delay_cycles = 0`): the bus
-    /// itself delays, because the torque of each cycle's frame acts on the feedback of the next.
+    /// The plant behind the drives (the same presets as the simulated robot's: its torque delay
+    /// of `delay_cycles` periods acts on top of the bus's own timing).
     pub plant: PlantConfig,
     /// The master's cycle [s] (the plant's nominal step; it integrates real time between frames).
     pub period_s: f64,
@@ -161,8 +161,7 @@ impl Segment {
     /// A segment at rest at the robot's home position.
     pub fn new(config: &SegmentConfig) -> anyhow::Result<Self> {
         anyhow::ensure!(config.servos.len() == 3, "a segment has three drives");
-        let mut plant_config = config.plant.clone();
-        plant_config.actuation.delay_cycles = 0;
+        let plant_config = config.plant.clone();
         let home = Vector2::from(config.robot.home_m);
         let plant = Plant::new(&config.robot, &plant_config, config.period_s, home)?;
         let n = config.servos.len();
@@ -266,7 +265,10 @@ impl Segment {
             st.statusword[p].store(s.servo.statusword() as u32, Ordering::Release);
             st.applied_nm[p].store(s.servo.applied_nm.to_bits(), Ordering::Release);
             let (state, error, _) = s.al_status();
-            st.al_state[p].store(state as u32 | if error { 0x10 } else { 0 }, Ordering::Release);
+            st.al_state[p].store(
+                state as u32 | if error { 0x10 } else { 0 },
+                Ordering::Release,
+            );
         }
     }
 
@@ -275,8 +277,7 @@ impl Segment {
         let now = self.now_ns();
         let f = &self.faults;
         let lost = f.link_down.load(Ordering::Acquire)
-            || f
-                .drop_frames
+            || f.drop_frames
                 .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| n.checked_sub(1))
                 .is_ok();
         if len >= 14 && u16::from_be_bytes([frame[12], frame[13]]) == frame::ETHERTYPE && lost {
@@ -357,9 +358,8 @@ impl RunningSegment {
         let name = interface.to_string();
         let interface = interface.to_string();
         let stopping = stop.clone();
-        let thread = std::thread::Builder::new()
-            .name("ecat-sim".into())
-            .spawn(move || -> anyhow::Result<()> {
+        let thread = std::thread::Builder::new().name("ecat-sim".into()).spawn(
+            move || -> anyhow::Result<()> {
                 let opened = (|| -> std::io::Result<RawSocket> {
                     if let Some(ns) = &netns {
                         socket::enter_netns(ns)?;
@@ -377,18 +377,25 @@ impl RunningSegment {
                     }
                 };
                 let mut buf = vec![0u8; 1600];
-                while !stopping.load(Ordering::Acquire) {
-                    match socket.recv(&mut buf, 1)? {
-                        Some(n) => {
-                            if let Some(reply) = segment.handle(&mut buf, n) {
-                                socket.send(&buf[..reply])?;
+                let result = (|| -> std::io::Result<()> {
+                    while !stopping.load(Ordering::Acquire) {
+                        match socket.recv(&mut buf, 1)? {
+                            Some(n) => {
+                                if let Some(reply) = segment.handle(&mut buf, n) {
+                                    socket.send(&buf[..reply])?;
+                                }
                             }
+                            None => segment.tick(),
                         }
-                        None => segment.tick(),
                     }
+                    Ok(())
+                })();
+                if let Err(e) = &result {
+                    eprintln!("trident-ecat-sim: the segment stopped answering: {e}");
                 }
-                Ok(())
-            })?;
+                Ok(result?)
+            },
+        )?;
         match ready_rx.recv() {
             Ok(Ok(())) => {}
             Ok(Err(e)) => anyhow::bail!(

@@ -374,9 +374,10 @@ impl Servo {
                     let (object, object_sub, bits) =
                         ((value >> 16) as u16, (value >> 8) as u8, value as u8);
                     if value != 0 {
-                        let ok = self.objects.get(&(object, object_sub)).is_some_and(|o| {
-                            o.mappable == wanted && o.kind.bits() == bits
-                        });
+                        let ok = self
+                            .objects
+                            .get(&(object, object_sub))
+                            .is_some_and(|o| o.mappable == wanted && o.kind.bits() == bits);
                         if !ok {
                             return Err(abort::NOT_MAPPABLE);
                         }
@@ -388,7 +389,11 @@ impl Servo {
                     }
                 }
                 0x1C12 | 0x1C13 if sub > 0 => {
-                    let range = if index == 0x1C12 { 0x1600..=0x17FF } else { 0x1A00..=0x1BFF };
+                    let range = if index == 0x1C12 {
+                        0x1600..=0x17FF
+                    } else {
+                        0x1A00..=0x1BFF
+                    };
                     if value != 0
                         && !(range.contains(&(value as u16))
                             && self.objects.contains_key(&(value as u16, 0)))
@@ -483,7 +488,12 @@ impl Servo {
 
     /// The EtherCAT state left OP (or the watchdog expired): outputs no longer valid.
     pub fn outputs_invalid(&mut self, watchdog: bool) {
-        if watchdog && matches!(self.state, State402::OperationEnabled | State402::QuickStopActive) {
+        if watchdog
+            && matches!(
+                self.state,
+                State402::OperationEnabled | State402::QuickStopActive
+            )
+        {
             self.fault(WATCHDOG_ERROR_CODE);
         } else if !matches!(self.state, State402::Fault | State402::FaultReactionActive) {
             if matches!(
@@ -547,7 +557,8 @@ impl Servo {
             _ => {}
         }
         let mode = self.get(0x6060, 0) as i8;
-        let supported = mode > 0 && mode < 32 && self.config.supported_modes & (1 << (mode - 1)) != 0;
+        let supported =
+            mode > 0 && mode < 32 && self.config.supported_modes & (1 << (mode - 1)) != 0;
         if supported {
             self.set(0x6061, 0, mode as i64);
         }
@@ -615,7 +626,11 @@ impl Servo {
         self.set(0x6064, 0, counts as i32 as i64);
         self.set(0x606C, 0, (rate_rad_s * k).round() as i32 as i64);
         let per_permille = self.config.joint_nm_per_permille();
-        self.set(0x6077, 0, (self.applied_nm / per_permille).round() as i16 as i64);
+        self.set(
+            0x6077,
+            0,
+            (self.applied_nm / per_permille).round() as i16 as i64,
+        );
     }
 
     /// The statusword as the inputs carry it.
@@ -674,10 +689,7 @@ mod tests {
             Err(abort::NOT_MAPPABLE),
             "wrong length"
         );
-        assert_eq!(
-            s.download(0x1600, 0, &[0], false),
-            Err(abort::DEVICE_STATE)
-        );
+        assert_eq!(s.download(0x1600, 0, &[0], false), Err(abort::DEVICE_STATE));
         assert_eq!(s.download(0x6041, 0, &[0, 0], true), Err(abort::READ_ONLY));
         assert_eq!(s.upload(0x7000, 0), Err(abort::NO_OBJECT));
         assert_eq!(s.upload(0x1018, 9), Err(abort::NO_SUBINDEX));
@@ -732,6 +744,9 @@ mod tests {
         s.latch(-3.1, 0.0);
         let step = s.position_counts() - before;
         let expected = ((std::f64::consts::TAU - 6.2) * s.config.counts_per_joint_rad()).round();
-        assert!((step as f64 - expected).abs() <= 1.0, "{step} vs {expected}");
+        assert!(
+            (step as f64 - expected).abs() <= 1.0,
+            "{step} vs {expected}"
+        );
     }
 }

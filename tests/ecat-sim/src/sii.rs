@@ -167,7 +167,10 @@ mod tests {
         };
         let image = image(&id, "servo");
         let word = |w: usize| u16::from_le_bytes([image[w * 2], image[w * 2 + 1]]);
-        assert_eq!(word(0x0008) as u32 | (word(0x0009) as u32) << 16, 0x1234_5678);
+        assert_eq!(
+            word(0x0008) as u32 | (word(0x0009) as u32) << 16,
+            0x1234_5678
+        );
         assert_eq!(word(0x000E), 77);
         assert_eq!(word(0x0018), layout::MBX_OUT_START);
         assert_eq!(word(0x001C), 4);

@@ -1,0 +1,195 @@
+//! `trident drive scan`, and the drive the loop runs (`--drive sim|ethercat`), shared by
+//! `serve` and `rt-check`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use trident_control::{PlantConfig, RobotDescription};
+use trident_ethercat::{DriveConfig, DriveKind, EthercatDrive, SlaveReport};
+use trident_runtime::{Drive, FaultInjector, RuntimeConfig, SimDrive};
+
+use super::CliError;
+
+/// The flags that choose the drive.
+#[derive(Debug, Default, Clone, clap::Args)]
+pub struct DriveFlags {
+    /// Which drive the loop runs: sim (the simulated robot) or ethercat.
+    #[arg(long, value_name = "KIND")]
+    pub drive: Option<DriveKindArg>,
+    /// The EtherCAT interface (implies --drive ethercat unless --drive is given).
+    #[arg(long, value_name = "IFACE")]
+    pub interface: Option<String>,
+}
+
+/// `--drive`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DriveKindArg {
+    /// The simulated robot.
+    Sim,
+    /// CiA 402 drives on EtherCAT.
+    Ethercat,
+}
+
+impl DriveFlags {
+    /// Apply the flags over the `[drive]` table.
+    pub fn apply(&self, config: &mut DriveConfig) {
+        if let Some(i) = &self.interface {
+            config.interface = Some(i.clone());
+            config.kind = DriveKind::Ethercat;
+        }
+        match self.drive {
+            Some(DriveKindArg::Sim) => config.kind = DriveKind::Sim,
+            Some(DriveKindArg::Ethercat) => config.kind = DriveKind::Ethercat,
+            None => {}
+        }
+    }
+}
+
+/// The drive of `config`: the simulated robot on `plant`, or the EtherCAT bus; for the
+/// simulated one also its fault injector.
+pub fn open_drive(
+    config: &DriveConfig,
+    robot: &RobotDescription,
+    plant: &PlantConfig,
+    runtime: &RuntimeConfig,
+) -> Result<(Box<dyn Drive>, Option<Arc<FaultInjector>>), CliError> {
+    config.validate().map_err(CliError::bad)?;
+    match config.kind {
+        DriveKind::Sim => {
+            let drive = SimDrive::new(robot, plant, runtime.period_s).map_err(CliError::bad)?;
+            let faults = drive.faults();
+            Ok((Box::new(drive), Some(faults)))
+        }
+        DriveKind::Ethercat => {
+            let limit = runtime
+                .limits
+                .torque_limit_nm
+                .unwrap_or(robot.limits.torque_nm)
+                .min(robot.limits.torque_nm);
+            Ok((
+                Box::new(EthercatDrive::new(config.clone(), runtime.period_s, limit)),
+                None,
+            ))
+        }
+    }
+}
+
+/// `trident drive`.
+#[derive(Debug, clap::Args)]
+pub struct DriveArgs {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: DriveCommand,
+}
+
+/// `trident drive …`.
+#[derive(Debug, clap::Subcommand)]
+pub enum DriveCommand {
+    /// List the EtherCAT slaves on an interface: identity, state, modes, PDO assignment.
+    Scan(ScanArgs),
+}
+
+/// `trident drive scan`.
+#[derive(Debug, clap::Args)]
+pub struct ScanArgs {
+    /// The interface.
+    #[arg(long, value_name = "IFACE")]
+    pub interface: String,
+    /// A configuration file whose `[drive]` table gives the timeouts.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// One JSON array instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn modes_text(modes: u32) -> String {
+    const NAMES: [(u32, &str); 10] = [
+        (0, "pp"),
+        (1, "vl"),
+        (2, "pv"),
+        (3, "tq"),
+        (5, "hm"),
+        (6, "ip"),
+        (7, "csp"),
+        (8, "csv"),
+        (9, "cst"),
+        (10, "cstca"),
+    ];
+    NAMES
+        .iter()
+        .filter(|(bit, _)| modes & (1 << bit) != 0)
+        .map(|(_, n)| *n)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+fn pdos_text(pdos: &[(u16, Vec<(u16, u8, u8)>)]) -> String {
+    pdos.iter()
+        .map(|(pdo, entries)| {
+            let e: Vec<String> = entries
+                .iter()
+                .map(|(i, s, b)| format!("{i:#06x}:{s}/{b}"))
+                .collect();
+            format!("{pdo:#06x}[{}]", e.join(" "))
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Print a scan as a table.
+pub fn print_table(slaves: &[SlaveReport]) {
+    println!("{} slaves", slaves.len());
+    for s in slaves {
+        println!(
+            "{:>2}  {:#06x}  {:<28} {:<8} dc:{:<3} modes:{}",
+            s.position,
+            s.address,
+            s.name,
+            s.state,
+            if s.distributed_clocks { "yes" } else { "no" },
+            s.supported_modes
+                .map(modes_text)
+                .unwrap_or_else(|| "?".into()),
+        );
+        if let Some(id) = &s.identity {
+            println!("    identity: {id}");
+        }
+        println!("    RxPDO: {}", pdos_text(&s.rx_pdos));
+        println!("    TxPDO: {}", pdos_text(&s.tx_pdos));
+        if !s.cst {
+            println!("    (no cyclic synchronous torque: Trident cannot drive it)");
+        }
+    }
+}
+
+/// Run the command.
+pub fn run(args: &DriveArgs) -> Result<(), CliError> {
+    crate::logging::init(crate::logging::LogFormat::Human);
+    match &args.command {
+        DriveCommand::Scan(scan) => {
+            let mut config = match &scan.config {
+                Some(path) => {
+                    crate::config::ServerConfig::from_file(path)
+                        .map_err(CliError::bad)?
+                        .drive
+                }
+                None => DriveConfig::default(),
+            };
+            config.interface = Some(scan.interface.clone());
+            let slaves = trident_ethercat::scan(&config).map_err(|e| match e {
+                trident_ethercat::BusError::Interface { .. } => CliError::bad(e),
+                e => CliError::Failure(anyhow::anyhow!("{e}")),
+            })?;
+            if scan.json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&slaves).map_err(anyhow::Error::from)?
+                );
+            } else {
+                print_table(&slaves);
+            }
+            Ok(())
+        }
+    }
+}
