@@ -228,6 +228,8 @@ pub struct Exchange {
     pub all_op: bool,
     /// DC: system time into the SYNC0 cycle [ns].
     pub dc_cycle_offset_ns: u64,
+    /// The reference clock's system time as the frame passed it, with distributed clocks [ns].
+    pub dc_system_time_ns: Option<u64>,
 }
 
 fn timeouts(config: &DriveConfig) -> Timeouts {
@@ -267,7 +269,10 @@ fn open(
         timeouts(config),
         MainDeviceConfig {
             dc_static_sync_iterations: 1000,
-            retry_behaviour: RetryBehaviour::Count(2),
+            // A cyclic frame is never sent again: a lost one is counted, and the next cycle
+            // sends fresh outputs (a retry would hold the loop for a whole frame timeout more).
+            // Bring-up retries as a whole instead (`drive.startup_attempts`).
+            retry_behaviour: RetryBehaviour::None,
         },
     ));
     Ok((maindevice, txrx))
@@ -585,7 +590,7 @@ impl Bus {
             .as_deref()
             .ok_or(ethercrab::error::Error::Internal)?;
         macro_rules! run {
-            ($group:expr, $txrx:ident, $offset:expr) => {{
+            ($group:expr, $txrx:ident, $offset:expr, $time:expr) => {{
                 let group = $group;
                 for (p, out) in outputs.iter().enumerate() {
                     let sd = group.subdevice(md, p)?;
@@ -600,6 +605,7 @@ impl Bus {
                     working_counter: response.working_counter,
                     all_op: response.all_op(),
                     dc_cycle_offset_ns: $offset(&response),
+                    dc_system_time_ns: $time(&response),
                 }
             }};
         }
@@ -610,17 +616,57 @@ impl Bus {
                 .ok_or(ethercrab::error::Error::Internal)?
             {
                 OpGroup::Dc(g) => {
-                    run!(g, tx_rx_dc, |r: &ethercrab::TxRxResponse<
-                        MAX_SUBDEVICES,
-                        ethercrab::subdevice_group::CycleInfo,
-                    >| r.extra.cycle_start_offset.as_nanos()
-                        as u64)
+                    run!(
+                        g,
+                        tx_rx_dc,
+                        |r: &ethercrab::TxRxResponse<
+                            MAX_SUBDEVICES,
+                            ethercrab::subdevice_group::CycleInfo,
+                        >| r.extra.cycle_start_offset.as_nanos() as u64,
+                        |r: &ethercrab::TxRxResponse<
+                            MAX_SUBDEVICES,
+                            ethercrab::subdevice_group::CycleInfo,
+                        >| Some(r.extra.dc_system_time)
+                    )
                 }
-                OpGroup::Free(g) => run!(g, tx_rx, |_r: &ethercrab::TxRxResponse<
-                    MAX_SUBDEVICES,
-                >| 0u64),
+                OpGroup::Free(g) => run!(
+                    g,
+                    tx_rx,
+                    |_r: &ethercrab::TxRxResponse<MAX_SUBDEVICES>| 0u64,
+                    |_r: &ethercrab::TxRxResponse<MAX_SUBDEVICES>| None
+                ),
             },
         )
+    }
+
+    /// Ask every drive that left OP (its process-data watchdog expired, say, and it went to
+    /// SAFE-OP with an error) to go back to OP, acknowledging the error. A drive that fell back
+    /// further (PRE-OP, INIT: a power cycle) needs the bus brought up again.
+    pub fn recover_op(&self) -> Result<(), ethercrab::error::Error> {
+        let md: &MainDevice<'_> = self
+            .maindevice
+            .as_deref()
+            .ok_or(ethercrab::error::Error::Internal)?;
+        macro_rules! recover {
+            ($group:expr) => {{
+                for sd in $group.iter(md) {
+                    let status: u16 = futures_lite::future::block_on(sd.register_read(0x0130u16))?;
+                    if status != 0x0008 {
+                        // AL control: OP with the error acknowledged.
+                        futures_lite::future::block_on(sd.register_write(0x0120u16, 0x0018u16))?;
+                    }
+                }
+                Ok(())
+            }};
+        }
+        match self
+            .group
+            .as_ref()
+            .ok_or(ethercrab::error::Error::Internal)?
+        {
+            OpGroup::Dc(g) => recover!(g),
+            OpGroup::Free(g) => recover!(g),
+        }
     }
 
     /// Take the bus back to INIT and close it.
@@ -687,16 +733,36 @@ pub struct SlaveReport {
     pub state: String,
     /// Distributed clocks.
     pub distributed_clocks: bool,
-    /// RxPDOs assigned (0x1C12) with their entries (index, sub-index, bits).
-    pub rx_pdos: Vec<(u16, Vec<(u16, u8, u8)>)>,
+    /// RxPDOs assigned (0x1C12) with their entries.
+    pub rx_pdos: Vec<PdoReport>,
     /// TxPDOs assigned (0x1C13) with their entries.
-    pub tx_pdos: Vec<(u16, Vec<(u16, u8, u8)>)>,
+    pub tx_pdos: Vec<PdoReport>,
+}
+
+/// One assigned PDO.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PdoReport {
+    /// The mapping object (0x16xx, 0x1Axx).
+    pub index: u16,
+    /// What it maps, in order.
+    pub entries: Vec<PdoEntry>,
+}
+
+/// One mapped object.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PdoEntry {
+    /// Object index.
+    pub index: u16,
+    /// Sub-index.
+    pub sub_index: u8,
+    /// Length [bits].
+    pub bits: u8,
 }
 
 async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     sd: &ethercrab::SubDeviceRef<'_, S>,
     assign: u16,
-) -> Vec<(u16, Vec<(u16, u8, u8)>)> {
+) -> Vec<PdoReport> {
     let mut pdos = Vec::new();
     let Ok(n) = sd.sdo_read::<u8>(assign, 0).await else {
         return pdos;
@@ -709,11 +775,18 @@ async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
         if let Ok(m) = sd.sdo_read::<u8>(pdo, 0).await {
             for sub in 1..=m {
                 if let Ok(e) = sd.sdo_read::<u32>(pdo, sub).await {
-                    entries.push(((e >> 16) as u16, (e >> 8) as u8, e as u8));
+                    entries.push(PdoEntry {
+                        index: (e >> 16) as u16,
+                        sub_index: (e >> 8) as u8,
+                        bits: e as u8,
+                    });
                 }
             }
         }
-        pdos.push((pdo, entries));
+        pdos.push(PdoReport {
+            index: pdo,
+            entries,
+        });
     }
     pdos
 }

@@ -5,18 +5,20 @@
 //! The loop calls `read`, computes, then `write`. `write` packs this cycle's torque and
 //! controlwords and performs the cycle's single process-data exchange (one LRW frame, with the
 //! AL-status checks), so **the torque computed in a cycle goes out in that cycle's frame**. The
-//! inputs that frame brings back (latched by each drive as the frame passed) are what the next
-//! cycle's `read` returns: feedback is one period old when the controller uses it, the bus's
-//! inherent delay (the simulated plant's one-period torque delay stands for the same thing).
-//! The timestamp of the feedback is the loop time of the `read` that first returns it, so a
-//! lost frame leaves it unchanged and the loop's feedback watchdog sees it.
+//! inputs that frame brings back are what the next cycle's `read` returns. Drives on distributed
+//! clocks latch them at their SYNC0 pulse (the frame's DC cycle offset says how long before the
+//! frame that was), free-running drives as the frame passes: feedback is about a period old
+//! when the controller uses it, the bus's inherent delay (the simulated plant's one-period
+//! torque delay stands for the same thing). The timestamp of the feedback is the loop time of
+//! the `read` that first returns it, so a lost frame leaves it unchanged and the loop's
+//! feedback watchdog sees it.
 //!
 //! With `drive.extrapolate_feedback` (the default), `read` carries each position forward over
-//! the feedback's age (from the exchange that brought it to the read, bounded at three periods)
-//! with the rate measured between the last two exchanges: the controller then compares the
+//! the feedback's age (from its latch to the cycle's scheduled start, bounded at three periods)
+//! through the last three latches ([`FeedbackPredictor`]): the controller then compares the
 //! reference at the cycle's time with the position at that time, as it does on the simulated
-//! robot, and a missed deadline (two periods between exchanges) does not show as a jump of one
-//! period of motion in the error.
+//! robot, and neither a missed deadline (two periods between exchanges) nor a late wake-up
+//! shows as a jump of motion in the error or the velocity.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -30,22 +32,42 @@ use trident_runtime::{
 
 use crate::bus::{Bus, BusError};
 use crate::config::{DriveConfig, TorqueOff};
+use crate::frozen::FrozenInputs;
 use crate::pdo::{Inputs, Outputs, RX_BYTES, TX_BYTES};
+use crate::predictor::FeedbackPredictor;
 
 /// What the master asks of an axis.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Request {
     Off,
     Enable,
-    /// Fault reset: the controlword's bit 7 low this many cycles more, then high.
-    Reset(u8),
+    /// Fault reset, for this many cycles more at most: every axis in fault gets rising edges
+    /// of the controlword's bit 7 until it leaves fault.
+    Reset(u16),
 }
 
-/// Cycles of a fault reset: one low (an edge needs it), two high.
-const RESET_CYCLES: u8 = 3;
+/// How fast the DC-to-loop clock offset may grow per exchange [ns]: 50 µs/s at 2 ms, far above
+/// the drift of two quartz clocks, far below the jitter of a frame's sending.
+const DC_OFFSET_CREEP_NS: i64 = 100;
 
-/// The controlword for `request` given the axis's `state` (CiA 402 transitions).
-fn controlword_for(request: Request, state: Cia402State, torque_off: TorqueOff) -> u16 {
+/// Where in the SYNC0 cycle the loop's deadlines fall [periods after the pulse]: the frame then
+/// has most of a period to reach the drives before the next pulse applies its torque, about a
+/// period after it was computed (the delay the simulated robot's plant models), and the
+/// feedback the next cycle reads was latched only this long before it.
+const DEADLINE_AFTER_SYNC0: f64 = 0.1;
+
+/// How long a fault reset may take before the fault shows again [s]: a drive's fault reaction
+/// (braking, then "fault") comes first, and the reset edge counts only in "fault".
+const RESET_TIMEOUT_S: f64 = 0.5;
+
+/// The controlword for `request` given the axis's `state` (CiA 402 transitions) and the
+/// controlword it was sent last cycle.
+fn controlword_for(
+    request: Request,
+    state: Cia402State,
+    previous: u16,
+    torque_off: TorqueOff,
+) -> u16 {
     match request {
         Request::Enable => state
             .controlword_towards_enabled()
@@ -54,8 +76,12 @@ fn controlword_for(request: Request, state: Cia402State, torque_off: TorqueOff) 
             TorqueOff::DisableVoltage => controlword::DISABLE_VOLTAGE,
             TorqueOff::QuickStop => controlword::QUICK_STOP,
         },
-        Request::Reset(n) if n >= RESET_CYCLES => controlword::DISABLE_VOLTAGE,
-        Request::Reset(_) => controlword::FAULT_RESET,
+        // The reset acts on the rising edge, and only in "fault": low, high, low, high… there
+        // (a drive still in its fault reaction ignores it, so it gets another edge later).
+        Request::Reset(_) if state == Cia402State::Fault && previous & 0x80 == 0 => {
+            controlword::FAULT_RESET
+        }
+        Request::Reset(_) => controlword::DISABLE_VOLTAGE,
     }
 }
 
@@ -69,9 +95,14 @@ pub struct EthercatDrive {
     joints: [usize; 3],
     positions: [usize; 3],
     request: Request,
-    /// Cycles left in which a fault still shown is the one being reset (the drive's statusword
-    /// reaches the master a frame after the reset edge).
-    reset_grace: u8,
+    /// Per configured axis, the controlword sent last cycle.
+    sent_controlword: [u16; 3],
+    /// `enable` came while a fault reset ran: enable once it is done.
+    enable_after_reset: bool,
+    /// Good exchanges since the last request (enable, disable, reset): a request is done when
+    /// fresh statuswords say so (those from before it, or from a bus that was out of OP, prove
+    /// nothing: a disable then an enable at once must not find the drives still enabled).
+    exchanges_since_request: u8,
     outputs: [[u8; RX_BYTES]; 3],
     inputs: [[u8; TX_BYTES]; 3],
     decoded: [Inputs; 3],
@@ -79,10 +110,20 @@ pub struct EthercatDrive {
     timestamp_ns: u64,
     monitor: Arc<DriveMonitor>,
     late: Option<Arc<crate::txrx::TxRxCounters>>,
-    /// When the last good exchange came back, and the positions it brought [counts].
-    exchanged_at: Option<(Instant, [i32; 3])>,
-    /// Per axis, the position's rate between the last two good exchanges [counts/s].
-    rate_counts_s: [f64; 3],
+    /// The cycle being run (from `read`): the loop clock then [ns], and the same instant.
+    cycle_clock: (u64, Instant),
+    /// The positions of the last good exchanges, on the loop clock, to carry them forward.
+    predictor: FeedbackPredictor,
+    /// With distributed clocks: the DC system time minus the loop clock [ns], the least seen
+    /// (a frame passes the reference clock after it is sent, never before), creeping up so as
+    /// to follow the clocks' drift.
+    dc_minus_loop_ns: Option<i64>,
+    /// Where the loop's deadlines should fall (distributed clocks only).
+    anchor: Option<Instant>,
+    /// Drives whose inputs stopped changing.
+    frozen: FrozenInputs,
+    /// Per bus position, the target torque that went out this cycle [per-mille].
+    targets: [i16; 3],
 }
 
 impl EthercatDrive {
@@ -97,7 +138,9 @@ impl EthercatDrive {
             joints: [0, 1, 2],
             positions: [0, 1, 2],
             request: Request::Off,
-            reset_grace: 0,
+            sent_controlword: [0; 3],
+            enable_after_reset: false,
+            exchanges_since_request: 0,
             outputs: [[0; RX_BYTES]; 3],
             inputs: [[0; TX_BYTES]; 3],
             decoded: [Inputs::default(); 3],
@@ -105,8 +148,12 @@ impl EthercatDrive {
             timestamp_ns: 0,
             monitor: Arc::new(DriveMonitor::new(true)),
             late: None,
-            exchanged_at: None,
-            rate_counts_s: [0.0; 3],
+            cycle_clock: (0, Instant::now()),
+            predictor: FeedbackPredictor::default(),
+            dc_minus_loop_ns: None,
+            anchor: None,
+            frozen: FrozenInputs::default(),
+            targets: [0; 3],
         }
     }
 
@@ -122,6 +169,29 @@ impl EthercatDrive {
         }
     }
 
+    /// Where the loop's deadlines should fall: [`DEADLINE_AFTER_SYNC0`] of a period after a SYNC0
+    /// pulse, from the exchange (of a few, a period apart) that came back fastest (its frame
+    /// passed the reference clock nearest to when it was sent).
+    fn find_anchor(&mut self) -> Option<Instant> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let period = std::time::Duration::from_secs_f64(self.period_s);
+        let mut best: Option<(std::time::Duration, Instant)> = None;
+        for _ in 0..20 {
+            let sent = Instant::now();
+            self.cycle_clock = (0, sent);
+            if self.write(&Vector3::zeros()).is_ok() {
+                let took = sent.elapsed();
+                let offset = self.monitor.bus.dc_cycle_offset_ns.load(Relaxed);
+                let pulse = sent.checked_sub(std::time::Duration::from_nanos(offset))?;
+                if best.is_none_or(|(t, _)| took < t) {
+                    best = Some((took, pulse));
+                }
+            }
+            std::thread::sleep(period.saturating_sub(sent.elapsed()));
+        }
+        best.map(|(_, pulse)| pulse + period.mul_f64(DEADLINE_AFTER_SYNC0))
+    }
+
     fn state_of(&self, axis: usize) -> Cia402State {
         Cia402State::from_statusword(self.decoded[axis].statusword)
     }
@@ -129,16 +199,21 @@ impl EthercatDrive {
     /// The drives' states reduced for the loop, and the fault code of the first faulted axis.
     fn reduce(&self) -> (DriveState, u16) {
         for axis in 0..3 {
-            if self.state_of(axis).is_fault() && self.reset_grace == 0 {
+            // While a reset runs, the fault it resets is not a new one.
+            let resetting = matches!(self.request, Request::Reset(_));
+            if self.state_of(axis).is_fault() && !resetting {
                 // A fault with no code still needs one to show: CiA 301's "generic error".
                 let code = self.decoded[axis].error_code;
                 return (DriveState::Fault, if code == 0 { 0x1000 } else { code });
             }
         }
-        let all_enabled = (0..3).all(|a| self.state_of(a) == Cia402State::OperationEnabled);
+        // Two: a drive's statusword may show its state a cycle after the controlword.
+        let all_enabled = self.exchanges_since_request >= 2
+            && (0..3).all(|a| self.state_of(a) == Cia402State::OperationEnabled);
         match self.request {
             Request::Enable if all_enabled => (DriveState::Enabled, 0),
             Request::Enable => (DriveState::Enabling, 0),
+            Request::Reset(_) if self.enable_after_reset => (DriveState::Enabling, 0),
             _ => (DriveState::Disabled, 0),
         }
     }
@@ -151,10 +226,12 @@ impl Drive for EthercatDrive {
         for attempt in 1..=attempts {
             match Bus::start(&self.config, self.period_s) {
                 Ok(bus) => {
+                    self.predictor.clear();
+                    self.dc_minus_loop_ns = None;
                     for (i, a) in bus.axes.iter().enumerate() {
                         self.joints[i] = a.joint;
                         self.positions[i] = a.position;
-                        self.monitor.set_joint(i, a.joint);
+                        self.monitor.set_joint(a.position, a.joint);
                     }
                     let mut details = bus.details.clone();
                     if attempt > 1 {
@@ -177,6 +254,18 @@ impl Drive for EthercatDrive {
                             reason: "no valid answer in 50 tries".into(),
                         });
                         continue;
+                    }
+                    self.anchor = None;
+                    if self.bus.as_ref().is_some_and(|b| b.distributed_clocks) {
+                        self.anchor = self.find_anchor();
+                        if self.anchor.is_some() {
+                            details.push(format!(
+                                "loop deadlines {:.0} µs after SYNC0",
+                                DEADLINE_AFTER_SYNC0 * self.period_s * 1e6
+                            ));
+                        }
+                        self.predictor.clear();
+                        self.dc_minus_loop_ns = None;
                     }
                     return Ok(DriveInfo {
                         name: format!(
@@ -210,13 +299,11 @@ impl Drive for EthercatDrive {
             self.timestamp_ns = time.now_ns;
         }
         let bus = self.bus.as_ref().expect("checked above");
-        // Feedback age: from the exchange that brought it to now (one period in steady state,
-        // more after a missed deadline or a lost frame), bounded so that a dead bus is not
-        // extrapolated far.
-        let age_s = match (self.config.extrapolate_feedback, self.exchanged_at) {
-            (true, Some((at, _))) => at.elapsed().as_secs_f64().min(3.0 * self.period_s),
-            _ => 0.0,
-        };
+        // Feedback age: from when the drives latched it to this cycle's deadline, the time the
+        // reference is taken at (about a period in steady state, more after a missed deadline
+        // or a lost frame), bounded so that a dead bus is not extrapolated far.
+        self.cycle_clock = (time.now_ns, Instant::now());
+        let max_age_ns = (3.0 * self.period_s * 1e9) as u64;
         let mut angles = Vector3::zeros();
         let mut rates = Vector3::zeros();
         let mut torque = Vector3::zeros();
@@ -224,14 +311,29 @@ impl Drive for EthercatDrive {
             let i = &self.decoded[axis];
             let s = &bus.axes[axis].scaling;
             let joint = self.joints[axis];
-            angles[joint] =
-                s.angle_rad(i.position) + s.rad_per_count() * self.rate_counts_s[axis] * age_s;
+            let ahead = if self.config.extrapolate_feedback {
+                self.predictor
+                    .ahead_counts(axis, time.deadline_ns, max_age_ns)
+            } else {
+                0.0
+            };
+            angles[joint] = s.angle_rad(i.position) + s.rad_per_count() * ahead;
             rates[joint] = s.rate_rad_s(i.velocity);
             torque[joint] = s.torque_nm(i.torque);
-            self.monitor
-                .publish_axis(axis, i.statusword, i.error_code, torque[joint]);
+            self.monitor.publish_axis(
+                self.positions[axis],
+                i.statusword,
+                i.error_code,
+                torque[joint],
+            );
         }
         let (state, fault_code) = self.reduce();
+        if state == DriveState::Enabling {
+            for axis in 0..3 {
+                self.monitor
+                    .publish_enabling(self.positions[axis], self.decoded[axis].statusword);
+            }
+        }
         *feedback = DriveFeedback {
             timestamp_ns: self.timestamp_ns,
             angles_rad: angles,
@@ -247,10 +349,29 @@ impl Drive for EthercatDrive {
         let Some(bus) = self.bus.as_ref() else {
             return Err(DriveError::NotStarted);
         };
+        if let Request::Reset(n) = self.request {
+            // Two: a drive's statusword may show its state a cycle after the controlword.
+            let done =
+                self.exchanges_since_request >= 2 && (0..3).all(|a| !self.state_of(a).is_fault());
+            self.request = match (done || n == 0, self.enable_after_reset) {
+                (false, _) => Request::Reset(n - 1),
+                (true, true) => Request::Enable,
+                (true, false) => Request::Off,
+            };
+            if !matches!(self.request, Request::Reset(_)) {
+                self.enable_after_reset = false;
+            }
+        }
         let (state, _) = self.reduce();
         for axis in 0..3 {
             let ax_state = self.state_of(axis);
-            let cw = controlword_for(self.request, ax_state, self.config.torque_off);
+            let cw = controlword_for(
+                self.request,
+                ax_state,
+                self.sent_controlword[axis],
+                self.config.torque_off,
+            );
+            self.sent_controlword[axis] = cw;
             let joint = self.joints[axis];
             let target = if state == DriveState::Enabled && self.request == Request::Enable {
                 let t = torque_nm[joint].clamp(-self.torque_limit_nm, self.torque_limit_nm);
@@ -258,6 +379,7 @@ impl Drive for EthercatDrive {
             } else {
                 0
             };
+            self.targets[self.positions[axis]] = target;
             Outputs {
                 controlword: cw,
                 target_torque: target,
@@ -265,16 +387,10 @@ impl Drive for EthercatDrive {
             }
             .pack(&mut self.outputs[self.positions[axis]]);
         }
-        self.reset_grace = self.reset_grace.saturating_sub(1);
-        if let Request::Reset(n) = self.request {
-            self.request = if n <= 1 {
-                Request::Off
-            } else {
-                Request::Reset(n - 1)
-            };
-        }
         let counters = &self.monitor.bus;
         let started = Instant::now();
+        let sent_ns =
+            self.cycle_clock.0 + started.duration_since(self.cycle_clock.1).as_nanos() as u64;
         let exchanged = bus.exchange(&self.outputs, &mut self.inputs);
         counters.exchanged(started.elapsed().as_nanos() as u64);
         if let Some(late) = &self.late {
@@ -297,23 +413,43 @@ impl Drive for EthercatDrive {
                     counters.state_errors.fetch_add(1, Relaxed);
                     return Err(DriveError::Communication);
                 }
+                let mut frozen = None;
                 for axis in 0..3 {
-                    if let Some(i) = Inputs::unpack(&self.inputs[self.positions[axis]]) {
+                    let p = self.positions[axis];
+                    let enabled = self.state_of(axis) == Cia402State::OperationEnabled;
+                    if self
+                        .frozen
+                        .update(p, &self.inputs[p], self.targets[p], enabled)
+                    {
+                        frozen = Some(p);
+                    }
+                    if let Some(i) = Inputs::unpack(&self.inputs[p]) {
                         self.decoded[axis] = i;
                     }
                 }
-                let now = Instant::now();
-                let positions = [0, 1, 2].map(|a| self.decoded[a].position);
-                if let Some((at, before)) = self.exchanged_at {
-                    let dt_s = now.duration_since(at).as_secs_f64();
-                    if dt_s > 0.0 {
-                        for a in 0..3 {
-                            let moved = positions[a].wrapping_sub(before[a]);
-                            self.rate_counts_s[a] = moved as f64 / dt_s;
-                        }
-                    }
+                if let Some(p) = frozen {
+                    // Not feedback: the robot may be moving whatever these inputs say.
+                    self.monitor.publish_frozen(p);
+                    return Err(DriveError::Communication);
                 }
-                self.exchanged_at = Some((now, positions));
+                // Drives on distributed clocks latch at SYNC0, the frame's cycle offset ago, a
+                // pulse time on the DC clock (exact, where the frame's own timing jitters);
+                // free-running ones as the frame passes.
+                let latched_ns = match x.dc_system_time_ns {
+                    Some(dc) => {
+                        let seen = dc as i64 - sent_ns as i64;
+                        let offset = match self.dc_minus_loop_ns {
+                            Some(o) => (o + DC_OFFSET_CREEP_NS).min(seen),
+                            None => seen,
+                        };
+                        self.dc_minus_loop_ns = Some(offset);
+                        (dc.saturating_sub(x.dc_cycle_offset_ns) as i64 - offset).max(0) as u64
+                    }
+                    None => sent_ns,
+                };
+                self.predictor
+                    .latch(latched_ns, [0, 1, 2].map(|a| self.decoded[a].position));
+                self.exchanges_since_request = self.exchanges_since_request.saturating_add(1);
                 self.fresh = true;
                 Ok(())
             }
@@ -323,10 +459,7 @@ impl Drive for EthercatDrive {
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 Err(DriveError::Communication)
             }
-            Err(e) => {
-                if std::env::var_os("TRIDENT_ECAT_DEBUG").is_some() {
-                    eprintln!("exchange: {e:?}");
-                }
+            Err(_) => {
                 counters
                     .lost_frames
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -342,12 +475,24 @@ impl Drive for EthercatDrive {
         if let (DriveState::Fault, code) = self.reduce() {
             return Err(DriveError::Fault { code });
         }
-        self.request = Request::Enable;
+        if matches!(self.request, Request::Reset(_)) {
+            // The reset's edges first; the enable follows it.
+            self.enable_after_reset = true;
+            return Ok(());
+        }
+        if self.request != Request::Enable {
+            self.request = Request::Enable;
+            self.exchanges_since_request = 0;
+        }
         Ok(())
     }
 
     fn disable(&mut self) -> Result<(), DriveError> {
-        self.request = Request::Off;
+        if self.request != Request::Off {
+            self.request = Request::Off;
+            self.exchanges_since_request = 0;
+        }
+        self.enable_after_reset = false;
         if self.bus.is_none() {
             return Err(DriveError::NotStarted);
         }
@@ -355,11 +500,14 @@ impl Drive for EthercatDrive {
     }
 
     fn reset_fault(&mut self) -> Result<(), DriveError> {
-        if self.bus.is_none() {
+        let Some(bus) = self.bus.as_ref() else {
             return Err(DriveError::NotStarted);
-        }
-        self.request = Request::Reset(RESET_CYCLES);
-        self.reset_grace = RESET_CYCLES + 3;
+        };
+        // A request, not the cyclic exchange: a few register frames where a drive left OP.
+        bus.recover_op().map_err(|_| DriveError::Communication)?;
+        self.request = Request::Reset((RESET_TIMEOUT_S / self.period_s).ceil() as u16);
+        self.monitor.clear_frozen();
+        self.exchanges_since_request = 0;
         Ok(())
     }
 
@@ -380,6 +528,10 @@ impl Drive for EthercatDrive {
         }
     }
 
+    fn deadline_anchor(&self) -> Option<Instant> {
+        self.anchor
+    }
+
     fn monitor(&self) -> Arc<DriveMonitor> {
         self.monitor.clone()
     }
@@ -393,23 +545,38 @@ mod tests {
     fn controlwords_walk_the_state_machine_and_reset_on_an_edge() {
         use Cia402State::*;
         let dv = TorqueOff::DisableVoltage;
-        assert_eq!(controlword_for(Request::Enable, SwitchOnDisabled, dv), 0x06);
-        assert_eq!(controlword_for(Request::Enable, ReadyToSwitchOn, dv), 0x07);
-        assert_eq!(controlword_for(Request::Enable, SwitchedOn, dv), 0x0F);
-        assert_eq!(controlword_for(Request::Enable, Fault, dv), 0x00);
-        assert_eq!(controlword_for(Request::Off, OperationEnabled, dv), 0x00);
         assert_eq!(
-            controlword_for(Request::Off, OperationEnabled, TorqueOff::QuickStop),
+            controlword_for(Request::Enable, SwitchOnDisabled, 0, dv),
+            0x06
+        );
+        assert_eq!(
+            controlword_for(Request::Enable, ReadyToSwitchOn, 0, dv),
+            0x07
+        );
+        assert_eq!(controlword_for(Request::Enable, SwitchedOn, 0, dv), 0x0F);
+        assert_eq!(controlword_for(Request::Enable, Fault, 0, dv), 0x00);
+        assert_eq!(controlword_for(Request::Off, OperationEnabled, 0, dv), 0x00);
+        assert_eq!(
+            controlword_for(Request::Off, OperationEnabled, 0, TorqueOff::QuickStop),
             0x02
         );
-        let words: Vec<u16> = (1..=RESET_CYCLES)
-            .rev()
-            .map(|n| controlword_for(Request::Reset(n), Fault, dv))
+        // In fault: low, then the rising edge, then low again for the next edge.
+        let mut previous = 0x80;
+        let words: Vec<u16> = (0..4)
+            .map(|_| {
+                previous = controlword_for(Request::Reset(9), Fault, previous, dv);
+                previous
+            })
             .collect();
+        assert_eq!(words, vec![0x00, 0x80, 0x00, 0x80]);
+        // Still braking: no edge yet (it would be lost).
         assert_eq!(
-            words,
-            vec![0x00, 0x80, 0x80],
-            "low first, then the rising edge"
+            controlword_for(Request::Reset(9), FaultReactionActive, 0, dv),
+            0x00
+        );
+        assert_eq!(
+            controlword_for(Request::Reset(9), SwitchOnDisabled, 0, dv),
+            0x00
         );
     }
 }

@@ -19,6 +19,8 @@
 //! - [`scaling`]: increments and per-mille to joint radians and N·m.
 //! - [`bus`]: ethercrab's main device, bring-up to OP, the exchange, and [`scan`](bus::scan).
 //! - [`drive`]: [`EthercatDrive`], the CiA 402 sequencing per axis and the faults.
+//! - [`predictor`]: feedback carried from its latch to the cycle that uses it.
+//! - [`frozen`]: a drive whose inputs stopped changing while its target moved.
 //! - [`txrx`]: the TX/RX thread on a [`raw_socket`] (late frames are counted, not fatal).
 //!
 //! # Example
@@ -46,7 +48,9 @@
 pub mod bus;
 pub mod config;
 pub mod drive;
+pub mod frozen;
 pub mod pdo;
+pub mod predictor;
 pub mod raw_socket;
 pub mod scaling;
 pub mod txrx;

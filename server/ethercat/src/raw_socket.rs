@@ -87,6 +87,19 @@ impl RawSocket {
         Ok(Some(n as usize))
     }
 
+    /// When the kernel received the frame last read from this socket (`SIOCGSTAMPNS`, on the
+    /// realtime clock) [ns]: a time that the reader's own scheduling does not move.
+    pub fn last_arrival_ns(&self) -> Option<u64> {
+        const SIOCGSTAMPNS: libc::c_ulong = 0x8907;
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: the ioctl writes one timespec into a valid one.
+        let rc = unsafe { libc::ioctl(self.fd.as_raw_fd(), SIOCGSTAMPNS, &mut ts) };
+        (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
+    }
+
     /// Send one whole Ethernet frame.
     pub fn send(&self, frame: &[u8]) -> io::Result<()> {
         // SAFETY: frame is valid for its length.

@@ -32,6 +32,7 @@ fn cycle(drive: &mut EthercatDrive, n: u64, torque: Vector3<f64>) -> DriveFeedba
         .read(
             &CycleTime {
                 now_ns: n * 2_000_000,
+                deadline_ns: n * 2_000_000,
                 dt_s: 0.002,
             },
             &mut fb,

@@ -21,6 +21,18 @@ pub struct Cadence {
     stats: Arc<LoopStats>,
 }
 
+/// The first deadline: a period from `now_ns`, or the first one on the drive's `anchor_ns`
+/// grid (whole periods from it) at least that far (all on the loop clock) [ns].
+fn first_deadline_ns(now_ns: u64, period_ns: u64, anchor_ns: Option<i128>) -> u64 {
+    let earliest = (now_ns + period_ns) as i128;
+    let Some(anchor) = anchor_ns else {
+        return earliest as u64;
+    };
+    let period = period_ns.max(1) as i128;
+    let periods = (earliest - anchor + period - 1).div_euclid(period);
+    (anchor + periods * period) as u64
+}
+
 impl Cadence {
     /// A cadence for `period_s`, recording into `stats`.
     pub fn new(period_s: f64, stats: Arc<LoopStats>) -> Self {
@@ -37,9 +49,23 @@ impl Cadence {
 
     /// Wait for the next deadline and run one cycle.
     pub fn run_cycle<C: Clock>(&mut self, clock: &mut C, control: &mut ControlLoop) {
-        let deadline = *self
-            .deadline_ns
-            .get_or_insert_with(|| clock.now_ns() + self.period_ns);
+        let deadline = match self.deadline_ns {
+            Some(d) => d,
+            None => {
+                let now = clock.now_ns();
+                let anchor_ns = control.deadline_anchor().map(|anchor| {
+                    let here = std::time::Instant::now();
+                    if anchor <= here {
+                        now as i128 - here.duration_since(anchor).as_nanos() as i128
+                    } else {
+                        now as i128 + anchor.duration_since(here).as_nanos() as i128
+                    }
+                });
+                *self
+                    .deadline_ns
+                    .insert(first_deadline_ns(now, self.period_ns, anchor_ns))
+            }
+        };
         clock.sleep_until_ns(deadline);
         let start = clock.now_ns();
         let period_error_ns = start.saturating_sub(deadline);
@@ -51,6 +77,7 @@ impl Cadence {
         control.cycle(
             &CycleTime {
                 now_ns: start,
+                deadline_ns: deadline,
                 dt_s,
             },
             &CycleTiming {
@@ -82,5 +109,20 @@ impl Cadence {
         }
         self.previous_deadline_ns = Some(deadline);
         self.deadline_ns = Some(next);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_first_deadline_falls_on_the_drives_grid() {
+        assert_eq!(first_deadline_ns(1_000, 2_000, None), 3_000);
+        // Anchors in the past and in the future: the first grid point a period away or more.
+        assert_eq!(first_deadline_ns(10_000, 2_000, Some(500)), 12_500);
+        assert_eq!(first_deadline_ns(10_000, 2_000, Some(12_000)), 12_000);
+        assert_eq!(first_deadline_ns(10_000, 2_000, Some(20_100)), 12_100);
+        assert_eq!(first_deadline_ns(10_000, 2_000, Some(-3_900)), 12_100);
     }
 }

@@ -119,6 +119,11 @@ impl ControlLoop {
         self.supervisor.mode
     }
 
+    /// Where the drive wants a deadline (see [`Drive::deadline_anchor`]).
+    pub fn deadline_anchor(&self) -> Option<std::time::Instant> {
+        self.drive.deadline_anchor()
+    }
+
     /// The drive (to stop it when the loop ends).
     pub fn drive_mut(&mut self) -> &mut dyn Drive {
         self.drive.as_mut()

@@ -8,6 +8,9 @@ use serde::Serialize;
 pub struct CycleTime {
     /// The loop clock now [ns].
     pub now_ns: u64,
+    /// This cycle's deadline, its scheduled start, on the loop clock (`now_ns` minus the
+    /// wake-up's lateness) [ns].
+    pub deadline_ns: u64,
     /// Scheduled time since the previous cycle (one period, more after missed deadlines; 0 on
     /// the first cycle) [s].
     pub dt_s: f64,
@@ -167,4 +170,12 @@ pub trait Drive: Send {
     /// What the drive publishes per axis (and per bus) for operators; the same monitor for the
     /// drive's whole life.
     fn monitor(&self) -> std::sync::Arc<crate::DriveMonitor>;
+    /// A moment one of the loop's deadlines should fall on (the loop keeps whole periods from
+    /// it), for a drive with a cycle of its own: a bus on distributed clocks wants its frames a
+    /// fixed time after its sync pulses. `None` (the default): the loop's beat starts when the
+    /// loop does. Read once, before the first cycle; keeping the loop on the drive's clock for
+    /// hours is the cadence's job, not this anchor's.
+    fn deadline_anchor(&self) -> Option<std::time::Instant> {
+        None
+    }
 }

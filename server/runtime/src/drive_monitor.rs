@@ -122,6 +122,11 @@ pub struct AxisStatus {
 #[derive(Debug, Default)]
 pub struct DriveMonitor {
     axes: [AxisCell; 3],
+    /// Per axis, the statusword last seen while an enable was under way (`u32::MAX`: none yet),
+    /// so that an enable that timed out names where it was stuck after torque went off.
+    enabling_statusword: [AtomicU32; 3],
+    /// The bus position + 1 of a drive whose inputs froze (0: none), until a fault reset.
+    frozen_axis: AtomicU8,
     /// The bus counters; all zero for a drive without a bus.
     pub bus: BusCounters,
     has_bus: bool,
@@ -137,6 +142,7 @@ impl DriveMonitor {
         };
         for j in 0..3 {
             m.axes[j].joint.store(j as u8, Ordering::Relaxed);
+            m.enabling_statusword[j].store(u32::MAX, Ordering::Relaxed);
         }
         m
     }
@@ -181,11 +187,40 @@ impl DriveMonitor {
             .collect()
     }
 
+    /// The drive at `axis` answers with inputs that stopped changing (a hung drive).
+    pub fn publish_frozen(&self, axis: usize) {
+        self.frozen_axis.store(axis as u8 + 1, Ordering::Relaxed);
+    }
+
+    /// A fault reset: no drive is known frozen any more.
+    pub fn clear_frozen(&self) {
+        self.frozen_axis.store(0, Ordering::Relaxed);
+    }
+
+    /// The axis whose inputs froze, if one did since the last fault reset.
+    pub fn frozen_axis(&self) -> Option<AxisStatus> {
+        let p = self.frozen_axis.load(Ordering::Relaxed).checked_sub(1)?;
+        self.axes().into_iter().nth(p as usize)
+    }
+
+    /// While an enable is under way: `axis` shows `statusword`.
+    pub fn publish_enabling(&self, axis: usize, statusword: u16) {
+        self.enabling_statusword[axis].store(statusword as u32, Ordering::Relaxed);
+    }
+
     /// The first axis not in "operation enabled", with its state, for "enable timed out"
-    /// messages.
+    /// messages: as last seen while the enable was under way where the drive says so, else now.
     pub fn first_axis_not_enabled(&self) -> Option<AxisStatus> {
         self.axes()
             .into_iter()
+            .map(|mut a| {
+                let seen = self.enabling_statusword[a.axis as usize].load(Ordering::Relaxed);
+                if let Ok(statusword) = u16::try_from(seen) {
+                    a.statusword = statusword;
+                    a.state = Cia402State::from_statusword(statusword);
+                }
+                a
+            })
             .find(|a| a.state != Cia402State::OperationEnabled)
     }
 }

@@ -350,6 +350,17 @@ fn drive_view(
                 a.statusword
             )
         }),
+        trident_runtime::FaultKind::Communication if monitor.frozen_axis().is_some() => {
+            monitor.frozen_axis().map(|a| {
+                format!(
+                    "axis {} (joint {}): inputs frozen (unchanged for {} exchanges while its \
+                     torque target moved: the drive stopped updating them)",
+                    a.axis,
+                    a.joint,
+                    trident_ethercat::frozen::FROZEN_CYCLES
+                )
+            })
+        }
         trident_runtime::FaultKind::Communication if monitor.has_bus() => {
             let b = monitor.bus.snapshot();
             Some(format!(

@@ -45,6 +45,9 @@ impl DriveFlags {
     }
 }
 
+/// A drive for the loop, and the simulated robot's fault injector where it is one.
+pub type OpenedDrive = (Box<dyn Drive>, Option<Arc<FaultInjector>>);
+
 /// The drive of `config`: the simulated robot on `plant`, or the EtherCAT bus; for the
 /// simulated one also its fault injector.
 pub fn open_drive(
@@ -52,7 +55,7 @@ pub fn open_drive(
     robot: &RobotDescription,
     plant: &PlantConfig,
     runtime: &RuntimeConfig,
-) -> Result<(Box<dyn Drive>, Option<Arc<FaultInjector>>), CliError> {
+) -> Result<OpenedDrive, CliError> {
     config.validate().map_err(CliError::bad)?;
     match config.kind {
         DriveKind::Sim => {
@@ -124,14 +127,15 @@ fn modes_text(modes: u32) -> String {
         .join(",")
 }
 
-fn pdos_text(pdos: &[(u16, Vec<(u16, u8, u8)>)]) -> String {
+fn pdos_text(pdos: &[trident_ethercat::bus::PdoReport]) -> String {
     pdos.iter()
-        .map(|(pdo, entries)| {
-            let e: Vec<String> = entries
+        .map(|pdo| {
+            let e: Vec<String> = pdo
+                .entries
                 .iter()
-                .map(|(i, s, b)| format!("{i:#06x}:{s}/{b}"))
+                .map(|e| format!("{:#06x}:{}/{}", e.index, e.sub_index, e.bits))
                 .collect();
-            format!("{pdo:#06x}[{}]", e.join(" "))
+            format!("{:#06x}[{}]", pdo.index, e.join(" "))
         })
         .collect::<Vec<_>>()
         .join(" ")

@@ -50,6 +50,8 @@ pub mod reg {
     pub const DC_SYSTEM_TIME_OFFSET: u16 = 0x0920;
     /// DC sync activation.
     pub const DC_SYNC_ACTIVE: u16 = 0x0981;
+    /// DC start time of the cyclic operation (SYNC0's first pulse, system time, 64 bit).
+    pub const DC_SYNC_START_TIME: u16 = 0x0990;
     /// DC SYNC0 cycle time.
     pub const DC_SYNC0_CYCLE: u16 = 0x09A0;
 }
@@ -231,12 +233,10 @@ impl Esc {
 
     fn writable(at: usize) -> bool {
         let at = at as u16;
-        !matches!(at,
-            0x0000..=0x000F
-            | 0x0110..=0x0111
-            | 0x0130..=0x0135
-            | 0x0900..=0x091F)
-            && !((reg::SM0..reg::SM0 + 0x80).contains(&at) && (at - reg::SM0) % 8 == 5)
+        let read_only =
+            matches!(at, 0x0000..=0x000F | 0x0110..=0x0111 | 0x0130..=0x0135 | 0x0900..=0x091F);
+        let sm_status = (reg::SM0..reg::SM0 + 0x80).contains(&at) && (at - reg::SM0) % 8 == 5;
+        !(read_only || sm_status)
     }
 
     /// Write `data` at `addr` (a physical-address command), then act on what was written.
@@ -421,6 +421,28 @@ impl Esc {
             }
             _ => self.fail(al_code::INVALID_STATE_CHANGE),
         }
+    }
+
+    /// The SYNC0 cycle time when SYNC0 is active (0x0981 bits 0 and 1) [ns].
+    pub fn sync0_period_ns(&self) -> Option<u64> {
+        let active = self.mem[reg::DC_SYNC_ACTIVE as usize] & 0x03 == 0x03;
+        let cycle = self.get32(reg::DC_SYNC0_CYCLE) as u64;
+        (active && cycle > 0 && self.state >= al_state::SAFE_OP).then_some(cycle)
+    }
+
+    /// SYNC0 pulses up to `now_ns` (0 before the start time), when SYNC0 is active: the pulses
+    /// fall at the start time the master wrote (0x0990) plus whole cycles, on the system time.
+    pub fn sync0_pulses(&self, now_ns: u64) -> Option<u64> {
+        let cycle = self.sync0_period_ns()?;
+        let system = self
+            .local_ns(now_ns)
+            .wrapping_add(self.get64(reg::DC_SYSTEM_TIME_OFFSET));
+        let start = self.get64(reg::DC_SYNC_START_TIME);
+        Some(if system < start {
+            0
+        } else {
+            (system - start) / cycle + 1
+        })
     }
 
     /// The process-data watchdog time, 0 when off [ns].

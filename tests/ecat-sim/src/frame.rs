@@ -40,6 +40,27 @@ pub mod command {
     pub const FRMW: u8 = 14;
 }
 
+/// Whether an EtherCAT frame carries a logical read-write (the cyclic process data).
+pub fn carries_process_data(frame: &[u8]) -> bool {
+    if frame.len() < 16 || u16::from_be_bytes([frame[12], frame[13]]) != ETHERTYPE {
+        return false;
+    }
+    let end =
+        (16 + (u16::from_le_bytes([frame[14], frame[15]]) & 0x07FF) as usize).min(frame.len());
+    let mut at = 16;
+    while at + 12 <= end {
+        if frame[at] == command::LRW {
+            return true;
+        }
+        let len_field = u16::from_le_bytes([frame[at + 6], frame[at + 7]]);
+        at += 12 + (len_field & 0x07FF) as usize;
+        if len_field & 0x8000 == 0 {
+            break;
+        }
+    }
+    false
+}
+
 /// What one frame did, for the segment's counters and fault injection.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FrameSummary {

@@ -29,7 +29,8 @@ pub struct SegmentConfig {
     /// The plant behind the drives (the same presets as the simulated robot's: its torque delay
     /// of `delay_cycles` periods acts on top of the bus's own timing).
     pub plant: PlantConfig,
-    /// The master's cycle [s] (the plant's nominal step; it integrates real time between frames).
+    /// The master's cycle [s]: the plant's nominal step, and the time after which a master
+    /// that sends no process data is taken for gone (the plant then moves on in real time).
     pub period_s: f64,
 }
 
@@ -147,6 +148,7 @@ pub struct Segment {
     /// The slave controllers in bus order.
     pub slaves: Vec<Esc>,
     plant: Plant,
+    period_s: f64,
     epoch: Instant,
     last_step_ns: u64,
     previous_angles: Option<Vector3<f64>>,
@@ -174,6 +176,7 @@ impl Segment {
         let mut segment = Self {
             slaves,
             plant,
+            period_s: config.period_s,
             epoch: Instant::now(),
             last_step_ns: 0,
             previous_angles: None,
@@ -183,7 +186,7 @@ impl Segment {
             faults: Arc::default(),
             stats: Arc::default(),
         };
-        segment.sense(0);
+        segment.sense(0, true);
         Ok(segment)
     }
 
@@ -202,14 +205,51 @@ impl Segment {
         &self.plant
     }
 
-    fn now_ns(&self) -> u64 {
+    /// This segment's clock [ns].
+    pub fn now_ns(&self) -> u64 {
         self.epoch.elapsed().as_nanos() as u64
     }
 
-    /// Integrate the plant up to `now_ns` under the held torques, then latch the encoders.
-    fn sense(&mut self, now_ns: u64) {
-        let dt_s = (now_ns.saturating_sub(self.last_step_ns)) as f64 * 1e-9;
-        self.last_step_ns = now_ns;
+    /// A kernel arrival time (realtime clock) on this segment's clock, given the realtime and
+    /// segment clocks read together now.
+    pub fn arrival_on_segment_clock(&self, arrival_realtime_ns: u64, realtime_now_ns: u64) -> u64 {
+        let age = realtime_now_ns.saturating_sub(arrival_realtime_ns);
+        self.now_ns().saturating_sub(age)
+    }
+
+    /// How far the plant moves to a frame that arrived at `arrival_ns` [s]. With SYNC0 active,
+    /// the drives act on its pulses, as DC-synchronous drives do: each pulse applies the newest
+    /// target torque and latches the encoder, so the plant moves by the pulses (on the
+    /// reference clock, the first drive's) since the last process-data frame, and a frame that
+    /// comes after its pulse leaves the previous target applied one period more. Free-running,
+    /// the plant moves by the time since the last process-data frame. Arrival times are the
+    /// kernel's, so this thread's own scheduling does not move the plant. Between frames
+    /// (`process_data` false) the plant waits, unless the master has gone quiet for three
+    /// periods.
+    fn step_for(&mut self, arrival_ns: u64, process_data: bool) -> Option<f64> {
+        let elapsed_ns = arrival_ns.saturating_sub(self.last_step_ns);
+        let period_ns = (self.period_s * 1e9) as u64;
+        let reference = self.slaves.first()?;
+        match (process_data, reference.sync0_pulses(arrival_ns)) {
+            (true, Some(now)) => {
+                let cycle = reference.sync0_period_ns().unwrap_or(period_ns);
+                let before = reference.sync0_pulses(self.last_step_ns).unwrap_or(now);
+                Some((now.saturating_sub(before) * cycle) as f64 * 1e-9)
+            }
+            (true, None) => Some(elapsed_ns as f64 * 1e-9),
+            (false, _) if elapsed_ns > 3 * period_ns => Some(elapsed_ns as f64 * 1e-9),
+            (false, _) => None,
+        }
+    }
+
+    /// Move the plant to a frame (or a quiet tick) at `arrival_ns` under the held torques, then
+    /// latch the encoders.
+    fn sense(&mut self, arrival_ns: u64, process_data: bool) {
+        let Some(dt_s) = self.step_for(arrival_ns, process_data) else {
+            self.latch();
+            return;
+        };
+        self.last_step_ns = arrival_ns;
         if self.plant_failed {
             return;
         }
@@ -238,6 +278,14 @@ impl Segment {
             self.rates_rad_s = reading.rates_rad_s.unwrap_or(delta / dt_s);
         }
         self.previous_angles = Some(angles);
+        self.latch();
+    }
+
+    /// Fault injection and the encoders into each drive's inputs.
+    fn latch(&mut self) {
+        let Some(angles) = self.previous_angles else {
+            return;
+        };
         for (p, s) in self.slaves.iter_mut().enumerate() {
             let joint = s.servo.config.joint;
             s.servo.frozen = self.faults.frozen[p].load(Ordering::Acquire);
@@ -275,6 +323,12 @@ impl Segment {
     /// One frame from the master, answered in place: `Some(len)` to send back, `None` to drop.
     pub fn handle(&mut self, frame: &mut [u8], len: usize) -> Option<usize> {
         let now = self.now_ns();
+        self.handle_at(frame, len, now)
+    }
+
+    /// [`handle`](Self::handle) for a frame that arrived at `arrival_ns` on this segment's clock.
+    pub fn handle_at(&mut self, frame: &mut [u8], len: usize, arrival_ns: u64) -> Option<usize> {
+        let now = arrival_ns.max(self.last_step_ns);
         let f = &self.faults;
         let lost = f.link_down.load(Ordering::Acquire)
             || f.drop_frames
@@ -287,7 +341,7 @@ impl Segment {
             self.tick();
             return None;
         }
-        self.sense(now);
+        self.sense(now, frame::carries_process_data(&frame[..len]));
         let wkc_fault = self.faults.bad_wkc_frames.load(Ordering::Acquire) > 0;
         match frame::process(&mut frame[..len], &mut self.slaves, now, wkc_fault) {
             Ok(summary) => {
@@ -324,13 +378,19 @@ impl Segment {
 
     /// Time passes without a frame: the watchdogs run and the plant moves on.
     pub fn tick(&mut self) {
-        let now = self.now_ns();
-        self.sense(now);
+        let now = self.now_ns().max(self.last_step_ns);
+        self.sense(now, false);
         for s in &mut self.slaves {
             s.tick(now);
         }
         self.actuate();
     }
+}
+
+fn realtime_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// A segment answering on an interface in its own thread.
@@ -379,13 +439,23 @@ impl RunningSegment {
                 let mut buf = vec![0u8; 1600];
                 let result = (|| -> std::io::Result<()> {
                     while !stopping.load(Ordering::Acquire) {
-                        match socket.recv(&mut buf, 1)? {
-                            Some(n) => {
-                                if let Some(reply) = segment.handle(&mut buf, n) {
+                        match socket.recv(&mut buf, 1) {
+                            Ok(Some(n)) => {
+                                let arrival = match socket.last_arrival_ns() {
+                                    Some(at) => segment.arrival_on_segment_clock(at, realtime_ns()),
+                                    None => segment.now_ns(),
+                                };
+                                if let Some(reply) = segment.handle_at(&mut buf, n, arrival) {
                                     socket.send(&buf[..reply])?;
                                 }
                             }
-                            None => segment.tick(),
+                            Ok(None) => segment.tick(),
+                            // The cable pulled (our end down): wait for it like hardware does.
+                            Err(e) if e.raw_os_error() == Some(libc::ENETDOWN) => {
+                                std::thread::sleep(std::time::Duration::from_millis(1));
+                                segment.tick();
+                            }
+                            Err(e) => return Err(e),
                         }
                     }
                     Ok(())

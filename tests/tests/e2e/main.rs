@@ -486,6 +486,7 @@ fn rt_check_refuses_a_period_out_of_range() {
     );
 }
 
+mod ethercat;
 mod hardening;
 
 mod serve {

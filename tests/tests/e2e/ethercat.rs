@@ -1,0 +1,444 @@
+//! `trident` on a real EtherCAT bus of virtual Ethernet (issue 15): the master in the server,
+//! real frames on a veth pair whose far end sits in a network namespace of the test's own, and
+//! there the simulated segment of three CiA 402 drives with the robot's plant behind them
+//! (`tests/ecat-sim`). Needs root (namespace, veth, raw sockets): the test fails saying so.
+//!
+//! The segment's drives are mounted as a real rig's might be — out of joint order on the bus,
+//! one turning the other way, offsets at zero count — and the server's `[drive]` table says so,
+//! finding one axis by its identity.
+
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use trident_ecat_sim::{Link, RunningSegment, SegmentConfig, ServoConfig, State402};
+use trident_tests::ServerProcess;
+
+use crate::serve::{PAPER_CIRCLE, json, metric, start_circle, wait_for_complete_run};
+
+/// Bus order → joint, direction, zero offset of the simulated rig.
+const MOUNTING: [(usize, f64, f64); 3] = [(2, 1.0, 0.5), (0, -1.0, 1.0), (1, 1.0, -0.25)];
+
+fn segment_config() -> SegmentConfig {
+    let mut config = SegmentConfig::robot("paper").unwrap();
+    config.servos = MOUNTING
+        .iter()
+        .map(|&(joint, direction, zero)| ServoConfig {
+            direction,
+            zero_offset_rad: zero,
+            ..ServoConfig::robot_axis(joint)
+        })
+        .collect();
+    config
+}
+
+/// The `[drive]` table for the rig on `interface`: axis 0 (joint 0) found by its identity, the
+/// others by position; frames time out after `frame_timeout_s`, the drives' watchdog is short.
+fn drive_table(interface: &str, frame_timeout_s: f64) -> String {
+    format!(
+        r#"[drive]
+kind = "ethercat"
+interface = "{interface}"
+frame_timeout_s = {frame_timeout_s}
+watchdog_s = 0.05
+
+[[drive.axes]]
+joint = 0
+identity = {{ vendor_id = 0x0E51, product_code = 0x0402, serial = 1 }}
+direction = -1
+zero_offset_rad = 1.0
+
+[[drive.axes]]
+joint = 1
+position = 2
+zero_offset_rad = -0.25
+
+[[drive.axes]]
+joint = 2
+position = 0
+zero_offset_rad = 0.5
+"#
+    )
+}
+
+struct Rig {
+    link: Link,
+    segment: RunningSegment,
+    dir: tempfile::TempDir,
+}
+
+/// A rig whose master waits `frame_timeout_s` for a frame: generous (20 ms) where a loaded VM
+/// must not lose one, two periods where lost frames are the point (three in a row then make the
+/// communication fault within the loop's 20 ms feedback watchdog).
+fn rig_with(frame_timeout_s: f64) -> Rig {
+    let link = Link::create().unwrap_or_else(|e| panic!("{e:#}"));
+    let segment = RunningSegment::spawn(&link.segment, Some(link.netns_path()), &segment_config())
+        .unwrap_or_else(|e| panic!("{e:#}"));
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("rig.toml"),
+        drive_table(&link.master, frame_timeout_s),
+    )
+    .unwrap();
+    Rig { link, segment, dir }
+}
+
+fn rig() -> Rig {
+    rig_with(0.02)
+}
+
+impl Rig {
+    fn serve(&self) -> ServerProcess {
+        ServerProcess::start_with(
+            self.dir.path(),
+            &["--config", "rig.toml"],
+            std::process::Stdio::inherit(),
+        )
+    }
+
+    /// Every drive applies no torque.
+    fn torque_off(&self) -> bool {
+        (0..3).all(|p| self.segment.stats.applied_nm(p) == 0.0)
+    }
+}
+
+fn state(server: &ServerProcess) -> serde_json::Value {
+    let (status, body) = server.http("GET", "/api/state", None, None);
+    assert_eq!(status, 200, "{body}");
+    json(&body)
+}
+
+/// Wait until `pred` holds of the state (or fail with the last state).
+fn wait_state(
+    server: &ServerProcess,
+    what: &str,
+    max: Duration,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let started = Instant::now();
+    loop {
+        let s = state(server);
+        if pred(&s) {
+            return s;
+        }
+        assert!(
+            started.elapsed() < max,
+            "{what}: not within {max:?}; state: mode {} fault {} drive {}",
+            s["mode"],
+            s["fault"],
+            s["drive"]
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn motion(server: &ServerProcess, lease: &str, action: &str) -> (u16, String) {
+    server.http("POST", &format!("/api/motion/{action}"), Some(lease), None)
+}
+
+/// A run's cycles: the trajectory time in periods, the tracking error's norm [m], and whether
+/// the loop woke late (over 0.5 ms).
+fn run_cycles(server: &ServerProcess, manifest: &serde_json::Value) -> Vec<(i64, f64, bool)> {
+    let id = manifest["id"].as_str().unwrap();
+    let text = std::fs::read_to_string(server.runs_dir.join(id).join("samples.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (t, ex, ey, late) = (col("t"), col("ex"), col("ey"), col("period_error_us"));
+    let period_s = manifest["configuration"]["runtime"]["period_s"]
+        .as_f64()
+        .unwrap();
+    lines
+        .map(|l| {
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|v| v.parse().unwrap_or(f64::NAN))
+                .collect();
+            let error = f[ex].hypot(f[ey]);
+            assert!(error.is_finite(), "{id}: a non-finite error");
+            (
+                (f[t] / period_s).round() as i64,
+                error,
+                f[late].abs() > 500.0,
+            )
+        })
+        .collect()
+}
+
+/// The RMS of the tracking error's norm of two runs of one trajectory over their common quiet
+/// cycles [m], and the share of cycles left out. This VM stalls for tens of milliseconds at
+/// times; the plant behind the bus runs in real time and moves on through a stall while the
+/// simulated robot waits for it, so a stall costs the two runs differently. Cycles from 2
+/// before a late wake-up in either run to 25 after it (the error's recovery) are left out of
+/// both, so that both RMS are over the same stretch of the path: what is compared is the
+/// tracking, not the host.
+fn quiet_rms(a: &[(i64, f64, bool)], b: &[(i64, f64, bool)]) -> (f64, f64, f64) {
+    use std::collections::{BTreeMap, BTreeSet};
+    let mut stalled = BTreeSet::new();
+    for &(t, _, late) in a.iter().chain(b) {
+        if late {
+            stalled.extend(t - 2..=t + 25);
+        }
+    }
+    let b: BTreeMap<i64, f64> = b.iter().map(|&(t, e, _)| (t, e)).collect();
+    let common: Vec<(f64, f64)> = a
+        .iter()
+        .filter_map(|&(t, e, _)| b.get(&t).map(|&eb| (t, e, eb)))
+        .filter(|(t, _, _)| !stalled.contains(t))
+        .map(|(_, e, eb)| (e, eb))
+        .collect();
+    let rms = |f: fn(&(f64, f64)) -> f64| {
+        (common.iter().map(|c| f(c).powi(2)).sum::<f64>() / common.len() as f64).sqrt()
+    };
+    (
+        rms(|c| c.0),
+        rms(|c| c.1),
+        1.0 - common.len() as f64 / a.len().max(b.len()) as f64,
+    )
+}
+
+#[test]
+fn drive_scan_lists_three_cia402_drives_with_identity_modes_and_pdos() {
+    let rig = rig();
+    let out = trident_tests::trident_ok(
+        rig.dir.path(),
+        &["drive", "scan", "--interface", &rig.link.master, "--json"],
+    );
+    let slaves: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let slaves = slaves.as_array().unwrap();
+    assert_eq!(slaves.len(), 3, "{out}");
+    for (position, (joint, _, _)) in MOUNTING.iter().enumerate() {
+        let s = &slaves[position];
+        assert_eq!(s["position"], position);
+        assert_eq!(s["identity"]["vendor_id"], 0x0E51);
+        assert_eq!(s["identity"]["product_code"], 0x0402);
+        assert_eq!(s["identity"]["serial"], joint + 1, "{s}");
+        assert_eq!(s["device_type"], 0x0002_0192);
+        assert_eq!(s["cst"], true);
+        assert_eq!(s["distributed_clocks"], true);
+        assert_eq!(s["name"], format!("Trident sim servo {}", joint + 1));
+        // The vendor's default mapping, before Trident maps its own.
+        assert_eq!(s["rx_pdos"][0]["index"], 0x1600, "{s}");
+        assert_eq!(s["rx_pdos"][0]["entries"][0]["index"], 0x6040);
+        assert_eq!(s["tx_pdos"][0]["entries"][1]["index"], 0x6064);
+    }
+    let table = trident_tests::trident_ok(
+        rig.dir.path(),
+        &["drive", "scan", "--interface", &rig.link.master],
+    );
+    assert!(table.starts_with("3 slaves"), "{table}");
+    assert!(table.contains("modes:pp,pv,hm,csp,csv,cst"), "{table}");
+}
+
+#[test]
+fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
+    let rig = rig();
+    let server = rig.serve();
+    let s = wait_state(&server, "switch on disabled", Duration::from_secs(2), |s| {
+        s["drive"]["axes"][2]["state"] == "switch-on-disabled"
+    });
+    assert_eq!(s["drive"]["kind"], "ethercat");
+    let axes = s["drive"]["axes"].as_array().unwrap();
+    assert_eq!(axes.len(), 3);
+    for (position, (joint, _, _)) in MOUNTING.iter().enumerate() {
+        assert_eq!(axes[position]["joint"], *joint as u64, "{}", s["drive"]);
+        assert_eq!(
+            axes[position]["state"], "switch-on-disabled",
+            "{}",
+            s["drive"]
+        );
+    }
+    start_circle(&server, PAPER_CIRCLE);
+    let s = wait_state(&server, "operation enabled", Duration::from_secs(5), |s| {
+        s["drive"]["axes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|a| a["state"] == "operation-enabled")
+    });
+    assert!(s["drive"]["axes"][0]["statusword"].as_u64().unwrap() & 0x6F == 0x27);
+    let ecat = wait_for_complete_run(&server, Duration::from_secs(30));
+    assert_eq!(
+        ecat["end_reason"], "enabled",
+        "the run ended as completed runs do: {ecat}"
+    );
+    let samples = ecat["samples"].as_f64().unwrap();
+    // Every cycle of the run exchanged with the right working counter: none lost, none wrong.
+    let frames = metric(&server, "trident_bus_frames_total");
+    assert!(
+        frames >= samples,
+        "{frames} exchanges for {samples} samples"
+    );
+    assert_eq!(
+        metric(&server, "trident_bus_working_counter_errors_total"),
+        0.0
+    );
+    assert_eq!(metric(&server, "trident_bus_lost_frames_total"), 0.0);
+    assert_eq!(metric(&server, "trident_bus_state_errors_total"), 0.0);
+    assert_eq!(
+        metric(&server, "trident_drive_errors_total{call=\"write\"}"),
+        0.0
+    );
+    let ecat_cycles = run_cycles(&server, &ecat);
+    drop(server);
+
+    // The same run on the simulated robot, same plant preset.
+    let sim_dir = tempfile::tempdir().unwrap();
+    let sim = ServerProcess::start(sim_dir.path());
+    start_circle(&sim, PAPER_CIRCLE);
+    let reference = wait_for_complete_run(&sim, Duration::from_secs(30));
+    let (e, r, left_out) = quiet_rms(&ecat_cycles, &run_cycles(&sim, &reference));
+    eprintln!(
+        "paper circle, NCT parameters 1: RMS tracking error {e:.3e} m on EtherCAT, {r:.3e} m on \
+         SimDrive ({:.0} % of cycles left out as stalls)",
+        100.0 * left_out
+    );
+    assert!(
+        left_out < 0.8,
+        "this machine stalled through most of the run: too little to compare"
+    );
+    assert!(
+        (e - r).abs() <= 0.10 * r,
+        "EtherCAT {e:.3e} m vs SimDrive {r:.3e} m: more than 10 % apart"
+    );
+}
+
+#[test]
+fn injected_bus_and_drive_faults_take_torque_off_and_reset_re_enables() {
+    let rig = rig_with(0.004);
+    let server = rig.serve();
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    let enable = |why: &str| {
+        let (status, body) = motion(&server, &lease, "enable");
+        assert_eq!(status, 200, "enable after {why}: {body}");
+        wait_state(
+            &server,
+            &format!("enabled after {why}"),
+            Duration::from_secs(3),
+            |s| s["mode"] == "enabled",
+        );
+    };
+    let reset = |why: &str| {
+        let (status, body) = motion(&server, &lease, "reset");
+        assert_eq!(status, 200, "reset after {why}: {body}");
+        wait_state(
+            &server,
+            &format!("disabled after resetting {why}"),
+            Duration::from_secs(3),
+            |s| s["mode"] == "disabled" && s["fault"].is_null(),
+        );
+    };
+    let faulted = |why: &str, kind: &str| -> serde_json::Value {
+        let s = wait_state(&server, why, Duration::from_secs(5), |s| s["fault"] == kind);
+        // Torque off at the drives themselves (the controlword or their own watchdog).
+        let started = Instant::now();
+        while !rig.torque_off() {
+            assert!(
+                started.elapsed() < Duration::from_secs(1),
+                "{why}: torque still on"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        s
+    };
+    let faults = &rig.segment.faults;
+    enable("start-up");
+
+    // 1. A drive in fault: the drive fault, its axis, its code and the code's meaning.
+    faults.fault_axis(1, 0x2310);
+    let s = faulted("axis 1 in fault", "drive");
+    let axis = &s["drive"]["axes"][1];
+    assert_eq!(axis["error_code"], 0x2310, "{}", s["drive"]);
+    assert_eq!(axis["error_text"], "continuous over-current");
+    let detail = s["drive"]["fault_detail"].as_str().unwrap();
+    assert!(
+        detail.contains("axis 1 (joint 0)") && detail.contains("0x2310"),
+        "{detail}"
+    );
+    reset("a drive fault");
+    enable("a drive fault");
+
+    // 2. Lost frames: the communication fault after `limits.max_consecutive_drive_errors`.
+    let dropped = rig.segment.stats.dropped.load(Ordering::Acquire);
+    faults.drop_frames(40);
+    faulted("lost frames", "communication");
+    assert!(metric(&server, "trident_bus_lost_frames_total") >= 3.0);
+    // The burst runs its course (the loop keeps exchanging in fault) before the reset.
+    let started = Instant::now();
+    while rig.segment.stats.dropped.load(Ordering::Acquire) < dropped + 40 {
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "the frames stopped coming"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    reset("lost frames");
+    enable("lost frames");
+
+    // 3. Corrupted frames: the working counter is wrong.
+    faults.corrupt_frames(10);
+    faulted("corrupted frames", "communication");
+    assert!(metric(&server, "trident_bus_working_counter_errors_total") >= 3.0);
+    reset("corrupted frames");
+    enable("corrupted frames");
+
+    // 4. The cable pulled: the communication fault, and the drives' own watchdog takes torque
+    //    off on their side.
+    rig.link.set_up(false).unwrap();
+    faulted("the link down", "communication");
+    rig.link.set_up(true).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    reset("the link down");
+    enable("the link down");
+
+    // 5. A refused transition: enabling times out naming the axis and where it is stuck.
+    let (status, body) = motion(&server, &lease, "disable");
+    assert_eq!(status, 200, "{body}");
+    faults.refuse_state(2, Some(State402::SwitchedOn));
+    let (status, body) = motion(&server, &lease, "enable");
+    assert_eq!(status, 200, "{body}");
+    let s = faulted("a refused transition", "enable-timeout");
+    let detail = s["drive"]["fault_detail"].as_str().unwrap();
+    assert!(
+        detail.contains("axis 2 (joint 1) stuck in ready-to-switch-on"),
+        "{detail}"
+    );
+    faults.refuse_state(2, None);
+    reset("a refused transition");
+    enable("a refused transition");
+
+    // 6. A frozen axis during motion: the feedback stops matching the motion.
+    start_circle_on(&server, &lease);
+    std::thread::sleep(Duration::from_millis(300));
+    faults.freeze_axis(0, true);
+    let s = faulted("a frozen axis", "communication");
+    let detail = s["drive"]["fault_detail"].as_str().unwrap();
+    assert!(
+        detail.contains("axis 0 (joint 2): inputs frozen"),
+        "{detail}"
+    );
+    let started = Instant::now();
+    while !rig.torque_off() {
+        assert!(
+            started.elapsed() < Duration::from_secs(2),
+            "frozen axis: torque still on"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    faults.freeze_axis(0, false);
+    reset("a frozen axis");
+    enable("a frozen axis");
+    assert_eq!(
+        rig.segment.stats.controlword[0].load(Ordering::Acquire) & 0x0F,
+        0x0F,
+        "enabled again"
+    );
+}
+
+fn start_circle_on(server: &ServerProcess, lease: &str) {
+    let (status, body) = server.http("POST", "/api/trajectory", Some(lease), Some(PAPER_CIRCLE));
+    assert_eq!(status, 200, "{body}");
+    let (status, body) = server.http("POST", "/api/motion/start", Some(lease), None);
+    assert_eq!(status, 200, "{body}");
+}
