@@ -179,6 +179,7 @@ async function pollState() {
     const alarm = $('alarm');
     alarm.hidden = !s.alarms || s.alarms.length === 0;
     alarm.textContent = alarm.hidden ? '' : `alarm: ${s.alarms.map((a) => a.message).join('; ')}`;
+    showDrive(s.drive);
     if (!app.ws || app.ws.readyState !== WebSocket.OPEN) {
       setMode(s.mode, s.fault);
       $('gains-version').textContent = s.gains_version ?? '—';
@@ -188,6 +189,32 @@ async function pollState() {
   }
 }
 setInterval(pollState, 1000);
+
+const hex4 = (v) => `0x${v.toString(16).padStart(4, '0')}`;
+
+// The drive's axes (CiA 402 state, statusword, torque, error code with its meaning) and bus.
+function showDrive(d) {
+  if (!d) return;
+  $('drive-name').textContent = d.name;
+  const body = $('drive-axes');
+  body.replaceChildren(...d.axes.map((a) => {
+    const tr = document.createElement('tr');
+    tr.className = a.state === 'fault' || a.state === 'fault-reaction-active' ? 'fault' : a.state === 'operation-enabled' ? 'enabled' : '';
+    const error = a.error_code ? `${hex4(a.error_code)} ${a.error_text}` : '—';
+    for (const text of [a.axis, a.joint, a.state, hex4(a.statusword), a.torque_actual_nm.toFixed(2), error]) {
+      const td = document.createElement('td');
+      td.textContent = text;
+      tr.append(td);
+    }
+    return tr;
+  }));
+  const b = d.bus;
+  $('drive-bus').textContent = b
+    ? `bus: ${b.frames} frames, ${b.working_counter_errors} working-counter errors, ${b.lost_frames} lost, ` +
+      `exchange mean ${b.frames ? (1e6 * b.exchange_s_sum / b.frames).toFixed(0) : '—'} µs, max ${(1e6 * b.exchange_s_max).toFixed(0)} µs`
+    : '';
+  $('drive-fault').textContent = d.fault_detail ?? '';
+}
 
 function setConnection(on, text) {
   const el = $('connection');

@@ -130,6 +130,24 @@ try {
     await shot(page, '02-running-ct.png');
   });
 
+  await check('the drive panel shows each axis in CiA 402 terms while the robot runs', async () => {
+    const axes = page.getByRole('table', { name: 'Drive axes' });
+    await axes.locator('tbody tr').nth(2).waitFor({ timeout: 3000 });
+    await axes.locator('tbody tr', { hasText: 'operation-enabled' }).nth(2).waitFor({ timeout: 3000 });
+    const rows = await axes.locator('tbody tr').allInnerTexts();
+    assert.equal(rows.length, 3);
+    for (const [i, row] of rows.entries()) {
+      const cells = row.split('\t');
+      assert.equal(cells[0], String(i), row);
+      assert.equal(cells[2], 'operation-enabled', row);
+      assert.equal(cells[3], '0x0237', row);
+      assert.match(cells[4], /^-?\d+\.\d\d$/, row);
+      assert.equal(cells[5], '—', row);
+    }
+    assert.match(await page.locator('#drive-name').innerText(), /simulated/i);
+    await page.locator('#drive-panel').screenshot({ path: join(shots, '02b-drive-panel.png') });
+  });
+
   await check('switch to NCT with the paper\'s parameters 1 mid-way; the gains version changes', async () => {
     await page.getByLabel('Controller').selectOption('nct');
     assert.equal(await page.getByLabel('kp', { exact: true }).inputValue(), '2400');
