@@ -232,9 +232,21 @@ pub struct Exchange {
     pub dc_system_time_ns: Option<u64>,
 }
 
-fn timeouts(config: &DriveConfig) -> Timeouts {
+/// How the main device waits and retries: cyclic (`retries` 0, the configured frame timeout)
+/// or a one-off look at the bus (`scan`: retried, and patient on a loaded machine).
+#[derive(Debug, Clone, Copy)]
+enum Use {
+    Cyclic,
+    Scan,
+}
+
+fn timeouts(config: &DriveConfig, what: Use) -> Timeouts {
+    let pdu_s = match what {
+        Use::Cyclic => config.frame_timeout_s,
+        Use::Scan => config.frame_timeout_s.max(0.05),
+    };
     Timeouts {
-        pdu: Duration::from_secs_f64(config.frame_timeout_s),
+        pdu: Duration::from_secs_f64(pdu_s),
         state_transition: Duration::from_secs(5),
         wait_loop_delay: Duration::from_millis(1),
         mailbox_echo: Duration::from_millis(200),
@@ -246,6 +258,7 @@ fn timeouts(config: &DriveConfig) -> Timeouts {
 fn open(
     interface: &str,
     config: &DriveConfig,
+    what: Use,
 ) -> Result<(Arc<MainDevice<'static>>, TxRx), BusError> {
     // One storage per bus brought up, for the process's life (a few tens of KiB): ethercrab
     // needs it 'static, and a server brings its bus up once.
@@ -258,7 +271,7 @@ fn open(
         interface: interface.into(),
         reason: if e.kind() == std::io::ErrorKind::PermissionDenied {
             "permission denied: raw sockets need root or CAP_NET_RAW (e.g. `sudo setcap \
-             cap_net_raw,cap_net_admin+ep $(command -v trident)`)"
+             cap_net_raw+ep $(command -v trident)`)"
                 .into()
         } else {
             e.to_string()
@@ -266,13 +279,16 @@ fn open(
     })?;
     let maindevice = Arc::new(MainDevice::new(
         pdu_loop,
-        timeouts(config),
+        timeouts(config, what),
         MainDeviceConfig {
             dc_static_sync_iterations: 1000,
             // A cyclic frame is never sent again: a lost one is counted, and the next cycle
             // sends fresh outputs (a retry would hold the loop for a whole frame timeout more).
             // Bring-up retries as a whole instead (`drive.startup_attempts`).
-            retry_behaviour: RetryBehaviour::None,
+            retry_behaviour: match what {
+                Use::Cyclic => RetryBehaviour::None,
+                Use::Scan => RetryBehaviour::Count(3),
+            },
         },
     ));
     Ok((maindevice, txrx))
@@ -418,7 +434,7 @@ impl Bus {
     /// off (controlwords 0 until the drive is enabled).
     pub fn start(config: &DriveConfig, period_s: f64) -> Result<Self, BusError> {
         let interface = config.interface.clone().unwrap_or_default();
-        let (md, txrx) = open(&interface, config)?;
+        let (md, txrx) = open(&interface, config, Use::Cyclic)?;
         let mut bus = Bus {
             maindevice: Some(md.clone()),
             group: None,
@@ -795,7 +811,7 @@ async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 /// is left in INIT.
 pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
     let interface = config.interface.clone().unwrap_or_default();
-    let (md, txrx) = open(&interface, config)?;
+    let (md, txrx) = open(&interface, config, Use::Scan)?;
     let mut bus = Bus {
         maindevice: Some(md.clone()),
         group: None,

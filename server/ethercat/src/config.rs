@@ -113,8 +113,8 @@ pub struct DriveConfig {
     /// Report the drives' velocity actual (0x606C, in increments per second) as joint rates;
     /// otherwise the loop differentiates the positions.
     pub use_velocity_actual: bool,
-    /// Carry each position forward to the time of the read with the rate between the last two
-    /// exchanges (the feedback is one exchange old: see `trident_ethercat::drive`).
+    /// Carry each position forward from its latch to the cycle's deadline through the last three
+    /// latches (the feedback is about a period old: see `trident_ethercat::drive`).
     pub extrapolate_feedback: bool,
     /// Bring-up attempts before `serve` gives up (a bus that answers late on a loaded machine).
     pub startup_attempts: u32,

@@ -13,6 +13,11 @@
 //! the `read` that first returns it, so a lost frame leaves it unchanged and the loop's
 //! feedback watchdog sees it.
 //!
+//! With distributed clocks, start-up measures where SYNC0 falls and offers the loop a deadline
+//! anchor ([`Drive::deadline_anchor`]) [`DEADLINE_AFTER_SYNC0`] of a period after a pulse: the
+//! frame then has most of the period to reach the drives before the pulse that applies its
+//! torque. Keeping the loop on the DC clock over hours (the clocks drift) is not done here.
+//!
 //! With `drive.extrapolate_feedback` (the default), `read` carries each position forward over
 //! the feedback's age (from its latch to the cycle's scheduled start, bounded at three periods)
 //! through the last three latches ([`FeedbackPredictor`]): the controller then compares the
@@ -54,7 +59,7 @@ const DC_OFFSET_CREEP_NS: i64 = 100;
 /// has most of a period to reach the drives before the next pulse applies its torque, about a
 /// period after it was computed (the delay the simulated robot's plant models), and the
 /// feedback the next cycle reads was latched only this long before it.
-const DEADLINE_AFTER_SYNC0: f64 = 0.1;
+pub const DEADLINE_AFTER_SYNC0: f64 = 0.1;
 
 /// How long a fault reset may take before the fault shows again [s]: a drive's fault reaction
 /// (braking, then "fault") comes first, and the reset edge counts only in "fault".

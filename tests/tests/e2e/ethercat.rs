@@ -229,8 +229,17 @@ fn drive_scan_lists_three_cia402_drives_with_identity_modes_and_pdos() {
     assert!(table.contains("modes:pp,pv,hm,csp,csv,cst"), "{table}");
 }
 
-#[test]
-fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
+/// The tests that run the loop on the bus take turns: two real-time plants and two loops at
+/// once on a 2-core machine would measure the machine.
+static BUS_TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn bus_turn() -> std::sync::MutexGuard<'static, ()> {
+    BUS_TURN.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The paper circle on the bus: checks the drives' states and that every exchange of the run was
+/// good; returns its cycles.
+fn circle_on_the_bus() -> Vec<(i64, f64, bool)> {
     let rig = rig();
     let server = rig.serve();
     let s = wait_state(&server, "switch on disabled", Duration::from_secs(2), |s| {
@@ -268,33 +277,50 @@ fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
         frames >= samples,
         "{frames} exchanges for {samples} samples"
     );
-    assert_eq!(
-        metric(&server, "trident_bus_working_counter_errors_total"),
-        0.0
-    );
-    assert_eq!(metric(&server, "trident_bus_lost_frames_total"), 0.0);
-    assert_eq!(metric(&server, "trident_bus_state_errors_total"), 0.0);
-    assert_eq!(
-        metric(&server, "trident_drive_errors_total{call=\"write\"}"),
-        0.0
-    );
-    let ecat_cycles = run_cycles(&server, &ecat);
-    drop(server);
+    for counter in [
+        "trident_bus_working_counter_errors_total",
+        "trident_bus_lost_frames_total",
+        "trident_bus_state_errors_total",
+        "trident_drive_errors_total{call=\"write\"}",
+    ] {
+        assert_eq!(metric(&server, counter), 0.0, "{counter}");
+    }
+    run_cycles(&server, &ecat)
+}
 
-    // The same run on the simulated robot, same plant preset.
-    let sim_dir = tempfile::tempdir().unwrap();
-    let sim = ServerProcess::start(sim_dir.path());
+/// The same run on the simulated robot (same plant preset); its cycles.
+fn circle_on_sim_drive() -> Vec<(i64, f64, bool)> {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = ServerProcess::start(dir.path());
     start_circle(&sim, PAPER_CIRCLE);
     let reference = wait_for_complete_run(&sim, Duration::from_secs(30));
-    let (e, r, left_out) = quiet_rms(&ecat_cycles, &run_cycles(&sim, &reference));
-    eprintln!(
-        "paper circle, NCT parameters 1: RMS tracking error {e:.3e} m on EtherCAT, {r:.3e} m on \
-         SimDrive ({:.0} % of cycles left out as stalls)",
-        100.0 * left_out
-    );
+    run_cycles(&sim, &reference)
+}
+
+#[test]
+fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
+    let _turn = bus_turn();
+    // Up to three pairs of runs: a pair where this machine stalled through half the cycles or
+    // more is run again (the comparison then takes the quietest pair).
+    let mut best: Option<(f64, f64, f64)> = None;
+    for attempt in 1..=3 {
+        let (e, r, left_out) = quiet_rms(&circle_on_the_bus(), &circle_on_sim_drive());
+        eprintln!(
+            "paper circle, NCT parameters 1, pair {attempt}: RMS tracking error {e:.3e} m on \
+             EtherCAT, {r:.3e} m on SimDrive ({:.0} % of cycles left out as stalls)",
+            100.0 * left_out
+        );
+        if best.is_none_or(|b| left_out < b.2) {
+            best = Some((e, r, left_out));
+        }
+        if left_out < 0.5 {
+            break;
+        }
+    }
+    let (e, r, left_out) = best.unwrap();
     assert!(
         left_out < 0.8,
-        "this machine stalled through most of the run: too little to compare"
+        "this machine stalled through most of every run: too little to compare"
     );
     assert!(
         (e - r).abs() <= 0.10 * r,
@@ -304,6 +330,7 @@ fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
 
 #[test]
 fn injected_bus_and_drive_faults_take_torque_off_and_reset_re_enables() {
+    let _turn = bus_turn();
     let rig = rig_with(0.004);
     let server = rig.serve();
     let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
@@ -441,4 +468,24 @@ fn start_circle_on(server: &ServerProcess, lease: &str) {
     assert_eq!(status, 200, "{body}");
     let (status, body) = server.http("POST", "/api/motion/start", Some(lease), None);
     assert_eq!(status, 200, "{body}");
+}
+
+/// Without CAP_NET_RAW (root with it dropped from the bounding set, by util-linux's setpriv),
+/// the master says what it needs instead of failing obscurely.
+#[test]
+fn without_cap_net_raw_the_master_says_what_it_needs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new("setpriv")
+        .args(["--bounding-set", "-net_raw", "--"])
+        .arg(trident_tests::trident_bin())
+        .args(["drive", "scan", "--interface", "lo"])
+        .current_dir(dir.path())
+        .output()
+        .expect("setpriv (util-linux) runs trident without CAP_NET_RAW");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("raw sockets need root or CAP_NET_RAW") && stderr.contains("setcap"),
+        "{stderr}"
+    );
 }
