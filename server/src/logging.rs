@@ -1,7 +1,7 @@
 //! The server's log: `tracing` events to standard error, human-readable by default or one JSON
-//! object per line (`--log-format json`) for log collectors. `RUST_LOG` filters it
-//! (default `info`). The control thread never logs: what it has to say travels as events in
-//! its ring and is logged here, on other threads.
+//! object per line (`--log-format json`) for log collectors. `RUST_LOG` filters it (default
+//! `info`, without ethercrab's line per late frame). The control thread never logs: what it has
+//! to say travels as events in its ring and is logged here, on other threads.
 
 use std::str::FromStr;
 
@@ -30,7 +30,10 @@ impl FromStr for LogFormat {
 
 /// Install the global subscriber (once; later calls keep the first).
 pub fn init(format: LogFormat) {
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    // ethercrab logs each frame that comes back after its timeout at ERROR; Trident counts them
+    // (`trident_bus_late_frames_total`) instead of printing a line per frame.
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new("info,ethercrab::pdu_loop::frame_element=off"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -22,7 +22,7 @@ pub const PLANT_FAILURE_CODE: u16 = 0xFF01;
 /// How the segment is built.
 #[derive(Debug, Clone)]
 pub struct SegmentConfig {
-    /// The drives in bus order.
+    /// The drives in bus order (one to three).
     pub servos: Vec<ServoConfig>,
     /// The robot.
     pub robot: RobotDescription,
@@ -162,7 +162,12 @@ pub struct Segment {
 impl Segment {
     /// A segment at rest at the robot's home position.
     pub fn new(config: &SegmentConfig) -> anyhow::Result<Self> {
-        anyhow::ensure!(config.servos.len() == 3, "a segment has three drives");
+        // Fewer than three: a bus short of a drive (the master must refuse it); a joint with no
+        // drive gets no torque.
+        anyhow::ensure!(
+            (1..=3).contains(&config.servos.len()),
+            "a segment has one to three drives"
+        );
         let plant_config = config.plant.clone();
         let home = Vector2::from(config.robot.home_m);
         let plant = Plant::new(&config.robot, &plant_config, config.period_s, home)?;

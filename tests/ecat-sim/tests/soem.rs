@@ -21,7 +21,10 @@ fn soem_python() -> String {
         .args(["-c", "import pysoem"])
         .status()
         .is_ok_and(|s| s.success());
-    assert!(ok, "{python} cannot import pysoem (pip install pysoem==1.1.13)");
+    assert!(
+        ok,
+        "{python} cannot import pysoem (pip install pysoem==1.1.13)"
+    );
     python
 }
 
@@ -48,7 +51,11 @@ fn soem_configures_maps_and_enables_the_three_drives() {
         assert_eq!(s["product_code"], 0x0402, "{s}");
         assert_eq!(s["serial"], i + 1, "{s}");
         assert_eq!(s["device_type"], 0x0002_0192, "{s}");
-        assert_ne!(s["modes"].as_u64().unwrap() & (1 << 9), 0, "CST among the modes: {s}");
+        assert_ne!(
+            s["modes"].as_u64().unwrap() & (1 << 9),
+            0,
+            "CST among the modes: {s}"
+        );
     }
     // 3 × (5 output + 15 input bytes); an LRW counts 3 per drive that reads and writes.
     assert_eq!(report["io_bytes"], 60, "{report}");

@@ -70,15 +70,18 @@ struct Rig {
 /// must not lose one, two periods where lost frames are the point (three in a row then make the
 /// communication fault within the loop's 20 ms feedback watchdog).
 fn rig_with(frame_timeout_s: f64) -> Rig {
+    rig_of(segment_config(), |interface| {
+        drive_table(interface, frame_timeout_s)
+    })
+}
+
+/// A rig of `segment` with the `[drive]` table `table` writes for the master's interface.
+fn rig_of(segment: SegmentConfig, table: impl Fn(&str) -> String) -> Rig {
     let link = Link::create().unwrap_or_else(|e| panic!("{e:#}"));
-    let segment = RunningSegment::spawn(&link.segment, Some(link.netns_path()), &segment_config())
+    let segment = RunningSegment::spawn(&link.segment, Some(link.netns_path()), &segment)
         .unwrap_or_else(|e| panic!("{e:#}"));
     let dir = tempfile::tempdir().unwrap();
-    std::fs::write(
-        dir.path().join("rig.toml"),
-        drive_table(&link.master, frame_timeout_s),
-    )
-    .unwrap();
+    std::fs::write(dir.path().join("rig.toml"), table(&link.master)).unwrap();
     Rig { link, segment, dir }
 }
 
@@ -487,5 +490,100 @@ fn without_cap_net_raw_the_master_says_what_it_needs() {
     assert!(
         stderr.contains("raw sockets need root or CAP_NET_RAW") && stderr.contains("setcap"),
         "{stderr}"
+    );
+}
+
+/// `trident serve` on a bus that is not the configured one: it must exit (within a bound far
+/// above its bring-up), with the reason on stderr.
+fn serve_refusal(rig: &Rig) -> String {
+    let mut child = std::process::Command::new(trident_tests::trident_bin())
+        .args(["serve", "--listen", "127.0.0.1:0", "--config", "rig.toml"])
+        .current_dir(rig.dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if started.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("serve started on a bus that is not the configured one");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success(), "{stderr}");
+    stderr
+}
+
+#[test]
+fn serve_refuses_a_bus_that_is_not_the_configured_one() {
+    let _turn = bus_turn();
+    let table = |interface: &str| drive_table(interface, 0.02);
+
+    // A drive without cyclic synchronous torque (pp, pv, csp only).
+    let mut segment = segment_config();
+    segment.servos[1].supported_modes = 0b1000_0011;
+    let e = serve_refusal(&rig_of(segment, table));
+    assert!(
+        e.contains("bus position 1") && e.contains("does not offer cyclic synchronous torque"),
+        "{e}"
+    );
+
+    // An identity that is not the configured one (the table wants serial 1 for joint 0).
+    let mut segment = segment_config();
+    segment.servos[1].identity.serial = 7;
+    let e = serve_refusal(&rig_of(segment, table));
+    assert!(
+        e.contains("axis 0: no drive on the bus has vendor") && e.contains("serial 1"),
+        "{e}"
+    );
+
+    // Two drives where three are configured.
+    let mut segment = segment_config();
+    segment.servos.truncate(2);
+    let e = serve_refusal(&rig_of(segment, table));
+    assert!(
+        e.contains("found 2 EtherCAT slaves, the configuration has 3 axes"),
+        "{e}"
+    );
+
+    // A configured scaling the drive contradicts.
+    let e = serve_refusal(&rig_of(segment_config(), |interface| {
+        table(interface).replace(
+            "joint = 1\nposition = 2\n",
+            "joint = 1\nposition = 2\ngear_ratio = 100.0\n",
+        )
+    }));
+    assert!(e.contains("`drive.axes[1].gear_ratio` is 100"), "{e}");
+}
+
+#[test]
+fn drives_without_distributed_clocks_run_free_and_say_so() {
+    let _turn = bus_turn();
+    let mut segment = segment_config();
+    segment.servos[2].distributed_clocks = false;
+    let rig = rig_of(segment, |interface| drive_table(interface, 0.02));
+    let server = rig.serve();
+    let s = state(&server);
+    let details = s["drive"]["details"].to_string();
+    assert!(
+        details.contains("not supported by every drive (free run)"),
+        "{details}"
+    );
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    let (status, body) = motion(&server, &lease, "enable");
+    assert_eq!(status, 200, "{body}");
+    wait_state(
+        &server,
+        "enabled, free-running",
+        Duration::from_secs(3),
+        |s| s["mode"] == "enabled",
     );
 }
