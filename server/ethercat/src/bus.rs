@@ -433,9 +433,19 @@ impl Bus {
     /// Bring the bus on `config.interface` up to OP with the loop's `period_s`; torque stays
     /// off (controlwords 0 until the drive is enabled).
     pub fn start(config: &DriveConfig, period_s: f64) -> Result<Self, BusError> {
+        let (mut bus, md, interface) = Bus::open(config, Use::Cyclic)?;
+        futures_lite::future::block_on(bus.bring_up(&md, config, period_s, &interface))?;
+        Ok(bus)
+    }
+
+    /// The main device on `config.interface` with its TX/RX thread, nothing discovered yet.
+    fn open(
+        config: &DriveConfig,
+        what: Use,
+    ) -> Result<(Self, Arc<MainDevice<'static>>, String), BusError> {
         let interface = config.interface.clone().unwrap_or_default();
-        let (md, txrx) = open(&interface, config, Use::Cyclic)?;
-        let mut bus = Bus {
+        let (md, txrx) = open(&interface, config, what)?;
+        let bus = Bus {
             maindevice: Some(md.clone()),
             group: None,
             txrx: Some(txrx),
@@ -444,8 +454,7 @@ impl Bus {
             expected_wkc: 0,
             details: Vec::new(),
         };
-        futures_lite::future::block_on(bus.bring_up(&md, config, period_s, &interface))?;
-        Ok(bus)
+        Ok((bus, md, interface))
     }
 
     async fn bring_up(
@@ -810,17 +819,7 @@ async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 /// Discover the slaves on `config.interface` and read what `trident drive scan` shows; the bus
 /// is left in INIT.
 pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
-    let interface = config.interface.clone().unwrap_or_default();
-    let (md, txrx) = open(&interface, config, Use::Scan)?;
-    let mut bus = Bus {
-        maindevice: Some(md.clone()),
-        group: None,
-        txrx: Some(txrx),
-        axes: Vec::new(),
-        distributed_clocks: false,
-        expected_wkc: 0,
-        details: Vec::new(),
-    };
+    let (mut bus, md, interface) = Bus::open(config, Use::Scan)?;
     let reports = futures_lite::future::block_on(async {
         let group: Group<PreOp, NoDc> = md
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)

@@ -1,5 +1,12 @@
 //! The master against the simulated segment over a veth pair (root: the test creates the
-//! namespace and the pair).
+//! namespace and the pair). The master's cycle (`read`, then `write` with its exchange) neither
+//! allocates nor frees on the loop's thread: a counting global allocator, per thread, watches
+//! hundreds of cycles with the drives enabled and torques changing every cycle (the TX/RX and
+//! segment threads are not the control thread and are not counted).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::time::{Duration, Instant};
 
 use std::sync::atomic::Ordering;
 
@@ -8,6 +15,38 @@ use trident_ecat_sim::{Link, RunningSegment, SegmentConfig};
 use trident_ethercat::EthercatDrive;
 use trident_ethercat::config::{DriveConfig, DriveKind};
 use trident_runtime::{CycleTime, Drive, DriveFeedback, DriveState};
+
+struct Counting;
+
+thread_local! {
+    static CALLS: Cell<u64> = const { Cell::new(0) };
+}
+
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        CALLS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        CALLS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        CALLS.with(|c| c.set(c.get() + 1));
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn calls() -> u64 {
+    CALLS.with(|c| c.get())
+}
 
 fn setup() -> (Link, RunningSegment, DriveConfig) {
     let link = Link::create().expect("a veth pair");
@@ -77,4 +116,54 @@ fn the_master_brings_three_drives_up_and_enables_them() {
     assert_eq!(segment.stats.applied_nm(0), 0.0);
     assert_eq!(segment.stats.controlword[0].load(Ordering::Acquire), 0);
     drive.stop();
+}
+
+#[test]
+fn bus_cycles_neither_allocate_nor_free() {
+    // The counter counts.
+    let before = calls();
+    drop(std::hint::black_box(vec![0u8; 16]));
+    assert!(calls() >= before + 2);
+    let (_link, _segment, config) = setup();
+    let mut drive = EthercatDrive::new(config, 0.002, 30.0);
+    drive.start().expect("the bus comes up");
+    let epoch = Instant::now();
+    let mut feedback = DriveFeedback::default();
+    let mut cycle = |drive: &mut EthercatDrive, k: u64, torque: Vector3<f64>| {
+        let deadline = epoch + Duration::from_millis(2 * k);
+        std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
+        let now_ns = epoch.elapsed().as_nanos() as u64;
+        let time = CycleTime {
+            now_ns,
+            deadline_ns: 2_000_000 * k,
+            dt_s: 0.002,
+        };
+        drive.read(&time, &mut feedback).unwrap();
+        let _ = drive.write(&torque);
+        feedback.state
+    };
+    // Warm up and enable (the first cycles may grow buffers once).
+    drive.enable().unwrap();
+    let mut k = 0;
+    while cycle(&mut drive, k, Vector3::zeros()) != DriveState::Enabled {
+        k += 1;
+        assert!(k < 500, "the drives did not enable");
+    }
+    for _ in 0..50 {
+        k += 1;
+        cycle(&mut drive, k, Vector3::zeros());
+    }
+    let before = calls();
+    for i in 0..500 {
+        k += 1;
+        let t = (i as f64 * 0.01).sin();
+        cycle(&mut drive, k, Vector3::new(t, -t, 0.5 * t));
+    }
+    let counted = calls() - before;
+    let bus = drive.monitor().bus.snapshot();
+    drive.stop();
+    assert_eq!(
+        counted, 0,
+        "500 bus cycles made {counted} allocator calls on the loop's thread ({bus:?})"
+    );
 }
