@@ -10,6 +10,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::time::Instant;
 
 use crossbeam_queue::ArrayQueue;
 use nalgebra::{Vector2, Vector3};
@@ -27,7 +28,7 @@ use super::publish::Publisher;
 use super::ring::RingWriter;
 use super::sample::{Event, EventKind, FaultKind, Mode, Sample, flags};
 use super::supervisor::{Supervisor, Trip, Verdict};
-use super::timing::LoopStats;
+use super::timing::{LoopStats, Stage};
 
 /// Commands taken from the queue per cycle at most (the rest wait for the next cycle).
 pub const MAX_COMMANDS_PER_CYCLE: usize = 8;
@@ -453,9 +454,14 @@ impl ControlLoop {
 
     /// Read the drive and update the estimate; the read's result, the sample flags it sets and
     /// whether the estimate is usable.
-    fn sense(&mut self, time: &CycleTime) -> (Result<(), DriveError>, u32, bool) {
+    fn sense(
+        &mut self,
+        time: &CycleTime,
+        laps: &mut StageClock,
+    ) -> (Result<(), DriveError>, u32, bool) {
         let mut sample_flags = 0;
         let read = self.drive.read(time, &mut self.feedback);
+        laps.lap(self.stats(), Stage::DriveRead);
         if read.is_err() {
             self.stats()
                 .drive_read_errors
@@ -472,7 +478,9 @@ impl ControlLoop {
             rates_rad_s: self.feedback.rates_rad_s,
         };
         let mut estimate = Estimate::default();
-        match self.estimator.update(&reading, &mut estimate) {
+        let updated = self.estimator.update(&reading, &mut estimate);
+        laps.lap(self.stats(), Stage::Estimate);
+        match updated {
             Ok(()) if estimate.position_m.iter().all(|v| v.is_finite()) => {
                 self.estimate = estimate;
                 (read, sample_flags, true)
@@ -523,6 +531,7 @@ impl ControlLoop {
 
     /// One control cycle at `time`.
     pub fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming) {
+        let mut laps = StageClock::start();
         self.time_s += time.dt_s;
         self.take_stop_requests();
         for _ in 0..MAX_COMMANDS_PER_CYCLE {
@@ -531,17 +540,19 @@ impl ControlLoop {
                 None => break,
             }
         }
+        laps.lap(self.stats(), Stage::Commands);
         let mut sample_flags = 0;
         if timing.consecutive_overruns > 0 {
             sample_flags |= flags::OVERRUN;
         }
 
         // Read and estimate.
-        let (read, sensed_flags, estimate_ok) = self.sense(time);
+        let (read, sensed_flags, estimate_ok) = self.sense(time, &mut laps);
         sample_flags |= sensed_flags;
 
         // Supervise, then the reference.
         self.supervise(time, timing, estimate_ok);
+        laps.lap(self.stats(), Stage::Supervise);
         self.advance_motion(time.dt_s);
         if !self.supervisor.torque_on() && self.supervisor.mode != Mode::Enabling {
             // Torque off: the reference follows the robot so that enabling starts from here.
@@ -549,6 +560,7 @@ impl ControlLoop {
         }
         let reference = self.motion.reference();
         sample_flags |= self.motion.flags();
+        laps.lap(self.stats(), Stage::Motion);
 
         // Controller and limits.
         let measured = MeasuredState {
@@ -567,6 +579,8 @@ impl ControlLoop {
                 sample_flags |= flags::SATURATED[i];
             }
         }
+
+        laps.lap(self.stats(), Stage::Controller);
 
         // Write; a cycle whose read or write failed counts towards the communication fault.
         let written = self.drive.write(&torque);
@@ -589,6 +603,7 @@ impl ControlLoop {
         if self.supervisor.mode == Mode::Fault && self.supervisor.fault_stop {
             sample_flags |= flags::FAULT_STOP;
         }
+        laps.lap(self.stats(), Stage::DriveWrite);
 
         // Publish.
         self.publisher.publish(Sample {
@@ -620,5 +635,27 @@ impl ControlLoop {
             compute_s: timing.previous_compute_s,
             flags: sample_flags,
         });
+        laps.lap(self.stats(), Stage::Publish);
+    }
+}
+
+/// Times the cycle's stages into [`LoopStats::stages`]: one monotonic clock read per stage
+/// (a vDSO call, no allocation, no lock).
+struct StageClock {
+    last: Instant,
+}
+
+impl StageClock {
+    fn start() -> Self {
+        Self {
+            last: Instant::now(),
+        }
+    }
+
+    /// The time since the last lap goes to `stage`.
+    fn lap(&mut self, stats: &LoopStats, stage: Stage) {
+        let now = Instant::now();
+        stats.stages[stage as usize].record(now.duration_since(self.last).as_nanos() as u64);
+        self.last = now;
     }
 }

@@ -106,7 +106,7 @@ pub use sample::{Event, EventKind, FaultKind, Mode, Sample};
 pub use sim_drive::{FaultInjector, SimDrive};
 pub use sim_rig::SimRig;
 pub use stepper::Stepper;
-pub use timing::{LoopStats, StatsSnapshot};
+pub use timing::{LoopStats, Stage, StageQuantiles, StatsSnapshot};
 
 use command::StopRequests;
 use control_loop::LoopParts;

@@ -163,9 +163,100 @@ impl Histogram {
     }
 }
 
+/// The stages of one cycle, in order, each timed on its own (so that a tail of the compute
+/// time can be attributed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Stop requests and queued commands.
+    Commands = 0,
+    /// `Drive::read` (the simulated drive steps its plant here; a bus returns the last
+    /// exchange's inputs).
+    DriveRead = 1,
+    /// The estimator: kinematics, velocity, margins.
+    Estimate = 2,
+    /// The supervisor's checks and verdicts.
+    Supervise = 3,
+    /// The motion: path cursor, blend, jog, the reference.
+    Motion = 4,
+    /// The controller (and a transfer's previous one), the limits.
+    Controller = 5,
+    /// `Drive::write` (on a bus, the exchange), and the supervisor's count of failed cycles.
+    DriveWrite = 6,
+    /// The sample into the ring.
+    Publish = 7,
+}
+
+impl Stage {
+    /// Every stage, in cycle order.
+    pub const ALL: [Stage; 8] = [
+        Stage::Commands,
+        Stage::DriveRead,
+        Stage::Estimate,
+        Stage::Supervise,
+        Stage::Motion,
+        Stage::Controller,
+        Stage::DriveWrite,
+        Stage::Publish,
+    ];
+
+    /// The stage's name in reports (`snake_case`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Commands => "commands",
+            Stage::DriveRead => "drive_read",
+            Stage::Estimate => "estimate",
+            Stage::Supervise => "supervise",
+            Stage::Motion => "motion",
+            Stage::Controller => "controller",
+            Stage::DriveWrite => "drive_write",
+            Stage::Publish => "publish",
+        }
+    }
+}
+
+/// Per stage of the cycle, its time's quantiles [µs].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct StageQuantiles {
+    /// Stop requests and queued commands.
+    pub commands: Quantiles,
+    /// `Drive::read` (the simulated drive's plant step).
+    pub drive_read: Quantiles,
+    /// The estimator.
+    pub estimate: Quantiles,
+    /// The supervisor.
+    pub supervise: Quantiles,
+    /// The motion and its reference.
+    pub motion: Quantiles,
+    /// The controller and the limits.
+    pub controller: Quantiles,
+    /// `Drive::write` (a bus's exchange).
+    pub drive_write: Quantiles,
+    /// Publishing the sample.
+    pub publish: Quantiles,
+}
+
+impl StageQuantiles {
+    /// The quantiles of `stage`.
+    pub fn get(&self, stage: Stage) -> &Quantiles {
+        match stage {
+            Stage::Commands => &self.commands,
+            Stage::DriveRead => &self.drive_read,
+            Stage::Estimate => &self.estimate,
+            Stage::Supervise => &self.supervise,
+            Stage::Motion => &self.motion,
+            Stage::Controller => &self.controller,
+            Stage::DriveWrite => &self.drive_write,
+            Stage::Publish => &self.publish,
+        }
+    }
+}
+
 /// The loop's own accounting, shared with every reader.
 #[derive(Default)]
 pub struct LoopStats {
+    /// Per [`Stage`] (indexed by its value), the time it took in each cycle [ns].
+    pub stages: [Histogram; 8],
     /// Actual cycle start minus its scheduled deadline (cyclictest's "latency") [ns].
     pub period_error: Histogram,
     /// Time from the start of a cycle to the end of its publish [ns].
@@ -208,6 +299,8 @@ pub struct StatsSnapshot {
     pub period_error_us: Quantiles,
     /// Compute time quantiles [µs].
     pub compute_us: Quantiles,
+    /// The compute time per stage of the cycle [µs].
+    pub stages_us: StageQuantiles,
     /// Failed drive reads.
     pub drive_read_errors: u64,
     /// Failed drive writes.
@@ -226,6 +319,19 @@ impl LoopStats {
             max_consecutive_overruns: self.max_consecutive_overruns.load(Ordering::Relaxed),
             period_error_us: self.period_error.quantiles(),
             compute_us: self.compute.quantiles(),
+            stages_us: {
+                let q = |stage: Stage| self.stages[stage as usize].quantiles();
+                StageQuantiles {
+                    commands: q(Stage::Commands),
+                    drive_read: q(Stage::DriveRead),
+                    estimate: q(Stage::Estimate),
+                    supervise: q(Stage::Supervise),
+                    motion: q(Stage::Motion),
+                    controller: q(Stage::Controller),
+                    drive_write: q(Stage::DriveWrite),
+                    publish: q(Stage::Publish),
+                }
+            },
             drive_read_errors: self.drive_read_errors.load(Ordering::Relaxed),
             drive_write_errors: self.drive_write_errors.load(Ordering::Relaxed),
             drive_request_errors: self.drive_request_errors.load(Ordering::Relaxed),

@@ -289,10 +289,15 @@ fn print_table(r: &RtCheckReport) {
         "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9}",
         "[µs]", "p50", "p99", "p99.9", "max", "mean"
     );
+    let stages = trident_runtime::Stage::ALL
+        .map(|stage| (format!("  {}", stage.name()), r.stats.stages_us.get(stage)));
     for (name, q) in [
-        ("period error", &r.stats.period_error_us),
-        ("compute", &r.stats.compute_us),
-    ] {
+        ("period error".to_string(), &r.stats.period_error_us),
+        ("compute".to_string(), &r.stats.compute_us),
+    ]
+    .into_iter()
+    .chain(stages)
+    {
         println!(
             "{name:<18} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
             q.p50, q.p99, q.p999, q.max, q.mean

@@ -473,6 +473,32 @@ fn rt_check_prints_its_timing_statistics_as_json() {
     for k in ["p50", "p99", "max"] {
         assert!(report["compute_us"][k].as_f64().unwrap() > 0.0);
     }
+    // The compute time split into the cycle's stages: each timed in every cycle, and together
+    // within the cycle's compute time (the stages are nested in it, on the same clock).
+    let stages = report["stages_us"].as_object().unwrap();
+    let names = [
+        "commands",
+        "drive_read",
+        "estimate",
+        "supervise",
+        "motion",
+        "controller",
+        "drive_write",
+        "publish",
+    ];
+    assert_eq!(stages.len(), names.len(), "{stages:?}");
+    let compute_count = report["compute_us"]["count"].as_u64().unwrap();
+    let mut stage_mean_sum = 0.0;
+    for name in names {
+        let q = &stages[name];
+        assert_eq!(q["count"].as_u64(), Some(compute_count), "{name}: {q}");
+        stage_mean_sum += q["mean"].as_f64().unwrap();
+    }
+    let compute_mean = report["compute_us"]["mean"].as_f64().unwrap();
+    assert!(
+        stage_mean_sum > 0.0 && stage_mean_sum <= compute_mean + 0.01,
+        "stages {stage_mean_sum} µs vs compute {compute_mean} µs on average"
+    );
     assert!(report["realtime"]["fifo"]["status"].is_string());
 }
 
