@@ -4,9 +4,8 @@
 //! hundreds of cycles with the drives enabled and torques changing every cycle (the TX/RX and
 //! segment threads are not the control thread and are not counted).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::time::{Duration, Instant};
+use trident_alloc_count::{Counting, calls};
 
 use std::sync::atomic::Ordering;
 
@@ -16,37 +15,8 @@ use trident_ethercat::EthercatDrive;
 use trident_ethercat::config::{DriveConfig, DriveKind};
 use trident_runtime::{CycleTime, Drive, DriveFeedback, DriveState};
 
-struct Counting;
-
-thread_local! {
-    static CALLS: Cell<u64> = const { Cell::new(0) };
-}
-
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        CALLS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        CALLS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        CALLS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-fn calls() -> u64 {
-    CALLS.with(|c| c.get())
-}
 
 fn setup() -> (Link, RunningSegment, DriveConfig) {
     let link = Link::create().expect("a veth pair");

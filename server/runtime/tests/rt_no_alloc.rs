@@ -2,46 +2,14 @@
 //! thousands of cycles that run a trajectory, take commands (a controller switch, a blended
 //! trajectory replacement, a stop, a jog), and latch a fault.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use nalgebra::Vector2;
+use trident_alloc_count::{Counting, calls};
 use trident_control::trajectory::{CirclePath, CircleStart, Direction, Trajectory};
 use trident_control::{Controller, ControllerConfig, ControllerGains};
 use trident_runtime::{Command, Mode, SimRig, Stepper};
 
-struct Counting;
-
-thread_local! {
-    // Per thread: the stepper runs the loop on the test's own thread.
-    static CALLS: Cell<u64> = const { Cell::new(0) };
-}
-
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        CALLS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        CALLS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        CALLS.with(|c| c.set(c.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-fn calls() -> u64 {
-    CALLS.with(|c| c.get())
-}
 
 /// Run `n` cycles and return how many allocator calls they made.
 fn counted(stepper: &mut Stepper, n: usize) -> u64 {
