@@ -17,6 +17,7 @@ use crate::config::{AxisConfig, DcMode, DriveConfig, IdentityMatch};
 use crate::pdo::{self, RX_BYTES, TX_BYTES};
 use crate::scaling::AxisScaling;
 use crate::txrx::{TxRx, TxRxCounters};
+use trident_runtime::RealtimeConfig;
 
 /// Slaves a bus may have (Trident drives exactly its three; the room is for `scan`).
 pub const MAX_SUBDEVICES: usize = 16;
@@ -259,6 +260,7 @@ fn open(
     interface: &str,
     config: &DriveConfig,
     what: Use,
+    realtime: Option<RealtimeConfig>,
 ) -> Result<(Arc<MainDevice<'static>>, TxRx), BusError> {
     // One storage per bus brought up, for the process's life (a few tens of KiB): ethercrab
     // needs it 'static, and a server brings its bus up once.
@@ -267,7 +269,7 @@ fn open(
         what: "PDU storage".into(),
         reason: "already split".into(),
     })?;
-    let txrx = TxRx::spawn(interface, tx, rx).map_err(|e| BusError::Interface {
+    let txrx = TxRx::spawn(interface, tx, rx, realtime).map_err(|e| BusError::Interface {
         interface: interface.into(),
         reason: if e.kind() == std::io::ErrorKind::PermissionDenied {
             "permission denied: raw sockets need root or CAP_NET_RAW (e.g. `sudo setcap \
@@ -431,9 +433,17 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 
 impl Bus {
     /// Bring the bus on `config.interface` up to OP with the loop's `period_s`; torque stays
-    /// off (controlwords 0 until the drive is enabled).
-    pub fn start(config: &DriveConfig, period_s: f64) -> Result<Self, BusError> {
-        let (mut bus, md, interface) = Bus::open(config, Use::Cyclic)?;
+    /// off (controlwords 0 until the drive is enabled). The TX/RX thread gets the loop's
+    /// scheduling `realtime`.
+    pub fn start(
+        config: &DriveConfig,
+        period_s: f64,
+        realtime: &RealtimeConfig,
+    ) -> Result<Self, BusError> {
+        let (mut bus, md, interface) = Bus::open(config, Use::Cyclic, Some(*realtime))?;
+        if let Some(granted) = bus.txrx.as_ref().and_then(|t| t.realtime.clone()) {
+            bus.details.push(format!("TX/RX thread: {granted}"));
+        }
         futures_lite::future::block_on(bus.bring_up(&md, config, period_s, &interface))?;
         Ok(bus)
     }
@@ -442,9 +452,10 @@ impl Bus {
     fn open(
         config: &DriveConfig,
         what: Use,
+        realtime: Option<RealtimeConfig>,
     ) -> Result<(Self, Arc<MainDevice<'static>>, String), BusError> {
         let interface = config.interface.clone().unwrap_or_default();
-        let (md, txrx) = open(&interface, config, what)?;
+        let (md, txrx) = open(&interface, config, what, realtime)?;
         let bus = Bus {
             maindevice: Some(md.clone()),
             group: None,
@@ -819,7 +830,7 @@ async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 /// Discover the slaves on `config.interface` and read what `trident drive scan` shows; the bus
 /// is left in INIT.
 pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
-    let (mut bus, md, interface) = Bus::open(config, Use::Scan)?;
+    let (mut bus, md, interface) = Bus::open(config, Use::Scan, None)?;
     let reports = futures_lite::future::block_on(async {
         let group: Group<PreOp, NoDc> = md
             .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)

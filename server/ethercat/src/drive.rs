@@ -34,6 +34,7 @@ use trident_runtime::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveMonitor, DriveStartError,
     DriveState,
 };
+use trident_runtime::{LoopCpu, RealtimeConfig};
 
 use crate::bus::{Bus, BusError};
 use crate::config::{DriveConfig, TorqueOff};
@@ -129,6 +130,8 @@ pub struct EthercatDrive {
     frozen: FrozenInputs,
     /// Per bus position, the target torque that went out this cycle [per-mille].
     targets: [i16; 3],
+    /// The scheduling the TX/RX thread asks for.
+    realtime: RealtimeConfig,
 }
 
 impl EthercatDrive {
@@ -159,7 +162,20 @@ impl EthercatDrive {
             anchor: None,
             frozen: FrozenInputs::default(),
             targets: [0; 3],
+            realtime: RealtimeConfig {
+                cpu: LoopCpu::Unpinned,
+                ..RealtimeConfig::default()
+            },
         }
+    }
+
+    /// Give the TX/RX thread the loop's scheduling (`realtime`, resolved by
+    /// [`trident_runtime::realtime::partition`]): its SCHED_FIFO priority and CPU. The loop
+    /// waits on that thread in every exchange, so behind the loop's other threads it would
+    /// carry their delays into the cycle.
+    pub fn with_realtime(mut self, realtime: RealtimeConfig) -> Self {
+        self.realtime = realtime;
+        self
     }
 
     fn start_error(e: BusError) -> DriveStartError {
@@ -229,7 +245,7 @@ impl Drive for EthercatDrive {
         let attempts = self.config.startup_attempts.max(1);
         let mut last = None;
         for attempt in 1..=attempts {
-            match Bus::start(&self.config, self.period_s) {
+            match Bus::start(&self.config, self.period_s, &self.realtime) {
                 Ok(bus) => {
                     self.predictor.clear();
                     self.dc_minus_loop_ns = None;

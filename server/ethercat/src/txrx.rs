@@ -8,6 +8,7 @@ use std::task::{Wake, Waker};
 use std::thread::JoinHandle;
 
 use ethercrab::{PduRx, PduTx};
+use trident_runtime::RealtimeConfig;
 
 use crate::raw_socket::{RawSocket, Wakeup, wait_readable};
 
@@ -43,23 +44,33 @@ pub struct TxRx {
     wake: Arc<WakeTx>,
     /// Its counters.
     pub counters: Arc<TxRxCounters>,
+    /// What the OS granted the thread (the loop's scheduling, see
+    /// [`trident_runtime::realtime::apply_to_io_thread`]), when it was asked.
+    pub realtime: Option<String>,
 }
 
 impl TxRx {
-    /// Open `interface` and start the thread over ethercrab's `tx` and `rx`.
+    /// Open `interface` and start the thread over ethercrab's `tx` and `rx`, with the loop's
+    /// scheduling `realtime` where given: the loop waits on this thread every cycle.
     pub fn spawn(
         interface: &str,
         mut tx: PduTx<'static>,
         mut rx: PduRx<'static>,
+        realtime: Option<RealtimeConfig>,
     ) -> std::io::Result<Self> {
         let socket = RawSocket::open(interface)?;
         let wake = Arc::new(WakeTx(Wakeup::new()?));
         let counters = Arc::new(TxRxCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
         let (w, c, s) = (wake.clone(), counters.clone(), stop.clone());
+        let (granted_tx, granted_rx) = std::sync::mpsc::channel();
         let thread = std::thread::Builder::new()
             .name("ecat-txrx".into())
             .spawn(move || {
+                if let Some(config) = &realtime {
+                    let _ = granted_tx.send(trident_runtime::realtime::apply_to_io_thread(config));
+                }
+                drop(granted_tx);
                 let waker = Waker::from(w.clone());
                 let mut buf = vec![0u8; 2048];
                 use std::os::fd::AsRawFd;
@@ -104,6 +115,7 @@ impl TxRx {
             stop,
             wake,
             counters,
+            realtime: granted_rx.recv().ok(),
         })
     }
 

@@ -18,6 +18,7 @@ pub struct Cadence {
     consecutive_overruns: u64,
     previous_compute_s: f64,
     previous_period_error_s: f64,
+    spin_margin_ns: Option<u64>,
     stats: Arc<LoopStats>,
 }
 
@@ -43,7 +44,28 @@ impl Cadence {
             consecutive_overruns: 0,
             previous_compute_s: 0.0,
             previous_period_error_s: 0.0,
+            spin_margin_ns: None,
             stats,
+        }
+    }
+
+    /// Sleep until `margin_ns` before each deadline, then spin to it (`None`: sleep all the
+    /// way). Only for a clock that moves while the loop spins — the real one.
+    pub fn with_spin_margin_ns(mut self, margin_ns: Option<u64>) -> Self {
+        self.spin_margin_ns = margin_ns.filter(|&m| m > 0);
+        self
+    }
+
+    /// Wait for `deadline_ns`: a sleep, or a sleep to the spin margin and a spin.
+    fn wait_until<C: Clock>(&self, clock: &mut C, deadline_ns: u64) {
+        match self.spin_margin_ns {
+            Some(margin) if deadline_ns > margin => {
+                clock.sleep_until_ns(deadline_ns - margin);
+                while clock.now_ns() < deadline_ns {
+                    std::hint::spin_loop();
+                }
+            }
+            _ => clock.sleep_until_ns(deadline_ns),
         }
     }
 
@@ -66,7 +88,7 @@ impl Cadence {
                     .insert(first_deadline_ns(now, self.period_ns, anchor_ns))
             }
         };
-        clock.sleep_until_ns(deadline);
+        self.wait_until(clock, deadline);
         let start = clock.now_ns();
         let period_error_ns = start.saturating_sub(deadline);
         self.stats.period_error.record(period_error_ns);
@@ -86,9 +108,14 @@ impl Cadence {
                 consecutive_overruns: self.consecutive_overruns,
             },
         );
-        let end = clock.now_ns();
-        let compute_ns = end.saturating_sub(start);
+        let computed = clock.now_ns();
+        let compute_ns = computed.saturating_sub(start);
         self.stats.compute.record(compute_ns);
+        control.between_cycles();
+        let end = clock.now_ns();
+        self.stats
+            .drive_between_cycles
+            .record(end.saturating_sub(computed));
         self.stats.cycles.fetch_add(1, Ordering::Relaxed);
         self.previous_compute_s = compute_ns as f64 * 1e-9;
         let mut next = deadline + self.period_ns;

@@ -14,19 +14,120 @@ pub enum FaultReaction {
     StopThenTorqueOff,
 }
 
-/// Requests for the loop thread's scheduling. Each is tried; a refusal is reported, not fatal.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// Which CPU the loop thread runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LoopCpu {
+    /// The highest-numbered CPU the process may use, when it may use two or more; not pinned
+    /// on a machine (or cpuset) of one CPU. Written `"auto"`.
+    #[default]
+    Auto,
+    /// Not pinned: the loop shares every CPU with the other threads. Written `"none"`.
+    Unpinned,
+    /// This CPU. Written as its number.
+    Cpu(usize),
+}
+
+impl LoopCpu {
+    /// The CPU, once resolved (`Auto` resolves at start-up, see
+    /// [`crate::realtime::partition`]).
+    pub fn index(self) -> Option<usize> {
+        match self {
+            LoopCpu::Cpu(c) => Some(c),
+            _ => None,
+        }
+    }
+}
+
+impl std::fmt::Display for LoopCpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LoopCpu::Auto => write!(f, "auto"),
+            LoopCpu::Unpinned => write!(f, "none"),
+            LoopCpu::Cpu(c) => write!(f, "{c}"),
+        }
+    }
+}
+
+impl std::str::FromStr for LoopCpu {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "auto" => Ok(LoopCpu::Auto),
+            "none" => Ok(LoopCpu::Unpinned),
+            n => n
+                .parse()
+                .map(LoopCpu::Cpu)
+                .map_err(|_| format!("expected auto, none or a CPU number, got {n:?}")),
+        }
+    }
+}
+
+impl Serialize for LoopCpu {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            LoopCpu::Cpu(c) => s.serialize_u64(*c as u64),
+            other => s.serialize_str(&other.to_string()),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for LoopCpu {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Repr {
+            Index(usize),
+            Word(String),
+        }
+        match Repr::deserialize(d)? {
+            Repr::Index(c) => Ok(LoopCpu::Cpu(c)),
+            Repr::Word(w) => w.parse().map_err(serde::de::Error::custom),
+        }
+    }
+}
+
+/// Requests for the loop thread's scheduling and memory. Each is tried; a refusal is
+/// reported, not fatal.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeConfig {
-    /// SCHED_FIFO priority (1–99), or none to stay in the normal scheduler.
+    /// SCHED_FIFO priority (1–99), or none to stay in the normal scheduler. The drive's own
+    /// I/O thread (EtherCAT's TX/RX) gets the same.
     pub fifo_priority: Option<u8>,
-    /// Pin the loop thread to this CPU.
-    pub cpu: Option<usize>,
-    /// Lock the process's memory (mlockall) so the loop never waits on a page fault.
+    /// The loop thread's CPU: `"auto"` (default), `"none"` or a CPU number. The drive's I/O
+    /// thread runs on the same CPU.
+    pub cpu: LoopCpu,
+    /// Keep every other thread of the process off the loop's CPU (when it has one and the
+    /// process may use two CPUs or more). Default on.
+    pub exclusive_cpu: bool,
+    /// Lock the memory mapped when the loop starts (mlockall, current pages: the loop allocates
+    /// nothing later), so the loop never waits on a page fault. Default on; without
+    /// CAP_IPC_LOCK or a large enough `ulimit -l` it is refused and reported.
     pub lock_memory: bool,
+    /// Stack the loop thread touches before its first cycle, so that its first deep call does
+    /// not fault [KiB].
+    pub prefault_stack_kib: u32,
+    /// Hybrid wait: sleep until this long before each deadline, then spin to it [µs]; 0 sleeps
+    /// all the way. Only used when the loop has a CPU of its own (pinned, others kept off);
+    /// otherwise it sleeps all the way.
+    pub spin_margin_us: u32,
     /// Hold a PM QoS request on `/dev/cpu_dma_latency` with this bound [µs] while the loop
     /// runs, keeping CPUs out of deep idle states (what cyclictest does by default, with 0).
     pub cpu_dma_latency_us: Option<u32>,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            fifo_priority: None,
+            cpu: LoopCpu::Auto,
+            exclusive_cpu: true,
+            lock_memory: true,
+            prefault_stack_kib: 256,
+            spin_margin_us: 0,
+            cpu_dma_latency_us: None,
+        }
+    }
 }
 
 /// Limits the supervisor enforces.

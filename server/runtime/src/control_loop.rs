@@ -125,6 +125,12 @@ impl ControlLoop {
         self.drive.deadline_anchor()
     }
 
+    /// The drive's work between cycles ([`Drive::between_cycles`]), over the next period.
+    pub fn between_cycles(&mut self) {
+        let period_s = self.config.period_s;
+        self.drive.between_cycles(period_s);
+    }
+
     /// The drive (to stop it when the loop ends).
     pub fn drive_mut(&mut self) -> &mut dyn Drive {
         self.drive.as_mut()

@@ -178,4 +178,12 @@ pub trait Drive: Send {
     fn deadline_anchor(&self) -> Option<std::time::Instant> {
         None
     }
+    /// Work of the drive's own between cycles, on the loop thread after the cycle's compute
+    /// time is taken and before it sleeps: the simulated robot moves its plant on through the
+    /// next `period_s` here, so that `read` only reads — as a real drive's would — and neither
+    /// the wake-up nor the compute time carries the plant. The same rules as `read`. The
+    /// default does nothing.
+    fn between_cycles(&mut self, period_s: f64) {
+        let _ = period_s;
+    }
 }

@@ -92,7 +92,7 @@ pub use cadence::Cadence;
 pub use cia402::Cia402State;
 pub use clock::{Clock, MonotonicClock, VirtualClock};
 pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
-pub use config::{FaultReaction, RuntimeConfig};
+pub use config::{FaultReaction, LoopCpu, RealtimeConfig, RuntimeConfig};
 pub use control_loop::{ControlLoop, CycleTiming};
 pub use drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
@@ -106,7 +106,7 @@ pub use sample::{Event, EventKind, FaultKind, Mode, Sample};
 pub use sim_drive::{FaultInjector, SimDrive};
 pub use sim_rig::SimRig;
 pub use stepper::Stepper;
-pub use timing::{LoopStats, Stage, StageQuantiles, StatsSnapshot};
+pub use timing::{LoopStats, Stage, StageQuantiles, StatsSnapshot, ThreadUsage};
 
 use command::StopRequests;
 use control_loop::LoopParts;

@@ -11,7 +11,7 @@ use crate::clock::Clock;
 use crate::control_loop::ControlLoop;
 use crate::handle::RuntimeHandle;
 use crate::realtime::{self, RealtimeReport};
-use crate::timing::StatsSnapshot;
+use crate::timing::{StatsSnapshot, ThreadUsage};
 
 /// The loop running on its own OS thread.
 pub struct Runtime {
@@ -39,19 +39,20 @@ impl Runtime {
             .spawn(move || {
                 let (report, _guard) = realtime::apply(&config.realtime);
                 let _ = report_tx.send(report);
-                let mut cadence = Cadence::new(config.period_s, stats);
+                let mut cadence = Cadence::new(config.period_s, stats.clone())
+                    .with_spin_margin_ns(realtime::spin_margin_ns(&config.realtime));
+                let usage = ThreadUsage::of_this_thread();
                 while !stop.load(Ordering::Relaxed) {
                     cadence.run_cycle(&mut clock, &mut control_loop);
                 }
+                stats
+                    .thread_usage
+                    .set(&ThreadUsage::of_this_thread().since(&usage));
                 control_loop.drive_mut().stop();
                 control_loop
             })?;
-        let realtime = report_rx.recv().unwrap_or(RealtimeReport {
-            fifo: realtime::Grant::Refused("loop thread ended early".into()),
-            cpu: realtime::Grant::Refused("loop thread ended early".into()),
-            memory_lock: realtime::Grant::Refused("loop thread ended early".into()),
-            cpu_dma_latency: realtime::Grant::Refused("loop thread ended early".into()),
-            timer_slack: realtime::Grant::Refused("loop thread ended early".into()),
+        let realtime = report_rx.recv().unwrap_or_else(|_| {
+            RealtimeReport::all(realtime::Grant::Refused("loop thread ended early".into()))
         });
         Ok(Self {
             handle,

@@ -20,14 +20,42 @@ pub trait Record: Copy + Default {
     fn decode(words: &[u64]) -> Self;
 }
 
+/// A value alone on its cache lines (128 bytes: two 64-byte lines, as the adjacent-line
+/// prefetcher of x86 fetches them in pairs), so that readers polling it do not take the
+/// writer's neighbouring fields with it.
+#[repr(align(128))]
+#[derive(Default)]
+struct CachePadded<T>(T);
+
+impl<T> std::ops::Deref for CachePadded<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.0
+    }
+}
+
 struct Shared {
     capacity: u64,
     words_per_slot: usize,
     /// Per slot: 0 = never written, 2·(n+1) = holds record n, odd = being written.
     stamps: Box<[AtomicU64]>,
     words: Box<[AtomicU64]>,
-    /// Records published so far (the next record's sequence number).
-    head: AtomicU64,
+    /// Records published so far (the next record's sequence number). Every reader polls it
+    /// and the writer stores it every cycle: on lines of its own.
+    head: CachePadded<AtomicU64>,
+}
+
+impl Shared {
+    /// Write every word once, so that the pages are there before the writer's first lap: the
+    /// allocator hands out fresh zeroed pages that the kernel maps only on first touch, and a
+    /// fault on the loop thread (one per page, a huge page zeroed at once) would land in a
+    /// cycle. (Atomic stores, so that the compiler cannot drop them as writing zeros to zeros.)
+    fn prefault(&self) {
+        let words = std::hint::black_box(&self.words);
+        for w in words.iter().chain(self.stamps.iter()) {
+            w.store(0, Ordering::Relaxed);
+        }
+    }
 }
 
 /// Create a ring of `capacity` records (rounded up to at least 2).
@@ -40,8 +68,9 @@ pub fn broadcast_ring<T: Record>(capacity: usize) -> (RingWriter<T>, RingReader<
         words: (0..capacity * T::WORDS)
             .map(|_| AtomicU64::new(0))
             .collect(),
-        head: AtomicU64::new(0),
+        head: CachePadded(AtomicU64::new(0)),
     });
+    shared.prefault();
     let reader = RingReader {
         shared: shared.clone(),
         cursor: 0,
@@ -51,6 +80,7 @@ pub fn broadcast_ring<T: Record>(capacity: usize) -> (RingWriter<T>, RingReader<
     };
     let writer = RingWriter {
         shared,
+        next_seq: 0,
         scratch: vec![0; T::WORDS],
         _record: std::marker::PhantomData,
     };
@@ -60,6 +90,8 @@ pub fn broadcast_ring<T: Record>(capacity: usize) -> (RingWriter<T>, RingReader<
 /// The single writer. `push` never blocks and never allocates.
 pub struct RingWriter<T: Record> {
     shared: Arc<Shared>,
+    /// The writer's own copy of `head`, so that publishing never loads the line readers poll.
+    next_seq: u64,
     scratch: Vec<u64>,
     _record: std::marker::PhantomData<T>,
 }
@@ -68,7 +100,8 @@ impl<T: Record> RingWriter<T> {
     /// Publish `record`; returns its sequence number.
     pub fn push(&mut self, record: &T) -> u64 {
         let s = &*self.shared;
-        let seq = s.head.load(Ordering::Relaxed);
+        let seq = self.next_seq;
+        self.next_seq += 1;
         let slot = (seq % s.capacity) as usize;
         record.encode(&mut self.scratch);
         let stamp = &s.stamps[slot];

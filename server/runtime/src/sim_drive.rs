@@ -118,9 +118,10 @@ impl FaultInjector {
     }
 }
 
-/// The plant of the control core as a drive, stepped once per cycle in the loop thread: each
-/// `read` first advances the plant by the cycle's scheduled time under the torque written in
-/// the previous cycle, then reads its encoders.
+/// The plant of the control core as a drive, stepped in the loop thread: after each cycle
+/// ([`Drive::between_cycles`], outside the cycle's compute time) it moves on one period under
+/// the torque just written; a `read` that finds more scheduled time gone (missed deadlines)
+/// steps the rest, then reads the encoders.
 pub struct SimDrive {
     plant: Plant,
     torque_limit_nm: f64,
@@ -134,6 +135,8 @@ pub struct SimDrive {
     started: bool,
     virtual_time: Option<VirtualClock>,
     monitor: Arc<DriveMonitor>,
+    /// Plant time already stepped towards the next read [s].
+    stepped_ahead_s: f64,
 }
 
 impl SimDrive {
@@ -161,6 +164,7 @@ impl SimDrive {
             started: false,
             virtual_time: None,
             monitor: Arc::new(DriveMonitor::new(false)),
+            stepped_ahead_s: 0.0,
         })
     }
 
@@ -201,6 +205,25 @@ impl SimDrive {
         }
     }
 
+    /// Move the plant on by `dt_s` under the torque held now (none unless enabled), with the
+    /// injected brake and external force.
+    fn step(&mut self, dt_s: f64) {
+        let faults = &self.faults;
+        let clamp = faults.clamped_joint.load(Ordering::Acquire);
+        self.plant.set_joint_brake(
+            (clamp > 0).then(|| ((clamp - 1) as usize, CLAMP_DAMPING_NM_S_PER_RAD)),
+        );
+        self.plant.set_external_force(faults.external_force());
+        let torque = if self.state == DriveState::Enabled {
+            self.command_nm
+        } else {
+            Vector3::zeros()
+        };
+        if self.plant.step_for(&torque, dt_s).is_err() {
+            self.fail(SIM_PLANT_FAILURE);
+        }
+    }
+
     fn fail(&mut self, code: u16) {
         self.state = DriveState::Fault;
         self.fault_code = code;
@@ -232,20 +255,11 @@ impl Drive for SimDrive {
         if injected != 0 {
             self.fail(injected as u16);
         }
-        let clamp = faults.clamped_joint.load(Ordering::Acquire);
-        self.plant.set_joint_brake(
-            (clamp > 0).then(|| ((clamp - 1) as usize, CLAMP_DAMPING_NM_S_PER_RAD)),
-        );
-        self.plant.set_external_force(faults.external_force());
-        if time.dt_s > 0.0 {
-            let torque = if self.state == DriveState::Enabled {
-                self.command_nm
-            } else {
-                Vector3::zeros()
-            };
-            if self.plant.step_for(&torque, time.dt_s).is_err() {
-                self.fail(SIM_PLANT_FAILURE);
-            }
+        // Scheduled time the step between cycles did not cover (missed deadlines, or a first
+        // cycle after none); sub-nanosecond leftovers are rounding.
+        let rest_s = time.dt_s - std::mem::take(&mut self.stepped_ahead_s);
+        if rest_s > 1e-9 {
+            self.step(rest_s);
         }
         if self.state == DriveState::Enabling {
             // CiA 402 takes a few controlword steps; one cycle stands for them here.
@@ -309,6 +323,13 @@ impl Drive for SimDrive {
             self.command_nm = *torque_nm;
         }
         Ok(())
+    }
+
+    fn between_cycles(&mut self, period_s: f64) {
+        if self.started && period_s > 0.0 {
+            self.step(period_s);
+            self.stepped_ahead_s = period_s;
+        }
     }
 
     fn enable(&mut self) -> Result<(), DriveError> {

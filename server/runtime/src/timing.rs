@@ -261,6 +261,11 @@ pub struct LoopStats {
     pub period_error: Histogram,
     /// Time from the start of a cycle to the end of its publish [ns].
     pub compute: Histogram,
+    /// The drive's work between cycles, after the compute time is taken (the simulated
+    /// robot's plant step) [ns].
+    pub drive_between_cycles: Histogram,
+    /// What the loop thread cost the OS from its first cycle to its last (set when it ends).
+    pub thread_usage: ThreadUsageCounters,
     /// Cycles run.
     pub cycles: AtomicU64,
     /// Cycles that ended after the next deadline.
@@ -283,6 +288,80 @@ pub struct LoopStats {
     pub drive_request_errors: AtomicU64,
 }
 
+/// Page faults and context switches of one thread over a stretch of its life (getrusage's
+/// `RUSAGE_THREAD`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ThreadUsage {
+    /// Page faults served without I/O (a page first touched, or copied on write).
+    pub minor_faults: u64,
+    /// Page faults that waited for I/O.
+    pub major_faults: u64,
+    /// Times the thread gave up the CPU itself (its sleeps, a lock or I/O it waited on).
+    pub voluntary_switches: u64,
+    /// Times the scheduler took the CPU from it.
+    pub involuntary_switches: u64,
+}
+
+impl ThreadUsage {
+    /// The calling thread's counts since it started.
+    pub fn of_this_thread() -> Self {
+        use nix::sys::resource::{UsageWho, getrusage};
+        match getrusage(UsageWho::RUSAGE_THREAD) {
+            Ok(u) => Self {
+                minor_faults: u.minor_page_faults() as u64,
+                major_faults: u.major_page_faults() as u64,
+                voluntary_switches: u.voluntary_context_switches() as u64,
+                involuntary_switches: u.involuntary_context_switches() as u64,
+            },
+            Err(_) => Self::default(),
+        }
+    }
+
+    /// The counts from `earlier` to `self`.
+    pub fn since(&self, earlier: &Self) -> Self {
+        Self {
+            minor_faults: self.minor_faults.saturating_sub(earlier.minor_faults),
+            major_faults: self.major_faults.saturating_sub(earlier.major_faults),
+            voluntary_switches: self
+                .voluntary_switches
+                .saturating_sub(earlier.voluntary_switches),
+            involuntary_switches: self
+                .involuntary_switches
+                .saturating_sub(earlier.involuntary_switches),
+        }
+    }
+}
+
+/// [`ThreadUsage`] shared with readers.
+#[derive(Debug, Default)]
+pub struct ThreadUsageCounters([AtomicU64; 4]);
+
+impl ThreadUsageCounters {
+    /// Store `usage`.
+    pub fn set(&self, usage: &ThreadUsage) {
+        for (cell, v) in self.0.iter().zip([
+            usage.minor_faults,
+            usage.major_faults,
+            usage.voluntary_switches,
+            usage.involuntary_switches,
+        ]) {
+            cell.store(v, Ordering::Relaxed);
+        }
+    }
+
+    /// What was stored.
+    pub fn get(&self) -> ThreadUsage {
+        let v = |k: usize| self.0[k].load(Ordering::Relaxed);
+        ThreadUsage {
+            minor_faults: v(0),
+            major_faults: v(1),
+            voluntary_switches: v(2),
+            involuntary_switches: v(3),
+        }
+    }
+}
+
 /// A plain copy of [`LoopStats`] at one moment.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -301,6 +380,11 @@ pub struct StatsSnapshot {
     pub compute_us: Quantiles,
     /// The compute time per stage of the cycle [µs].
     pub stages_us: StageQuantiles,
+    /// The drive's work between cycles (the simulated robot's plant step), outside the
+    /// compute time [µs].
+    pub drive_between_cycles_us: Quantiles,
+    /// Page faults and context switches of the loop thread over its run (zero until it ends).
+    pub thread_usage: ThreadUsage,
     /// Failed drive reads.
     pub drive_read_errors: u64,
     /// Failed drive writes.
@@ -319,6 +403,8 @@ impl LoopStats {
             max_consecutive_overruns: self.max_consecutive_overruns.load(Ordering::Relaxed),
             period_error_us: self.period_error.quantiles(),
             compute_us: self.compute.quantiles(),
+            drive_between_cycles_us: self.drive_between_cycles.quantiles(),
+            thread_usage: self.thread_usage.get(),
             stages_us: {
                 let q = |stage: Stage| self.stages[stage as usize].quantiles();
                 StageQuantiles {

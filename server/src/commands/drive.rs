@@ -70,7 +70,10 @@ pub fn open_drive(
                 .unwrap_or(robot.limits.torque_nm)
                 .min(robot.limits.torque_nm);
             Ok((
-                Box::new(EthercatDrive::new(config.clone(), runtime.period_s, limit)),
+                Box::new(
+                    EthercatDrive::new(config.clone(), runtime.period_s, limit)
+                        .with_realtime(runtime.realtime),
+                ),
                 None,
             ))
         }

@@ -14,7 +14,7 @@ use crate::viewer::sink::RerunSink;
 use trident_runtime::realtime::Grant;
 use trident_runtime::sample::flags;
 use trident_runtime::{
-    self as runtime, Command, Event, EventKind, FaultKind, MonotonicClock, ReadOutcome,
+    self as runtime, Command, Event, EventKind, FaultKind, LoopCpu, MonotonicClock, ReadOutcome,
     RealtimeReport, Runtime, RuntimeConfig, RuntimeHandle, StatsSnapshot,
 };
 
@@ -33,12 +33,20 @@ pub struct RtCheckArgs {
     /// Ask for SCHED_FIFO at this priority (1–99).
     #[arg(long)]
     pub fifo_priority: Option<u8>,
-    /// Pin the loop thread to this CPU.
+    /// The loop thread's CPU: auto (the last of two or more, every other thread kept off it),
+    /// none, or a CPU number.
+    #[arg(long, default_value = "auto")]
+    pub cpu: LoopCpu,
+    /// Let the other threads share the loop's CPU.
     #[arg(long)]
-    pub cpu: Option<usize>,
-    /// Lock the process's memory.
+    pub shared_cpu: bool,
+    /// Do not lock the process's memory (locked by default where permitted).
     #[arg(long)]
-    pub lock_memory: bool,
+    pub no_lock_memory: bool,
+    /// Hybrid wait: sleep to this long before each deadline, then spin [µs] (0: sleep all the
+    /// way; only with a CPU of the loop's own).
+    #[arg(long)]
+    pub spin_margin_us: Option<u32>,
     /// Hold a CPU latency request on /dev/cpu_dma_latency [µs] (cyclictest holds 0 by default).
     #[arg(long)]
     pub cpu_dma_latency_us: Option<u32>,
@@ -176,8 +184,14 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     };
     config.realtime.fifo_priority = args.fifo_priority;
     config.realtime.cpu = args.cpu;
-    config.realtime.lock_memory = args.lock_memory;
+    config.realtime.exclusive_cpu = !args.shared_cpu;
+    config.realtime.lock_memory = !args.no_lock_memory;
+    if let Some(margin) = args.spin_margin_us {
+        config.realtime.spin_margin_us = margin;
+    }
     config.realtime.cpu_dma_latency_us = args.cpu_dma_latency_us;
+    // Before the threads that should stay off the loop's CPU (the rerun sink's, the bus's).
+    runtime::realtime::partition(&mut config.realtime);
     config
         .validate()
         .map_err(|e| CliError::bad(format!("--period-us / --fifo-priority: {e}")))?;

@@ -191,7 +191,9 @@ fn start_viewer(
 /// Run the command.
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     crate::logging::init(args.log_format);
-    let config = resolve_config(args)?;
+    let mut config = resolve_config(args)?;
+    // First, before the threads that must stay off the loop's CPU start (they inherit it).
+    runtime::realtime::partition(&mut config.runtime.realtime);
     let robot = match &config.robot {
         Some(p) => RobotDescription::from_file(p).map_err(CliError::bad)?,
         None => RobotDescription::default_robot(),

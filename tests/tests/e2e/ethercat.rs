@@ -33,9 +33,15 @@ fn segment_config() -> SegmentConfig {
 
 /// The `[drive]` table for the rig on `interface`: axis 0 (joint 0) found by its identity, the
 /// others by position; frames time out after `frame_timeout_s`, the drives' watchdog is short.
+/// The loop and the master's TX/RX thread ask for SCHED_FIFO, as on a real rig (granted to
+/// root; refused elsewhere, and the loop runs anyway), so that the test's other processes do
+/// not stall the exchange while a plant moves on in real time behind the bus.
 fn drive_table(interface: &str, frame_timeout_s: f64) -> String {
     format!(
-        r#"[drive]
+        r#"[runtime.realtime]
+fifo_priority = 40
+
+[drive]
 kind = "ethercat"
 interface = "{interface}"
 frame_timeout_s = {frame_timeout_s}
@@ -240,9 +246,19 @@ fn bus_turn() -> std::sync::MutexGuard<'static, ()> {
     BUS_TURN.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Whether the machine stalled the loop near the end of `cycles` (a late wake-up, or cycles
+/// missing from the trajectory's time) — what a fault that ends a run early must follow for
+/// the run to count as the host's and not the tracking's.
+fn stalled_near_the_end(cycles: &[(i64, f64, bool)]) -> bool {
+    let tail = &cycles[cycles.len().saturating_sub(100)..];
+    tail.iter().any(|c| c.2) || tail.windows(2).any(|w| w[1].0 - w[0].0 > 1)
+}
+
 /// The paper circle on the bus: checks the drives' states and that every exchange of the run was
-/// good; returns its cycles.
-fn circle_on_the_bus() -> Vec<(i64, f64, bool)> {
+/// good; returns its cycles, or why the run does not count: it faulted right after this
+/// machine stalled the loop (the plant behind the bus moved on in real time through the stall,
+/// and the supervisor did its job). A fault without a stall fails the test.
+fn circle_on_the_bus() -> Result<Vec<(i64, f64, bool)>, String> {
     let rig = rig();
     let server = rig.serve();
     let s = wait_state(&server, "switch on disabled", Duration::from_secs(2), |s| {
@@ -269,10 +285,17 @@ fn circle_on_the_bus() -> Vec<(i64, f64, bool)> {
     });
     assert!(s["drive"]["axes"][0]["statusword"].as_u64().unwrap() & 0x6F == 0x27);
     let ecat = wait_for_complete_run(&server, Duration::from_secs(30));
-    assert_eq!(
-        ecat["end_reason"], "enabled",
-        "the run ended as completed runs do: {ecat}"
-    );
+    let cycles = run_cycles(&server, &ecat);
+    if ecat["end_reason"] != "enabled" {
+        assert!(
+            stalled_near_the_end(&cycles),
+            "the run ended in a fault with no stall before it: {ecat}"
+        );
+        return Err(format!(
+            "{} after a stall of the loop, {:.2} s into the run",
+            ecat["end_reason"], ecat["summary"]["duration_s"]
+        ));
+    }
     let samples = ecat["samples"].as_f64().unwrap();
     // Every cycle of the run exchanged with the right working counter: none lost, none wrong.
     let frames = metric(&server, "trident_bus_frames_total");
@@ -288,7 +311,7 @@ fn circle_on_the_bus() -> Vec<(i64, f64, bool)> {
     ] {
         assert_eq!(metric(&server, counter), 0.0, "{counter}");
     }
-    run_cycles(&server, &ecat)
+    Ok(cycles)
 }
 
 /// The same run on the simulated robot (same plant preset); its cycles.
@@ -307,7 +330,14 @@ fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
     // more is run again (the comparison then takes the quietest pair).
     let mut best: Option<(f64, f64, f64)> = None;
     for attempt in 1..=3 {
-        let (e, r, left_out) = quiet_rms(&circle_on_the_bus(), &circle_on_sim_drive());
+        let bus = match circle_on_the_bus() {
+            Ok(cycles) => cycles,
+            Err(why) => {
+                eprintln!("paper circle, pair {attempt}: the bus run does not count: {why}");
+                continue;
+            }
+        };
+        let (e, r, left_out) = quiet_rms(&bus, &circle_on_sim_drive());
         eprintln!(
             "paper circle, NCT parameters 1, pair {attempt}: RMS tracking error {e:.3e} m on \
              EtherCAT, {r:.3e} m on SimDrive ({:.0} % of cycles left out as stalls)",
@@ -320,7 +350,8 @@ fn serve_on_ethercat_tracks_the_paper_circle_like_the_simulated_robot() {
             break;
         }
     }
-    let (e, r, left_out) = best.unwrap();
+    let (e, r, left_out) =
+        best.expect("this machine stalled every run on the bus into a fault: nothing to compare");
     assert!(
         left_out < 0.8,
         "this machine stalled through most of every run: too little to compare"

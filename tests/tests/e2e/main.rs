@@ -502,6 +502,122 @@ fn rt_check_prints_its_timing_statistics_as_json() {
     assert!(report["realtime"]["fifo"]["status"].is_string());
 }
 
+/// The rings the loop publishes into are allocated zeroed, and the kernel maps such pages on
+/// first touch: the loop took a page fault every few cycles until its first lap (165 in 5 s at
+/// 2 ms), each in a cycle's publish. They are written once before the first cycle now — checked
+/// without the memory lock, which would hide it where it is granted.
+#[test]
+fn regression_the_loop_takes_page_faults_in_its_cycles() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = trident_ok(
+        dir.path(),
+        &[
+            "rt-check",
+            "--period-us",
+            "1000",
+            "--seconds",
+            "1.5",
+            "--no-lock-memory",
+            "--json",
+        ],
+    );
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let cycles = report["cycles"].as_u64().unwrap();
+    let usage = &report["thread_usage"];
+    let faults = usage["minor_faults"].as_u64().unwrap() + usage["major_faults"].as_u64().unwrap();
+    assert!(
+        faults * 50 < cycles,
+        "{faults} page faults in {cycles} cycles: {usage}"
+    );
+    // The loop sleeps between cycles (a voluntary switch each, where it woke in time).
+    assert!(usage["voluntary_switches"].as_u64().unwrap() > 0, "{usage}");
+    // The plant's step is the simulated drive's work between cycles, timed apart from the
+    // cycle's compute time.
+    let between = &report["drive_between_cycles_us"];
+    assert!(
+        between["count"].as_u64().unwrap() >= cycles - 1,
+        "{between}"
+    );
+    assert!(between["mean"].as_f64().unwrap() > 0.0, "{between}");
+}
+
+/// The CPUs each thread of process `pid` may run on, by thread name.
+fn thread_cpus(pid: u32) -> Vec<(String, Vec<usize>)> {
+    let mut threads = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .flatten()
+    {
+        let path = task.path();
+        let (Ok(name), Ok(status)) = (
+            std::fs::read_to_string(path.join("comm")),
+            std::fs::read_to_string(path.join("status")),
+        ) else {
+            continue;
+        };
+        let list = status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .unwrap()
+            .trim()
+            .to_string();
+        threads.push((name.trim().to_string(), parse_cpu_list(&list)));
+    }
+    threads
+}
+
+/// "0-2,5" → [0, 1, 2, 5].
+fn parse_cpu_list(list: &str) -> Vec<usize> {
+    list.split(',')
+        .flat_map(|part| {
+            let (a, b) = part.split_once('-').unwrap_or((part, part));
+            a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap()
+        })
+        .collect()
+}
+
+/// By default the loop has a CPU to itself where there are two or more: it is pinned to the
+/// last one the process may use, and every other thread of the server — HTTP, recorder, the
+/// threads started after the loop — runs on the others. On one CPU nothing is pinned.
+#[test]
+fn serve_gives_the_loop_a_cpu_of_its_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = trident_tests::ServerProcess::start(dir.path());
+    // Threads the handlers start on demand, too.
+    let (status, _) = server.http("GET", "/api/state", None, None);
+    assert_eq!(status, 200);
+    let mine = thread_cpus(std::process::id())
+        .into_iter()
+        .next()
+        .unwrap()
+        .1;
+    let threads = thread_cpus(server.child.id());
+    let (_, loop_cpus) = threads
+        .iter()
+        .find(|(name, _)| name == "trident-rt")
+        .unwrap_or_else(|| panic!("no loop thread among {threads:?}"));
+    if mine.len() < 2 {
+        assert_eq!(loop_cpus, &mine, "one CPU: nothing pinned");
+        return;
+    }
+    let loop_cpu = *mine.last().unwrap();
+    assert_eq!(loop_cpus, &vec![loop_cpu], "{threads:?}");
+    for (name, cpus) in &threads {
+        if name != "trident-rt" {
+            assert!(
+                !cpus.contains(&loop_cpu),
+                "{name} may run on the loop's CPU: {threads:?}"
+            );
+            assert!(!cpus.is_empty());
+        }
+    }
+    assert!(
+        server.banner.contains("other threads off its CPU granted"),
+        "{}",
+        server.banner
+    );
+}
+
 #[test]
 fn rt_check_refuses_a_period_out_of_range() {
     let dir = tempfile::tempdir().unwrap();
