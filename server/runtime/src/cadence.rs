@@ -143,6 +143,43 @@ impl Cadence {
 mod tests {
     use super::*;
 
+    /// A clock whose sleeps end exactly on time and whose every reading moves it on 1 µs, so a
+    /// spin can be counted.
+    #[derive(Default)]
+    struct TickingClock {
+        now_ns: std::cell::Cell<u64>,
+        slept_until_ns: Vec<u64>,
+    }
+
+    impl Clock for TickingClock {
+        fn now_ns(&self) -> u64 {
+            let now = self.now_ns.get() + 1_000;
+            self.now_ns.set(now);
+            now
+        }
+        fn sleep_until_ns(&mut self, deadline_ns: u64) {
+            self.slept_until_ns.push(deadline_ns);
+            self.now_ns.set(self.now_ns.get().max(deadline_ns));
+        }
+    }
+
+    #[test]
+    fn the_hybrid_wait_sleeps_to_the_margin_and_spins_to_the_deadline() {
+        let stats = Arc::new(LoopStats::default());
+        let mut clock = TickingClock::default();
+        let cadence = Cadence::new(0.002, stats.clone()).with_spin_margin_ns(Some(50_000));
+        cadence.wait_until(&mut clock, 1_000_000);
+        assert_eq!(clock.slept_until_ns, [950_000]);
+        // It spun (50 readings of 1 µs) and returned at the deadline, not before.
+        assert_eq!(clock.now_ns.get(), 1_000_000);
+        // Without a margin: one sleep to the deadline, no spin.
+        let mut clock = TickingClock::default();
+        let cadence = Cadence::new(0.002, stats).with_spin_margin_ns(None);
+        cadence.wait_until(&mut clock, 1_000_000);
+        assert_eq!(clock.slept_until_ns, [1_000_000]);
+        assert_eq!(clock.now_ns.get(), 1_000_000);
+    }
+
     #[test]
     fn the_first_deadline_falls_on_the_drives_grid() {
         assert_eq!(first_deadline_ns(1_000, 2_000, None), 3_000);

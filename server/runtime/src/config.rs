@@ -109,7 +109,9 @@ pub struct RealtimeConfig {
     pub prefault_stack_kib: u32,
     /// Hybrid wait: sleep until this long before each deadline, then spin to it [µs]; 0 sleeps
     /// all the way. Only used when the loop has a CPU of its own (pinned, others kept off);
-    /// otherwise it sleeps all the way.
+    /// otherwise it sleeps all the way. Default 50 µs: past this machine's median wake-up
+    /// latency, about 1 % of a 2 ms period spent spinning. Under half the period: a SCHED_FIFO
+    /// thread that never sleeps is throttled by the kernel (`sched_rt_runtime_us`).
     pub spin_margin_us: u32,
     /// Hold a PM QoS request on `/dev/cpu_dma_latency` with this bound [µs] while the loop
     /// runs, keeping CPUs out of deep idle states (what cyclictest does by default, with 0).
@@ -124,7 +126,7 @@ impl Default for RealtimeConfig {
             exclusive_cpu: true,
             lock_memory: true,
             prefault_stack_kib: 256,
-            spin_margin_us: 0,
+            spin_margin_us: 50,
             cpu_dma_latency_us: None,
         }
     }
@@ -397,6 +399,16 @@ impl RuntimeConfig {
                 reason: format!("must be 1–99, got {p}"),
             });
         }
+        if self.realtime.spin_margin_us as f64 * 1e-6 >= self.period_s / 2.0 {
+            return Err(ConfigError {
+                key: "realtime.spin_margin_us".into(),
+                reason: format!(
+                    "must be under half the period ({} µs), got {}",
+                    self.period_s * 1e6 / 2.0,
+                    self.realtime.spin_margin_us
+                ),
+            });
+        }
         let l = &self.limits;
         positive("limits.following_error_m", l.following_error_m)?;
         non_negative(
@@ -487,5 +499,28 @@ mod tests {
         c.limits.following_error_m = 0.003;
         c.jog.max_speed_m_s = 0.3;
         assert_eq!(c.validate().unwrap_err().key, "jog.max_speed_m_s");
+        c.jog.max_speed_m_s = 0.25;
+        // A spin over half the 0.25 ms period would keep a SCHED_FIFO thread from sleeping.
+        c.realtime.spin_margin_us = 125;
+        assert_eq!(c.validate().unwrap_err().key, "realtime.spin_margin_us");
+        c.realtime.spin_margin_us = 124;
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_loops_cpu_reads_auto_none_or_a_number() {
+        let read = |text: &str| toml_value(text).map(|c| c.cpu);
+        assert_eq!(read(r#"cpu = "auto""#), Ok(LoopCpu::Auto));
+        assert_eq!(read(r#"cpu = "none""#), Ok(LoopCpu::Unpinned));
+        assert_eq!(read("cpu = 3"), Ok(LoopCpu::Cpu(3)));
+        assert_eq!(read(""), Ok(LoopCpu::Auto));
+        assert!(read(r#"cpu = "fast""#).is_err());
+        assert!(read("cpu = -1").is_err());
+        assert_eq!("2".parse::<LoopCpu>(), Ok(LoopCpu::Cpu(2)));
+        assert_eq!(LoopCpu::Unpinned.to_string(), "none");
+    }
+
+    fn toml_value(text: &str) -> Result<RealtimeConfig, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
     }
 }

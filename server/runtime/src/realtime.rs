@@ -349,6 +349,7 @@ mod tests {
             cpu: LoopCpu::Unpinned,
             lock_memory: false,
             prefault_stack_kib: 0,
+            spin_margin_us: 0,
             ..RealtimeConfig::default()
         }
     }
