@@ -4,8 +4,10 @@
 //! thread does. Prints the period error's median and p99, overruns and cycles of each phase,
 //! and their ratios. (A benchmark, not a test: on a shared machine both phases move.)
 //!
-//! `cargo bench -p trident --bench snapshot_load [-- SECONDS] [--fifo]` (`--fifo`: the loop under
-//! SCHED_FIFO 80, as a real deployment runs it).
+//! `cargo bench -p trident --bench snapshot_load [-- SECONDS] [--fifo] [--shared-cpu]`
+//! (`--fifo`: the loop under SCHED_FIFO 80, as a real deployment runs it; `--shared-cpu`: the
+//! renderer's threads may run on the loop's CPU, where by default — as in the server — the loop
+//! has a CPU of its own).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -43,6 +45,9 @@ fn main() {
     if args.iter().any(|a| a == "--fifo") {
         config.realtime.fifo_priority = Some(80);
     }
+    config.realtime.exclusive_cpu = !args.iter().any(|a| a == "--shared-cpu");
+    // As `trident serve` does, before the renderer's threads start.
+    trident_runtime::realtime::partition(&mut config.realtime);
     let drive = SimDrive::new(
         &robot,
         &PlantConfig::preset("paper").unwrap(),

@@ -18,7 +18,10 @@ pub enum FaultReaction {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum LoopCpu {
     /// The highest-numbered CPU the process may use, when it may use two or more; not pinned
-    /// on a machine (or cpuset) of one CPU. Written `"auto"`.
+    /// on a machine (or cpuset) of one CPU. Written `"auto"`. Resolved by
+    /// [`crate::realtime::partition`], which the binary calls first thing (moving the process's
+    /// threads is the program's decision, not the library's); a loop started without it is not
+    /// pinned.
     #[default]
     Auto,
     /// Not pinned: the loop shares every CPU with the other threads. Written `"none"`.
