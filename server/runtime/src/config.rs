@@ -94,8 +94,10 @@ impl<'de> Deserialize<'de> for LoopCpu {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeConfig {
-    /// SCHED_FIFO priority (1–99), or none to stay in the normal scheduler. The drive's own
-    /// I/O thread (EtherCAT's TX/RX) gets the same.
+    /// SCHED_FIFO priority (1–99; 0 stays in the normal scheduler). Default
+    /// [`DEFAULT_FIFO_PRIORITY`], asked for whenever the process runs; granted to root,
+    /// CAP_SYS_NICE or an `ulimit -r` (RLIMIT_RTPRIO) that high, reported as refused otherwise.
+    /// The drive's own I/O thread (EtherCAT's TX/RX) gets the same.
     pub fifo_priority: Option<u8>,
     /// The loop thread's CPU: `"auto"` (default), `"none"` or a CPU number. The drive's I/O
     /// thread runs on the same CPU.
@@ -121,10 +123,29 @@ pub struct RealtimeConfig {
     pub cpu_dma_latency_us: Option<u32>,
 }
 
+/// The loop's SCHED_FIFO priority unless configured: above the threads of a PREEMPT_RT
+/// kernel's interrupts (50) and below the kernel's own watchdogs (99).
+pub const DEFAULT_FIFO_PRIORITY: u8 = 80;
+
+impl RealtimeConfig {
+    /// The SCHED_FIFO priority asked for, if any (0 means none).
+    pub fn fifo(&self) -> Option<u8> {
+        self.fifo_priority.filter(|&p| p > 0)
+    }
+
+    /// Opt out of real-time treatment (`--no-realtime`): no SCHED_FIFO, no memory lock. The
+    /// loop keeps its CPU and its prefaulted pages.
+    pub fn without_realtime(mut self) -> Self {
+        self.fifo_priority = None;
+        self.lock_memory = false;
+        self
+    }
+}
+
 impl Default for RealtimeConfig {
     fn default() -> Self {
         Self {
-            fifo_priority: None,
+            fifo_priority: Some(DEFAULT_FIFO_PRIORITY),
             cpu: LoopCpu::Auto,
             exclusive_cpu: true,
             lock_memory: true,
@@ -395,11 +416,11 @@ impl RuntimeConfig {
             });
         }
         if let Some(p) = self.realtime.fifo_priority
-            && !(1..=99).contains(&p)
+            && p > 99
         {
             return Err(ConfigError {
                 key: "realtime.fifo_priority".into(),
-                reason: format!("must be 1–99, got {p}"),
+                reason: format!("must be 1–99 (0: the normal scheduler), got {p}"),
             });
         }
         if self.realtime.spin_margin_us as f64 * 1e-6 >= self.period_s / 2.0 {
@@ -508,6 +529,15 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "realtime.spin_margin_us");
         c.realtime.spin_margin_us = 124;
         c.validate().unwrap();
+        // SCHED_FIFO by default; 0 opts out, over 99 is refused.
+        assert_eq!(c.realtime.fifo(), Some(DEFAULT_FIFO_PRIORITY));
+        c.realtime.fifo_priority = Some(0);
+        c.validate().unwrap();
+        assert_eq!(c.realtime.fifo(), None);
+        c.realtime.fifo_priority = Some(100);
+        assert_eq!(c.validate().unwrap_err().key, "realtime.fifo_priority");
+        let plain = RealtimeConfig::default().without_realtime();
+        assert_eq!((plain.fifo(), plain.lock_memory), (None, false));
     }
 
     #[test]

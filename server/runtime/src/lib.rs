@@ -92,7 +92,7 @@ pub use cadence::Cadence;
 pub use cia402::Cia402State;
 pub use clock::{Clock, MonotonicClock, VirtualClock};
 pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
-pub use config::{FaultReaction, LoopCpu, RealtimeConfig, RuntimeConfig};
+pub use config::{DEFAULT_FIFO_PRIORITY, FaultReaction, LoopCpu, RealtimeConfig, RuntimeConfig};
 pub use control_loop::{ControlLoop, CycleTiming};
 pub use drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,

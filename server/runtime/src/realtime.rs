@@ -194,7 +194,7 @@ pub fn apply(config: &RealtimeConfig) -> (RealtimeReport, RealtimeGuard) {
         None => Grant::NotRequested,
         Some(cpu) => pin(cpu),
     };
-    let fifo = match config.fifo_priority {
+    let fifo = match config.fifo() {
         None => Grant::NotRequested,
         Some(priority) => set_fifo(priority),
     };
@@ -247,7 +247,7 @@ fn spin_margin_given(config: &RealtimeConfig, partitioned: bool) -> Option<u64> 
 /// I/O thread (EtherCAT's TX/RX): the same SCHED_FIFO priority and CPU (the loop waits on it,
 /// so it must not wait behind others); one line of what was granted.
 pub fn apply_to_io_thread(config: &RealtimeConfig) -> String {
-    let fifo = match config.fifo_priority {
+    let fifo = match config.fifo() {
         None => Grant::NotRequested,
         Some(priority) => set_fifo(priority),
     };
@@ -346,6 +346,7 @@ mod tests {
     /// locked).
     fn nothing() -> RealtimeConfig {
         RealtimeConfig {
+            fifo_priority: None,
             cpu: LoopCpu::Unpinned,
             lock_memory: false,
             prefault_stack_kib: 0,

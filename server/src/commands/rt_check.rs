@@ -30,9 +30,12 @@ pub struct RtCheckArgs {
     /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
     #[arg(long, default_value = "paper")]
     pub plant: String,
-    /// Ask for SCHED_FIFO at this priority (1–99).
+    /// SCHED_FIFO at this priority (1–99; default 80, asked for whenever the process runs).
     #[arg(long)]
     pub fifo_priority: Option<u8>,
+    /// The loop in the normal scheduler, its memory not locked.
+    #[arg(long, conflicts_with = "fifo_priority")]
+    pub no_realtime: bool,
     /// The loop thread's CPU: auto (the last of two or more, every other thread kept off it),
     /// none, or a CPU number.
     #[arg(long, default_value = "auto")]
@@ -182,7 +185,9 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         period_s: args.period_us as f64 * 1e-6,
         ..RuntimeConfig::default()
     };
-    config.realtime.fifo_priority = args.fifo_priority;
+    if let Some(p) = args.fifo_priority {
+        config.realtime.fifo_priority = Some(p);
+    }
     config.realtime.cpu = args.cpu;
     config.realtime.exclusive_cpu = !args.shared_cpu;
     config.realtime.lock_memory = !args.no_lock_memory;
@@ -190,6 +195,9 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         config.realtime.spin_margin_us = margin;
     }
     config.realtime.cpu_dma_latency_us = args.cpu_dma_latency_us;
+    if args.no_realtime {
+        config.realtime = config.realtime.without_realtime();
+    }
     // Before the threads that should stay off the loop's CPU (the rerun sink's, the bus's).
     runtime::realtime::partition(&mut config.realtime);
     config

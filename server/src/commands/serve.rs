@@ -63,6 +63,11 @@ pub struct ServeArgs {
     /// Log lines on standard error: human or json (one object per line).
     #[arg(long, value_name = "FORMAT", default_value = "human")]
     pub log_format: crate::logging::LogFormat,
+    /// Run the loop in the normal scheduler with its memory not locked (by default it asks
+    /// for SCHED_FIFO and locked memory, which the OS grants to root or CAP_SYS_NICE and
+    /// CAP_IPC_LOCK).
+    #[arg(long)]
+    pub no_realtime: bool,
 }
 
 /// The configuration from the file (if any), then the flags and the environment.
@@ -90,6 +95,9 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
         config.rerun.target = t.clone();
     }
     args.drive.apply(&mut config.drive);
+    if args.no_realtime {
+        config.runtime.realtime = config.runtime.realtime.without_realtime();
+    }
     if let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) {
         config.http.tls_cert = Some(cert.clone());
         config.http.tls_key = Some(key.clone());

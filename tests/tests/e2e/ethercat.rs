@@ -33,15 +33,12 @@ fn segment_config() -> SegmentConfig {
 
 /// The `[drive]` table for the rig on `interface`: axis 0 (joint 0) found by its identity, the
 /// others by position; frames time out after `frame_timeout_s`, the drives' watchdog is short.
-/// The loop and the master's TX/RX thread ask for SCHED_FIFO, as on a real rig (granted to
-/// root; refused elsewhere, and the loop runs anyway), so that the test's other processes do
-/// not stall the exchange while a plant moves on in real time behind the bus.
+/// The loop and the master's TX/RX thread run under SCHED_FIFO by default, as on a real rig
+/// (granted to root, which these tests need anyway), so that the test's other processes do not
+/// stall the exchange while a plant moves on in real time behind the bus.
 fn drive_table(interface: &str, frame_timeout_s: f64) -> String {
     format!(
-        r#"[runtime.realtime]
-fifo_priority = 40
-
-[drive]
+        r#"[drive]
 kind = "ethercat"
 interface = "{interface}"
 frame_timeout_s = {frame_timeout_s}

@@ -618,6 +618,57 @@ fn serve_gives_the_loop_a_cpu_of_its_own() {
     );
 }
 
+/// The scheduling policy of process `pid`'s thread `name` (0 normal, 1 SCHED_FIFO).
+fn thread_policy(pid: u32, name: &str) -> u32 {
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .flatten()
+    {
+        let path = task.path();
+        if std::fs::read_to_string(path.join("comm")).is_ok_and(|c| c.trim() == name) {
+            let sched = std::fs::read_to_string(path.join("sched")).unwrap();
+            return sched
+                .lines()
+                .find_map(|l| l.strip_prefix("policy"))
+                .and_then(|v| v.trim_start_matches([' ', ':']).trim().parse().ok())
+                .unwrap_or_else(|| panic!("no policy in {sched}"));
+        }
+    }
+    panic!("no thread {name} in process {pid}");
+}
+
+/// The loop asks for SCHED_FIFO (and locked memory) by default, and the banner says what it
+/// got; `--no-realtime` keeps it in the normal scheduler.
+#[test]
+fn serve_asks_for_sched_fifo_by_default_and_no_realtime_opts_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = trident_tests::ServerProcess::start(dir.path());
+    let banner = &server.banner;
+    let granted = banner.contains("SCHED_FIFO granted (priority 80)");
+    assert!(
+        granted || banner.contains("SCHED_FIFO refused ("),
+        "not asked for: {banner}"
+    );
+    assert!(!banner.contains("memory lock not requested"), "{banner}");
+    assert_eq!(
+        thread_policy(server.child.id(), "trident-rt"),
+        u32::from(granted)
+    );
+    drop(server);
+    let plain = trident_tests::ServerProcess::start_with(
+        dir.path(),
+        &["--no-realtime"],
+        std::process::Stdio::inherit(),
+    );
+    assert!(
+        plain.banner.contains("SCHED_FIFO not requested")
+            && plain.banner.contains("memory lock not requested"),
+        "{}",
+        plain.banner
+    );
+    assert_eq!(thread_policy(plain.child.id(), "trident-rt"), 0);
+}
+
 #[test]
 fn rt_check_refuses_a_period_out_of_range() {
     let dir = tempfile::tempdir().unwrap();
