@@ -248,7 +248,7 @@ function onMessage(msg) {
 }
 
 function onEvent(e) {
-  if (e.event === 'fault') app.faultDetail = e.detail == null ? '' : `${e.detail_meaning} ${Number(e.detail).toPrecision(3)}`;
+  if (e.event === 'fault') app.faultDetail = e.detail_text || (e.detail == null ? '' : `${e.detail_meaning} ${Number(e.detail).toPrecision(3)}`);
   if (e.event === 'gains-changed') loadController();
   if (e.event === 'run-ended') { loadRuns(); pollState(); }
   if (e.event === 'alarm' || e.event === 'run-failed' || e.event === 'run-unrecorded') pollState();

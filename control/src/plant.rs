@@ -398,6 +398,26 @@ impl Plant {
         Ok(plant)
     }
 
+    /// Put the end-effector back at rest at `position_m`, nothing in the torque delay line — a
+    /// hand moving the arm back after it ran off (allocates nothing). Fails, leaving the plant
+    /// as it was, where `position_m` is not a pose of the mechanism.
+    pub fn place_at_rest(&mut self, position_m: Vector2<f64>) -> Result<(), PlantError> {
+        let mut eval = self.eval;
+        self.dynamics
+            .evaluate(&position_m, &Vector2::zeros(), &mut eval)
+            .map_err(|error| PlantError::Kinematics {
+                t_s: self.time_s,
+                error,
+            })?;
+        self.eval = eval;
+        self.position_m = position_m;
+        self.velocity_m_s = Vector2::zeros();
+        self.delay_line = [Vector3::zeros(); MAX_DELAY_CYCLES];
+        self.delay_head = 0;
+        self.applied_torque_nm = Vector3::zeros();
+        Ok(())
+    }
+
     /// Set the velocity (e.g. to start a coasting test) [m/s].
     pub fn set_velocity(&mut self, velocity_m_s: Vector2<f64>) {
         self.velocity_m_s = velocity_m_s;

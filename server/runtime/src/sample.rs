@@ -156,6 +156,24 @@ impl FaultKind {
         }
     }
 
+    /// The detail value of this fault's event in words: a drive's fault code in hex with its
+    /// CiA 402 meaning (`drive fault code 0xFF01: device specific: …`), anything else as its
+    /// meaning and the number. Off the loop (it allocates).
+    pub fn describe_detail(self, detail: f64) -> String {
+        match self {
+            FaultKind::None => String::new(),
+            FaultKind::Drive if detail.is_finite() && (0.0..=65535.0).contains(&detail) => {
+                let code = detail as u16;
+                format!(
+                    "drive fault code {code:#06X}: {}",
+                    crate::cia402::error_text(code)
+                )
+            }
+            _ if !detail.is_finite() => format!("{}: none", self.detail_meaning()),
+            _ => format!("{} {detail:.4}", self.detail_meaning()),
+        }
+    }
+
     /// What the detail value of this fault's event means, with its unit.
     pub fn detail_meaning(self) -> &'static str {
         match self {
@@ -552,5 +570,21 @@ mod tests {
             e.encode(&mut words);
             assert_eq!(Event::decode(&words), e);
         }
+    }
+
+    #[test]
+    fn a_drive_fault_code_reads_in_hex_with_its_meaning() {
+        assert_eq!(
+            FaultKind::Drive.describe_detail(65281.0),
+            "drive fault code 0xFF01: device specific: the simulated plant cannot continue"
+        );
+        assert_eq!(
+            FaultKind::Drive.describe_detail(f64::from(0x2310u16)),
+            "drive fault code 0x2310: continuous over-current"
+        );
+        assert_eq!(
+            FaultKind::JointSpeed.describe_detail(12.5),
+            "joint speed [rad/s] 12.5000"
+        );
     }
 }

@@ -137,6 +137,10 @@ pub struct SimDrive {
     monitor: Arc<DriveMonitor>,
     /// Plant time already stepped towards the next read [s].
     stepped_ahead_s: f64,
+    /// Where the plant is put back when a reset clears a plant failure [m].
+    home_m: Vector2<f64>,
+    /// The plant could not go on (left the workspace, non-finite state).
+    plant_failed: bool,
 }
 
 impl SimDrive {
@@ -165,6 +169,8 @@ impl SimDrive {
             virtual_time: None,
             monitor: Arc::new(DriveMonitor::new(false)),
             stepped_ahead_s: 0.0,
+            home_m: home,
+            plant_failed: false,
         })
     }
 
@@ -225,6 +231,7 @@ impl SimDrive {
     }
 
     fn fail(&mut self, code: u16) {
+        self.plant_failed |= code == SIM_PLANT_FAILURE;
         self.state = DriveState::Fault;
         self.fault_code = code;
         self.command_nm = Vector3::zeros();
@@ -358,6 +365,19 @@ impl Drive for SimDrive {
     fn reset_fault(&mut self) -> Result<(), DriveError> {
         self.faults.refused()?;
         if self.state == DriveState::Fault {
+            // A plant that ran off cannot go on: clearing the code alone let the next read
+            // fault again, so the reset answered ok while the mode stayed in fault. The
+            // simulator's way of removing the cause: the arm back at home, at rest.
+            if self.plant_failed {
+                self.plant
+                    .place_at_rest(self.home_m)
+                    .map_err(|_| DriveError::Refused {
+                        code: SIM_PLANT_FAILURE,
+                    })?;
+                self.frozen_angles = None;
+                self.last = DriveFeedback::default();
+                self.plant_failed = false;
+            }
             self.state = DriveState::Disabled;
             self.fault_code = 0;
         }

@@ -263,6 +263,31 @@ fn estop_gives_zero_torque_on_the_very_next_cycle() {
     );
 }
 
+/// Seen from the dashboard: after the simulated robot ran off, a `drive` fault 0xFF01 latched
+/// and Reset answered ok while the mode stayed `fault` (the drive cleared its code, the plant
+/// was still gone, the next read faulted again). A reset now puts the simulated arm back at
+/// home at rest, and the robot stays disabled and can be enabled again.
+#[test]
+fn regression_reset_after_the_plant_ran_off_answers_ok_and_stays_in_fault() {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.run(5);
+    // Torque off and a shove far beyond the actuators: the arm leaves the workspace.
+    rig.faults.set_external_force(Vector2::new(2000.0, 0.0));
+    rig.run(200);
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::Fault, "the plant ran off");
+    assert_eq!(s.fault, FaultKind::Drive);
+    rig.faults.set_external_force(Vector2::zeros());
+    assert_eq!(rig.cmd(Command::Reset), Answer::Accepted(0));
+    rig.run(100);
+    let s = rig.last();
+    assert_eq!(s.mode, Mode::Disabled, "the reset held: {:?}", s.fault);
+    assert!((s.position_m - Vector2::new(0.29, 0.25)).norm() < 1e-3);
+    rig.enable();
+    rig.run(200);
+    assert_eq!(rig.last().mode, Mode::Enabled);
+}
+
 #[test]
 fn reset_leads_to_disabled_and_start_without_enable_is_refused() {
     let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);

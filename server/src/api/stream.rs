@@ -57,6 +57,7 @@ pub fn event_json(e: &Event) -> Value {
             "controlled_stop": controlled_stop,
             "detail": if detail.is_finite() { json!(detail) } else { Value::Null },
             "detail_meaning": kind.detail_meaning(),
+            "detail_text": kind.describe_detail(detail),
         }),
         EventKind::GainsChanged { version, kind } => {
             json!({"event": "gains-changed", "version": version, "kind": kind.name()})
@@ -368,6 +369,26 @@ mod tests {
             Some("127.0.0.1:8080"),
             &allowed
         ));
+    }
+
+    /// A drive fault's code went to the page as a float ("drive fault code 6.53e+4"); the event
+    /// now carries it in hex with the drive's meaning.
+    #[test]
+    fn regression_a_drive_fault_code_showed_as_a_float() {
+        let e = Event {
+            kind: EventKind::Fault {
+                kind: trident_runtime::FaultKind::Drive,
+                controlled_stop: false,
+                detail: 65281.0,
+            },
+            ..Event::default()
+        };
+        let v = event_json(&e);
+        assert_eq!(v["event"], "fault");
+        assert_eq!(
+            v["detail_text"],
+            "drive fault code 0xFF01: device specific: the simulated plant cannot continue"
+        );
     }
 
     #[test]

@@ -123,10 +123,10 @@ fn scan_events(
         match e.kind {
             EventKind::TrajectoryDone { .. } => *circles += 1,
             EventKind::Fault { kind, detail, .. } => faults.push(format!(
-                "{} at {:.3} s ({} = {detail:.4})",
+                "{} at {:.3} s ({})",
                 kind.name(),
                 e.time_s,
-                kind.detail_meaning()
+                kind.describe_detail(detail)
             )),
             _ => {}
         }

@@ -219,9 +219,9 @@ impl Worker {
             } => (
                 Level::Error,
                 format!(
-                    "fault {}: {} = {detail}; {}",
+                    "fault {}: {}; {}",
                     kind.name(),
-                    kind.detail_meaning(),
+                    kind.describe_detail(detail),
                     if controlled_stop {
                         "controlled stop, then torque off"
                     } else {
