@@ -115,7 +115,7 @@ async function login(token) {
     return;
   }
   applyRole();
-  await Promise.all([loadRobot(), loadController(), loadRuns()]);
+  await Promise.all([loadRobot(), loadController(), loadRuns(), loadAlarms()]);
   if (isOperator()) ensureLease().catch(() => {});
   connect();
   pollState();
@@ -248,12 +248,16 @@ function onMessage(msg) {
 }
 
 function onEvent(e) {
-  if (e.event === 'fault') app.faultDetail = e.detail_text || (e.detail == null ? '' : `${e.detail_meaning} ${Number(e.detail).toPrecision(3)}`);
+  if (e.event === 'fault') {
+    app.faultDetail = e.detail_text || (e.detail == null ? '' : `${e.detail_meaning} ${Number(e.detail).toPrecision(3)}`);
+    loadAlarms().catch(() => {});
+  }
   if (e.event === 'gains-changed') loadController();
   if (e.event === 'run-ended') { loadRuns(); pollState(); }
   if (e.event === 'alarm' || e.event === 'run-failed' || e.event === 'run-unrecorded') pollState();
   if (e.event === 'lease-changed') pollState();
-  if (e.event === 'mode-changed' && e.to === 'disabled') app.faultDetail = '';
+  if (e.event === 'mode-changed' && e.to === 'disabled') { app.faultDetail = ''; loadAlarms().catch(() => {}); }
+  if (e.event === 'mode-changed' && e.to === 'estop') loadAlarms().catch(() => {});
 }
 
 function onFrame(f) {
@@ -537,7 +541,7 @@ async function waitForMode(mode, ms) {
 
 $('enable').addEventListener('click', () => command(() => motion('enable'), 'motion-error').catch(() => {}));
 $('disable').addEventListener('click', () => command(() => motion('disable'), 'motion-error').catch(() => {}));
-$('reset').addEventListener('click', () => command(() => motion('reset'), 'motion-error').catch(() => {}));
+$('reset').addEventListener('click', () => command(() => motion('reset'), 'motion-error').then(() => loadAlarms()).catch(() => {}));
 // Start enables a disabled robot first (the operator asked for motion), then starts. The server
 // runs only the motion it validated at load time; if the robot has moved since (a jog, a stop),
 // Start is refused with start_away, and the loaded trajectory is planned again from here (its
@@ -772,6 +776,28 @@ $('apply').addEventListener('click', async () => {
     showFieldError(box, 'controller-error', e);
   }
 });
+
+// ---- Alarms ----------------------------------------------------------------------------------
+
+async function loadAlarms() {
+  if (!app.role) return;
+  const { alarms, raised, active } = await api('GET', '/api/alarms');
+  const body = $('alarms');
+  body.innerHTML = '';
+  const time = (ms) => new Date(ms).toLocaleTimeString();
+  for (const a of alarms.slice(-50).reverse()) {
+    const tr = document.createElement('tr');
+    tr.className = a.cleared_by ? '' : 'active';
+    for (const text of [a.id, time(a.raised_unix_ms), a.kind, a.detail, a.reaction,
+      a.cleared_by ? `${time(a.cleared_unix_ms)} by ${a.cleared_by}` : 'not cleared']) {
+      const td = document.createElement('td');
+      td.textContent = text;
+      tr.appendChild(td);
+    }
+    body.appendChild(tr);
+  }
+  $('alarms-summary').textContent = raised === 0 ? 'none since start' : `${active} active of ${raised}`;
+}
 
 // ---- Runs ------------------------------------------------------------------------------------
 

@@ -111,6 +111,7 @@ fn server_with_tokens(
         snapshots,
         viewer: None,
         identification: Default::default(),
+        alarms: Default::default(),
         jobs: Default::default(),
         connections: Default::default(),
         tls: None,
@@ -1227,7 +1228,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 25] = [
+const OPERATIONS: [(&str, &str); 26] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1236,6 +1237,7 @@ const OPERATIONS: [(&str, &str); 25] = [
     ("get", "/metrics"),
     ("get", "/api/openapi.json"),
     ("get", "/api/state"),
+    ("get", "/api/alarms"),
     ("get", "/api/robot"),
     ("get", "/api/controller"),
     ("put", "/api/controller"),

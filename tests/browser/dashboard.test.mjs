@@ -177,6 +177,9 @@ try {
       return (await r.json()).torque_nm;
     }, OPERATOR);
     assert.deepEqual(torque, [0, 0, 0]);
+    // It is in the alarm list, not cleared.
+    const alarms = page.getByRole('table', { name: 'alarms' });
+    await alarms.locator('tr.active', { hasText: 'e-stop' }).waitFor({ timeout: 3000 });
     await shot(page, '04-estop.png');
   });
 
@@ -195,6 +198,9 @@ try {
   await check('reset, jog with the on-screen arrow while held, stop on release', async () => {
     await button('Reset').click();
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 3000 });
+    // The reset cleared the e-stop's alarm, and the list says by whom.
+    await page.getByRole('table', { name: 'alarms' }).locator('tr', { hasText: 'by operator' })
+      .filter({ hasText: 'e-stop' }).waitFor({ timeout: 3000 });
     await button('Enable').click();
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
     const jog = page.getByRole('button', { name: 'Jog +x' });

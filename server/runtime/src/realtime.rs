@@ -194,16 +194,19 @@ pub fn apply(config: &RealtimeConfig) -> (RealtimeReport, RealtimeGuard) {
         None => Grant::NotRequested,
         Some(cpu) => pin(cpu),
     };
-    let fifo = match config.fifo() {
-        None => Grant::NotRequested,
-        Some(priority) => set_fifo(priority),
-    };
     // Touched first, so that the lock below takes these pages already written.
     let prefault = prefault_stack(config.prefault_stack_kib);
     let memory_lock = if config.lock_memory {
         lock_memory()
     } else {
         Grant::NotRequested
+    };
+    // Last: locking populates every mapped page (tens of milliseconds of kernel work), which
+    // at SCHED_FIFO would hold a CPU from the other real-time threads — another loop in the
+    // same process (tests run several) could not preempt it.
+    let fifo = match config.fifo() {
+        None => Grant::NotRequested,
+        Some(priority) => set_fifo(priority),
     };
     let spin = match spin_margin_ns(config) {
         Some(ns) => Grant::Granted(format!("spins the last {} µs", ns / 1000)),

@@ -18,6 +18,7 @@
 
 pub mod access;
 pub mod admission;
+pub mod alarms;
 pub mod assets;
 pub mod connections;
 pub mod error;
@@ -93,6 +94,8 @@ pub struct AppState {
     pub viewer: Option<Arc<crate::viewer::SinkStats>>,
     /// The live friction identification.
     pub identification: crate::identification::IdentificationJob,
+    /// Every fault latched since start, and who cleared it.
+    pub alarms: alarms::AlarmLog,
     /// CPU and file work: bounded slots off the async workers.
     pub jobs: jobs::Jobs,
     /// The accept loop's counters.
@@ -120,17 +123,31 @@ pub fn app(state: SharedState) -> Router {
         .with_state(state)
 }
 
-/// Follow the runtime's events: count faults for `/metrics`, fan them out to stream clients.
+/// Follow the runtime's events: count faults for `/metrics`, list them as alarms, fan them out
+/// to stream clients.
 pub async fn follow_events(state: SharedState) {
     let mut events = state.runtime.subscribe_events();
     events.skip_to_latest();
     let mut e = trident_runtime::Event::default();
     loop {
         while events.next(&mut e) == trident_runtime::ReadOutcome::Record {
-            if let trident_runtime::EventKind::Fault { kind, .. } = e.kind
-                && let Ok(mut f) = state.counters.faults.lock()
+            if let trident_runtime::EventKind::Fault {
+                kind,
+                controlled_stop,
+                detail,
+            } = e.kind
             {
-                *f.entry(kind.name()).or_insert(0) += 1;
+                state.alarms.raise(kind, controlled_stop, detail, e.time_s);
+                if let Ok(mut f) = state.counters.faults.lock() {
+                    *f.entry(kind.name()).or_insert(0) += 1;
+                }
+            }
+            if let trident_runtime::EventKind::ModeChanged {
+                to: trident_runtime::Mode::EStop,
+                ..
+            } = e.kind
+            {
+                state.alarms.raise_estop(e.time_s);
             }
             let _ = state.events.send(stream::event_json(&e).to_string());
         }

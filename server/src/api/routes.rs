@@ -47,6 +47,7 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(metrics))
         .routes(routes!(openapi))
         .routes(routes!(state))
+        .routes(routes!(alarms))
         .routes(routes!(robot))
         .routes(routes!(get_controller, put_controller))
         .routes(routes!(post_trajectory))
@@ -260,6 +261,21 @@ async fn readyz(State(state): State<SharedState>) -> Response {
         StatusCode::SERVICE_UNAVAILABLE
     };
     (status, Json(body)).into_response()
+}
+
+/// Every fault latched since the server started (the newest 1000): when, what, the reaction,
+/// and who cleared it when.
+#[utoipa::path(get, path = "/api/alarms", tag = "state",
+    responses(
+        (status = 200, description = "the alarm list, oldest first", body = super::alarms::AlarmsResponse),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn alarms(
+    State(state): State<SharedState>,
+    _caller: Caller,
+) -> Json<super::alarms::AlarmsResponse> {
+    Json(state.alarms.snapshot())
 }
 
 /// The latest cycle, the lease, the loop's statistics and what the OS granted it.
@@ -606,7 +622,15 @@ async fn motion(
                 MotionAction::Start => Command::Start,
                 _ => Command::Reset,
             };
+            let reset = other == MotionAction::Reset;
             blocking(move || handle.command(command, timeout).map(|_| ())).await?;
+            if reset {
+                state.alarms.clear(&format!(
+                    "{} (lease {})",
+                    caller.role.name(),
+                    caller.lease_id.as_deref().unwrap_or("none")
+                ));
+            }
         }
     }
     Ok(Json(MotionResponse {

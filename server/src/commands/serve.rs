@@ -359,6 +359,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             snapshots: Default::default(),
             viewer: viewer.as_ref().map(|v| v.stats()),
             identification: Default::default(),
+            alarms: Default::default(),
             jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
             connections: Default::default(),
             tls,

@@ -787,7 +787,7 @@ mod serve {
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
         assert!(generated >= 1000, "only {generated} cases:\n{report}");
-        assert!(report.contains("25 selected / 25 total"), "{report}");
+        assert!(report.contains("26 selected / 26 total"), "{report}");
         // The server survived and the loop never faulted.
         let (status, _) = server.http("GET", "/healthz", None, None);
         assert_eq!(status, 200);

@@ -1,0 +1,180 @@
+//! The alarm list: every fault the loop latched since the server started — when, what, how the
+//! robot reacted — and who cleared it and when. Kept for the server's life (the newest
+//! [`AlarmLog::CAPACITY`]; older ones are counted, not kept) and served at `GET /api/alarms`.
+
+use std::collections::VecDeque;
+use std::sync::Mutex;
+
+use serde::Serialize;
+use trident_runtime::FaultKind;
+
+/// One latched fault.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Alarm {
+    /// Its number, from 1 in the order raised.
+    pub id: u64,
+    /// When it latched [ms since the Unix epoch].
+    pub raised_unix_ms: u64,
+    /// When it latched, on the loop's clock [s].
+    pub loop_time_s: f64,
+    /// The fault's kind (`drive`, `joint-speed`, …) or `e-stop`.
+    pub kind: String,
+    /// Its detail in words (a drive's code in hex with its meaning).
+    pub detail: String,
+    /// What the robot did: `controlled stop, then torque off` or `torque off`.
+    pub reaction: String,
+    /// Who cleared it (the role and the lease), once a reset went through.
+    pub cleared_by: Option<String>,
+    /// When it was cleared [ms since the Unix epoch].
+    pub cleared_unix_ms: Option<u64>,
+}
+
+/// `GET /api/alarms`.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct AlarmsResponse {
+    /// The alarms kept, oldest first.
+    pub alarms: Vec<Alarm>,
+    /// Alarms raised since the server started.
+    pub raised: u64,
+    /// Of those, the oldest ones no longer kept.
+    pub dropped: u64,
+    /// How many are not cleared yet.
+    pub active: usize,
+}
+
+#[derive(Debug, Default)]
+struct Log {
+    alarms: VecDeque<Alarm>,
+    raised: u64,
+}
+
+/// The list, shared by the event follower (which raises) and the handlers (which clear and
+/// read). Never touched by the loop.
+#[derive(Debug, Default)]
+pub struct AlarmLog(Mutex<Log>);
+
+fn now_unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+impl AlarmLog {
+    /// Alarms kept.
+    pub const CAPACITY: usize = 1000;
+
+    /// A fault the loop latched at `loop_time_s`.
+    pub fn raise(&self, kind: FaultKind, controlled_stop: bool, detail: f64, loop_time_s: f64) {
+        self.push(
+            kind.name(),
+            kind.describe_detail(detail),
+            if controlled_stop {
+                "controlled stop, then torque off"
+            } else {
+                "torque off"
+            },
+            loop_time_s,
+        );
+    }
+
+    /// The loop went into e-stop at `loop_time_s` (it latches like a fault: a reset clears it).
+    pub fn raise_estop(&self, loop_time_s: f64) {
+        self.push(
+            "e-stop",
+            "e-stop requested".into(),
+            "torque off",
+            loop_time_s,
+        );
+    }
+
+    fn push(&self, kind: &str, detail: String, reaction: &str, loop_time_s: f64) {
+        let Ok(mut log) = self.0.lock() else {
+            return;
+        };
+        log.raised += 1;
+        let alarm = Alarm {
+            id: log.raised,
+            raised_unix_ms: now_unix_ms(),
+            loop_time_s,
+            kind: kind.to_string(),
+            detail,
+            reaction: reaction.to_string(),
+            cleared_by: None,
+            cleared_unix_ms: None,
+        };
+        if log.alarms.len() == Self::CAPACITY {
+            log.alarms.pop_front();
+        }
+        log.alarms.push_back(alarm);
+    }
+
+    /// A reset went through: every alarm not yet cleared is cleared `by`.
+    pub fn clear(&self, by: &str) {
+        let Ok(mut log) = self.0.lock() else {
+            return;
+        };
+        let now = now_unix_ms();
+        for a in log.alarms.iter_mut().filter(|a| a.cleared_by.is_none()) {
+            a.cleared_by = Some(by.to_string());
+            a.cleared_unix_ms = Some(now);
+        }
+    }
+
+    /// The list now.
+    pub fn snapshot(&self) -> AlarmsResponse {
+        let Ok(log) = self.0.lock() else {
+            return AlarmsResponse {
+                alarms: Vec::new(),
+                raised: 0,
+                dropped: 0,
+                active: 0,
+            };
+        };
+        AlarmsResponse {
+            alarms: log.alarms.iter().cloned().collect(),
+            raised: log.raised,
+            dropped: log.raised - log.alarms.len() as u64,
+            active: log.alarms.iter().filter(|a| a.cleared_by.is_none()).count(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn alarms_are_kept_cleared_by_whom_and_the_oldest_dropped() {
+        let log = AlarmLog::default();
+        log.raise(FaultKind::Drive, false, 65281.0, 1.5);
+        log.raise(FaultKind::JointSpeed, true, 13.0, 2.0);
+        let s = log.snapshot();
+        assert_eq!((s.raised, s.dropped, s.active), (2, 0, 2));
+        assert_eq!(s.alarms[0].id, 1);
+        assert_eq!(
+            s.alarms[0].detail,
+            "drive fault code 0xFF01: device specific: the simulated plant cannot continue"
+        );
+        assert_eq!(s.alarms[0].reaction, "torque off");
+        assert_eq!(s.alarms[1].reaction, "controlled stop, then torque off");
+        log.raise_estop(2.5);
+        assert_eq!(log.snapshot().alarms[2].kind, "e-stop");
+        log.clear("operator (lease abc)");
+        log.raise(FaultKind::Overruns, true, 21.0, 3.0);
+        let s = log.snapshot();
+        assert_eq!(s.active, 1);
+        assert_eq!(
+            s.alarms[2].cleared_by.as_deref(),
+            Some("operator (lease abc)")
+        );
+        assert!(s.alarms[2].cleared_unix_ms.is_some());
+        assert!(s.alarms[3].cleared_by.is_none());
+        for _ in 0..AlarmLog::CAPACITY {
+            log.raise(FaultKind::Workspace, false, 0.01, 4.0);
+        }
+        let s = log.snapshot();
+        assert_eq!(s.alarms.len(), AlarmLog::CAPACITY);
+        assert_eq!(s.dropped, 4);
+        assert_eq!(s.alarms[0].id, 5);
+    }
+}
