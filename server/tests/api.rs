@@ -62,6 +62,10 @@ fn server_with_tokens(
     .unwrap();
     let faults = drive.faults();
     let gains = ControllerGains::NCT_PAPER_1;
+    // Several loops run in this one test process, each of which would lock the whole
+    // process's memory and take SCHED_FIFO: they would wait on each other's page population
+    // and crowd each other off the two CPUs. The server has one loop per process.
+    config.runtime.realtime = config.runtime.realtime.without_realtime();
     let (control_loop, handle) = runtime::build(
         config.runtime,
         &robot,

@@ -94,6 +94,36 @@ try {
     await shot(page, '01-login.png');
   });
 
+  await check('the E-stop is in view and red at every size, on hover and on focus; the mode is no second one', async () => {
+    for (const [width, height] of [[1440, 900], [1024, 768], [390, 844]]) {
+      const p = await browser.newPage({ viewport: { width, height } });
+      await p.goto(url);
+      const estop = p.getByRole('button', { name: 'E-stop', exact: true });
+      for (const scroll of [0, 2000]) {
+        await p.evaluate((y) => window.scrollTo(0, y), scroll);
+        const box = await estop.boundingBox();
+        assert.ok(box && box.x >= 0 && box.y >= 0 && box.x + box.width <= width && box.y + box.height <= height,
+          `${width}×${height}, scrolled ${scroll}: the E-stop at ${JSON.stringify(box)}`);
+      }
+      const red = (c) => { const [r, g, b] = c.match(/\d+/g).map(Number); return r > 150 && g < 90 && b < 90; };
+      const background = () => estop.evaluate((e) => getComputedStyle(e).backgroundColor);
+      assert.ok(red(await background()), `at rest: ${await background()}`);
+      await estop.hover();
+      assert.ok(red(await background()), `on hover: ${await background()}`);
+      await estop.focus();
+      await p.keyboard.press('Shift'); // keyboard focus, so :focus-visible applies
+      assert.notEqual(await estop.evaluate((e) => getComputedStyle(e).outlineStyle), 'none', 'no focus ring');
+      assert.ok(red(await background()), `on focus: ${await background()}`);
+      // The mode badge is a status, not a button, and not a red block even in e-stop.
+      const mode = p.getByRole('status');
+      await mode.evaluate((e) => { e.className = 'mode estop'; e.textContent = 'estop'; });
+      assert.equal(await mode.evaluate((e) => e.tagName), 'DIV');
+      assert.ok(!red(await mode.evaluate((e) => getComputedStyle(e).backgroundColor)), 'the mode badge is a red block');
+      if (width === 390) await shot(p, '00-phone.png');
+      await p.close();
+    }
+  });
+
   await check('log in as operator', async () => {
     await page.getByLabel('Token').fill(OPERATOR);
     await button('Log in').click();
