@@ -145,6 +145,8 @@ function applyRole() {
   }
   $('stop').disabled = !loggedIn;
   $('preview').disabled = !loggedIn;
+  // The E-stop is never disabled; logged out it cannot reach the robot, and says so.
+  $('estop-note').hidden = loggedIn;
 }
 
 $('login-form').addEventListener('submit', (ev) => { ev.preventDefault(); login($('token').value.trim()); });
@@ -560,7 +562,14 @@ $('start').addEventListener('click', () => command(async () => {
   }
 }, 'motion-error').catch(() => {}));
 $('stop').addEventListener('click', () => motion('stop').catch((e) => showError('motion-error', e)));
-const estop = () => motion('estop').catch((e) => showError('motion-error', e));
+const estop = () => {
+  if (!app.token) {
+    $('estop-note').classList.add('urgent');
+    $('token').focus();
+    return Promise.resolve();
+  }
+  return motion('estop').catch((e) => showError('motion-error', e));
+};
 $('estop').addEventListener('click', estop);
 
 // Jog: heartbeats every 100 ms while held; release, leaving the button or losing focus stops.

@@ -1138,6 +1138,30 @@ mod socket {
     }
 }
 
+/// Wait for the running identification's end: its result, or its state and whether the loop
+/// had stalled by then (a wake-up a period late or more, or an overrun).
+async fn identification_outcome(
+    s: &Server,
+) -> Result<serde_json::Value, (serde_json::Value, bool)> {
+    let started = std::time::Instant::now();
+    loop {
+        let (_, state) = call(s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        match state["state"].as_str().unwrap() {
+            "running" => {}
+            "done" => return Ok(state["result"].clone()),
+            _ => {
+                let (_, now) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+                let stats = &now["loop"];
+                let stalled = stats["overruns"].as_u64().unwrap_or(0) > 0
+                    || stats["period_error_us"]["max"].as_f64().unwrap_or(0.0) > 2000.0;
+                return Err((json!({"identify": state, "loop": stats}), stalled));
+            }
+        }
+        assert!(started.elapsed() < Duration::from_secs(90), "{state}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
 /// The friction identification started over the API runs its segments under the supervisor
 /// and reports the paper plant's friction; a stop cancels it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1178,16 +1202,42 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     .await;
     assert_eq!(st, 200, "{body}");
     assert_eq!(body["segments"], 2);
-    let started = std::time::Instant::now();
+    // The loop runs on the real clock beside the other tests of this process (renderers among
+    // them): a segment that a stall of the host made fault is run again, up to three times; a
+    // fault without a stall fails the test.
+    let mut attempt = 1;
     let result = loop {
-        let (_, state) = call(&s, "GET", "/api/identify", Some(VIEWER), None, None).await;
-        match state["state"].as_str().unwrap() {
-            "running" => {}
-            "done" => break state["result"].clone(),
-            other => panic!("{other}: {state}"),
+        match identification_outcome(&s).await {
+            Ok(result) => break result,
+            Err((state, stalled)) if stalled && attempt < 3 => {
+                eprintln!("identification, attempt {attempt}: {state}; the loop stalled: again");
+                attempt += 1;
+                for action in ["reset", "enable"] {
+                    let (st, body) = call(
+                        &s,
+                        "POST",
+                        &format!("/api/motion/{action}"),
+                        Some(OPERATOR),
+                        Some(&id),
+                        None,
+                    )
+                    .await;
+                    assert_eq!(st, 200, "{action}: {body}");
+                }
+                wait_mode(&s, "enabled", Duration::from_secs(2)).await;
+                let (st, body) = call(
+                    &s,
+                    "POST",
+                    "/api/identify",
+                    Some(OPERATOR),
+                    Some(&id),
+                    Some(request),
+                )
+                .await;
+                assert_eq!(st, 200, "{body}");
+            }
+            Err((state, stalled)) => panic!("{state} (the loop stalled: {stalled})"),
         }
-        assert!(started.elapsed() < Duration::from_secs(90), "{state}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
     };
     // The paper plant's Coulomb 1.6 N·m and viscous 0.7 N·m·s/rad, within 10 %.
     for j in result["joints"].as_array().unwrap() {

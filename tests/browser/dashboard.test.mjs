@@ -91,6 +91,11 @@ try {
   await check('the page loads without a token and asks for one', async () => {
     await page.goto(url);
     await page.getByLabel('Token').waitFor();
+    // Logged out, the E-stop says plainly that it needs a token, and pressing it says so louder.
+    const note = page.getByRole('note').filter({ hasText: 'E-stop needs a token' });
+    await note.waitFor({ timeout: 3000 });
+    await button('E-stop').click();
+    await page.locator('#estop-note.urgent').waitFor({ timeout: 3000 });
     await shot(page, '01-login.png');
   });
 
@@ -131,6 +136,7 @@ try {
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
     await page.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
     await page.locator('#lease-holder', { hasText: 'dashboard' }).waitFor({ timeout: 5000 });
+    assert.equal(await page.locator('#estop-note').isVisible(), false, 'the token note stays after login');
   });
 
   await check('CT first, so that the switch to NCT is visible', async () => {
