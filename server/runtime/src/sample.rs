@@ -174,6 +174,15 @@ impl FaultKind {
         }
     }
 
+    /// How the robot went down, in words: a fault event's `controlled_stop` flag.
+    pub fn reaction_text(controlled_stop: bool) -> &'static str {
+        if controlled_stop {
+            "controlled stop, then torque off"
+        } else {
+            "torque off"
+        }
+    }
+
     /// What the detail value of this fault's event means, with its unit.
     pub fn detail_meaning(self) -> &'static str {
         match self {

@@ -68,11 +68,7 @@ impl AlarmLog {
         self.push(
             kind.name(),
             kind.describe_detail(detail),
-            if controlled_stop {
-                "controlled stop, then torque off"
-            } else {
-                "torque off"
-            },
+            FaultKind::reaction_text(controlled_stop),
             loop_time_s,
         );
     }

@@ -23,7 +23,9 @@ use super::entities::{self, Level};
 use super::{RerunTarget, SinkStats, ViewerError};
 use crate::config::RerunConfig;
 use crate::recorder::Registry;
-use trident_runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
+use trident_runtime::{
+    Event, EventKind, FaultKind, ReadOutcome, RingReader, RuntimeHandle, Sample,
+};
 
 /// Shares one gRPC sink between the recording (which sends through it) and the sink thread
 /// (which watches its connection state).
@@ -222,11 +224,7 @@ impl Worker {
                     "fault {}: {}; {}",
                     kind.name(),
                     kind.describe_detail(detail),
-                    if controlled_stop {
-                        "controlled stop, then torque off"
-                    } else {
-                        "torque off"
-                    }
+                    FaultKind::reaction_text(controlled_stop)
                 ),
             ),
             EventKind::GainsChanged { version, kind } => {
