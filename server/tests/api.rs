@@ -1138,6 +1138,21 @@ mod socket {
     }
 }
 
+/// Start the identification with `request` under lease `id`; its answer (200 asserted).
+async fn start_identification(s: &Server, id: &str, request: &str) -> serde_json::Value {
+    let (st, body) = call(
+        s,
+        "POST",
+        "/api/identify",
+        Some(OPERATOR),
+        Some(id),
+        Some(request),
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    body
+}
+
 /// Wait for the running identification's end: its result, or its state and whether the loop
 /// had stalled by then (a wake-up a period late or more, or an overrun).
 async fn identification_outcome(
@@ -1191,16 +1206,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     )
     .await;
     assert_eq!(st, 422, "{body}");
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/identify",
-        Some(OPERATOR),
-        Some(&id),
-        Some(request),
-    )
-    .await;
-    assert_eq!(st, 200, "{body}");
+    let body = start_identification(&s, &id, request).await;
     assert_eq!(body["segments"], 2);
     // The loop runs on the real clock beside the other tests of this process (renderers among
     // them): a segment that a stall of the host made fault is run again, up to three times; a
@@ -1225,16 +1231,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
                     assert_eq!(st, 200, "{action}: {body}");
                 }
                 wait_mode(&s, "enabled", Duration::from_secs(2)).await;
-                let (st, body) = call(
-                    &s,
-                    "POST",
-                    "/api/identify",
-                    Some(OPERATOR),
-                    Some(&id),
-                    Some(request),
-                )
-                .await;
-                assert_eq!(st, 200, "{body}");
+                start_identification(&s, &id, request).await;
             }
             Err((state, stalled)) => panic!("{state} (the loop stalled: {stalled})"),
         }
@@ -1253,16 +1250,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     assert!(runs["runs"].as_array().unwrap().len() >= 2, "{runs}");
 
     // Started again and stopped: cancelled, and the robot holds.
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/identify",
-        Some(OPERATOR),
-        Some(&id),
-        Some(request),
-    )
-    .await;
-    assert_eq!(st, 200);
+    start_identification(&s, &id, request).await;
     wait_mode(&s, "running", Duration::from_secs(2)).await;
     let (st, _) = call(&s, "POST", "/api/motion/stop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);

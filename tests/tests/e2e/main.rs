@@ -447,21 +447,25 @@ fn user_plant_file_is_accepted_without_recompiling() {
     assert!(stdout.contains("plant `heavy`"), "{stdout}");
 }
 
+/// `trident rt-check` at 1 ms for 1.5 s with `extra` flags; its `--json` report.
+fn rt_check_json(extra: &[&str]) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "rt-check",
+        "--period-us",
+        "1000",
+        "--seconds",
+        "1.5",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let stdout = trident_ok(dir.path(), &args);
+    serde_json::from_str(stdout.trim()).unwrap()
+}
+
 #[test]
 fn rt_check_prints_its_timing_statistics_as_json() {
-    let dir = tempfile::tempdir().unwrap();
-    let stdout = trident_ok(
-        dir.path(),
-        &[
-            "rt-check",
-            "--period-us",
-            "1000",
-            "--seconds",
-            "1.5",
-            "--json",
-        ],
-    );
-    let report: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let report = rt_check_json(&[]);
     assert_eq!(report["period_us"], 1000);
     let cycles = report["cycles"].as_u64().unwrap();
     // A sanity range, not a timing assertion: a stalled machine may lose some cycles.
@@ -508,20 +512,7 @@ fn rt_check_prints_its_timing_statistics_as_json() {
 /// without the memory lock, which would hide it where it is granted.
 #[test]
 fn regression_the_loop_takes_page_faults_in_its_cycles() {
-    let dir = tempfile::tempdir().unwrap();
-    let stdout = trident_ok(
-        dir.path(),
-        &[
-            "rt-check",
-            "--period-us",
-            "1000",
-            "--seconds",
-            "1.5",
-            "--no-lock-memory",
-            "--json",
-        ],
-    );
-    let report: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let report = rt_check_json(&["--no-lock-memory"]);
     let cycles = report["cycles"].as_u64().unwrap();
     let usage = &report["thread_usage"];
     let faults = usage["minor_faults"].as_u64().unwrap() + usage["major_faults"].as_u64().unwrap();
