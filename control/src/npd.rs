@@ -66,10 +66,11 @@ pub struct GainError {
     pub reason: String,
 }
 
-/// Allowed range of each NPD gain: `(name, min, max)`, inclusive.
+/// Allowed range of each NPD gain: `(name, min, max)`, inclusive. The gains are positive: a zero
+/// kp or kd (an empty field read as 0, say) cannot be meant.
 pub const NPD_BOUNDS: [(&str, f64, f64); 6] = [
-    ("kp", 0.0, 1e9),
-    ("kd", 0.0, 1e7),
+    ("kp", 1e-3, 1e9),
+    ("kd", 1e-3, 1e7),
     ("d1", 1e-9, 1.0),
     ("d2", 1e-9, 100.0),
     ("a1", 0.5, 1.0),

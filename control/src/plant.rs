@@ -412,10 +412,16 @@ impl Plant {
         self.eval = eval;
         self.position_m = position_m;
         self.velocity_m_s = Vector2::zeros();
-        self.delay_line = [Vector3::zeros(); MAX_DELAY_CYCLES];
+        self.cut_torque();
         self.delay_head = 0;
-        self.applied_torque_nm = Vector3::zeros();
         Ok(())
+    }
+
+    /// Torque off at the power stage: what the delay line still held is dropped, so nothing
+    /// commanded before applies any more (a drive that faults, or whose watchdog expired).
+    pub fn cut_torque(&mut self) {
+        self.delay_line = [Vector3::zeros(); MAX_DELAY_CYCLES];
+        self.applied_torque_nm = Vector3::zeros();
     }
 
     /// Set the velocity (e.g. to start a coasting test) [m/s].

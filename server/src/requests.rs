@@ -556,6 +556,36 @@ mod tests {
         }
     }
 
+    /// Issue 16: an empty gain field reached the server as 0 and was applied as kp = 0.
+    #[test]
+    fn regression_a_zero_gain_was_applied() {
+        for (body, field) in [
+            (
+                r#"{"kind":"nct","gains":{"kp":0,"kd":30,"d1":0.001,"d2":0.01,"a1":0.7,"a2":1.2}}"#,
+                "gains.kp",
+            ),
+            (
+                r#"{"kind":"nct","gains":{"kp":4000,"kd":0,"d1":0.001,"d2":0.01,"a1":0.7,"a2":1.2}}"#,
+                "gains.kd",
+            ),
+            (r#"{"kind":"ct","gains":{"klp":0,"kld":20}}"#, "gains.klp"),
+            (r#"{"kind":"ct","gains":{"klp":100,"kld":0}}"#, "gains.kld"),
+            (r#"{"kind":"pd","gains":{"kp":0,"kd":1}}"#, "gains.kp"),
+            (r#"{"kind":"apd","gains":{"kp":1,"kd":0}}"#, "gains.kd"),
+        ] {
+            let parsed: ControllerBody = serde_json::from_str(body).unwrap();
+            let e = parsed.to_gains().unwrap_err();
+            assert_eq!(e.field.as_deref(), Some(field), "{body}: {e:?}");
+        }
+        for kind in [ControllerKind::Nct, ControllerKind::Ct, ControllerKind::Pd] {
+            for (name, min, _) in gain_bounds(kind) {
+                if ["kp", "kd", "klp", "kld"].contains(&name) {
+                    assert!(min > 0.0, "{kind:?} {name}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn trajectories_parse_with_their_defaults() {
         let t: TrajectoryBody = serde_json::from_str(r#"{"kind":"paper-circle"}"#).unwrap();

@@ -14,7 +14,7 @@ use trident::api::{self, ApiCounters, AppState, SharedState};
 use trident::config::ServerConfig;
 use trident::recorder::{Recorder, RecorderSettings, Registry, RunIndex};
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
-use trident_runtime::{self as runtime, MonotonicClock, Runtime, SimDrive};
+use trident_runtime::{self as runtime, MonotonicClock, Runtime, SimDrive, SimDriveConfig};
 
 const OPERATOR: &str = "operator-secret";
 const VIEWER: &str = "viewer-secret";
@@ -59,7 +59,16 @@ fn server_with_tokens(
         &PlantConfig::preset("paper").unwrap(),
         config.runtime.period_s,
     )
-    .unwrap();
+    .unwrap()
+    // These loops run without real-time priority on shared CI machines, whose stalls of up to
+    // 100 ms would trip the default watchdog of three periods; its own tests are in the
+    // runtime's tests and the e2e suite.
+    .with_config(
+        SimDriveConfig {
+            watchdog_periods: 500,
+        },
+        config.runtime.period_s,
+    );
     let faults = drive.faults();
     let gains = ControllerGains::NCT_PAPER_1;
     // Several loops run in this one test process, each of which would lock the whole
@@ -1526,4 +1535,44 @@ async fn regression_the_default_lease_holder_leaks_nothing_of_the_token() {
     )
     .await;
     assert_eq!(st, 409);
+}
+
+/// Issue 16: Reset answered `ok` while the mode went straight back to `fault` (the cause was
+/// still there: here an encoder that reads NaN, checked in every mode). Now such a reset is a
+/// 409 that names the fault and what to do, and once the cause is gone the next reset goes
+/// through.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_a_reset_answered_ok_while_the_fault_came_back() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    let faults = s
+        .state
+        .faults
+        .clone()
+        .expect("the simulated drive's fault injector");
+    faults.set_nan_feedback(true);
+    wait_mode(&s, "fault", Duration::from_secs(2)).await;
+    let reset = || {
+        call(
+            &s,
+            "POST",
+            "/api/motion/reset",
+            Some(OPERATOR),
+            Some(&id),
+            None,
+        )
+    };
+    let (st, body) = reset().await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert_eq!(body["error"]["code"], "fault_not_cleared", "{body}");
+    let message = body["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("non-finite") && message.contains("check the encoder feedback"),
+        "{message}"
+    );
+
+    faults.set_nan_feedback(false);
+    let (st, body) = reset().await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["mode"], "disabled", "{body}");
 }

@@ -37,7 +37,9 @@ const freePort = () => new Promise((resolve) => {
 function startServer(port, runsDir, extra = []) {
   return new Promise((resolve, reject) => {
     const child = spawn(bin, ['serve', '--listen', `127.0.0.1:${port}`, '--runs-dir', runsDir,
-      '--operator-token', OPERATOR, '--viewer-token', VIEWER, ...extra], { stdio: ['ignore', 'pipe', 'inherit'] });
+      '--operator-token', OPERATOR, '--viewer-token', VIEWER,
+      // The simulated drive's watchdog (3 periods) would fault on this machine's stalls.
+      '--sim-watchdog-periods', '250', ...extra], { stdio: ['ignore', 'pipe', 'inherit'] });
     let out = '';
     child.stdout.on('data', (d) => {
       out += d;

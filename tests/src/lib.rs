@@ -274,6 +274,14 @@ impl ServerProcess {
                 VIEWER_TOKEN,
             ])
             .args(extra)
+            // The simulated drive's watchdog (3 periods by default) would fault these servers
+            // on a shared machine's stalls (up to 100 ms); the test of the watchdog sets it.
+            .args(
+                (!extra.contains(&"--sim-watchdog-periods"))
+                    .then_some(["--sim-watchdog-periods", "250"])
+                    .into_iter()
+                    .flatten(),
+            )
             .current_dir(dir)
             .stdout(std::process::Stdio::piped())
             .stderr(stderr)

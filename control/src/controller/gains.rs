@@ -84,14 +84,14 @@ pub enum ControllerGains {
     Nct([NpdAxis; 2]),
 }
 
-/// Allowed ranges of the linear gains `(min, max)`.
+/// Allowed ranges of the linear gains `(min, max)`; positive (a zero gain cannot be meant).
 pub const LINEAR_BOUNDS: [(&str, f64, f64); 6] = [
-    ("pd.kp", 0.0, 1e6),
-    ("pd.kd", 0.0, 1e4),
-    ("apd.kp", 0.0, 1e8),
-    ("apd.kd", 0.0, 1e6),
-    ("ct.klp", 0.0, 1e8),
-    ("ct.kld", 0.0, 1e5),
+    ("pd.kp", 1e-3, 1e6),
+    ("pd.kd", 1e-3, 1e4),
+    ("apd.kp", 1e-3, 1e8),
+    ("apd.kd", 1e-3, 1e6),
+    ("ct.klp", 1e-3, 1e8),
+    ("ct.kld", 1e-3, 1e5),
 ];
 
 fn bound(name: &str) -> (f64, f64) {

@@ -120,6 +120,10 @@ pub struct DriveConfig {
     pub startup_attempts: u32,
     /// The three axes.
     pub axes: Vec<AxisConfig>,
+    /// The simulated drive's process-data watchdog [loop periods]: with `kind = "sim"`, torque
+    /// applies for at most this long after the loop's last write, then the drive faults
+    /// (0x8130) with torque off; 0 = off.
+    pub sim_watchdog_periods: u32,
 }
 
 impl Default for DriveConfig {
@@ -134,6 +138,7 @@ impl Default for DriveConfig {
             use_velocity_actual: false,
             extrapolate_feedback: true,
             startup_attempts: 3,
+            sim_watchdog_periods: 3,
             axes: (0..3)
                 .map(|j| AxisConfig {
                     joint: j,
@@ -179,6 +184,16 @@ impl DriveConfig {
                 format!(
                     "must be between 0.0001 and 1 s, got {}",
                     self.frame_timeout_s
+                ),
+            ));
+        }
+        if self.sim_watchdog_periods == 1 || self.sim_watchdog_periods > 100_000 {
+            return Err(bad(
+                "sim_watchdog_periods",
+                format!(
+                    "must be 0 (off) or 2–100000 periods (one period is the normal gap between \
+                     writes), got {}",
+                    self.sim_watchdog_periods
                 ),
             ));
         }

@@ -103,7 +103,7 @@ pub use loop_thread::Runtime;
 pub use realtime::RealtimeReport;
 pub use ring::{ReadOutcome, RingReader};
 pub use sample::{Event, EventKind, FaultKind, Mode, Sample};
-pub use sim_drive::{FaultInjector, SimDrive};
+pub use sim_drive::{FaultInjector, SIM_WATCHDOG, SimDrive, SimDriveConfig};
 pub use sim_rig::SimRig;
 pub use stepper::Stepper;
 pub use timing::{LoopStats, Stage, StageQuantiles, StatsSnapshot, ThreadUsage};

@@ -183,6 +183,54 @@ impl FaultKind {
         }
     }
 
+    /// What an operator does about this fault before a reset, in words.
+    pub fn remedy(self) -> &'static str {
+        match self {
+            FaultKind::None => "",
+            FaultKind::FollowingError => {
+                "the arm could not follow its reference: look for a collision or a blocked \
+                 joint, and check the gains; then reset and enable"
+            }
+            FaultKind::NonFinite => {
+                "the estimate or the torque was not a number: check the encoder feedback (Drive \
+                 panel) and the gains"
+            }
+            FaultKind::Drive => {
+                "a drive reports a fault: the Drive panel names the axis, its code and meaning; \
+                 remove the cause at the drive, then reset"
+            }
+            FaultKind::StaleFeedback => {
+                "the drive's feedback stopped updating: check the drive and its connection"
+            }
+            FaultKind::JointSpeed => {
+                "a joint ran faster than its limit: slow the trajectory or soften the gains"
+            }
+            FaultKind::TorqueLimit => {
+                "the actuators saturated for too long: slow the trajectory or lower the gains"
+            }
+            FaultKind::Workspace => {
+                "the arm left the workspace or came near a singularity: with torque off, move it \
+                 back inside, then reset"
+            }
+            FaultKind::Overruns => {
+                "the loop missed its deadlines: see the period error; run serve with real-time \
+                 priority (its default) on a quieter machine, or a longer period"
+            }
+            FaultKind::EnableTimeout => {
+                "the drive did not enable: check its power and safe torque off, and the state \
+                 the Drive panel shows"
+            }
+            FaultKind::StopTimeout => {
+                "the controlled stop did not reach standstill in time: check for an external \
+                 force or a slipping joint"
+            }
+            FaultKind::Communication => {
+                "calls to the drive failed: check the bus cable and the drives' states (Drive \
+                 panel)"
+            }
+        }
+    }
+
     /// What the detail value of this fault's event means, with its unit.
     pub fn detail_meaning(self) -> &'static str {
         match self {

@@ -18,6 +18,29 @@ use super::drive_monitor::DriveMonitor;
 /// its reachable workspace or the state became non-finite).
 pub const SIM_PLANT_FAILURE: u16 = 0xFF01;
 
+/// Fault code the simulated drive reports when its process-data watchdog expires: no torque
+/// command for longer than [`SimDriveConfig::watchdog_periods`] (CiA 301 "life guard or
+/// heartbeat error").
+pub const SIM_WATCHDOG: u16 = 0x8130;
+
+/// How the simulated drive behaves where a real one would be configured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SimDriveConfig {
+    /// The drive's process-data watchdog [loop periods]: the last torque applies for at most
+    /// this long after the last write, then the drive faults ([`SIM_WATCHDOG`]) with torque
+    /// off, as a CiA 402 drive's sync-manager watchdog does when frames stop. 0 turns it off
+    /// (the held torque then applies however long the loop stalls).
+    pub watchdog_periods: u32,
+}
+
+impl Default for SimDriveConfig {
+    fn default() -> Self {
+        Self {
+            watchdog_periods: 3,
+        }
+    }
+}
+
 /// Damping of a clamped joint's brake [N·m·s/rad]: 0.1 rad/s already needs more than the
 /// actuator limit, so the joint is blocked for practical purposes.
 pub const CLAMP_DAMPING_NM_S_PER_RAD: f64 = 500.0;
@@ -141,6 +164,10 @@ pub struct SimDrive {
     home_m: Vector2<f64>,
     /// The plant could not go on (left the workspace, non-finite state).
     plant_failed: bool,
+    /// The process-data watchdog [s]; `None` when off.
+    watchdog_s: Option<f64>,
+    /// Plant time since the last write that reached the drive [s].
+    since_write_s: f64,
 }
 
 impl SimDrive {
@@ -171,7 +198,16 @@ impl SimDrive {
             stepped_ahead_s: 0.0,
             home_m: home,
             plant_failed: false,
+            watchdog_s: Some(period_s * f64::from(SimDriveConfig::default().watchdog_periods)),
+            since_write_s: 0.0,
         })
+    }
+
+    /// The drive's own settings (its watchdog) for a loop of period `period_s` [s].
+    pub fn with_config(mut self, config: SimDriveConfig, period_s: f64) -> Self {
+        self.watchdog_s =
+            (config.watchdog_periods > 0).then(|| period_s * f64::from(config.watchdog_periods));
+        self
     }
 
     /// Let a stalled write pass on this virtual clock instead of sleeping.
@@ -220,6 +256,23 @@ impl SimDrive {
             (clamp > 0).then(|| ((clamp - 1) as usize, CLAMP_DAMPING_NM_S_PER_RAD)),
         );
         self.plant.set_external_force(faults.external_force());
+        let mut dt_s = dt_s;
+        if self.state == DriveState::Enabled
+            && let Some(watchdog_s) = self.watchdog_s
+            && self.since_write_s + dt_s > watchdog_s
+        {
+            // Process data stopped coming: the held torque applies up to the watchdog, then
+            // the drive faults and takes it off, whatever the loop does later.
+            let held_s = (watchdog_s - self.since_write_s).max(0.0);
+            if held_s > 0.0 && self.plant.step_for(&self.command_nm, held_s).is_err() {
+                self.fail(SIM_PLANT_FAILURE);
+                return;
+            }
+            self.since_write_s += held_s;
+            dt_s -= held_s;
+            self.fail(SIM_WATCHDOG);
+        }
+        self.since_write_s += dt_s;
         let torque = if self.state == DriveState::Enabled {
             self.command_nm
         } else {
@@ -235,6 +288,7 @@ impl SimDrive {
         self.state = DriveState::Fault;
         self.fault_code = code;
         self.command_nm = Vector3::zeros();
+        self.plant.cut_torque();
     }
 }
 
@@ -271,6 +325,7 @@ impl Drive for SimDrive {
         if self.state == DriveState::Enabling {
             // CiA 402 takes a few controlword steps; one cycle stands for them here.
             self.state = DriveState::Enabled;
+            self.since_write_s = 0.0;
         }
         if faults.stale_feedback.load(Ordering::Acquire) && self.last.timestamp_ns > 0 {
             *feedback = self.last;
@@ -326,6 +381,7 @@ impl Drive for SimDrive {
             // A lost frame: the drive keeps its previous command until its own watchdog.
             return Err(DriveError::Communication);
         }
+        self.since_write_s = 0.0;
         if self.state == DriveState::Enabled {
             self.command_nm = *torque_nm;
         }

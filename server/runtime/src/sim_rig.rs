@@ -11,7 +11,7 @@ use crate::clock::VirtualClock;
 use crate::command::{Answer, Command};
 use crate::config::RuntimeConfig;
 use crate::handle::RuntimeHandle;
-use crate::sim_drive::{FaultInjector, SimDrive};
+use crate::sim_drive::{FaultInjector, SimDrive, SimDriveConfig};
 use crate::stepper::Stepper;
 use crate::{CommandError, RuntimeError};
 
@@ -36,8 +36,21 @@ impl SimRig {
         config: RuntimeConfig,
         controller: ControllerConfig,
     ) -> Result<Self, RuntimeError> {
+        Self::with_sim_drive(robot, plant, config, controller, SimDriveConfig::default())
+    }
+
+    /// The same with the simulated drive's own settings `sim` (its watchdog).
+    pub fn with_sim_drive(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        config: RuntimeConfig,
+        controller: ControllerConfig,
+        sim: SimDriveConfig,
+    ) -> Result<Self, RuntimeError> {
         let clock = VirtualClock::new();
-        let drive = SimDrive::new(robot, plant, config.period_s)?.with_virtual_time(clock.clone());
+        let drive = SimDrive::new(robot, plant, config.period_s)?
+            .with_config(sim, config.period_s)
+            .with_virtual_time(clock.clone());
         let faults = drive.faults();
         let (control_loop, handle) = crate::build(config, robot, Box::new(drive), controller)?;
         let stepper = Stepper::new(control_loop, &handle, clock.clone());

@@ -14,8 +14,8 @@ use trident_control::{
 use trident_runtime::sample::flags;
 use trident_runtime::{
     self as runtime, Answer, Command, CommandError, FaultInjector, FaultKind, Mode, MonotonicClock,
-    ReadOutcome, Refusal, RingReader, Runtime, RuntimeConfig, RuntimeHandle, Sample, SimDrive,
-    SimRig, StartAwayReason, Stepper, VirtualClock,
+    ReadOutcome, Refusal, RingReader, Runtime, RuntimeConfig, RuntimeHandle, SIM_WATCHDOG, Sample,
+    SimDrive, SimDriveConfig, SimRig, StartAwayReason, Stepper, VirtualClock,
 };
 
 struct Rig {
@@ -29,12 +29,29 @@ struct Rig {
 
 impl Rig {
     fn new(plant: &str, config: RuntimeConfig, gains: ControllerGains) -> Self {
+        Self::with_sim_drive(plant, config, gains, SimDriveConfig::default())
+    }
+
+    /// The same with the simulated drive's own settings `sim` (its watchdog).
+    fn with_sim_drive(
+        plant: &str,
+        config: RuntimeConfig,
+        gains: ControllerGains,
+        sim: SimDriveConfig,
+    ) -> Self {
         let SimRig {
             handle,
             stepper,
             faults,
             ..
-        } = SimRig::with_plant(plant, config, gains);
+        } = SimRig::with_sim_drive(
+            &RobotDescription::default_robot(),
+            &PlantConfig::load(plant).unwrap(),
+            config,
+            ControllerConfig::new(gains),
+            sim,
+        )
+        .unwrap();
         let reader = handle.subscribe();
         Self {
             handle,
@@ -529,7 +546,24 @@ fn run_with_fault(
     within_s: f64,
     expected: FaultKind,
 ) -> (Rig, Vec<Sample>, f64) {
-    let mut rig = Rig::new("paper", config, ControllerGains::NCT_PAPER_1);
+    run_with_fault_on(
+        SimDriveConfig::default(),
+        inject,
+        config,
+        within_s,
+        expected,
+    )
+}
+
+/// [`run_with_fault`] with the simulated drive's settings `sim`.
+fn run_with_fault_on(
+    sim: SimDriveConfig,
+    inject: impl FnOnce(&FaultInjector),
+    config: RuntimeConfig,
+    within_s: f64,
+    expected: FaultKind,
+) -> (Rig, Vec<Sample>, f64) {
+    let mut rig = Rig::with_sim_drive("paper", config, ControllerGains::NCT_PAPER_1, sim);
     rig.start_on_path(circle());
     rig.run(100);
     let injected_at = rig.last().time_s;
@@ -623,7 +657,12 @@ fn a_stalled_write_overruns_until_the_overrun_fault() {
     // longer effective period, so the overrun limit here is short enough to trip first.
     let mut config = RuntimeConfig::default();
     config.limits.max_consecutive_overruns = 4;
-    let (rig, after, _) = run_with_fault(
+    // Each late cycle leaves 3.5 periods between writes: the drive's watchdog (3 periods by
+    // default) would trip first; this test is about the loop's own count.
+    let (rig, after, _) = run_with_fault_on(
+        SimDriveConfig {
+            watchdog_periods: 10,
+        },
         |f| f.set_stalled_write(0.005),
         config,
         1.0,
@@ -1003,6 +1042,68 @@ fn a_fault_reaction_can_be_torque_off_at_once() {
     );
     assert_torque_off_at_once(&after);
     assert!(after.iter().all(|s| s.flags & flags::FAULT_STOP == 0));
+}
+
+/// The fault event's (kind, detail) of the last fault `rig` published.
+fn last_fault_event(rig: &Rig) -> Option<(FaultKind, f64)> {
+    let mut events = rig.handle.subscribe_events();
+    let mut e = runtime::Event::default();
+    let mut fault = None;
+    while events.next(&mut e) == ReadOutcome::Record {
+        if let runtime::EventKind::Fault { kind, detail, .. } = e.kind {
+            fault = Some((kind, detail));
+        }
+    }
+    fault
+}
+
+/// A loop that stalls for 100 ms (50 periods) mid-circle, on the simulated drive with its
+/// watchdog (3 periods) and without: `SimDrive` used to integrate the plant over the whole
+/// stall under the last torque, 50 cycles of open-loop torque. With the watchdog the held
+/// torque applies for at most 3 periods, then the drive faults (0x8130) and coasts torque-off.
+#[test]
+fn a_stalled_loop_trips_the_simulated_drives_watchdog_and_torque_goes_off() {
+    let jump_over_stall = |sim: SimDriveConfig| {
+        let mut rig = Rig::with_sim_drive(
+            "paper",
+            RuntimeConfig::default(),
+            ControllerGains::NCT_PAPER_1,
+            sim,
+        );
+        rig.start_on_path(circle());
+        rig.run(100);
+        let before = rig.last();
+        rig.faults.set_stalled_write(0.1);
+        rig.run(1);
+        rig.faults.set_stalled_write(0.0);
+        rig.run(3);
+        let after = rig.samples[rig.samples.len() - 3];
+        (rig, before, after)
+    };
+    let (rig, before, after) = jump_over_stall(SimDriveConfig::default());
+    assert_eq!(after.mode, Mode::Fault, "{after:?}");
+    assert_eq!(after.fault, FaultKind::Drive);
+    assert_eq!(after.torque_nm, Vector3::zeros());
+    assert_eq!(
+        last_fault_event(&rig),
+        Some((FaultKind::Drive, f64::from(SIM_WATCHDOG)))
+    );
+    // Reset clears it: the cause is gone once the loop writes again.
+    let mut rig = rig;
+    assert!(matches!(rig.cmd(Command::Reset), Answer::Accepted(_)));
+    rig.run(2);
+    assert_eq!(rig.last().mode, Mode::Disabled);
+
+    let (_, before_off, after_off) = jump_over_stall(SimDriveConfig {
+        watchdog_periods: 0,
+    });
+    // Without it the torque of one cycle pushed the arm on for the whole stall: faster than
+    // before it. With it the arm coasts torque-off (friction slows it) after 3 periods.
+    let speeds = |b: &Sample, a: &Sample| (b.velocity_m_s.norm(), a.velocity_m_s.norm());
+    let (v0, v1) = speeds(&before, &after);
+    let (v0_off, v1_off) = speeds(&before_off, &after_off);
+    assert!(v1 < v0, "{v0} → {v1} m/s with the watchdog");
+    assert!(v1_off > v0_off, "{v0_off} → {v1_off} m/s without");
 }
 
 /// Overruns on a stalled machine are counted and flagged, and below the limit the loop goes on

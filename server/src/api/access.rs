@@ -170,22 +170,35 @@ impl LeaseBook {
     }
 
     /// Take it (or renew it, when `id` is the current one); 409 when someone else holds it.
+    /// With `take_over`, a holder of the same name takes it from its other session (a second
+    /// tab, or one that closed without giving it back): the old lease id stops working.
     pub fn acquire(
         &mut self,
         id: Option<&str>,
         holder: &str,
+        take_over: bool,
         ttl: Duration,
         now: Instant,
     ) -> Result<Lease, ApiError> {
         match self.live(now) {
-            Some(l) if !is_lease(l, id) => Err(ApiError::conflict(
-                "lease_held",
-                format!(
-                    "the control lease is held by {:?} for another {:.1} s",
-                    l.holder,
-                    l.expires.saturating_duration_since(now).as_secs_f64()
-                ),
-            )),
+            Some(l) if !(is_lease(l, id) || take_over && l.holder == holder) => {
+                let left_s = l.expires.saturating_duration_since(now).as_secs_f64();
+                Err(ApiError::conflict(
+                    "lease_held",
+                    if take_over {
+                        format!(
+                            "the control lease is held by {:?} for another {left_s:.1} s; only \
+                             {:?} may take it over",
+                            l.holder, l.holder
+                        )
+                    } else {
+                        format!(
+                            "the control lease is held by {:?} for another {left_s:.1} s",
+                            l.holder
+                        )
+                    },
+                ))
+            }
             _ => {
                 let lease = Lease {
                     id: match (id, &self.current) {
@@ -355,22 +368,52 @@ mod tests {
     }
 
     #[test]
+    fn the_same_holder_may_take_the_lease_over_and_no_one_else() {
+        let mut book = LeaseBook::default();
+        let t0 = Instant::now();
+        let ttl = Duration::from_secs(10);
+        let first = book.acquire(None, "ada", false, ttl, t0).unwrap();
+        let refused = book.acquire(None, "bob", true, ttl, t0).unwrap_err();
+        assert_eq!(refused.status, 409);
+        assert!(
+            refused.message.contains("only \"ada\""),
+            "{}",
+            refused.message
+        );
+        assert_eq!(
+            book.acquire(None, "ada", false, ttl, t0)
+                .unwrap_err()
+                .status,
+            409
+        );
+        let second = book.acquire(None, "ada", true, ttl, t0).unwrap();
+        assert_ne!(second.id, first.id);
+        book.check(Some(&second.id), t0).unwrap();
+        assert_eq!(book.check(Some(&first.id), t0).unwrap_err().status, 409);
+    }
+
+    #[test]
     fn one_lease_holder_at_a_time_with_expiry() {
         let mut book = LeaseBook::default();
         let t0 = Instant::now();
         let ttl = Duration::from_secs(10);
-        let a = book.acquire(None, "alice", ttl, t0).unwrap();
-        assert_eq!(book.acquire(None, "bob", ttl, t0).unwrap_err().status, 409);
+        let a = book.acquire(None, "alice", false, ttl, t0).unwrap();
+        assert_eq!(
+            book.acquire(None, "bob", false, ttl, t0)
+                .unwrap_err()
+                .status,
+            409
+        );
         book.check(Some(&a.id), t0).unwrap();
         assert_eq!(book.check(Some("other"), t0).unwrap_err().status, 409);
         // Renewal keeps the id and moves the expiry.
         let renewed = book
-            .acquire(Some(&a.id), "alice", ttl, t0 + ttl / 2)
+            .acquire(Some(&a.id), "alice", false, ttl, t0 + ttl / 2)
             .unwrap();
         assert_eq!(renewed.id, a.id);
         book.check(Some(&a.id), t0 + ttl).unwrap();
         // After expiry anyone may take it.
-        let b = book.acquire(None, "bob", ttl, t0 + ttl * 2).unwrap();
+        let b = book.acquire(None, "bob", false, ttl, t0 + ttl * 2).unwrap();
         assert_eq!(
             book.check(Some(&a.id), t0 + ttl * 2).unwrap_err().status,
             409

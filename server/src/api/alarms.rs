@@ -23,6 +23,8 @@ pub struct Alarm {
     pub detail: String,
     /// What the robot did: `controlled stop, then torque off` or `torque off`.
     pub reaction: String,
+    /// What an operator does about it before a reset.
+    pub remedy: String,
     /// Who cleared it (the role and the lease), once a reset went through.
     pub cleared_by: Option<String>,
     /// When it was cleared [ms since the Unix epoch].
@@ -69,6 +71,7 @@ impl AlarmLog {
             kind.name(),
             kind.describe_detail(detail),
             FaultKind::reaction_text(controlled_stop),
+            kind.remedy(),
             loop_time_s,
         );
     }
@@ -79,11 +82,12 @@ impl AlarmLog {
             "e-stop",
             "e-stop requested".into(),
             "torque off",
+            "make sure it is safe to move, then reset and enable",
             loop_time_s,
         );
     }
 
-    fn push(&self, kind: &str, detail: String, reaction: &str, loop_time_s: f64) {
+    fn push(&self, kind: &str, detail: String, reaction: &str, remedy: &str, loop_time_s: f64) {
         let Ok(mut log) = self.0.lock() else {
             return;
         };
@@ -95,6 +99,7 @@ impl AlarmLog {
             kind: kind.to_string(),
             detail,
             reaction: reaction.to_string(),
+            remedy: remedy.to_string(),
             cleared_by: None,
             cleared_unix_ms: None,
         };

@@ -167,6 +167,8 @@ pub struct RobotResponse {
     pub limits: serde_json::Value,
     /// The outline of the region that keeps the singularity margins [m].
     pub workspace_outline_m: Vec<[f64; 2]>,
+    /// The fastest jog the server accepts (`[runtime.jog] max_speed_m_s`) [m/s].
+    pub jog_max_speed_m_s: f64,
 }
 
 /// A gain's allowed range.

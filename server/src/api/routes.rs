@@ -414,6 +414,7 @@ async fn robot(
         chains: serde_json::to_value(&r.chain).map_err(ApiError::internal)?,
         limits: serde_json::to_value(r.limits).map_err(ApiError::internal)?,
         workspace_outline_m: state.runtime.workspace_outline().to_vec(),
+        jog_max_speed_m_s: state.config.runtime.jog.max_speed_m_s,
     }))
 }
 
@@ -586,7 +587,7 @@ enum MotionAction {
         (status = 401, description = "no or unknown token", body = ErrorBody),
         (status = 403, description = "needs the operator token", body = ErrorBody),
         (status = 404, description = "no such action", body = ErrorBody),
-        (status = 409, description = "the lease is held by another client, or the mode does not allow it", body = ErrorBody),
+        (status = 409, description = "the lease is held by another client, or the mode does not allow it, or (reset) the fault latched again because its cause is still there (`fault_not_cleared`, with what to do)", body = ErrorBody),
         (status = 422, description = "start: the robot is not where the loaded motion begins", body = ErrorBody),
         (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
         (status = 503, description = "the loop did not answer, or the drive failed the request", body = ErrorBody),
@@ -625,6 +626,17 @@ async fn motion(
             let reset = other == MotionAction::Reset;
             blocking(move || handle.command(command, timeout).map(|_| ())).await?;
             if reset {
+                if let Some(kind) = fault_after_reset(&state).await {
+                    return Err(ApiError::conflict(
+                        "fault_not_cleared",
+                        format!(
+                            "the reset went through, but the fault ({}) latched again at once: \
+                             its cause is still there. {}",
+                            kind.name(),
+                            kind.remedy()
+                        ),
+                    ));
+                }
                 state.alarms.clear(&format!(
                     "{} (lease {})",
                     caller.role.name(),
@@ -639,6 +651,25 @@ async fn motion(
         mode: state.runtime.latest().map(|s| s.mode),
         received_cycle,
     }))
+}
+
+/// A few cycles after a reset: the fault that latched again, if its cause is still there (a
+/// drive still in fault, feedback still stale). Without this check the reset answered `ok`
+/// while the mode went straight back to `fault`.
+async fn fault_after_reset(state: &SharedState) -> Option<trident_runtime::FaultKind> {
+    let from = state.runtime.latest().map_or(0, |s| s.seq);
+    let period = Duration::from_secs_f64(state.config.runtime.period_s);
+    let until = tokio::time::Instant::now() + (period * 5).max(Duration::from_millis(50));
+    while state.runtime.latest().is_none_or(|s| s.seq < from + 3)
+        && tokio::time::Instant::now() < until
+    {
+        tokio::time::sleep(period.max(Duration::from_millis(1))).await;
+    }
+    state
+        .runtime
+        .latest()
+        .filter(|s| s.mode == trident_runtime::Mode::Fault)
+        .map(|s| s.fault)
 }
 
 /// Start only with room to record the run (`recorder.min_free_bytes`), unless the
@@ -769,6 +800,10 @@ pub struct LeaseBody {
     /// A name for the holder, shown to others (at most 64 characters).
     #[serde(default)]
     pub holder: Option<String>,
+    /// Take the lease over from a holder of the same name (its other tab, or one that closed
+    /// without giving it back); 409 when someone else holds it.
+    #[serde(default)]
+    pub take_over: bool,
 }
 
 /// Take the control lease, or renew it with the same id (operator).
@@ -812,6 +847,7 @@ async fn acquire_lease(
     let lease = state.lease.lock().map_err(ApiError::internal)?.acquire(
         caller.lease_id.as_deref(),
         &holder,
+        body.take_over,
         ttl,
         Instant::now(),
     )?;

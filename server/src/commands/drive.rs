@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use trident_control::{PlantConfig, RobotDescription};
 use trident_ethercat::{DriveConfig, DriveKind, EthercatDrive, SlaveReport};
-use trident_runtime::{Drive, FaultInjector, RuntimeConfig, SimDrive};
+use trident_runtime::{Drive, FaultInjector, RuntimeConfig, SimDrive, SimDriveConfig};
 
 use super::CliError;
 
@@ -19,6 +19,11 @@ pub struct DriveFlags {
     /// The EtherCAT interface (implies --drive ethercat unless --drive is given).
     #[arg(long, value_name = "IFACE")]
     pub interface: Option<String>,
+    /// The simulated drive's watchdog in loop periods: torque off and a drive fault (0x8130)
+    /// when no torque command came for this long; 0 = off [default: 3, `[drive]
+    /// sim_watchdog_periods`].
+    #[arg(long, value_name = "PERIODS")]
+    pub sim_watchdog_periods: Option<u32>,
 }
 
 /// `--drive`.
@@ -36,6 +41,9 @@ impl DriveFlags {
         if let Some(i) = &self.interface {
             config.interface = Some(i.clone());
             config.kind = DriveKind::Ethercat;
+        }
+        if let Some(n) = self.sim_watchdog_periods {
+            config.sim_watchdog_periods = n;
         }
         match self.drive {
             Some(DriveKindArg::Sim) => config.kind = DriveKind::Sim,
@@ -59,7 +67,14 @@ pub fn open_drive(
     config.validate().map_err(CliError::bad)?;
     match config.kind {
         DriveKind::Sim => {
-            let drive = SimDrive::new(robot, plant, runtime.period_s).map_err(CliError::bad)?;
+            let drive = SimDrive::new(robot, plant, runtime.period_s)
+                .map_err(CliError::bad)?
+                .with_config(
+                    SimDriveConfig {
+                        watchdog_periods: config.sim_watchdog_periods,
+                    },
+                    runtime.period_s,
+                );
             let faults = drive.faults();
             Ok((Box::new(drive), Some(faults)))
         }

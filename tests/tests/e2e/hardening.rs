@@ -736,3 +736,53 @@ fn regression_runs_are_paged_and_pruned() {
     assert_eq!(on_disk, 3);
     assert_eq!(metric(&server, "trident_recorder_runs_pruned_total"), 4.0);
 }
+
+/// Issue 16: `SimDrive` integrated the plant over a host stall under the last torque (50
+/// cycles of open-loop torque for 100 ms). Its watchdog (3 periods by default) now faults the
+/// drive with torque off, as a CiA 402 drive's sync-manager watchdog does. The loop is stalled
+/// from outside: the whole server is stopped with SIGSTOP for 200 ms mid-circle.
+#[test]
+fn regression_a_stalled_loop_ran_the_simulated_robot_on_under_held_torque() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--sim-watchdog-periods", "3"],
+        std::process::Stdio::inherit(),
+    );
+    let lease = start_circle(&server, LONG_CIRCLE);
+    std::thread::sleep(Duration::from_millis(600));
+    server.signal("STOP");
+    std::thread::sleep(Duration::from_millis(200));
+    server.signal("CONT");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let state = loop {
+        let (_, body) = server.http("GET", "/api/state", None, None);
+        let state = json(&body);
+        if state["mode"] == "fault" || Instant::now() > deadline {
+            break state;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(state["mode"], "fault", "{state}");
+    assert_eq!(state["fault"], "drive", "{state}");
+    let detail = state["drive"]["fault_detail"].as_str().unwrap_or_default();
+    assert!(
+        detail.contains("0x8130") && detail.contains("watchdog"),
+        "{state}"
+    );
+    // The alarm list has it, and Reset clears it (the loop writes again).
+    let (_, body) = server.http("GET", "/api/alarms", None, None);
+    let alarms = json(&body);
+    assert!(
+        alarms["alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a["detail"].as_str().unwrap_or_default().contains("0x8130")),
+        "{alarms}"
+    );
+    let (status, body) = server.http("POST", "/api/motion/reset", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    let (_, body) = server.http("GET", "/api/state", None, None);
+    assert_ne!(json(&body)["mode"], "fault", "{body}");
+}
