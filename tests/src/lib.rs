@@ -262,6 +262,16 @@ impl ServerProcess {
 
     /// The same with more arguments, and standard error going to `stderr`.
     pub fn start_with(dir: &Path, extra: &[&str], stderr: std::process::Stdio) -> Self {
+        Self::spawn(dir, extra, stderr, true)
+    }
+
+    /// [`start`](Self::start), then standard output closed once the banner is read (as when
+    /// it is piped into a program that exits): the server's later prints meet a broken pipe.
+    pub fn start_then_close_stdout(dir: &Path) -> Self {
+        Self::spawn(dir, &[], std::process::Stdio::inherit(), false)
+    }
+
+    fn spawn(dir: &Path, extra: &[&str], stderr: std::process::Stdio, keep_stdout: bool) -> Self {
         use std::io::{BufRead, BufReader};
         let runs_dir = dir.join("runs");
         let mut child = Command::new(trident_bin())
@@ -311,8 +321,12 @@ impl ServerProcess {
             }
         }
         let addr = addr.expect("the banner names the address");
-        // Keep draining stdout so the server never blocks on a full pipe.
-        std::thread::spawn(move || for _ in lines {});
+        if keep_stdout {
+            // Keep draining stdout so the server never blocks on a full pipe.
+            std::thread::spawn(move || for _ in lines {});
+        } else {
+            drop(lines);
+        }
         Self {
             child,
             addr,

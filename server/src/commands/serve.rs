@@ -1,6 +1,16 @@
 //! `trident serve`: the loop on the simulated robot, the recorder, and the web server.
 
 use std::path::PathBuf;
+
+/// `println!` that never panics: a closed standard output (the banner piped into a program
+/// that has exited) made the SIGTERM handler panic before it stopped the robot.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -292,20 +302,20 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         let scheme = if tls.is_some() { "https" } else { "http" };
         let info = handle.drive_info();
         if info.kind == "sim" {
-            println!(
+            say!(
                 "Trident on {scheme}://{addr} — simulated robot, plant {}",
                 config.plant
             );
         } else {
-            println!("Trident on {scheme}://{addr} — {}", info.name);
+            say!("Trident on {scheme}://{addr} — {}", info.name);
             for line in &info.details {
-                println!("  drive: {line}");
+                say!("  drive: {line}");
             }
         }
         if let Some(t) = &tls {
-            println!("  tls: certificate SHA-256 {}", t.fingerprint);
+            say!("  tls: certificate SHA-256 {}", t.fingerprint);
             if let Some(file) = &args.tls_self_signed {
-                println!(
+                say!(
                     "  tls: self-signed; trust {} (e.g. curl --cacert {})",
                     file.display(),
                     file.display()
@@ -314,24 +324,24 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         }
         if let Some(limit) = fd_limit {
             let limits = connections::Limits::new(&config.http, Some(limit));
-            println!(
+            say!(
                 "  connections: at most {} ({} per client, {} more to stop); open-file limit {limit}",
                 limits.caps.total, limits.caps.per_client, limits.caps.stop_reserve
             );
         }
-        println!(
+        say!(
             "  operator token: {}",
             shown(&tokens.operator, operator_generated)
         );
-        println!(
+        say!(
             "  viewer token:   {}",
             shown(&tokens.viewer, viewer_generated)
         );
-        println!("  loop thread: {}", runtime.realtime());
+        say!("  loop thread: {}", runtime.realtime());
         if config.rerun.target != RerunTarget::Off {
-            println!("  rerun: {} (every cycle)", config.rerun.target);
+            say!("  rerun: {} (every cycle)", config.rerun.target);
         }
-        println!(
+        say!(
             "  try: curl -H 'Authorization: Bearer {}' {scheme}://{addr}/api/state",
             if viewer_generated {
                 tokens.viewer.as_str()
@@ -368,7 +378,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         let stopper = handle.clone();
         let shutdown = async move {
             shutdown_signal().await;
-            println!("trident: stopping the robot");
+            say!("trident: stopping the robot");
             let _ = tokio::task::spawn_blocking(move || stop_robot(&stopper)).await;
             let _ = shutdown_tx.send(true);
         };
@@ -384,9 +394,10 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         v.finish();
     }
     let stats = runtime.shutdown();
-    println!(
+    say!(
         "trident: stopped after {} cycles ({} overruns)",
-        stats.cycles, stats.overruns
+        stats.cycles,
+        stats.overruns
     );
     served
 }

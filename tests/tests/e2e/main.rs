@@ -878,7 +878,20 @@ mod serve {
     #[test]
     fn sigterm_during_motion_stops_the_robot_and_completes_the_recording() {
         let dir = tempfile::tempdir().unwrap();
-        let mut server = ServerProcess::start(dir.path());
+        sigterm_during_motion(ServerProcess::start(dir.path()));
+    }
+
+    /// With its standard output closed (the banner piped into a program that has exited), the
+    /// SIGTERM handler's message panicked on the broken pipe before it stopped the robot.
+    #[test]
+    fn regression_sigterm_with_stdout_closed_panicked_before_stopping_the_robot() {
+        let dir = tempfile::tempdir().unwrap();
+        sigterm_during_motion(ServerProcess::start_then_close_stdout(dir.path()));
+    }
+
+    /// SIGTERM 1.2 s into the paper circle: the server stops the robot, completes the
+    /// recording and exits 0.
+    fn sigterm_during_motion(mut server: ServerProcess) {
         start_circle(&server, PAPER_CIRCLE);
         std::thread::sleep(Duration::from_millis(1200));
         server.signal("TERM");
