@@ -61,21 +61,67 @@ function showError(id, e) {
 }
 
 const isOperator = () => app.role === 'operator';
+// The lease holder's name: asked at login, remembered on this browser.
+const holderName = () => localStorage.getItem('trident-name') || 'dashboard';
 
-// The lease: taken on demand, renewed while held.
+// The lease: taken on demand, renewed while held. Held by this operator's name elsewhere (a
+// second tab, a tab that closed without giving it back), it can be taken over after a
+// confirmation.
 async function ensureLease() {
   if (!isOperator()) throw new ApiError(403, 'forbidden', 'needs the operator token');
   if (app.lease) return;
-  const r = await api('POST', '/api/lease', { holder: 'dashboard' });
+  let r;
+  try {
+    r = await api('POST', '/api/lease', { holder: holderName() });
+  } catch (e) {
+    if (e.code === 'lease_held' && app.leaseHolder === holderName()) $('lease-takeover').hidden = false;
+    throw e;
+  }
   app.lease = r.lease_id;
   sessionStorage.setItem('trident-lease', app.lease);
+  $('lease-takeover').hidden = true;
+}
+
+async function takeOver() {
+  const ok = await confirmDialog('Take over control',
+    `The control lease is held by "${holderName()}" in another tab or window. Take it over here? ` +
+    'Commands from the other one will be refused from now on.', 'Take over');
+  if (!ok) return;
+  const r = await api('POST', '/api/lease', { holder: holderName(), take_over: true });
+  app.lease = r.lease_id;
+  sessionStorage.setItem('trident-lease', app.lease);
+  $('lease-takeover').hidden = true;
+  pollState();
 }
 
 setInterval(async () => {
   if (!app.lease || !isOperator()) return;
-  try { await api('POST', '/api/lease', { holder: 'dashboard' }); }
+  try { await api('POST', '/api/lease', { holder: holderName() }); }
   catch (e) { if (e.status === 409) { app.lease = ''; sessionStorage.removeItem('trident-lease'); } }
 }, 10000);
+
+// Closing the tab gives the lease back (a keepalive request outlives the page).
+window.addEventListener('pagehide', () => {
+  if (!app.lease || !app.token) return;
+  fetch('/api/lease', { method: 'DELETE', keepalive: true, headers: { Authorization: `Bearer ${app.token}`, 'X-Lease-Id': app.lease } });
+  sessionStorage.removeItem('trident-lease');
+});
+
+// A modal confirmation (a <dialog>, reachable by keyboard): resolves true on confirm.
+function confirmDialog(title, text, okLabel = 'Confirm') {
+  const d = $('confirm-dialog');
+  $('confirm-title').textContent = title;
+  $('confirm-text').textContent = text;
+  $('confirm-ok').textContent = okLabel;
+  return new Promise((resolve) => {
+    const done = (value) => { d.close(); $('confirm-ok').onclick = null; $('confirm-cancel').onclick = null; resolve(value); };
+    $('confirm-ok').onclick = () => done(true);
+    $('confirm-cancel').onclick = () => done(false);
+    d.oncancel = (e) => { e.preventDefault(); done(false); };
+    d.showModal();
+    $('confirm-cancel').focus();
+  });
+}
 
 // A motion command; a 409 for a lost lease is retried once with a fresh one.
 async function command(fn, errorId) {
@@ -128,6 +174,7 @@ function logout() {
   app.lease = '';
   sessionStorage.clear();
   if (app.ws) app.ws.close();
+  app.lastFrameMs = 0;
   applyRole();
 }
 
@@ -149,7 +196,14 @@ function applyRole() {
   $('estop-note').hidden = loggedIn;
 }
 
-$('login-form').addEventListener('submit', (ev) => { ev.preventDefault(); login($('token').value.trim()); });
+$('operator-name').value = localStorage.getItem('trident-name') || '';
+$('login-form').addEventListener('submit', (ev) => {
+  ev.preventDefault();
+  const name = $('operator-name').value.trim();
+  if (name) localStorage.setItem('trident-name', name.slice(0, 64));
+  login($('token').value.trim());
+});
+$('lease-takeover').addEventListener('click', () => takeOver().catch((e) => showError('session-error', e)));
 $('logout').addEventListener('click', logout);
 $('lease-take').addEventListener('click', async () => {
   showError('session-error', null);
@@ -175,9 +229,12 @@ async function pollState() {
   if (!app.role) return;
   try {
     const s = await api('GET', '/api/state');
-    $('lease-holder').textContent = s.lease ? `${s.lease.holder}${s.lease.holder === 'dashboard' && app.lease ? ' (you)' : ''}` : 'free';
-    $('loop-p99').textContent = `${s.loop.period_error_us.p99.toFixed(0)} µs`;
-    $('loop-overruns').textContent = s.loop.overruns;
+    app.leaseHolder = s.lease ? s.lease.holder : null;
+    const mine = s.lease && app.lease && s.lease.holder === holderName();
+    $('lease-holder').textContent = s.lease ? `${s.lease.holder}${mine ? ' (you)' : ''}` : 'free';
+    // Held by this name but not by this tab: offer to take it over.
+    $('lease-takeover').hidden = !(isOperator() && s.lease && !app.lease && s.lease.holder === holderName());
+    showLoopHealth(s.loop);
     const alarm = $('alarm');
     alarm.hidden = !s.alarms || s.alarms.length === 0;
     alarm.textContent = alarm.hidden ? '' : `alarm: ${s.alarms.map((a) => a.message).join('; ')}`;
@@ -191,6 +248,21 @@ async function pollState() {
   }
 }
 setInterval(pollState, 1000);
+
+// Period error p99 against the period (amber above 10 %, red above 50 %); overruns in the last
+// 10 s (amber when any, red above 10).
+function showLoopHealth(loop) {
+  const p99 = loop.period_error_us.p99;
+  const periodUs = app.robot ? app.robot.period_s * 1e6 : 2000;
+  $('loop-p99').textContent = `${p99.toFixed(0)} µs`;
+  $('loop-p99-box').className = `health ${p99 > 0.5 * periodUs ? 'bad' : p99 > 0.1 * periodUs ? 'warn' : ''}`;
+  const now = Date.now();
+  app.overrunHistory = (app.overrunHistory || []).filter(([t]) => now - t <= 10000);
+  app.overrunHistory.push([now, loop.overruns]);
+  const recent = loop.overruns - app.overrunHistory[0][1];
+  $('loop-overruns').textContent = `${loop.overruns}${recent > 0 ? ` (+${recent} in 10 s)` : ''}`;
+  $('loop-overruns-box').className = `health ${recent > 10 ? 'bad' : recent > 0 ? 'warn' : ''}`;
+}
 
 const hex4 = (v) => `0x${v.toString(16).padStart(4, '0')}`;
 
@@ -262,8 +334,38 @@ function onEvent(e) {
   if (e.event === 'mode-changed' && e.to === 'estop') loadAlarms().catch(() => {});
 }
 
+// The stream's pulse: after a second without a frame (while logged in) the views say how old
+// their data is; the first frame removes the overlay.
+setInterval(() => {
+  const stale = !!app.role && app.lastFrameMs > 0 && Date.now() - app.lastFrameMs > 1000;
+  for (const id of ['stale-view', 'stale-plots']) {
+    const el = $(id);
+    el.hidden = !stale;
+    if (stale) el.querySelector('.stale-age').textContent = `${((Date.now() - app.lastFrameMs) / 1000).toFixed(1)} s`;
+  }
+}, 250);
+
+// The text alternative of the views: mode, position, error (and torques), every 2 s.
+setInterval(() => {
+  const f = app.latest;
+  if (!f) return;
+  const e = Math.hypot(f.error_m[0], f.error_m[1]) * 1e6;
+  const stale = app.lastFrameMs && Date.now() - app.lastFrameMs > 1000 ? ' (stream stopped: old data)' : '';
+  $('view-summary').textContent = `Mode ${f.mode}${f.fault ? `, fault ${f.fault}` : ''}; end-effector at x ${(f.position_m[0] * 1000).toFixed(1)} mm, ` +
+    `y ${(f.position_m[1] * 1000).toFixed(1)} mm; tracking error ${e.toFixed(0)} µm${stale}.`;
+  $('plots-summary').textContent = `Latest: error x ${(f.error_m[0] * 1e6).toFixed(0)} µm, y ${(f.error_m[1] * 1e6).toFixed(0)} µm; ` +
+    `torques ${f.torque_nm.map((t) => t.toFixed(2)).join(', ')} N·m; V ${f.lyapunov.toPrecision(3)}; period error ${f.period_error_us.toFixed(0)} µs${stale}.`;
+}, 2000);
+
 function onFrame(f) {
+  app.lastFrameMs = Date.now();
+  // Plots run on the time since the current run started (or since the first frame seen).
+  const running = f.mode === 'running';
+  if (app.runT0 === undefined || (running && !app.wasRunning)) app.runT0 = f.t;
+  app.wasRunning = running;
+  const prev = app.latest;
   app.latest = f;
+  jogEdgeCheck(prev, f);
   setMode(f.mode, f.fault);
   $('gains-version').textContent = f.gains_version;
   $('gains-version-2').textContent = f.gains_version;
@@ -286,7 +388,9 @@ app.series = emptySeries();
 function pushSeries(f) {
   const s = app.series;
   const um = (m) => m * 1e6;
-  s.t.push(f.t);
+  // A new run restarts the time axis: the history before it would read as negative time.
+  if (s.t.length && f.t - app.runT0 < s.t[s.t.length - 1]) for (const k in s) s[k].length = 0;
+  s.t.push(f.t - app.runT0);
   s.ex.push(um(f.error_m[0])); s.exmin.push(um(f.error_min_m[0])); s.exmax.push(um(f.error_max_m[0]));
   s.ey.push(um(f.error_m[1])); s.eymin.push(um(f.error_min_m[1])); s.eymax.push(um(f.error_max_m[1]));
   s.t1.push(f.torque_nm[0]); s.t2.push(f.torque_nm[1]); s.t3.push(f.torque_nm[2]);
@@ -299,21 +403,71 @@ function pushSeries(f) {
 const PLOT_HEIGHT = 170;
 // Axis numbers that stay readable from 1e-6 to 1e4.
 const tidy = (u, values) => values.map((v) => (v === 0 ? '0' : Math.abs(v) < 0.01 || Math.abs(v) >= 1e5 ? v.toExponential(0) : String(+v.toPrecision(3))));
+// A flat signal still gets a range (±10 %, at least ±1 unit around it) and so sensible ticks.
+const yRange = (u, min, max) => {
+  if (min == null || max == null) return [0, 1];
+  if (max - min < 1e-12) { const pad = Math.max(Math.abs(min) * 0.1, 1); return [min - pad, max + pad]; }
+  return uPlot.rangeNum(min, max, 0.1, true);
+};
+const css = (name) => getComputedStyle(document.documentElement).getPropertyValue(name).trim();
+
+// Drag zooms (uPlot), Shift+drag pans, the wheel zooms around the pointer, a double-click resets
+// to following the live data. Zoomed or panned, the plot stops following until then.
+function panZoomPlugin() {
+  return {
+    hooks: {
+      ready: (u) => {
+        const over = u.over;
+        over.addEventListener('wheel', (e) => {
+          e.preventDefault();
+          const { left } = u.cursor;
+          const x = u.posToVal(left, 'x');
+          const [a, b] = [u.scales.x.min, u.scales.x.max];
+          const k = e.deltaY < 0 ? 0.8 : 1.25;
+          app.plotsFrozen = true;
+          u.setScale('x', { min: x - (x - a) * k, max: x + (b - x) * k });
+        }, { passive: false });
+        over.addEventListener('mousedown', (e) => {
+          if (!e.shiftKey) return;
+          e.preventDefault();
+          e.stopPropagation();
+          const x0 = e.clientX;
+          const [a, b] = [u.scales.x.min, u.scales.x.max];
+          const perPx = (b - a) / over.clientWidth;
+          app.plotsFrozen = true;
+          const move = (m) => { const d = (m.clientX - x0) * perPx; u.setScale('x', { min: a - d, max: b - d }); };
+          const up = () => { window.removeEventListener('mousemove', move); window.removeEventListener('mouseup', up); };
+          window.addEventListener('mousemove', move);
+          window.addEventListener('mouseup', up);
+        }, true);
+        over.addEventListener('dblclick', () => { app.plotsFrozen = false; app.dirty = true; });
+      },
+      setSelect: (u) => { if (u.select.width > 0) app.plotsFrozen = true; },
+    },
+  };
+}
 
 function makePlot(el, title, yLabel, series, extra = {}) {
   const width = el.clientWidth || 400;
+  const ink = css('--ink');
+  const grid = css('--line');
+  const axis = { stroke: ink, grid: { stroke: grid }, ticks: { stroke: grid } };
   return new uPlot({
     title, width, height: PLOT_HEIGHT,
-    scales: { x: { time: false } },
-    axes: [{ label: 'control time [s]', size: 34 }, { label: yLabel, size: 64, values: tidy }],
-    series: [{ label: 't [s]' }, ...series],
-    legend: { live: false },
-    cursor: { drag: { x: false, y: false } },
+    scales: { x: { time: false }, y: { range: yRange } },
+    axes: [{ ...axis, label: 'time since the run started [s]', size: 34 }, { ...axis, label: yLabel, size: 64, values: tidy }],
+    series: [{ label: 't [s]', value: (u, v) => (v == null ? '—' : v.toFixed(3)) }, ...series],
+    legend: { live: true },
+    cursor: { drag: { x: true, y: false, setScale: true } },
+    plugins: [panZoomPlugin()],
     ...extra,
   }, null, el);
 }
 
 function initPlots() {
+  for (const p of Object.values(app.plots)) p.destroy();
+  app.plots = {};
+  for (const id of ['plot-error', 'plot-torque', 'plot-v', 'plot-period']) $(id).replaceChildren();
   const band = 'rgba(31, 95, 191, 0.12)';
   const bandY = 'rgba(224, 123, 0, 0.14)';
   app.plots.error = makePlot($('plot-error'), 'Tracking error (line: latest, band: min–max per frame)', 'error [µm]', [
@@ -331,20 +485,30 @@ function initPlots() {
   ]);
   app.plots.v = makePlot($('plot-v'), 'Lyapunov function V (NCT)', 'V', [{ label: 'V', stroke: '#6a3fb5', width: 1.2 }]);
   app.plots.period = makePlot($('plot-period'), 'Loop period error', 'period error [µs]', [{ label: 'period error', stroke: '#5d6b7a', width: 1 }]);
-  new ResizeObserver(() => {
-    for (const [k, p] of Object.entries(app.plots)) {
-      const el = { error: 'plot-error', torque: 'plot-torque', v: 'plot-v', period: 'plot-period' }[k];
-      p.setSize({ width: $(el).clientWidth, height: PLOT_HEIGHT });
-    }
-  }).observe(document.querySelector('.plots'));
+  app.dirty = true;
 }
+
+// Plots follow their boxes (window resizes, layout changes): each box is observed, and the
+// grid's minmax(0, 1fr) columns let a box shrink below the plot it holds.
+const plotBoxes = { error: 'plot-error', torque: 'plot-torque', v: 'plot-v', period: 'plot-period' };
+const plotResizer = new ResizeObserver(() => {
+  for (const [k, p] of Object.entries(app.plots)) {
+    const w = $(plotBoxes[k]).clientWidth;
+    if (w > 0 && Math.abs(w - p.width) > 1) p.setSize({ width: w, height: PLOT_HEIGHT });
+  }
+});
+for (const id of Object.values(plotBoxes)) plotResizer.observe($(id));
+// Dark mode follows the system while the page is open.
+window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => { initPlots(); app.dirty = true; });
 
 function redrawPlots() {
   const s = app.series;
-  app.plots.error.setData([s.t, s.ex, s.exmin, s.exmax, s.ey, s.eymin, s.eymax]);
-  app.plots.torque.setData([s.t, s.t1, s.t2, s.t3]);
-  app.plots.v.setData([s.t, s.v]);
-  app.plots.period.setData([s.t, s.pe]);
+  // Zoomed or panned: keep the operator's window (the data still updates beneath it).
+  const reset = !app.plotsFrozen;
+  app.plots.error.setData([s.t, s.ex, s.exmin, s.exmax, s.ey, s.eymin, s.eymax], reset);
+  app.plots.torque.setData([s.t, s.t1, s.t2, s.t3], reset);
+  app.plots.v.setData([s.t, s.v], reset);
+  app.plots.period.setData([s.t, s.pe], reset);
 }
 
 $('pause').addEventListener('click', () => {
@@ -393,8 +557,14 @@ function drawMechanism() {
   const canvas = $('mechanism');
   const { ctx, W, H } = fitCanvas(canvas);
   ctx.clearRect(0, 0, W, H);
+  const c = {
+    ink: css('--ink'), muted: css('--muted'), minor: css('--grid-minor'), major: css('--grid-major'),
+    wsFill: css('--ws-fill'), wsLine: css('--ws-line'), path: css('--path'), trail: css('--trail'),
+    active: css('--link-active'), passive: css('--link-passive'), bad: css('--bad'), bg: css('--canvas-bg'),
+    insetBg: css('--inset-bg'), line: css('--line'),
+  };
   if (!app.robot) {
-    ctx.fillStyle = '#65707c';
+    ctx.fillStyle = c.muted;
     ctx.font = '16px system-ui';
     ctx.fillText('Log in to see the robot.', 24, 40);
     return;
@@ -408,20 +578,20 @@ function drawMechanism() {
   const wy1 = wy0 + H / T.scale;
   ctx.lineWidth = 1;
   for (let g = Math.ceil(wx0 * 100); g <= wx1 * 100; g++) {
-    ctx.strokeStyle = g % 5 === 0 ? '#e3e7ec' : '#f3f5f7';
+    ctx.strokeStyle = g % 5 === 0 ? c.major : c.minor;
     ctx.beginPath(); ctx.moveTo(T.x(g / 100), 0); ctx.lineTo(T.x(g / 100), H); ctx.stroke();
   }
   for (let g = Math.ceil(wy0 * 100); g <= wy1 * 100; g++) {
-    ctx.strokeStyle = g % 5 === 0 ? '#e3e7ec' : '#f3f5f7';
+    ctx.strokeStyle = g % 5 === 0 ? c.major : c.minor;
     ctx.beginPath(); ctx.moveTo(0, T.y(g / 100)); ctx.lineTo(W, T.y(g / 100)); ctx.stroke();
   }
   // Workspace (where the singularity margins hold).
   ctx.beginPath();
   app.robot.workspace_outline_m.forEach((p, i) => { const [x, y] = P(p); if (i) ctx.lineTo(x, y); else ctx.moveTo(x, y); });
   ctx.closePath();
-  ctx.fillStyle = 'rgba(31, 95, 191, 0.06)';
+  ctx.fillStyle = c.wsFill;
   ctx.fill();
-  ctx.strokeStyle = 'rgba(31, 95, 191, 0.45)';
+  ctx.strokeStyle = c.wsLine;
   ctx.setLineDash([]);
   ctx.lineWidth = 1;
   ctx.stroke();
@@ -429,7 +599,7 @@ function drawMechanism() {
   if (app.path.length > 1) {
     ctx.beginPath();
     app.path.forEach((p, i) => { const [x, y] = P(p); if (i) ctx.lineTo(x, y); else ctx.moveTo(x, y); });
-    ctx.strokeStyle = '#5d6b7a';
+    ctx.strokeStyle = c.path;
     ctx.setLineDash([6, 4]);
     ctx.lineWidth = 1.5;
     ctx.stroke();
@@ -439,80 +609,108 @@ function drawMechanism() {
   if (app.trail.length > 1) {
     ctx.beginPath();
     app.trail.forEach((p, i) => { const [x, y] = P(p); if (i) ctx.lineTo(x, y); else ctx.moveTo(x, y); });
-    ctx.strokeStyle = '#e07b00';
+    ctx.strokeStyle = c.trail;
     ctx.lineWidth = 2;
     ctx.stroke();
   }
   const f = app.latest;
+  // Everything the error inset must not cover, in canvas pixels: bases, and each chain's
+  // active and passive link as segments.
+  const keepClear = [];
   // Chains: base A (square), active link A→B, passive link B→O.
-  app.robot.chains.forEach((c, i) => {
-    const [ax, ay] = P(c.base_m);
-    ctx.fillStyle = '#1d232b';
+  app.robot.chains.forEach((chain, i) => {
+    const [ax, ay] = P(chain.base_m);
+    keepClear.push([ax, ay, ax, ay]);
+    ctx.fillStyle = c.active;
     ctx.fillRect(ax - 9, ay - 9, 18, 18);
-    ctx.fillStyle = '#fff';
+    ctx.fillStyle = c.bg;
     ctx.font = 'bold 11px system-ui';
     ctx.fillText(String(i + 1), ax - 3, ay + 4);
     if (!f) return;
     const q = f.joint_angles_rad[i];
-    const B = [c.base_m[0] + c.active_link_m * Math.cos(q), c.base_m[1] + c.active_link_m * Math.sin(q)];
+    const B = [chain.base_m[0] + chain.active_link_m * Math.cos(q), chain.base_m[1] + chain.active_link_m * Math.sin(q)];
     const [bx, by] = P(B);
     const [ox, oy] = P(f.position_m);
+    keepClear.push([ax, ay, bx, by], [bx, by, ox, oy]);
     ctx.lineCap = 'round';
-    ctx.strokeStyle = '#2b3a4e';
+    ctx.strokeStyle = c.active;
     ctx.lineWidth = 9;
     ctx.beginPath(); ctx.moveTo(ax, ay); ctx.lineTo(bx, by); ctx.stroke();
-    ctx.strokeStyle = '#7d93ad';
+    ctx.strokeStyle = c.passive;
     ctx.lineWidth = 6;
     ctx.beginPath(); ctx.moveTo(bx, by); ctx.lineTo(ox, oy); ctx.stroke();
-    ctx.fillStyle = '#fff';
-    ctx.strokeStyle = '#2b3a4e';
+    ctx.fillStyle = c.bg;
+    ctx.strokeStyle = c.active;
     ctx.lineWidth = 2;
     ctx.beginPath(); ctx.arc(bx, by, 5, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
   });
   if (f) {
     const [ox, oy] = P(f.position_m);
-    ctx.fillStyle = '#1d232b';
+    ctx.fillStyle = c.ink;
     ctx.beginPath(); ctx.arc(ox, oy, 6, 0, 2 * Math.PI); ctx.fill();
     const [rx, ry] = P(f.reference_m);
-    ctx.strokeStyle = '#c62828';
+    ctx.strokeStyle = c.bad;
     ctx.lineWidth = 2;
     ctx.beginPath(); ctx.moveTo(rx - 10, ry); ctx.lineTo(rx + 10, ry); ctx.moveTo(rx, ry - 10); ctx.lineTo(rx, ry + 10); ctx.stroke();
-    drawErrorInset(ctx, W, f);
+    drawErrorInset(ctx, W, H, f, keepClear, c);
     const e = Math.hypot(f.error_m[0], f.error_m[1]) * 1e6;
     $('view-readout').textContent =
       `x ${(f.position_m[0] * 1000).toFixed(2)} mm  y ${(f.position_m[1] * 1000).toFixed(2)} mm  |e| ${e.toFixed(1)} µm`;
   }
   // Scale bar: 5 cm.
   const bar = 0.05 * T.scale;
-  ctx.strokeStyle = '#1d232b';
+  ctx.strokeStyle = c.ink;
   ctx.lineWidth = 3;
   ctx.beginPath(); ctx.moveTo(20, H - 20); ctx.lineTo(20 + bar, H - 20); ctx.stroke();
-  ctx.fillStyle = '#1d232b';
+  ctx.fillStyle = c.ink;
   ctx.font = '12px system-ui';
   ctx.fillText('5 cm', 20, H - 28);
-  ctx.fillStyle = '#65707c';
+  ctx.fillStyle = c.muted;
   ctx.fillText('x →, y ↑ (m, base frame)', 20 + bar + 12, H - 16);
 }
 
+// Distance from point (px, py) to segment [x1, y1, x2, y2].
+function segmentDistance(px, py, [x1, y1, x2, y2]) {
+  const dx = x2 - x1; const dy = y2 - y1;
+  const len2 = dx * dx + dy * dy;
+  const t = len2 > 0 ? Math.max(0, Math.min(1, ((px - x1) * dx + (py - y1) * dy) / len2)) : 0;
+  return Math.hypot(px - (x1 + t * dx), py - (y1 + t * dy));
+}
+
+// Where the inset goes: the corner farthest from every chain (its links and bases), shrunk
+// until it clears them, so it never covers the mechanism.
+function placeInset(W, H, keepClear) {
+  const margin = 16;
+  let best = null;
+  for (const r of [58, 48, 38, 30]) {
+    for (const [cx, cy] of [[W - r - margin, r + margin], [r + margin, r + margin], [W - r - margin, H - r - 40]]) {
+      const clearance = keepClear.length ? Math.min(...keepClear.map((s) => segmentDistance(cx, cy, s))) - r - 8 : Infinity;
+      if (!best || clearance > best.clearance) best = { cx, cy, r, clearance };
+      if (clearance > 0) return { cx, cy, r, clearance };
+    }
+  }
+  return best;
+}
+
 // Errors are sub-millimetre: an inset magnifies them around the reference (ring = 0.5 mm).
-function drawErrorInset(ctx, W, f) {
-  const r = 58;
-  const cx = W - r - 16;
-  const cy = r + 16;
-  ctx.fillStyle = 'rgba(255,255,255,0.94)';
-  ctx.strokeStyle = '#c5ccd4';
+function drawErrorInset(ctx, W, H, f, keepClear, c) {
+  const { cx, cy, r, clearance } = placeInset(W, H, keepClear);
+  // For the browser tests: where the inset went and how clear of the chains it is [px].
+  window.tridentView = { inset: { cx, cy, r, clearance }, segments: keepClear };
+  ctx.fillStyle = c.insetBg;
+  ctx.strokeStyle = c.line;
   ctx.lineWidth = 1;
   ctx.beginPath(); ctx.arc(cx, cy, r, 0, 2 * Math.PI); ctx.fill(); ctx.stroke();
-  ctx.strokeStyle = '#e3e7ec';
+  ctx.strokeStyle = c.major;
   ctx.beginPath(); ctx.arc(cx, cy, r / 2, 0, 2 * Math.PI); ctx.stroke();
-  ctx.strokeStyle = '#c62828';
+  ctx.strokeStyle = c.bad;
   ctx.beginPath(); ctx.moveTo(cx - 8, cy); ctx.lineTo(cx + 8, cy); ctx.moveTo(cx, cy - 8); ctx.lineTo(cx, cy + 8); ctx.stroke();
   const k = r / 0.0005;
   const dx = Math.max(-r, Math.min(r, -f.error_m[0] * k));
   const dy = Math.max(-r, Math.min(r, -f.error_m[1] * k));
-  ctx.fillStyle = '#1d232b';
+  ctx.fillStyle = c.ink;
   ctx.beginPath(); ctx.arc(cx + dx, cy - dy, 4, 0, 2 * Math.PI); ctx.fill();
-  ctx.fillStyle = '#65707c';
+  ctx.fillStyle = c.muted;
   ctx.font = '11px system-ui';
   ctx.textAlign = 'center';
   ctx.fillText('error (ring 0.5 mm)', cx, cy + r + 14);
@@ -544,11 +742,27 @@ async function waitForMode(mode, ms) {
 $('enable').addEventListener('click', () => command(() => motion('enable'), 'motion-error').catch(() => {}));
 $('disable').addEventListener('click', () => command(() => motion('disable'), 'motion-error').catch(() => {}));
 $('reset').addEventListener('click', () => command(() => motion('reset'), 'motion-error').then(() => loadAlarms()).catch(() => {}));
-// Start enables a disabled robot first (the operator asked for motion), then starts. The server
-// runs only the motion it validated at load time; if the robot has moved since (a jog, a stop),
-// Start is refused with start_away, and the loaded trajectory is planned again from here (its
-// new approach validated and previewed) and started.
+// Start does what it says in one press: the trajectory selected is loaded first when it is not
+// the one loaded (validated before anything else happens: a path the server refuses never
+// enables the robot), then a disabled robot is enabled, then it starts. The server runs only the
+// motion it validated at load time; if the robot has moved since (a jog, a stop), Start is
+// refused with start_away, and the loaded trajectory is planned again from here (its new
+// approach validated and previewed) and started.
 $('start').addEventListener('click', () => command(async () => {
+  const selected = formTrajectory();
+  if (!selected) throw new Error('fix the trajectory fields marked first');
+  if (!app.loadedBody || JSON.stringify(selected) !== JSON.stringify(app.loadedBody)) {
+    clearFieldErrors($('trajectory-fields'));
+    showError('trajectory-error', null);
+    try {
+      const p = await api('POST', '/api/trajectory', selected);
+      app.loadedBody = selected;
+      showPreview(p, ' — loaded by Start');
+    } catch (e) {
+      showFieldError($('trajectory-fields'), 'trajectory-error', e);
+      throw new ApiError(e.status, e.code, `not started: the trajectory was refused (${e.message})`, e.field);
+    }
+  }
   const mode = app.latest ? app.latest.mode : (await api('GET', '/api/state')).mode;
   if (mode === 'disabled') { await motion('enable'); await waitForMode('enabled', 1500); }
   app.trail = [];
@@ -572,14 +786,38 @@ const estop = () => {
 };
 $('estop').addEventListener('click', estop);
 
+// The jog speed from its field: empty or not a number is refused next to the field; above the
+// server's limit it is clamped, and the field says so. Null when refused.
+function jogSpeed() {
+  const input = $('jog-speed');
+  const limit = app.robot ? app.robot.jog_max_speed_m_s : 0.25;
+  const raw = input.value.trim();
+  const value = Number(raw);
+  if (raw === '' || !Number.isFinite(value) || value <= 0) {
+    setFieldError(input, 'enter a speed above 0 m/s');
+    return null;
+  }
+  if (value > limit) {
+    setFieldError(input, null);
+    $('jog-speed-error').textContent = `clamped to ${limit} m/s (the server's jog limit)`;
+    return limit;
+  }
+  setFieldError(input, null);
+  return value;
+}
+
 // Jog: heartbeats every 100 ms while held; release, leaving the button or losing focus stops.
+// The same heartbeats serve the buttons, the arrow keys and the gamepad's stick.
 let jogTimer = null;
 let jogButton = null;
-function jogStart(dir, button) {
+let jogVelocity = [0, 0];
+function jogStart(dir, button, scale = 1) {
   if (!isOperator() || jogTimer) return;
-  const speed = Math.min(0.25, Math.max(0, Number($('jog-speed').value) || 0.02));
-  const velocity = [dir[0] * speed, dir[1] * speed];
-  const beat = () => command(() => api('POST', '/api/jog', { velocity }), 'motion-error').catch(() => jogStop());
+  const speed = jogSpeed();
+  if (speed === null) return;
+  jogVelocity = [dir[0] * speed * scale, dir[1] * speed * scale];
+  app.jogStartedMs = Date.now();
+  const beat = () => command(() => api('POST', '/api/jog', { velocity: jogVelocity }), 'motion-error').catch(() => jogStop());
   beat();
   jogTimer = setInterval(beat, 100);
   jogButton = button;
@@ -591,6 +829,7 @@ function jogStop() {
   jogTimer = null;
   if (jogButton) jogButton.classList.remove('held');
   jogButton = null;
+  jogVelocity = [0, 0];
   api('POST', '/api/jog', { velocity: [0, 0] }).catch(() => {});
 }
 for (const b of document.querySelectorAll('[data-jog]')) {
@@ -598,16 +837,90 @@ for (const b of document.querySelectorAll('[data-jog]')) {
   b.addEventListener('pointerdown', (e) => { e.preventDefault(); jogStart(dir, b); });
   b.addEventListener('pointerup', jogStop);
   b.addEventListener('pointerleave', jogStop);
+  // Space or Enter held on a jog button jogs until released (not a click each).
+  b.addEventListener('keydown', (e) => {
+    if (e.key !== ' ' && e.key !== 'Enter') return;
+    e.preventDefault();
+    if (!e.repeat) jogStart(dir, b);
+  });
+  b.addEventListener('keyup', (e) => { if (e.key === ' ' || e.key === 'Enter') { e.preventDefault(); jogStop(); } });
+  b.addEventListener('blur', jogStop);
 }
+// Arrow keys jog only while the mechanism view or the jog pad has focus, so scrolling the page
+// with them never moves the robot. Escape e-stops from anywhere.
 const keyDirs = { ArrowUp: [0, 1], ArrowDown: [0, -1], ArrowLeft: [-1, 0], ArrowRight: [1, 0] };
+const jogFocus = () => document.activeElement === $('mechanism') || !!document.activeElement.closest('.jog-pad');
 window.addEventListener('keydown', (e) => {
   if (e.key === 'Escape') { e.preventDefault(); estop(); return; }
-  const inField = ['INPUT', 'SELECT', 'TEXTAREA'].includes(document.activeElement.tagName);
-  if (keyDirs[e.key] && !inField && !e.repeat) { e.preventDefault(); jogStart(keyDirs[e.key], null); }
+  if (keyDirs[e.key] && jogFocus()) { e.preventDefault(); if (!e.repeat) jogStart(keyDirs[e.key], null); }
 });
 window.addEventListener('keyup', (e) => { if (keyDirs[e.key]) jogStop(); });
 window.addEventListener('blur', jogStop);
 document.addEventListener('visibilitychange', () => { if (document.hidden) jogStop(); });
+$('mechanism').addEventListener('blur', jogStop);
+
+// Jogging into the workspace edge: the loop stops the jog inside the region where the
+// singularity margins hold; the page says why the arm no longer moves.
+function distanceToOutline(p) {
+  const o = app.robot ? app.robot.workspace_outline_m : [];
+  let d = Infinity;
+  for (let i = 0; i < o.length; i++) {
+    const a = o[i]; const b = o[(i + 1) % o.length];
+    d = Math.min(d, segmentDistance(p[0], p[1], [a[0], a[1], b[0], b[1]]));
+  }
+  return d;
+}
+function jogEdgeCheck(prev, f) {
+  const note = $('jog-note');
+  // Pushing for a while, standing still for a quarter second, within a few centimetres of the
+  // outline (the jog brakes to a stop inside it; the outline is sampled).
+  const pushing = jogTimer && Math.hypot(...jogVelocity) > 0 && Date.now() - app.jogStartedMs > 300;
+  const moving = Math.hypot(...f.velocity_m_s) >= 0.002;
+  if (moving || !pushing) app.jogStillSince = Date.now();
+  const still = Date.now() - (app.jogStillSince || Date.now()) > 250;
+  const near = distanceToOutline(f.position_m) < 0.03;
+  if (pushing && still && near && f.mode === 'jogging') {
+    note.hidden = false;
+    note.textContent = 'At the workspace edge: the jog stops here (beyond it the singularity margins do not hold). Jog back inside.';
+  } else if (!jogTimer) {
+    note.hidden = true;
+  }
+  void prev;
+}
+
+// Gamepad teleop (the browser Gamepad API, standard mapping): the left stick jogs only while
+// the dead-man button (LB, button 4) is held — the same heartbeats and limits as the arrow
+// keys. Releasing LB, centring the stick or losing the pad stops.
+const DEAD_MAN_BUTTON = 4;
+const STICK_DEADZONE = 0.15;
+let gamepadJog = false;
+function pollGamepad() {
+  const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
+  const pad = pads[0];
+  const status = $('gamepad-status');
+  if (!pad) {
+    if (status.textContent !== 'No gamepad.') status.textContent = 'No gamepad.';
+    if (gamepadJog) { gamepadJog = false; jogStop(); }
+    return;
+  }
+  const held = !!(pad.buttons[DEAD_MAN_BUTTON] && pad.buttons[DEAD_MAN_BUTTON].pressed);
+  const [ax, ay] = [pad.axes[0] || 0, pad.axes[1] || 0];
+  const mag = Math.hypot(ax, ay);
+  const text = `Gamepad: ${pad.id.slice(0, 40)} — ${held ? 'dead-man held' : 'hold LB to jog'}`;
+  if (status.textContent !== text) status.textContent = text;
+  if (held && mag > STICK_DEADZONE && isOperator()) {
+    // Stick up is −y on the pad and +y for the robot; its deflection scales the jog speed.
+    const dir = [ax / mag, -ay / mag];
+    const scale = Math.min(1, (mag - STICK_DEADZONE) / (1 - STICK_DEADZONE));
+    if (!gamepadJog) { gamepadJog = true; jogStart(dir, null, scale); }
+    else if (jogTimer) { const speed = jogSpeed() || 0; jogVelocity = [dir[0] * speed * scale, dir[1] * speed * scale]; }
+  } else if (gamepadJog) {
+    gamepadJog = false;
+    jogStop();
+  }
+}
+window.addEventListener('gamepaddisconnected', () => { if (gamepadJog) { gamepadJog = false; jogStop(); } });
+setInterval(pollGamepad, 50);
 
 // ---- Trajectory ------------------------------------------------------------------------------
 
@@ -633,7 +946,7 @@ function renderTrajectoryFields() {
     const id = `traj-${field}-${index ?? 'v'}`;
     box.insertAdjacentHTML('beforeend',
       `<div class="field" data-field="${field}"><label for="${id}">${label}</label>` +
-      `<input id="${id}" type="number" step="any" value="${value}" data-name="${field}" data-index="${index ?? ''}"><p class="error"></p></div>`);
+      `<input id="${id}" type="number" step="any" value="${value}" data-name="${field}" data-index="${index ?? ''}" aria-describedby="${id}-error"><p class="error" id="${id}-error"></p></div>`);
     void i;
   });
   if (kind === 'circle') {
@@ -644,13 +957,52 @@ function renderTrajectoryFields() {
   if (kind === 'waypoints') {
     box.insertAdjacentHTML('afterbegin',
       '<div class="field wide" data-field="points" style="grid-column: 1 / -1"><label for="traj-points">points (x, y per line) [m]</label>' +
-      '<textarea id="traj-points" rows="4">0.26, 0.22\n0.32, 0.22\n0.32, 0.28\n0.26, 0.28</textarea><p class="error"></p></div>');
+      '<textarea id="traj-points" rows="4" aria-describedby="traj-points-error">0.26, 0.22\n0.32, 0.22\n0.32, 0.28\n0.26, 0.28</textarea><p class="error" id="traj-points-error"></p></div>');
   }
   if (kind.startsWith('paper')) {
     box.insertAdjacentHTML('beforeend', `<p class="hint" style="grid-column: 1 / -1">${kind === 'paper-circle'
       ? 'The paper\'s circle: centre (0.29, 0.25) m, radius 60 mm, 0.5 m/s, counter-clockwise.'
       : 'The paper\'s line: (0.22, 0.19) → (0.35, 0.29) m, S-curve 0.5 m/s, 10 m/s², 400 m/s³.'}</p>`);
   }
+}
+
+// A number from a field, or null with the field marked: an empty or non-numeric field is never
+// sent (it was read as 0 before).
+function fieldNumber(input) {
+  const raw = input.value.trim();
+  const value = Number(raw);
+  if (raw === '' || !Number.isFinite(value)) {
+    setFieldError(input, raw === '' ? 'enter a number' : `"${raw}" is not a number`);
+    return null;
+  }
+  return value;
+}
+
+// Mark `input` invalid with `message` next to it (linked by aria-describedby), or clear it.
+function setFieldError(input, message) {
+  const field = input.closest('.field');
+  const p = field && field.querySelector('.error');
+  if (field) field.classList.toggle('invalid', !!message);
+  if (p) p.textContent = message || '';
+  if (message) input.setAttribute('aria-invalid', 'true');
+  else input.removeAttribute('aria-invalid');
+}
+
+// The trajectory the form describes, or null (each bad field marked).
+function formTrajectory() {
+  const box = $('trajectory-fields');
+  clearFieldErrors(box);
+  let ok = true;
+  for (const input of box.querySelectorAll('input[data-name]')) if (fieldNumber(input) === null) ok = false;
+  if ($('trajectory').value === 'waypoints') {
+    const rows = $('traj-points').value.split('\n').map((l) => l.trim()).filter(Boolean);
+    const bad = rows.findIndex((l) => { const v = l.split(/[ ,;]+/).map(Number); return v.length !== 2 || !v.every(Number.isFinite); });
+    if (rows.length < 2 || bad >= 0) {
+      setFieldError($('traj-points'), rows.length < 2 ? 'give at least two points' : `line ${bad + 1}: two numbers, x and y`);
+      ok = false;
+    }
+  }
+  return ok ? trajectoryBody() : null;
 }
 
 function trajectoryBody() {
@@ -678,6 +1030,7 @@ function clearFieldErrors(box) {
     f.classList.remove('invalid');
     const p = f.querySelector('.error');
     if (p) p.textContent = '';
+    for (const i of f.querySelectorAll('[aria-invalid]')) i.removeAttribute('aria-invalid');
   }
 }
 
@@ -689,6 +1042,8 @@ function showFieldError(box, generalId, e) {
   if (field) {
     field.classList.add('invalid');
     field.querySelector('.error').textContent = e.message;
+    const input = field.querySelector('input, textarea, select');
+    if (input) input.setAttribute('aria-invalid', 'true');
     showError(generalId, null);
   } else {
     showError(generalId, e);
@@ -713,7 +1068,8 @@ async function sendTrajectory(dryRun) {
   clearFieldErrors(box);
   showError('trajectory-error', null);
   try {
-    const body = trajectoryBody();
+    const body = formTrajectory();
+    if (!body) return;
     const p = dryRun
       ? await api('POST', '/api/trajectory?dry_run=true', body)
       : await command(() => api('POST', '/api/trajectory', body), 'trajectory-error');
@@ -757,8 +1113,8 @@ function renderGainFields(useDefaults = false) {
     const perAxis = Array.isArray(value) && value.some((x) => x !== value[0]) ? ' (axes differ: sets all)' : '';
     box.insertAdjacentHTML('beforeend',
       `<div class="field" data-field="${name}"><label for="${id}">${GAIN_LABELS[name] || name}</label>` +
-      `<input id="${id}" type="number" step="any" value="${v}" data-gain="${name}" ${b ? `min="${b.min}" max="${b.max}"` : ''}>` +
-      `<span class="range">${b ? `${b.min} – ${b.max}` : ''}${perAxis}</span><p class="error"></p></div>`);
+      `<input id="${id}" type="number" step="any" value="${v}" data-gain="${name}" ${b ? `min="${b.min}" max="${b.max}"` : ''} aria-describedby="${id}-range ${id}-error">` +
+      `<span class="range" id="${id}-range">${b ? `${b.min} – ${b.max}` : ''}${perAxis}</span><p class="error" id="${id}-error"></p></div>`);
   }
   applyRole();
 }
@@ -775,7 +1131,30 @@ $('apply').addEventListener('click', async () => {
   clearFieldErrors(box);
   showError('controller-error', null);
   const gains = {};
-  for (const input of box.querySelectorAll('input[data-gain]')) gains[input.dataset.gain] = Number(input.value);
+  let ok = true;
+  for (const input of box.querySelectorAll('input[data-gain]')) {
+    const value = fieldNumber(input);
+    if (value === null) ok = false;
+    gains[input.dataset.gain] = value;
+  }
+  if (!ok) return;
+  // A change of more than 2× against the gains in effect (same law) asks first.
+  const c = app.controller;
+  const kind = $('controller').value;
+  if (c && c.kind === kind) {
+    const big = Object.entries(gains).filter(([name, v]) => {
+      const old = Array.isArray(c.gains[name]) ? c.gains[name][0] : c.gains[name];
+      return old > 0 && v > 0 && (v / old > 2 || old / v > 2);
+    }).map(([name, v]) => {
+      const old = Array.isArray(c.gains[name]) ? c.gains[name][0] : c.gains[name];
+      return `${GAIN_LABELS[name] || name} ${old} → ${v}`;
+    });
+    if (big.length && !(await confirmDialog('Large gain change',
+      `${big.join(', ')}: more than twice (or under half) the gains in effect. Apply them to the running loop?`, 'Apply these gains'))) {
+      showError('controller-error', new Error('not applied: the change was not confirmed'));
+      return;
+    }
+  }
   try {
     const r = await command(() => api('PUT', '/api/controller', { kind: $('controller').value, gains }), 'controller-error');
     $('gains-version-2').textContent = r.version;
@@ -797,7 +1176,7 @@ async function loadAlarms() {
   for (const a of alarms.slice(-50).reverse()) {
     const tr = document.createElement('tr');
     tr.className = a.cleared_by ? '' : 'active';
-    for (const text of [a.id, time(a.raised_unix_ms), a.kind, a.detail, a.reaction,
+    for (const text of [a.id, time(a.raised_unix_ms), a.kind, a.detail, a.reaction, a.remedy,
       a.cleared_by ? `${time(a.cleared_unix_ms)} by ${a.cleared_by}` : 'not cleared']) {
       const td = document.createElement('td');
       td.textContent = text;
@@ -816,14 +1195,26 @@ async function loadRuns() {
   const body = $('runs');
   body.innerHTML = '';
   const um = (m) => (m * 1e6).toFixed(0);
+  const cell = (text, className) => { const td = document.createElement('td'); td.textContent = text; if (className) td.className = className; return td; };
   for (const r of runs.slice(0, 30)) {
-    const s = r.summary || { rms_error_m: [0, 0], max_error_m: [0, 0], peak_torque_nm: [0, 0, 0] };
+    const s = r.summary;
     const tr = document.createElement('tr');
-    tr.innerHTML = `<td><input type="checkbox" data-run="${r.id}" aria-label="compare ${r.id}"></td>` +
-      `<td title="${r.id}">${r.id.slice(-9)}${r.status === 'complete' ? '' : ' ⚠'}</td>` +
-      `<td>${[...new Set(r.controllers)].join('→')}</td><td>${r.trajectories.join(', ')}</td>` +
-      `<td>${um(s.rms_error_m[0])}/${um(s.rms_error_m[1])}</td><td>${um(Math.max(...s.max_error_m))}</td>` +
-      `<td>${Math.max(...s.peak_torque_nm).toFixed(1)}</td><td><a data-csv="${r.id}">CSV</a> <a data-rrd="${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</a></td>`;
+    const check = document.createElement('td');
+    check.innerHTML = `<input type="checkbox" data-run="${r.id}" aria-label="compare ${r.id}">`;
+    const started = new Date(r.started_unix_ms);
+    const duration = r.ended_unix_ms ? `${((r.ended_unix_ms - r.started_unix_ms) / 1000).toFixed(1)} s` : 'recording';
+    // The end: complete, stopped, e-stop or a fault with its kind; anything but a clean end
+    // (and a recording that is not whole) flagged.
+    const reason = r.end_reason || (r.status === 'recording' ? 'running' : r.status);
+    const bad = /fault|estop|e-stop/.test(reason) || (r.status !== 'complete' && r.status !== 'recording');
+    const ended = `${bad ? '⚠ ' : ''}${reason}${r.status !== 'complete' && r.status !== 'recording' ? ` (${r.status}${r.failure ? `: ${r.failure}` : ''})` : ''}`;
+    const downloads = document.createElement('td');
+    downloads.innerHTML = `<button type="button" class="link" data-csv="${r.id}" aria-label="CSV of ${r.id}">CSV</button>` +
+      `<button type="button" class="link" data-rrd="${r.id}" aria-label="rerun recording of ${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</button>`;
+    tr.append(check, cell(r.id), cell(`${started.toLocaleDateString()} ${started.toLocaleTimeString()}`), cell(duration),
+      cell(ended, bad ? 'flag' : ''), cell([...new Set(r.controllers)].join('→')), cell(r.trajectories.join(', ')),
+      cell(s ? `${um(s.rms_error_m[0])}/${um(s.rms_error_m[1])}` : '—'), cell(s ? um(Math.max(...s.max_error_m)) : '—'),
+      cell(s ? Math.max(...s.peak_torque_nm).toFixed(1) : '—'), downloads);
     body.appendChild(tr);
   }
   for (const a of body.querySelectorAll('[data-csv]')) a.addEventListener('click', () => downloadCsv(a.dataset.csv));
@@ -894,7 +1285,7 @@ $('compare').addEventListener('click', async () => {
       { label: `ex ${label(meta[1])}`, stroke: '#c62828' }, { label: `ey ${label(meta[1])}`, stroke: '#f08c8c' }],
   }, data, $('compare-plot'));
   const um = (m) => (m * 1e6).toFixed(1);
-  $('compare-table').innerHTML = '<tr><th></th><th>run</th><th>RMS x µm</th><th>RMS y µm</th><th>max x µm</th><th>max y µm</th><th>peak τ N·m</th></tr>' +
+  $('compare-table').innerHTML = '<tr><th><span class="visually-hidden">row</span></th><th>run</th><th>RMS x µm</th><th>RMS y µm</th><th>max x µm</th><th>max y µm</th><th>peak τ N·m</th></tr>' +
     meta.map((m) => `<tr><td></td><td>${label(m)}</td><td>${um(m.summary.rms_error_m[0])}</td><td>${um(m.summary.rms_error_m[1])}</td>` +
       `<td>${um(m.summary.max_error_m[0])}</td><td>${um(m.summary.max_error_m[1])}</td><td>${Math.max(...m.summary.peak_torque_nm).toFixed(2)}</td></tr>`).join('');
 });

@@ -15,6 +15,7 @@ import assert from 'node:assert/strict';
 import { chromium } from 'playwright-core';
 
 const root = join(dirname(fileURLToPath(import.meta.url)), '..', '..');
+const axeSource = readFileSync(join(dirname(fileURLToPath(import.meta.url)), 'node_modules', 'axe-core', 'axe.min.js'), 'utf8');
 const bin = process.env.TRIDENT_BIN || join(root, 'target', 'release', 'trident');
 const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
 const shots = join(root, 'out', 'browser');
@@ -62,6 +63,14 @@ async function shot(page, name) {
   await page.evaluate(() => window.scrollTo(0, 0));
   await page.screenshot({ fullPage: true, path: join(shots, name) });
 }
+// axe-core on the page as it is: no violation of any impact (evaluated through the DevTools
+// protocol, which the page's CSP does not govern).
+async function axeCheck(page, state) {
+  if (!(await page.evaluate(() => !!window.axe))) await page.evaluate(axeSource);
+  const violations = await page.evaluate(async () => (await window.axe.run(document)).violations
+    .map((v) => `${v.id} (${v.impact}): ${v.nodes.slice(0, 3).map((n) => n.target.join(' ')).join(' | ')}`));
+  assert.deepEqual(violations, [], `axe-core, ${state}`);
+}
 let step = 0;
 async function check(name, fn) {
   step += 1;
@@ -99,6 +108,7 @@ try {
     await button('E-stop').click();
     await page.locator('#estop-note.urgent').waitFor({ timeout: 3000 });
     await shot(page, '01-login.png');
+    await axeCheck(page, 'logged out');
   });
 
   await check('the E-stop is in view and red at every size, on hover and on focus; the mode is no second one', async () => {
@@ -131,14 +141,71 @@ try {
     }
   });
 
-  await check('log in as operator', async () => {
+  await check('log in as operator with a name: the lease shows it', async () => {
     await page.getByLabel('Token').fill(OPERATOR);
+    await page.getByLabel('Your name').fill('Ada');
     await button('Log in').click();
     await page.locator('#role', { hasText: 'operator' }).waitFor();
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
     await page.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
-    await page.locator('#lease-holder', { hasText: 'dashboard' }).waitFor({ timeout: 5000 });
+    await page.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
     assert.equal(await page.locator('#estop-note').isVisible(), false, 'the token note stays after login');
+    await axeCheck(page, 'operator');
+  });
+
+  await check('layouts: 1024×768 shows the motion controls unscrolled; 390×844 is a phone layout; dark mode', async () => {
+    const login = async (p) => {
+      await p.goto(url);
+      await p.getByLabel('Token').fill(VIEWER);
+      await p.getByRole('button', { name: 'Log in', exact: true }).click();
+      await p.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    };
+    const inView = async (p, locator, width, height) => {
+      const b = await locator.boundingBox();
+      return b && b.x >= 0 && b.y >= 0 && b.x + b.width <= width && b.y + b.height <= height;
+    };
+    const small = await browser.newPage({ viewport: { width: 1024, height: 768 } });
+    await login(small);
+    for (const name of ['Enable', 'Start', 'Stop', 'Reset', 'Jog +x']) {
+      assert.ok(await inView(small, small.getByRole('button', { name, exact: true }), 1024, 768), `${name} not in view at 1024×768`);
+    }
+    await small.locator('#plot-error .uplot').waitFor();
+    // Plots follow a window resize (they kept their first width and covered the side panel).
+    await small.setViewportSize({ width: 900, height: 768 });
+    await sleep(300);
+    const fits = await small.evaluate(() => [...document.querySelectorAll('.plots .plot')].every((p) => {
+      const u = p.querySelector('.uplot');
+      return u && u.getBoundingClientRect().right <= p.getBoundingClientRect().right + 1;
+    }));
+    assert.ok(fits, 'a plot is wider than its box after the resize');
+    await small.close();
+
+    const phone = await browser.newPage({ viewport: { width: 390, height: 844 } });
+    await phone.goto(url);
+    const token = await phone.getByLabel('Token').boundingBox();
+    assert.ok(token.y < 260, `the token field at y = ${token.y}`);
+    await login(phone);
+    assert.ok(await phone.evaluate(() => document.documentElement.scrollWidth <= 390), 'the phone page scrolls sideways');
+    const top = (sel) => phone.locator(sel).evaluate((e) => e.getBoundingClientRect().top);
+    assert.ok(await top('#motion') < await top('.plots-panel'), 'the plots come before the motion controls');
+    assert.ok(await top('#motion') < await top('.canvas-panel'), 'the mechanism comes before the motion controls');
+    await phone.locator('#view-readout', { hasText: 'mm' }).waitFor({ timeout: 5000 });
+    const inset = await phone.evaluate(() => window.tridentView && window.tridentView.inset);
+    assert.ok(inset && inset.clearance > 0, `the error inset covers a chain on a phone: ${JSON.stringify(inset)}`);
+    await axeCheck(phone, 'viewer on a phone');
+    await shot(phone, '00b-phone-viewer.png');
+    await phone.close();
+
+    const dark = await (await browser.newContext({ viewport: { width: 1440, height: 900 }, colorScheme: 'dark' })).newPage();
+    await login(dark);
+    const bg = await dark.evaluate(() => getComputedStyle(document.body).backgroundColor);
+    const [r, g, b] = bg.match(/\d+/g).map(Number);
+    assert.ok(r + g + b < 150, `dark mode background ${bg}`);
+    const canvasBg = await dark.evaluate(() => getComputedStyle(document.getElementById('mechanism')).backgroundColor);
+    assert.ok(canvasBg.match(/\d+/g).slice(0, 3).map(Number).reduce((a, x) => a + x) < 150, `canvas ${canvasBg}`);
+    await axeCheck(dark, 'dark mode');
+    await shot(dark, '00c-dark.png');
+    await dark.close();
   });
 
   await check('CT first, so that the switch to NCT is visible', async () => {
@@ -165,6 +232,12 @@ try {
     const plot2 = await canvasData('#plot-error canvas');
     assert.notEqual(view1, view2, 'the mechanism view did not change');
     assert.notEqual(plot1, plot2, 'the error plot did not change');
+    const inset = await page.evaluate(() => window.tridentView.inset);
+    assert.ok(inset.clearance > 0, `the error inset covers a chain: ${JSON.stringify(inset)}`);
+    // The text alternative of the views says the mode, where the arm is and the error.
+    await page.locator('#view-summary', { hasText: 'Mode running' }).waitFor({ state: 'attached', timeout: 5000 });
+    assert.match(await page.locator('#view-summary').textContent(), /x [\d.]+ mm, y [\d.]+ mm; tracking error \d+ µm/);
+    assert.equal(await page.locator('#mechanism').getAttribute('aria-describedby'), 'view-summary');
     await shot(page, '02-running-ct.png');
   });
 
@@ -221,16 +294,102 @@ try {
     await shot(page, '04-estop.png');
   });
 
+  await check('plots: drag zooms and holds the window, hover shows values, double-click follows again', async () => {
+    const over = page.locator('#plot-error .u-over');
+    const box = await over.boundingBox();
+    const range = () => page.evaluate(() => [app.plots.error.scales.x.min, app.plots.error.scales.x.max]);
+    const [a, b] = await range();
+    await page.mouse.move(box.x + box.width * 0.3, box.y + box.height / 2);
+    await page.mouse.down();
+    await page.mouse.move(box.x + box.width * 0.6, box.y + box.height / 2, { steps: 5 });
+    await page.mouse.up();
+    await sleep(300);
+    const [za, zb] = await range();
+    assert.ok(zb - za < 0.6 * (b - a), `not zoomed: ${a}–${b} → ${za}–${zb}`);
+    await sleep(300);
+    assert.deepEqual(await range(), [za, zb], 'the zoomed window moved with the live data');
+    await page.mouse.move(box.x + box.width * 0.45, box.y + box.height / 2);
+    await sleep(100);
+    const legend = await page.locator('#plot-error .u-legend').innerText();
+    assert.match(legend, /ex:?\s*-?\d/, `no value on hover: ${legend}`);
+    await page.mouse.dblclick(box.x + box.width * 0.45, box.y + box.height / 2);
+    await sleep(400);
+    assert.equal(await page.evaluate(() => app.plotsFrozen), false);
+    const [fa, fb] = await range();
+    assert.ok(fb - fa > 0.8 * (b - a), `not following again: ${fa}–${fb}`);
+  });
+
+  await check('loop health turns amber and red past its thresholds', async () => {
+    const classes = await page.evaluate(() => {
+      app.overrunHistory = [];
+      const out = [];
+      for (const [p99, overruns] of [[50, 0], [400, 0], [1500, 0]]) {
+        showLoopHealth({ period_error_us: { p99 }, overruns });
+        out.push($('loop-p99-box').className);
+      }
+      showLoopHealth({ period_error_us: { p99: 10 }, overruns: 3 });
+      out.push($('loop-overruns-box').className);
+      showLoopHealth({ period_error_us: { p99: 10 }, overruns: 30 });
+      out.push($('loop-overruns-box').className);
+      return out;
+    });
+    assert.deepEqual(classes.map((c) => c.replace('health', '').trim()), ['', 'warn', 'bad', 'warn', 'bad']);
+  });
+
+  await check('an empty gain is refused next to its field (linked for screen readers) and never sent', async () => {
+    const before = await page.locator('#gains-version').textContent();
+    const kp = page.getByLabel('kp', { exact: true });
+    await kp.fill('');
+    await button('Apply').click();
+    const error = page.locator('#gain-kp-error');
+    await error.filter({ hasText: 'enter a number' }).waitFor({ timeout: 2000 });
+    assert.equal(await kp.getAttribute('aria-invalid'), 'true');
+    assert.match(await kp.getAttribute('aria-describedby'), /gain-kp-error/);
+    await sleep(300);
+    assert.equal(await page.locator('#gains-version').textContent(), before);
+    // The server refuses a zero gain whatever the page does.
+    const code = await page.evaluate(async ({ token, lease }) => {
+      const r = await fetch('/api/controller', { method: 'PUT', headers: { Authorization: `Bearer ${token}`, 'X-Lease-Id': lease, 'Content-Type': 'application/json' },
+        body: JSON.stringify({ kind: 'nct', gains: { kp: 0, kd: 240, d1: 0.0003, d2: 0.003, a1: 0.7, a2: 1.1 } }) });
+      return r.status;
+    }, { token: OPERATOR, lease: await page.evaluate(() => app.lease) });
+    assert.equal(code, 422);
+    await page.getByLabel('Controller').selectOption('nct');
+    await button('Defaults').click();
+  });
+
+  await check('a gain changed by more than 2× asks first; Cancel applies nothing', async () => {
+    const before = await page.locator('#gains-version').textContent();
+    await page.getByLabel('kp', { exact: true }).fill('9000');
+    await button('Apply').click();
+    const dialog = page.getByRole('dialog', { name: 'Large gain change' });
+    await dialog.waitFor({ timeout: 2000 });
+    assert.match(await dialog.innerText(), /kp 2400 → 9000/);
+    await axeCheck(page, 'confirmation dialog');
+    await dialog.getByRole('button', { name: 'Cancel' }).click();
+    await page.locator('#controller-error', { hasText: 'not confirmed' }).waitFor({ timeout: 2000 });
+    assert.equal(await page.locator('#gains-version').textContent(), before);
+    await button('Defaults').click();
+  });
+
   await check('a bad gain (a1 = 2) shows the server\'s error next to the field and changes nothing', async () => {
     const before = await page.locator('#gains-version').textContent();
     await page.getByLabel('a1', { exact: true }).fill('2');
     await button('Apply').click();
+    // More than 2× the a1 in effect: confirmed, then the server refuses it.
+    await page.getByRole('dialog', { name: 'Large gain change' }).getByRole('button', { name: 'Apply these gains' }).click();
     const fieldError = page.locator('.field[data-field="a1"] .error');
     await fieldError.filter({ hasText: 'a1' }).waitFor({ timeout: 3000 });
     assert.match(await fieldError.textContent(), /a1/);
+    assert.equal(await page.getByLabel('a1', { exact: true }).getAttribute('aria-invalid'), 'true');
     await sleep(300);
     assert.equal(await page.locator('#gains-version').textContent(), before);
     await shot(page, '05-bad-gain.png');
+    // The next success clears the mark.
+    await button('Defaults').click();
+    await button('Apply').click();
+    await page.locator('#gains-version', { hasText: String(Number(before) + 1) }).waitFor({ timeout: 5000 });
+    assert.equal(await page.locator('[aria-invalid="true"]').count(), 0);
   });
 
   await check('reset, jog with the on-screen arrow while held, stop on release', async () => {
@@ -260,6 +419,104 @@ try {
     await status.filter({ hasText: 'estop' }).waitFor({ timeout: 3000 });
   });
 
+  await check('Start loads a selected trajectory and starts it in one press; a refused one never enables the robot', async () => {
+    await button('Reset').click();
+    await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 3000 });
+    await page.getByLabel('Trajectory', { exact: true }).selectOption('line');
+    await page.getByLabel('to x [m]').fill('5');
+    await button('Start').click();
+    await page.locator('#trajectory-error, .field[data-field="to"] .error').filter({ hasText: /\S/ }).first().waitFor({ timeout: 3000 });
+    await page.locator('#motion-error', { hasText: 'not started' }).waitFor({ timeout: 3000 });
+    await sleep(300);
+    assert.equal(await page.evaluate(() => app.latest.mode), 'disabled', 'a refused path enabled the robot');
+    await page.getByLabel('to x [m]').fill('0.33');
+    await button('Start').click();
+    await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    assert.match(await page.locator('#trajectory-info').textContent(), /loaded by Start/);
+    await button('Stop').click();
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('keyboard: arrows jog only with the view or the pad focused; Space held on a jog button jogs; jogging into the edge says so', async () => {
+    await page.locator('body').click({ position: { x: 5, y: 990 } });
+    await page.keyboard.down('ArrowRight');
+    await sleep(400);
+    assert.equal(await page.evaluate(() => app.latest.mode), 'enabled', 'an arrow key jogged with the page focused');
+    await page.keyboard.up('ArrowRight');
+    // Space held on a jog button.
+    await page.getByRole('button', { name: 'Jog −x' }).focus();
+    await page.keyboard.down(' ');
+    await status.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
+    await sleep(300);
+    await page.keyboard.up(' ');
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    // An arrow with the mechanism view focused, at the jog limit (the field clamps and says so),
+    // until the workspace edge stops it.
+    await page.getByLabel('jog speed [m/s]').fill('1');
+    await page.locator('#mechanism').focus();
+    await page.keyboard.down('ArrowRight');
+    await status.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
+    await page.locator('#jog-speed-error', { hasText: 'clamped to 0.25 m/s' }).waitFor({ timeout: 2000 });
+    await page.locator('#jog-note', { hasText: 'workspace edge' }).waitFor({ timeout: 8000 });
+    await page.keyboard.up('ArrowRight');
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    await page.getByLabel('jog speed [m/s]').fill('0.02');
+  });
+
+  await check('a second tab of the same operator can take the lease over (confirmed) and teleoperate with a gamepad; closing it frees the lease', async () => {
+    const context2 = await browser.newContext({ viewport: { width: 1440, height: 900 } });
+    // A synthetic gamepad (standard mapping): the test sets its buttons and axes.
+    await context2.addInitScript(() => {
+      const pad = { id: 'Synthetic pad (STANDARD GAMEPAD)', index: 0, connected: true, mapping: 'standard', timestamp: 0,
+        axes: [0, 0, 0, 0], buttons: Array.from({ length: 17 }, () => ({ pressed: false, touched: false, value: 0 })) };
+      window.__pad = pad;
+      navigator.getGamepads = () => [window.__padConnected ? pad : null, null, null, null];
+      window.__padConnected = false;
+    });
+    const tab = await context2.newPage();
+    await tab.goto(url);
+    await tab.getByLabel('Token').fill(OPERATOR);
+    await tab.getByLabel('Your name').fill('Ada');
+    await tab.getByRole('button', { name: 'Log in', exact: true }).click();
+    await tab.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    const takeOver = tab.getByRole('button', { name: 'Take over', exact: true });
+    await takeOver.waitFor({ timeout: 5000 });
+    await takeOver.click();
+    const dialog = tab.getByRole('dialog', { name: 'Take over control' });
+    await dialog.waitFor();
+    await dialog.getByRole('button', { name: 'Take over' }).click();
+    await tab.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
+    // The first tab's lease no longer works.
+    const code = await page.evaluate(async ({ token, lease }) => (await fetch('/api/motion/disable',
+      { method: 'POST', headers: { Authorization: `Bearer ${token}`, 'X-Lease-Id': lease } })).status, { token: OPERATOR, lease: await page.evaluate(() => app.lease) });
+    assert.equal(code, 409);
+    // Gamepad: the stick alone does nothing; with LB held it jogs; releasing LB stops.
+    const tabStatus = tab.getByRole('status').filter({ hasText: /mode|enabled|jogging/ });
+    await tab.evaluate(() => { window.__padConnected = true; window.__pad.axes[0] = 0.9; });
+    await tab.locator('#gamepad-status', { hasText: 'hold LB' }).waitFor({ timeout: 3000 });
+    await sleep(400);
+    assert.equal(await tab.evaluate(() => app.latest.mode), 'enabled', 'the stick jogged without the dead-man button');
+    await tab.evaluate(() => { window.__pad.axes[0] = -0.9; window.__pad.buttons[4].pressed = true; });
+    await tabStatus.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
+    await sleep(300);
+    const vx = await tab.evaluate(() => app.latest.velocity_m_s[0]);
+    assert.ok(vx < -0.005, `the pad jogged at ${vx} m/s in x`);
+    await tab.evaluate(() => { window.__pad.buttons[4].pressed = false; });
+    await tabStatus.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    // Losing the pad mid-jog stops too.
+    await tab.evaluate(() => { window.__pad.buttons[4].pressed = true; });
+    await tabStatus.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
+    await tab.evaluate(() => { window.__padConnected = false; });
+    await tabStatus.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    await tab.close({ runBeforeUnload: true });
+    await context2.close();
+    await page.locator('#lease-holder', { hasText: 'free' }).waitFor({ timeout: 5000 });
+    // The first tab takes it back.
+    await page.evaluate(() => { app.lease = ''; });
+    await button('Take control').click();
+    await page.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
+  });
+
   await check('recorded runs are listed and two compare side by side', async () => {
     await button('Refresh').click();
     const rows = page.locator('#runs tr');
@@ -270,8 +527,25 @@ try {
     await page.locator('#compare-dialog[open] canvas').first().waitFor({ timeout: 5000 });
     const table = await page.locator('#compare-table').textContent();
     assert.match(table, /RMS x/);
+    await axeCheck(page, 'comparison dialog');
     await shot(page, '06-compare.png');
     await button('Close').click();
+  });
+
+  await check('the runs list shows the full id, start, duration and a flagged end; CSV downloads by keyboard', async () => {
+    const rows = await page.locator('#runs tr').allInnerTexts();
+    const cells = rows.map((r) => r.split('\t'));
+    for (const c of cells) {
+      assert.match(c[1], /^run-[\w-]+$/, `run id ${c[1]}`);
+      assert.match(c[2], /\d/, `started ${c[2]}`);
+      assert.match(c[3], /^\d+\.\d s$|^recording$/, `duration ${c[3]}`);
+    }
+    const estopped = page.locator('#runs td.flag', { hasText: 'estop' });
+    assert.ok(await estopped.count() > 0, `no e-stopped run flagged: ${rows.join(' / ')}`);
+    const csv = page.getByRole('button', { name: /^CSV of run-/ }).first();
+    await csv.focus();
+    const [download] = await Promise.all([page.waitForEvent('download'), page.keyboard.press('Enter')]);
+    assert.match(download.suggestedFilename(), /^run-.*\.csv$/);
   });
 
   await check('a recorded run downloads as a rerun recording', async () => {
@@ -285,9 +559,14 @@ try {
   await check('the page reconnects by itself after the server restarts', async () => {
     await stopServer(server);
     await page.locator('#connection', { hasText: 'reconnecting' }).waitFor({ timeout: 5000 });
+    // The views say their data is old.
+    await page.locator('#stale-view', { hasText: 'No data for' }).waitFor({ timeout: 5000 });
+    await page.locator('#stale-plots', { hasText: 'No data for' }).waitFor({ timeout: 5000 });
+    await shot(page, '06b-stale.png');
     server = await startServer(port, runsDir);
     await page.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 15000 });
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
+    await page.locator('#stale-view').waitFor({ state: 'hidden', timeout: 5000 });
   });
 
   await check('a viewer sees everything but cannot start motion', async () => {
@@ -308,6 +587,7 @@ try {
       return r.status;
     }, VIEWER);
     assert.equal(code, 403);
+    await axeCheck(viewer, 'viewer');
     await shot(viewer, '07-viewer.png');
   });
 

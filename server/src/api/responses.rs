@@ -169,6 +169,8 @@ pub struct RobotResponse {
     pub workspace_outline_m: Vec<[f64; 2]>,
     /// The fastest jog the server accepts (`[runtime.jog] max_speed_m_s`) [m/s].
     pub jog_max_speed_m_s: f64,
+    /// The control loop's period [s].
+    pub period_s: f64,
 }
 
 /// A gain's allowed range.

@@ -415,6 +415,7 @@ async fn robot(
         limits: serde_json::to_value(r.limits).map_err(ApiError::internal)?,
         workspace_outline_m: state.runtime.workspace_outline().to_vec(),
         jog_max_speed_m_s: state.config.runtime.jog.max_speed_m_s,
+        period_s: state.config.runtime.period_s,
     }))
 }
 
