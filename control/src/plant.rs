@@ -209,6 +209,14 @@ impl PlantConfig {
                 reason: e.to_string(),
             })?;
             Self::from_toml_str(&text)
+        } else if name_or_path.contains(['/', '\\', '.']) {
+            // A path, not a preset name: say the file is missing rather than "unknown plant".
+            Err(PlantError::Io {
+                path: name_or_path.to_string(),
+                reason: "no such file (a plant is a TOML file or one of ideal, frictionless, \
+                         paper)"
+                    .into(),
+            })
         } else {
             Self::preset(name_or_path)
         }

@@ -290,7 +290,16 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
         runs: Vec::new(),
     };
     let mut results: Vec<(&'static str, &'static str, Run)> = Vec::new();
-    for spec in paper_runs() {
+    let specs = paper_runs();
+    let count = specs.len();
+    let mut progress = super::progress::Progress::new("experiment");
+    for (i, spec) in specs.into_iter().enumerate() {
+        progress.update(&format!(
+            "run {} of {count}: {} with {}",
+            i + 1,
+            spec.trajectory_name,
+            spec.controller_name
+        ));
         let run = experiment::run(&robot, &plant, spec.controller, &spec.trajectory, &config)
             .map_err(|e| {
                 CliError::bad(format!(
@@ -314,6 +323,7 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
         });
         results.push((spec.trajectory_name, spec.controller_name, run));
     }
+    progress.finish();
     std::fs::write(
         args.out.join("summary.json"),
         serde_json::to_string_pretty(&summary).map_err(anyhow::Error::from)? + "\n",

@@ -212,6 +212,11 @@ pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
         report(&fit, delay, duration, source, [None; 3])
     } else {
         let plant = PlantConfig::load(&args.plant).map_err(CliError::bad)?;
+        let mut progress = super::progress::Progress::new("identify");
+        progress.update(&format!(
+            "exciting each joint on the simulated plant `{}` and fitting the friction…",
+            plant.name
+        ));
         let id = identify_on_plant(
             &robot,
             &plant,
@@ -219,6 +224,7 @@ pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
             &IdentifyConfig::default(),
         )
         .map_err(|e| CliError::Failure(anyhow::anyhow!("{e}")))?;
+        progress.finish();
         report(
             &id.fit,
             id.delay_cycles,

@@ -8,6 +8,7 @@ use trident_control::RobotDescription;
 pub mod drive;
 pub mod experiment;
 pub mod identify;
+pub mod progress;
 pub mod rt_check;
 pub mod serve;
 pub mod simulate;

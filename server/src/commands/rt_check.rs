@@ -22,7 +22,7 @@ use trident_runtime::{
 #[derive(Debug, clap::Args)]
 pub struct RtCheckArgs {
     /// Control period [µs] (250–10000).
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u32).range(250..=10_000))]
     pub period_us: u32,
     /// How long to run [s].
     #[arg(long, default_value_t = 10.0)]
@@ -239,8 +239,22 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         .load(Trajectory::Circle(CirclePath::paper()), true)
         .map_err(failure)?;
     let (mut circles, mut faults) = (0, Vec::new());
+    let mut progress = super::progress::Progress::new("rt-check");
+    let mut shown_at = Instant::now();
     while started.elapsed() < total {
         scan_events(&mut events, &mut circles, &mut faults);
+        if progress.is_on() && shown_at.elapsed() >= Duration::from_millis(250) {
+            shown_at = Instant::now();
+            let s = handle.stats();
+            progress.update(&format!(
+                "{:.1} / {:.1} s, {} cycles, {} overruns, {circles} circles, {} faults",
+                started.elapsed().as_secs_f64(),
+                args.seconds,
+                s.cycles,
+                s.overruns,
+                faults.len()
+            ));
+        }
         let latest = handle.latest();
         match latest.map(|s| (s.mode, s.fault, s.flags & flags::TORQUE_ON != 0)) {
             Some((runtime::Mode::Enabled, _, _)) => {
@@ -255,6 +269,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    progress.finish();
     let seconds = started.elapsed().as_secs_f64();
     let stats: StatsSnapshot = runtime.shutdown();
     scan_events(&mut events, &mut circles, &mut faults);

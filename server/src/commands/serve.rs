@@ -32,28 +32,32 @@ pub struct ServeArgs {
     /// Configuration file (TOML; see assets/trident.toml). Flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Listen address, ADDRESS:PORT (port 0 picks a free one).
+    /// Listen address, HOST:PORT (port 0 picks a free one) [default: 127.0.0.1:8080, `listen`].
     #[arg(long)]
     pub listen: Option<String>,
-    /// Where recorded runs go.
+    /// Where recorded runs go [default: runs, `runs_dir`].
     #[arg(long)]
     pub runs_dir: Option<PathBuf>,
-    /// Operator token (else TRIDENT_OPERATOR_TOKEN, the file, or generated).
+    /// Operator token, at least 8 characters (else TRIDENT_OPERATOR_TOKEN, the file, or
+    /// generated).
     #[arg(long)]
     pub operator_token: Option<String>,
-    /// Viewer token (else TRIDENT_VIEWER_TOKEN, the file, or generated).
+    /// Viewer token, at least 8 characters (else TRIDENT_VIEWER_TOKEN, the file, or
+    /// generated).
     #[arg(long)]
     pub viewer_token: Option<String>,
-    /// Plant preset or file for the simulated robot.
+    /// Plant preset (ideal, frictionless, paper) or plant TOML file for the simulated robot
+    /// [default: paper, `plant`].
     #[arg(long)]
     pub plant: Option<String>,
-    /// Robot description TOML.
+    /// Robot description TOML [default: the shipped robot, `robot`].
     #[arg(long)]
     pub robot: Option<PathBuf>,
-    /// Control period [s].
+    /// Control period [s] (0.00025–0.01) [default: 0.002, `[runtime] period_s`].
     #[arg(long)]
     pub period_s: Option<f64>,
-    /// Every control cycle to rerun: off, spawn, connect, connect=URL or save=FILE.rrd.
+    /// Every control cycle to rerun: off, spawn, connect, connect=URL or save=FILE.rrd
+    /// [default: off, `[rerun] target`].
     #[arg(long, value_name = "TARGET")]
     pub rerun: Option<crate::viewer::RerunTarget>,
     /// PEM certificate chain: serve HTTPS and WSS (with --tls-key).
@@ -173,6 +177,13 @@ fn tls_setup(args: &ServeArgs, config: &ServerConfig) -> Result<Option<Tls>, Cli
             .listen
             .parse::<std::net::SocketAddr>()
             .map(|a| a.ip().to_string())
+            .or_else(|_| {
+                config
+                    .listen
+                    .rsplit_once(':')
+                    .map(|(h, _)| h.to_string())
+                    .ok_or(())
+            })
             .unwrap_or_default();
         let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), "::1".into()];
         if !host.is_empty() && !names.contains(&host) && host != "0.0.0.0" && host != "::" {

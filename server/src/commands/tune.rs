@@ -13,7 +13,7 @@ use trident_control::{ControllerGains, PlantConfig, Trajectory};
 use super::{CliError, load_robot};
 use crate::figures::{self, PALETTE, Panel, Series};
 use crate::requests::{ControllerBody, TrajectoryBody};
-use crate::tuning::{Evaluator, Score, StepReport, TuneOptions, TuneResult, tune};
+use crate::tuning::{Evaluator, Score, StepReport, TuneOptions, TuneResult, tune_with_progress};
 
 /// `trident tune`.
 #[derive(Debug, clap::Args)]
@@ -21,14 +21,19 @@ pub struct TuneArgs {
     /// Plant preset (ideal, frictionless, paper) or plant TOML file.
     #[arg(long, default_value = "paper")]
     pub plant: String,
-    /// `paper-line`, `paper-circle`, or a trajectory request JSON file (as the API takes).
+    /// `paper-line`, `paper-circle`, or a trajectory request JSON file (as the API takes, e.g.
+    /// `{"kind":"line","from":[0.25,0.22],"to":[0.33,0.28]}`).
     #[arg(long, default_value = "paper-circle")]
     pub trajectory: String,
     /// The law to tune.
     #[arg(long, value_enum, default_value_t = TuneController::Nct)]
     pub controller: TuneController,
-    /// After the procedure, refine with Nelder–Mead (robust over perturbed plants).
+    /// The paper's steps alone, without the robust Nelder–Mead refinement that follows them by
+    /// default (the procedure alone does not beat the paper's parameters 1; refined, it does).
     #[arg(long)]
+    pub procedure_only: bool,
+    /// Refine with Nelder–Mead after the procedure (the default; kept for old scripts).
+    #[arg(long, hide = true, conflicts_with = "procedure_only")]
     pub optimize: bool,
     /// Output folder for the gains (gains.json), the report and its figures.
     #[arg(long, default_value = "out/tune")]
@@ -39,9 +44,9 @@ pub struct TuneArgs {
     /// Robot description TOML (default: the shipped one).
     #[arg(long)]
     pub robot: Option<PathBuf>,
-    /// Worker threads for the simulations (default: every core).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    /// Worker threads for the simulations, at least 1 (default: every core).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub threads: Option<u64>,
 }
 
 /// Laws `trident tune` tunes.
@@ -98,14 +103,31 @@ pub fn parse_trajectory(text: &str) -> Result<Trajectory, CliError> {
             serde_json::from_value(serde_json::json!({ "kind": text })).map_err(CliError::bad)?
         }
         path => {
-            let json = std::fs::read_to_string(path)
-                .map_err(|e| CliError::bad(format!("--trajectory {path}: {e}")))?;
+            let json = std::fs::read_to_string(path).map_err(|e| {
+                CliError::bad(format!(
+                    "--trajectory {path}: {e}; give paper-line, paper-circle, or a trajectory \
+                     request JSON file"
+                ))
+            })?;
             serde_json::from_str(&json)
                 .map_err(|e| CliError::bad(format!("--trajectory {path}: {e}")))?
         }
     };
     body.to_trajectory()
         .map_err(|e| CliError::bad(format!("--trajectory: {}", e.message)))
+}
+
+/// One step of the report, as printed when it finishes.
+fn step_line(s: &StepReport) -> String {
+    format!(
+        "step {:<9} {}  → RMS {} mm, peak τ {:.2} N·m, ringing {:.3} ({} runs)",
+        s.step,
+        s.detail,
+        mm(s.rms_error_m),
+        s.peak_torque_nm.iter().fold(0.0f64, |a, b| a.max(*b)),
+        s.oscillation,
+        s.runs
+    )
 }
 
 fn mm(v: [f64; 2]) -> String {
@@ -203,14 +225,27 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     let trajectory = parse_trajectory(&args.trajectory)?;
     let threads = args
         .threads
+        .map(|n| n as usize)
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let evaluator = Evaluator::new(robot, trajectory, threads);
     let options = TuneOptions {
         nct: args.controller == TuneController::Nct,
-        optimize: args.optimize,
+        optimize: !args.procedure_only,
         ..TuneOptions::default()
     };
-    let result = tune(&evaluator, &plant, &options);
+    // Each step prints as it finishes (the report, not extra output); on a terminal a live line
+    // says which step is running.
+    let mut progress = super::progress::Progress::new("tune");
+    progress.update("step 1 (raise kp until it rings)…");
+    let json = args.json;
+    let result = tune_with_progress(&evaluator, &plant, &options, &mut |s| {
+        progress.finish();
+        if !json {
+            println!("{}", step_line(s));
+        }
+        progress.update(&format!("step {} done; next…", s.step));
+    });
+    progress.finish();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let body = ControllerBody::from_gains(&result.tuned.gains);
@@ -252,17 +287,6 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
             serde_json::to_string(&report).map_err(|e| CliError::Failure(e.into()))?
         );
     } else {
-        for s in &result.steps {
-            println!(
-                "step {:<9} {}  → RMS {} mm, peak τ {:.2} N·m, ringing {:.3} ({} runs)",
-                s.step,
-                s.detail,
-                mm(s.rms_error_m),
-                s.peak_torque_nm.iter().fold(0.0f64, |a, b| a.max(*b)),
-                s.oscillation,
-                s.runs
-            );
-        }
         println!(
             "baseline (paper's gains): RMS {} mm, peak τ {:.2} N·m, ringing {:.3}; tuned: RMS {} mm",
             mm(result.baseline.rms_error_m),

@@ -302,10 +302,17 @@ impl ServerConfig {
 
     /// Check every value; the error names the first bad key.
     pub fn validate(&self) -> Result<(), ConfigFileError> {
-        if self.listen.parse::<std::net::SocketAddr>().is_err() {
+        // HOST:PORT, where HOST is an address or a name the resolver knows (`localhost:8080`).
+        let resolves = std::net::ToSocketAddrs::to_socket_addrs(self.listen.as_str())
+            .is_ok_and(|mut addrs| addrs.next().is_some());
+        if !resolves {
             return Err(invalid(
                 "listen",
-                format!("must be ADDRESS:PORT, got {:?}", self.listen),
+                format!(
+                    "must be HOST:PORT (an address or a known name, e.g. 127.0.0.1:8080 or \
+                     localhost:8080), got {:?}",
+                    self.listen
+                ),
             ));
         }
         self.runtime

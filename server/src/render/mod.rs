@@ -77,14 +77,20 @@ impl std::fmt::Debug for Renderer {
 impl Renderer {
     /// Find an adapter (a GPU, else a software driver) and build the pipeline.
     pub fn new() -> Result<Self, RenderError> {
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = wgpu::Backends::VULKAN | wgpu::Backends::GL;
-        let instance = wgpu::Instance::new(desc);
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            ..Default::default()
-        }))
-        .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
+        // Vulkan first (a GPU, or the software driver); GL (through EGL, which probes for a
+        // display) only where Vulkan has no adapter.
+        let request = |backends: wgpu::Backends| {
+            let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+            desc.backends = backends;
+            let instance = wgpu::Instance::new(desc);
+            pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                ..Default::default()
+            }))
+        };
+        let adapter = request(wgpu::Backends::VULKAN)
+            .or_else(|_| request(wgpu::Backends::GL))
+            .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
         let info = adapter.get_info();
         let limits = adapter.limits();
         if limits.max_texture_dimension_2d < MAX_SIDE_PX {

@@ -18,4 +18,4 @@ pub mod optimizer;
 pub mod procedure;
 
 pub use evaluate::{Evaluator, Score};
-pub use procedure::{StepReport, TuneOptions, TuneResult, tune};
+pub use procedure::{StepReport, TuneOptions, TuneResult, tune, tune_with_progress};

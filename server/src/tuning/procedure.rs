@@ -22,7 +22,7 @@ pub const TORQUE_MARGIN: f64 = 0.95;
 pub struct TuneOptions {
     /// NCT (all seven steps) or CT (steps 1–3: CT is NCT with a1 = a2 = 1).
     pub nct: bool,
-    /// Refine with Nelder–Mead after the procedure.
+    /// Refine with Nelder–Mead after the procedure (on by default).
     pub optimize: bool,
     /// Objective evaluations the optimizer may spend (each is 1 + 4 runs).
     pub max_evaluations: usize,
@@ -32,7 +32,9 @@ impl Default for TuneOptions {
     fn default() -> Self {
         Self {
             nct: true,
-            optimize: false,
+            // The procedure alone does not beat the paper's parameters 1; with the robust
+            // optimizer it does (server/tests/tuning.rs).
+            optimize: true,
             max_evaluations: 60,
         }
     }
@@ -122,6 +124,7 @@ struct Tuner<'a> {
     nct: bool,
     steps: Vec<StepReport>,
     runs_at_step_start: usize,
+    on_step: &'a mut dyn FnMut(&StepReport),
 }
 
 impl Tuner<'_> {
@@ -182,6 +185,9 @@ impl Tuner<'_> {
             runs: runs - self.runs_at_step_start,
         });
         self.runs_at_step_start = runs;
+        if let Some(last) = self.steps.last() {
+            (self.on_step)(last);
+        }
     }
 }
 
@@ -191,6 +197,16 @@ fn grid(start: f64, ratio: f64, n: usize) -> Vec<f64> {
 
 /// Tune for `evaluator`'s trajectory on `plant`.
 pub fn tune(evaluator: &Evaluator, plant: &PlantConfig, options: &TuneOptions) -> TuneResult {
+    tune_with_progress(evaluator, plant, options, &mut |_| {})
+}
+
+/// [`tune`], calling `on_step` with each step's report as the step finishes.
+pub fn tune_with_progress(
+    evaluator: &Evaluator,
+    plant: &PlantConfig,
+    options: &TuneOptions,
+    on_step: &mut dyn FnMut(&StepReport),
+) -> TuneResult {
     let started = Instant::now();
     let mut t = Tuner {
         evaluator,
@@ -198,6 +214,7 @@ pub fn tune(evaluator: &Evaluator, plant: &PlantConfig, options: &TuneOptions) -
         nct: options.nct,
         steps: Vec::new(),
         runs_at_step_start: evaluator.runs(),
+        on_step,
     };
 
     // Step 1: a1 = a2 = 1 (the linear law), light damping; raise kp until it rings slightly.

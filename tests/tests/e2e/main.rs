@@ -185,11 +185,21 @@ fn tune_prints_json_and_writes_gains_report_and_figure() {
     }
     assert_eq!(r["peak_torque_nm"].as_array().unwrap().len(), 3);
     assert!(r["runs"].as_u64().unwrap() > 50);
-    assert_eq!(
-        r["steps"].as_array().unwrap().len(),
-        6,
-        "steps 1, 2, 3, 4-5, 6, 7"
-    );
+    // The paper's steps and, by default, the robust optimizer after them: better than the
+    // paper's parameters 1 on both axes (the procedure alone is not).
+    let steps: Vec<&str> = r["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["step"].as_str().unwrap())
+        .collect();
+    assert_eq!(steps, ["1", "2", "3", "4-5", "6", "7", "optimizer"]);
+    for axis in 0..2 {
+        assert!(
+            r["rms_error_m"][axis].as_f64() < r["baseline_rms_error_m"][axis].as_f64(),
+            "{r}"
+        );
+    }
     let out = dir.path().join("tuned");
     let gains: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("gains.json")).unwrap()).unwrap();
@@ -200,6 +210,25 @@ fn tune_prints_json_and_writes_gains_report_and_figure() {
             .contains("| 6 |")
     );
     assert!(is_png(&out.join("errors.png")));
+    // --procedure-only: the paper's steps alone.
+    let stdout = trident_ok(
+        dir.path(),
+        &[
+            "tune",
+            "--trajectory",
+            "paper-line",
+            "--procedure-only",
+            "--json",
+            "--out",
+            "p",
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(
+        r["steps"].as_array().unwrap().len(),
+        6,
+        "steps 1, 2, 3, 4-5, 6, 7"
+    );
 }
 
 #[test]
@@ -666,8 +695,135 @@ fn rt_check_refuses_a_period_out_of_range() {
     trident_bad_input(
         dir.path(),
         "rt-check --period-us 20000 --seconds 1",
-        "period_s",
+        "is not in 250..=10000",
     );
+}
+
+/// Issue 16: each message names what is wrong in the user's terms — a missing plant file is
+/// missing (not an "unknown plant"), a bad trajectory lists the presets, a period out of range
+/// names its flag in µs, zero threads is refused, `serve --help` shows its defaults.
+#[test]
+fn cli_messages_name_the_problem_in_the_users_terms() {
+    let dir = tempfile::tempdir().unwrap();
+    trident_bad_input(
+        dir.path(),
+        "rt-check --plant missing.toml --seconds 0.1",
+        "cannot read plant missing.toml: no such file",
+    );
+    trident_bad_input(
+        dir.path(),
+        "tune --trajectory nope",
+        "give paper-line, paper-circle, or a trajectory request JSON file",
+    );
+    trident_bad_input(
+        dir.path(),
+        "rt-check --period-us 5",
+        "'--period-us <PERIOD_US>': 5 is not in 250..=10000",
+    );
+    trident_bad_input(
+        dir.path(),
+        "tune --threads 0",
+        "'--threads <THREADS>': 0 is not in 1..",
+    );
+    let help = trident_ok(dir.path(), &["serve", "--help"]);
+    for default in [
+        "[default: 127.0.0.1:8080",
+        "[default: runs",
+        "[default: paper",
+        "[default: 0.002",
+        "[default: 3",
+        "at least 8 characters",
+    ] {
+        assert!(help.contains(default), "serve --help lacks {default:?}");
+    }
+}
+
+/// `--listen localhost:PORT` was refused ("must be ADDRESS:PORT"): a host name resolves.
+#[test]
+fn serve_listens_on_a_host_name() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = std::process::Command::new(trident_tests::trident_bin())
+        .args([
+            "serve",
+            "--listen",
+            "localhost:0",
+            "--no-realtime",
+            "--runs-dir",
+            "runs",
+        ])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let line = BufReader::new(child.stdout.take().unwrap())
+        .lines()
+        .map_while(Result::ok)
+        .find(|l| l.starts_with("Trident on http://"));
+    let _ = child.kill();
+    let _ = child.wait();
+    let line = line.expect("serve --listen localhost:0 printed no banner");
+    assert!(
+        line.contains("127.0.0.1:") || line.contains("[::1]:"),
+        "{line}"
+    );
+}
+
+/// `snapshot` without a desktop session printed the Vulkan loader's "XDG_RUNTIME_DIR is invalid"
+/// twice before its own line; a success prints one line.
+#[test]
+fn regression_snapshot_printed_loader_noise_without_a_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(trident_tests::trident_bin())
+        .args([
+            "snapshot", "--out", "s.png", "--width", "200", "--height", "200",
+        ])
+        .current_dir(dir.path())
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("drawn on"), "{stderr}");
+}
+
+/// Progress: live lines on a terminal (a pseudo-terminal from `script`), nothing extra when
+/// the output is piped.
+#[test]
+fn long_commands_show_progress_on_a_terminal_and_nothing_when_piped() {
+    let dir = tempfile::tempdir().unwrap();
+    let command = format!(
+        "{} rt-check --seconds 1.5 --period-us 2000 --no-realtime --json",
+        trident_tests::trident_bin().display()
+    );
+    let tty = std::process::Command::new("script")
+        .args(["-qec", &command, "/dev/null"])
+        .current_dir(dir.path())
+        .output()
+        .expect("script (util-linux) runs a command on a pseudo-terminal; install util-linux");
+    let text = String::from_utf8_lossy(&tty.stdout);
+    assert!(tty.status.success(), "{text}");
+    assert!(
+        text.contains("rt-check: ") && text.contains(" cycles, "),
+        "{text}"
+    );
+    let piped = trident(
+        dir.path(),
+        &[
+            "rt-check",
+            "--seconds",
+            "1",
+            "--period-us",
+            "2000",
+            "--no-realtime",
+            "--json",
+        ],
+    );
+    assert_eq!(piped.code, 0, "{}", piped.stderr);
+    assert!(!piped.stderr.contains("rt-check: "), "{}", piped.stderr);
+    serde_json::from_str::<serde_json::Value>(&piped.stdout).expect("only the JSON report");
 }
 
 mod ethercat;
