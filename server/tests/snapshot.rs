@@ -172,3 +172,42 @@ fn an_image_has_the_requested_size_and_is_not_blank() {
     let big = r.render_png(&fixed_scene(), 4096, 4096).unwrap();
     assert_eq!(decode_png(&big).unwrap().0, 4096);
 }
+
+/// Issue 16: snapshots carried no text — no "5 cm", no numbers on the error colour bar, no run
+/// or time. Drawn from the glyph atlas now: ink where each label goes, and the caption appears
+/// exactly where the scene has one.
+#[test]
+fn regression_snapshots_carried_no_text() {
+    let robot = RobotDescription::default_robot();
+    let rows = read_rows(recorded_run_csv().as_bytes()).unwrap();
+    let mut scene = Scene::from_run(&robot, outline(&robot), &rows).unwrap();
+    let r = renderer();
+    let (w, h) = (800u32, 800u32);
+    let dark_in = |pixels: &[u8], x0: u32, y0: u32, x1: u32, y1: u32| {
+        (y0..y1)
+            .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+            .filter(|&(x, y)| {
+                let p = &pixels[((y * w + x) * 4) as usize..][..3];
+                p.iter().all(|&c| c < 150)
+            })
+            .count()
+    };
+    scene.caption = Some("run-test · t = 1.59 s".into());
+    let (_, _, with) = decode_png(&r.render_png(&scene, w, h).unwrap()).unwrap();
+    scene.caption = None;
+    let (_, _, without) = decode_png(&r.render_png(&scene, w, h).unwrap()).unwrap();
+    // The caption, at the top right.
+    assert!(dark_in(&with, 560, 10, 790, 34) > 40, "no caption");
+    assert_eq!(
+        dark_in(&without, 560, 10, 790, 34),
+        0,
+        "ink without a caption"
+    );
+    // "5 cm" above the scale bar (x 20–60, baseline 34 px above the bottom).
+    assert!(dark_in(&without, 18, 752, 62, 768) > 20, "no \"5 cm\"");
+    // The colour bar's numbers, under its ticks (the bar spans x 300–500).
+    assert!(
+        dark_in(&without, 290, 776, 510, 790) > 40,
+        "no legend numbers"
+    );
+}

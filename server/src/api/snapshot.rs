@@ -297,6 +297,7 @@ pub async fn live(
             s.joint_angles_rad[2],
         ];
         scene.position_m = [s.position_m.x, s.position_m.y];
+        scene.caption = Some(format!("live · {} · t = {:.2} s", s.mode.name(), s.time_s));
         if s.mode.is_controlled() {
             scene.reference_m = Some([s.reference_m.x, s.reference_m.y]);
             scene.error_m = [s.error_m.x, s.error_m.y];
@@ -342,8 +343,13 @@ pub async fn run(
         .run(move || {
             let rows = read_rows_file(&path)
                 .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
-            Scene::from_run(&job.robot, outline(&job), &rows)
-                .map_err(|e| ApiError::unprocessable("unreadable_run", e))
+            let mut scene = Scene::from_run(&job.robot, outline(&job), &rows)
+                .map_err(|e| ApiError::unprocessable("unreadable_run", e))?;
+            scene.caption = Some(format!(
+                "{id} · {}",
+                scene.caption.as_deref().unwrap_or_default()
+            ));
+            Ok::<_, ApiError>(scene)
         })
         .await??;
     render(&state, scene, width, height).await

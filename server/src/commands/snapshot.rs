@@ -38,8 +38,16 @@ pub fn run(args: &SnapshotArgs) -> Result<(), CliError> {
             let path = dir.join("samples.csv");
             let rows = crate::run_row::read_rows_file(&path)
                 .map_err(|e| CliError::bad(format!("cannot read {}: {e}", path.display())))?;
-            Scene::from_run(&robot, outline, &rows)
-                .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?
+            let mut scene = Scene::from_run(&robot, outline, &rows)
+                .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
+            let name = dir
+                .file_name()
+                .map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into());
+            scene.caption = Some(format!(
+                "{name} · {}",
+                scene.caption.as_deref().unwrap_or_default()
+            ));
+            scene
         }
     };
     let renderer = Renderer::new().map_err(|e| CliError::Failure(e.into()))?;

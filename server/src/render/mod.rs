@@ -10,6 +10,7 @@
 //! - `scene.wgsl`: the shaders.
 
 pub mod scene;
+pub mod text;
 
 use std::sync::mpsc;
 
@@ -61,6 +62,10 @@ pub struct Renderer {
     device: wgpu::Device,
     queue: wgpu::Queue,
     pipeline: wgpu::RenderPipeline,
+    /// Textured quads over the scene: the labels, from the glyph atlas.
+    text_pipeline: wgpu::RenderPipeline,
+    text_bind_group: wgpu::BindGroup,
+    atlas: text::GlyphAtlas,
     adapter: String,
     /// Set by wgpu when the device is lost: every later render fails, and the owner rebuilds.
     lost: std::sync::Arc<std::sync::atomic::AtomicBool>,
@@ -145,6 +150,8 @@ impl Renderer {
             multiview_mask: None,
             cache: None,
         });
+        let atlas = text::GlyphAtlas::build();
+        let (text_pipeline, text_bind_group) = text_pipeline(&device, &queue, &atlas);
         let lost = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let flag = lost.clone();
         device.set_device_lost_callback(move |_, _| {
@@ -154,6 +161,9 @@ impl Renderer {
             device,
             queue,
             pipeline,
+            text_pipeline,
+            text_bind_group,
+            atlas,
             adapter: format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type),
             lost,
         })
@@ -201,6 +211,24 @@ impl Renderer {
                 contents: &bytes,
                 usage: wgpu::BufferUsages::VERTEX,
             });
+        let text_vertices = text::layout(
+            &self.atlas,
+            &scene::labels(scene, width, height),
+            width,
+            height,
+        );
+        let mut text_bytes = Vec::with_capacity(text_vertices.len() * text::TEXT_VERTEX_BYTES);
+        for v in &text_vertices {
+            v.write(&mut text_bytes);
+        }
+        let text_buffer = (!text_vertices.is_empty()).then(|| {
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("text vertices"),
+                    contents: &text_bytes,
+                    usage: wgpu::BufferUsages::VERTEX,
+                })
+        });
         let size = wgpu::Extent3d {
             width,
             height,
@@ -257,6 +285,12 @@ impl Renderer {
             pass.set_pipeline(&self.pipeline);
             pass.set_vertex_buffer(0, vertex_buffer.slice(..));
             pass.draw(0..vertices.len() as u32, 0..1);
+            if let Some(buffer) = &text_buffer {
+                pass.set_pipeline(&self.text_pipeline);
+                pass.set_bind_group(0, &self.text_bind_group, &[]);
+                pass.set_vertex_buffer(0, buffer.slice(..));
+                pass.draw(0..text_vertices.len() as u32, 0..1);
+            }
         }
         encoder.copy_texture_to_buffer(
             wgpu::TexelCopyTextureInfo {
@@ -309,6 +343,124 @@ impl Renderer {
         let pixels = self.render_rgba(scene, width, height)?;
         encode_png(&pixels, width, height)
     }
+}
+
+/// The glyph atlas as a mipmapped R8 texture (levels halved on the CPU, so small text samples a
+/// level near its size instead of skipping texels), its sampler, and the pipeline that draws
+/// label quads with it.
+fn text_pipeline(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    atlas: &text::GlyphAtlas,
+) -> (wgpu::RenderPipeline, wgpu::BindGroup) {
+    let mut levels = vec![(atlas.width, atlas.height, atlas.pixels.clone())];
+    while let Some((w, h, px)) = levels.last().filter(|(w, h, _)| *w > 1 && *h > 1) {
+        let (nw, nh) = (w / 2, h / 2);
+        let mut next = vec![0u8; (nw * nh) as usize];
+        for y in 0..nh {
+            for x in 0..nw {
+                let at = |dx: u32, dy: u32| px[((2 * y + dy) * w + 2 * x + dx) as usize] as u32;
+                next[(y * nw + x) as usize] =
+                    ((at(0, 0) + at(1, 0) + at(0, 1) + at(1, 1)) / 4) as u8;
+            }
+        }
+        levels.push((nw, nh, next));
+    }
+    let texture = device.create_texture(&wgpu::TextureDescriptor {
+        label: Some("glyph atlas"),
+        size: wgpu::Extent3d {
+            width: atlas.width,
+            height: atlas.height,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: levels.len() as u32,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::R8Unorm,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    for (level, (w, h, px)) in levels.iter().enumerate() {
+        queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture: &texture,
+                mip_level: level as u32,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            px,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(*w),
+                rows_per_image: Some(*h),
+            },
+            wgpu::Extent3d {
+                width: *w,
+                height: *h,
+                depth_or_array_layers: 1,
+            },
+        );
+    }
+    let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+        label: Some("glyph atlas"),
+        mag_filter: wgpu::FilterMode::Linear,
+        min_filter: wgpu::FilterMode::Linear,
+        mipmap_filter: wgpu::MipmapFilterMode::Linear,
+        ..Default::default()
+    });
+    let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("text.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(include_str!("text.wgsl").into()),
+    });
+    let attributes = wgpu::vertex_attr_array![0 => Float32x2, 1 => Float32x2, 2 => Float32x4];
+    let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("text"),
+        layout: None,
+        vertex: wgpu::VertexState {
+            module: &shader,
+            entry_point: Some("vs_text"),
+            compilation_options: Default::default(),
+            buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: text::TEXT_VERTEX_BYTES as u64,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &attributes,
+            })],
+        },
+        primitive: wgpu::PrimitiveState::default(),
+        depth_stencil: None,
+        multisample: wgpu::MultisampleState {
+            count: MSAA,
+            ..Default::default()
+        },
+        fragment: Some(wgpu::FragmentState {
+            module: &shader,
+            entry_point: Some("fs_text"),
+            compilation_options: Default::default(),
+            targets: &[Some(wgpu::ColorTargetState {
+                format: FORMAT,
+                blend: Some(wgpu::BlendState::ALPHA_BLENDING),
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+        }),
+        multiview_mask: None,
+        cache: None,
+    });
+    let view = texture.create_view(&Default::default());
+    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("glyph atlas"),
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::TextureView(&view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: wgpu::BindingResource::Sampler(&sampler),
+            },
+        ],
+    });
+    (pipeline, bind_group)
 }
 
 /// RGBA8 pixels → PNG bytes.

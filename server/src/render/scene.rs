@@ -3,8 +3,10 @@
 //! The picture is the dashboard's 2D view: light grid (1 cm, 5 cm) and a 5 cm scale bar, the
 //! workspace outline, the three bases, active and passive links as thick lines with round ends,
 //! joints as discs, the end-effector, the desired path (dashed), the actual trail (optionally
-//! coloured by tracking error, with a gradient legend), the reference marker, and a text-free
-//! inset that magnifies the error around the end-effector (its ring is 0.5 mm).
+//! coloured by tracking error, with a gradient legend), the reference marker, and an inset that
+//! magnifies the error around the end-effector (its ring is 0.5 mm). [`labels`] gives the text
+//! ("5 cm", the legend's numbers, the inset's ring, the run and its time), drawn from a glyph
+//! atlas by the renderer.
 
 use nalgebra::Vector2;
 use trident_control::RobotDescription;
@@ -52,6 +54,8 @@ pub struct Scene {
     pub colour_by_error: bool,
     /// Full scale of the error colours [m].
     pub error_scale_m: f64,
+    /// The line at the top right: the run and the time shown (e.g. `run-… · t = 12.34 s`).
+    pub caption: Option<String>,
 }
 
 impl Scene {
@@ -79,6 +83,7 @@ impl Scene {
             trail: Vec::new(),
             colour_by_error: true,
             error_scale_m: INSET_RING_M,
+            caption: None,
         }
     }
 
@@ -104,6 +109,7 @@ impl Scene {
         scene.position_m = [last.x, last.y];
         scene.reference_m = Some([last.xd, last.yd]);
         scene.error_m = [last.ex, last.ey];
+        scene.caption = Some(format!("t = {:.2} s", last.t));
         scene.auto_error_scale();
         Ok(scene)
     }
@@ -494,8 +500,7 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
 
     // The magnifier: the error around the reference, ring = 0.5 mm (and 0.25 mm).
     // Top left: the corner the shipped robot leaves free.
-    let r = 70.0 * u;
-    let centre = Px::new(r + 18.0 * u, r + 18.0 * u);
+    let (centre, r) = inset_circle(u);
     c.disc(centre, r + 1.5 * u, rgb(0xc5ccd4, 1.0));
     c.disc(centre, r, rgb(0xffffff, 1.0));
     c.ring(centre, r / 2.0, 1.0 * u, rgb(0xe1e6eb, 1.0));
@@ -529,8 +534,7 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
 
     // Error legend: a gradient bar from 0 to full scale, with ticks at quarters.
     if scene.colour_by_error && !scene.trail.is_empty() {
-        let (lw, lh) = (200.0 * u, 10.0 * u);
-        let (lx, ly) = ((w - lw) / 2.0, h - 30.0 * u);
+        let (lx, ly, lw, lh) = legend_box(w, h, u);
         let steps = 50;
         for s in 0..steps {
             let f0 = s as f64 / steps as f64;
@@ -555,6 +559,87 @@ pub fn tessellate(scene: &Scene, width: u32, height: u32) -> Vec<Vertex> {
         }
     }
     c.vertices
+}
+
+/// The magnifier's centre and radius [px].
+fn inset_circle(u: f64) -> (Px, f64) {
+    let r = 70.0 * u;
+    (Px::new(r + 18.0 * u, r + 18.0 * u), r)
+}
+
+/// The error legend's bar: left, top, width, height [px].
+fn legend_box(w: f64, h: f64, u: f64) -> (f64, f64, f64, f64) {
+    let (lw, lh) = (200.0 * u, 10.0 * u);
+    ((w - lw) / 2.0, h - 44.0 * u, lw, lh)
+}
+
+/// The text of the picture, placed beside what it names: "5 cm" over the scale bar, the error
+/// legend's numbers under its ticks (µm), the inset's ring, and the caption at the top right.
+pub fn labels(scene: &Scene, width: u32, height: u32) -> Vec<super::text::Label> {
+    use super::text::{Align, Label};
+    let (w, h) = (width as f64, height as f64);
+    let u = w.min(h) / 800.0;
+    let ink = rgb(0x1d232b, 1.0);
+    let muted = rgb(0x55606b, 1.0);
+    let label = |text: String, x_px: f64, baseline_px: f64, size: f64, color, align| Label {
+        text,
+        x_px,
+        baseline_px,
+        size_px: size * u,
+        color,
+        align,
+    };
+    let mut out = vec![label(
+        "5 cm".into(),
+        20.0 * u,
+        h - 34.0 * u,
+        15.0,
+        ink,
+        Align::Left,
+    )];
+    let (centre, r) = inset_circle(u);
+    out.push(label(
+        "error (ring 0.5 mm)".into(),
+        centre.x,
+        centre.y + r + 18.0 * u,
+        13.0,
+        muted,
+        Align::Centre,
+    ));
+    if scene.colour_by_error && !scene.trail.is_empty() {
+        let (lx, ly, lw, lh) = legend_box(w, h, u);
+        let full_um = scene.error_scale_m * 1e6;
+        for q in 0..=4 {
+            let value = full_um * q as f64 / 4.0;
+            out.push(label(
+                format!("{value:.0}"),
+                lx + lw * q as f64 / 4.0,
+                ly + lh + 22.0 * u,
+                12.0,
+                ink,
+                Align::Centre,
+            ));
+        }
+        out.push(label(
+            "|error| [µm]".into(),
+            lx - 8.0 * u,
+            ly + lh,
+            12.0,
+            muted,
+            Align::Right,
+        ));
+    }
+    if let Some(caption) = &scene.caption {
+        out.push(label(
+            caption.clone(),
+            w - 16.0 * u,
+            28.0 * u,
+            15.0,
+            ink,
+            Align::Right,
+        ));
+    }
+    out
 }
 
 #[cfg(test)]
