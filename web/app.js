@@ -684,7 +684,11 @@ function placeInset(W, H, keepClear) {
   let best = null;
   for (const r of [58, 48, 38, 30]) {
     for (const [cx, cy] of [[W - r - margin, r + margin], [r + margin, r + margin], [W - r - margin, H - r - 40]]) {
-      const clearance = keepClear.length ? Math.min(...keepClear.map((s) => segmentDistance(cx, cy, s))) - r - 8 : Infinity;
+      // The circle, and its label under it (sampled along its width), clear of every segment.
+      const labelY = cy + r + 10;
+      const circle = keepClear.length ? Math.min(...keepClear.map((s) => segmentDistance(cx, cy, s))) - r - 8 : Infinity;
+      const label = keepClear.length ? Math.min(...[-60, -30, 0, 30, 60].flatMap((dx) => keepClear.map((s) => segmentDistance(cx + dx, labelY, s)))) - 10 : Infinity;
+      const clearance = Math.min(circle, label);
       if (!best || clearance > best.clearance) best = { cx, cy, r, clearance };
       if (clearance > 0) return { cx, cy, r, clearance };
     }
