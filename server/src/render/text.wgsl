@@ -11,7 +11,7 @@ struct TextOut {
 };
 
 @vertex
-fn vs_text(@location(0) position: vec2<f32>, @location(1) uv: vec2<f32>, @location(2) color: vec4<f32>) -> TextOut {
+fn vs_main(@location(0) position: vec2<f32>, @location(1) uv: vec2<f32>, @location(2) color: vec4<f32>) -> TextOut {
     var out: TextOut;
     out.position = vec4<f32>(position, 0.0, 1.0);
     out.uv = uv;
@@ -20,7 +20,7 @@ fn vs_text(@location(0) position: vec2<f32>, @location(1) uv: vec2<f32>, @locati
 }
 
 @fragment
-fn fs_text(in: TextOut) -> @location(0) vec4<f32> {
+fn fs_main(in: TextOut) -> @location(0) vec4<f32> {
     // Blending happens in linear light, which makes antialiased text look thin and pale; a
     // gamma on the coverage gives it the weight it has on screen.
     let coverage = pow(textureSample(atlas, atlas_sampler, in.uv).r, 0.6);
