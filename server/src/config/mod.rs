@@ -126,7 +126,9 @@ impl Default for LeaseConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RecorderConfig {
-    /// Data reaches the disk (fsync) at least this often [s]; a crash loses at most this much.
+    /// Data reaches the disk (flushed and fsynced) at least this often [s]: a server killed
+    /// mid-run loses at most about this much of the run (0.1 s, 50 cycles at 2 ms, by default;
+    /// it was 1 s).
     pub flush_interval_s: f64,
     /// Free space the runs directory must have for a run to start [bytes].
     pub min_free_bytes: u64,
@@ -141,7 +143,7 @@ pub struct RecorderConfig {
 impl Default for RecorderConfig {
     fn default() -> Self {
         Self {
-            flush_interval_s: 1.0,
+            flush_interval_s: 0.1,
             min_free_bytes: 64 << 20,
             allow_unrecorded: false,
             max_runs: 0,

@@ -971,6 +971,8 @@ mod serve {
         let mut server = ServerProcess::start(dir.path());
         start_circle(&server, LONG_CIRCLE);
         std::thread::sleep(Duration::from_millis(2500));
+        let (_, body) = server.http("GET", "/api/state", None, None);
+        let seq_at_kill = json(&body)["seq"].as_u64().unwrap();
         server.signal("KILL");
         let _ = server.child.wait();
         let run = only_run(&server.runs_dir);
@@ -982,8 +984,20 @@ mod serve {
         let csv = std::fs::read_to_string(run.join("samples.csv")).unwrap();
         let complete: Vec<&str> = csv.lines().take(csv.matches('\n').count()).collect();
         assert!(complete[0].starts_with("seq,t,mode,"));
-        // 2.5 s at 2 ms is ~1250 rows; at most the last flush interval (1 s) may be missing.
-        assert!(complete.len() > 500, "{} rows survived", complete.len());
+        // Flushed and fsynced every 100 ms (50 cycles): the cycles lost between the last state
+        // read before the kill and the last row on disk. Printed; asserted far above what a
+        // stalled VM adds (`scripts/kill-trials` prints the distribution over many kills).
+        let last_on_disk: u64 = complete
+            .last()
+            .unwrap()
+            .split(',')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap_or(0);
+        let lost = seq_at_kill.saturating_sub(last_on_disk);
+        eprintln!("SIGKILL at cycle {seq_at_kill}: {lost} cycles lost (the last on disk {last_on_disk})");
+        assert!(lost <= 250, "{lost} cycles lost (flush every 50)");
         let columns = complete[0].split(',').count();
         let mut previous = None;
         for row in &complete[1..] {
