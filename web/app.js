@@ -100,12 +100,16 @@ setInterval(async () => {
   catch (e) { if (e.status === 409) { app.lease = ''; sessionStorage.removeItem('trident-lease'); } }
 }, 10000);
 
-// Closing the tab gives the lease back (a keepalive request outlives the page).
-window.addEventListener('pagehide', () => {
+// Closing the tab gives the lease back (a keepalive request outlives the page). Both events:
+// browsers do not all fire pagehide when a tab is closed; the first one releases.
+const releaseOnClose = () => {
   if (!app.lease || !app.token) return;
   fetch('/api/lease', { method: 'DELETE', keepalive: true, headers: { Authorization: `Bearer ${app.token}`, 'X-Lease-Id': app.lease } });
+  app.lease = '';
   sessionStorage.removeItem('trident-lease');
-});
+};
+window.addEventListener('beforeunload', releaseOnClose);
+window.addEventListener('pagehide', releaseOnClose);
 
 // A modal confirmation (a <dialog>, reachable by keyboard): resolves true on confirm.
 function confirmDialog(title, text, okLabel = 'Confirm') {

@@ -508,9 +508,11 @@ try {
     await tabStatus.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
     await tab.evaluate(() => { window.__padConnected = false; });
     await tabStatus.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    // Closing the tab gives the lease back (a keepalive request from pagehide); the context
+    // stays open until the first tab sees it free (closing it at once could cut that request).
     await tab.close({ runBeforeUnload: true });
+    await page.locator('#lease-holder', { hasText: 'free' }).waitFor({ timeout: 10000 });
     await context2.close();
-    await page.locator('#lease-holder', { hasText: 'free' }).waitFor({ timeout: 5000 });
     // The first tab takes it back.
     await page.evaluate(() => { app.lease = ''; });
     await button('Take control').click();
