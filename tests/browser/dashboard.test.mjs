@@ -235,8 +235,11 @@ try {
     const inset = await page.evaluate(() => window.tridentView.inset);
     assert.ok(inset.clearance > 0, `the error inset covers a chain: ${JSON.stringify(inset)}`);
     // The text alternative of the views says the mode, where the arm is and the error.
-    await page.locator('#view-summary', { hasText: 'Mode running' }).waitFor({ state: 'attached', timeout: 5000 });
-    assert.match(await page.locator('#view-summary').textContent(), /x [\d.]+ mm, y [\d.]+ mm; tracking error \d+ µm/);
+    // (Written every 2 s: the paper circle may have ended by then.)
+    await page.waitForFunction(() => /^Mode (running|stopping|enabled);/.test(document.getElementById('view-summary').textContent),
+      null, { timeout: 5000 });
+    assert.match(await page.locator('#view-summary').textContent(),
+      /^Mode (running|stopping|enabled); end-effector at x [\d.]+ mm, y [\d.]+ mm; tracking error \d+ µm/);
     assert.equal(await page.locator('#mechanism').getAttribute('aria-describedby'), 'view-summary');
     await shot(page, '02-running-ct.png');
   });
