@@ -367,9 +367,8 @@ function onFrame(f) {
   const running = f.mode === 'running';
   if (app.runT0 === undefined || (running && !app.wasRunning)) app.runT0 = f.t;
   app.wasRunning = running;
-  const prev = app.latest;
   app.latest = f;
-  jogEdgeCheck(prev, f);
+  jogEdgeCheck(f);
   setMode(f.mode, f.fault);
   $('gains-version').textContent = f.gains_version;
   $('gains-version-2').textContent = f.gains_version;
@@ -760,7 +759,6 @@ $('start').addEventListener('click', () => command(async () => {
   const selected = formTrajectory();
   if (!selected) throw new Error('fix the trajectory fields marked first');
   if (!app.loadedBody || JSON.stringify(selected) !== JSON.stringify(app.loadedBody)) {
-    clearFieldErrors($('trajectory-fields'));
     showError('trajectory-error', null);
     try {
       const p = await api('POST', '/api/trajectory', selected);
@@ -878,7 +876,7 @@ function distanceToOutline(p) {
   }
   return d;
 }
-function jogEdgeCheck(prev, f) {
+function jogEdgeCheck(f) {
   const note = $('jog-note');
   // Pushing for a while, standing still for a quarter second, within a few centimetres of the
   // outline (the jog brakes to a stop inside it; the outline is sampled).
@@ -893,7 +891,6 @@ function jogEdgeCheck(prev, f) {
   } else if (!jogTimer) {
     note.hidden = true;
   }
-  void prev;
 }
 
 // Gamepad teleop (the browser Gamepad API, standard mapping): the left stick jogs only while
@@ -1073,7 +1070,6 @@ function showPreview(p, note) {
 
 async function sendTrajectory(dryRun) {
   const box = $('trajectory-fields');
-  clearFieldErrors(box);
   showError('trajectory-error', null);
   try {
     const body = formTrajectory();
@@ -1150,13 +1146,11 @@ $('apply').addEventListener('click', async () => {
   const c = app.controller;
   const kind = $('controller').value;
   if (c && c.kind === kind) {
-    const big = Object.entries(gains).filter(([name, v]) => {
+    const big = [];
+    for (const [name, v] of Object.entries(gains)) {
       const old = Array.isArray(c.gains[name]) ? c.gains[name][0] : c.gains[name];
-      return old > 0 && v > 0 && (v / old > 2 || old / v > 2);
-    }).map(([name, v]) => {
-      const old = Array.isArray(c.gains[name]) ? c.gains[name][0] : c.gains[name];
-      return `${GAIN_LABELS[name] || name} ${old} → ${v}`;
-    });
+      if (old > 0 && v > 0 && (v / old > 2 || old / v > 2)) big.push(`${GAIN_LABELS[name] || name} ${old} → ${v}`);
+    }
     if (big.length && !(await confirmDialog('Large gain change',
       `${big.join(', ')}: more than twice (or under half) the gains in effect. Apply them to the running loop?`, 'Apply these gains'))) {
       showError('controller-error', new Error('not applied: the change was not confirmed'));

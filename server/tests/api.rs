@@ -63,12 +63,9 @@ fn server_with_tokens(
     // These loops run without real-time priority on shared CI machines, whose stalls of up to
     // 100 ms would trip the default watchdog of three periods; its own tests are in the
     // runtime's tests and the e2e suite.
-    .with_config(
-        SimDriveConfig {
-            watchdog_periods: 500,
-        },
-        config.runtime.period_s,
-    );
+    .with_config(SimDriveConfig {
+        watchdog_periods: 500,
+    });
     let faults = drive.faults();
     let gains = ControllerGains::NCT_PAPER_1;
     // Several loops run in this one test process, each of which would lock the whole

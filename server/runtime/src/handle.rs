@@ -147,6 +147,27 @@ impl RuntimeHandle {
         self.overtake(self.shared.stops.request_stop(), timeout)
     }
 
+    /// Reset a latched fault, then watch a few cycles: `Some(kind)` when the fault latched
+    /// again at once (its cause is still there: a drive still in fault, an encoder still
+    /// reading NaN), `None` when it stayed cleared. Blocks for at most five periods (50 ms at
+    /// least); call it off the async workers.
+    pub fn reset_confirmed(
+        &self,
+        timeout: Duration,
+    ) -> Result<Option<crate::FaultKind>, CommandError> {
+        self.command(Command::Reset, timeout)?;
+        let from = self.latest().map_or(0, |s| s.seq);
+        let period = Duration::from_secs_f64(self.config().period_s);
+        let until = std::time::Instant::now() + (period * 5).max(Duration::from_millis(50));
+        while self.latest().is_none_or(|s| s.seq < from + 3) && std::time::Instant::now() < until {
+            std::thread::sleep(period.max(Duration::from_millis(1)));
+        }
+        Ok(self
+            .latest()
+            .filter(|s| s.mode == crate::Mode::Fault)
+            .map(|s| s.fault))
+    }
+
     /// E-stop now: torque off at the loop's next cycle, whatever is queued.
     pub fn estop(&self, timeout: Duration) -> Result<(), CommandError> {
         self.overtake(self.shared.stops.request_estop(), timeout)

@@ -41,6 +41,13 @@ impl Default for SimDriveConfig {
     }
 }
 
+impl SimDriveConfig {
+    /// The watchdog in time for a loop of period `period_s` [s]; `None` when off.
+    fn watchdog_s(self, period_s: f64) -> Option<f64> {
+        (self.watchdog_periods > 0).then(|| period_s * f64::from(self.watchdog_periods))
+    }
+}
+
 /// Damping of a clamped joint's brake [N·m·s/rad]: 0.1 rad/s already needs more than the
 /// actuator limit, so the joint is blocked for practical purposes.
 pub const CLAMP_DAMPING_NM_S_PER_RAD: f64 = 500.0;
@@ -164,6 +171,8 @@ pub struct SimDrive {
     home_m: Vector2<f64>,
     /// The plant could not go on (left the workspace, non-finite state).
     plant_failed: bool,
+    /// The loop's period [s].
+    period_s: f64,
     /// The process-data watchdog [s]; `None` when off.
     watchdog_s: Option<f64>,
     /// Plant time since the last write that reached the drive [s].
@@ -198,15 +207,15 @@ impl SimDrive {
             stepped_ahead_s: 0.0,
             home_m: home,
             plant_failed: false,
-            watchdog_s: Some(period_s * f64::from(SimDriveConfig::default().watchdog_periods)),
+            period_s,
+            watchdog_s: SimDriveConfig::default().watchdog_s(period_s),
             since_write_s: 0.0,
         })
     }
 
-    /// The drive's own settings (its watchdog) for a loop of period `period_s` [s].
-    pub fn with_config(mut self, config: SimDriveConfig, period_s: f64) -> Self {
-        self.watchdog_s =
-            (config.watchdog_periods > 0).then(|| period_s * f64::from(config.watchdog_periods));
+    /// The drive's own settings (its watchdog).
+    pub fn with_config(mut self, config: SimDriveConfig) -> Self {
+        self.watchdog_s = config.watchdog_s(self.period_s);
         self
     }
 

@@ -49,7 +49,7 @@ impl SimRig {
     ) -> Result<Self, RuntimeError> {
         let clock = VirtualClock::new();
         let drive = SimDrive::new(robot, plant, config.period_s)?
-            .with_config(sim, config.period_s)
+            .with_config(sim)
             .with_virtual_time(clock.clone());
         let faults = drive.faults();
         let (control_loop, handle) = crate::build(config, robot, Box::new(drive), controller)?;

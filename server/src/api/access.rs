@@ -183,21 +183,14 @@ impl LeaseBook {
         match self.live(now) {
             Some(l) if !(is_lease(l, id) || take_over && l.holder == holder) => {
                 let left_s = l.expires.saturating_duration_since(now).as_secs_f64();
-                Err(ApiError::conflict(
-                    "lease_held",
-                    if take_over {
-                        format!(
-                            "the control lease is held by {:?} for another {left_s:.1} s; only \
-                             {:?} may take it over",
-                            l.holder, l.holder
-                        )
-                    } else {
-                        format!(
-                            "the control lease is held by {:?} for another {left_s:.1} s",
-                            l.holder
-                        )
-                    },
-                ))
+                let mut message = format!(
+                    "the control lease is held by {:?} for another {left_s:.1} s",
+                    l.holder
+                );
+                if take_over {
+                    message += &format!("; only {:?} may take it over", l.holder);
+                }
+                Err(ApiError::conflict("lease_held", message))
             }
             _ => {
                 let lease = Lease {

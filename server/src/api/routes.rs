@@ -613,6 +613,25 @@ async fn motion(
     match parsed {
         MotionAction::Stop => blocking(move || handle.stop(timeout)).await?,
         MotionAction::Estop => blocking(move || handle.estop(timeout)).await?,
+        MotionAction::Reset => {
+            caller.commanding(&state)?;
+            if let Some(kind) = blocking(move || handle.reset_confirmed(timeout)).await? {
+                return Err(ApiError::conflict(
+                    "fault_not_cleared",
+                    format!(
+                        "the reset went through, but the fault ({}) latched again at once: its \
+                         cause is still there. {}",
+                        kind.name(),
+                        kind.remedy()
+                    ),
+                ));
+            }
+            state.alarms.clear(&format!(
+                "{} (lease {})",
+                caller.role.name(),
+                caller.lease_id.as_deref().unwrap_or("none")
+            ));
+        }
         other => {
             caller.commanding(&state)?;
             if other == MotionAction::Start {
@@ -621,29 +640,9 @@ async fn motion(
             let command = match other {
                 MotionAction::Enable => Command::Enable,
                 MotionAction::Disable => Command::Disable,
-                MotionAction::Start => Command::Start,
-                _ => Command::Reset,
+                _ => Command::Start,
             };
-            let reset = other == MotionAction::Reset;
             blocking(move || handle.command(command, timeout).map(|_| ())).await?;
-            if reset {
-                if let Some(kind) = fault_after_reset(&state).await {
-                    return Err(ApiError::conflict(
-                        "fault_not_cleared",
-                        format!(
-                            "the reset went through, but the fault ({}) latched again at once: \
-                             its cause is still there. {}",
-                            kind.name(),
-                            kind.remedy()
-                        ),
-                    ));
-                }
-                state.alarms.clear(&format!(
-                    "{} (lease {})",
-                    caller.role.name(),
-                    caller.lease_id.as_deref().unwrap_or("none")
-                ));
-            }
         }
     }
     Ok(Json(MotionResponse {
@@ -652,25 +651,6 @@ async fn motion(
         mode: state.runtime.latest().map(|s| s.mode),
         received_cycle,
     }))
-}
-
-/// A few cycles after a reset: the fault that latched again, if its cause is still there (a
-/// drive still in fault, feedback still stale). Without this check the reset answered `ok`
-/// while the mode went straight back to `fault`.
-async fn fault_after_reset(state: &SharedState) -> Option<trident_runtime::FaultKind> {
-    let from = state.runtime.latest().map_or(0, |s| s.seq);
-    let period = Duration::from_secs_f64(state.config.runtime.period_s);
-    let until = tokio::time::Instant::now() + (period * 5).max(Duration::from_millis(50));
-    while state.runtime.latest().is_none_or(|s| s.seq < from + 3)
-        && tokio::time::Instant::now() < until
-    {
-        tokio::time::sleep(period.max(Duration::from_millis(1))).await;
-    }
-    state
-        .runtime
-        .latest()
-        .filter(|s| s.mode == trident_runtime::Mode::Fault)
-        .map(|s| s.fault)
 }
 
 /// Start only with room to record the run (`recorder.min_free_bytes`), unless the

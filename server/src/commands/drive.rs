@@ -69,12 +69,9 @@ pub fn open_drive(
         DriveKind::Sim => {
             let drive = SimDrive::new(robot, plant, runtime.period_s)
                 .map_err(CliError::bad)?
-                .with_config(
-                    SimDriveConfig {
-                        watchdog_periods: config.sim_watchdog_periods,
-                    },
-                    runtime.period_s,
-                );
+                .with_config(SimDriveConfig {
+                    watchdog_periods: config.sim_watchdog_periods,
+                });
             let faults = drive.faults();
             Ok((Box::new(drive), Some(faults)))
         }

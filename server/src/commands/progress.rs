@@ -15,14 +15,9 @@ pub struct Progress {
 impl Progress {
     /// Progress of `label` (the command's name), shown only on a terminal.
     pub fn new(label: &'static str) -> Self {
-        Self::with_terminal(label, std::io::stderr().is_terminal())
-    }
-
-    /// The same, saying whether standard error is a terminal.
-    pub fn with_terminal(label: &'static str, on: bool) -> Self {
         Self {
             label,
-            on,
+            on: std::io::stderr().is_terminal(),
             shown: false,
         }
     }

@@ -996,7 +996,9 @@ mod serve {
             .parse()
             .unwrap_or(0);
         let lost = seq_at_kill.saturating_sub(last_on_disk);
-        eprintln!("SIGKILL at cycle {seq_at_kill}: {lost} cycles lost (the last on disk {last_on_disk})");
+        eprintln!(
+            "SIGKILL at cycle {seq_at_kill}: {lost} cycles lost (the last on disk {last_on_disk})"
+        );
         assert!(lost <= 250, "{lost} cycles lost (flush every 50)");
         let columns = complete[0].split(',').count();
         let mut previous = None;
@@ -1024,15 +1026,7 @@ mod serve {
         );
         let on_disk = json(&std::fs::read_to_string(run.join("manifest.json")).unwrap());
         assert_eq!(on_disk["status"], "interrupted");
-        let last_seq: u64 = complete
-            .last()
-            .unwrap()
-            .split(',')
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap();
-        assert_eq!(on_disk["last_seq"].as_u64(), Some(last_seq));
+        assert_eq!(on_disk["last_seq"].as_u64(), Some(last_on_disk));
         assert!(on_disk["checksum_fnv1a64"].is_string());
         assert!(
             std::fs::read(run.join("samples.csv"))
