@@ -770,17 +770,23 @@ fn regression_a_stalled_loop_ran_the_simulated_robot_on_under_held_torque() {
         detail.contains("0x8130") && detail.contains("watchdog"),
         "{state}"
     );
-    // The alarm list has it, and Reset clears it (the loop writes again).
-    let (_, body) = server.http("GET", "/api/alarms", None, None);
-    let alarms = json(&body);
-    assert!(
-        alarms["alarms"]
+    // The alarm list has it (written by the event pump, so shortly after the state shows the
+    // fault: a clean clone once read the list in between), and Reset clears it.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let (_, body) = server.http("GET", "/api/alarms", None, None);
+        let alarms = json(&body);
+        let listed = alarms["alarms"]
             .as_array()
             .unwrap()
             .iter()
-            .any(|a| a["detail"].as_str().unwrap_or_default().contains("0x8130")),
-        "{alarms}"
-    );
+            .any(|a| a["detail"].as_str().unwrap_or_default().contains("0x8130"));
+        if listed {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{alarms}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let (status, body) = server.http("POST", "/api/motion/reset", Some(&lease), None);
     assert_eq!(status, 200, "{body}");
     let (_, body) = server.http("GET", "/api/state", None, None);
