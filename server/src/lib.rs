@@ -19,6 +19,9 @@
 //! - [`logging`]: `tracing` to standard error, human or JSON.
 //! - [`render`]: headless wgpu snapshots (PNG) of the robot and of recorded runs.
 //! - [`viewer`]: the rerun sink (every cycle, live or to a file) and `.rrd` exports.
+//! - [`telemetry`]: the channels and schemas of the live Foxglove view and of every run's MCAP
+//!   file; the MCAP writer and reader.
+//! - [`foxglove`]: the live Foxglove view (the SDK's WebSocket server, fed from the rings).
 //! - [`config`]: the server's TOML configuration.
 //! - [`identification`]: the live friction identification job (`/api/identify`).
 //! - [`tuning`]: the paper's gain-tuning procedure and its robust Nelder–Mead refinement.
@@ -42,11 +45,13 @@ pub mod commands;
 pub mod config;
 pub mod csv;
 pub mod figures;
+pub mod foxglove;
 pub mod identification;
 pub mod logging;
 pub mod recorder;
 pub mod render;
 pub mod requests;
 pub mod run_row;
+pub mod telemetry;
 pub mod tuning;
 pub mod viewer;

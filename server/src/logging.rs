@@ -33,7 +33,11 @@ pub fn init(format: LogFormat) {
     // ethercrab logs each frame that comes back after its timeout at ERROR; Trident counts them
     // (`trident_bus_late_frames_total`) instead of printing a line per frame.
     let filter = EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| EnvFilter::new("info,ethercrab::pdu_loop::frame_element=off"));
+        .unwrap_or_else(|_| EnvFilter::new(
+            // The Foxglove SDK logs every client's arrival at info and, after a client has
+            // gone, every message it could not send: Trident reports its clients itself.
+            "info,ethercrab::pdu_loop::frame_element=off,foxglove=warn,foxglove::websocket::connected_client=off",
+        ));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -15,8 +15,16 @@
 //! for that manifest is reserved when the run starts). A run cut by a crash is closed as
 //! `interrupted` the same way at the next start-up. [`RecorderHealth`] holds the counters and
 //! the alarm.
+//!
+//! Each run is also written as `run.mcap` (when [`RecorderSettings::mcap`] says what to put in
+//! it): the live Foxglove view's channels and schemas ([`crate::telemetry`]) with the run's
+//! events, the manifest as metadata, the robot description and the configuration as
+//! attachments. Its chunks are closed and fsynced with the CSV, so a crash loses the same few
+//! cycles from both; a file cut by a crash lacks only its summary (readers scan its chunks).
+//! An MCAP file that cannot be written is given up on its own (the manifest's `mcap_failure`
+//! says why, an alarm is raised): the CSV, the run's record of truth, goes on.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -26,12 +34,13 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
-use trident_control::ControllerGains;
-use trident_runtime::{LoadedTrajectory, Mode, ReadOutcome, RingReader, Sample};
+use trident_control::{ControllerGains, Mechanism, RobotDescription};
+use trident_runtime::{Event, LoadedTrajectory, Mode, ReadOutcome, RingReader, Sample};
 use utoipa::ToSchema;
 
 use crate::requests::TrajectoryBody;
 use crate::run_row::{COLUMNS, RunRow};
+use crate::telemetry::{self, mcap_run};
 
 /// A trajectory as the API took it: the request (what the manifest records), and the motion it
 /// planned (the path and its approach move, validated) — kept as values, never re-parsed.
@@ -176,6 +185,9 @@ pub struct Manifest {
     pub checksum_fnv1a64: Option<String>,
     /// Metrics, when complete.
     pub summary: Option<RunSummary>,
+    /// Why `run.mcap` stopped being written, if it did (the CSV is unaffected).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mcap_failure: Option<String>,
 }
 
 /// FNV-1a, 64 bit.
@@ -221,6 +233,137 @@ pub struct RecorderSettings {
     pub min_free_bytes: u64,
     /// Runs kept (0: all); see [`crate::config::RecorderConfig::max_runs`].
     pub max_runs: usize,
+    /// What each run's `run.mcap` carries besides its cycles; `None`: no MCAP files.
+    pub mcap: Option<McapContext>,
+}
+
+/// What a run's MCAP file carries besides its cycles and events.
+#[derive(Debug, Clone)]
+pub struct McapContext {
+    /// The robot (attached, and on `/trident/robot`).
+    pub robot: RobotDescription,
+    /// The loop's period [s].
+    pub period_s: f64,
+    /// The workspace outline [m] (the scene's layout).
+    pub outline_m: Vec<[f64; 2]>,
+}
+
+/// A run's MCAP file being written.
+struct OpenMcap {
+    file: mcap_run::McapFile<BufWriter<File>>,
+    /// The same file, to fsync it.
+    sync: File,
+    channels: mcap_run::Channels,
+    /// Unix time of the run's first cycle's control time 0 [ns].
+    anchor_ns: u64,
+    /// The trajectory whose path the scene shows (0: none yet).
+    path_version: u64,
+}
+
+impl OpenMcap {
+    fn create(
+        dir: &Path,
+        manifest: &Manifest,
+        context: &McapContext,
+        first: &Sample,
+    ) -> Result<Self, mcap_run::McapError> {
+        let path = dir.join("run.mcap");
+        let handle = File::create(&path)?;
+        let sync = handle.try_clone()?;
+        let mechanism = Mechanism::from_description(&context.robot);
+        let mut file = mcap_run::McapFile::new(
+            BufWriter::with_capacity(1 << 16, handle),
+            mechanism,
+            MCAP_CHUNK_BYTES,
+        )?;
+        let mut channels = file.channels("")?;
+        let now_ns = manifest.started_unix_ms * 1_000_000;
+        let anchor_ns = telemetry::anchor_ns(first);
+        file.metadata("run", manifest_metadata(manifest))?;
+        let robot_toml = toml::to_string(&context.robot).unwrap_or_default();
+        file.attach(
+            "robot.toml",
+            "application/toml",
+            robot_toml.as_bytes(),
+            now_ns,
+        )?;
+        let configuration = serde_json::to_vec_pretty(&manifest.configuration).unwrap_or_default();
+        file.attach(
+            "configuration.json",
+            "application/json",
+            &configuration,
+            now_ns,
+        )?;
+        let robot = telemetry::robot_message(&context.robot, context.period_s, &context.outline_m);
+        file.robot(&mut channels, &robot, now_ns)?;
+        file.layout(&mut channels, &context.outline_m, now_ns)?;
+        Ok(Self {
+            file,
+            sync,
+            channels,
+            anchor_ns,
+            path_version: 0,
+        })
+    }
+
+    fn cycle(&mut self, row: &RunRow, registry: &Registry) -> Result<(), mcap_run::McapError> {
+        let log_time = telemetry::log_time_ns(self.anchor_ns, row.t);
+        if row.trajectory_version != self.path_version
+            && let Some(points) = registry.path_points(row.trajectory_version, 400)
+        {
+            let update = telemetry::scene::SceneBuilder::path(&points, log_time);
+            self.file.scene(&mut self.channels, &update, log_time)?;
+            self.path_version = row.trajectory_version;
+        }
+        self.file.cycle(&mut self.channels, row, log_time)
+    }
+
+    fn event(&mut self, e: &Event, registry: &Registry) -> Result<(), mcap_run::McapError> {
+        let Some((level, text)) = telemetry::event_text(e, |v| {
+            registry.gains.lock().ok().and_then(|g| g.get(&v).copied())
+        }) else {
+            return Ok(());
+        };
+        let log_time = telemetry::log_time_ns(self.anchor_ns, e.time_s);
+        self.file.event(&mut self.channels, level, &text, log_time)
+    }
+
+    /// Close the chunk under way and put it on the disk.
+    fn sync(&mut self) -> Result<(), mcap_run::McapError> {
+        self.file.flush()?;
+        self.sync.sync_data()?;
+        Ok(())
+    }
+
+    /// The closing manifest as metadata, the summary, the footer, on the disk.
+    fn finish(mut self, manifest: &Manifest) -> Result<(), mcap_run::McapError> {
+        self.file
+            .metadata("manifest", manifest_metadata(manifest))?;
+        let mut w = self.file.finish()?;
+        w.flush()?;
+        self.sync.sync_all()?;
+        Ok(())
+    }
+}
+
+/// An MCAP chunk is closed at every sync, and also when it holds this much [bytes].
+const MCAP_CHUNK_BYTES: u64 = 4 << 20;
+
+/// A manifest as MCAP metadata: each field as text (objects as JSON).
+fn manifest_metadata(manifest: &Manifest) -> BTreeMap<String, String> {
+    let Ok(serde_json::Value::Object(fields)) = serde_json::to_value(manifest) else {
+        return BTreeMap::new();
+    };
+    fields
+        .into_iter()
+        .map(|(k, v)| {
+            let text = match v {
+                serde_json::Value::String(s) => s,
+                other => other.to_string(),
+            };
+            (k, text)
+        })
+        .collect()
 }
 
 #[derive(Default)]
@@ -345,6 +488,11 @@ pub struct RecorderHealth {
     pub samples_not_recorded: std::sync::atomic::AtomicU64,
     /// Old runs deleted to keep `recorder.max_runs`.
     pub runs_pruned: std::sync::atomic::AtomicU64,
+    /// Cycles written to MCAP files.
+    pub mcap_cycles: std::sync::atomic::AtomicU64,
+    /// Time the recorder thread spent writing them (events, cycles, chunk flushes, not the
+    /// fsync) [ns].
+    pub mcap_write_ns: std::sync::atomic::AtomicU64,
     alarm: Mutex<Option<String>>,
 }
 
@@ -457,6 +605,8 @@ struct OpenRun {
     failure: Option<String>,
     /// Tells the file under the CSV writer to write nothing more.
     abandoned: Arc<AtomicBool>,
+    /// `run.mcap`, while it is being written.
+    mcap: Option<OpenMcap>,
 }
 
 fn write_manifest(dir: &Path, manifest: &Manifest) -> std::io::Result<()> {
@@ -499,6 +649,39 @@ enum Recording {
     },
 }
 
+/// The run's events up to `row`'s cycle, then the cycle, into its MCAP file; the reason when
+/// that failed (the file is then given up, the CSV goes on).
+fn write_mcap(
+    run: &mut OpenRun,
+    events: &mut VecDeque<Event>,
+    registry: &Registry,
+    row: &RunRow,
+) -> Option<String> {
+    let mut written = Ok(());
+    while events.front().is_some_and(|e| e.seq <= row.seq) {
+        let Some(e) = events.pop_front() else { break };
+        if let Some(m) = &mut run.mcap
+            && e.seq >= run.manifest.first_seq
+            && written.is_ok()
+        {
+            written = m.event(&e, registry);
+        }
+    }
+    if let Some(m) = &mut run.mcap
+        && written.is_ok()
+        && run.failure.is_none()
+    {
+        written = m.cycle(row, registry);
+    }
+    let why = written.err()?.to_string();
+    run.mcap = None;
+    run.manifest.mcap_failure = Some(why.clone());
+    Some(why)
+}
+
+/// Events kept while waiting for their cycle's sample.
+const EVENTS_QUEUED: usize = 1024;
+
 struct Writer {
     settings: RecorderSettings,
     registry: Arc<Registry>,
@@ -508,6 +691,8 @@ struct Writer {
     /// Closing manifests the disk refused, retried until written.
     pending: Vec<(PathBuf, Manifest)>,
     counter: u64,
+    /// The loop's events not yet matched with their cycle's sample.
+    events: VecDeque<Event>,
 }
 
 impl Writer {
@@ -559,6 +744,7 @@ impl Writer {
                 dropped_samples: 0,
                 checksum_fnv1a64: None,
                 summary: None,
+                mcap_failure: None,
             };
             write_manifest(&dir, &manifest)?;
             Ok(OpenRun {
@@ -574,6 +760,7 @@ impl Writer {
                 seen: 0,
                 failure: None,
                 abandoned,
+                mcap: None,
             })
         })();
         made.map_err(|e| {
@@ -590,7 +777,17 @@ impl Writer {
                 return;
             }
             self.recording = match self.open_run(s, lost) {
-                Ok(run) => {
+                Ok(mut run) => {
+                    if let Some(context) = &self.settings.mcap {
+                        match OpenMcap::create(&run.dir, &run.manifest, context, s) {
+                            Ok(m) => run.mcap = Some(m),
+                            Err(e) => {
+                                let why = e.to_string();
+                                run.manifest.mcap_failure = Some(why.clone());
+                                self.mcap_failed(&run.manifest.id, &why);
+                            }
+                        }
+                    }
                     self.index.put(&run.manifest);
                     self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": run.manifest.id, "seq": s.seq, "t": s.time_s}));
                     Recording::Open(Box::new(run))
@@ -623,8 +820,25 @@ impl Writer {
             }
             Recording::Open(run) => {
                 run.seen += 1;
+                let row = RunRow::from_sample(s);
+                let started = Instant::now();
+                let failed = write_mcap(run, &mut self.events, &self.registry, &row);
+                if run.mcap.is_some() {
+                    RecorderHealth::count(&self.health.mcap_cycles, 1);
+                    RecorderHealth::count(
+                        &self.health.mcap_write_ns,
+                        started.elapsed().as_nanos() as u64,
+                    );
+                }
+                if let Some(why) = failed {
+                    let id = run.manifest.id.clone();
+                    self.mcap_failed(&id, &why);
+                }
+                let Recording::Open(run) = &mut self.recording else {
+                    return;
+                };
                 if run.failure.is_none() {
-                    if let Err(e) = run.csv.serialize(RunRow::from_sample(s)) {
+                    if let Err(e) = run.csv.serialize(row) {
                         let e = match e.into_kind() {
                             csv::ErrorKind::Io(e) => e,
                             other => std::io::Error::other(format!("{other:?}")),
@@ -667,6 +881,31 @@ impl Writer {
                     self.close(&reason);
                 }
             }
+        }
+    }
+
+    /// A run's MCAP file was given up (`why`): counted, an alarm, an event, a log line. The
+    /// CSV goes on.
+    fn mcap_failed(&mut self, id: &str, why: &str) {
+        RecorderHealth::count(&self.health.write_errors, 1);
+        let message = format!("run {id} is no longer being recorded as MCAP: {why}");
+        tracing::error!(target: "trident::recorder", run = %id, "{message}");
+        self.health.raise(message.clone());
+        self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
+    }
+
+    /// An event of the loop, kept until its cycle's sample is written.
+    fn queue_event(&mut self, e: &Event) {
+        if self.events.len() == EVENTS_QUEUED {
+            self.events.pop_front();
+        }
+        self.events.push_back(*e);
+    }
+
+    /// Events of cycles already written (or never part of a run) are let go.
+    fn forget_events_up_to(&mut self, seq: u64) {
+        while self.events.front().is_some_and(|e| e.seq <= seq) {
+            self.events.pop_front();
         }
     }
 
@@ -715,7 +954,16 @@ impl Writer {
                 // What is on disk now is what the listing says.
                 self.index.put(&run.manifest);
             }
-            Err(e) => self.fail(&e),
+            Err(e) => return self.fail(&e),
+        }
+        if let Some(m) = &mut run.mcap
+            && let Err(e) = m.sync()
+        {
+            let why = e.to_string();
+            run.mcap = None;
+            run.manifest.mcap_failure = Some(why.clone());
+            let id = run.manifest.id.clone();
+            self.mcap_failed(&id, &why);
         }
     }
 
@@ -759,6 +1007,14 @@ impl Writer {
                 run.manifest.dropped_samples = run.seen.saturating_sub(run.manifest.samples);
                 tracing::error!(target: "trident::recorder", run = %run.manifest.id, samples = run.manifest.samples, dropped = run.manifest.dropped_samples, "the run ended with part of it unrecorded");
             }
+        }
+        if let Some(m) = run.mcap.take()
+            && let Err(e) = m.finish(&run.manifest)
+        {
+            let why = e.to_string();
+            run.manifest.mcap_failure = Some(why.clone());
+            let id = run.manifest.id.clone();
+            self.mcap_failed(&id, &why);
         }
         release_room(&run.dir);
         let written = write_manifest(&run.dir, &run.manifest);
@@ -825,9 +1081,11 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Start recording from `reader` into `index`'s directory, keeping `index` up to date.
+    /// Start recording from `reader` (and the loop's events from `events`, for the MCAP
+    /// files) into `index`'s directory, keeping `index` up to date.
     pub fn spawn(
         mut reader: RingReader<Sample>,
+        mut events: Option<RingReader<Event>>,
         settings: RecorderSettings,
         registry: Arc<Registry>,
         index: Arc<RunIndex>,
@@ -848,14 +1106,22 @@ impl Recorder {
                     recording: Recording::Idle,
                     pending: Vec::new(),
                     counter: 0,
+                    events: VecDeque::with_capacity(EVENTS_QUEUED),
                 };
                 let mut s = Sample::default();
+                let mut e = Event::default();
                 loop {
                     // Read the stop flag before draining: everything published before it was
-                    // set is written.
+                    // set is written. Events first: an event comes before its cycle's sample.
                     let last_round = stopping.load(Ordering::Acquire);
+                    if let Some(events) = &mut events {
+                        while events.next(&mut e) == ReadOutcome::Record {
+                            writer.queue_event(&e);
+                        }
+                    }
                     while reader.next(&mut s) == ReadOutcome::Record {
                         writer.write(&s, reader.lost());
+                        writer.forget_events_up_to(s.seq);
                     }
                     writer.sync_if_due(last_round);
                     if last_round {
@@ -1014,6 +1280,11 @@ impl RunIndex {
     pub fn samples_path(&self, id: &str) -> Option<PathBuf> {
         (valid_run_id(id) && self.runs.lock().ok()?.contains_key(id))
             .then(|| self.dir.join(id).join("samples.csv"))
+    }
+
+    /// Where a known run's `run.mcap` is (it may not exist: recorded without MCAP).
+    pub fn mcap_path(&self, id: &str) -> Option<PathBuf> {
+        self.samples_path(id).map(|p| p.with_file_name("run.mcap"))
     }
 
     fn remove(&self, id: &str) {

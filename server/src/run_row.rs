@@ -26,58 +26,85 @@ pub struct RunRow {
     /// Cycle number.
     pub seq: u64,
     /// Control time [s].
+    #[serde(deserialize_with = "nan_if_null")]
     pub t: f64,
     /// The supervisor's mode.
     pub mode: Mode,
     /// Reference x [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub xd: f64,
     /// Reference y [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub yd: f64,
     /// Estimated x [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub x: f64,
     /// Estimated y [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub y: f64,
     /// Tracking error x [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub ex: f64,
     /// Tracking error y [m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub ey: f64,
     /// Torque, actuator 1 [N·m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub tau1: f64,
     /// Torque, actuator 2 [N·m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub tau2: f64,
     /// Torque, actuator 3 [N·m].
+    #[serde(deserialize_with = "nan_if_null")]
     pub tau3: f64,
     /// Theorem 1's V.
     #[serde(rename = "V")]
+    #[serde(deserialize_with = "nan_if_null")]
     pub lyapunov: f64,
     /// Gains version.
     pub gains_version: u64,
     /// Trajectory version.
     pub trajectory_version: u64,
     /// Reference velocity x [m/s].
+    #[serde(deserialize_with = "nan_if_null")]
     pub vxd: f64,
     /// Reference velocity y [m/s].
+    #[serde(deserialize_with = "nan_if_null")]
     pub vyd: f64,
     /// Reference acceleration x [m/s²].
+    #[serde(deserialize_with = "nan_if_null")]
     pub axd: f64,
     /// Reference acceleration y [m/s²].
+    #[serde(deserialize_with = "nan_if_null")]
     pub ayd: f64,
     /// Estimated velocity x [m/s].
+    #[serde(deserialize_with = "nan_if_null")]
     pub vx: f64,
     /// Estimated velocity y [m/s].
+    #[serde(deserialize_with = "nan_if_null")]
     pub vy: f64,
     /// Active joint angle 1 [rad].
+    #[serde(deserialize_with = "nan_if_null")]
     pub qa1: f64,
     /// Active joint angle 2 [rad].
+    #[serde(deserialize_with = "nan_if_null")]
     pub qa2: f64,
     /// Active joint angle 3 [rad].
+    #[serde(deserialize_with = "nan_if_null")]
     pub qa3: f64,
     /// The latched fault (`none`).
     pub fault: FaultKind,
     /// Sample flag bits.
     pub flags: u32,
     /// Period error [µs].
+    #[serde(deserialize_with = "nan_if_null")]
     pub period_error_us: f64,
+}
+
+/// A number, or NaN where the source has none: JSON (the state message) writes a value that
+/// is not finite as `null`; CSV writes `NaN`, which parses as it is.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// The column names, in order (what the header line says).

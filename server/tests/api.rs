@@ -85,12 +85,18 @@ fn server_with_tokens(
     let runs = Arc::new(RunIndex::load(&config.runs_dir));
     let recorder = Recorder::spawn(
         handle.subscribe(),
+        Some(handle.subscribe_events()),
         RecorderSettings {
             flush_interval_s: 0.2,
             configuration: json!({}),
             events: Some(events.clone()),
             min_free_bytes: config.recorder.min_free_bytes,
             max_runs: config.recorder.max_runs,
+            mcap: Some(trident::recorder::McapContext {
+                robot: robot.clone(),
+                period_s: handle.config().period_s,
+                outline_m: handle.workspace_outline().to_vec(),
+            }),
         },
         registry.clone(),
         runs.clone(),
@@ -109,6 +115,7 @@ fn server_with_tokens(
         tokens: Tokens {
             operator: operator_token.into(),
             viewer: VIEWER.into(),
+            foxglove: None,
         },
         lease: Mutex::new(LeaseBook::default()),
         registry,
@@ -1301,6 +1308,7 @@ const OPERATIONS: [(&str, &str); 26] = [
     ("get", "/api/runs/{id}/samples.csv"),
     ("get", "/api/runs/{id}/snapshot.png"),
     ("get", "/api/runs/{id}/recording.rrd"),
+    ("get", "/api/runs/{id}/recording.mcap"),
     ("get", "/api/snapshot.png"),
     ("get", "/api/stream"),
 ];

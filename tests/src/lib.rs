@@ -192,6 +192,83 @@ pub fn read_rrd(path: &Path) -> serde_json::Value {
     summary
 }
 
+/// The Python interpreter that has the `mcap` libraries (`mcap`, `mcap-protobuf-support`,
+/// `foxglove-schemas-protobuf`): `$TRIDENT_MCAP_PYTHON`, else `python3`.
+pub fn mcap_python() -> String {
+    std::env::var("TRIDENT_MCAP_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// Read an MCAP file back with the PyPI `mcap` libraries (`tests/mcap/read_mcap.py`), comparing
+/// its state messages with `csv` row by row when given. Fails, saying how to get them, when
+/// they are missing.
+pub fn read_mcap(path: &Path, csv: Option<&Path>) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcap/read_mcap.py");
+    let python = mcap_python();
+    let mut command = Command::new(&python);
+    command.arg(&script).arg(path);
+    if let Some(csv) = csv {
+        command.arg("--csv").arg(csv);
+    }
+    let out = command.output().unwrap_or_else(|e| {
+        panic!(
+            "cannot run {python} ({e}): reading MCAP needs Python with mcap==1.6.0, mcap-protobuf-support==0.6.0 and foxglove-schemas-protobuf==0.4.0; ./scripts/test installs them (or set TRIDENT_MCAP_PYTHON)"
+        )
+    });
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !stderr.contains("No module named"),
+        "{python} lacks the mcap libraries ({stderr}): ./scripts/test installs mcap==1.6.0, mcap-protobuf-support==0.6.0 and foxglove-schemas-protobuf==0.4.0 into a venv beside the build (or set TRIDENT_MCAP_PYTHON)"
+    );
+    assert!(
+        out.status.success(),
+        "read_mcap.py {} failed: {stderr}",
+        path.display()
+    );
+    serde_json::from_slice(&out.stdout).expect("read_mcap.py prints JSON")
+}
+
+/// Start `tests/foxglove/watch.mjs` (the protocol's own client, @foxglove/ws-protocol) against
+/// `addr`: `clients` clients for `seconds`, the last one stalled with `stall_last`. Wait for it
+/// with [`foxglove_watch_result`]. Fails, saying how to get them, when Node or the packages are
+/// missing.
+pub fn foxglove_watch(
+    addr: std::net::SocketAddr,
+    seconds: f64,
+    clients: usize,
+    stall_last: bool,
+) -> std::process::Child {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("foxglove");
+    assert!(
+        dir.join("node_modules/@foxglove/ws-protocol").is_dir(),
+        "tests/foxglove has no node_modules: run `npm ci` there (./scripts/test does) to get @foxglove/ws-protocol"
+    );
+    let mut command = Command::new("node");
+    command
+        .arg(dir.join("watch.mjs"))
+        .arg(format!("ws://{addr}"))
+        .arg(seconds.to_string())
+        .arg(clients.to_string())
+        .stdout(std::process::Stdio::piped());
+    if stall_last {
+        command.arg("--stall-last");
+    }
+    command.spawn().unwrap_or_else(|e| {
+        panic!("cannot run node ({e}): the Foxglove tests need Node.js 18 or newer")
+    })
+}
+
+/// What [`foxglove_watch`]'s clients saw, one object per client.
+pub fn foxglove_watch_result(child: std::process::Child) -> Vec<serde_json::Value> {
+    let out = child.wait_with_output().expect("watch.mjs");
+    assert!(out.status.success(), "watch.mjs failed: {:?}", out.status);
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "watch.mjs printed no JSON ({e}): {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
+}
+
 /// A TCP connection to `addr` from the loopback address `from`.
 pub fn connect_from(from: std::net::IpAddr, addr: std::net::SocketAddr) -> std::net::TcpStream {
     use socket2::{Domain, Socket, Type};
@@ -292,6 +369,13 @@ impl ServerProcess {
                     .into_iter()
                     .flatten(),
             )
+            // Many servers run at once: each one's Foxglove view on a port of its own.
+            .args(
+                (!extra.contains(&"--foxglove"))
+                    .then_some(["--foxglove", "127.0.0.1:0"])
+                    .into_iter()
+                    .flatten(),
+            )
             .current_dir(dir)
             .stdout(std::process::Stdio::piped())
             .stderr(stderr)
@@ -333,6 +417,16 @@ impl ServerProcess {
             runs_dir,
             banner,
         }
+    }
+
+    /// Where its Foxglove WebSocket server listens (`ws://` this), from the banner.
+    pub fn foxglove_addr(&self) -> std::net::SocketAddr {
+        self.banner
+            .lines()
+            .find_map(|l| l.trim_start().strip_prefix("foxglove: ws://"))
+            .and_then(|rest| rest.split_whitespace().next())
+            .and_then(|a| a.parse().ok())
+            .unwrap_or_else(|| panic!("the banner names no Foxglove server:\n{}", self.banner))
     }
 
     /// One HTTP/1.1 request; (status, body).

@@ -323,6 +323,54 @@ pub fn render(state: &AppState) -> String {
             scalar(&mut out, name, kind, help, value);
         }
     }
+    if let Some(fox) = &state.foxglove {
+        for (name, kind, help, value) in [
+            (
+                "trident_foxglove_cycles_sent_total",
+                "counter",
+                "Control cycles sent to the Foxglove server's clients (/trident/state and /trident/scene).",
+                fox.cycles_sent.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_foxglove_cycles_dropped_total",
+                "counter",
+                "Control cycles the Foxglove feed did not read before the sample ring overwrote them.",
+                fox.cycles_dropped.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_foxglove_cycles_unsubscribed_total",
+                "counter",
+                "Control cycles read while no Foxglove client subscribed (not encoded).",
+                fox.cycles_unsubscribed.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_foxglove_events_sent_total",
+                "counter",
+                "Events sent on /trident/events.",
+                fox.events_sent.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_foxglove_clients",
+                "gauge",
+                "Foxglove clients connected.",
+                fox.clients.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_foxglove_connections_total",
+                "counter",
+                "Foxglove clients that connected.",
+                fox.connections.load(Ordering::Relaxed),
+            ),
+            (
+                "trident_foxglove_client_backlog_messages",
+                "gauge",
+                "Each Foxglove client's queue; a client further behind loses its oldest messages.",
+                fox.backlog_messages.load(Ordering::Relaxed),
+            ),
+        ] {
+            scalar(&mut out, name, kind, help, value);
+        }
+    }
     let _ = writeln!(
         out,
         "# HELP trident_http_requests_total HTTP requests by route and status."

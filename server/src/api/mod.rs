@@ -92,6 +92,8 @@ pub struct AppState {
     pub snapshots: snapshot::Snapshots,
     /// The rerun sink's counters, when one runs.
     pub viewer: Option<Arc<crate::viewer::SinkStats>>,
+    /// The Foxglove feed's counters, when it runs.
+    pub foxglove: Option<Arc<crate::foxglove::FoxgloveStats>>,
     /// The live friction identification.
     pub identification: crate::identification::IdentificationJob,
     /// Every fault latched since start, and who cleared it.

@@ -60,6 +60,7 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(run_csv))
         .routes(routes!(super::snapshot::run))
         .routes(routes!(run_rrd))
+        .routes(routes!(run_mcap))
         .routes(routes!(super::snapshot::live))
         .routes(routes!(stream::upgrade))
         .fallback(not_found)
@@ -1035,6 +1036,45 @@ mod file_body {
             }
         })
     }
+}
+
+/// A run as MCAP (`run.mcap`: the live Foxglove view's channels), streamed from the file; a
+/// run still recording (or cut by a crash) is served as far as it is written, which MCAP
+/// readers read without its summary.
+#[utoipa::path(get, path = "/api/runs/{id}/recording.mcap", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "open in Foxglove, or read with the `mcap` libraries", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 401, description = "no or unknown token", body = ErrorBody),
+        (status = 404, description = "no such run, or it was recorded without MCAP", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+async fn run_mcap(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let path = state
+        .runs
+        .mcap_path(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let file = tokio::fs::File::open(&path)
+        .await
+        .map_err(|_| ApiError::not_found(format!("run {id:?} has no MCAP recording")))?;
+    let len = file.metadata().await.map_err(ApiError::internal)?.len();
+    let body = Body::from_stream(file_body::first_bytes(file, len));
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.mcap\""),
+            ),
+            (header::CONTENT_LENGTH, len.to_string()),
+        ],
+        body,
+    )
+        .into_response())
 }
 
 /// A run as a rerun recording (`.rrd`).

@@ -49,6 +49,10 @@ pub struct ExperimentArgs {
     /// Also write every run as a rerun recording (one per run) into this `.rrd` file.
     #[arg(long, value_name = "FILE")]
     pub rerun_save: Option<PathBuf>,
+    /// Also write every run into this MCAP file, each run's channels under
+    /// `/<trajectory>/<controller>` (e.g. `/circle/nct-p1/trident/state`), on one time axis.
+    #[arg(long, value_name = "FILE")]
+    pub mcap: Option<PathBuf>,
 }
 
 /// One line of `summary.json`.
@@ -339,6 +343,15 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
                 .collect();
             draw_figures(&args.out, trajectory, &runs)?;
         }
+    }
+    if let Some(path) = &args.mcap {
+        let outline = trident_control::RobotModel::new(&robot).workspace_outline();
+        let runs: Vec<(&str, &str, &Run)> =
+            results.iter().map(|(t, c, run)| (*t, *c, run)).collect();
+        let bytes =
+            crate::telemetry::mcap_run::experiment_to_mcap(&robot, args.period_s, &outline, &runs)
+                .map_err(|e| CliError::Failure(anyhow::anyhow!("{e}")))?;
+        std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &args.rerun_save {
         write_rerun(path, &robot, &results)?;

@@ -16,7 +16,6 @@ use trident_control::{
 
 use super::{CliError, load_robot};
 use crate::identification::{IdentifyReport, JointReport, TrueFriction, report};
-use crate::run_row::read_rows_file;
 use trident_runtime::Mode;
 
 /// `trident identify`.
@@ -25,7 +24,7 @@ pub struct IdentifyArgs {
     /// Plant preset (ideal, frictionless, paper) or plant TOML file to run the excitation on.
     #[arg(long, default_value = "paper")]
     pub plant: String,
-    /// Fit recorded runs instead: a run's folder (with samples.csv) or the CSV itself; repeat
+    /// Fit recorded runs instead: a run's folder, its samples.csv or its run.mcap; repeat
     /// for several runs (e.g. the segments of a live identification).
     #[arg(long)]
     pub run: Vec<PathBuf>,
@@ -112,16 +111,29 @@ pub fn with_friction(description_toml: &str, fragment: &str) -> Result<String, S
     toml::to_string(&doc).map_err(|e| e.to_string())
 }
 
-/// A recorded run (its folder, or its `samples.csv`) as a recording; only cycles under
-/// control count (with torque off the torques say nothing about friction).
+/// A recorded run (its folder, its `samples.csv` or its `run.mcap`) as a recording; only
+/// cycles under control count (with torque off the torques say nothing about friction). A
+/// folder is read from its CSV, or from its MCAP file where it has no CSV.
 pub fn read_run_csv(path: &Path) -> Result<Recording, CliError> {
     let file = if path.is_dir() {
-        path.join("samples.csv")
+        let csv = path.join("samples.csv");
+        if csv.exists() {
+            csv
+        } else {
+            path.join("run.mcap")
+        }
     } else {
         path.to_path_buf()
     };
-    let rows =
-        read_rows_file(&file).map_err(|e| CliError::bad(format!("{}: {e}", file.display())))?;
+    let bad = |e: &dyn std::fmt::Display| CliError::bad(format!("{}: {e}", file.display()));
+    let bytes = std::fs::read(&file).map_err(|e| bad(&e))?;
+    let rows = if crate::telemetry::mcap_run::is_mcap(&bytes) {
+        crate::telemetry::mcap_run::read_states(&bytes, crate::telemetry::STATE_TOPIC)
+            .map_err(|e| bad(&e))?
+            .rows
+    } else {
+        crate::run_row::read_rows(&bytes).map_err(|e| bad(&e))?
+    };
     let mut recording = Recording::default();
     for r in rows.iter().filter(|r| {
         matches!(

@@ -70,6 +70,13 @@ pub struct RtCheckArgs {
     /// it costs the loop.
     #[arg(long, value_name = "TARGET")]
     pub rerun: Option<crate::viewer::RerunTarget>,
+    /// Run the live Foxglove view beside the loop on HOST:PORT (port 0 picks one, printed on
+    /// standard error), to see what it costs the loop.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
+    /// Run the recorder beside the loop, every circle a run (CSV and MCAP) into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
 }
 
 /// What `--json` prints.
@@ -91,6 +98,10 @@ pub struct RtCheckReport {
     pub realtime: RealtimeReport,
     /// The rerun sink beside the loop, when `--rerun` asked for one.
     pub rerun: Option<SinkReport>,
+    /// The Foxglove feed beside the loop, when `--foxglove` asked for one.
+    pub foxglove: Option<FoxgloveReport>,
+    /// The recorder beside the loop, when `--record` asked for one.
+    pub recorder: Option<RecorderReport>,
     /// `sim` or `ethercat`.
     pub drive: String,
     /// The bus's frame counters and exchange times (EtherCAT only).
@@ -110,6 +121,34 @@ pub struct SinkReport {
     pub batches: u64,
     /// Sink-thread time per logged cycle: columns built and handed to the SDK [µs].
     pub sink_us_per_cycle: f64,
+}
+
+/// What the Foxglove feed did during the check.
+#[derive(Debug, Serialize)]
+pub struct FoxgloveReport {
+    /// Where it listened.
+    pub addr: String,
+    /// Cycles sent to its clients.
+    pub cycles_sent: u64,
+    /// Cycles the ring overwrote before the feed read them.
+    pub cycles_dropped: u64,
+    /// Clients that connected.
+    pub connections: u64,
+    /// Feed-thread time per cycle sent: encoding and handing to the SDK [µs].
+    pub feed_us_per_cycle: f64,
+}
+
+/// What the recorder did during the check.
+#[derive(Debug, Serialize)]
+pub struct RecorderReport {
+    /// Runs recorded.
+    pub runs: usize,
+    /// Cycles written to MCAP files.
+    pub mcap_cycles: u64,
+    /// Recorder-thread time per MCAP cycle (not the fsync) [µs].
+    pub mcap_us_per_cycle: f64,
+    /// Write errors.
+    pub write_errors: u64,
 }
 
 /// Follow the events; count completed circles and latched faults.
@@ -222,12 +261,68 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     .map_err(CliError::bad)?;
     let mut events = handle.subscribe_events();
     let sink = start_sink(args, &handle)?;
+    let registry = std::sync::Arc::new(crate::recorder::Registry::default());
+    let recorder = match &args.record {
+        None => None,
+        Some(dir) => {
+            let index = std::sync::Arc::new(crate::recorder::RunIndex::load(dir));
+            let settings = crate::recorder::RecorderSettings {
+                flush_interval_s: crate::config::RecorderConfig::default().flush_interval_s,
+                configuration: serde_json::json!({"rt_check": true}),
+                events: None,
+                min_free_bytes: 0,
+                max_runs: 0,
+                mcap: Some(crate::recorder::McapContext {
+                    robot: robot.clone(),
+                    period_s: handle.config().period_s,
+                    outline_m: handle.workspace_outline().to_vec(),
+                }),
+            };
+            Some((
+                index.clone(),
+                crate::recorder::Recorder::spawn(
+                    handle.subscribe(),
+                    Some(handle.subscribe_events()),
+                    settings,
+                    registry.clone(),
+                    index,
+                )
+                .map_err(|e| CliError::bad(format!("--record {}: {e}", dir.display())))?,
+            ))
+        }
+    };
+    let foxglove_readers = args
+        .foxglove
+        .as_ref()
+        .map(|_| crate::foxglove::FeedReaders::new(&handle));
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     let realtime = runtime.realtime().clone();
     if !args.json {
         println!("loop thread: {realtime}");
     }
+    // The Foxglove server's tasks on a small runtime of their own (as the server's would be).
+    let work = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let foxglove = match (&args.foxglove, foxglove_readers) {
+        (Some(listen), Some(readers)) => {
+            let feed = crate::foxglove::FoxgloveFeed::start(
+                listen,
+                crate::config::FoxgloveConfig::default().backlog_messages,
+                work.handle(),
+                readers,
+                &handle,
+                &robot,
+                registry.clone(),
+            )
+            .map_err(|e| CliError::bad(e.to_string()))?;
+            eprintln!("foxglove: ws://{}", feed.local_addr());
+            Some(feed)
+        }
+        _ => None,
+    };
     let started = Instant::now();
     let total = Duration::from_secs_f64(args.seconds);
     let failure = |e: runtime::CommandError| CliError::Failure(anyhow::anyhow!("{e}"));
@@ -273,6 +368,32 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let seconds = started.elapsed().as_secs_f64();
     let stats: StatsSnapshot = runtime.shutdown();
     scan_events(&mut events, &mut circles, &mut faults);
+    let foxglove = foxglove.map(|feed| {
+        let s = feed.stats();
+        let addr = feed.local_addr().to_string();
+        feed.finish();
+        let sent = s.cycles_sent.load(Ordering::Relaxed);
+        FoxgloveReport {
+            addr,
+            cycles_sent: sent,
+            cycles_dropped: s.cycles_dropped.load(Ordering::Relaxed),
+            connections: s.connections.load(Ordering::Relaxed),
+            feed_us_per_cycle: s.send_ns.load(Ordering::Relaxed) as f64 * 1e-3 / sent.max(1) as f64,
+        }
+    });
+    work.shutdown_timeout(Duration::from_secs(1));
+    let recorder = recorder.map(|(index, recorder)| {
+        let h = recorder.health();
+        recorder.finish();
+        let cycles = h.mcap_cycles.load(Ordering::Relaxed);
+        RecorderReport {
+            runs: index.list().len(),
+            mcap_cycles: cycles,
+            mcap_us_per_cycle: h.mcap_write_ns.load(Ordering::Relaxed) as f64 * 1e-3
+                / cycles.max(1) as f64,
+            write_errors: h.write_errors.load(Ordering::Relaxed),
+        }
+    });
     let rerun = sink.map(|(target, sink)| {
         let s = sink.stats();
         sink.finish();
@@ -294,6 +415,8 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         faults,
         realtime,
         rerun,
+        foxglove,
+        recorder,
         drive: handle.drive_info().kind.to_string(),
         bus: handle
             .drive_monitor()
@@ -358,6 +481,18 @@ fn print_table(r: &RtCheckReport) {
         println!(
             "rerun {}: {} cycles logged, {} dropped, {} batches, {:.2} µs per cycle on the sink thread",
             s.target, s.cycles_logged, s.cycles_dropped, s.batches, s.sink_us_per_cycle
+        );
+    }
+    if let Some(f) = &r.foxglove {
+        println!(
+            "foxglove ws://{}: {} cycles sent, {} dropped, {} clients, {:.2} µs per cycle on the feed thread",
+            f.addr, f.cycles_sent, f.cycles_dropped, f.connections, f.feed_us_per_cycle
+        );
+    }
+    if let Some(r) = &r.recorder {
+        println!(
+            "recorder: {} runs, {} MCAP cycles, {:.2} µs per cycle on the recorder thread (MCAP), {} write errors",
+            r.runs, r.mcap_cycles, r.mcap_us_per_cycle, r.write_errors
         );
     }
     if matches!(r.realtime.fifo, Grant::Refused(_)) {

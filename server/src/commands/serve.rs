@@ -21,7 +21,8 @@ use crate::api::access::{LeaseBook, RateLimiter, Tokens, generate_token};
 use crate::api::tls::{self, Tls};
 use crate::api::{self, ApiCounters, AppState, connections};
 use crate::config::ServerConfig;
-use crate::recorder::{Recorder, RecorderSettings, Registry, RunIndex};
+use crate::foxglove::{FeedReaders, FoxgloveFeed};
+use crate::recorder::{McapContext, Recorder, RecorderSettings, Registry, RunIndex};
 use crate::viewer::RerunTarget;
 use crate::viewer::sink::RerunSink;
 use trident_runtime::{self as runtime, Command, Mode, MonotonicClock, Runtime};
@@ -60,6 +61,10 @@ pub struct ServeArgs {
     /// [default: off, `[rerun] target`].
     #[arg(long, value_name = "TARGET")]
     pub rerun: Option<crate::viewer::RerunTarget>,
+    /// The live Foxglove view: HOST:PORT of its WebSocket server (port 0 picks one), or off
+    /// [default: 127.0.0.1:8765, `[foxglove] listen`].
+    #[arg(long, value_name = "HOST:PORT|off")]
+    pub foxglove: Option<String>,
     /// PEM certificate chain: serve HTTPS and WSS (with --tls-key).
     #[arg(long, value_name = "FILE", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -107,6 +112,14 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
     }
     if let Some(t) = &args.rerun {
         config.rerun.target = t.clone();
+    }
+    match args.foxglove.as_deref() {
+        Some("off") => config.foxglove.off = true,
+        Some(listen) => {
+            config.foxglove.listen = listen.to_string();
+            config.foxglove.off = false;
+        }
+        None => {}
     }
     args.drive.apply(&mut config.drive);
     if args.no_realtime {
@@ -267,6 +280,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         .insert(1, gains);
     let recorder = Recorder::spawn(
         handle.subscribe(),
+        Some(handle.subscribe_events()),
         RecorderSettings {
             flush_interval_s: config.recorder.flush_interval_s,
             configuration: serde_json::to_value(&config)
@@ -279,12 +293,19 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             events: Some(events.clone()),
             min_free_bytes: config.recorder.min_free_bytes,
             max_runs: config.recorder.max_runs,
+            mcap: config.recorder.mcap.then(|| McapContext {
+                robot: robot.clone(),
+                period_s: handle.config().period_s,
+                outline_m: handle.workspace_outline().to_vec(),
+            }),
         },
         registry.clone(),
         runs.clone(),
     )
     .map_err(|e| CliError::bad(format!("runs directory {}: {e}", config.runs_dir.display())))?;
     let viewer = start_viewer(&config, &handle, &registry)?;
+    // Made before the loop starts, so the Foxglove feed sees its first cycle.
+    let foxglove_readers = (!config.foxglove.off).then(|| FeedReaders::new(&handle));
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     // The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
@@ -304,6 +325,24 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             );
         })
         .build()?;
+    // The Foxglove view is an aid, not a condition of control: a server that cannot listen
+    // says so and runs without it.
+    let foxglove = foxglove_readers.and_then(|readers| {
+        FoxgloveFeed::start(
+            &config.foxglove.listen,
+            config.foxglove.backlog_messages,
+            tokio_runtime.handle(),
+            readers,
+            &handle,
+            &robot,
+            registry.clone(),
+        )
+        .map_err(
+            |e| tracing::error!(target: "trident::foxglove", "{e}; the live Foxglove view is off"),
+        )
+        .ok()
+    });
+    let foxglove_stats = foxglove.as_ref().map(|f| f.stats());
     let served = tokio_runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(&config.listen)
             .await
@@ -352,6 +391,17 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         if config.rerun.target != RerunTarget::Off {
             say!("  rerun: {} (every cycle)", config.rerun.target);
         }
+        match &foxglove {
+            Some(f) => say!(
+                "  foxglove: ws://{} (every cycle; read-only, no authentication: keep it on loopback)",
+                f.local_addr()
+            ),
+            None if config.foxglove.off => {}
+            None => say!(
+                "  foxglove: off (cannot listen on {})",
+                config.foxglove.listen
+            ),
+        }
         say!(
             "  try: curl -H 'Authorization: Bearer {}' {scheme}://{addr}/api/state",
             if viewer_generated {
@@ -379,6 +429,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             shutdown: shutdown_rx,
             snapshots: Default::default(),
             viewer: viewer.as_ref().map(|v| v.stats()),
+            foxglove: foxglove_stats,
             identification: Default::default(),
             alarms: Default::default(),
             jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
@@ -396,8 +447,11 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         api::run(listener, state, shutdown).await?;
         Ok::<(), CliError>(())
     });
-    tokio_runtime.shutdown_timeout(Duration::from_secs(2));
     stop_robot(&handle);
+    if let Some(f) = foxglove {
+        f.finish();
+    }
+    tokio_runtime.shutdown_timeout(Duration::from_secs(2));
     // Let the recorder see the last samples before it finishes.
     std::thread::sleep(Duration::from_millis(50));
     recorder.finish();

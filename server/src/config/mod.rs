@@ -138,6 +138,8 @@ pub struct RecorderConfig {
     /// Recorded runs kept: when a run ends beyond this many, the oldest are deleted (0: keep
     /// every run).
     pub max_runs: usize,
+    /// Also record each run as `run.mcap` (the live Foxglove view's channels).
+    pub mcap: bool,
 }
 
 impl Default for RecorderConfig {
@@ -147,6 +149,7 @@ impl Default for RecorderConfig {
             min_free_bytes: 64 << 20,
             allow_unrecorded: false,
             max_runs: 0,
+            mcap: true,
         }
     }
 }
@@ -181,6 +184,30 @@ impl Default for RerunConfig {
     }
 }
 
+/// The live Foxglove view (`--foxglove` on the command line overrides `listen` and `off`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FoxgloveConfig {
+    /// HOST:PORT of the Foxglove WebSocket server (port 0 picks a free one). The protocol has
+    /// no authentication: keep it on loopback and reach it over SSH (see the README).
+    pub listen: String,
+    /// No Foxglove server at all.
+    pub off: bool,
+    /// Each client's queue [messages] (two per cycle): beyond it, that client's oldest
+    /// messages are dropped (1024 holds about 1 s at 2 ms).
+    pub backlog_messages: usize,
+}
+
+impl Default for FoxgloveConfig {
+    fn default() -> Self {
+        Self {
+            listen: "127.0.0.1:8765".into(),
+            off: false,
+            backlog_messages: 1024,
+        }
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -209,6 +236,8 @@ pub struct ServerConfig {
     pub recorder: RecorderConfig,
     /// The rerun sink.
     pub rerun: RerunConfig,
+    /// The live Foxglove view.
+    pub foxglove: FoxgloveConfig,
     /// The drive: the simulated robot or EtherCAT servo drives.
     pub drive: trident_ethercat::DriveConfig,
 }
@@ -228,6 +257,7 @@ impl Default for ServerConfig {
             lease: LeaseConfig::default(),
             recorder: RecorderConfig::default(),
             rerun: RerunConfig::default(),
+            foxglove: FoxgloveConfig::default(),
             drive: trident_ethercat::DriveConfig::default(),
         }
     }
@@ -446,6 +476,22 @@ impl ServerConfig {
         positive("rerun.retry_interval_s", self.rerun.retry_interval_s)?;
         if self.rerun.target != RerunTarget::Off && !RERUN_AVAILABLE {
             return Err(invalid("rerun.target", RERUN_UNAVAILABLE));
+        }
+        if !self.foxglove.off {
+            let resolves = std::net::ToSocketAddrs::to_socket_addrs(self.foxglove.listen.as_str())
+                .is_ok_and(|mut addrs| addrs.next().is_some());
+            if !resolves {
+                return Err(invalid(
+                    "foxglove.listen",
+                    format!("must be HOST:PORT, got {:?}", self.foxglove.listen),
+                ));
+            }
+        }
+        if !(16..=1 << 20).contains(&self.foxglove.backlog_messages) {
+            return Err(invalid(
+                "foxglove.backlog_messages",
+                "must be between 16 and 1048576",
+            ));
         }
         Ok(())
     }

@@ -20,8 +20,6 @@ use rerun::datatypes::Rgba32;
 use rerun::{LineStrips2D, Points2D, RecordingStream, RecordingStreamError, SeriesLines, TextLog};
 use trident_control::Mechanism;
 
-use trident_runtime::Mode;
-
 /// The sequence timeline: the loop's cycle number.
 pub const CYCLE_TIMELINE: &str = "cycle";
 /// The duration timeline: control time since the loop started.
@@ -171,24 +169,7 @@ pub fn log_path(rec: &RecordingStream, points_m: &[[f64; 2]]) -> Result<(), Reco
     )
 }
 
-/// The text of a gains change.
-pub fn gains_text(version: u64, gains: &trident_control::ControllerGains) -> String {
-    format!(
-        "gains v{version}: {}",
-        serde_json::to_string(gains).unwrap_or_default()
-    )
-}
-
-/// How serious an event is, for the text log's level.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Level {
-    /// Normal operation.
-    Info,
-    /// Needs attention (e-stop).
-    Warn,
-    /// A fault.
-    Error,
-}
+pub use crate::telemetry::{Level, gains_text, mode_level};
 
 /// Log one event's text at the current cycle.
 pub fn log_event(
@@ -202,13 +183,4 @@ pub fn log_event(
         Level::Error => rerun::TextLogLevel::ERROR,
     };
     rec.log(EVENTS, &TextLog::new(text).with_level(level))
-}
-
-/// The level a mode change deserves.
-pub fn mode_level(to: Mode) -> Level {
-    match to {
-        Mode::Fault => Level::Error,
-        Mode::EStop => Level::Warn,
-        _ => Level::Info,
-    }
 }

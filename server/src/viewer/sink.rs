@@ -19,13 +19,11 @@ use rerun::{RecordingStream, RecordingStreamBuilder};
 use trident_control::Mechanism;
 
 use super::cycles::{CycleBatch, CycleRow};
-use super::entities::{self, Level};
+use super::entities;
 use super::{RerunTarget, SinkStats, ViewerError};
 use crate::config::RerunConfig;
 use crate::recorder::Registry;
-use trident_runtime::{
-    Event, EventKind, FaultKind, ReadOutcome, RingReader, RuntimeHandle, Sample,
-};
+use trident_runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
 
 /// Shares one gRPC sink between the recording (which sends through it) and the sink thread
 /// (which watches its connection state).
@@ -208,51 +206,14 @@ impl Worker {
     }
 
     fn event(&mut self, e: &Event, sending: bool) {
-        let (level, text) = match e.kind {
-            EventKind::None => return,
-            EventKind::ModeChanged { from, to } => (
-                entities::mode_level(to),
-                format!("mode {} → {}", from.name(), to.name()),
-            ),
-            EventKind::Fault {
-                kind,
-                controlled_stop,
-                detail,
-            } => (
-                Level::Error,
-                format!(
-                    "fault {}: {}; {}",
-                    kind.name(),
-                    kind.describe_detail(detail),
-                    FaultKind::reaction_text(controlled_stop)
-                ),
-            ),
-            EventKind::GainsChanged { version, kind } => {
-                let gains = self
-                    .registry
-                    .gains
-                    .lock()
-                    .ok()
-                    .and_then(|g| g.get(&version).copied());
-                let text = gains.map_or_else(
-                    || format!("gains v{version}: {}", kind.name()),
-                    |g| entities::gains_text(version, &g),
-                );
-                (Level::Info, text)
-            }
-            EventKind::TrajectoryLoaded {
-                version,
-                duration_s,
-            } => {
-                self.pending_path = Some((version, e.seq, e.time_s, Instant::now()));
-                (
-                    Level::Info,
-                    format!("trajectory v{version} loaded ({duration_s:.3} s with its approach)"),
-                )
-            }
-            EventKind::TrajectoryDone { version } => {
-                (Level::Info, format!("trajectory v{version} done"))
-            }
+        if let EventKind::TrajectoryLoaded { version, .. } = e.kind {
+            self.pending_path = Some((version, e.seq, e.time_s, Instant::now()));
+        }
+        let registry = &self.registry;
+        let Some((level, text)) = crate::telemetry::event_text(e, |v| {
+            registry.gains.lock().ok().and_then(|g| g.get(&v).copied())
+        }) else {
+            return;
         };
         if !sending {
             return;

@@ -827,6 +827,7 @@ fn long_commands_show_progress_on_a_terminal_and_nothing_when_piped() {
 }
 
 mod ethercat;
+mod foxglove;
 mod hardening;
 
 mod serve {
@@ -934,7 +935,7 @@ mod serve {
             .and_then(|n| n.parse().ok())
             .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
         assert!(generated >= 1000, "only {generated} cases:\n{report}");
-        assert!(report.contains("26 selected / 26 total"), "{report}");
+        assert!(report.contains("27 selected / 27 total"), "{report}");
         // The server survived and the loop never faulted.
         let (status, _) = server.http("GET", "/healthz", None, None);
         assert_eq!(status, 200);

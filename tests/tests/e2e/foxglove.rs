@@ -1,0 +1,280 @@
+//! Foxglove and MCAP (issue 17), checked with independent implementations: the protocol's own
+//! TypeScript client (`@foxglove/ws-protocol`) against the live server, and the PyPI `mcap`
+//! libraries against the recorded files.
+
+use std::time::Duration;
+
+use trident_tests::{
+    OPERATOR_TOKEN, ServerProcess, foxglove_watch, foxglove_watch_result, read_mcap,
+};
+
+use crate::serve::{
+    LONG_CIRCLE, PAPER_CIRCLE, json, metric, run_id, start_circle, wait_for_complete_run,
+};
+
+fn topics(client: &serde_json::Value) -> Vec<(String, String, String, String)> {
+    let mut t: Vec<_> = client["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let s = |k: &str| c[k].as_str().unwrap_or_default().to_string();
+            (
+                s("topic"),
+                s("encoding"),
+                s("schemaName"),
+                s("schemaEncoding"),
+            )
+        })
+        .collect();
+    t.sort();
+    t
+}
+
+fn events(client: &serde_json::Value) -> Vec<String> {
+    client["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["message"].as_str().unwrap_or_default().to_string())
+        .collect()
+}
+
+/// Two Foxglove clients on a live server over the paper circle: the protocol and channels
+/// advertised, every cycle of `/trident/state` to the client that reads (no sequence number
+/// missing), the scene, the events of start and done, the robot on subscribing; the second
+/// client stops reading and neither slows the first nor the loop. Then the run's MCAP file
+/// read with the PyPI `mcap` libraries equals its CSV row for row.
+#[test]
+fn foxglove_clients_get_every_cycle_and_the_run_reads_back_from_mcap() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(dir.path());
+    let watch = foxglove_watch(server.foxglove_addr(), 9.0, 2, true);
+    // Let the clients connect and subscribe before the motion starts.
+    std::thread::sleep(Duration::from_millis(1500));
+    start_circle(&server, PAPER_CIRCLE);
+    let manifest = wait_for_complete_run(&server, Duration::from_secs(30));
+    let clients = foxglove_watch_result(watch);
+    let (reader, stalled) = (&clients[0], &clients[1]);
+    eprintln!(
+        "foxglove: reader {} states (latency {}), stalled {} states",
+        reader["state"]["count"], reader["latency_ms"], stalled["state"]["count"]
+    );
+
+    assert_eq!(reader["protocol"], "foxglove.sdk.v1", "{reader}");
+    assert!(reader["errors"].as_array().unwrap().is_empty(), "{reader}");
+    // Read-only: no capability advertised (no publishing, parameters or services).
+    assert_eq!(
+        reader["server"]["capabilities"],
+        serde_json::json!([]),
+        "{reader}"
+    );
+    let expected = vec![
+        (
+            "/trident/events".into(),
+            "protobuf".into(),
+            "foxglove.Log".into(),
+            "protobuf".into(),
+        ),
+        (
+            "/trident/robot".into(),
+            "json".into(),
+            "trident.Robot".into(),
+            "jsonschema".into(),
+        ),
+        (
+            "/trident/scene".into(),
+            "protobuf".into(),
+            "foxglove.SceneUpdate".into(),
+            "protobuf".into(),
+        ),
+        (
+            "/trident/state".into(),
+            "json".into(),
+            "trident.State".into(),
+            "jsonschema".into(),
+        ),
+    ];
+    assert_eq!(topics(reader), expected);
+
+    // Every cycle from the first the reader got to the last, none missing, the run among them.
+    let state = &reader["state"];
+    assert_eq!(state["gaps"], 0, "{state}");
+    let (first, last) = (
+        state["first"].as_u64().unwrap(),
+        state["last"].as_u64().unwrap(),
+    );
+    assert_eq!(state["count"].as_u64().unwrap(), last - first + 1);
+    let (run_first, run_last) = (
+        manifest["first_seq"].as_u64().unwrap(),
+        manifest["last_seq"].as_u64().unwrap(),
+    );
+    assert!(
+        first < run_first && run_last < last,
+        "{state} vs {manifest}"
+    );
+    assert!(
+        state["modes"]["running"].as_u64().unwrap() >= manifest["samples"].as_u64().unwrap() - 10
+    );
+
+    // The scene, the robot, the events.
+    let scene = &reader["scene"];
+    assert_eq!(scene["chains"]["lines"], 3, "{scene}");
+    assert_eq!(scene["chains"]["frame"], "trident", "{scene}");
+    for id in ["reference", "layout", "path"] {
+        assert!(scene[id].is_object(), "no {id} entity: {scene}");
+    }
+    assert!(
+        reader["robot"]["description"]["chain"].is_array(),
+        "{}",
+        reader["robot"]
+    );
+    assert!(reader["robot"]["period_s"].as_f64().unwrap() > 0.0);
+    let texts = events(reader);
+    assert!(texts.iter().any(|t| t.contains("→ running")), "{texts:?}");
+    assert!(texts.iter().any(|t| t.contains("loaded")), "{texts:?}");
+    assert!(texts.iter().any(|t| t.ends_with("done")), "{texts:?}");
+
+    // The stalled client got its subscriptions, then fell behind; the reader and the loop did
+    // not notice (the run above is whole and complete).
+    assert_eq!(topics(stalled), expected);
+    assert!(
+        stalled["state"]["count"].as_u64().unwrap() < state["count"].as_u64().unwrap(),
+        "{}",
+        stalled["state"]
+    );
+    assert_eq!(manifest["dropped_samples"], 0, "{manifest}");
+    assert!(
+        metric(&server, "trident_foxglove_cycles_sent_total") >= state["count"].as_f64().unwrap()
+    );
+    assert_eq!(
+        metric(&server, "trident_foxglove_cycles_dropped_total"),
+        0.0
+    );
+    assert_eq!(metric(&server, "trident_foxglove_connections_total"), 2.0);
+
+    // The MCAP file, from the API, read back with the mcap libraries.
+    let id = run_id(&manifest);
+    let (status, bytes) =
+        server.http_bytes("GET", &format!("/api/runs/{id}/recording.mcap"), None, None);
+    assert_eq!(status, 200);
+    let file = dir.path().join("run.mcap");
+    std::fs::write(&file, &bytes).unwrap();
+    let run_dir = server.runs_dir.join(&id);
+    assert_eq!(bytes, std::fs::read(run_dir.join("run.mcap")).unwrap());
+    let read = read_mcap(&file, Some(&run_dir.join("samples.csv")));
+    assert_eq!(read["summary"], true, "{read}");
+    assert!(read["cut_short"].is_null(), "{read}");
+    let samples = manifest["samples"].as_u64().unwrap();
+    for topic in ["/trident/state", "/trident/scene"] {
+        let counts = &read["summary_channel_counts"][topic];
+        assert!(counts.as_u64().unwrap() >= samples, "{topic}: {read}");
+    }
+    assert_eq!(read["channels"]["/trident/state"]["count"], samples);
+    assert_eq!(
+        read["channels"]["/trident/state"]["schema"],
+        "trident.State"
+    );
+    assert_eq!(
+        read["channels"]["/trident/scene"]["schema"],
+        "foxglove.SceneUpdate"
+    );
+    assert_eq!(read["state"]["gaps"], 0);
+    assert_eq!(read["state"]["first"], manifest["first_seq"]);
+    assert_eq!(read["state"]["last"], manifest["last_seq"]);
+    let csv = &read["csv"];
+    assert_eq!(csv["rows"], samples, "{csv}");
+    assert_eq!(csv["compared"], samples, "{csv}");
+    assert_eq!(csv["mismatches"], 0, "{csv}");
+    // Events decoded alike by the schema in the file and by the official package.
+    assert_eq!(read["events"], read["events_official"]);
+    let texts: Vec<&str> = read["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_str())
+        .collect();
+    assert!(texts.iter().any(|t| t.ends_with("done")), "{texts:?}");
+    let entities = read["scene_entities"].to_string();
+    for id in ["chains", "reference", "layout", "path"] {
+        assert!(entities.contains(id), "{entities}");
+    }
+    // The manifest as metadata (at the start and closed), the robot and configuration attached
+    // (without tokens).
+    assert_eq!(
+        read["metadata"]["run"]["id"],
+        id.as_str(),
+        "{}",
+        read["metadata"]
+    );
+    assert_eq!(read["metadata"]["manifest"]["status"], "complete");
+    assert_eq!(read["metadata"]["manifest"]["samples"], samples.to_string());
+    let attachments = read["attachments"].as_array().unwrap();
+    let names: Vec<&str> = attachments
+        .iter()
+        .filter_map(|a| a["name"].as_str())
+        .collect();
+    assert_eq!(names, ["robot.toml", "configuration.json"]);
+    assert!(
+        attachments[0]["text"]
+            .as_str()
+            .unwrap()
+            .contains("[[chain]]")
+    );
+    assert!(
+        !attachments[1]["text"]
+            .as_str()
+            .unwrap()
+            .contains(OPERATOR_TOKEN)
+    );
+
+    // `identify --run` reads the MCAP file like the CSV.
+    let from_csv = trident_tests::trident(
+        dir.path(),
+        &[
+            "identify",
+            "--json",
+            "--run",
+            run_dir.join("samples.csv").to_str().unwrap(),
+        ],
+    );
+    let from_mcap = trident_tests::trident(
+        dir.path(),
+        &["identify", "--json", "--run", file.to_str().unwrap()],
+    );
+    assert_eq!(from_csv.stdout, from_mcap.stdout, "{}", from_mcap.stderr);
+}
+
+/// SIGKILL mid-run: the MCAP file reads without its summary, whole chunks only, with every
+/// cycle up to at most a flush interval (100 ms, 50 cycles at 2 ms) before the kill.
+#[test]
+fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut server = ServerProcess::start(dir.path());
+    start_circle(&server, LONG_CIRCLE);
+    std::thread::sleep(Duration::from_millis(1800));
+    let (_, body) = server.http("GET", "/api/state", None, None);
+    let seq_at_kill = json(&body)["seq"].as_u64().unwrap();
+    server.signal("KILL");
+    let _ = server.child.wait();
+    let run = std::fs::read_dir(&server.runs_dir)
+        .unwrap()
+        .flatten()
+        .next()
+        .unwrap()
+        .path();
+    let read = read_mcap(&run.join("run.mcap"), Some(&run.join("samples.csv")));
+    assert_eq!(
+        read["summary"], false,
+        "killed before it could close: {read}"
+    );
+    assert_eq!(read["state"]["gaps"], 0, "{read}");
+    let last = read["state"]["last"].as_u64().unwrap();
+    let lost = seq_at_kill.saturating_sub(last);
+    eprintln!("SIGKILL at cycle {seq_at_kill}: the MCAP file ends at {last}, {lost} cycles lost");
+    // Asserted far above what a stalled VM adds (`scripts/kill-trials` prints the spread).
+    assert!(lost <= 250, "{lost} cycles lost (chunks closed every 50)");
+    assert_eq!(read["csv"]["mismatches"], 0, "{}", read["csv"]);
+    assert_eq!(read["metadata"]["run"]["status"], "recording");
+    assert!(read["metadata"].get("manifest").is_none());
+}
