@@ -29,7 +29,7 @@ use trident_control::RobotDescription;
 use crate::recorder::Registry;
 use crate::run_row::RunRow;
 use crate::telemetry::{self, scene::SceneBuilder, state};
-use trident_runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
+use trident_runtime::{Event, ReadOutcome, RingReader, RuntimeHandle, Sample};
 
 /// What the feed has done, readable from any thread (for `/metrics` and the tests).
 #[derive(Debug, Default)]
@@ -181,9 +181,8 @@ struct Worker {
     scene: SceneBuilder,
     /// Unix time of control time 0 [ns], fixed by the first sample sent.
     anchor_ns: Option<u64>,
-    /// A trajectory whose load event came before the API registered its request: version and
-    /// when first seen.
-    pending_path: Option<(u64, Instant)>,
+    /// The trajectory whose path the scene shows (0: none yet).
+    path_version: u64,
     buf: Vec<u8>,
 }
 
@@ -197,13 +196,8 @@ impl Worker {
     }
 
     fn event(&mut self, e: &Event) {
-        if let EventKind::TrajectoryLoaded { version, .. } = e.kind {
-            self.pending_path = Some((version, Instant::now()));
-        }
         let registry = &self.registry;
-        let Some((level, text)) = telemetry::event_text(e, |v| {
-            registry.gains.lock().ok().and_then(|g| g.get(&v).copied())
-        }) else {
+        let Some((level, text)) = telemetry::event_text(e, |v| registry.gains_of(v)) else {
             return;
         };
         let log_time = telemetry::log_time_ns(self.anchor(e.time_s), e.time_s);
@@ -219,31 +213,29 @@ impl Worker {
         }
     }
 
-    /// Send the path of a newly loaded trajectory once the API has registered it (given up
-    /// after a few seconds: a trajectory loaded by other means has no registered request).
-    fn resolve_path(&mut self) {
-        let Some((version, seen)) = self.pending_path else {
+    /// Send the path of the trajectory a cycle uses when it is new, and keep it for clients
+    /// that subscribe later.
+    fn path(&mut self, trajectory_version: u64) {
+        let Some(points) = self
+            .registry
+            .new_path(&mut self.path_version, trajectory_version)
+        else {
             return;
         };
-        if let Some(points) = self.registry.path_points(version, 400) {
-            let now = telemetry::unix_now_ns();
-            self.buf.clear();
-            if SceneBuilder::path(&points, now)
-                .encode(&mut self.buf)
-                .is_ok()
-            {
-                self.channels.scene.log(&self.buf);
-                if let Ok(mut p) = self.latched.path.lock() {
-                    *p = Some(self.buf.clone());
-                }
+        self.buf.clear();
+        if SceneBuilder::path(&points, telemetry::unix_now_ns())
+            .encode(&mut self.buf)
+            .is_ok()
+        {
+            self.channels.scene.log(&self.buf);
+            if let Ok(mut p) = self.latched.path.lock() {
+                *p = Some(self.buf.clone());
             }
-            self.pending_path = None;
-        } else if seen.elapsed() > Duration::from_secs(5) {
-            self.pending_path = None;
         }
     }
 
     fn cycle(&mut self, s: &Sample) {
+        self.path(s.trajectory_version);
         let state_wanted = self.channels.state.has_sinks();
         let scene_wanted = self.channels.scene.has_sinks();
         if !(state_wanted || scene_wanted) {
@@ -289,7 +281,6 @@ impl Worker {
             while readers.events.next(&mut event) == ReadOutcome::Record {
                 self.event(&event);
             }
-            self.resolve_path();
             while readers.samples.next(&mut sample) == ReadOutcome::Record {
                 self.cycle(&sample);
             }
@@ -367,7 +358,7 @@ impl FoxgloveFeed {
             stats: stats.clone(),
             scene,
             anchor_ns: None,
-            pending_path: None,
+            path_version: 0,
             buf: Vec::with_capacity(2048),
         };
         let stop = Arc::new(AtomicBool::new(false));

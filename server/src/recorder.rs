@@ -98,6 +98,23 @@ impl Registry {
             .clone();
         Some(motion_points(&planned, n))
     }
+
+    /// Gains `version`, if known.
+    pub fn gains_of(&self, version: u64) -> Option<ControllerGains> {
+        self.gains.lock().ok()?.get(&version).copied()
+    }
+
+    /// The path of trajectory `version` (400 segments) when it is not `shown` (the version
+    /// whose path a view shows now) and is registered; `shown` becomes it. A trajectory the
+    /// API has not registered yet (the loop answers first) is found on a later call.
+    pub fn new_path(&self, shown: &mut u64, version: u64) -> Option<Vec<[f64; 2]>> {
+        if version == 0 || version == *shown {
+            return None;
+        }
+        let points = self.path_points(version, 400)?;
+        *shown = version;
+        Some(points)
+    }
 }
 
 /// `n + 1` points evenly in time along approach and path.
@@ -308,20 +325,15 @@ impl OpenMcap {
 
     fn cycle(&mut self, row: &RunRow, registry: &Registry) -> Result<(), mcap_run::McapError> {
         let log_time = telemetry::log_time_ns(self.anchor_ns, row.t);
-        if row.trajectory_version != self.path_version
-            && let Some(points) = registry.path_points(row.trajectory_version, 400)
-        {
+        if let Some(points) = registry.new_path(&mut self.path_version, row.trajectory_version) {
             let update = telemetry::scene::SceneBuilder::path(&points, log_time);
             self.file.scene(&mut self.channels, &update, log_time)?;
-            self.path_version = row.trajectory_version;
         }
         self.file.cycle(&mut self.channels, row, log_time)
     }
 
     fn event(&mut self, e: &Event, registry: &Registry) -> Result<(), mcap_run::McapError> {
-        let Some((level, text)) = telemetry::event_text(e, |v| {
-            registry.gains.lock().ok().and_then(|g| g.get(&v).copied())
-        }) else {
+        let Some((level, text)) = telemetry::event_text(e, |v| registry.gains_of(v)) else {
             return Ok(());
         };
         let log_time = telemetry::log_time_ns(self.anchor_ns, e.time_s);
@@ -888,7 +900,7 @@ impl Writer {
     /// CSV goes on.
     fn mcap_failed(&mut self, id: &str, why: &str) {
         RecorderHealth::count(&self.health.write_errors, 1);
-        let message = format!("run {id} is no longer being recorded as MCAP: {why}");
+        let message = format!("run {id}: its MCAP file was given up ({why}); the CSV goes on");
         tracing::error!(target: "trident::recorder", run = %id, "{message}");
         self.health.raise(message.clone());
         self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
@@ -922,6 +934,11 @@ impl Writer {
         run.abandoned.store(true, Ordering::Relaxed);
         run.failure = Some(why.clone());
         run.manifest.failure = Some(why.clone());
+        // The run failed as a whole: its MCAP file stops where it is too (its whole chunks
+        // read), under the run's one alarm.
+        if run.mcap.take().is_some() {
+            run.manifest.mcap_failure = Some(why.clone());
+        }
         self.index.put(&run.manifest);
         // The samples from here on are not written.
         let unwritten = run.seen - run.manifest.samples;

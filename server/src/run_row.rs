@@ -196,6 +196,44 @@ impl RunRow {
         }
     }
 
+    /// Cycle `seq` of an offline experiment (`trident experiment`): the plant's true position,
+    /// the joint angles that put the chains there, running, versions 1, no timing.
+    pub fn from_experiment(
+        seq: u64,
+        s: &trident_control::experiment::RunSample,
+        joint_angles_rad: Vector3<f64>,
+    ) -> Self {
+        Self {
+            seq,
+            t: s.t_s,
+            mode: Mode::Running,
+            xd: s.reference.position_m.x,
+            yd: s.reference.position_m.y,
+            x: s.position_m.x,
+            y: s.position_m.y,
+            ex: s.error_m.x,
+            ey: s.error_m.y,
+            tau1: s.torque_nm[0],
+            tau2: s.torque_nm[1],
+            tau3: s.torque_nm[2],
+            lyapunov: s.control.lyapunov,
+            gains_version: 1,
+            trajectory_version: 1,
+            vxd: s.reference.velocity_m_s.x,
+            vyd: s.reference.velocity_m_s.y,
+            axd: s.reference.acceleration_m_s2.x,
+            ayd: s.reference.acceleration_m_s2.y,
+            vx: s.velocity_m_s.x,
+            vy: s.velocity_m_s.y,
+            qa1: joint_angles_rad[0],
+            qa2: joint_angles_rad[1],
+            qa3: joint_angles_rad[2],
+            fault: FaultKind::None,
+            flags: 0,
+            period_error_us: 0.0,
+        }
+    }
+
     /// The header line, with its newline.
     pub fn header_line() -> String {
         let mut line = COLUMNS.join(",");

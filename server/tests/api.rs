@@ -115,7 +115,6 @@ fn server_with_tokens(
         tokens: Tokens {
             operator: operator_token.into(),
             viewer: VIEWER.into(),
-            foxglove: None,
         },
         lease: Mutex::new(LeaseBook::default()),
         registry,
@@ -123,6 +122,7 @@ fn server_with_tokens(
         counters: ApiCounters::default(),
         events,
         faults: Some(faults),
+        foxglove: None,
         realtime: None,
         shutdown: shutdown_rx,
         snapshots,
@@ -1283,7 +1283,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 26] = [
+const OPERATIONS: [(&str, &str); 27] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),

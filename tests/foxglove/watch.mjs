@@ -5,7 +5,8 @@
 //
 // CLIENTS clients connect at once (2 by default) and subscribe to every channel advertised;
 // with --stall-last the last one stops reading from its socket 0.3 s after subscribing (a
-// client that stops reading). After SECONDS each prints what it saw, as one JSON object:
+// client that stops reading). After SECONDS, or at SIGTERM (whichever comes first: a test ends
+// the watch when the run it watches is over), each prints what it saw, as one JSON object:
 // channels (topic, encoding, schema name and encoding), message counts per topic, the state's
 // sequence numbers (first, last, gaps), the event texts (decoded with the advertised
 // foxglove.Log schema), the last scene's entities (decoded with foxglove.SceneUpdate's), the
@@ -26,6 +27,8 @@ if (!url || !(seconds > 0)) {
 }
 const { FoxgloveClient } = wsProtocol;
 const text = new TextDecoder();
+const finishers = [];
+process.on("SIGTERM", () => finishers.forEach((finish) => finish()));
 
 function protobufType(channel) {
   const bytes = Buffer.from(channel.schema, "base64");
@@ -107,7 +110,10 @@ function watch(name, stall) {
         out.robot = JSON.parse(text.decode(bytes));
       }
     });
-    setTimeout(() => {
+    let done = false;
+    const finish = () => {
+      if (done) return;
+      done = true;
       latencies.sort((a, b) => a - b);
       out.latency_ms = {
         n: latencies.length,
@@ -117,7 +123,9 @@ function watch(name, stall) {
       };
       ws.terminate();
       resolve(out);
-    }, seconds * 1000);
+    };
+    finishers.push(finish);
+    setTimeout(finish, seconds * 1000);
   });
 }
 

@@ -228,8 +228,8 @@ pub fn read_mcap(path: &Path, csv: Option<&Path>) -> serde_json::Value {
 }
 
 /// Start `tests/foxglove/watch.mjs` (the protocol's own client, @foxglove/ws-protocol) against
-/// `addr`: `clients` clients for `seconds`, the last one stalled with `stall_last`. Wait for it
-/// with [`foxglove_watch_result`]. Fails, saying how to get them, when Node or the packages are
+/// `addr`: `clients` clients for at most `seconds`, the last one stalled with `stall_last`. End
+/// it and read what it saw with [`foxglove_watch_result`]. Fails, saying how to get them, when Node or the packages are
 /// missing.
 pub fn foxglove_watch(
     addr: std::net::SocketAddr,
@@ -257,8 +257,12 @@ pub fn foxglove_watch(
     })
 }
 
-/// What [`foxglove_watch`]'s clients saw, one object per client.
+/// What [`foxglove_watch`]'s clients saw, one object per client: the watch is ended now
+/// (SIGTERM) if its time has not run out.
 pub fn foxglove_watch_result(child: std::process::Child) -> Vec<serde_json::Value> {
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
     let out = child.wait_with_output().expect("watch.mjs");
     assert!(out.status.success(), "watch.mjs failed: {:?}", out.status);
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {

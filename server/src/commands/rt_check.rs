@@ -302,12 +302,12 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         println!("loop thread: {realtime}");
     }
     // The Foxglove server's tasks on a small runtime of their own (as the server's would be).
-    let work = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()?;
     let foxglove = match (&args.foxglove, foxglove_readers) {
         (Some(listen), Some(readers)) => {
+            let work = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()?;
             let feed = crate::foxglove::FoxgloveFeed::start(
                 listen,
                 crate::config::FoxgloveConfig::default().backlog_messages,
@@ -319,7 +319,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
             )
             .map_err(|e| CliError::bad(e.to_string()))?;
             eprintln!("foxglove: ws://{}", feed.local_addr());
-            Some(feed)
+            Some((work, feed))
         }
         _ => None,
     };
@@ -368,10 +368,11 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let seconds = started.elapsed().as_secs_f64();
     let stats: StatsSnapshot = runtime.shutdown();
     scan_events(&mut events, &mut circles, &mut faults);
-    let foxglove = foxglove.map(|feed| {
+    let foxglove = foxglove.map(|(work, feed)| {
         let s = feed.stats();
         let addr = feed.local_addr().to_string();
         feed.finish();
+        work.shutdown_timeout(Duration::from_secs(1));
         let sent = s.cycles_sent.load(Ordering::Relaxed);
         FoxgloveReport {
             addr,
@@ -381,7 +382,6 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
             feed_us_per_cycle: s.send_ns.load(Ordering::Relaxed) as f64 * 1e-3 / sent.max(1) as f64,
         }
     });
-    work.shutdown_timeout(Duration::from_secs(1));
     let recorder = recorder.map(|(index, recorder)| {
         let h = recorder.health();
         recorder.finish();

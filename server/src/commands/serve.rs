@@ -447,11 +447,12 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         api::run(listener, state, shutdown).await?;
         Ok::<(), CliError>(())
     });
-    stop_robot(&handle);
+    // The feed's server runs on the work runtime: closed before it.
     if let Some(f) = foxglove {
         f.finish();
     }
     tokio_runtime.shutdown_timeout(Duration::from_secs(2));
+    stop_robot(&handle);
     // Let the recorder see the last samples before it finishes.
     std::thread::sleep(Duration::from_millis(50));
     recorder.finish();

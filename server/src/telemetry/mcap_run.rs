@@ -43,13 +43,6 @@ impl From<std::io::Error> for McapError {
     }
 }
 
-impl McapError {
-    /// The underlying I/O error, where there is one (a full disk, a vanished folder).
-    pub fn into_io(self) -> std::io::Error {
-        std::io::Error::other(self.0)
-    }
-}
-
 /// One channel set's ids and sequence counters.
 #[derive(Debug, Clone)]
 pub struct Channels {
@@ -68,7 +61,6 @@ pub struct McapFile<W: Write + Seek> {
     schemas: [u16; 4],
     scene: SceneBuilder,
     buf: Vec<u8>,
-    messages: u64,
 }
 
 impl<W: Write + Seek> McapFile<W> {
@@ -98,7 +90,6 @@ impl<W: Write + Seek> McapFile<W> {
             schemas,
             scene: SceneBuilder::new(mechanism),
             buf: Vec::with_capacity(1024),
-            messages: 0,
         })
     }
 
@@ -139,7 +130,6 @@ impl<W: Write + Seek> McapFile<W> {
             },
             &self.buf,
         )?;
-        self.messages += 1;
         Ok(())
     }
 
@@ -250,11 +240,6 @@ impl<W: Write + Seek> McapFile<W> {
         Ok(())
     }
 
-    /// Messages written so far.
-    pub fn messages(&self) -> u64 {
-        self.messages
-    }
-
     /// Write the summary and the footer: the file is complete.
     pub fn finish(mut self) -> Result<W, McapError> {
         self.writer.finish()?;
@@ -319,35 +304,7 @@ pub fn experiment_to_mcap(
                 .ok()
                 .or(angles);
             let q = angles.map_or(nalgebra::Vector3::zeros(), |a| a.active_rad);
-            let row = RunRow {
-                seq: k as u64,
-                t: s.t_s,
-                mode: trident_runtime::Mode::Running,
-                xd: s.reference.position_m.x,
-                yd: s.reference.position_m.y,
-                x: s.position_m.x,
-                y: s.position_m.y,
-                ex: s.error_m.x,
-                ey: s.error_m.y,
-                tau1: s.torque_nm[0],
-                tau2: s.torque_nm[1],
-                tau3: s.torque_nm[2],
-                lyapunov: s.control.lyapunov,
-                gains_version: 1,
-                trajectory_version: 1,
-                vxd: s.reference.velocity_m_s.x,
-                vyd: s.reference.velocity_m_s.y,
-                axd: s.reference.acceleration_m_s2.x,
-                ayd: s.reference.acceleration_m_s2.y,
-                vx: s.velocity_m_s.x,
-                vy: s.velocity_m_s.y,
-                qa1: q[0],
-                qa2: q[1],
-                qa3: q[2],
-                fault: trident_runtime::FaultKind::None,
-                flags: 0,
-                period_error_us: 0.0,
-            };
+            let row = RunRow::from_experiment(k as u64, s, q);
             file.cycle(&mut ch, &row, (s.t_s.max(0.0) * 1e9) as u64)?;
         }
     }

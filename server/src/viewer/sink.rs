@@ -210,9 +210,7 @@ impl Worker {
             self.pending_path = Some((version, e.seq, e.time_s, Instant::now()));
         }
         let registry = &self.registry;
-        let Some((level, text)) = crate::telemetry::event_text(e, |v| {
-            registry.gains.lock().ok().and_then(|g| g.get(&v).copied())
-        }) else {
+        let Some((level, text)) = crate::telemetry::event_text(e, |v| registry.gains_of(v)) else {
             return;
         };
         if !sending {

@@ -49,11 +49,14 @@ fn events(client: &serde_json::Value) -> Vec<String> {
 fn foxglove_clients_get_every_cycle_and_the_run_reads_back_from_mcap() {
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start(dir.path());
-    let watch = foxglove_watch(server.foxglove_addr(), 9.0, 2, true);
-    // Let the clients connect and subscribe before the motion starts.
+    let watch = foxglove_watch(server.foxglove_addr(), 120.0, 2, true);
+    // Let the clients connect and subscribe before the motion starts (the stalled one stops
+    // reading 0.3 s after subscribing).
     std::thread::sleep(Duration::from_millis(1500));
     start_circle(&server, PAPER_CIRCLE);
-    let manifest = wait_for_complete_run(&server, Duration::from_secs(30));
+    let manifest = wait_for_complete_run(&server, Duration::from_secs(60));
+    // A few cycles after the run, so the reader's window holds the whole run.
+    std::thread::sleep(Duration::from_millis(300));
     let clients = foxglove_watch_result(watch);
     let (reader, stalled) = (&clients[0], &clients[1]);
     eprintln!(

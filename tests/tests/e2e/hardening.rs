@@ -463,18 +463,19 @@ fn regression_a_full_disk_never_loses_a_run_silently() {
     let runs = dir.path().join("runs");
     std::fs::create_dir(&runs).unwrap();
     let mount = std::process::Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=512k", "tmpfs"])
+        .args(["-t", "tmpfs", "-o", "size=1024k", "tmpfs"])
         .arg(&runs)
         .output()
         .expect("running mount");
     assert!(
         mount.status.success(),
-        "this test mounts a 512 KiB tmpfs as the runs directory, which needs root (CI runs as root): {}",
+        "this test mounts a 1 MiB tmpfs as the runs directory, which needs root (CI runs as root): {}",
         String::from_utf8_lossy(&mount.stderr)
     );
     let _mounted = Mounted(runs.clone());
-    // Room for the run to start (over min_free_bytes), not for it to finish.
-    std::fs::write(runs.join("filler.bin"), vec![0u8; 300 * 1024]).unwrap();
+    // Room for the run to start (over min_free_bytes), not for it to finish; freed, room for
+    // the next run's CSV and MCAP file.
+    std::fs::write(runs.join("filler.bin"), vec![0u8; 812 * 1024]).unwrap();
     std::fs::write(
         dir.path().join("disk.toml"),
         "[recorder]\nmin_free_bytes = 100000\nflush_interval_s = 0.2\n",
