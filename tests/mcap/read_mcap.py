@@ -48,6 +48,7 @@ def main():
         "summary": False,
         "channels": {},
         "state": {"first": None, "last": None, "count": 0, "gaps": 0},
+        "states_by_topic": {},
         "events": [],
         "events_official": [],
         "scene_entities": [],
@@ -92,6 +93,16 @@ def main():
                 c["count"] += 1
                 if channel.topic.endswith(STATE):
                     s = json.loads(message.data)
+                    per = out["states_by_topic"].setdefault(
+                        channel.topic, {"count": 0, "gaps": 0, "last_seq": None, "last_t": None, "max_abs_ex": 0.0}
+                    )
+                    if per["last_seq"] is not None and s["seq"] != per["last_seq"] + 1:
+                        per["gaps"] += 1
+                    per["count"] += 1
+                    per["last_seq"], per["last_t"] = s["seq"], s["t"]
+                    per["max_abs_ex"] = max(per["max_abs_ex"], abs(s["ex"] or 0.0))
+                    if channel.topic != STATE:
+                        continue
                     st = out["state"]
                     if st["last"] is not None and s["seq"] != st["last"] + 1:
                         st["gaps"] += 1

@@ -352,6 +352,10 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
             crate::telemetry::mcap_run::experiment_to_mcap(&robot, args.period_s, &outline, &runs)
                 .map_err(|e| CliError::Failure(anyhow::anyhow!("{e}")))?;
         std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "MCAP (each run under /<trajectory>/<controller>): {}",
+            path.display()
+        );
     }
     if let Some(path) = &args.rerun_save {
         write_rerun(path, &robot, &results)?;

@@ -281,3 +281,69 @@ fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
     assert_eq!(read["metadata"]["run"]["status"], "recording");
     assert!(read["metadata"].get("manifest").is_none());
 }
+
+/// `trident experiment paper --mcap FILE`: one file, each run's channels under
+/// `/<trajectory>/<controller>`, read back with the mcap libraries: every cycle of each run (the
+/// run's CSV row count, its last time and its largest |ex|), with the layout, path and summary.
+#[test]
+fn experiment_mcap_holds_every_run_under_its_own_prefix() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = trident_tests::trident_ok(
+        dir.path(),
+        &[
+            "experiment",
+            "paper",
+            "--out",
+            "out",
+            "--no-figures",
+            "--mcap",
+            "paper.mcap",
+        ],
+    );
+    assert!(stdout.contains("paper.mcap"), "{stdout}");
+    let read = read_mcap(&dir.path().join("paper.mcap"), None);
+    assert_eq!(read["summary"], true, "{read}");
+    let by_topic = read["states_by_topic"].as_object().unwrap();
+    assert_eq!(by_topic.len(), 6, "one state channel per run: {by_topic:?}");
+    for (topic, states) in by_topic {
+        let run = topic
+            .strip_prefix('/')
+            .and_then(|t| t.strip_suffix("/trident/state"))
+            .unwrap_or_else(|| panic!("{topic}"));
+        let (trajectory, controller) = run.split_once('/').unwrap();
+        let table = trident_tests::Table::read(
+            &dir.path()
+                .join(format!("out/{trajectory}-{controller}.csv")),
+        );
+        assert_eq!(
+            states["count"].as_u64(),
+            Some(table.rows.len() as u64),
+            "{topic}"
+        );
+        assert_eq!(states["gaps"], 0, "{topic}");
+        let t = table.column("t");
+        assert!(
+            (states["last_t"].as_f64().unwrap() - t[t.len() - 1]).abs() < 1e-9,
+            "{topic}"
+        );
+        let max_ex = table
+            .column("ex")
+            .iter()
+            .fold(0.0f64, |m, e| m.max(e.abs()));
+        assert!(
+            (states["max_abs_ex"].as_f64().unwrap() - max_ex).abs() <= 1e-9 * max_ex.max(1e-9),
+            "{topic}: {} vs {max_ex}",
+            states["max_abs_ex"]
+        );
+        for channel in ["scene", "events", "robot"] {
+            let key = format!("/{run}/trident/{channel}");
+            assert!(
+                read["channels"][&key]["count"].as_u64().unwrap() >= 1,
+                "{key}"
+            );
+        }
+    }
+    let texts = read["events"].to_string();
+    assert!(texts.contains("/circle/nct-p1: RMS error"), "{texts}");
+    assert_eq!(read["attachments"][0]["name"], "robot.toml");
+}
