@@ -1212,7 +1212,8 @@ async function loadRuns() {
     const ended = `${bad ? '⚠ ' : ''}${reason}${r.status !== 'complete' && r.status !== 'recording' ? ` (${r.status}${r.failure ? `: ${r.failure}` : ''})` : ''}`;
     const downloads = document.createElement('td');
     downloads.innerHTML = `<button type="button" class="link" data-csv="${r.id}" aria-label="CSV of ${r.id}">CSV</button>` +
-      `<button type="button" class="link" data-rrd="${r.id}" aria-label="rerun recording of ${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</button>`;
+      `<button type="button" class="link" data-rrd="${r.id}" aria-label="rerun recording of ${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</button>` +
+      `<button type="button" class="link" data-mcap="${r.id}" aria-label="MCAP recording of ${r.id}" title="MCAP recording: open in Foxglove">mcap</button>`;
     tr.append(check, cell(r.id), cell(`${started.toLocaleDateString()} ${started.toLocaleTimeString()}`), cell(duration),
       cell(ended, bad ? 'flag' : ''), cell([...new Set(r.controllers)].join('→')), cell(r.trajectories.join(', ')),
       cell(s ? `${um(s.rms_error_m[0])}/${um(s.rms_error_m[1])}` : '—'), cell(s ? um(Math.max(...s.max_error_m)) : '—'),
@@ -1220,7 +1221,8 @@ async function loadRuns() {
     body.appendChild(tr);
   }
   for (const a of body.querySelectorAll('[data-csv]')) a.addEventListener('click', () => downloadCsv(a.dataset.csv));
-  for (const a of body.querySelectorAll('[data-rrd]')) a.addEventListener('click', () => downloadRrd(a.dataset.rrd));
+  for (const a of body.querySelectorAll('[data-rrd]')) a.addEventListener('click', () => downloadRecording(a.dataset.rrd, 'rrd'));
+  for (const a of body.querySelectorAll('[data-mcap]')) a.addEventListener('click', () => downloadRecording(a.dataset.mcap, 'mcap'));
   for (const c of body.querySelectorAll('[data-run]')) c.addEventListener('change', updateCompare);
   updateCompare();
 }
@@ -1244,11 +1246,12 @@ async function downloadCsv(id) {
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }
 
-async function downloadRrd(id) {
-  const r = await fetch(`/api/runs/${id}/recording.rrd`, { headers: { Authorization: `Bearer ${app.token}` } });
+// A run's recording: `rrd` (rerun) or `mcap` (Foxglove, the mcap libraries).
+async function downloadRecording(id, ext) {
+  const r = await fetch(`/api/runs/${id}/recording.${ext}`, { headers: { Authorization: `Bearer ${app.token}` } });
   if (!r.ok) return;
   const url = URL.createObjectURL(await r.blob());
-  const a = Object.assign(document.createElement('a'), { href: url, download: `${id}.rrd` });
+  const a = Object.assign(document.createElement('a'), { href: url, download: `${id}.${ext}` });
   a.click();
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }

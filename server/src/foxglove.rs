@@ -20,7 +20,7 @@ use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, Context, Encode, PartialMetadata, RawChannel, Schema};
@@ -42,7 +42,8 @@ pub struct FoxgloveStats {
     pub cycles_unsubscribed: AtomicU64,
     /// Events sent on `/trident/events`.
     pub events_sent: AtomicU64,
-    /// Time spent encoding and handing messages to the SDK [ns].
+    /// The feed thread's CPU time in the rounds that sent cycles: reading the ring, encoding,
+    /// handing messages to the SDK [ns].
     pub send_ns: AtomicU64,
     /// Clients connected now.
     pub clients: AtomicU64,
@@ -244,7 +245,6 @@ impl Worker {
                 .fetch_add(1, Ordering::Relaxed);
             return;
         }
-        let started = Instant::now();
         let anchor = *self
             .anchor_ns
             .get_or_insert_with(|| telemetry::anchor_ns(s));
@@ -267,9 +267,6 @@ impl Worker {
             }
         }
         self.stats.cycles_sent.fetch_add(1, Ordering::Relaxed);
-        self.stats
-            .send_ns
-            .fetch_add(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
     }
 
     fn run(mut self, mut readers: FeedReaders, stop: &AtomicBool) {
@@ -281,8 +278,16 @@ impl Worker {
             while readers.events.next(&mut event) == ReadOutcome::Record {
                 self.event(&event);
             }
+            let (cpu_before, sent_before) = (
+                telemetry::thread_cpu_ns(),
+                self.stats.cycles_sent.load(Ordering::Relaxed),
+            );
             while readers.samples.next(&mut sample) == ReadOutcome::Record {
                 self.cycle(&sample);
+            }
+            if self.stats.cycles_sent.load(Ordering::Relaxed) > sent_before {
+                let cpu = telemetry::thread_cpu_ns().saturating_sub(cpu_before);
+                self.stats.send_ns.fetch_add(cpu, Ordering::Relaxed);
             }
             let lost = readers.samples.lost();
             self.stats

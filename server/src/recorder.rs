@@ -502,8 +502,8 @@ pub struct RecorderHealth {
     pub runs_pruned: std::sync::atomic::AtomicU64,
     /// Cycles written to MCAP files.
     pub mcap_cycles: std::sync::atomic::AtomicU64,
-    /// Time the recorder thread spent writing them (events, cycles, chunk flushes, not the
-    /// fsync) [ns].
+    /// The recorder thread's CPU time writing them: events, cycles, closing (compressing)
+    /// and syncing chunks (waiting for the disk is not CPU time) [ns].
     pub mcap_write_ns: std::sync::atomic::AtomicU64,
     alarm: Mutex<Option<String>>,
 }
@@ -691,6 +691,9 @@ fn write_mcap(
     Some(why)
 }
 
+/// How often the recorder thread reads the ring.
+const POLL: Duration = Duration::from_millis(20);
+
 /// Events kept while waiting for their cycle's sample.
 const EVENTS_QUEUED: usize = 1024;
 
@@ -833,13 +836,13 @@ impl Writer {
             Recording::Open(run) => {
                 run.seen += 1;
                 let row = RunRow::from_sample(s);
-                let started = Instant::now();
+                let cpu_before = telemetry::thread_cpu_ns();
                 let failed = write_mcap(run, &mut self.events, &self.registry, &row);
                 if run.mcap.is_some() {
                     RecorderHealth::count(&self.health.mcap_cycles, 1);
                     RecorderHealth::count(
                         &self.health.mcap_write_ns,
-                        started.elapsed().as_nanos() as u64,
+                        telemetry::thread_cpu_ns().saturating_sub(cpu_before),
                     );
                 }
                 if let Some(why) = failed {
@@ -958,7 +961,9 @@ impl Writer {
         let Recording::Open(run) = &mut self.recording else {
             return;
         };
-        if run.failure.is_some() || !(force || run.last_sync.elapsed() >= interval) {
+        // Due when the next round would be late: what reaches the disk is then never older
+        // than the interval (a sync takes the rows read in its own round).
+        if run.failure.is_some() || !(force || run.last_sync.elapsed() + POLL >= interval) {
             return;
         }
         let synced = run
@@ -973,9 +978,13 @@ impl Writer {
             }
             Err(e) => return self.fail(&e),
         }
-        if let Some(m) = &mut run.mcap
-            && let Err(e) = m.sync()
-        {
+        let cpu_before = telemetry::thread_cpu_ns();
+        let synced = run.mcap.as_mut().map(OpenMcap::sync);
+        RecorderHealth::count(
+            &self.health.mcap_write_ns,
+            telemetry::thread_cpu_ns().saturating_sub(cpu_before),
+        );
+        if let Some(Err(e)) = synced {
             let why = e.to_string();
             run.mcap = None;
             run.manifest.mcap_failure = Some(why.clone());
@@ -1146,7 +1155,7 @@ impl Recorder {
                         writer.retry_pending();
                         return;
                     }
-                    std::thread::sleep(Duration::from_millis(20));
+                    std::thread::sleep(POLL);
                 }
             })?;
         Ok(Self {

@@ -40,7 +40,9 @@ function startServer(port, runsDir, extra = []) {
     const child = spawn(bin, ['serve', '--listen', `127.0.0.1:${port}`, '--runs-dir', runsDir,
       '--operator-token', OPERATOR, '--viewer-token', VIEWER,
       // The simulated drive's watchdog (3 periods) would fault on this machine's stalls.
-      '--sim-watchdog-periods', '250', ...extra], { stdio: ['ignore', 'pipe', 'inherit'] });
+      '--sim-watchdog-periods', '250',
+      // Servers started one after another (and one on this machine already): a port each.
+      '--foxglove', '127.0.0.1:0', ...extra], { stdio: ['ignore', 'pipe', 'inherit'] });
     let out = '';
     child.stdout.on('data', (d) => {
       out += d;
@@ -559,6 +561,15 @@ try {
     await download.saveAs(path);
     const bytes = readFileSync(path);
     assert.equal(bytes.subarray(0, 4).toString(), 'RRF2');
+  });
+
+  await check('a recorded run downloads as MCAP', async () => {
+    const mcap = page.getByRole('button', { name: /^MCAP recording of run-/ }).first();
+    const [download] = await Promise.all([page.waitForEvent('download'), mcap.click()]);
+    assert.match(download.suggestedFilename(), /^run-.*\.mcap$/);
+    const path = join(shots, 'run-from-dashboard.mcap');
+    await download.saveAs(path);
+    assert.deepEqual([...readFileSync(path).subarray(0, 8)], [0x89, 0x4d, 0x43, 0x41, 0x50, 0x30, 0x0d, 0x0a]);
   });
 
   await check('the page reconnects by itself after the server restarts', async () => {

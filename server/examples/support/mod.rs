@@ -50,6 +50,9 @@ pub fn start_server_with(bin: &str, fifo: bool, config_text: &str) -> Server {
         .args([
             "--listen",
             "127.0.0.1:0",
+            // The Foxglove view as by default, on a port of its own.
+            "--foxglove",
+            "127.0.0.1:0",
             "--operator-token",
             OPERATOR,
             "--viewer-token",

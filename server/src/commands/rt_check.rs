@@ -134,7 +134,7 @@ pub struct FoxgloveReport {
     pub cycles_dropped: u64,
     /// Clients that connected.
     pub connections: u64,
-    /// Feed-thread time per cycle sent: encoding and handing to the SDK [µs].
+    /// Feed-thread CPU time per cycle sent: reading, encoding, handing to the SDK [µs].
     pub feed_us_per_cycle: f64,
 }
 
@@ -145,7 +145,7 @@ pub struct RecorderReport {
     pub runs: usize,
     /// Cycles written to MCAP files.
     pub mcap_cycles: u64,
-    /// Recorder-thread time per MCAP cycle (not the fsync) [µs].
+    /// Recorder-thread CPU time per MCAP cycle, chunk compression and sync included [µs].
     pub mcap_us_per_cycle: f64,
     /// Write errors.
     pub write_errors: u64,
@@ -352,8 +352,10 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         }
         let latest = handle.latest();
         match latest.map(|s| (s.mode, s.fault, s.flags & flags::TORQUE_ON != 0)) {
-            Some((runtime::Mode::Enabled, _, _)) => {
-                // The circle ends where it starts, so it can go again at once.
+            // The circle ends where it starts, so it can go again at once: a finished
+            // trajectory is loaded again (from where the robot holds) to start it.
+            Some((runtime::Mode::Enabled, _, _)) if handle.command(Command::Start, t).is_err() => {
+                let _ = handle.load(Trajectory::Circle(CirclePath::paper()), true);
                 let _ = handle.command(Command::Start, t);
             }
             // After a fault (and its controlled stop, if any): reset and go on measuring.

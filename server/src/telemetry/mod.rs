@@ -149,6 +149,14 @@ pub fn timestamp(ns: u64) -> foxglove::messages::Timestamp {
     foxglove::messages::Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
 
+/// The calling thread's CPU time [ns]: what a feed or writer costs, not counting the time
+/// other threads had the CPU (0 where the clock cannot be read).
+pub fn thread_cpu_ns() -> u64 {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID).map_or(0, |t| {
+        t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64
+    })
+}
+
 /// Now, in nanoseconds since the Unix epoch.
 pub fn unix_now_ns() -> u64 {
     std::time::SystemTime::now()
