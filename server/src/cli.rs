@@ -11,6 +11,7 @@ use crate::commands;
 pub use crate::commands::CliError;
 use crate::commands::drive::DriveArgs;
 use crate::commands::experiment::ExperimentArgs;
+use crate::commands::fleet::FleetArgs;
 use crate::commands::identify::IdentifyArgs;
 use crate::commands::rt_check::RtCheckArgs;
 use crate::commands::serve::ServeArgs;
@@ -51,6 +52,8 @@ pub enum Command {
     Identify(IdentifyArgs),
     /// Tune the controller's gains by the paper's procedure (and an optimizer).
     Tune(TuneArgs),
+    /// The fleet page: finds every robot on the Zenoh bus, watches them, stops them.
+    Fleet(FleetArgs),
 }
 
 /// Run a parsed command line.
@@ -65,6 +68,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Snapshot(args) => commands::snapshot::run(&args),
         Command::Identify(args) => commands::identify::run(&args),
         Command::Tune(args) => commands::tune::run(&args),
+        Command::Fleet(args) => commands::fleet::run(&args),
     }
 }
 

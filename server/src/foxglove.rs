@@ -28,8 +28,9 @@ use trident_control::RobotDescription;
 
 use crate::recorder::Registry;
 use crate::run_row::RunRow;
+pub use crate::telemetry::FeedReaders;
 use crate::telemetry::{self, scene::SceneBuilder, state};
-use trident_runtime::{Event, ReadOutcome, RingReader, RuntimeHandle, Sample};
+use trident_runtime::{Event, ReadOutcome, RuntimeHandle, Sample};
 
 /// What the feed has done, readable from any thread (for `/metrics` and the tests).
 #[derive(Debug, Default)]
@@ -105,22 +106,6 @@ pub struct FoxgloveFeed {
 pub struct FoxgloveError {
     listen: String,
     reason: String,
-}
-
-/// The readers a feed needs: make them before the loop starts to see its first cycle.
-pub struct FeedReaders {
-    samples: RingReader<Sample>,
-    events: RingReader<Event>,
-}
-
-impl FeedReaders {
-    /// Readers on `handle`'s rings.
-    pub fn new(handle: &RuntimeHandle) -> Self {
-        Self {
-            samples: handle.subscribe(),
-            events: handle.subscribe_events(),
-        }
-    }
 }
 
 fn raw_channel(

@@ -45,6 +45,7 @@ pub mod commands;
 pub mod config;
 pub mod csv;
 pub mod figures;
+pub mod fleet;
 pub mod foxglove;
 pub mod identification;
 pub mod logging;

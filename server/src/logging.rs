@@ -35,8 +35,10 @@ pub fn init(format: LogFormat) {
     let filter = EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| EnvFilter::new(
             // The Foxglove SDK logs every client's arrival at info and, after a client has
-            // gone, every message it could not send: Trident reports its clients itself.
-            "info,ethercrab::pdu_loop::frame_element=off,foxglove=warn,foxglove::websocket::connected_client=off",
+            // gone, every message it could not send: Trident reports its clients itself. Zenoh
+            // logs its session id and each reconnection attempt: the fleet node says once that
+            // the bus is lost, and again when it is back.
+            "info,ethercrab::pdu_loop::frame_element=off,foxglove=warn,foxglove::websocket::connected_client=off,zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn",
         ));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)

@@ -1288,6 +1288,15 @@ impl RunIndex {
         runs
     }
 
+    /// The id of the run being recorded now, if any.
+    pub fn recording(&self) -> Option<String> {
+        let runs = self.runs.lock().ok()?;
+        runs.values()
+            .filter(|r| r.status == "recording")
+            .max_by_key(|r| r.started_unix_ms)
+            .map(|r| r.id.clone())
+    }
+
     /// One run's manifest: the current one where its file is not (a run being recorded),
     /// else its file.
     pub fn get(&self, id: &str) -> Option<Manifest> {

@@ -133,6 +133,7 @@ fn server_with_tokens(
         connections: Default::default(),
         tls: None,
         recorder: recorder.health(),
+        fleet: None,
     });
     Server {
         state,
@@ -1580,4 +1581,45 @@ async fn regression_a_reset_answered_ok_while_the_fault_came_back() {
     let (st, body) = reset().await;
     assert_eq!(st, StatusCode::OK, "{body}");
     assert_eq!(body["mode"], "disabled", "{body}");
+}
+
+/// A bus command is checked as the HTTP API checks it (any valid token stops; a bad token or
+/// body is refused and changes nothing), and a stop overtakes the queue.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fleet_commands_check_the_token_like_the_http_api() {
+    use trident::fleet::node::execute;
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    load_and_start(&s, &id, r#"{"kind":"paper-circle"}"#).await;
+    let state = s.state.clone();
+    let run = |key: &'static str, body: &'static str| {
+        let state = state.clone();
+        tokio::task::spawn_blocking(move || execute(&state, "r1", key, body.as_bytes()))
+    };
+    for (key, body, code) in [
+        (
+            "trident/r1/cmd/estop",
+            r#"{"token":"nope"}"#,
+            "unauthorized",
+        ),
+        ("trident/r1/cmd/estop", "not json", "invalid_body"),
+        (
+            "trident/r1/cmd/estop",
+            r#"{"token":"x","more":1}"#,
+            "invalid_body",
+        ),
+        ("trident/r1/cmd/enable", r#"{"token":"x"}"#, "not_found"),
+    ] {
+        let reply = run(key, body).await.unwrap();
+        assert!(!reply.accepted, "{reply:?}");
+        assert_eq!(reply.error.unwrap().code, code, "{key} {body}");
+    }
+    wait_mode(&s, "running", Duration::from_secs(1)).await;
+    let reply = run("trident/r1/cmd/estop", r#"{"token":"viewer-secret"}"#)
+        .await
+        .unwrap();
+    assert!(reply.accepted, "{reply:?}");
+    assert_eq!(reply.robot, "r1");
+    assert_eq!(reply.mode.as_deref(), Some("estop"));
+    assert!(reply.received_cycle.is_some());
 }

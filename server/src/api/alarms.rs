@@ -121,6 +121,16 @@ impl AlarmLog {
         }
     }
 
+    /// The newest alarm not yet cleared, if any.
+    pub fn latest_active(&self) -> Option<Alarm> {
+        let log = self.0.lock().ok()?;
+        log.alarms
+            .iter()
+            .rev()
+            .find(|a| a.cleared_by.is_none())
+            .cloned()
+    }
+
     /// The list now.
     pub fn snapshot(&self) -> AlarmsResponse {
         let Ok(log) = self.0.lock() else {

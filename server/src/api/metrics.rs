@@ -371,6 +371,89 @@ pub fn render(state: &AppState) -> String {
             scalar(&mut out, name, kind, help, value);
         }
     }
+    if let Some(fleet) = &state.fleet {
+        let c = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+        for (name, kind, help, value) in [
+            (
+                "trident_fleet_connected",
+                "gauge",
+                "1 while the fleet bus (a router or a peer) is reached.",
+                c(&fleet.connected),
+            ),
+            (
+                "trident_fleet_disconnections_total",
+                "counter",
+                "Times the fleet bus was lost after it had been reached.",
+                c(&fleet.disconnections),
+            ),
+            (
+                "trident_fleet_cycles_published_total",
+                "counter",
+                "Control cycles published on trident/<robot>/cycles.",
+                c(&fleet.cycles_published),
+            ),
+            (
+                "trident_fleet_batches_published_total",
+                "counter",
+                "Cycle batches published (one message each).",
+                c(&fleet.batches_published),
+            ),
+            (
+                "trident_fleet_cycles_dropped_total",
+                "counter",
+                "Control cycles not published: the bus was not reachable, or the session refused them.",
+                c(&fleet.cycles_dropped),
+            ),
+            (
+                "trident_fleet_cycles_lost_in_ring_total",
+                "counter",
+                "Control cycles the fleet thread did not read before the sample ring overwrote them.",
+                c(&fleet.cycles_lost_in_ring),
+            ),
+            (
+                "trident_fleet_status_published_total",
+                "counter",
+                "Status messages published.",
+                c(&fleet.status_published),
+            ),
+            (
+                "trident_fleet_events_published_total",
+                "counter",
+                "Events published.",
+                c(&fleet.events_published),
+            ),
+            (
+                "trident_fleet_messages_dropped_total",
+                "counter",
+                "Status messages and events not published (no bus, or refused).",
+                c(&fleet.messages_dropped),
+            ),
+            (
+                "trident_fleet_queries_answered_total",
+                "counter",
+                "info and runs queries answered.",
+                c(&fleet.queries_answered),
+            ),
+            (
+                "trident_fleet_commands_accepted_total",
+                "counter",
+                "Bus stop and e-stop commands the loop took.",
+                c(&fleet.commands_accepted),
+            ),
+            (
+                "trident_fleet_commands_refused_total",
+                "counter",
+                "Bus commands refused (token, body, busy, the loop not answering).",
+                c(&fleet.commands_refused),
+            ),
+        ] {
+            scalar(&mut out, name, kind, help, value);
+        }
+        let name = "trident_fleet_thread_cpu_seconds_total";
+        let _ = writeln!(out, "# HELP {name} CPU time of the fleet thread.");
+        let _ = writeln!(out, "# TYPE {name} counter");
+        let _ = writeln!(out, "{name} {}", c(&fleet.thread_cpu_ns) as f64 * 1e-9);
+    }
     let _ = writeln!(
         out,
         "# HELP trident_http_requests_total HTTP requests by route and status."

@@ -94,6 +94,8 @@ pub struct AppState {
     pub viewer: Option<Arc<crate::viewer::SinkStats>>,
     /// The Foxglove feed's counters, when it runs.
     pub foxglove: Option<Arc<crate::foxglove::FoxgloveStats>>,
+    /// The fleet node's counters, when the robot is on a fleet.
+    pub fleet: Option<Arc<crate::telemetry::FleetStats>>,
     /// The live friction identification.
     pub identification: crate::identification::IdentificationJob,
     /// Every fault latched since start, and who cleared it.

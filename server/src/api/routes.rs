@@ -31,7 +31,7 @@ use super::responses::{
     IdentifyStarted, JogResponse, LeaseGranted, MotionResponse, Readiness, RobotResponse,
     RunsResponse, SampleView, StateResponse, StreamCounters, TrajectoryResponse,
 };
-use super::{SharedState, count, stream};
+use super::{AppState, SharedState, count, stream};
 use crate::identification::{IdentifyRequest, JobState};
 use crate::recorder::{Manifest, RegisteredTrajectory};
 use crate::requests::{ControllerBody, TrajectoryBody, gain_bounds};
@@ -408,8 +408,13 @@ async fn robot(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Result<Json<RobotResponse>, ApiError> {
+    robot_view(&state).map(Json)
+}
+
+/// The robot as `GET /api/robot` shows it (also the fleet bus's `info`).
+pub fn robot_view(state: &AppState) -> Result<RobotResponse, ApiError> {
     let r = &state.robot;
-    Ok(Json(RobotResponse {
+    Ok(RobotResponse {
         name: r.name.clone(),
         home_m: r.home_m,
         chains: serde_json::to_value(&r.chain).map_err(ApiError::internal)?,
@@ -417,7 +422,7 @@ async fn robot(
         workspace_outline_m: state.runtime.workspace_outline().to_vec(),
         jog_max_speed_m_s: state.config.runtime.jog.max_speed_m_s,
         period_s: state.config.runtime.period_s,
-    }))
+    })
 }
 
 /// The active law, its gains and version, and every law with default gains and bounds.
@@ -431,6 +436,11 @@ async fn get_controller(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Result<Json<ControllerResponse>, ApiError> {
+    controller_view(&state).map(Json)
+}
+
+/// The controller as `GET /api/controller` shows it (also the fleet bus's `info`).
+pub fn controller_view(state: &AppState) -> Result<ControllerResponse, ApiError> {
     let version = state.runtime.latest().map_or(1, |s| s.gains_version);
     let gains = state
         .registry
@@ -451,10 +461,10 @@ async fn get_controller(
                 .collect(),
         })
         .collect();
-    Ok(Json(ControllerResponse {
+    Ok(ControllerResponse {
         kinds: Some(kinds),
         ..ControllerResponse::new(&gains, version)
-    }))
+    })
 }
 
 /// Replace the law or its gains atomically (bumpless, at a cycle boundary; a new version).
@@ -909,20 +919,25 @@ async fn runs(
         )
         .with_field("limit"));
     }
+    Ok(Json(runs_page(&state, query.offset, limit)))
+}
+
+/// A page of the run list, newest first (also the fleet bus's `runs`).
+pub fn runs_page(state: &AppState, offset: usize, limit: usize) -> RunsResponse {
     let all = state.runs.list();
     let total = all.len();
     let page: Vec<_> = all
         .iter()
-        .skip(query.offset)
+        .skip(offset)
         .take(limit)
         .map(Into::into)
         .collect();
-    let end = query.offset.saturating_add(page.len());
-    Ok(Json(RunsResponse {
+    let end = offset.saturating_add(page.len());
+    RunsResponse {
         runs: page,
         total,
         next_offset: (end < total).then_some(end),
-    }))
+    }
 }
 
 /// One run's manifest.

@@ -7,6 +7,7 @@ use trident_control::RobotDescription;
 
 pub mod drive;
 pub mod experiment;
+pub mod fleet;
 pub mod identify;
 pub mod progress;
 pub mod rt_check;

@@ -21,6 +21,7 @@ use crate::api::access::{LeaseBook, RateLimiter, Tokens, generate_token};
 use crate::api::tls::{self, Tls};
 use crate::api::{self, ApiCounters, AppState, connections};
 use crate::config::ServerConfig;
+use crate::fleet::node::FleetNode;
 use crate::foxglove::{FeedReaders, FoxgloveFeed};
 use crate::recorder::{McapContext, Recorder, RecorderSettings, Registry, RunIndex};
 use crate::viewer::RerunTarget;
@@ -76,6 +77,14 @@ pub struct ServeArgs {
     #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "trident-cert.pem",
         conflicts_with_all = ["tls_cert", "tls_key"])]
     pub tls_self_signed: Option<PathBuf>,
+    /// This robot's name on the fleet's Zenoh bus (trident/<NAME>/…): puts it on the fleet
+    /// [default: on no fleet, `[fleet] robot`].
+    #[arg(long, value_name = "NAME")]
+    pub fleet_robot: Option<String>,
+    /// A Zenoh endpoint to reach the fleet by, e.g. tcp/127.0.0.1:7447 (the fleet page's
+    /// router); repeatable [default: tcp/127.0.0.1:7447, `[fleet] connect`].
+    #[arg(long, value_name = "ENDPOINT")]
+    pub fleet_connect: Vec<String>,
     /// The drive (--drive sim|ethercat, --interface IFACE); flags override `[drive]`.
     #[command(flatten)]
     pub drive: super::drive::DriveFlags,
@@ -120,6 +129,12 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
             config.foxglove.off = false;
         }
         None => {}
+    }
+    if let Some(name) = &args.fleet_robot {
+        config.fleet.robot = Some(name.clone());
+    }
+    if !args.fleet_connect.is_empty() {
+        config.fleet.connect = args.fleet_connect.clone();
     }
     args.drive.apply(&mut config.drive);
     if args.no_realtime {
@@ -306,6 +321,10 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let viewer = start_viewer(&config, &handle, &registry)?;
     // Made before the loop starts, so the Foxglove feed sees its first cycle.
     let foxglove_readers = (!config.foxglove.off).then(|| FeedReaders::new(&handle));
+    let fleet_readers = config.fleet.enabled().then(|| FeedReaders::new(&handle));
+    let fleet_stats = fleet_readers
+        .as_ref()
+        .map(|_| Arc::new(crate::telemetry::FleetStats::default()));
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     // The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
@@ -430,6 +449,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             snapshots: Default::default(),
             viewer: viewer.as_ref().map(|v| v.stats()),
             foxglove: foxglove_stats,
+            fleet: fleet_stats.clone(),
             identification: Default::default(),
             alarms: Default::default(),
             jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
@@ -444,7 +464,38 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             let _ = tokio::task::spawn_blocking(move || stop_robot(&stopper)).await;
             let _ = shutdown_tx.send(true);
         };
+        // The fleet node is an aid, not a condition of control: one that cannot start says so
+        // and the robot runs without it.
+        let fleet = match (fleet_readers, fleet_stats) {
+            (Some(readers), Some(stats)) => {
+                let url = config
+                    .fleet
+                    .dashboard_url
+                    .clone()
+                    .unwrap_or_else(|| format!("{scheme}://{addr}/"));
+                match FleetNode::start(&config.fleet, url, readers, state.clone(), stats) {
+                    Ok(node) => {
+                        say!(
+                            "  fleet: trident/{} on zenoh ({}, {})",
+                            config.fleet.robot.as_deref().unwrap_or(""),
+                            config.fleet.mode.name(),
+                            config.fleet.connect.join(", ")
+                        );
+                        Some(node)
+                    }
+                    Err(e) => {
+                        tracing::error!(target: "trident::fleet", "{e}; this robot is on no fleet");
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
         api::run(listener, state, shutdown).await?;
+        if let Some(node) = fleet {
+            // Its last status says the robot stopped; then the token goes.
+            tokio::task::block_in_place(|| node.finish());
+        }
         Ok::<(), CliError>(())
     });
     // The feed's server runs on the work runtime: closed before it.

@@ -9,7 +9,10 @@ use serde::{Deserialize, Serialize};
 use trident_control::ControllerKind;
 
 use trident_runtime::RuntimeConfig;
+mod fleet;
 mod rerun_target;
+
+pub use fleet::{FleetConfig, ZenohMode, valid_endpoint, valid_robot_name};
 
 pub use rerun_target::{
     DEFAULT_VIEWER_URL, RERUN_AVAILABLE, RERUN_UNAVAILABLE, RerunTarget, TargetError,
@@ -240,6 +243,8 @@ pub struct ServerConfig {
     pub foxglove: FoxgloveConfig,
     /// The drive: the simulated robot or EtherCAT servo drives.
     pub drive: trident_ethercat::DriveConfig,
+    /// This robot on a fleet's Zenoh bus.
+    pub fleet: FleetConfig,
 }
 
 impl Default for ServerConfig {
@@ -259,6 +264,7 @@ impl Default for ServerConfig {
             rerun: RerunConfig::default(),
             foxglove: FoxgloveConfig::default(),
             drive: trident_ethercat::DriveConfig::default(),
+            fleet: FleetConfig::default(),
         }
     }
 }
@@ -493,6 +499,7 @@ impl ServerConfig {
                 "must be between 16 and 1048576",
             ));
         }
+        self.fleet.validate()?;
         Ok(())
     }
 }

@@ -827,6 +827,7 @@ fn long_commands_show_progress_on_a_terminal_and_nothing_when_piped() {
 }
 
 mod ethercat;
+mod fleet;
 mod foxglove;
 mod hardening;
 

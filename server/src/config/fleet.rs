@@ -1,0 +1,218 @@
+//! `[fleet]`: this robot on a Zenoh bus (off unless `robot` is set).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::{ConfigFileError, invalid};
+
+/// The Zenoh node's role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    /// Through a router (the fleet page's, by default): it reconnects when the router returns.
+    #[default]
+    Client,
+    /// A peer: talks to the peers and routers it connects to or that connect to it.
+    Peer,
+}
+
+impl ZenohMode {
+    /// Zenoh's name for it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Client => "client",
+            Self::Peer => "peer",
+        }
+    }
+}
+
+/// This robot on the fleet bus (`--fleet-robot` and `--fleet-connect` override `robot` and
+/// `connect`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FleetConfig {
+    /// Its name on the bus, `trident/<robot>/…`: one key-expression chunk (letters, digits,
+    /// `-`, `_`). None: on no fleet.
+    pub robot: Option<String>,
+    /// `client` or `peer`.
+    pub mode: ZenohMode,
+    /// Zenoh endpoints to connect to (`tcp/HOST:PORT`, `tls/HOST:PORT`).
+    pub connect: Vec<String>,
+    /// Zenoh endpoints to listen on (a peer others connect to); none by default.
+    pub listen: Vec<String>,
+    /// Find routers and peers by UDP multicast on the LAN. Off: only `connect` is used.
+    pub multicast_scouting: bool,
+    /// PEM file of the CA that signed the router's certificate (for `tls/` endpoints).
+    pub tls_root_ca: Option<PathBuf>,
+    /// PEM client certificate, for a router that asks for mutual TLS (with `tls_key`).
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of `tls_cert`.
+    pub tls_key: Option<PathBuf>,
+    /// Cycles are sent in batches this often [s] (0.01: five cycles at 2 ms).
+    pub batch_interval_s: f64,
+    /// The status is sent this often [s].
+    pub status_interval_s: f64,
+    /// The robot's dashboard as the fleet page links to it; none: this server's own address.
+    pub dashboard_url: Option<String>,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        Self {
+            robot: None,
+            mode: ZenohMode::Client,
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: Vec::new(),
+            multicast_scouting: false,
+            tls_root_ca: None,
+            tls_cert: None,
+            tls_key: None,
+            batch_interval_s: 0.01,
+            status_interval_s: 0.1,
+            dashboard_url: None,
+        }
+    }
+}
+
+/// Whether `name` can be a robot's name: one key-expression chunk of letters, digits, `-` and
+/// `_` (no `/`, no wildcard or reserved character `*$?#@`), at most 64 bytes.
+pub fn valid_robot_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 64
+        && name
+            .bytes()
+            .all(|c| c.is_ascii_alphanumeric() || c == b'-' || c == b'_')
+}
+
+/// Whether `endpoint` is a Zenoh endpoint this build can use (`tcp/…` or `tls/…`).
+pub fn valid_endpoint(endpoint: &str) -> bool {
+    endpoint
+        .parse::<zenoh::config::EndPoint>()
+        .is_ok_and(|e| matches!(e.protocol().as_str(), "tcp" | "tls"))
+}
+
+impl FleetConfig {
+    /// Whether the robot is on a fleet.
+    pub fn enabled(&self) -> bool {
+        self.robot.is_some()
+    }
+
+    /// Check every value; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigFileError> {
+        if let Some(name) = &self.robot
+            && !valid_robot_name(name)
+        {
+            return Err(invalid(
+                "fleet.robot",
+                format!(
+                    "must be letters, digits, `-` and `_` (at most 64), got {name:?}: it is one \
+                     chunk of the bus's keys trident/<robot>/…"
+                ),
+            ));
+        }
+        for (key, endpoints) in [
+            ("fleet.connect", &self.connect),
+            ("fleet.listen", &self.listen),
+        ] {
+            if let Some(bad) = endpoints.iter().find(|e| !valid_endpoint(e)) {
+                return Err(invalid(
+                    key,
+                    format!("{bad:?} is not a Zenoh endpoint: tcp/HOST:PORT or tls/HOST:PORT"),
+                ));
+            }
+        }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err(invalid(
+                "fleet.tls_cert",
+                "tls_cert and tls_key go together",
+            ));
+        }
+        if !(0.001..=0.1).contains(&self.batch_interval_s) {
+            return Err(invalid(
+                "fleet.batch_interval_s",
+                "must be between 0.001 and 0.1",
+            ));
+        }
+        if !(0.01..=10.0).contains(&self.status_interval_s) {
+            return Err(invalid(
+                "fleet.status_interval_s",
+                "must be between 0.01 and 10",
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robot_names_are_single_key_expression_chunks() {
+        for good in ["cell-1", "r_2", "A9"] {
+            assert!(valid_robot_name(good), "{good}");
+            assert!(zenoh::key_expr::KeyExpr::try_from(format!("trident/{good}/status")).is_ok());
+        }
+        for bad in [
+            "",
+            "a/b",
+            "*",
+            "r*",
+            "$x",
+            "a?b",
+            "a#b",
+            "a b",
+            "é",
+            &"x".repeat(65),
+        ] {
+            assert!(!valid_robot_name(bad), "{bad}");
+        }
+    }
+
+    #[test]
+    fn fleet_errors_name_the_key() {
+        let bad = |f: FleetConfig| f.validate().unwrap_err().to_string();
+        let on = FleetConfig {
+            robot: Some("r1".into()),
+            ..FleetConfig::default()
+        };
+        on.validate().unwrap();
+        assert!(
+            bad(FleetConfig {
+                robot: Some("a/b".into()),
+                ..on.clone()
+            })
+            .contains("fleet.robot")
+        );
+        assert!(
+            bad(FleetConfig {
+                connect: vec!["127.0.0.1:7447".into()],
+                ..on.clone()
+            })
+            .contains("fleet.connect")
+        );
+        assert!(
+            bad(FleetConfig {
+                listen: vec!["udp/127.0.0.1:7447".into()],
+                ..on.clone()
+            })
+            .contains("fleet.listen")
+        );
+        assert!(
+            bad(FleetConfig {
+                tls_cert: Some("c.pem".into()),
+                ..on.clone()
+            })
+            .contains("fleet.tls_cert")
+        );
+        assert!(
+            bad(FleetConfig {
+                batch_interval_s: 0.5,
+                ..on
+            })
+            .contains("fleet.batch_interval_s")
+        );
+        assert!(valid_endpoint("tls/localhost:7447"));
+    }
+}

@@ -1,0 +1,46 @@
+//! Fleets: every Trident on a Zenoh bus, and the page that finds them, watches them and stops
+//! them (`trident fleet`).
+//!
+//! # Layout
+//! - [`wire`]: what travels on the bus (the cycle batches' binary layout, the status, the
+//!   commands and their replies), pure.
+//! - [`bus`]: the Zenoh session's configuration and the keys.
+//! - [`node`]: the robot's side, in `trident serve` (`[fleet]`): its own threads publish and
+//!   answer; the control thread never waits for them.
+//! - [`page`]: the fleet page's side: its session (a router by default), the robots it follows,
+//!   its HTTP API and page.
+//!
+//! # Keys
+//! | key | what |
+//! | --- | --- |
+//! | `trident/<robot>` | liveliness token: the robot is alive |
+//! | `trident/<robot>/cycles` | every cycle, in batches ([`wire`]) |
+//! | `trident/<robot>/status` | [`wire::Status`], JSON, 10 Hz |
+//! | `trident/<robot>/events` | the dashboard stream's events, JSON, with `robot` |
+//! | `trident/<robot>/info` | queryable: robot, controller and bounds, trajectory, cycle layout |
+//! | `trident/<robot>/runs` | queryable: the run list (`?offset=…;limit=…`) |
+//! | `trident/<robot>/cmd/stop`, `…/cmd/estop` | queryable: [`wire::CommandRequest`] → [`wire::CommandReply`] |
+//!
+//! A command to `trident/*/cmd/stop` reaches every robot; the query's target must be *all*
+//! queryables (Zenoh's default is the best matching one).
+//!
+//! # Example
+//! ```
+//! use trident::fleet::wire::{BatchHeader, BatchWriter, decode_batch};
+//! use trident::run_row::RunRow;
+//! use trident_runtime::Sample;
+//!
+//! let mut batch = BatchWriter::with_capacity(5);
+//! for seq in 1..=5 {
+//!     batch.push(&RunRow::from_sample(&Sample { seq, ..Sample::default() }));
+//! }
+//! let bytes = batch.finish(BatchHeader::default()).to_vec();
+//! let (header, rows) = decode_batch(&bytes).unwrap();
+//! assert_eq!(header.rows, 5);
+//! assert_eq!(rows[4].seq, 5);
+//! ```
+
+pub mod bus;
+pub mod node;
+pub mod page;
+pub mod wire;

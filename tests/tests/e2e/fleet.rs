@@ -1,0 +1,370 @@
+//! Fleets (issue 18): every robot on a Zenoh bus, checked with an independent peer (PyPI
+//! eclipse-zenoh, `tests/fleet/peer.py`), and the fleet page's API over three robots. Only
+//! loopback; multicast scouting off everywhere.
+
+use std::time::{Duration, Instant};
+
+use trident_tests::{FleetProcess, ServerProcess, VIEWER_TOKEN, ZenohPeer, free_port};
+
+use crate::serve::{LONG_CIRCLE, PAPER_CIRCLE, json, metric, start_circle, wait_for_complete_run};
+
+/// A server on the fleet as `robot`, a client of `endpoint`.
+fn robot_server(dir: &std::path::Path, robot: &str, endpoint: &str) -> ServerProcess {
+    ServerProcess::start_with(
+        dir,
+        &["--fleet-robot", robot, "--fleet-connect", endpoint],
+        std::process::Stdio::inherit(),
+    )
+}
+
+/// The runs in `runs_dir`, oldest first: (id, manifest).
+fn runs(runs_dir: &std::path::Path) -> Vec<(String, serde_json::Value)> {
+    let mut runs: Vec<_> = std::fs::read_dir(runs_dir)
+        .map(|d| d.flatten().collect::<Vec<_>>())
+        .unwrap_or_default()
+        .into_iter()
+        .filter_map(|e| {
+            let text = std::fs::read_to_string(e.path().join("manifest.json")).ok()?;
+            Some((e.file_name().to_string_lossy().into_owned(), json(&text)))
+        })
+        .collect();
+    runs.sort_by_key(|(_, m)| m["started_unix_ms"].as_u64());
+    runs
+}
+
+/// (seq, mode, torques) of every whole row of a run's CSV.
+fn rows(run_dir: &std::path::Path) -> Vec<(u64, String, [f64; 3])> {
+    let csv = std::fs::read_to_string(run_dir.join("samples.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (seq, mode, tau) = (
+        col("seq"),
+        col("mode"),
+        [col("tau1"), col("tau2"), col("tau3")],
+    );
+    lines
+        .filter(|l| l.split(',').count() == header.len())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[seq].parse().unwrap(),
+                f[mode].to_string(),
+                tau.map(|i| f[i].parse().unwrap()),
+            )
+        })
+        .collect()
+}
+
+/// Wait until `f` holds, polling; fails after `max` naming `what`.
+fn wait_until(what: &str, max: Duration, mut f: impl FnMut() -> bool) {
+    let started = Instant::now();
+    while !f() {
+        assert!(started.elapsed() < max, "{what}: not within {max:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn mode(server: &ServerProcess) -> String {
+    let (_, body) = server.http("GET", "/api/state", None, None);
+    json(&body)["mode"].as_str().unwrap_or_default().to_string()
+}
+
+fn rms_m(manifest: &serde_json::Value) -> f64 {
+    let r = &manifest["summary"]["rms_error_m"];
+    r[0].as_f64().unwrap().hypot(r[1].as_f64().unwrap())
+}
+
+/// The independent peer is the router; the robot a client of it. Every cycle of a paper circle
+/// arrives (sequence numbers contiguous), the status at about 10 Hz, the run's events, and the
+/// queryables answer; an e-stop with a bad token is refused and changes nothing, one with a
+/// viewer token stops the robot with torque off from the next cycle; after SIGKILL the
+/// liveliness token is gone within 2 s.
+#[test]
+fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut peer = ZenohPeer::start(Some(&endpoint), None);
+    let mut server = robot_server(dir.path(), "r1", &endpoint);
+    assert_eq!(
+        peer.ask("alive r1 15")["alive"],
+        true,
+        "no liveliness token"
+    );
+
+    let info = peer.ask("query trident/r1/info");
+    let info = &info["replies"][0]["body"];
+    assert_eq!(info["robot"], "r1", "{info}");
+    assert_eq!(
+        info["cycles"]["columns"].as_array().unwrap().len(),
+        27,
+        "{info}"
+    );
+    assert_eq!(info["cycles"]["columns"][7], "ex", "{info}");
+    assert!(info["description"]["chains"].is_array(), "{info}");
+    assert!(
+        !info["controller"]["kinds"].as_array().unwrap().is_empty(),
+        "{info}"
+    );
+    assert!(
+        info["dashboard_url"]
+            .as_str()
+            .unwrap()
+            .contains(&server.addr.to_string()),
+        "{info}"
+    );
+
+    let lease = start_circle(&server, PAPER_CIRCLE);
+    let manifest = wait_for_complete_run(&server, Duration::from_secs(60));
+    std::thread::sleep(Duration::from_millis(500));
+    let seen = peer.ask("summary r1");
+    eprintln!(
+        "fleet peer: {} cycles in {} batches, latency {}, status {} Hz",
+        seen["cycles"], seen["batches"], seen["latency_ms"], seen["status_hz"]
+    );
+    let run_dir = server.runs_dir.join(manifest["id"].as_str().unwrap());
+    let run_rows = rows(&run_dir);
+    let (first, last) = (run_rows[0].0, run_rows.last().unwrap().0);
+    assert_eq!(seen["bad_batches"], 0, "{seen}");
+    assert_eq!(seen["gaps"], 0, "cycles missing on the bus: {seen}");
+    assert_eq!(seen["lost_before"], 0, "the publisher lost cycles: {seen}");
+    assert!(
+        seen["first_seq"].as_u64().unwrap() <= first && seen["last_seq"].as_u64().unwrap() >= last,
+        "the run's cycles {first}..={last} are not all in {seen}"
+    );
+    let hz = seen["status_hz"].as_f64().unwrap();
+    assert!((7.0..=13.0).contains(&hz), "status at {hz} Hz");
+    let status = &seen["last_status"];
+    assert_eq!(status["robot"], "r1", "{status}");
+    assert_eq!(status["controller"], "nct", "{status}");
+    assert_eq!(status["lease_holder"].is_string(), true, "{status}");
+    let rms = status["run_rms_error_m"].as_f64().unwrap();
+    assert!(
+        (rms - rms_m(&manifest)).abs() <= 1e-3 * rms_m(&manifest),
+        "running RMS {rms} vs the run's {}",
+        rms_m(&manifest)
+    );
+    let events: Vec<String> = seen["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["event"].as_str().unwrap_or_default().to_string())
+        .collect();
+    for e in ["trajectory-loaded", "mode-changed", "trajectory-done"] {
+        assert!(events.iter().any(|x| x == e), "no {e} event in {events:?}");
+    }
+    let listed = peer.ask("query trident/r1/runs");
+    assert_eq!(
+        listed["replies"][0]["body"]["runs"][0]["id"], manifest["id"],
+        "{listed}"
+    );
+    assert_eq!(metric(&server, "trident_fleet_connected"), 1.0);
+    assert!(metric(&server, "trident_fleet_cycles_published_total") >= (last - first) as f64);
+    // Dropped: only the cycles before the session reached the router (the first received is
+    // the one after them).
+    let dropped = metric(&server, "trident_fleet_cycles_dropped_total");
+    std::thread::sleep(Duration::from_millis(100));
+    let later = peer.ask("summary r1");
+    assert_eq!(later["gaps"], 0, "{later}");
+    assert!(
+        dropped <= later["first_seq"].as_f64().unwrap(),
+        "{dropped} cycles dropped, not only those before the first: {later}"
+    );
+
+    // A second run, e-stopped over the bus.
+    let (status, body) = server.http("POST", "/api/trajectory", Some(&lease), Some(LONG_CIRCLE));
+    assert_eq!(status, 200, "{body}");
+    let (status, body) = server.http("POST", "/api/motion/start", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    std::thread::sleep(Duration::from_millis(1000));
+    let refused = peer.ask("command trident/r1/cmd/estop not-a-token-of-r1");
+    let reply = &refused["replies"][0]["body"];
+    assert_eq!(reply["accepted"], false, "{refused}");
+    assert_eq!(reply["error"]["code"], "unauthorized", "{refused}");
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(
+        mode(&server),
+        "running",
+        "a refused e-stop changed the mode"
+    );
+    let done = peer.ask(&format!("command trident/r1/cmd/estop {VIEWER_TOKEN}"));
+    let reply = &done["replies"][0]["body"];
+    assert_eq!(reply["accepted"], true, "{done}");
+    assert_eq!(reply["robot"], "r1", "{done}");
+    assert_eq!(reply["mode"], "estop", "{done}");
+    let received = reply["received_cycle"].as_u64().unwrap();
+    wait_until("the e-stopped run closes", Duration::from_secs(10), || {
+        runs(&server.runs_dir)
+            .last()
+            .is_some_and(|(_, m)| m["status"] != "recording" && runs(&server.runs_dir).len() == 2)
+    });
+    let (id, _) = runs(&server.runs_dir).pop().unwrap();
+    let stopped = rows(&server.runs_dir.join(id));
+    let (seq, _, tau) = stopped
+        .iter()
+        .find(|(_, m, _)| m == "estop")
+        .expect("an estop row")
+        .clone();
+    assert!(
+        seq <= received + 2,
+        "e-stop at cycle {seq}, received at {received}"
+    );
+    assert_eq!(tau, [0.0; 3], "torque off in the e-stop row");
+    assert!(
+        stopped
+            .iter()
+            .filter(|(s, _, _)| *s >= seq)
+            .all(|(_, _, t)| *t == [0.0; 3]),
+        "torque stays off"
+    );
+    assert_eq!(metric(&server, "trident_fleet_commands_refused_total"), 1.0);
+    assert_eq!(
+        metric(&server, "trident_fleet_commands_accepted_total"),
+        1.0
+    );
+
+    server.signal("KILL");
+    let _ = server.child.wait();
+    let gone = peer.ask("gone r1 5");
+    assert_eq!(gone["gone"], true, "{gone}");
+    assert!(gone["after_s"].as_f64().unwrap() < 2.0, "{gone}");
+}
+
+/// The router is killed mid-run and comes back: the run completes as a run without a fleet
+/// does (the same samples, RMS within 5 %), what could not be sent is counted, and the robot
+/// is on the bus again once the router returns.
+#[test]
+fn losing_the_router_mid_run_changes_nothing_in_the_run_and_the_robot_comes_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let alone_dir = tempfile::tempdir().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut router = ZenohPeer::start(Some(&endpoint), None);
+    let server = robot_server(dir.path(), "r1", &endpoint);
+    let alone = ServerProcess::start(alone_dir.path());
+    assert_eq!(router.ask("alive r1 15")["alive"], true);
+    start_circle(&server, LONG_CIRCLE);
+    start_circle(&alone, LONG_CIRCLE);
+    std::thread::sleep(Duration::from_millis(1500));
+    router.kill();
+    wait_until("the robot sees the bus go", Duration::from_secs(10), || {
+        metric(&server, "trident_fleet_connected") == 0.0
+    });
+    std::thread::sleep(Duration::from_millis(1000));
+    assert!(metric(&server, "trident_fleet_cycles_dropped_total") > 0.0);
+    let mut back = ZenohPeer::start(Some(&endpoint), None);
+    assert_eq!(
+        back.ask("alive r1 15")["alive"],
+        true,
+        "not back on the bus"
+    );
+    assert_eq!(metric(&server, "trident_fleet_connected"), 1.0);
+    assert!(metric(&server, "trident_fleet_disconnections_total") >= 1.0);
+    let with_fleet = wait_for_complete_run(&server, Duration::from_secs(90));
+    let without = wait_for_complete_run(&alone, Duration::from_secs(90));
+    std::thread::sleep(Duration::from_millis(300));
+    let seen = back.ask("summary r1");
+    assert!(seen["cycles"].as_u64().unwrap() > 0, "{seen}");
+    assert_eq!(seen["gaps"], 0, "{seen}");
+    let missed = |s: &ServerProcess| {
+        let (_, body) = s.http("GET", "/api/state", None, None);
+        json(&body)["loop"]["missed_deadlines"].as_u64().unwrap()
+    };
+    let (a, b) = (
+        with_fleet["samples"].as_u64().unwrap(),
+        without["samples"].as_u64().unwrap(),
+    );
+    // A deadline the loop skipped (a host stall) is a cycle fewer: the only difference allowed.
+    let skipped = missed(&server) + missed(&alone);
+    eprintln!(
+        "router killed mid-run: {a} samples (rms {}), alone {b} (rms {}), {skipped} deadlines skipped, {} cycles dropped",
+        rms_m(&with_fleet),
+        rms_m(&without),
+        metric(&server, "trident_fleet_cycles_dropped_total")
+    );
+    assert!(a.abs_diff(b) <= skipped, "{a} samples against {b}");
+    assert_eq!(with_fleet["dropped_samples"], 0, "{with_fleet}");
+    let ratio = rms_m(&with_fleet) / rms_m(&without);
+    assert!((0.95..=1.05).contains(&ratio), "RMS ratio {ratio}");
+}
+
+/// The fleet page's API over three robots: it finds them, lists their status, e-stops one
+/// over the bus, stops all, and shows a robot's refusal when that robot does not take the
+/// fleet's token; a robot killed leaves the list.
+#[test]
+fn the_fleet_api_finds_three_robots_and_stops_them_with_its_token() {
+    let dir = tempfile::tempdir().unwrap();
+    let token_file = dir.path().join("fleet-token");
+    std::fs::write(&token_file, format!("{VIEWER_TOKEN}\n")).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let fleet = FleetProcess::start(dir.path(), &endpoint, &token_file);
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    let a = robot_server(dirs[0].path(), "cell-a", &endpoint);
+    let b = robot_server(dirs[1].path(), "cell-b", &endpoint);
+    // The third robot has tokens of its own: it refuses the fleet's.
+    let c = ServerProcess::start_with(
+        dirs[2].path(),
+        &[
+            "--fleet-robot",
+            "cell-c",
+            "--fleet-connect",
+            &endpoint,
+            "--viewer-token",
+            "another-viewer-token",
+        ],
+        std::process::Stdio::inherit(),
+    );
+    let robots = |fleet: &FleetProcess| {
+        let (status, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
+        assert_eq!(status, 200, "{body}");
+        json(&body)["robots"].as_array().unwrap().clone()
+    };
+    wait_until("three robots with status", Duration::from_secs(20), || {
+        let r = robots(&fleet);
+        r.len() == 3 && r.iter().all(|x| x["status"].is_object())
+    });
+    let (status, body) = fleet.http("wrong-token", "GET", "/api/robots");
+    assert_eq!(status, 401, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "unauthorized");
+    let (status, _) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/nobody/estop");
+    assert_eq!(status, 404);
+
+    start_circle(&a, LONG_CIRCLE);
+    start_circle(&b, LONG_CIRCLE);
+    wait_until("sparklines fill", Duration::from_secs(10), || {
+        robots(&fleet)
+            .iter()
+            .filter(|r| r["status"]["mode"] == "running")
+            .all(|r| r["spark_error_m"].as_array().unwrap().len() > 10)
+    });
+    let listed = robots(&fleet);
+    let card = listed.iter().find(|r| r["name"] == "cell-a").unwrap();
+    assert_eq!(card["status"]["mode"], "running", "{card}");
+    assert!(card["status"]["run_id"].is_string(), "{card}");
+    assert_eq!(card["cycles_missing"], 0, "{card}");
+
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/cell-a/estop");
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(json(&body)["mode"], "estop", "{body}");
+    assert_eq!(mode(&a), "estop");
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/cell-c/stop");
+    assert_eq!(status, 409, "{body}");
+    assert!(body.contains("unauthorized"), "{body}");
+
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/stop-all");
+    assert_eq!(status, 200, "{body}");
+    let all = json(&body);
+    let replies = all["replies"].as_array().unwrap();
+    assert_eq!(replies.len(), 3, "{all}");
+    let by = |name: &str| replies.iter().find(|r| r["robot"] == name).unwrap();
+    assert_eq!(by("cell-b")["accepted"], true, "{all}");
+    assert_eq!(by("cell-c")["accepted"], false, "{all}");
+    assert_eq!(by("cell-c")["error"]["code"], "unauthorized", "{all}");
+    wait_until("cell-b stops", Duration::from_secs(10), || {
+        matches!(mode(&b).as_str(), "enabled")
+    });
+
+    drop(c);
+    wait_until("cell-c's card goes", Duration::from_secs(5), || {
+        robots(&fleet).len() == 2
+    });
+}
