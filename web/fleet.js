@@ -38,7 +38,7 @@ function makeCard(name) {
   const badge = el('span', { class: 'badge', 'data-field': 'mode', role: 'status', 'aria-label': `${name} mode` });
   card.append(el('h2', {}, el('span', { id: `${id}-name`, text: name }), badge));
   const dl = el('dl');
-  for (const [key, label] of [['fault', 'Fault'], ['lease', 'Lease'], ['controller', 'Controller'],
+  for (const [key, label] of [['age', 'Status'], ['fault', 'Fault'], ['lease', 'Lease'], ['controller', 'Controller'],
     ['trajectory', 'Trajectory'], ['run', 'Run'], ['rms', 'RMS error'], ['p99', 'Loop p99'], ['overruns', 'Overruns']]) {
     dl.append(el('dt', { text: label }), el('dd', { 'data-field': key, text: '—' }));
   }
@@ -69,8 +69,11 @@ function fill(card, robot) {
   const s = robot.status;
   const set = (field, text) => { card.querySelector(`[data-field="${field}"]`).textContent = text; };
   const badge = card.querySelector('[data-field="mode"]');
-  badge.textContent = s ? s.mode : 'no status yet';
-  badge.className = `badge ${s ? s.mode : ''}`;
+  // A robot alive on the bus whose status stopped (a hung process) is not shown as fine.
+  const stale = robot.status_age_s !== null && robot.status_age_s > 1.5;
+  badge.textContent = s ? (stale ? `${s.mode}?` : s.mode) : 'no status yet';
+  badge.className = `badge ${s && !stale ? s.mode : ''}`;
+  set('age', robot.status_age_s === null ? 'none yet' : stale ? `none for ${robot.status_age_s.toFixed(1)} s` : 'live');
   set('fault', s && s.fault !== 'none' ? `${s.fault}${s.fault_detail ? ` — ${s.fault_detail}` : ''}` : 'none');
   set('lease', (s && s.lease_holder) || 'free');
   set('controller', s ? `${s.controller} (gains v${s.gains_version})` : '—');

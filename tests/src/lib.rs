@@ -375,6 +375,11 @@ pub struct FleetProcess {
 impl FleetProcess {
     /// Start `trident fleet` with its router on `zenoh_listen` and the token in `token_file`.
     pub fn start(dir: &Path, zenoh_listen: &str, token_file: &Path) -> Self {
+        Self::start_with(dir, zenoh_listen, token_file, &[])
+    }
+
+    /// The same with more arguments.
+    pub fn start_with(dir: &Path, zenoh_listen: &str, token_file: &Path, extra: &[&str]) -> Self {
         use std::io::{BufRead, BufReader};
         let mut child = Command::new(trident_bin())
             .args([
@@ -386,6 +391,7 @@ impl FleetProcess {
             ])
             .arg("--token-file")
             .arg(token_file)
+            .args(extra)
             .current_dir(dir)
             .stdout(std::process::Stdio::piped())
             .spawn()

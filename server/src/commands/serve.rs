@@ -421,6 +421,13 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                 config.foxglove.listen
             ),
         }
+        if let Some(robot) = &config.fleet.robot {
+            say!(
+                "  fleet: trident/{robot} on zenoh ({}, {}; reconnects by itself)",
+                config.fleet.mode.name(),
+                config.fleet.connect.join(", ")
+            );
+        }
         say!(
             "  try: curl -H 'Authorization: Bearer {}' {scheme}://{addr}/api/state",
             if viewer_generated {
@@ -474,15 +481,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                     .clone()
                     .unwrap_or_else(|| format!("{scheme}://{addr}/"));
                 match FleetNode::start(&config.fleet, url, readers, state.clone(), stats) {
-                    Ok(node) => {
-                        say!(
-                            "  fleet: trident/{} on zenoh ({}, {})",
-                            config.fleet.robot.as_deref().unwrap_or(""),
-                            config.fleet.mode.name(),
-                            config.fleet.connect.join(", ")
-                        );
-                        Some(node)
-                    }
+                    Ok(node) => Some(node),
                     Err(e) => {
                         tracing::error!(target: "trident::fleet", "{e}; this robot is on no fleet");
                         None

@@ -35,6 +35,9 @@ use crate::run_row::{COLUMNS, RunRow};
 use crate::telemetry::{self, FeedReaders, FleetStats};
 use trident_runtime::{Event, Mode, ReadOutcome, Sample};
 
+/// How long the bus may take to be reached before the log says it is not.
+const NOT_YET_REACHED: Duration = Duration::from_secs(3);
+
 /// Queued bus commands at most; beyond, a command is answered `busy` at once.
 const COMMAND_QUEUE: usize = 64;
 
@@ -306,6 +309,9 @@ struct Publishing {
     bus: Option<Bus>,
     /// Whether the bus was reachable at the last look.
     reachable: bool,
+    /// When the node started, and whether it said that the bus is not reached yet.
+    started: Instant,
+    said_unreached: bool,
     batch: BatchWriter,
     anchor_ns: Option<u64>,
     run: RunTracker,
@@ -315,6 +321,14 @@ struct Publishing {
 impl Publishing {
     fn look_at_the_bus(&mut self) {
         let now_reachable = self.bus.as_ref().is_some_and(Bus::connected);
+        if !now_reachable && !self.said_unreached && self.started.elapsed() > NOT_YET_REACHED {
+            self.said_unreached = true;
+            if self.stats.disconnections.load(Ordering::Relaxed) == 0 && !self.reachable {
+                tracing::warn!(target: "trident::fleet", robot = %self.robot,
+                    "fleet bus not reached yet ({}): what would be published is dropped and counted (/metrics) until it is; control is not affected",
+                    self.config.connect.join(", "));
+            }
+        }
         if now_reachable != self.reachable {
             if now_reachable {
                 tracing::info!(target: "trident::fleet", robot = %self.robot, "fleet bus reached: publishing as trident/{}", self.robot);
@@ -593,6 +607,8 @@ impl FleetNode {
             stats: stats.clone(),
             bus: None,
             reachable: false,
+            started: Instant::now(),
+            said_unreached: false,
             batch: BatchWriter::with_capacity(64),
             anchor_ns: None,
             run: RunTracker::default(),

@@ -364,7 +364,7 @@ mod tests {
         v[14] = (rng.next_u64() % 1000) as f64;
         v[24] = (rng.next_u64() % 12) as f64;
         v[25] = (rng.next_u64() % 1024) as f64;
-        if rng.next_u64() % 7 == 0 {
+        if rng.next_u64().is_multiple_of(7) {
             v[7] = f64::NAN;
         }
         row_of(&v)

@@ -137,7 +137,7 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     let status = &seen["last_status"];
     assert_eq!(status["robot"], "r1", "{status}");
     assert_eq!(status["controller"], "nct", "{status}");
-    assert_eq!(status["lease_holder"].is_string(), true, "{status}");
+    assert!(status["lease_holder"].is_string(), "{status}");
     let rms = status["run_rms_error_m"].as_f64().unwrap();
     assert!(
         (rms - rms_m(&manifest)).abs() <= 1e-3 * rms_m(&manifest),
@@ -230,17 +230,27 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     assert!(gone["after_s"].as_f64().unwrap() < 2.0, "{gone}");
 }
 
-/// The router is killed mid-run and comes back: the run completes as a run without a fleet
-/// does (the same samples, RMS within 5 %), what could not be sent is counted, and the robot
-/// is on the bus again once the router returns.
+/// The router is not there when the robot starts, then is killed mid-run and comes back: the
+/// run completes as a run without a fleet does (the same samples, RMS within 5 %), what could
+/// not be sent is counted, and the robot is on the bus again each time the router returns.
 #[test]
 fn losing_the_router_mid_run_changes_nothing_in_the_run_and_the_robot_comes_back() {
     let dir = tempfile::tempdir().unwrap();
     let alone_dir = tempfile::tempdir().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut router = ZenohPeer::start(Some(&endpoint), None);
+    // No router yet: the robot starts, runs, and counts what it cannot send.
     let server = robot_server(dir.path(), "r1", &endpoint);
+    assert!(
+        server.banner.contains("fleet: trident/r1 on zenoh"),
+        "{}",
+        server.banner
+    );
     let alone = ServerProcess::start(alone_dir.path());
+    wait_until("cycles counted as dropped", Duration::from_secs(10), || {
+        metric(&server, "trident_fleet_cycles_dropped_total") > 0.0
+    });
+    assert_eq!(metric(&server, "trident_fleet_connected"), 0.0);
+    let mut router = ZenohPeer::start(Some(&endpoint), None);
     assert_eq!(router.ask("alive r1 15")["alive"], true);
     start_circle(&server, LONG_CIRCLE);
     start_circle(&alone, LONG_CIRCLE);
@@ -367,4 +377,56 @@ fn the_fleet_api_finds_three_robots_and_stops_them_with_its_token() {
     wait_until("cell-c's card goes", Duration::from_secs(5), || {
         robots(&fleet).len() == 2
     });
+}
+
+/// The bus over TLS: the fleet's router shows a certificate, the robot trusts it through
+/// `[fleet] tls_root_ca` and connects on a `tls/` endpoint.
+#[test]
+fn a_robot_reaches_the_fleet_over_tls() {
+    let dir = tempfile::tempdir().unwrap();
+    let certified = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let (cert, key) = (
+        dir.path().join("router.pem"),
+        dir.path().join("router-key.pem"),
+    );
+    std::fs::write(&cert, certified.cert.pem()).unwrap();
+    std::fs::write(&key, certified.signing_key.serialize_pem()).unwrap();
+    let token_file = dir.path().join("fleet-token");
+    std::fs::write(&token_file, VIEWER_TOKEN).unwrap();
+    let endpoint = format!("tls/localhost:{}", free_port());
+    let fleet = FleetProcess::start_with(
+        dir.path(),
+        &endpoint,
+        &token_file,
+        &[
+            "--tls-cert",
+            cert.to_str().unwrap(),
+            "--tls-key",
+            key.to_str().unwrap(),
+        ],
+    );
+    let config = dir.path().join("robot.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[fleet]\nrobot = \"secure\"\nconnect = [\"{endpoint}\"]\ntls_root_ca = {:?}\n",
+            cert.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let robot_dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start_with(
+        robot_dir.path(),
+        &["--config", config.to_str().unwrap()],
+        std::process::Stdio::inherit(),
+    );
+    wait_until("the robot over TLS", Duration::from_secs(20), || {
+        let (_, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
+        json(&body)["robots"].as_array().is_some_and(|r| {
+            r.len() == 1 && r[0]["name"] == "secure" && r[0]["cycles_received"].as_u64() > Some(100)
+        })
+    });
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/secure/estop");
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(mode(&server), "estop");
 }
