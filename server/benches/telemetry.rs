@@ -4,6 +4,8 @@
 //! - `scene_protobuf`: one cycle's `/trident/scene` message (`foxglove.SceneUpdate`).
 //! - `mcap_cycle`: one cycle into an MCAP file in memory (state and scene, LZ4 chunks closed
 //!   every 50 cycles as the recorder's 100 ms flush does; the fsync is not included).
+//! - `fleet_batch_5`: a fleet bus batch of five cycles (10 ms at 2 ms), encoded, then decoded
+//!   as the fleet page does (the Zenoh session's own work is in `scripts/fleet-bench`).
 //!
 //! `cargo bench -p trident --bench telemetry`; the live numbers beside the loop:
 //! `scripts/foxglove-bench`.
@@ -11,6 +13,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use foxglove::Encode;
 use nalgebra::{Vector2, Vector3};
+use trident::fleet::wire::{BatchHeader, BatchWriter, decode_values};
 use trident::run_row::RunRow;
 use trident::telemetry::mcap_run::McapFile;
 use trident::telemetry::scene::SceneBuilder;
@@ -78,6 +81,19 @@ fn telemetry(c: &mut Criterion) {
             if k % 50 == 0 {
                 file.flush().unwrap();
             }
+        })
+    });
+    c.bench_function("fleet_batch_5", |b| {
+        let mut batch = BatchWriter::with_capacity(8);
+        b.iter(|| {
+            batch.clear();
+            for _ in 0..5 {
+                k = (k + 1) % rows.len();
+                batch.push(&rows[k]);
+            }
+            let bytes = batch.finish(BatchHeader::default());
+            let (_, values) = decode_values(bytes).unwrap();
+            values.map(|v| v[7]).sum::<f64>()
         })
     });
 }
