@@ -7,15 +7,14 @@
 import { spawn } from 'node:child_process';
 import { createHash, X509Certificate } from 'node:crypto';
 import { mkdirSync, mkdtempSync, existsSync, readFileSync } from 'node:fs';
-import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
 import { join, dirname } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import assert from 'node:assert/strict';
 import { chromium } from 'playwright-core';
+import { axeCheck, freePort, sleep } from './common.mjs';
 
 const root = join(dirname(fileURLToPath(import.meta.url)), '..', '..');
-const axeSource = readFileSync(join(dirname(fileURLToPath(import.meta.url)), 'node_modules', 'axe-core', 'axe.min.js'), 'utf8');
 const bin = process.env.TRIDENT_BIN || join(root, 'target', 'release', 'trident');
 const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
 const shots = join(root, 'out', 'browser');
@@ -30,10 +29,6 @@ for (const [what, path] of [['the trident binary', bin], ['Chromium', chromiumPa
 }
 mkdirSync(shots, { recursive: true });
 
-const freePort = () => new Promise((resolve) => {
-  const s = createServer();
-  s.listen(0, '127.0.0.1', () => { const { port } = s.address(); s.close(() => resolve(port)); });
-});
 
 function startServer(port, runsDir, extra = []) {
   return new Promise((resolve, reject) => {
@@ -59,19 +54,10 @@ const stopServer = (child) => new Promise((resolve) => {
   child.kill('SIGTERM');
 });
 
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 // A whole-page screenshot from the top (the header is sticky).
 async function shot(page, name) {
   await page.evaluate(() => window.scrollTo(0, 0));
   await page.screenshot({ fullPage: true, path: join(shots, name) });
-}
-// axe-core on the page as it is: no violation of any impact (evaluated through the DevTools
-// protocol, which the page's CSP does not govern).
-async function axeCheck(page, state) {
-  if (!(await page.evaluate(() => !!window.axe))) await page.evaluate(axeSource);
-  const violations = await page.evaluate(async () => (await window.axe.run(document)).violations
-    .map((v) => `${v.id} (${v.impact}): ${v.nodes.slice(0, 3).map((n) => n.target.join(' ')).join(' | ')}`));
-  assert.deepEqual(violations, [], `axe-core, ${state}`);
 }
 let step = 0;
 async function check(name, fn) {

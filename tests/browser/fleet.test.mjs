@@ -5,17 +5,16 @@
 //   node tests/browser/fleet.test.mjs        (TRIDENT_BIN overrides target/release/trident)
 
 import { spawn } from 'node:child_process';
-import { mkdirSync, mkdtempSync, existsSync, readFileSync, writeFileSync } from 'node:fs';
-import { createServer } from 'node:net';
+import { mkdirSync, mkdtempSync, existsSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join, dirname } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import assert from 'node:assert/strict';
 import { chromium } from 'playwright-core';
+import { axeCheck, freePort, sleep } from './common.mjs';
 
 const here = dirname(fileURLToPath(import.meta.url));
 const root = join(here, '..', '..');
-const axeSource = readFileSync(join(here, 'node_modules', 'axe-core', 'axe.min.js'), 'utf8');
 const bin = process.env.TRIDENT_BIN || join(root, 'target', 'release', 'trident');
 const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
 const shots = join(root, 'out', 'browser');
@@ -30,11 +29,6 @@ for (const [what, path] of [['the trident binary', bin], ['Chromium', chromiumPa
 }
 mkdirSync(shots, { recursive: true });
 
-const freePort = () => new Promise((resolve) => {
-  const s = createServer();
-  s.listen(0, '127.0.0.1', () => { const { port } = s.address(); s.close(() => resolve(port)); });
-});
-const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
 // Start `bin args…` and resolve once its standard output contains `ready`.
 function start(args, ready) {
@@ -72,12 +66,6 @@ async function startCircle(port) {
   await robotApi(port, 'POST', '/api/motion/start', null, lease);
 }
 
-async function axeCheck(page, state) {
-  if (!(await page.evaluate(() => !!window.axe))) await page.evaluate(axeSource);
-  const violations = await page.evaluate(async () => (await window.axe.run(document)).violations
-    .map((v) => `${v.id} (${v.impact}): ${v.nodes.slice(0, 3).map((n) => n.target.join(' ')).join(' | ')}`));
-  assert.deepEqual(violations, [], `axe-core, ${state}`);
-}
 let step = 0;
 async function check(name, fn) {
   step += 1;

@@ -273,6 +273,30 @@ pub fn foxglove_watch_result(child: std::process::Child) -> Vec<serde_json::Valu
     })
 }
 
+/// (seq, mode, torques) of every whole row of the run in `run_dir` (its `samples.csv`).
+pub fn run_rows(run_dir: &Path) -> Vec<(u64, String, [f64; 3])> {
+    let csv = std::fs::read_to_string(run_dir.join("samples.csv")).expect("the run's samples.csv");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+    let (seq, mode, tau) = (
+        col("seq"),
+        col("mode"),
+        [col("tau1"), col("tau2"), col("tau3")],
+    );
+    lines
+        .filter(|l| l.split(',').count() == header.len())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[seq].parse().expect("seq"),
+                f[mode].to_string(),
+                tau.map(|i| f[i].parse().expect("torque")),
+            )
+        })
+        .collect()
+}
+
 /// The eclipse-zenoh version the fleet tests' peer must have: the crate's major version.
 pub const ZENOH_MAJOR: &str = "1.";
 

@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use trident_tests::{FleetProcess, ServerProcess, VIEWER_TOKEN, ZenohPeer, free_port};
+use trident_tests::{FleetProcess, ServerProcess, VIEWER_TOKEN, ZenohPeer, free_port, run_rows};
 
 use crate::serve::{LONG_CIRCLE, PAPER_CIRCLE, json, metric, start_circle, wait_for_complete_run};
 
@@ -30,30 +30,6 @@ fn runs(runs_dir: &std::path::Path) -> Vec<(String, serde_json::Value)> {
         .collect();
     runs.sort_by_key(|(_, m)| m["started_unix_ms"].as_u64());
     runs
-}
-
-/// (seq, mode, torques) of every whole row of a run's CSV.
-fn rows(run_dir: &std::path::Path) -> Vec<(u64, String, [f64; 3])> {
-    let csv = std::fs::read_to_string(run_dir.join("samples.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let (seq, mode, tau) = (
-        col("seq"),
-        col("mode"),
-        [col("tau1"), col("tau2"), col("tau3")],
-    );
-    lines
-        .filter(|l| l.split(',').count() == header.len())
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (
-                f[seq].parse().unwrap(),
-                f[mode].to_string(),
-                tau.map(|i| f[i].parse().unwrap()),
-            )
-        })
-        .collect()
 }
 
 /// Wait until `f` holds, polling; fails after `max` naming `what`.
@@ -123,8 +99,8 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
         seen["cycles"], seen["batches"], seen["latency_ms"], seen["status_hz"]
     );
     let run_dir = server.runs_dir.join(manifest["id"].as_str().unwrap());
-    let run_rows = rows(&run_dir);
-    let (first, last) = (run_rows[0].0, run_rows.last().unwrap().0);
+    let recorded = run_rows(&run_dir);
+    let (first, last) = (recorded[0].0, recorded.last().unwrap().0);
     assert_eq!(seen["bad_batches"], 0, "{seen}");
     assert_eq!(seen["gaps"], 0, "cycles missing on the bus: {seen}");
     assert_eq!(seen["lost_before"], 0, "the publisher lost cycles: {seen}");
@@ -187,6 +163,21 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
         "running",
         "a refused e-stop changed the mode"
     );
+    // A stop to every robot (`trident/*/…`, target all) reaches this one; then it runs again.
+    let all = peer.ask(&format!("command trident/*/cmd/stop {VIEWER_TOKEN}"));
+    let reply = &all["replies"][0]["body"];
+    assert_eq!(all["replies"].as_array().unwrap().len(), 1, "{all}");
+    assert_eq!(reply["accepted"], true, "{all}");
+    assert_eq!(reply["command"], "stop", "{all}");
+    wait_until("the stop ends in enabled", Duration::from_secs(10), || {
+        mode(&server) == "enabled"
+    });
+    let (status, body) = server.http("POST", "/api/trajectory", Some(&lease), Some(LONG_CIRCLE));
+    assert_eq!(status, 200, "{body}");
+    let (status, body) = server.http("POST", "/api/motion/start", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(mode(&server), "running");
     let done = peer.ask(&format!("command trident/r1/cmd/estop {VIEWER_TOKEN}"));
     let reply = &done["replies"][0]["body"];
     assert_eq!(reply["accepted"], true, "{done}");
@@ -196,10 +187,10 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     wait_until("the e-stopped run closes", Duration::from_secs(10), || {
         runs(&server.runs_dir)
             .last()
-            .is_some_and(|(_, m)| m["status"] != "recording" && runs(&server.runs_dir).len() == 2)
+            .is_some_and(|(_, m)| m["status"] != "recording" && runs(&server.runs_dir).len() == 3)
     });
     let (id, _) = runs(&server.runs_dir).pop().unwrap();
-    let stopped = rows(&server.runs_dir.join(id));
+    let stopped = run_rows(&server.runs_dir.join(id));
     let (seq, _, tau) = stopped
         .iter()
         .find(|(_, m, _)| m == "estop")
@@ -220,7 +211,7 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     assert_eq!(metric(&server, "trident_fleet_commands_refused_total"), 1.0);
     assert_eq!(
         metric(&server, "trident_fleet_commands_accepted_total"),
-        1.0
+        2.0
     );
 
     server.signal("KILL");

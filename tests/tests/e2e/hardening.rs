@@ -46,26 +46,7 @@ fn recorded_rows(server: &ServerProcess) -> Vec<(u64, String, [f64; 3])> {
         .next()
         .expect("a run")
         .path();
-    let csv = std::fs::read_to_string(run.join("samples.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let (seq, mode, tau) = (
-        col("seq"),
-        col("mode"),
-        [col("tau1"), col("tau2"), col("tau3")],
-    );
-    lines
-        .filter(|l| l.split(',').count() == header.len())
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (
-                f[seq].parse().unwrap(),
-                f[mode].to_string(),
-                tau.map(|i| f[i].parse().unwrap()),
-            )
-        })
-        .collect()
+    trident_tests::run_rows(&run)
 }
 
 /// Issue 14, defect 1: eight worst-case previews (600-s paths with an approach, validated
