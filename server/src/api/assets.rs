@@ -47,7 +47,18 @@ const CSP: &str = "default-src 'self'; connect-src 'self' ws: wss:; img-src 'sel
      style-src 'self' 'unsafe-inline'; object-src 'none'; frame-ancestors 'none'";
 
 fn serve(path: &str) -> Result<Response, ApiError> {
-    let (_, content_type, bytes) = FILES
+    serve_from(&FILES, path, CSP)
+}
+
+/// `path` from an embedded table of (path, content type, bytes), with `csp` as its
+/// Content-Security-Policy; 404 in the API's shape when it is not there. (The fleet page's
+/// files too.)
+pub fn serve_from(
+    files: &[(&str, &'static str, &'static [u8])],
+    path: &str,
+    csp: &'static str,
+) -> Result<Response, ApiError> {
+    let (_, content_type, bytes) = files
         .iter()
         .find(|(p, _, _)| *p == path)
         .ok_or_else(|| ApiError::not_found(format!("no file {path:?}")))?;
@@ -56,7 +67,7 @@ fn serve(path: &str) -> Result<Response, ApiError> {
     headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
     headers.insert(
         header::CONTENT_SECURITY_POLICY,
-        HeaderValue::from_static(CSP),
+        HeaderValue::from_static(csp),
     );
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
     headers.insert(

@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::extract::{Path, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
-use axum::response::{IntoResponse, Response};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::Response;
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde::Serialize;
@@ -451,19 +451,7 @@ const CSP: &str = "default-src 'self'; img-src 'self' data:; style-src 'self' 'u
      object-src 'none'; frame-ancestors 'none'";
 
 fn file(name: &str) -> Result<Response, ApiError> {
-    let (_, content_type, bytes) = FILES
-        .iter()
-        .find(|(n, _, _)| *n == name)
-        .ok_or_else(|| ApiError::not_found(format!("no file {name:?}")))?;
-    let mut response = (*bytes).into_response();
-    let h = response.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
-    h.insert(
-        header::CONTENT_SECURITY_POLICY,
-        HeaderValue::from_static(CSP),
-    );
-    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
-    Ok(response)
+    crate::api::assets::serve_from(&FILES, name, CSP)
 }
 
 /// The router.
