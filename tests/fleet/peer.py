@@ -143,6 +143,11 @@ def summary(name):
         missing = sum(b - a - 1 for a, b in zip(seqs, seqs[1:]) if b > a + 1)
         times = [t for t, _ in r.status]
         rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 2 else None
+        # The robot's own clock between statuses: a stall of this machine shifts a few
+        # intervals, not the median.
+        control = [st["t"] for _, st in r.status]
+        steps = sorted(b - a for a, b in zip(control, control[1:]))
+        dt_median = steps[len(steps) // 2] if steps else None
         return {
             "cycles": r.rows,
             "first_seq": seqs[0] if seqs else None,
@@ -155,6 +160,7 @@ def summary(name):
             "latency_ms": {"p50": percentile(r.latency_ms, 0.5), "p99": percentile(r.latency_ms, 0.99)},
             "status_count": len(r.status),
             "status_hz": rate,
+            "status_dt_median_s": dt_median,
             "last_status": r.status[-1][1] if r.status else None,
             "events": r.events,
             "alive": r.alive_at is not None and r.gone_at is None,

@@ -108,8 +108,10 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
         seen["first_seq"].as_u64().unwrap() <= first && seen["last_seq"].as_u64().unwrap() >= last,
         "the run's cycles {first}..={last} are not all in {seen}"
     );
-    let hz = seen["status_hz"].as_f64().unwrap();
-    assert!((7.0..=13.0).contains(&hz), "status at {hz} Hz");
+    // 10 Hz: the median interval on the robot's own clock (a host stall moves a few).
+    let dt = seen["status_dt_median_s"].as_f64().unwrap();
+    assert!((0.09..=0.11).contains(&dt), "a status every {dt} s");
+    assert!(seen["status_count"].as_u64().unwrap() >= 10, "{seen}");
     let status = &seen["last_status"];
     assert_eq!(status["robot"], "r1", "{status}");
     assert_eq!(status["controller"], "nct", "{status}");
