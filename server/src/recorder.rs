@@ -99,6 +99,18 @@ impl Registry {
         Some(motion_points(&planned, n))
     }
 
+    /// The request that made trajectory `version`, if known.
+    pub fn trajectory_request(&self, version: u64) -> Option<TrajectoryBody> {
+        Some(
+            self.trajectories
+                .lock()
+                .ok()?
+                .get(&version)?
+                .request
+                .clone(),
+        )
+    }
+
     /// Gains `version`, if known.
     pub fn gains_of(&self, version: u64) -> Option<ControllerGains> {
         self.gains.lock().ok()?.get(&version).copied()
@@ -378,8 +390,10 @@ fn manifest_metadata(manifest: &Manifest) -> BTreeMap<String, String> {
         .collect()
 }
 
-#[derive(Default)]
-struct Accumulator {
+/// A run's metrics as its cycles come: RMS and largest error over the running cycles, peak
+/// torques, duration (the manifest's summary; the fleet's running RMS too).
+#[derive(Debug, Default)]
+pub struct Accumulator {
     sum_sq: [f64; 2],
     max_abs: [f64; 2],
     running: u64,
@@ -389,7 +403,21 @@ struct Accumulator {
 }
 
 impl Accumulator {
-    fn add(&mut self, s: &Sample) {
+    /// A run that starts with the cycle at `t_s` [s].
+    pub fn starting_at(t_s: f64) -> Self {
+        Self {
+            first_t: t_s,
+            ..Self::default()
+        }
+    }
+
+    /// Cycles in `running` mode so far.
+    pub fn running(&self) -> u64 {
+        self.running
+    }
+
+    /// Add a cycle.
+    pub fn add(&mut self, s: &Sample) {
         if s.mode == Mode::Running {
             for i in 0..2 {
                 self.sum_sq[i] += s.error_m[i] * s.error_m[i];
@@ -418,7 +446,8 @@ impl Accumulator {
         self.last_t = r.t;
     }
 
-    fn summary(&self) -> RunSummary {
+    /// The summary so far.
+    pub fn summary(&self) -> RunSummary {
         let n = self.running.max(1) as f64;
         RunSummary {
             rms_error_m: [(self.sum_sq[0] / n).sqrt(), (self.sum_sq[1] / n).sqrt()],
@@ -581,11 +610,8 @@ fn close_from_disk(dir: &Path, manifest: &mut Manifest) -> std::io::Result<()> {
         f.seek(std::io::SeekFrom::Start(0))?;
         let mut csv = csv::Reader::from_reader(BufReader::new(f.take(whole)));
         for r in csv.deserialize::<RunRow>().flatten() {
-            acc.get_or_insert_with(|| Accumulator {
-                first_t: r.t,
-                ..Accumulator::default()
-            })
-            .add_row(&r);
+            acc.get_or_insert_with(|| Accumulator::starting_at(r.t))
+                .add_row(&r);
         }
     }
     drop(reader);
@@ -766,10 +792,7 @@ impl Writer {
                 dir: dir.clone(),
                 manifest,
                 csv,
-                acc: Accumulator {
-                    first_t: s.time_s,
-                    ..Accumulator::default()
-                },
+                acc: Accumulator::starting_at(s.time_s),
                 lost_at_start: lost,
                 last_sync: Instant::now(),
                 seen: 0,

@@ -297,6 +297,27 @@ pub fn run_rows(run_dir: &Path) -> Vec<(u64, String, [f64; 3])> {
         .collect()
 }
 
+/// An e-stop received at cycle `received` reached the recorded `rows` within two cycles: its
+/// first row has torque off, and every row after it too, in e-stop.
+pub fn assert_estop_recorded(rows: &[(u64, String, [f64; 3])], received: u64) {
+    let (seq, _, tau) = rows
+        .iter()
+        .find(|(_, mode, _)| mode == "estop")
+        .expect("an estop row")
+        .clone();
+    assert!(
+        seq <= received + 2,
+        "the e-stop reached the recording at cycle {seq}, received at {received}"
+    );
+    assert_eq!(tau, [0.0; 3], "torque off in the e-stop row");
+    assert!(
+        rows.iter()
+            .filter(|(s, _, _)| *s >= seq)
+            .all(|(_, m, t)| m == "estop" && *t == [0.0; 3]),
+        "torque stays off"
+    );
+}
+
 /// The eclipse-zenoh version the fleet tests' peer must have: the crate's major version.
 pub const ZENOH_MAJOR: &str = "1.";
 

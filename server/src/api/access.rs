@@ -100,8 +100,8 @@ impl Tokens {
 }
 
 /// The token of an `Authorization` value whose scheme is `Bearer` in any case (RFC 7235: auth
-/// schemes are case-insensitive).
-fn bearer_token(value: &str) -> Option<&str> {
+/// schemes are case-insensitive). Also the fleet page's.
+pub fn bearer_token(value: &str) -> Option<&str> {
     let (scheme, token) = value.trim_start().split_once(' ')?;
     scheme.eq_ignore_ascii_case("bearer").then_some(token)
 }

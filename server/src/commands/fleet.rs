@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use super::CliError;
 use crate::api::access::generate_token;
-use crate::config::valid_endpoint;
+use crate::config::{TOKEN_RULE, usable_token, valid_endpoint};
 use crate::fleet::bus::BusOptions;
 use crate::fleet::page::{self, FleetState};
 
@@ -53,9 +53,9 @@ fn token(args: &FleetArgs) -> Result<(String, bool), CliError> {
         let text = std::fs::read_to_string(file)
             .map_err(|e| CliError::bad(format!("--token-file {}: {e}", file.display())))?;
         let t = text.trim().to_string();
-        if t.len() < 8 {
+        if !usable_token(&t) {
             return Err(CliError::bad(format!(
-                "--token-file {}: the token must be at least 8 characters",
+                "--token-file {}: the token {TOKEN_RULE}",
                 file.display()
             )));
         }

@@ -321,10 +321,13 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let viewer = start_viewer(&config, &handle, &registry)?;
     // Made before the loop starts, so the Foxglove feed sees its first cycle.
     let foxglove_readers = (!config.foxglove.off).then(|| FeedReaders::new(&handle));
-    let fleet_readers = config.fleet.enabled().then(|| FeedReaders::new(&handle));
-    let fleet_stats = fleet_readers
-        .as_ref()
-        .map(|_| Arc::new(crate::telemetry::FleetStats::default()));
+    // The fleet node's readers, made now for the same reason, and the counters the API shows.
+    let fleet_feed = config.fleet.enabled().then(|| {
+        (
+            FeedReaders::new(&handle),
+            Arc::new(crate::telemetry::FleetStats::default()),
+        )
+    });
     let runtime =
         Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
     // The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
@@ -456,7 +459,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             snapshots: Default::default(),
             viewer: viewer.as_ref().map(|v| v.stats()),
             foxglove: foxglove_stats,
-            fleet: fleet_stats.clone(),
+            fleet: fleet_feed.as_ref().map(|(_, stats)| stats.clone()),
             identification: Default::default(),
             alarms: Default::default(),
             jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
@@ -473,23 +476,18 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         };
         // The fleet node is an aid, not a condition of control: one that cannot start says so
         // and the robot runs without it.
-        let fleet = match (fleet_readers, fleet_stats) {
-            (Some(readers), Some(stats)) => {
-                let url = config
-                    .fleet
-                    .dashboard_url
-                    .clone()
-                    .unwrap_or_else(|| format!("{scheme}://{addr}/"));
-                match FleetNode::start(&config.fleet, url, readers, state.clone(), stats) {
-                    Ok(node) => Some(node),
-                    Err(e) => {
-                        tracing::error!(target: "trident::fleet", "{e}; this robot is on no fleet");
-                        None
-                    }
-                }
-            }
-            _ => None,
-        };
+        let fleet = fleet_feed.and_then(|(readers, stats)| {
+            let url = config
+                .fleet
+                .dashboard_url
+                .clone()
+                .unwrap_or_else(|| format!("{scheme}://{addr}/"));
+            FleetNode::start(&config.fleet, url, readers, state.clone(), stats)
+                .map_err(|e| {
+                    tracing::error!(target: "trident::fleet", "{e}; this robot is on no fleet")
+                })
+                .ok()
+        });
         api::run(listener, state, shutdown).await?;
         if let Some(node) = fleet {
             // Its last status says the robot stopped; then the token goes.

@@ -298,6 +298,14 @@ pub enum ConfigFileError {
     },
 }
 
+/// What a token must be (the robots' and the fleet page's alike).
+pub const TOKEN_RULE: &str = "must be at least 8 characters without spaces";
+
+/// Whether `token` follows [`TOKEN_RULE`].
+pub fn usable_token(token: &str) -> bool {
+    token.len() >= 8 && !token.chars().any(|c| c.is_whitespace() || c.is_control())
+}
+
 /// Lowest stream rate [Hz]: slower clients poll `/api/state` (and `1 / rate` stays a sane
 /// interval).
 pub const MIN_STREAM_RATE_HZ: f64 = 1.0;
@@ -364,9 +372,9 @@ impl ServerConfig {
             ("auth.viewer_token", &self.auth.viewer_token),
         ] {
             if let Some(t) = token
-                && (t.len() < 8 || t.chars().any(|c| c.is_whitespace() || c.is_control()))
+                && !usable_token(t)
             {
-                return Err(invalid(key, "must be at least 8 characters without spaces"));
+                return Err(invalid(key, TOKEN_RULE));
             }
         }
         if self.auth.operator_token.is_some() && self.auth.operator_token == self.auth.viewer_token

@@ -22,6 +22,21 @@ pub struct BusOptions {
     pub tls_key: Option<PathBuf>,
 }
 
+impl From<&crate::config::FleetConfig> for BusOptions {
+    /// A robot's session, from its `[fleet]` table.
+    fn from(c: &crate::config::FleetConfig) -> Self {
+        Self {
+            mode: c.mode.name().into(),
+            connect: c.connect.clone(),
+            listen: c.listen.clone(),
+            multicast_scouting: c.multicast_scouting,
+            tls_root_ca: c.tls_root_ca.clone(),
+            tls_cert: c.tls_cert.clone(),
+            tls_key: c.tls_key.clone(),
+        }
+    }
+}
+
 /// The key prefix of every robot: `trident/<robot>`, also its liveliness token.
 pub fn robot_key(robot: &str) -> String {
     format!("trident/{robot}")

@@ -31,6 +31,7 @@ use crate::api::SharedState;
 use crate::api::routes::{command_error, controller_view, robot_view, runs_page};
 use crate::api::stream::event_json;
 use crate::config::FleetConfig;
+use crate::recorder::Accumulator;
 use crate::run_row::{COLUMNS, RunRow};
 use crate::telemetry::{self, FeedReaders, FleetStats};
 use trident_runtime::{Event, Mode, ReadOutcome, Sample};
@@ -50,37 +51,35 @@ pub struct FleetError(String);
 pub struct FleetNode {
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
-    stats: Arc<FleetStats>,
 }
 
-/// What the status needs from the run: tracked from the cycles, as the recorder tracks a run.
+/// The current (or last) run's metrics, from the cycles: a run starts on `running` and ends
+/// when the loop leaves running and stopping, as the recorder's runs do, and its metrics are the
+/// recorder's own [`Accumulator`].
 #[derive(Debug, Default)]
 struct RunTracker {
     active: bool,
-    sum_sq_m2: f64,
-    running: u64,
+    metrics: Accumulator,
 }
 
 impl RunTracker {
     fn add(&mut self, s: &Sample) {
-        let recording = matches!(s.mode, Mode::Running | Mode::Stopping);
         if !self.active && s.mode == Mode::Running {
-            *self = Self {
-                active: true,
-                ..Self::default()
-            };
+            self.active = true;
+            self.metrics = Accumulator::starting_at(s.time_s);
         }
-        if self.active && s.mode == Mode::Running {
-            self.sum_sq_m2 += s.error_m.norm_squared();
-            self.running += 1;
+        if self.active {
+            self.metrics.add(s);
         }
-        if !recording {
+        if !matches!(s.mode, Mode::Running | Mode::Stopping) {
             self.active = false;
         }
     }
 
+    /// RMS of |e| over the running cycles [m].
     fn rms_m(&self) -> Option<f64> {
-        (self.running > 0).then(|| (self.sum_sq_m2 / self.running as f64).sqrt())
+        let [x, y] = self.metrics.summary().rms_error_m;
+        (self.metrics.running() > 0).then(|| x.hypot(y))
     }
 }
 
@@ -105,10 +104,7 @@ impl Bus {
 /// layout.
 fn info(state: &SharedState, robot: &str, dashboard_url: &str) -> serde_json::Value {
     let latest = state.runtime.latest().unwrap_or_default();
-    let trajectory = state.registry.trajectories.lock().ok().and_then(|t| {
-        t.get(&latest.trajectory_version)
-            .map(|r| serde_json::to_value(&r.request).unwrap_or_default())
-    });
+    let trajectory = state.registry.trajectory_request(latest.trajectory_version);
     json!({
         "robot": robot,
         "software_version": env!("CARGO_PKG_VERSION"),
@@ -164,70 +160,59 @@ fn open_bus(
         .declare_token(bus::robot_key(robot))
         .wait()
         .map_err(|e| e.to_string())?;
-    let mut queryables = Vec::new();
-    {
-        let (state, robot_name, url, stats) = (
-            state.clone(),
-            robot.to_string(),
-            dashboard_url.to_string(),
-            stats.clone(),
-        );
-        queryables.push(
-            session
-                .declare_queryable(bus::key(robot, "info"))
-                .callback(move |query| {
-                    reply_json(&query, &info(&state, &robot_name, &url));
-                    stats.queries_answered.fetch_add(1, Ordering::Relaxed);
-                })
-                .wait()
-                .map_err(|e| e.to_string())?,
-        );
-    }
-    {
-        let (state, stats) = (state.clone(), stats.clone());
-        queryables.push(
-            session
-                .declare_queryable(bus::key(robot, "runs"))
-                .callback(move |query| {
-                    let params = query.parameters();
-                    let number = |k: &str, default: usize| {
-                        params
-                            .get(k)
-                            .and_then(|v| v.parse().ok())
-                            .unwrap_or(default)
-                    };
-                    let (offset, limit) =
-                        (number("offset", 0), number("limit", 100).clamp(1, 1000));
-                    let page = runs_page(&state, offset, limit);
-                    reply_json(&query, &serde_json::to_value(page).unwrap_or_default());
-                    stats.queries_answered.fetch_add(1, Ordering::Relaxed);
-                })
-                .wait()
-                .map_err(|e| e.to_string())?,
-        );
-    }
-    {
-        let (robot_name, stats) = (robot.to_string(), stats.clone());
-        queryables.push(
-            session
-                .declare_queryable(bus::key(robot, "cmd/*"))
-                .callback(move |query| {
-                    if let Err(mpsc::TrySendError::Full(query)) = commands.try_send(query) {
-                        let command = query.key_expr().as_str().rsplit('/').next().unwrap_or("");
-                        stats.commands_refused.fetch_add(1, Ordering::Relaxed);
-                        let refusal = refused(
-                            &robot_name,
-                            command,
-                            "busy",
-                            "too many bus commands queued; use the robot's HTTP API or its E-stop",
-                        );
-                        reply_json(&query, &serde_json::to_value(refusal).unwrap_or_default());
-                    }
-                })
-                .wait()
-                .map_err(|e| e.to_string())?,
-        );
-    }
+    let queryable = |what: &str, answer: Box<dyn Fn(Query) + Send + Sync>| {
+        session
+            .declare_queryable(bus::key(robot, what))
+            .callback(answer)
+            .wait()
+            .map_err(|e| e.to_string())
+    };
+    let (robot_name, url, answering) =
+        (robot.to_string(), dashboard_url.to_string(), state.clone());
+    let answered = stats.clone();
+    let info_queryable = queryable(
+        "info",
+        Box::new(move |query| {
+            reply_json(&query, &info(&answering, &robot_name, &url));
+            answered.queries_answered.fetch_add(1, Ordering::Relaxed);
+        }),
+    )?;
+    let (answering, answered) = (state.clone(), stats.clone());
+    let runs_queryable = queryable(
+        "runs",
+        Box::new(move |query| {
+            let params = query.parameters();
+            let number = |k: &str, default: usize| {
+                params
+                    .get(k)
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(default)
+            };
+            let (offset, limit) = (number("offset", 0), number("limit", 100).clamp(1, 1000));
+            let page = runs_page(&answering, offset, limit);
+            reply_json(&query, &serde_json::to_value(page).unwrap_or_default());
+            answered.queries_answered.fetch_add(1, Ordering::Relaxed);
+        }),
+    )?;
+    let (robot_name, refusing) = (robot.to_string(), stats.clone());
+    let commands_queryable = queryable(
+        "cmd/*",
+        Box::new(move |query| {
+            // Handed to trident-fleet-cmd; answered here only when its queue is full.
+            if let Err(mpsc::TrySendError::Full(query)) = commands.try_send(query) {
+                let command = query.key_expr().as_str().rsplit('/').next().unwrap_or("");
+                refusing.commands_refused.fetch_add(1, Ordering::Relaxed);
+                let refusal = refused(
+                    &robot_name,
+                    command,
+                    "busy",
+                    "too many bus commands queued; use the robot's HTTP API or its E-stop",
+                );
+                reply_json(&query, &serde_json::to_value(refusal).unwrap_or_default());
+            }
+        }),
+    )?;
+    let queryables = vec![info_queryable, runs_queryable, commands_queryable];
     Ok(Bus {
         session,
         cycles,
@@ -287,7 +272,7 @@ pub fn execute(state: &SharedState, robot: &str, key: &str, payload: &[u8]) -> C
     match done {
         Ok(()) => CommandReply {
             robot: robot.to_string(),
-            command: name.to_string(),
+            command: command.name().to_string(),
             accepted: true,
             error: None,
             mode: state.runtime.latest().map(|s| s.mode.name().to_string()),
@@ -315,19 +300,19 @@ struct Publishing {
     batch: BatchWriter,
     anchor_ns: Option<u64>,
     run: RunTracker,
-    text: Vec<u8>,
 }
 
 impl Publishing {
     fn look_at_the_bus(&mut self) {
         let now_reachable = self.bus.as_ref().is_some_and(Bus::connected);
-        if !now_reachable && !self.said_unreached && self.started.elapsed() > NOT_YET_REACHED {
+        let never_reached = !now_reachable
+            && !self.reachable
+            && self.stats.disconnections.load(Ordering::Relaxed) == 0;
+        if never_reached && !self.said_unreached && self.started.elapsed() > NOT_YET_REACHED {
             self.said_unreached = true;
-            if self.stats.disconnections.load(Ordering::Relaxed) == 0 && !self.reachable {
-                tracing::warn!(target: "trident::fleet", robot = %self.robot,
-                    "fleet bus not reached yet ({}): what would be published is dropped and counted (/metrics) until it is; control is not affected",
-                    self.config.connect.join(", "));
-            }
+            tracing::warn!(target: "trident::fleet", robot = %self.robot,
+                "fleet bus not reached yet ({}): what would be published is dropped and counted (/metrics) until it is; control is not affected",
+                self.config.connect.join(", "));
         }
         if now_reachable != self.reachable {
             if now_reachable {
@@ -344,17 +329,18 @@ impl Publishing {
         }
     }
 
+    /// Send `text` on one of the bus's publishers, counting it as `sent` or dropped.
     fn publish_message(
         &self,
         publisher: fn(&Bus) -> &zenoh::pubsub::Publisher<'static>,
-        text: &[u8],
+        text: Vec<u8>,
         sent: &std::sync::atomic::AtomicU64,
     ) {
         let ok = self.reachable
             && self
                 .bus
                 .as_ref()
-                .is_some_and(|b| publisher(b).put(text.to_vec()).wait().is_ok());
+                .is_some_and(|b| publisher(b).put(text).wait().is_ok());
         let counter = if ok {
             sent
         } else {
@@ -366,11 +352,11 @@ impl Publishing {
     fn event(&mut self, e: &Event) {
         let mut v = event_json(e);
         v["robot"] = json!(self.robot);
-        self.text.clear();
-        let _ = serde_json::to_writer(&mut self.text, &v);
-        let text = std::mem::take(&mut self.text);
-        self.publish_message(|b| &b.events, &text, &self.stats.events_published);
-        self.text = text;
+        self.publish_message(
+            |b| &b.events,
+            v.to_string().into_bytes(),
+            &self.stats.events_published,
+        );
     }
 
     fn cycle(&mut self, s: &Sample) {
@@ -421,10 +407,10 @@ impl Publishing {
             .ok()
             .and_then(|mut l| l.view(Instant::now()))
             .map(|l| l.holder);
-        let trajectory = state.registry.trajectories.lock().ok().and_then(|t| {
-            t.get(&latest.trajectory_version)
-                .map(|r| r.request.name().to_string())
-        });
+        let trajectory = state
+            .registry
+            .trajectory_request(latest.trajectory_version)
+            .map(|r| r.name().to_string());
         Status {
             robot: self.robot.clone(),
             mode: latest.mode.name().into(),
@@ -449,7 +435,7 @@ impl Publishing {
     fn send_status(&mut self) {
         let status = self.status();
         let text = serde_json::to_vec(&status).unwrap_or_default();
-        self.publish_message(|b| &b.status, &text, &self.stats.status_published);
+        self.publish_message(|b| &b.status, text, &self.stats.status_published);
     }
 
     fn run(
@@ -529,15 +515,7 @@ impl FleetNode {
             .robot
             .clone()
             .ok_or_else(|| FleetError("no robot name (fleet.robot)".into()))?;
-        let options = BusOptions {
-            mode: config.mode.name().into(),
-            connect: config.connect.clone(),
-            listen: config.listen.clone(),
-            multicast_scouting: config.multicast_scouting,
-            tls_root_ca: config.tls_root_ca.clone(),
-            tls_cert: config.tls_cert.clone(),
-            tls_key: config.tls_key.clone(),
-        };
+        let options = BusOptions::from(config);
         // Fails now on a configuration Zenoh refuses, rather than later on a thread.
         bus::zenoh_config(&options).map_err(FleetError)?;
         let stop = Arc::new(AtomicBool::new(false));
@@ -612,23 +590,13 @@ impl FleetNode {
             batch: BatchWriter::with_capacity(64),
             anchor_ns: None,
             run: RunTracker::default(),
-            text: Vec::with_capacity(512),
         };
         let stopping = stop.clone();
         threads.push(spawn(
             "trident-fleet",
             Box::new(move || publishing.run(readers, opened_rx, &stopping)),
         )?);
-        Ok(Self {
-            stop,
-            threads,
-            stats,
-        })
-    }
-
-    /// Its counters.
-    pub fn stats(&self) -> Arc<FleetStats> {
-        self.stats.clone()
+        Ok(Self { stop, threads })
     }
 
     /// Send what is left and the last status, then leave the bus (the liveliness token goes

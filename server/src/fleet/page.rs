@@ -21,7 +21,7 @@ use zenoh::sample::SampleKind;
 
 use super::bus::{self, BusOptions};
 use super::wire::{self, CommandReply, CommandRequest, Status};
-use crate::api::access::same;
+use crate::api::access::{bearer_token, same};
 use crate::api::error::ApiError;
 use crate::config::valid_robot_name;
 
@@ -138,13 +138,13 @@ impl Robots {
         let Ok((_, rows)) = wire::decode_values(payload) else {
             return;
         };
-        let (seq, t, ex, ey) = (0, 1, 7, 8);
+        use wire::col;
         self.with(|m| {
             let Some(e) = m.get_mut(robot) else {
                 return;
             };
             for v in rows {
-                let s = v[seq] as u64;
+                let s = v[col::SEQ] as u64;
                 if let Some(last) = e.last_seq
                     && s > last + 1
                 {
@@ -153,12 +153,13 @@ impl Robots {
                 e.last_seq = Some(s);
                 e.cycles_received += 1;
                 // A little under the interval, so that float steps never skip a cycle more.
+                let t = v[col::T];
                 let due = e
                     .last_spark_t
-                    .is_none_or(|last| v[t] < last || v[t] - last >= 0.999 / SPARK_HZ);
+                    .is_none_or(|last| t < last || t - last >= 0.999 / SPARK_HZ);
                 if due {
-                    e.last_spark_t = Some(v[t]);
-                    e.spark.push_back((v[t], v[ex].hypot(v[ey])));
+                    e.last_spark_t = Some(t);
+                    e.spark.push_back((t, v[col::EX].hypot(v[col::EY])));
                     if e.spark.len() > SPARK_POINTS {
                         e.spark.pop_front();
                     }
@@ -342,9 +343,8 @@ fn authorize(state: &FleetState, headers: &HeaderMap) -> Result<(), ApiError> {
     let token = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.trim_start().split_once(' '))
-        .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
-        .map(|(_, t)| t.trim());
+        .and_then(bearer_token)
+        .map(str::trim);
     match token {
         None => Err(ApiError::new(
             StatusCode::UNAUTHORIZED,

@@ -241,9 +241,16 @@ pub fn decode_values(
     Ok((header, rows))
 }
 
-/// The column index of `name` in a row's values.
-pub fn column(name: &str) -> Option<usize> {
-    COLUMNS.iter().position(|c| *c == name)
+/// Indices of the columns the fleet page reads from each row (checked against [`COLUMNS`]).
+pub mod col {
+    /// `seq`.
+    pub const SEQ: usize = 0;
+    /// `t` [s].
+    pub const T: usize = 1;
+    /// `ex` [m].
+    pub const EX: usize = 7;
+    /// `ey` [m].
+    pub const EY: usize = 8;
 }
 
 /// `trident/<robot>/status`, JSON, at 10 Hz.
@@ -438,9 +445,14 @@ mod tests {
 
     #[test]
     fn the_column_index_follows_the_csv_header() {
-        assert_eq!(column("seq"), Some(0));
-        assert_eq!(column("ex"), Some(7));
-        assert_eq!(column("ey"), Some(8));
-        assert_eq!(column("period_error_us"), Some(ROW_VALUES - 1));
+        for (index, name) in [
+            (col::SEQ, "seq"),
+            (col::T, "t"),
+            (col::EX, "ex"),
+            (col::EY, "ey"),
+        ] {
+            assert_eq!(COLUMNS[index], name);
+        }
+        assert_eq!(COLUMNS[ROW_VALUES - 1], "period_error_us");
     }
 }

@@ -4,7 +4,10 @@
 
 use std::time::{Duration, Instant};
 
-use trident_tests::{FleetProcess, ServerProcess, VIEWER_TOKEN, ZenohPeer, free_port, run_rows};
+use trident_tests::{
+    FleetProcess, ServerProcess, VIEWER_TOKEN, ZenohPeer, assert_estop_recorded, free_port,
+    run_rows,
+};
 
 use crate::serve::{LONG_CIRCLE, PAPER_CIRCLE, json, metric, start_circle, wait_for_complete_run};
 
@@ -192,24 +195,7 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
             .is_some_and(|(_, m)| m["status"] != "recording" && runs(&server.runs_dir).len() == 3)
     });
     let (id, _) = runs(&server.runs_dir).pop().unwrap();
-    let stopped = run_rows(&server.runs_dir.join(id));
-    let (seq, _, tau) = stopped
-        .iter()
-        .find(|(_, m, _)| m == "estop")
-        .expect("an estop row")
-        .clone();
-    assert!(
-        seq <= received + 2,
-        "e-stop at cycle {seq}, received at {received}"
-    );
-    assert_eq!(tau, [0.0; 3], "torque off in the e-stop row");
-    assert!(
-        stopped
-            .iter()
-            .filter(|(s, _, _)| *s >= seq)
-            .all(|(_, _, t)| *t == [0.0; 3]),
-        "torque stays off"
-    );
+    assert_estop_recorded(&run_rows(&server.runs_dir.join(id)), received);
     assert_eq!(metric(&server, "trident_fleet_commands_refused_total"), 1.0);
     assert_eq!(
         metric(&server, "trident_fleet_commands_accepted_total"),

@@ -137,23 +137,7 @@ fn regression_a_viewer_cannot_delay_the_estop() {
     );
     // The recording: the first e-stop row, torque off, within two cycles of the arrival.
     std::thread::sleep(Duration::from_millis(800));
-    let rows = recorded_rows(&server);
-    let (seq, _, tau) = rows
-        .iter()
-        .find(|(_, mode, _)| mode == "estop")
-        .expect("an estop row")
-        .clone();
-    assert!(
-        seq <= received + 2,
-        "the e-stop reached the recording at cycle {seq}, received at {received}"
-    );
-    assert_eq!(tau, [0.0; 3], "torque off in the e-stop row");
-    assert!(
-        rows.iter()
-            .filter(|(s, _, _)| *s >= seq)
-            .all(|(_, m, t)| m == "estop" && *t == [0.0; 3]),
-        "torque stays off"
-    );
+    trident_tests::assert_estop_recorded(&recorded_rows(&server), received);
 }
 
 /// An open connection that sent part of a request's headers and then nothing.
