@@ -1,10 +1,11 @@
 //! Friction identification on the live robot, started by an operator (`POST /api/identify`):
 //! the excitation's segments run one after the other like any other motion (loaded with an
 //! approach move, started, supervised, recorded), a thread of its own collects their cycles
-//! from the sample ring, and the fit runs when the last one completes. A stop, e-stop, fault or
-//! disable during a segment cancels the job; `GET /api/identify` reports where it is.
+//! from the sample ring, and the fit runs when the last one completes. It is a station job
+//! ([`crate::station::jobs`]): a stop, e-stop, fault or disable during a segment, or a cancel,
+//! ends it, and none starts the next segment; `GET /api/identify` reports where the newest one
+//! is in this route's own shape, `GET /api/jobs/{id}` in every job's.
 
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -13,6 +14,8 @@ use trident_control::identification::{FitConfig, Recording, excitation, fit_reco
 use trident_control::identification::FrictionFit;
 use trident_runtime::sample::flags;
 use trident_runtime::{Command, Mode, ReadOutcome, RuntimeHandle, Sample};
+
+use crate::station::jobs::{JobContext, JobError, JobOutcome, JobState, JobStep, JobView};
 
 /// What an operator may choose (`POST /api/identify` body; every field optional).
 #[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]
@@ -40,10 +43,11 @@ impl Default for IdentifyRequest {
     }
 }
 
-/// Where a job is.
+/// `GET /api/identify`: where the newest identification is, in the shape this route has
+/// always had (the job itself is at `/api/jobs/{id}`).
 #[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
 #[serde(tag = "state", rename_all = "lowercase")]
-pub enum JobState {
+pub enum IdentifyState {
     /// None started yet.
     #[default]
     Idle,
@@ -57,9 +61,10 @@ pub enum JobState {
     /// Finished with a fit.
     Done {
         /// The result, as `trident identify --json` prints it.
-        result: Box<IdentifyReport>,
+        #[schema(value_type = IdentifyReport)]
+        result: Box<serde_json::Value>,
     },
-    /// Stopped before the end (stop, e-stop, fault, disable).
+    /// Stopped before the end (stop, e-stop, fault, disable, a cancel).
     Cancelled {
         /// Why.
         reason: String,
@@ -71,92 +76,91 @@ pub enum JobState {
     },
 }
 
-/// The one identification job a server runs at a time.
-#[derive(Debug, Default)]
-pub struct IdentificationJob {
-    state: Arc<Mutex<JobState>>,
-}
-
-impl IdentificationJob {
-    /// Where it is now.
-    pub fn state(&self) -> JobState {
-        self.state.lock().map(|s| s.clone()).unwrap_or_default()
-    }
-
-    /// Start one (unless one is running): checks the excitation against the robot's limits
-    /// first, so a bad request is refused before anything moves.
-    pub fn start(&self, handle: RuntimeHandle, request: IdentifyRequest) -> Result<usize, String> {
-        let mut state = self.state.lock().map_err(|e| e.to_string())?;
-        if matches!(*state, JobState::Running { .. }) {
-            return Err("an identification is already running".into());
-        }
-        let model = handle.model();
-        let centre = request
-            .centre_m
-            .map_or(model.home_m, nalgebra::Vector2::from);
-        if request.speeds_m_s.is_empty() || request.speeds_m_s.len() > 8 {
-            return Err("speeds_m_s needs 1 to 8 speeds".into());
-        }
-        let segments = excitation(
-            centre,
-            request.radius_m,
-            &request.speeds_m_s,
-            request.max_acceleration_m_s2,
-        )
-        .map_err(|e| e.to_string())?;
-        for t in &segments {
-            handle.plan(t.clone(), true).map_err(|e| e.to_string())?;
-        }
-        let n = segments.len();
-        *state = JobState::Running {
-            segment: 1,
-            segments: n,
+impl IdentifyState {
+    /// The state of the identification job `job` (`None`: none started).
+    pub fn of(job: Option<JobView>) -> Self {
+        let Some(job) = job else {
+            return Self::Idle;
         };
-        let shared = self.state.clone();
-        std::thread::Builder::new()
-            .name("trident-identify".into())
-            .spawn(move || {
-                let outcome = run(&handle, segments, &shared);
-                if let Ok(mut s) = shared.lock() {
-                    *s = outcome;
+        let reason = || job.error.as_ref().map_or_else(|| job.message.clone(), |e| e.message.clone());
+        match job.state {
+            JobState::Queued | JobState::Running => {
+                let step = job.step.unwrap_or(JobStep { current: 1, total: 1 });
+                Self::Running {
+                    segment: step.current,
+                    segments: step.total,
                 }
-            })
-            .map_err(|e| e.to_string())?;
-        Ok(n)
+            }
+            JobState::Done => Self::Done {
+                result: Box::new(job.result.clone().unwrap_or_default()),
+            },
+            JobState::Cancelled => Self::Cancelled { reason: reason() },
+            JobState::Failed => Self::Failed { reason: reason() },
+        }
     }
 }
 
-/// Run every segment, then fit.
-fn run(
+/// The excitation of `request`, each segment planned (and so checked against the robot's
+/// limits) from where the robot holds: a bad request is refused before anything moves.
+pub fn prepare(
+    handle: &RuntimeHandle,
+    request: &IdentifyRequest,
+) -> Result<Vec<trident_control::Trajectory>, String> {
+    let model = handle.model();
+    let centre = request
+        .centre_m
+        .map_or(model.home_m, nalgebra::Vector2::from);
+    if request.speeds_m_s.is_empty() || request.speeds_m_s.len() > 8 {
+        return Err("speeds_m_s needs 1 to 8 speeds".into());
+    }
+    let segments = excitation(
+        centre,
+        request.radius_m,
+        &request.speeds_m_s,
+        request.max_acceleration_m_s2,
+    )
+    .map_err(|e| e.to_string())?;
+    for t in &segments {
+        handle.plan(t.clone(), true).map_err(|e| e.to_string())?;
+    }
+    Ok(segments)
+}
+
+fn cancelled(reason: String) -> JobError {
+    JobError::new("cancelled", reason)
+}
+
+fn failed(reason: String) -> JobError {
+    JobError::new("failed", reason)
+}
+
+/// The job's body: run every segment, then fit. A cancel between segments ends it before the
+/// next one moves; a cancel during one stops the robot under control.
+pub fn run(
     handle: &RuntimeHandle,
     segments: Vec<trident_control::Trajectory>,
-    state: &Mutex<JobState>,
-) -> JobState {
+    job: &JobContext,
+) -> JobOutcome {
     let n = segments.len();
     let mut recordings = Vec::with_capacity(n);
     let started = Instant::now();
     for (k, trajectory) in segments.into_iter().enumerate() {
-        if let Ok(mut s) = state.lock() {
-            *s = JobState::Running {
-                segment: k + 1,
-                segments: n,
-            };
+        if job.cancelled() {
+            return Err(cancelled(format!("cancelled before segment {} of {n}", k + 1)));
         }
+        job.step(k + 1, n, format!("segment {} of {n}", k + 1));
         let duration = trajectory.duration_s();
         let mut reader = handle.subscribe();
         if let Err(e) = handle.load(trajectory, true) {
-            return JobState::Failed {
-                reason: format!("segment {}: {e}", k + 1),
-            };
+            return Err(failed(format!("segment {}: {e}", k + 1)));
         }
         if let Err(e) = handle.command(Command::Start, trident_runtime::ANSWER_TIMEOUT) {
-            return JobState::Failed {
-                reason: format!("segment {}: {e}", k + 1),
-            };
+            return Err(failed(format!("segment {}: {e}", k + 1)));
         }
         let mut recording = Recording::default();
         let mut sample = Sample::default();
         let mut running = false;
+        let mut stop_sent = false;
         let deadline = Instant::now() + Duration::from_secs_f64(duration + 30.0);
         loop {
             while reader.next(&mut sample) == ReadOutcome::Record {
@@ -175,18 +179,16 @@ fn run(
                     }
                     Mode::Enabled if running => break,
                     Mode::Stopping | Mode::EStop | Mode::Fault | Mode::Disabled if running => {
-                        return JobState::Cancelled {
-                            reason: format!(
-                                "segment {} ended in {}{}",
-                                k + 1,
-                                sample.mode.name(),
-                                if sample.fault == trident_runtime::FaultKind::None {
-                                    String::new()
-                                } else {
-                                    format!(" ({})", sample.fault.name())
-                                }
-                            ),
-                        };
+                        return Err(cancelled(format!(
+                            "segment {} ended in {}{}",
+                            k + 1,
+                            sample.mode.name(),
+                            if sample.fault == trident_runtime::FaultKind::None {
+                                String::new()
+                            } else {
+                                format!(" ({})", sample.fault.name())
+                            }
+                        )));
                     }
                     _ => {}
                 }
@@ -194,35 +196,34 @@ fn run(
             if running && sample.mode == Mode::Enabled {
                 break;
             }
+            // Cancelled by a request while it moves: a controlled stop, which the loop's
+            // mode then reports above.
+            if job.cancelled() && !stop_sent {
+                stop_sent = true;
+                let _ = handle.stop(trident_runtime::ANSWER_TIMEOUT);
+            }
             if reader.lost() > 0 {
-                return JobState::Failed {
-                    reason: "fell behind the sample ring".into(),
-                };
+                return Err(failed("fell behind the sample ring".into()));
             }
             if Instant::now() > deadline {
-                return JobState::Failed {
-                    reason: format!("segment {} did not finish", k + 1),
-                };
+                return Err(failed(format!("segment {} did not finish", k + 1)));
             }
             std::thread::sleep(Duration::from_millis(10));
         }
         recordings.push(recording);
     }
+    job.progress(1.0, "fitting");
     let model = handle.model();
-    match fit_recordings(&model.dynamics, &recordings, 3, &FitConfig::default()) {
-        Ok((fit, delay)) => JobState::Done {
-            result: Box::new(report(
-                &fit,
-                delay,
-                started.elapsed().as_secs_f64(),
-                "the robot (live)".into(),
-                [None; 3],
-            )),
-        },
-        Err(e) => JobState::Failed {
-            reason: e.to_string(),
-        },
-    }
+    let (fit, delay) = fit_recordings(&model.dynamics, &recordings, 3, &FitConfig::default())
+        .map_err(|e| JobError::new("fit", e.to_string()))?;
+    let result = report(
+        &fit,
+        delay,
+        started.elapsed().as_secs_f64(),
+        "the robot (live)".into(),
+        [None; 3],
+    );
+    serde_json::to_value(result).map_err(|e| JobError::new("internal", e.to_string()))
 }
 
 /// The plant's own friction, where it has Coulomb + viscous parts.

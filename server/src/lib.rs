@@ -10,7 +10,11 @@
 //!   `trajectory`, `rt-check`, `snapshot`, `identify`, `tune`.
 //! - The real-time loop itself is the [`trident_runtime`] crate (the `Drive` boundary, the
 //!   simulated drive, the supervisor, the lock-free command queue and sample ring).
+//! - [`station`]: the robot's services and their lifetimes (drive, loop, recorder, sinks,
+//!   fleet node, alarms, jobs), started and stopped in one order; the robot's views and
+//!   commands that the API and the fleet translate.
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
+//! - [`http`]: what the API and the fleet page share (tokens, the error shape, embedded files).
 //! - [`recorder`]: every run recorded every cycle, crash-tolerant; the run index and the
 //!   registry of gains and trajectories by version.
 //! - [`run_row`]: the one schema of a run's CSV ([`run_row::RunRow`]).
@@ -23,7 +27,7 @@
 //!   file; the MCAP writer and reader.
 //! - [`foxglove`]: the live Foxglove view (the SDK's WebSocket server, fed from the rings).
 //! - [`config`]: the server's TOML configuration.
-//! - [`identification`]: the live friction identification job (`/api/identify`).
+//! - [`identification`]: the live friction identification, a station job (`/api/identify`).
 //! - [`tuning`]: the paper's gain-tuning procedure and its robust Nelder–Mead refinement.
 //! - [`csv`]: reading and writing the CSV files of runs, torques and references (pure parsing
 //!   separate from I/O).
@@ -47,12 +51,17 @@ pub mod csv;
 pub mod figures;
 pub mod fleet;
 pub mod foxglove;
+pub mod http;
 pub mod identification;
 pub mod logging;
 pub mod recorder;
 pub mod render;
 pub mod requests;
 pub mod run_row;
+pub mod station;
 pub mod telemetry;
 pub mod tuning;
 pub mod viewer;
+
+#[cfg(test)]
+mod layering;

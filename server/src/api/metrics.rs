@@ -93,7 +93,7 @@ fn bus_metrics(out: &mut String, b: &trident_runtime::BusSnapshot) {
 /// The whole exposition.
 pub fn render(state: &AppState) -> String {
     let mut out = String::with_capacity(8192);
-    let stats = state.runtime.loop_stats();
+    let stats = state.station.runtime.loop_stats();
     histogram(
         &mut out,
         "trident_loop_period_error_seconds",
@@ -106,7 +106,7 @@ pub fn render(state: &AppState) -> String {
         "Time from cycle start to the end of its publish.",
         &stats.compute,
     );
-    let snap = state.runtime.stats();
+    let snap = state.station.runtime.stats();
     scalar(
         &mut out,
         "trident_loop_cycles_total",
@@ -140,7 +140,7 @@ pub fn render(state: &AppState) -> String {
     ] {
         let _ = writeln!(out, "trident_drive_errors_total{{call=\"{call}\"}} {n}");
     }
-    let monitor = state.runtime.drive_monitor();
+    let monitor = state.station.runtime.drive_monitor();
     if monitor.has_bus() {
         bus_metrics(&mut out, &monitor.bus.snapshot());
     }
@@ -210,7 +210,7 @@ pub fn render(state: &AppState) -> String {
     ] {
         scalar(&mut out, name, kind, help, value);
     }
-    let r = &state.recorder;
+    let r = &state.station.recorder;
     for (name, help, value) in [
         (
             "trident_recorder_write_errors_total",
@@ -235,7 +235,7 @@ pub fn render(state: &AppState) -> String {
     ] {
         scalar(&mut out, name, "counter", help, value);
     }
-    if let Some(free) = crate::recorder::free_bytes(state.runs.dir()) {
+    if let Some(free) = crate::recorder::free_bytes(state.station.runs.dir()) {
         scalar(
             &mut out,
             "trident_recorder_free_bytes",
@@ -251,7 +251,7 @@ pub fn render(state: &AppState) -> String {
         "1 while runs are not being recorded whole.",
         u8::from(r.alarm().is_some()),
     );
-    let latest = state.runtime.latest();
+    let latest = state.station.runtime.latest();
     let _ = writeln!(
         out,
         "# HELP trident_mode The supervisor's mode (1 for the current one)."
@@ -299,7 +299,7 @@ pub fn render(state: &AppState) -> String {
         "Frames dropped for slow stream clients.",
         state.counters.stream_dropped_frames.load(Ordering::Relaxed),
     );
-    if let Some(viewer) = &state.viewer {
+    if let Some(viewer) = &state.station.viewer {
         for (name, kind, help, value) in [
             (
                 "trident_rerun_cycles_logged_total",
@@ -323,7 +323,7 @@ pub fn render(state: &AppState) -> String {
             scalar(&mut out, name, kind, help, value);
         }
     }
-    if let Some(fox) = &state.foxglove {
+    if let Some(fox) = &state.station.foxglove {
         for (name, kind, help, value) in [
             (
                 "trident_foxglove_cycles_sent_total",
@@ -371,7 +371,7 @@ pub fn render(state: &AppState) -> String {
             scalar(&mut out, name, kind, help, value);
         }
     }
-    if let Some(fleet) = &state.fleet {
+    if let Some(fleet) = &state.station.fleet {
         let c = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
         for (name, kind, help, value) in [
             (

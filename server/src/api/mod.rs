@@ -6,9 +6,8 @@
 //! - [`connections`]: the accept loop on its own thread — timeouts, connection caps
 //!   ([`admission`]), TLS ([`tls`]), and stop/e-stop answered there, behind no other work.
 //! - [`jobs`]: CPU and file work, bounded, off the async workers.
-//! - [`assets`]: the dashboard's files, embedded.
-//! - [`error`]: the one error shape.
-//! - [`access`]: tokens and roles, the control lease, the rate limit.
+//! - [`access`]: the control lease, the rate limit (tokens and roles, the error shape and the
+//!   embedded files are [`crate::http`]'s, shared with the fleet page).
 //! - [`responses`]: the response bodies (pure); request bodies are [`crate::requests`].
 //! - [`routes`]: the handlers, each documented where it is registered.
 //! - [`snapshot`]: PNG snapshots (the renderer behind a concurrency limit).
@@ -18,10 +17,7 @@
 
 pub mod access;
 pub mod admission;
-pub mod alarms;
-pub mod assets;
 pub mod connections;
-pub mod error;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
@@ -39,13 +35,11 @@ use std::time::Duration;
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use tokio::net::TcpListener;
-use tokio::sync::broadcast;
-use trident_control::RobotDescription;
 
-use crate::config::ServerConfig;
-use crate::recorder::{Registry, RunIndex};
+pub use crate::http::{assets, error};
+pub use crate::station::alarms;
+use crate::station::Station;
 use access::{LeaseBook, RateLimiter, Tokens};
-use trident_runtime::{FaultInjector, RuntimeHandle};
 
 /// Counters for `/metrics` that the API keeps itself.
 #[derive(Debug, Default)]
@@ -60,54 +54,63 @@ pub struct ApiCounters {
     pub faults: Mutex<HashMap<&'static str, u64>>,
 }
 
-/// Everything the handlers share.
+/// Everything the handlers share: the HTTP side's own state, and the station whose views
+/// and commands the handlers translate.
 pub struct AppState {
-    /// The configuration in effect.
-    pub config: ServerConfig,
-    /// The robot.
-    pub robot: RobotDescription,
-    /// The runtime.
-    pub runtime: RuntimeHandle,
+    /// The robot's services.
+    pub station: Arc<Station>,
     /// Tokens of the two roles.
     pub tokens: Tokens,
     /// The control lease.
     pub lease: Mutex<LeaseBook>,
     /// Per-client rate limit of mutating requests.
     pub limiter: Mutex<RateLimiter>,
-    /// Gains and trajectories by version (shared with the recorder).
-    pub registry: Arc<Registry>,
-    /// The recorded runs (kept up to date by the recorder).
-    pub runs: Arc<RunIndex>,
     /// API-side counters.
     pub counters: ApiCounters,
-    /// Events for stream clients, as JSON text.
-    pub events: broadcast::Sender<String>,
-    /// The simulated drive's fault injector, when the drive is simulated.
-    pub faults: Option<Arc<FaultInjector>>,
-    /// What the OS granted the loop thread.
-    pub realtime: Option<trident_runtime::RealtimeReport>,
     /// Becomes true when the server shuts down (stream clients close).
     pub shutdown: tokio::sync::watch::Receiver<bool>,
     /// The snapshot renderer and the live trail.
     pub snapshots: snapshot::Snapshots,
-    /// The rerun sink's counters, when one runs.
-    pub viewer: Option<Arc<crate::viewer::SinkStats>>,
-    /// The Foxglove feed's counters, when it runs.
-    pub foxglove: Option<Arc<crate::foxglove::FoxgloveStats>>,
-    /// The fleet node's counters, when the robot is on a fleet.
-    pub fleet: Option<Arc<crate::telemetry::FleetStats>>,
-    /// The live friction identification.
-    pub identification: crate::identification::IdentificationJob,
-    /// Every fault latched since start, and who cleared it.
-    pub alarms: alarms::AlarmLog,
     /// CPU and file work: bounded slots off the async workers.
     pub jobs: jobs::Jobs,
     /// The accept loop's counters.
     pub connections: Arc<connections::ConnectionStats>,
     /// HTTPS, when configured.
     pub tls: Option<tls::Tls>,
-    /// The recorder's counters and alarm.
-    pub recorder: Arc<crate::recorder::RecorderHealth>,
+}
+
+impl AppState {
+    /// The HTTP side over `station`: its rate limit and work slots from the station's
+    /// configuration, a free lease, no snapshot renderer yet.
+    pub fn new(
+        station: Arc<Station>,
+        tokens: Tokens,
+        tls: Option<tls::Tls>,
+        shutdown: tokio::sync::watch::Receiver<bool>,
+    ) -> Self {
+        let http = &station.config.http;
+        Self {
+            limiter: Mutex::new(RateLimiter::new(http.rate_limit_per_s, http.rate_limit_burst)),
+            jobs: jobs::Jobs::new(http.max_jobs, http.max_queued_jobs),
+            station,
+            tokens,
+            lease: Mutex::new(LeaseBook::default()),
+            counters: ApiCounters::default(),
+            shutdown,
+            snapshots: Default::default(),
+            connections: Default::default(),
+            tls,
+        }
+    }
+
+    /// The control lease's holder now, if any (the fleet's status shows it).
+    pub fn lease_holder(&self) -> Option<String> {
+        self.lease
+            .lock()
+            .ok()
+            .and_then(|mut l| l.view(std::time::Instant::now()))
+            .map(|l| l.holder)
+    }
 }
 
 /// Shared state.
@@ -115,7 +118,7 @@ pub type SharedState = Arc<AppState>;
 
 /// The router.
 pub fn app(state: SharedState) -> Router {
-    let limit = state.config.http.body_limit_bytes;
+    let limit = state.station.config.http.body_limit_bytes;
     let (router, _doc) = routes::router().split_for_parts();
     router
         .layer(axum::middleware::from_fn_with_state(
@@ -130,7 +133,7 @@ pub fn app(state: SharedState) -> Router {
 /// Follow the runtime's events: count faults for `/metrics`, list them as alarms, fan them out
 /// to stream clients.
 pub async fn follow_events(state: SharedState) {
-    let mut events = state.runtime.subscribe_events();
+    let mut events = state.station.runtime.subscribe_events();
     events.skip_to_latest();
     let mut e = trident_runtime::Event::default();
     loop {
@@ -141,7 +144,7 @@ pub async fn follow_events(state: SharedState) {
                 detail,
             } = e.kind
             {
-                state.alarms.raise(kind, controlled_stop, detail, e.time_s);
+                state.station.alarms.raise(kind, controlled_stop, detail, e.time_s);
                 if let Ok(mut f) = state.counters.faults.lock() {
                     *f.entry(kind.name()).or_insert(0) += 1;
                 }
@@ -151,9 +154,12 @@ pub async fn follow_events(state: SharedState) {
                 ..
             } = e.kind
             {
-                state.alarms.raise_estop(e.time_s);
+                state.station.alarms.raise_estop(e.time_s);
             }
-            let _ = state.events.send(stream::event_json(&e).to_string());
+            let _ = state
+                .station
+                .events
+                .send(crate::station::views::event_json(&e).to_string());
         }
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
@@ -170,7 +176,7 @@ pub async fn run(
 ) -> std::io::Result<()> {
     let follower = tokio::spawn(follow_events(state.clone()));
     let trail = tokio::spawn(snapshot::follow_trail(state.clone()));
-    let limits = connections::Limits::new(&state.config.http, connections::fd_limit());
+    let limits = connections::Limits::new(&state.station.config.http, connections::fd_limit());
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let (done_tx, done_rx) = tokio::sync::oneshot::channel();
     let serving = connections::Serving {

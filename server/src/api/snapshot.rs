@@ -178,7 +178,7 @@ fn render_thread(
 
 /// Keep the current run's trail for the live snapshot (a task beside the API).
 pub async fn follow_trail(state: SharedState) {
-    let mut samples = state.runtime.subscribe();
+    let mut samples = state.station.runtime.subscribe();
     let mut s = Sample::default();
     let mut previous = Mode::Disabled;
     loop {
@@ -230,7 +230,7 @@ fn size(q: &SizeQuery) -> Result<(u32, u32), ApiError> {
 
 /// The workspace outline for drawing (computed once, with the runtime).
 pub(crate) fn outline(state: &SharedState) -> Vec<[f64; 2]> {
-    state.runtime.workspace_outline().to_vec()
+    state.station.runtime.workspace_outline().to_vec()
 }
 
 async fn render(
@@ -289,8 +289,8 @@ pub async fn live(
     Query(query): Query<SizeQuery>,
 ) -> Result<Response, ApiError> {
     let (width, height) = size(&query)?;
-    let mut scene = Scene::at_rest(&state.robot, outline(&state), state.robot.home_m);
-    if let Some(s) = state.runtime.latest() {
+    let mut scene = Scene::at_rest(&state.station.robot, outline(&state), state.station.robot.home_m);
+    if let Some(s) = state.station.runtime.latest() {
         scene.angles_rad = [
             s.joint_angles_rad[0],
             s.joint_angles_rad[1],
@@ -302,7 +302,7 @@ pub async fn live(
             scene.reference_m = Some([s.reference_m.x, s.reference_m.y]);
             scene.error_m = [s.error_m.x, s.error_m.y];
         }
-        if let Some(path) = state.registry.path_points(s.trajectory_version, 400) {
+        if let Some(path) = state.station.registry.path_points(s.trajectory_version, 400) {
             scene.path_m = path;
         }
     }

@@ -24,7 +24,7 @@ use super::error::ErrorBody;
 use super::responses::SampleView;
 use super::{ClientGuard, SharedState};
 use crate::config::MIN_STREAM_RATE_HZ;
-use trident_runtime::{Event, EventKind, ReadOutcome, Sample};
+use trident_runtime::{ReadOutcome, Sample};
 
 /// Query parameters of the upgrade.
 #[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
@@ -38,42 +38,6 @@ pub struct StreamQuery {
     pub rate_hz: Option<f64>,
     /// The control lease, for jog over the socket.
     pub lease_id: Option<String>,
-}
-
-/// An event as a stream message.
-pub fn event_json(e: &Event) -> Value {
-    let mut v = match e.kind {
-        EventKind::None => json!({"event": "none"}),
-        EventKind::ModeChanged { from, to } => {
-            json!({"event": "mode-changed", "from": from.name(), "to": to.name()})
-        }
-        EventKind::Fault {
-            kind,
-            controlled_stop,
-            detail,
-        } => json!({
-            "event": "fault",
-            "kind": kind.name(),
-            "controlled_stop": controlled_stop,
-            "detail": if detail.is_finite() { json!(detail) } else { Value::Null },
-            "detail_meaning": kind.detail_meaning(),
-            "detail_text": kind.describe_detail(detail),
-        }),
-        EventKind::GainsChanged { version, kind } => {
-            json!({"event": "gains-changed", "version": version, "kind": kind.name()})
-        }
-        EventKind::TrajectoryLoaded {
-            version,
-            duration_s,
-        } => json!({"event": "trajectory-loaded", "version": version, "duration_s": duration_s}),
-        EventKind::TrajectoryDone { version } => {
-            json!({"event": "trajectory-done", "version": version})
-        }
-    };
-    v["type"] = json!("event");
-    v["seq"] = json!(e.seq);
-    v["t"] = json!(e.time_s);
-    v
 }
 
 /// A stream rate the server accepts: at least [`MIN_STREAM_RATE_HZ`] (so `1 / rate` is a sane
@@ -119,7 +83,7 @@ pub async fn upgrade(
     let ws = ws.map_err(|e| ApiError::bad_request("not_a_websocket", e.body_text()))?;
     let origin = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok());
     let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
-    if !origin_allowed(origin, host, &state.config.stream.allowed_origins) {
+    if !origin_allowed(origin, host, &state.station.config.stream.allowed_origins) {
         return Err(ApiError::new(
             StatusCode::FORBIDDEN,
             "origin_not_allowed",
@@ -129,8 +93,8 @@ pub async fn upgrade(
             ),
         ));
     }
-    let max = state.config.stream.max_rate_hz;
-    let rate = query.rate_hz.unwrap_or(state.config.stream.default_rate_hz);
+    let max = state.station.config.stream.max_rate_hz;
+    let rate = query.rate_hz.unwrap_or(state.station.config.stream.default_rate_hz);
     if !rate_ok(rate, max) {
         return Err(ApiError::bad_request(
             "invalid_rate",
@@ -220,10 +184,10 @@ async fn client(
         .fetch_add(1, Ordering::Relaxed);
     let _guard = ClientGuard(&state.counters.stream_clients);
     let (mut sink, mut source) = socket.split();
-    let (tx, mut rx) = mpsc::channel::<Message>(state.config.stream.client_queue_frames);
+    let (tx, mut rx) = mpsc::channel::<Message>(state.station.config.stream.client_queue_frames);
     // A client that stops reading for the idle timeout is let go (its frames meanwhile are
     // dropped and counted, below).
-    let idle = Duration::from_secs_f64(state.config.http.idle_timeout_s);
+    let idle = Duration::from_secs_f64(state.station.config.http.idle_timeout_s);
     let writer = tokio::spawn(async move {
         while let Some(m) = rx.recv().await {
             if !matches!(tokio::time::timeout(idle, sink.send(m)).await, Ok(Ok(()))) {
@@ -232,8 +196,8 @@ async fn client(
         }
         let _ = tokio::time::timeout(idle, sink.close()).await;
     });
-    let mut samples = state.runtime.subscribe();
-    let mut events = state.events.subscribe();
+    let mut samples = state.station.runtime.subscribe();
+    let mut events = state.station.events.subscribe();
     let mut interval = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut decimator = Decimator::default();
@@ -253,7 +217,7 @@ async fn client(
             Err(mpsc::error::TrySendError::Closed(_)) => false,
         }
     };
-    let hello = json!({"type": "hello", "role": role, "rate_hz": rate_hz, "max_rate_hz": state.config.stream.max_rate_hz});
+    let hello = json!({"type": "hello", "role": role, "rate_hz": rate_hz, "max_rate_hz": state.station.config.stream.max_rate_hz});
     if !push(&tx, hello.to_string(), &mut dropped) {
         return;
     }
@@ -294,7 +258,7 @@ async fn client(
                     Err(e) => json!({"type": "error", "code": "invalid_message", "message": e.to_string()}),
                     Ok(Incoming::Ping) => json!({"type": "pong"}),
                     Ok(Incoming::Rate { rate_hz }) => {
-                        let max = state.config.stream.max_rate_hz;
+                        let max = state.station.config.stream.max_rate_hz;
                         if rate_ok(rate_hz, max) {
                             interval = tokio::time::interval(Duration::from_secs_f64(1.0 / rate_hz));
                             interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -316,7 +280,7 @@ async fn client(
     }
     // A jogging client that goes away stops its jog at once rather than after the heartbeat.
     if last_jog.elapsed() < Duration::from_secs(1) {
-        let handle = state.runtime.clone();
+        let handle = state.station.runtime.clone();
         let _ = tokio::task::spawn_blocking(move || handle.jog(Vector2::zeros())).await;
     }
     drop(tx);
@@ -335,7 +299,7 @@ async fn jog(state: &SharedState, role: Role, lease_id: Option<&str>, velocity: 
         return json!({"type": "error", "code": e.code, "message": e.message});
     }
     let v = Vector2::from(velocity);
-    let handle = state.runtime.clone();
+    let handle = state.station.runtime.clone();
     match tokio::task::spawn_blocking(move || handle.jog(v)).await {
         Ok(Ok(_)) => json!({"type": "jog", "ok": true}),
         Ok(Err(e)) => {
@@ -369,26 +333,6 @@ mod tests {
             Some("127.0.0.1:8080"),
             &allowed
         ));
-    }
-
-    /// A drive fault's code went to the page as a float ("drive fault code 6.53e+4"); the event
-    /// now carries it in hex with the drive's meaning.
-    #[test]
-    fn regression_a_drive_fault_code_showed_as_a_float() {
-        let e = Event {
-            kind: EventKind::Fault {
-                kind: trident_runtime::FaultKind::Drive,
-                controlled_stop: false,
-                detail: 65281.0,
-            },
-            ..Event::default()
-        };
-        let v = event_json(&e);
-        assert_eq!(v["event"], "fault");
-        assert_eq!(
-            v["detail_text"],
-            "drive fault code 0xFF01: device specific: the simulated plant cannot continue"
-        );
     }
 
     #[test]

@@ -1,12 +1,10 @@
-//! `trident drive scan`, and the drive the loop runs (`--drive sim|ethercat`), shared by
-//! `serve` and `rt-check`.
+//! `trident drive scan`, and the flags that choose the drive the loop runs (`--drive
+//! sim|ethercat`), shared by `serve` and `rt-check` (the drive itself is opened by the
+//! station: [`crate::station::drive`]).
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
-use trident_control::{PlantConfig, RobotDescription};
-use trident_ethercat::{DriveConfig, DriveKind, EthercatDrive, SlaveReport};
-use trident_runtime::{Drive, FaultInjector, RuntimeConfig, SimDrive, SimDriveConfig};
+use trident_ethercat::{DriveConfig, DriveKind, SlaveReport};
 
 use super::CliError;
 
@@ -49,45 +47,6 @@ impl DriveFlags {
             Some(DriveKindArg::Sim) => config.kind = DriveKind::Sim,
             Some(DriveKindArg::Ethercat) => config.kind = DriveKind::Ethercat,
             None => {}
-        }
-    }
-}
-
-/// A drive for the loop, and the simulated robot's fault injector where it is one.
-pub type OpenedDrive = (Box<dyn Drive>, Option<Arc<FaultInjector>>);
-
-/// The drive of `config`: the simulated robot on `plant`, or the EtherCAT bus; for the
-/// simulated one also its fault injector.
-pub fn open_drive(
-    config: &DriveConfig,
-    robot: &RobotDescription,
-    plant: &PlantConfig,
-    runtime: &RuntimeConfig,
-) -> Result<OpenedDrive, CliError> {
-    config.validate().map_err(CliError::bad)?;
-    match config.kind {
-        DriveKind::Sim => {
-            let drive = SimDrive::new(robot, plant, runtime.period_s)
-                .map_err(CliError::bad)?
-                .with_config(SimDriveConfig {
-                    watchdog_periods: config.sim_watchdog_periods,
-                });
-            let faults = drive.faults();
-            Ok((Box::new(drive), Some(faults)))
-        }
-        DriveKind::Ethercat => {
-            let limit = runtime
-                .limits
-                .torque_limit_nm
-                .unwrap_or(robot.limits.torque_nm)
-                .min(robot.limits.torque_nm);
-            Ok((
-                Box::new(
-                    EthercatDrive::new(config.clone(), runtime.period_s, limit)
-                        .with_realtime(runtime.realtime),
-                ),
-                None,
-            ))
         }
     }
 }

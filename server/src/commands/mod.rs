@@ -39,6 +39,15 @@ impl From<anyhow::Error> for CliError {
     }
 }
 
+impl From<crate::station::StationError> for CliError {
+    fn from(e: crate::station::StationError) -> Self {
+        match e {
+            crate::station::StationError::Config(reason) => Self::BadInput(reason),
+            crate::station::StationError::Failure(reason) => Self::Failure(anyhow::anyhow!(reason)),
+        }
+    }
+}
+
 impl From<std::io::Error> for CliError {
     fn from(e: std::io::Error) -> Self {
         Self::Failure(e.into())

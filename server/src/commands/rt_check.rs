@@ -7,15 +7,15 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use trident_control::trajectory::{CirclePath, Trajectory};
-use trident_control::{ControllerConfig, ControllerGains, PlantConfig};
+use trident_control::{ControllerGains, PlantConfig};
 
 use super::{CliError, load_robot};
-use crate::viewer::sink::RerunSink;
+use crate::station::{Station, StationError, StationOptions};
 use trident_runtime::realtime::Grant;
 use trident_runtime::sample::flags;
 use trident_runtime::{
-    self as runtime, Command, Event, EventKind, FaultKind, LoopCpu, MonotonicClock, ReadOutcome,
-    RealtimeReport, Runtime, RuntimeConfig, RuntimeHandle, StatsSnapshot,
+    self as runtime, Command, Event, EventKind, FaultKind, LoopCpu, ReadOutcome, RealtimeReport,
+    RuntimeConfig, RuntimeHandle, StatsSnapshot,
 };
 
 /// `trident rt-check`.
@@ -191,24 +191,6 @@ fn recover(handle: &RuntimeHandle) -> Result<(), runtime::CommandError> {
     Ok(())
 }
 
-/// The rerun sink `--rerun` asks for, reading the rings from the loop's first cycle.
-fn start_sink(
-    args: &RtCheckArgs,
-    handle: &RuntimeHandle,
-) -> Result<Option<(String, RerunSink)>, CliError> {
-    let target = match &args.rerun {
-        None | Some(crate::viewer::RerunTarget::Off) => return Ok(None),
-        Some(t) => t.clone(),
-    };
-    let settings = crate::config::RerunConfig {
-        target: target.clone(),
-        ..Default::default()
-    };
-    let sink = RerunSink::for_runtime(settings, handle, Default::default())
-        .map_err(|e| CliError::bad(e.0))?;
-    Ok(Some((target.to_string(), sink)))
-}
-
 /// Run the command.
 pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     crate::logging::init(crate::logging::LogFormat::Human);
@@ -242,7 +224,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     config
         .validate()
         .map_err(|e| CliError::bad(format!("--period-us / --fifo-priority: {e}")))?;
-    let mut drive_config = match &args.config {
+    let drive = match &args.config {
         Some(path) => {
             crate::config::ServerConfig::from_file(path)
                 .map_err(CliError::bad)?
@@ -250,79 +232,64 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         }
         None => trident_ethercat::DriveConfig::default(),
     };
-    args.drive.apply(&mut drive_config);
-    let (drive, _) = super::drive::open_drive(&drive_config, &robot, &plant, &config)?;
-    let (control_loop, handle) = runtime::build(
-        config,
-        &robot,
+    // The station `serve` runs, with what this check asks for beside the loop: the rerun sink,
+    // the Foxglove feed (on a small runtime of its own, as the server's would be) and the
+    // recorder, each on request.
+    let mut server = crate::config::ServerConfig {
+        runtime: config,
         drive,
-        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
-    )
-    .map_err(CliError::bad)?;
-    let mut events = handle.subscribe_events();
-    let sink = start_sink(args, &handle)?;
-    let registry = std::sync::Arc::new(crate::recorder::Registry::default());
-    let recorder = match &args.record {
-        None => None,
-        Some(dir) => {
-            let index = std::sync::Arc::new(crate::recorder::RunIndex::load(dir));
-            let settings = crate::recorder::RecorderSettings {
-                flush_interval_s: crate::config::RecorderConfig::default().flush_interval_s,
-                configuration: serde_json::json!({"rt_check": true}),
-                events: None,
-                min_free_bytes: 0,
-                max_runs: 0,
-                mcap: Some(crate::recorder::McapContext {
-                    robot: robot.clone(),
-                    period_s: handle.config().period_s,
-                    outline_m: handle.workspace_outline().to_vec(),
-                }),
-            };
-            Some((
-                index.clone(),
-                crate::recorder::Recorder::spawn(
-                    handle.subscribe(),
-                    Some(handle.subscribe_events()),
-                    settings,
-                    registry.clone(),
-                    index,
-                )
-                .map_err(|e| CliError::bad(format!("--record {}: {e}", dir.display())))?,
-            ))
-        }
+        ..Default::default()
     };
-    let foxglove_readers = args
-        .foxglove
-        .as_ref()
-        .map(|_| crate::foxglove::FeedReaders::new(&handle));
-    let runtime =
-        Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
-    let realtime = runtime.realtime().clone();
+    args.drive.apply(&mut server.drive);
+    server.rerun.target = args.rerun.clone().unwrap_or(crate::viewer::RerunTarget::Off);
+    match &args.foxglove {
+        Some(listen) => server.foxglove.listen = listen.clone(),
+        None => server.foxglove.off = true,
+    }
+    if let Some(dir) = &args.record {
+        server.runs_dir = dir.clone();
+    }
+    server.recorder.min_free_bytes = 0;
+    server.recorder.max_runs = 0;
+    let work = match &args.foxglove {
+        Some(_) => Some(
+            tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()?,
+        ),
+        None => None,
+    };
+    let station = Station::start(
+        server,
+        StationOptions {
+            record: args.record.is_some(),
+            recorded_configuration: serde_json::json!({"rt_check": true}),
+            gains: Some(ControllerGains::NCT_PAPER_1),
+            work: work.as_ref().map(|w| w.handle().clone()),
+            plant: Some(plant),
+            robot: Some(robot),
+        },
+    )
+    .map_err(|e| match (&args.record, e) {
+        (Some(dir), StationError::Config(reason)) if reason.starts_with("runs directory") => {
+            CliError::bad(format!("--record {}: {reason}", dir.display()))
+        }
+        (_, e) => e.into(),
+    })?;
+    let handle = station.runtime.clone();
+    let mut events = handle.subscribe_events();
+    if let (Some(listen), None) = (&args.foxglove, station.foxglove_addr) {
+        station.stop();
+        return Err(CliError::bad(format!("--foxglove {listen}: cannot listen")));
+    }
+    let realtime = station.realtime.clone();
     if !args.json {
         println!("loop thread: {realtime}");
     }
-    // The Foxglove server's tasks on a small runtime of their own (as the server's would be).
-    let foxglove = match (&args.foxglove, foxglove_readers) {
-        (Some(listen), Some(readers)) => {
-            let work = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(1)
-                .enable_all()
-                .build()?;
-            let feed = crate::foxglove::FoxgloveFeed::start(
-                listen,
-                crate::config::FoxgloveConfig::default().backlog_messages,
-                work.handle(),
-                readers,
-                &handle,
-                &robot,
-                registry.clone(),
-            )
-            .map_err(|e| CliError::bad(e.to_string()))?;
-            eprintln!("foxglove: ws://{}", feed.local_addr());
-            Some((work, feed))
-        }
-        _ => None,
-    };
+    if let Some(addr) = station.foxglove_addr {
+        eprintln!("foxglove: ws://{addr}");
+    }
     let started = Instant::now();
     let total = Duration::from_secs_f64(args.seconds);
     let failure = |e: runtime::CommandError| CliError::Failure(anyhow::anyhow!("{e}"));
@@ -341,14 +308,17 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         if progress.is_on() && shown_at.elapsed() >= Duration::from_millis(250) {
             shown_at = Instant::now();
             let s = handle.stats();
-            progress.update(&format!(
+            progress.advance(
+                started.elapsed().as_secs_f64() / args.seconds,
+                &format!(
                 "{:.1} / {:.1} s, {} cycles, {} overruns, {circles} circles, {} faults",
                 started.elapsed().as_secs_f64(),
                 args.seconds,
                 s.cycles,
                 s.overruns,
                 faults.len()
-            ));
+            ),
+            );
         }
         let latest = handle.latest();
         match latest.map(|s| (s.mode, s.fault, s.flags & flags::TORQUE_ON != 0)) {
@@ -368,40 +338,42 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     }
     progress.finish();
     let seconds = started.elapsed().as_secs_f64();
-    let stats: StatsSnapshot = runtime.shutdown();
-    scan_events(&mut events, &mut circles, &mut faults);
-    let foxglove = foxglove.map(|(work, feed)| {
-        let s = feed.stats();
-        let addr = feed.local_addr().to_string();
-        feed.finish();
+    let (foxglove_stats, recorder_health, rerun_stats) = (
+        station.foxglove.clone(),
+        station.recorder.clone(),
+        station.viewer.clone(),
+    );
+    let foxglove_addr = station.foxglove_addr;
+    let stats: StatsSnapshot = station.stop().unwrap_or_default();
+    if let Some(work) = work {
         work.shutdown_timeout(Duration::from_secs(1));
+    }
+    scan_events(&mut events, &mut circles, &mut faults);
+    let foxglove = foxglove_stats.zip(foxglove_addr).map(|(s, addr)| {
         let sent = s.cycles_sent.load(Ordering::Relaxed);
         FoxgloveReport {
-            addr,
+            addr: addr.to_string(),
             cycles_sent: sent,
             cycles_dropped: s.cycles_dropped.load(Ordering::Relaxed),
             connections: s.connections.load(Ordering::Relaxed),
             feed_us_per_cycle: s.send_ns.load(Ordering::Relaxed) as f64 * 1e-3 / sent.max(1) as f64,
         }
     });
-    let recorder = recorder.map(|(index, recorder)| {
-        let h = recorder.health();
-        recorder.finish();
+    let recorder = args.record.as_ref().map(|_| {
+        let h = &recorder_health;
         let cycles = h.mcap_cycles.load(Ordering::Relaxed);
         RecorderReport {
-            runs: index.list().len(),
+            runs: station.runs.list().len(),
             mcap_cycles: cycles,
             mcap_us_per_cycle: h.mcap_write_ns.load(Ordering::Relaxed) as f64 * 1e-3
                 / cycles.max(1) as f64,
             write_errors: h.write_errors.load(Ordering::Relaxed),
         }
     });
-    let rerun = sink.map(|(target, sink)| {
-        let s = sink.stats();
-        sink.finish();
+    let rerun = rerun_stats.map(|s| {
         let logged = s.cycles_logged.load(Ordering::Relaxed);
         SinkReport {
-            target,
+            target: args.rerun.as_ref().map(|t| t.to_string()).unwrap_or_default(),
             cycles_logged: logged,
             cycles_dropped: s.cycles_dropped.load(Ordering::Relaxed),
             batches: s.batches.load(Ordering::Relaxed),

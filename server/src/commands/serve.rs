@@ -11,22 +11,18 @@ macro_rules! say {
     }};
 }
 
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-
-use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
+use std::sync::Arc;
+use std::time::Duration;
 
 use super::CliError;
-use crate::api::access::{LeaseBook, RateLimiter, Tokens, generate_token};
 use crate::api::tls::{self, Tls};
-use crate::api::{self, ApiCounters, AppState, connections};
+use crate::api::{self, AppState, connections};
 use crate::config::ServerConfig;
-use crate::fleet::node::FleetNode;
-use crate::foxglove::{FeedReaders, FoxgloveFeed};
-use crate::recorder::{McapContext, Recorder, RecorderSettings, Registry, RunIndex};
+use crate::fleet::node::FleetAccess;
+use crate::http::auth::{Tokens, generate_token};
+use crate::station::{Station, StationOptions};
 use crate::viewer::RerunTarget;
-use crate::viewer::sink::RerunSink;
-use trident_runtime::{self as runtime, Command, Mode, MonotonicClock, Runtime};
+use trident_runtime as runtime;
 
 /// `trident serve`.
 #[derive(Debug, Default, clap::Args)]
@@ -182,21 +178,6 @@ async fn shutdown_signal() {
     }
 }
 
-/// Stop the robot under control, then take torque off; waits at most the stop time limit.
-fn stop_robot(handle: &runtime::RuntimeHandle) {
-    let _ = handle.stop(runtime::ANSWER_TIMEOUT);
-    let limit = Duration::from_secs_f64(handle.config().stop.time_limit_s + 0.5);
-    let started = Instant::now();
-    while handle
-        .latest()
-        .is_some_and(|s| matches!(s.mode, Mode::Running | Mode::Stopping | Mode::Jogging))
-        && started.elapsed() < limit
-    {
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let _ = handle.command(Command::Disable, runtime::ANSWER_TIMEOUT);
-}
-
 /// HTTPS from the configured files, or a certificate generated for `--tls-self-signed` (its
 /// PEM written to the file named, for clients to trust); `None` for plain HTTP.
 fn tls_setup(args: &ServeArgs, config: &ServerConfig) -> Result<Option<Tls>, CliError> {
@@ -228,34 +209,32 @@ fn tls_setup(args: &ServeArgs, config: &ServerConfig) -> Result<Option<Tls>, Cli
     }
 }
 
-/// The rerun sink, when the configuration asks for one (a build without rerun refuses the
-/// target when the configuration is validated). It reads the rings; it is never on the loop's
-/// path.
-fn start_viewer(
-    config: &ServerConfig,
-    handle: &runtime::RuntimeHandle,
-    registry: &Arc<Registry>,
-) -> Result<Option<RerunSink>, CliError> {
-    if config.rerun.target == RerunTarget::Off {
-        return Ok(None);
-    }
-    // Made before the loop starts, so the readers see its first cycle.
-    RerunSink::for_runtime(config.rerun.clone(), handle, registry.clone())
-        .map(Some)
-        .map_err(|e| CliError::bad(e.0))
+/// The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
+/// accept thread (which also answers stop and e-stop) wins every wake-up against them.
+fn work_runtime() -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .worker_threads(2)
+        .on_thread_start(|| {
+            use thread_priority::unix::{
+                NormalThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+                thread_native_id,
+            };
+            let _ = set_thread_priority_and_policy(
+                thread_native_id(),
+                thread_priority::ThreadPriority::Crossplatform(0u8.try_into().unwrap_or_default()),
+                ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Batch),
+            );
+        })
+        .build()
 }
 
-/// Run the command.
+/// Run the command: configuration → [`Station::start`] → [`api::run`] → [`Station::stop`].
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     crate::logging::init(args.log_format);
     let mut config = resolve_config(args)?;
     // First, before the threads that must stay off the loop's CPU start (they inherit it).
     runtime::realtime::partition(&mut config.runtime.realtime);
-    let robot = match &config.robot {
-        Some(p) => RobotDescription::from_file(p).map_err(CliError::bad)?,
-        None => RobotDescription::default_robot(),
-    };
-    let plant = PlantConfig::load(&config.plant).map_err(CliError::bad)?;
     let tls = tls_setup(args, &config)?;
     // Every connection holds a descriptor: room for the connection caps (which are lowered to
     // fit whatever limit remains).
@@ -280,91 +259,17 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             "(as configured)".to_string()
         }
     };
-    let (drive, faults) = super::drive::open_drive(&config.drive, &robot, &plant, &config.runtime)?;
-    let gains = ControllerGains::default_for(config.controller);
-    let (control_loop, handle) =
-        runtime::build(config.runtime, &robot, drive, ControllerConfig::new(gains))
-            .map_err(CliError::bad)?;
-    let registry = Arc::new(Registry::default());
-    let runs = Arc::new(RunIndex::load(&config.runs_dir));
-    let events = tokio::sync::broadcast::channel(1024).0;
-    registry
-        .gains
-        .lock()
-        .map_err(|e| CliError::Failure(anyhow::anyhow!("{e}")))?
-        .insert(1, gains);
-    let recorder = Recorder::spawn(
-        handle.subscribe(),
-        Some(handle.subscribe_events()),
-        RecorderSettings {
-            flush_interval_s: config.recorder.flush_interval_s,
-            configuration: serde_json::to_value(&config)
-                .map(|mut v| {
-                    // Never write the tokens to disk.
-                    v["auth"] = serde_json::json!({});
-                    v
-                })
-                .unwrap_or_default(),
-            events: Some(events.clone()),
-            min_free_bytes: config.recorder.min_free_bytes,
-            max_runs: config.recorder.max_runs,
-            mcap: config.recorder.mcap.then(|| McapContext {
-                robot: robot.clone(),
-                period_s: handle.config().period_s,
-                outline_m: handle.workspace_outline().to_vec(),
-            }),
-        },
-        registry.clone(),
-        runs.clone(),
-    )
-    .map_err(|e| CliError::bad(format!("runs directory {}: {e}", config.runs_dir.display())))?;
-    let viewer = start_viewer(&config, &handle, &registry)?;
-    // Made before the loop starts, so the Foxglove feed sees its first cycle.
-    let foxglove_readers = (!config.foxglove.off).then(|| FeedReaders::new(&handle));
-    // The fleet node's readers, made now for the same reason, and the counters the API shows.
-    let fleet_feed = config.fleet.enabled().then(|| {
-        (
-            FeedReaders::new(&handle),
-            Arc::new(crate::telemetry::FleetStats::default()),
-        )
-    });
-    let runtime =
-        Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(CliError::bad)?;
-    // The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
-    // accept thread (which also answers stop and e-stop) wins every wake-up against them.
-    let tokio_runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .worker_threads(2)
-        .on_thread_start(|| {
-            use thread_priority::unix::{
-                NormalThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
-                thread_native_id,
-            };
-            let _ = set_thread_priority_and_policy(
-                thread_native_id(),
-                thread_priority::ThreadPriority::Crossplatform(0u8.try_into().unwrap_or_default()),
-                ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Batch),
-            );
+    let tokio_runtime = work_runtime()?;
+    let mut options = StationOptions::serve(tokio_runtime.handle().clone());
+    options.recorded_configuration = serde_json::to_value(&config)
+        .map(|mut v| {
+            // Never write the tokens to disk.
+            v["auth"] = serde_json::json!({});
+            v
         })
-        .build()?;
-    // The Foxglove view is an aid, not a condition of control: a server that cannot listen
-    // says so and runs without it.
-    let foxglove = foxglove_readers.and_then(|readers| {
-        FoxgloveFeed::start(
-            &config.foxglove.listen,
-            config.foxglove.backlog_messages,
-            tokio_runtime.handle(),
-            readers,
-            &handle,
-            &robot,
-            registry.clone(),
-        )
-        .map_err(
-            |e| tracing::error!(target: "trident::foxglove", "{e}; the live Foxglove view is off"),
-        )
-        .ok()
-    });
-    let foxglove_stats = foxglove.as_ref().map(|f| f.stats());
+        .unwrap_or_default();
+    let station = Arc::new(Station::start(config.clone(), options)?);
+    let handle = station.runtime.clone();
     let served = tokio_runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind(&config.listen)
             .await
@@ -409,14 +314,13 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             "  viewer token:   {}",
             shown(&tokens.viewer, viewer_generated)
         );
-        say!("  loop thread: {}", runtime.realtime());
+        say!("  loop thread: {}", station.realtime);
         if config.rerun.target != RerunTarget::Off {
             say!("  rerun: {} (every cycle)", config.rerun.target);
         }
-        match &foxglove {
-            Some(f) => say!(
-                "  foxglove: ws://{} (every cycle; read-only, no authentication: keep it on loopback)",
-                f.local_addr()
+        match station.foxglove_addr {
+            Some(addr) => say!(
+                "  foxglove: ws://{addr} (every cycle; read-only, no authentication: keep it on loopback)"
             ),
             None if config.foxglove.off => {}
             None => say!(
@@ -439,79 +343,40 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                 "$VIEWER_TOKEN"
             }
         );
-        let state = Arc::new(AppState {
-            limiter: Mutex::new(RateLimiter::new(
-                config.http.rate_limit_per_s,
-                config.http.rate_limit_burst,
-            )),
-            config: config.clone(),
-            robot,
-            runtime: handle.clone(),
-            tokens,
-            lease: Mutex::new(LeaseBook::default()),
-            registry,
-            runs,
-            counters: ApiCounters::default(),
-            events,
-            faults,
-            realtime: Some(runtime.realtime().clone()),
-            shutdown: shutdown_rx,
-            snapshots: Default::default(),
-            viewer: viewer.as_ref().map(|v| v.stats()),
-            foxglove: foxglove_stats,
-            fleet: fleet_feed.as_ref().map(|(_, stats)| stats.clone()),
-            identification: Default::default(),
-            alarms: Default::default(),
-            jobs: api::jobs::Jobs::new(config.http.max_jobs, config.http.max_queued_jobs),
-            connections: Default::default(),
-            tls,
-            recorder: recorder.health(),
-        });
-        let stopper = handle.clone();
+        let state = Arc::new(AppState::new(station.clone(), tokens.clone(), tls, shutdown_rx));
+        let stopping = station.clone();
         let shutdown = async move {
             shutdown_signal().await;
             say!("trident: stopping the robot");
-            let _ = tokio::task::spawn_blocking(move || stop_robot(&stopper)).await;
+            let _ = tokio::task::spawn_blocking(move || stopping.stop_robot()).await;
             let _ = shutdown_tx.send(true);
         };
-        // The fleet node is an aid, not a condition of control: one that cannot start says so
-        // and the robot runs without it.
-        let fleet = fleet_feed.and_then(|(readers, stats)| {
+        if config.fleet.enabled() {
             let url = config
                 .fleet
                 .dashboard_url
                 .clone()
                 .unwrap_or_else(|| format!("{scheme}://{addr}/"));
-            FleetNode::start(&config.fleet, url, readers, state.clone(), stats)
-                .map_err(|e| {
-                    tracing::error!(target: "trident::fleet", "{e}; this robot is on no fleet")
-                })
-                .ok()
-        });
-        api::run(listener, state, shutdown).await?;
-        if let Some(node) = fleet {
-            // Its last status says the robot stopped; then the token goes.
-            tokio::task::block_in_place(|| node.finish());
+            let leases = state.clone();
+            let access = FleetAccess {
+                tokens,
+                lease_holder: Box::new(move || leases.lease_holder()),
+            };
+            station.join_fleet(access, url);
         }
+        api::run(listener, state, shutdown).await?;
         Ok::<(), CliError>(())
     });
-    // The feed's server runs on the work runtime: closed before it.
-    if let Some(f) = foxglove {
-        f.finish();
-    }
+    // The fleet's last status, the feed (on the work runtime: closed before it), the
+    // recording, the sinks, the loop.
+    let stats = station.stop();
     tokio_runtime.shutdown_timeout(Duration::from_secs(2));
-    stop_robot(&handle);
-    // Let the recorder see the last samples before it finishes.
-    std::thread::sleep(Duration::from_millis(50));
-    recorder.finish();
-    if let Some(v) = viewer {
-        v.finish();
+    if let Some(stats) = stats {
+        say!(
+            "trident: stopped after {} cycles ({} overruns)",
+            stats.cycles,
+            stats.overruns
+        );
     }
-    let stats = runtime.shutdown();
-    say!(
-        "trident: stopped after {} cycles ({} overruns)",
-        stats.cycles,
-        stats.overruns
-    );
     served
 }

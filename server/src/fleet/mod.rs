@@ -9,6 +9,7 @@
 //!   answer; the control thread never waits for them.
 //! - [`page`]: the fleet page's side: its session (a router by default), the robots it follows,
 //!   its HTTP API and page.
+//! - [`FleetStats`]: what the robot's node has done, for `/metrics`.
 //!
 //! # Keys
 //! | key | what |
@@ -44,3 +45,37 @@ pub mod bus;
 pub mod node;
 pub mod page;
 pub mod wire;
+
+use std::sync::atomic::AtomicU64;
+
+/// What a robot's fleet node has done, readable from any thread (for `/metrics`, the tests and
+/// `scripts/fleet-bench`).
+#[derive(Debug, Default)]
+pub struct FleetStats {
+    /// 1 while the session has a router or a peer, else 0.
+    pub connected: AtomicU64,
+    /// Times the bus was lost after it had been reached.
+    pub disconnections: AtomicU64,
+    /// Cycles sent on `trident/<robot>/cycles`.
+    pub cycles_published: AtomicU64,
+    /// Batches sent (each one message).
+    pub batches_published: AtomicU64,
+    /// Cycles not sent: read while the bus was not reachable, or refused by the session.
+    pub cycles_dropped: AtomicU64,
+    /// Cycles the fleet thread did not read before the sample ring overwrote them.
+    pub cycles_lost_in_ring: AtomicU64,
+    /// Status messages sent.
+    pub status_published: AtomicU64,
+    /// Events sent.
+    pub events_published: AtomicU64,
+    /// Status messages and events not sent (no bus, or refused).
+    pub messages_dropped: AtomicU64,
+    /// Queries answered (`info`, `runs`).
+    pub queries_answered: AtomicU64,
+    /// Bus commands the loop took.
+    pub commands_accepted: AtomicU64,
+    /// Bus commands refused (bad token or body, the loop not answering).
+    pub commands_refused: AtomicU64,
+    /// The fleet thread's CPU time since it started [ns].
+    pub thread_cpu_ns: AtomicU64,
+}

@@ -27,13 +27,14 @@ use super::bus::{self, BusOptions};
 use super::wire::{
     BatchHeader, BatchWriter, BusCommand, CommandRefusal, CommandReply, CommandRequest, Status,
 };
-use crate::api::SharedState;
-use crate::api::routes::{command_error, controller_view, robot_view, runs_page};
-use crate::api::stream::event_json;
+use super::FleetStats;
 use crate::config::FleetConfig;
+use crate::http::auth::Tokens;
 use crate::recorder::Accumulator;
 use crate::run_row::{COLUMNS, RunRow};
-use crate::telemetry::{self, FeedReaders, FleetStats};
+use crate::station::Station;
+use crate::station::views::{command_failure, controller_view, event_json, robot_view, runs_page};
+use crate::telemetry::{self, FeedReaders};
 use trident_runtime::{Event, Mode, ReadOutcome, Sample};
 
 /// How long the bus may take to be reached before the log says it is not.
@@ -46,6 +47,25 @@ const COMMAND_QUEUE: usize = 64;
 #[derive(Debug, thiserror::Error)]
 #[error("fleet: {0}")]
 pub struct FleetError(String);
+
+/// Who may command the robot over the bus, and what the status says of the control lease:
+/// the HTTP side's (the fleet never imports it; `serve` hands this over).
+pub struct FleetAccess {
+    /// The tokens a bus command may carry (any valid one may stop).
+    pub tokens: Tokens,
+    /// The control lease's holder now, if any.
+    pub lease_holder: Box<dyn Fn() -> Option<String> + Send + Sync>,
+}
+
+impl FleetAccess {
+    /// Tokens only, with no lease to show (tests, tools).
+    pub fn tokens(tokens: Tokens) -> Self {
+        Self {
+            tokens,
+            lease_holder: Box::new(|| None),
+        }
+    }
+}
 
 /// The robot's fleet node and its threads.
 pub struct FleetNode {
@@ -102,16 +122,16 @@ impl Bus {
 
 /// The `info` reply: the robot, the controller and its bounds, the trajectory, the cycles'
 /// layout.
-fn info(state: &SharedState, robot: &str, dashboard_url: &str) -> serde_json::Value {
-    let latest = state.runtime.latest().unwrap_or_default();
-    let trajectory = state.registry.trajectory_request(latest.trajectory_version);
+fn info(station: &Station, robot: &str, dashboard_url: &str) -> serde_json::Value {
+    let latest = station.runtime.latest().unwrap_or_default();
+    let trajectory = station.registry.trajectory_request(latest.trajectory_version);
     json!({
         "robot": robot,
         "software_version": env!("CARGO_PKG_VERSION"),
         "dashboard_url": dashboard_url,
-        "period_s": state.runtime.config().period_s,
-        "description": robot_view(state).ok(),
-        "controller": controller_view(state).ok(),
+        "period_s": station.runtime.config().period_s,
+        "description": robot_view(station).ok(),
+        "controller": controller_view(station).ok(),
         "trajectory": trajectory,
         "trajectory_version": latest.trajectory_version,
         "cycles": {
@@ -136,7 +156,7 @@ fn reply_json(query: &Query, value: &serde_json::Value) {
 fn open_bus(
     options: &BusOptions,
     robot: &str,
-    state: &SharedState,
+    station: &Arc<Station>,
     dashboard_url: &str,
     commands: mpsc::SyncSender<Query>,
     stats: &Arc<FleetStats>,
@@ -168,7 +188,7 @@ fn open_bus(
             .map_err(|e| e.to_string())
     };
     let (robot_name, url, answering) =
-        (robot.to_string(), dashboard_url.to_string(), state.clone());
+        (robot.to_string(), dashboard_url.to_string(), station.clone());
     let answered = stats.clone();
     let info_queryable = queryable(
         "info",
@@ -177,7 +197,7 @@ fn open_bus(
             answered.queries_answered.fetch_add(1, Ordering::Relaxed);
         }),
     )?;
-    let (answering, answered) = (state.clone(), stats.clone());
+    let (answering, answered) = (station.clone(), stats.clone());
     let runs_queryable = queryable(
         "runs",
         Box::new(move |query| {
@@ -238,7 +258,13 @@ fn refused(robot: &str, command: &str, code: &str, message: &str) -> CommandRepl
 }
 
 /// Check and carry out one bus command: the answer to send back.
-pub fn execute(state: &SharedState, robot: &str, key: &str, payload: &[u8]) -> CommandReply {
+pub fn execute(
+    station: &Station,
+    tokens: &Tokens,
+    robot: &str,
+    key: &str,
+    payload: &[u8],
+) -> CommandReply {
     let name = key.rsplit('/').next().unwrap_or("");
     let Some(command) = BusCommand::from_name(name) else {
         return refused(
@@ -260,14 +286,14 @@ pub fn execute(state: &SharedState, robot: &str, key: &str, payload: &[u8]) -> C
         }
     };
     // Any valid token may stop, as over HTTP.
-    if state.tokens.role_of(request.token.trim()).is_none() {
+    if tokens.role_of(request.token.trim()).is_none() {
         return refused(robot, name, "unauthorized", "unknown token");
     }
-    let received_cycle = state.runtime.latest().map(|s| s.seq);
+    let received_cycle = station.runtime.latest().map(|s| s.seq);
     let timeout = trident_runtime::ANSWER_TIMEOUT;
     let done = match command {
-        BusCommand::Stop => state.runtime.stop(timeout),
-        BusCommand::Estop => state.runtime.estop(timeout),
+        BusCommand::Stop => station.stop_motion(timeout),
+        BusCommand::Estop => station.estop(timeout),
     };
     match done {
         Ok(()) => CommandReply {
@@ -275,11 +301,11 @@ pub fn execute(state: &SharedState, robot: &str, key: &str, payload: &[u8]) -> C
             command: command.name().to_string(),
             accepted: true,
             error: None,
-            mode: state.runtime.latest().map(|s| s.mode.name().to_string()),
+            mode: station.runtime.latest().map(|s| s.mode.name().to_string()),
             received_cycle,
         },
         Err(e) => {
-            let e = command_error(e);
+            let e = command_failure(e);
             refused(robot, name, e.code, &e.message)
         }
     }
@@ -289,7 +315,8 @@ struct Publishing {
     config: FleetConfig,
     robot: String,
     dashboard_url: String,
-    state: SharedState,
+    station: Arc<Station>,
+    access: Arc<FleetAccess>,
     stats: Arc<FleetStats>,
     bus: Option<Bus>,
     /// Whether the bus was reachable at the last look.
@@ -395,19 +422,14 @@ impl Publishing {
     }
 
     fn status(&mut self) -> Status {
-        let state = &self.state;
-        let latest = state.runtime.latest().unwrap_or_default();
-        let stats = state.runtime.stats();
+        let station = &self.station;
+        let latest = station.runtime.latest().unwrap_or_default();
+        let stats = station.runtime.stats();
         let fault_detail = (latest.fault != trident_runtime::FaultKind::None)
-            .then(|| state.alarms.latest_active().map(|a| a.detail))
+            .then(|| station.alarms.latest_active().map(|a| a.detail))
             .flatten();
-        let lease_holder = state
-            .lease
-            .lock()
-            .ok()
-            .and_then(|mut l| l.view(Instant::now()))
-            .map(|l| l.holder);
-        let trajectory = state
+        let lease_holder = (self.access.lease_holder)();
+        let trajectory = station
             .registry
             .trajectory_request(latest.trajectory_version)
             .map(|r| r.name().to_string());
@@ -421,7 +443,7 @@ impl Publishing {
             gains_version: latest.gains_version,
             trajectory,
             trajectory_version: latest.trajectory_version,
-            run_id: state.runs.recording(),
+            run_id: station.runs.recording(),
             run_rms_error_m: self.run.rms_m(),
             period_error_p99_us: stats.period_error_us.p99,
             overruns: stats.overruns,
@@ -502,15 +524,18 @@ impl Publishing {
 }
 
 impl FleetNode {
-    /// Start the node for `config.robot` over `state`, reading `readers`; `stats` is the
-    /// `/metrics` view of it. `dashboard_url`: the link the fleet page shows.
+    /// Start the node for `config.robot` over `station`, reading `readers`; bus commands are
+    /// checked against `access`, and `stats` is the `/metrics` view of it. `dashboard_url`: the
+    /// link the fleet page shows.
     pub fn start(
         config: &FleetConfig,
         dashboard_url: String,
         readers: FeedReaders,
-        state: SharedState,
+        station: Arc<Station>,
+        access: FleetAccess,
         stats: Arc<FleetStats>,
     ) -> Result<Self, FleetError> {
+        let access = Arc::new(access);
         let robot = config
             .robot
             .clone()
@@ -529,9 +554,9 @@ impl FleetNode {
         };
         let mut threads = Vec::new();
         {
-            let (robot, state, url, stats) = (
+            let (robot, station, url, stats) = (
                 robot.clone(),
-                state.clone(),
+                station.clone(),
                 dashboard_url.clone(),
                 stats.clone(),
             );
@@ -543,7 +568,7 @@ impl FleetNode {
                     let _ = opened_tx.send(open_bus(
                         &options,
                         &robot,
-                        &state,
+                        &station,
                         &url,
                         commands_tx,
                         &stats,
@@ -552,8 +577,13 @@ impl FleetNode {
             )?;
         }
         {
-            let (robot, state, stats, stop) =
-                (robot.clone(), state.clone(), stats.clone(), stop.clone());
+            let (robot, station, access, stats, stop) = (
+                robot.clone(),
+                station.clone(),
+                access.clone(),
+                stats.clone(),
+                stop.clone(),
+            );
             threads.push(spawn(
                 "trident-fleet-cmd",
                 Box::new(move || {
@@ -565,7 +595,13 @@ impl FleetNode {
                             .payload()
                             .map(|p| p.to_bytes().into_owned())
                             .unwrap_or_default();
-                        let reply = execute(&state, &robot, query.key_expr().as_str(), &payload);
+                        let reply = execute(
+                            &station,
+                            &access.tokens,
+                            &robot,
+                            query.key_expr().as_str(),
+                            &payload,
+                        );
                         let counter = if reply.accepted {
                             &stats.commands_accepted
                         } else {
@@ -581,7 +617,8 @@ impl FleetNode {
             config: config.clone(),
             robot,
             dashboard_url,
-            state,
+            station,
+            access,
             stats: stats.clone(),
             bus: None,
             reachable: false,

@@ -21,8 +21,8 @@ use zenoh::sample::SampleKind;
 
 use super::bus::{self, BusOptions};
 use super::wire::{self, CommandReply, CommandRequest, Status};
-use crate::api::access::{bearer_token, same};
-use crate::api::error::ApiError;
+use crate::http::auth::{bearer_token, same};
+use crate::http::error::ApiError;
 use crate::config::valid_robot_name;
 
 /// Points kept per robot for the error sparkline (about 10 s at [`SPARK_HZ`]).
@@ -451,7 +451,7 @@ const CSP: &str = "default-src 'self'; img-src 'self' data:; style-src 'self' 'u
      object-src 'none'; frame-ancestors 'none'";
 
 fn file(name: &str) -> Result<Response, ApiError> {
-    crate::api::assets::serve_from(&FILES, name, CSP)
+    crate::http::assets::serve_from(&FILES, name, CSP)
 }
 
 /// The router.
@@ -468,7 +468,7 @@ pub fn app(state: SharedFleet) -> Router {
         .route("/api/robots/{name}/{command}", post(robot_command))
         .route("/api/stop-all", post(stop_all))
         .fallback(|| async { ApiError::not_found("no such route") })
-        .layer(axum::middleware::from_fn(crate::api::error::one_shape))
+        .layer(axum::middleware::from_fn(crate::http::error::one_shape))
         .with_state(state)
 }
 

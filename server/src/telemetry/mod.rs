@@ -307,35 +307,3 @@ mod tests {
         assert_eq!((ts.sec(), ts.nsec()), (3, 7));
     }
 }
-
-/// What a robot's fleet node has done, readable from any thread (for `/metrics`, the tests and
-/// `scripts/fleet-bench`).
-#[derive(Debug, Default)]
-pub struct FleetStats {
-    /// 1 while the session has a router or a peer, else 0.
-    pub connected: std::sync::atomic::AtomicU64,
-    /// Times the bus was lost after it had been reached.
-    pub disconnections: std::sync::atomic::AtomicU64,
-    /// Cycles sent on `trident/<robot>/cycles`.
-    pub cycles_published: std::sync::atomic::AtomicU64,
-    /// Batches sent (each one message).
-    pub batches_published: std::sync::atomic::AtomicU64,
-    /// Cycles not sent: read while the bus was not reachable, or refused by the session.
-    pub cycles_dropped: std::sync::atomic::AtomicU64,
-    /// Cycles the fleet thread did not read before the sample ring overwrote them.
-    pub cycles_lost_in_ring: std::sync::atomic::AtomicU64,
-    /// Status messages sent.
-    pub status_published: std::sync::atomic::AtomicU64,
-    /// Events sent.
-    pub events_published: std::sync::atomic::AtomicU64,
-    /// Status messages and events not sent (no bus, or refused).
-    pub messages_dropped: std::sync::atomic::AtomicU64,
-    /// Queries answered (`info`, `runs`).
-    pub queries_answered: std::sync::atomic::AtomicU64,
-    /// Bus commands the loop took.
-    pub commands_accepted: std::sync::atomic::AtomicU64,
-    /// Bus commands refused (bad token or body, the loop not answering).
-    pub commands_refused: std::sync::atomic::AtomicU64,
-    /// The fleet thread's CPU time since it started [ns].
-    pub thread_cpu_ns: std::sync::atomic::AtomicU64,
-}

@@ -1,0 +1,370 @@
+//! The station: one home for the robot's services and their lifetimes.
+//!
+//! A [`Station`] owns everything that runs beside the loop for one robot: the drive, the
+//! loop's [`RuntimeHandle`], the [`Registry`] of gains and paths and the [`RunIndex`], the
+//! recorder, the rerun sink, the Foxglove feed, the fleet node, the alarm log and the
+//! [jobs](jobs) that do long work. [`Station::start`] starts them in the one order that is
+//! right (every reader of the rings made before the loop's first cycle) and
+//! [`Station::stop`] stops them in the one order that is right (the robot brought to a stop
+//! before the recording closes); `serve` and `rt-check` both use it, so the wiring exists once.
+//!
+//! The robot's views and commands ([`views`]) are the station's too: the HTTP handlers and the
+//! fleet node only translate their requests and replies. Nothing here imports [`crate::api`]
+//! or [`crate::fleet::page`] (a test checks it).
+//!
+//! # Layout
+//! - [`drive`]: the drive the loop runs (simulated or EtherCAT).
+//! - [`jobs`]: long work — one shape for identification, tuning and what comes after.
+//! - [`alarms`]: every fault and e-stop latched since start, and who cleared it.
+//! - [`views`]: the robot, the controller, the drive, the runs and events as the API and the
+//!   fleet show them; command errors in the station's own terms.
+//! - [`work`]: the bodies of the station's jobs (live identification, tuning).
+//!
+//! # Example
+//! ```no_run
+//! use trident::config::ServerConfig;
+//! use trident::station::{Station, StationOptions};
+//!
+//! let config = ServerConfig::default();
+//! let work = tokio::runtime::Runtime::new().unwrap();
+//! let station = Station::start(config, StationOptions::serve(work.handle().clone())).unwrap();
+//! println!("{} cycles so far", station.runtime.stats().cycles);
+//! let stats = station.stop();
+//! ```
+
+pub mod alarms;
+pub mod drive;
+pub mod jobs;
+pub mod views;
+pub mod work;
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::sync::broadcast;
+use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
+use trident_runtime::{
+    self as runtime, Command, CommandError, FaultInjector, Mode, MonotonicClock, RealtimeReport,
+    Runtime, RuntimeHandle, StatsSnapshot,
+};
+
+use crate::config::ServerConfig;
+use crate::fleet::FleetStats;
+use crate::fleet::node::{FleetAccess, FleetNode};
+use crate::foxglove::{FoxgloveFeed, FoxgloveStats};
+use crate::recorder::{McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, RunIndex};
+use crate::telemetry::FeedReaders;
+use crate::viewer::sink::RerunSink;
+use crate::viewer::{RerunTarget, SinkStats};
+use alarms::AlarmLog;
+use jobs::JobBook;
+
+/// The station could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StationError {
+    /// A configuration or a file that does not fit (bad input).
+    #[error("{0}")]
+    Config(String),
+    /// Anything else (a thread, the drive's bus).
+    #[error("{0}")]
+    Failure(String),
+}
+
+impl StationError {
+    /// A configuration error from anything that prints.
+    pub fn config(e: impl std::fmt::Display) -> Self {
+        Self::Config(e.to_string())
+    }
+}
+
+/// What the station starts beyond the loop (the rest comes from the [`ServerConfig`]).
+#[derive(Debug, Clone)]
+pub struct StationOptions {
+    /// Record every run under `runs_dir` (the server always does; `rt-check` on request).
+    pub record: bool,
+    /// The configuration recorded in each run's manifest (tokens already removed).
+    pub recorded_configuration: serde_json::Value,
+    /// The gains the loop starts with (default: the configured controller's defaults).
+    pub gains: Option<ControllerGains>,
+    /// The async runtime the Foxglove feed's WebSocket server runs on (needed when the
+    /// configuration has the feed on).
+    pub work: Option<tokio::runtime::Handle>,
+    /// The plant of the simulated drive (default: the configuration's `plant`).
+    pub plant: Option<PlantConfig>,
+    /// The robot (default: the configuration's `robot` file, else the shipped one).
+    pub robot: Option<RobotDescription>,
+}
+
+impl StationOptions {
+    /// What `trident serve` starts: every run recorded, the feed on `work`.
+    pub fn serve(work: tokio::runtime::Handle) -> Self {
+        Self {
+            record: true,
+            recorded_configuration: serde_json::Value::Null,
+            gains: None,
+            work: Some(work),
+            plant: None,
+            robot: None,
+        }
+    }
+}
+
+/// The services the station owns until it stops, in the order they stop.
+#[derive(Default)]
+struct Services {
+    fleet_readers: Option<FeedReaders>,
+    fleet: Option<FleetNode>,
+    foxglove: Option<FoxgloveFeed>,
+    recorder: Option<Recorder>,
+    viewer: Option<RerunSink>,
+    runtime: Option<Runtime>,
+}
+
+/// The robot's services (see the module docs). Its fields are what the API and the fleet
+/// read; the services themselves are stopped by [`Station::stop`].
+pub struct Station {
+    /// The configuration in effect.
+    pub config: ServerConfig,
+    /// The robot.
+    pub robot: RobotDescription,
+    /// The loop.
+    pub runtime: RuntimeHandle,
+    /// Gains and trajectories by version (shared with the recorder and the views).
+    pub registry: Arc<Registry>,
+    /// The recorded runs (kept up to date by the recorder).
+    pub runs: Arc<RunIndex>,
+    /// The simulated drive's fault injector, when the drive is simulated.
+    pub faults: Option<Arc<FaultInjector>>,
+    /// What the OS granted the loop thread.
+    pub realtime: RealtimeReport,
+    /// The loop's events as the stream's JSON text, for whoever listens.
+    pub events: broadcast::Sender<String>,
+    /// Every fault latched since start, and who cleared it.
+    pub alarms: AlarmLog,
+    /// Long work: identification, tuning.
+    pub jobs: JobBook,
+    /// The recorder's counters and alarm (all zero when nothing is recorded).
+    pub recorder: Arc<RecorderHealth>,
+    /// The rerun sink's counters, when one runs.
+    pub viewer: Option<Arc<SinkStats>>,
+    /// The Foxglove feed's counters, when it runs.
+    pub foxglove: Option<Arc<FoxgloveStats>>,
+    /// Where the Foxglove feed listens, when it runs.
+    pub foxglove_addr: Option<SocketAddr>,
+    /// The fleet node's counters, when the robot is on a fleet.
+    pub fleet: Option<Arc<FleetStats>>,
+    services: Mutex<Services>,
+}
+
+impl std::fmt::Debug for Station {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Station")
+            .field("drive", &self.runtime.drive_info().kind)
+            .field("runs_dir", &self.config.runs_dir)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Station {
+    /// Start every service of `config`, in order: the drive and the loop's parts, the registry
+    /// and run index, the readers of the rings (recorder, rerun sink, Foxglove feed, fleet),
+    /// then the loop thread, then the Foxglove server. The fleet node joins later
+    /// ([`Station::join_fleet`]), once the dashboard's address is known.
+    ///
+    /// The Foxglove feed is an aid, not a condition of control: one that cannot listen is
+    /// reported in the log and the station runs without it.
+    pub fn start(config: ServerConfig, options: StationOptions) -> Result<Self, StationError> {
+        let robot = match options.robot {
+            Some(r) => r,
+            None => match &config.robot {
+                Some(p) => RobotDescription::from_file(p).map_err(StationError::config)?,
+                None => RobotDescription::default_robot(),
+            },
+        };
+        let plant = match options.plant {
+            Some(p) => p,
+            None => PlantConfig::load(&config.plant).map_err(StationError::config)?,
+        };
+        let (drive, faults) = drive::open_drive(&config.drive, &robot, &plant, &config.runtime)?;
+        let gains = options
+            .gains
+            .unwrap_or_else(|| ControllerGains::default_for(config.controller));
+        let (control_loop, handle) =
+            runtime::build(config.runtime, &robot, drive, ControllerConfig::new(gains))
+                .map_err(StationError::config)?;
+        let registry = Arc::new(Registry::default());
+        registry
+            .gains
+            .lock()
+            .map_err(|e| StationError::Failure(e.to_string()))?
+            .insert(1, gains);
+        let runs = Arc::new(RunIndex::load(&config.runs_dir));
+        let events = broadcast::channel(1024).0;
+        let mut services = Services::default();
+        // Every reader of the rings before the loop starts, so each sees its first cycle.
+        let mut recorder = Arc::new(RecorderHealth::default());
+        if options.record {
+            let started = Recorder::spawn(
+                handle.subscribe(),
+                Some(handle.subscribe_events()),
+                RecorderSettings {
+                    flush_interval_s: config.recorder.flush_interval_s,
+                    configuration: options.recorded_configuration,
+                    events: Some(events.clone()),
+                    min_free_bytes: config.recorder.min_free_bytes,
+                    max_runs: config.recorder.max_runs,
+                    mcap: config.recorder.mcap.then(|| McapContext {
+                        robot: robot.clone(),
+                        period_s: handle.config().period_s,
+                        outline_m: handle.workspace_outline().to_vec(),
+                    }),
+                },
+                registry.clone(),
+                runs.clone(),
+            )
+            .map_err(|e| {
+                StationError::Config(format!("runs directory {}: {e}", config.runs_dir.display()))
+            })?;
+            recorder = started.health();
+            services.recorder = Some(started);
+        }
+        if config.rerun.target != RerunTarget::Off {
+            let sink = RerunSink::for_runtime(config.rerun.clone(), &handle, registry.clone())
+                .map_err(|e| StationError::Config(e.0))?;
+            services.viewer = Some(sink);
+        }
+        let foxglove_readers = (!config.foxglove.off).then(|| FeedReaders::new(&handle));
+        let fleet = config.fleet.enabled().then(|| {
+            services.fleet_readers = Some(FeedReaders::new(&handle));
+            Arc::new(FleetStats::default())
+        });
+        let loop_thread =
+            Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(|e| {
+                StationError::Failure(format!("the loop thread could not start: {e}"))
+            })?;
+        let realtime = loop_thread.realtime().clone();
+        services.runtime = Some(loop_thread);
+        if let Some(readers) = foxglove_readers {
+            let work = options.work.as_ref().ok_or_else(|| {
+                StationError::Failure("the Foxglove feed needs an async runtime".into())
+            })?;
+            match FoxgloveFeed::start(
+                &config.foxglove.listen,
+                config.foxglove.backlog_messages,
+                work,
+                readers,
+                &handle,
+                &robot,
+                registry.clone(),
+            ) {
+                Ok(feed) => services.foxglove = Some(feed),
+                Err(e) => {
+                    tracing::error!(target: "trident::foxglove", "{e}; the live Foxglove view is off")
+                }
+            }
+        }
+        Ok(Self {
+            viewer: services.viewer.as_ref().map(|v| v.stats()),
+            foxglove: services.foxglove.as_ref().map(|f| f.stats()),
+            foxglove_addr: services.foxglove.as_ref().map(|f| f.local_addr()),
+            config,
+            robot,
+            runtime: handle,
+            registry,
+            runs,
+            faults,
+            realtime,
+            events,
+            alarms: AlarmLog::default(),
+            jobs: JobBook::default(),
+            recorder,
+            fleet,
+            services: Mutex::new(services),
+        })
+    }
+
+    /// Put the robot on its fleet (`[fleet]`), with `dashboard_url` in its info and commands
+    /// checked against `access`. The fleet node is an aid, not a condition of control: one
+    /// that cannot start is reported in the log and the robot runs without it.
+    pub fn join_fleet(self: &Arc<Self>, access: FleetAccess, dashboard_url: String) {
+        let (Some(stats), Some(readers)) =
+            (self.fleet.clone(), self.services().fleet_readers.take())
+        else {
+            return;
+        };
+        match FleetNode::start(
+            &self.config.fleet,
+            dashboard_url,
+            readers,
+            self.clone(),
+            access,
+            stats,
+        ) {
+            Ok(node) => self.services().fleet = Some(node),
+            Err(e) => tracing::error!(target: "trident::fleet", "{e}; this robot is on no fleet"),
+        }
+    }
+
+    fn services(&self) -> std::sync::MutexGuard<'_, Services> {
+        self.services.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A controlled stop (any job that moves the robot is cancelled first, so none starts the
+    /// next motion): the loop's answer.
+    pub fn stop_motion(&self, timeout: Duration) -> Result<(), CommandError> {
+        self.jobs.cancel_moving();
+        self.runtime.stop(timeout)
+    }
+
+    /// An e-stop: torque off in the next cycle, any job that moves the robot cancelled.
+    pub fn estop(&self, timeout: Duration) -> Result<(), CommandError> {
+        // The loop first: nothing may delay the e-stop.
+        let answer = self.runtime.estop(timeout);
+        self.jobs.cancel_moving();
+        answer
+    }
+
+    /// Stop the robot under control, then take torque off; waits at most the stop time limit.
+    pub fn stop_robot(&self) {
+        self.jobs.cancel_moving();
+        let handle = &self.runtime;
+        let _ = handle.stop(runtime::ANSWER_TIMEOUT);
+        let limit = Duration::from_secs_f64(handle.config().stop.time_limit_s + 0.5);
+        let started = Instant::now();
+        while handle
+            .latest()
+            .is_some_and(|s| matches!(s.mode, Mode::Running | Mode::Stopping | Mode::Jogging))
+            && started.elapsed() < limit
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = handle.command(Command::Disable, runtime::ANSWER_TIMEOUT);
+    }
+
+    /// Stop every service, in order: the robot (under control, then torque off), the fleet
+    /// node (its last status says the robot stopped), the Foxglove feed, the recording (after
+    /// the last samples), the rerun sink, the loop thread. The loop's statistics, the first
+    /// time it is called.
+    pub fn stop(&self) -> Option<StatsSnapshot> {
+        self.stop_robot();
+        let mut services = std::mem::take(&mut *self.services());
+        if let Some(node) = services.fleet.take() {
+            node.finish();
+        }
+        if let Some(feed) = services.foxglove.take() {
+            feed.finish();
+        }
+        if services.recorder.is_some() {
+            // Let the recorder see the last samples before it finishes.
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if let Some(recorder) = services.recorder.take() {
+            recorder.finish();
+        }
+        if let Some(viewer) = services.viewer.take() {
+            viewer.finish();
+        }
+        services.runtime.take().map(Runtime::shutdown)
+    }
+}
