@@ -145,7 +145,7 @@ pub enum JobRefusal {
 
 struct Entry {
     view: Mutex<JobView>,
-    cancel: AtomicBool,
+    cancel: Arc<AtomicBool>,
 }
 
 impl Entry {
@@ -188,6 +188,11 @@ impl JobContext {
     /// Whether it was asked to stop; the body returns soon after it reads `true`.
     pub fn cancelled(&self) -> bool {
         self.entry.cancel.load(Ordering::Acquire)
+    }
+
+    /// The cancel flag itself, for work that polls it deep inside (a tuning's simulations).
+    pub fn cancel_flag(&self) -> Arc<AtomicBool> {
+        self.entry.cancel.clone()
     }
 
     /// The job's id.
@@ -274,7 +279,7 @@ impl JobBook {
                 result: None,
                 error: None,
             }),
-            cancel: AtomicBool::new(false),
+            cancel: Arc::new(AtomicBool::new(false)),
         });
         let context = JobContext {
             entry: entry.clone(),

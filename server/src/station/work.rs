@@ -72,3 +72,136 @@ impl Station {
         Ok((job, n))
     }
 }
+
+/// Which law a tuning job tunes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TuneLaw {
+    /// Nonlinear computed torque: the paper's seven steps.
+    #[default]
+    Nct,
+    /// Computed torque: steps 1–3 (CT is NCT with a1 = a2 = 1).
+    Ct,
+}
+
+/// `POST /api/jobs/tune`: the paper's tuning on the simulated plant (every field optional).
+/// It moves nothing: the robot runs on while it computes, and the gains it finds are a
+/// result to apply (`PUT /api/controller` takes `result.gains`).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, utoipa::ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct TuneRequest {
+    /// Plant preset the simulations run on: `ideal`, `frictionless` or `paper`.
+    pub plant: String,
+    /// The trajectory tuned for (default: the paper's circle).
+    pub trajectory: Option<crate::requests::TrajectoryBody>,
+    /// The law to tune.
+    pub controller: TuneLaw,
+    /// The paper's steps alone, without the robust Nelder–Mead refinement after them.
+    pub procedure_only: bool,
+    /// Worker threads for the simulations, 1 to the machine's cores.
+    pub threads: usize,
+    /// Objective evaluations the refinement may spend, 1–500 (each is 1 + 4 runs).
+    pub max_evaluations: usize,
+}
+
+impl Default for TuneRequest {
+    fn default() -> Self {
+        Self {
+            plant: "paper".into(),
+            trajectory: None,
+            controller: TuneLaw::Nct,
+            procedure_only: false,
+            threads: 1,
+            max_evaluations: crate::tuning::TuneOptions::default().max_evaluations,
+        }
+    }
+}
+
+/// A tuning job's result.
+#[derive(Debug, Clone, serde::Serialize, utoipa::ToSchema)]
+pub struct TuneOutcome {
+    /// The tuned gains, in the form `PUT /api/controller` takes.
+    #[schema(value_type = Object)]
+    pub gains: crate::requests::ControllerBody,
+    /// RMS error per axis with them [m].
+    pub rms_error_m: [f64; 2],
+    /// The same with the paper's gains [m].
+    pub baseline_rms_error_m: [f64; 2],
+    /// Peak torque per actuator with the tuned gains [N·m].
+    pub peak_torque_nm: [f64; 3],
+    /// Simulated runs used.
+    pub runs: usize,
+    /// Wall time [s].
+    pub seconds: f64,
+    /// Each step: what it did and found.
+    #[schema(value_type = Vec<Object>)]
+    pub steps: Vec<crate::tuning::StepReport>,
+}
+
+impl Station {
+    /// Start a tuning job (checked first: the plant preset, the trajectory, the threads).
+    /// It computes only, waiting its turn behind another computing job.
+    pub fn start_tuning(&self, request: TuneRequest) -> Result<JobView, StartRefusal> {
+        let invalid = |message: String| StartRefusal::Invalid {
+            code: "invalid_tuning",
+            message,
+        };
+        let plant = trident_control::PlantConfig::preset(&request.plant)
+            .map_err(|e| invalid(format!("plant: {e}")))?;
+        let trajectory = match &request.trajectory {
+            Some(body) => body
+                .to_trajectory()
+                .map_err(|e| invalid(format!("trajectory: {}", e.message)))?,
+            None => trident_control::Trajectory::Circle(trident_control::trajectory::CirclePath::paper()),
+        };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if !(1..=cores).contains(&request.threads) {
+            return Err(invalid(format!(
+                "threads must be 1 to {cores} (this machine's cores), got {}",
+                request.threads
+            )));
+        }
+        if !(1..=500).contains(&request.max_evaluations) {
+            return Err(invalid(format!(
+                "max_evaluations must be 1 to 500, got {}",
+                request.max_evaluations
+            )));
+        }
+        let robot = self.robot.clone();
+        let job = self.jobs.start(JobKind::Tune, false, move |job| {
+            let mut evaluator = crate::tuning::Evaluator::new(robot, trajectory, request.threads);
+            evaluator.cancel = Some(job.cancel_flag());
+            let options = crate::tuning::TuneOptions {
+                nct: request.controller == TuneLaw::Nct,
+                optimize: !request.procedure_only,
+                max_evaluations: request.max_evaluations,
+            };
+            let steps = if options.nct { 7 } else { 3 } + usize::from(options.optimize);
+            job.step(1, steps, "step 1");
+            let mut done = 0;
+            let result = crate::tuning::tune_with_progress(&evaluator, &plant, &options, &mut |s| {
+                done += 1;
+                job.step(
+                    (done + 1).min(steps),
+                    steps,
+                    format!("step {} done: {}", s.step, s.detail),
+                );
+            });
+            if job.cancelled() {
+                return Err(super::jobs::JobError::new("cancelled", "tuning cancelled"));
+            }
+            let outcome = TuneOutcome {
+                gains: crate::requests::ControllerBody::from_gains(&result.tuned.gains),
+                rms_error_m: result.tuned.rms_error_m,
+                baseline_rms_error_m: result.baseline.rms_error_m,
+                peak_torque_nm: result.tuned.peak_torque_nm,
+                runs: result.runs,
+                seconds: result.seconds,
+                steps: result.steps,
+            };
+            serde_json::to_value(outcome)
+                .map_err(|e| super::jobs::JobError::new("internal", e.to_string()))
+        })?;
+        Ok(job)
+    }
+}

@@ -145,6 +145,9 @@ pub struct Evaluator {
     pub experiment: ExperimentConfig,
     /// Worker threads.
     pub threads: usize,
+    /// When set, every run not yet begun is skipped (scored unstable, `cancelled`), so a
+    /// cancelled tuning job ends within one simulation per worker.
+    pub cancel: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     runs: AtomicUsize,
 }
 
@@ -160,8 +163,14 @@ impl Evaluator {
                 ..ExperimentConfig::default()
             },
             threads: threads.max(1),
+            cancel: None,
             runs: AtomicUsize::new(0),
         }
+    }
+
+    /// Whether the work it is part of was cancelled.
+    pub fn cancelled(&self) -> bool {
+        self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Acquire))
     }
 
     /// Simulated runs so far.
@@ -191,6 +200,10 @@ impl Evaluator {
         };
         if let Err(e) = gains.validate() {
             score.failure = Some(e.to_string());
+            return score;
+        }
+        if self.cancelled() {
+            score.failure = Some("cancelled".into());
             return score;
         }
         let run = match experiment::run(
