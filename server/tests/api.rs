@@ -179,6 +179,17 @@ async fn call(
     (status, value)
 }
 
+/// One request through the router as the operator holding `lease`.
+async fn operate(
+    s: &Server,
+    lease: &str,
+    method: &str,
+    uri: &str,
+    body: Option<&str>,
+) -> (StatusCode, Value) {
+    call(s, method, uri, Some(OPERATOR), Some(lease), body).await
+}
+
 async fn lease(s: &Server) -> String {
     let (status, body) = call(
         s,
@@ -195,25 +206,9 @@ async fn lease(s: &Server) -> String {
 
 /// Load `trajectory` and start it; returns once the loop is running.
 async fn load_and_start(s: &Server, lease: &str, trajectory: &str) {
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(lease),
-        Some(trajectory),
-    )
-    .await;
+    let (st, body) = operate(s, lease, "POST", "/api/trajectory", Some(trajectory)).await;
     assert_eq!(st, 200, "{body}");
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(lease),
-        None,
-    )
-    .await;
+    let (st, body) = operate(s, lease, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200, "{body}");
     wait_mode(s, "running", Duration::from_secs(1)).await;
 }
@@ -221,15 +216,7 @@ async fn load_and_start(s: &Server, lease: &str, trajectory: &str) {
 /// Take the lease and enable; returns the lease id.
 async fn enabled_with_lease(s: &Server) -> String {
     let id = lease(s).await;
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/motion/enable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, body) = operate(s, &id, "POST", "/api/motion/enable", None).await;
     assert_eq!(st, 200, "{body}");
     wait_mode(s, "enabled", Duration::from_secs(1)).await;
     id
@@ -279,18 +266,7 @@ async fn every_route_answers_its_happy_path() {
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     assert!(doc["paths"]["/api/trajectory"]["post"].is_object());
 
-    let id = lease(&s).await;
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/motion/enable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    assert_eq!(st, 200, "{body}");
-    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    let id = enabled_with_lease(&s).await;
     let (st, preview) = call(
         &s,
         "POST",
@@ -304,48 +280,37 @@ async fn every_route_answers_its_happy_path() {
     assert!(preview["points_m"].as_array().unwrap().len() > 50);
     assert!(preview["peak_torque_nm"][0].as_f64().unwrap() > 1.0);
     assert!(preview["approach_m"].as_f64().unwrap() > 0.05);
-    let (st, loaded) = call(
+    let (st, loaded) = operate(
         &s,
+        &id,
         "POST",
         "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"paper-circle"}"#),
     )
     .await;
     assert_eq!(st, 200, "{loaded}");
     assert_eq!(loaded["version"], 1);
-    let (st, _) = call(
+    let (st, _) = operate(
         &s,
+        &id,
         "PUT",
         "/api/controller",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
     )
     .await;
     assert_eq!(st, 200);
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200);
     wait_mode(&s, "running", Duration::from_secs(1)).await;
     tokio::time::sleep(Duration::from_millis(900)).await;
     let (st, _) = call(&s, "POST", "/api/motion/stop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);
     wait_mode(&s, "enabled", Duration::from_secs(2)).await;
-    let (st, _) = call(
+    let (st, _) = operate(
         &s,
+        &id,
         "POST",
         "/api/jog",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"velocity":[0.02,0]}"#),
     )
     .await;
@@ -431,18 +396,10 @@ async fn every_route_answers_its_happy_path() {
     ] {
         assert!(text.contains(name), "{name} missing from /metrics");
     }
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/motion/disable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/disable", None).await;
     assert_eq!(st, 200);
     wait_mode(&s, "disabled", Duration::from_secs(1)).await;
-    let (st, _) = call(&s, "DELETE", "/api/lease", Some(OPERATOR), Some(&id), None).await;
+    let (st, _) = operate(&s, &id, "DELETE", "/api/lease", None).await;
     assert_eq!(st, 200);
 }
 
@@ -751,15 +708,7 @@ async fn the_auth_matrix_holds_on_every_route() {
             assert_eq!(e["error"]["code"], "lease_held");
         }
     }
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/motion/reset",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/reset", None).await;
     assert_eq!(st, 200);
     // A route that does not exist answers in the same error shape.
     let (st, e) = call(&s, "GET", "/api/nonesuch", Some(VIEWER), None, None).await;
@@ -873,22 +822,20 @@ async fn bad_inputs_get_their_status_and_change_nothing() {
         assert_eq!(e["error"]["code"], *code, "{e}");
         assert!(!e["error"]["message"].as_str().unwrap().is_empty());
     }
-    let (_, e) = call(
+    let (_, e) = operate(
         &s,
+        &id,
         "PUT",
         "/api/controller",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"nct","gains":{"kp":4000,"kd":30,"d1":0.001,"d2":0.01,"a1":2,"a2":1.2}}"#),
     )
     .await;
     assert_eq!(e["error"]["field"], "gains.a1");
-    let (_, e) = call(
+    let (_, e) = operate(
         &s,
+        &id,
         "POST",
         "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
         Some(
             r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#,
         ),
@@ -926,12 +873,11 @@ async fn mutating_routes_are_rate_limited_but_stop_is_not() {
     let id = lease(&s).await;
     let mut statuses = Vec::new();
     for _ in 0..4 {
-        let (st, _) = call(
+        let (st, _) = operate(
             &s,
+            &id,
             "POST",
             "/api/trajectory?dry_run=true",
-            Some(OPERATOR),
-            Some(&id),
             Some(r#"{"kind":"paper-line"}"#),
         )
         .await;
@@ -1154,15 +1100,7 @@ mod socket {
 
 /// Start the identification with `request` under lease `id`; its answer (200 asserted).
 async fn start_identification(s: &Server, id: &str, request: &str) -> serde_json::Value {
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/identify",
-        Some(OPERATOR),
-        Some(id),
-        Some(request),
-    )
-    .await;
+    let (st, body) = operate(s, id, "POST", "/api/identify", Some(request)).await;
     assert_eq!(st, 200, "{body}");
     body
 }
@@ -1210,12 +1148,11 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     )
     .await;
     assert_eq!(st, 403);
-    let (st, body) = call(
+    let (st, body) = operate(
         &s,
+        &id,
         "POST",
         "/api/identify",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"speeds_m_s":[]}"#),
     )
     .await;
@@ -1233,15 +1170,8 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
                 eprintln!("identification, attempt {attempt}: {state}; the loop stalled: again");
                 attempt += 1;
                 for action in ["reset", "enable"] {
-                    let (st, body) = call(
-                        &s,
-                        "POST",
-                        &format!("/api/motion/{action}"),
-                        Some(OPERATOR),
-                        Some(&id),
-                        None,
-                    )
-                    .await;
+                    let (st, body) =
+                        operate(&s, &id, "POST", &format!("/api/motion/{action}"), None).await;
                     assert_eq!(st, 200, "{action}: {body}");
                 }
                 wait_mode(&s, "enabled", Duration::from_secs(2)).await;
@@ -1401,12 +1331,11 @@ async fn health_and_readiness_need_no_token() {
 async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let s = server();
     let id = enabled_with_lease(&s).await;
-    let (st, body) = call(
+    let (st, body) = operate(
         &s,
+        &id,
         "POST",
         "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"paper-line"}"#),
     )
     .await;
@@ -1415,15 +1344,8 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let y0 = before["reference_m"][1].as_f64().unwrap();
     // Jog +y at 0.1 m/s with heartbeats until the reference has moved 3 cm.
     loop {
-        let (st, body) = call(
-            &s,
-            "POST",
-            "/api/jog",
-            Some(OPERATOR),
-            Some(&id),
-            Some(r#"{"velocity":[0,0.1]}"#),
-        )
-        .await;
+        let (st, body) =
+            operate(&s, &id, "POST", "/api/jog", Some(r#"{"velocity":[0,0.1]}"#)).await;
         assert_eq!(st, 200, "{body}");
         let (_, now) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
         if now["reference_m"][1].as_f64().unwrap() - y0 > 0.03 {
@@ -1432,15 +1354,7 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     wait_mode(&s, "enabled", Duration::from_secs(3)).await;
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, body) = operate(&s, &id, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 422, "{body}");
     assert_eq!(body["error"]["code"], "start_away");
     assert!(
@@ -1453,12 +1367,11 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
     assert_eq!(state["mode"], "enabled");
     // Loaded again: the preview starts where the robot is, and Start runs it.
-    let (st, preview) = call(
+    let (st, preview) = operate(
         &s,
+        &id,
         "POST",
         "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"paper-line"}"#),
     )
     .await;
@@ -1468,15 +1381,7 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let gap = (first[0].as_f64().unwrap() - here[0].as_f64().unwrap())
         .hypot(first[1].as_f64().unwrap() - here[1].as_f64().unwrap());
     assert!(gap < 1e-9, "the preview begins {gap} m from the robot");
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, body) = operate(&s, &id, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200, "{body}");
 }
 
@@ -1558,16 +1463,7 @@ async fn regression_a_reset_answered_ok_while_the_fault_came_back() {
         .expect("the simulated drive's fault injector");
     faults.set_nan_feedback(true);
     wait_mode(&s, "fault", Duration::from_secs(2)).await;
-    let reset = || {
-        call(
-            &s,
-            "POST",
-            "/api/motion/reset",
-            Some(OPERATOR),
-            Some(&id),
-            None,
-        )
-    };
+    let reset = || operate(&s, &id, "POST", "/api/motion/reset", None);
     let (st, body) = reset().await;
     assert_eq!(st, StatusCode::CONFLICT, "{body}");
     assert_eq!(body["error"]["code"], "fault_not_cleared", "{body}");

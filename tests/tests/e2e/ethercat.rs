@@ -11,9 +11,10 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use trident_ecat_sim::{Link, RunningSegment, SegmentConfig, ServoConfig, State402};
-use trident_tests::ServerProcess;
-
-use crate::serve::{PAPER_CIRCLE, json, metric, start_circle, wait_for_complete_run};
+use trident_tests::json;
+use trident_tests::serve::{
+    PAPER_CIRCLE, ServerProcess, metric, start_circle, wait_for_complete_run,
+};
 
 /// Bus order → joint, direction, zero offset of the simulated rig.
 const MOUNTING: [(usize, f64, f64); 3] = [(2, 1.0, 0.5), (0, -1.0, 1.0), (1, 1.0, -0.25)];

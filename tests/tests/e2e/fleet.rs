@@ -4,12 +4,13 @@
 
 use std::time::{Duration, Instant};
 
-use trident_tests::{
-    FleetProcess, ServerProcess, VIEWER_TOKEN, ZenohPeer, assert_estop_recorded, free_port,
-    run_rows,
+use trident_tests::fleet::{FleetProcess, ZenohPeer};
+use trident_tests::http::free_port;
+use trident_tests::serve::{
+    LONG_CIRCLE, PAPER_CIRCLE, ServerProcess, VIEWER_TOKEN, metric, start_circle,
+    wait_for_complete_run,
 };
-
-use crate::serve::{LONG_CIRCLE, PAPER_CIRCLE, json, metric, start_circle, wait_for_complete_run};
+use trident_tests::{assert_estop_recorded, json, run_rows};
 
 /// A server on the fleet as `robot`, a client of `endpoint`.
 fn robot_server(dir: &std::path::Path, robot: &str, endpoint: &str) -> ServerProcess {
@@ -337,7 +338,11 @@ fn the_fleet_api_finds_three_robots_and_stops_them_with_its_token() {
     assert_eq!(mode(&a), "estop");
     let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/cell-c/stop");
     assert_eq!(status, 409, "{body}");
-    assert!(body.contains("unauthorized"), "{body}");
+    let refusal = json(&body)["error"]["message"].as_str().map(str::to_string);
+    assert!(
+        refusal.is_some_and(|m| m.contains("unauthorized")),
+        "{body}"
+    );
 
     let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/stop-all");
     assert_eq!(status, 200, "{body}");

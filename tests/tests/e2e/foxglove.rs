@@ -4,13 +4,11 @@
 
 use std::time::Duration;
 
-use trident_tests::{
-    OPERATOR_TOKEN, ServerProcess, foxglove_watch, foxglove_watch_result, read_mcap,
+use trident_tests::serve::{
+    OPERATOR_TOKEN, PAPER_CIRCLE, ServerProcess, first_run, metric, run_id, start_circle,
+    wait_for_complete_run,
 };
-
-use crate::serve::{
-    LONG_CIRCLE, PAPER_CIRCLE, json, metric, run_id, start_circle, wait_for_complete_run,
-};
+use trident_tests::{foxglove_watch, foxglove_watch_result, json, read_mcap};
 
 fn topics(client: &serde_json::Value) -> Vec<(String, String, String, String)> {
     let mut t: Vec<_> = client["channels"]
@@ -254,18 +252,8 @@ fn foxglove_clients_get_every_cycle_and_the_run_reads_back_from_mcap() {
 fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
     let dir = tempfile::tempdir().unwrap();
     let mut server = ServerProcess::start(dir.path());
-    start_circle(&server, LONG_CIRCLE);
-    std::thread::sleep(Duration::from_millis(1800));
-    let (_, body) = server.http("GET", "/api/state", None, None);
-    let seq_at_kill = json(&body)["seq"].as_u64().unwrap();
-    server.signal("KILL");
-    let _ = server.child.wait();
-    let run = std::fs::read_dir(&server.runs_dir)
-        .unwrap()
-        .flatten()
-        .next()
-        .unwrap()
-        .path();
+    let seq_at_kill = server.kill_mid_run(Duration::from_millis(1800));
+    let run = first_run(&server.runs_dir);
     let read = read_mcap(&run.join("run.mcap"), Some(&run.join("samples.csv")));
     assert_eq!(
         read["summary"], false,
@@ -288,17 +276,9 @@ fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
 #[test]
 fn experiment_mcap_holds_every_run_under_its_own_prefix() {
     let dir = tempfile::tempdir().unwrap();
-    let stdout = trident_tests::trident_ok(
+    let stdout = trident_tests::trident_line_ok(
         dir.path(),
-        &[
-            "experiment",
-            "paper",
-            "--out",
-            "out",
-            "--no-figures",
-            "--mcap",
-            "paper.mcap",
-        ],
+        "experiment paper --out out --no-figures --mcap paper.mcap",
     );
     assert!(stdout.contains("paper.mcap"), "{stdout}");
     let read = read_mcap(&dir.path().join("paper.mcap"), None);

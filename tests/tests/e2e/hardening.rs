@@ -9,9 +9,12 @@ use std::io::{Read, Write};
 use std::net::{IpAddr, TcpStream};
 use std::time::{Duration, Instant};
 
-use trident_tests::{OPERATOR_TOKEN, ServerProcess, VIEWER_TOKEN, connect_from};
-
-use crate::serve::{LONG_CIRCLE, json, metric, start_circle};
+use trident_tests::http::{connect_from, exchange, parse_response};
+use trident_tests::json;
+use trident_tests::serve::{
+    LONG_CIRCLE, OPERATOR_TOKEN, PAPER_LINE, ServerProcess, VIEWER_TOKEN, first_run, metric,
+    record_one_run, start_circle,
+};
 
 fn ip(last: u8) -> IpAddr {
     IpAddr::from([127, 0, 0, last])
@@ -40,13 +43,7 @@ fn estop_from(server: &ServerProcess, from: IpAddr) -> (u16, serde_json::Value, 
 
 /// The recorded rows of the only run: (seq, mode, torques).
 fn recorded_rows(server: &ServerProcess) -> Vec<(u64, String, [f64; 3])> {
-    let run = std::fs::read_dir(&server.runs_dir)
-        .unwrap()
-        .flatten()
-        .next()
-        .expect("a run")
-        .path();
-    trident_tests::run_rows(&run)
+    trident_tests::run_rows(&first_run(&server.runs_dir))
 }
 
 /// Issue 14, defect 1: eight worst-case previews (600-s paths with an approach, validated
@@ -70,7 +67,7 @@ fn regression_a_viewer_cannot_delay_the_estop() {
         .map(|_| {
             std::thread::spawn(move || {
                 let stream = connect_from(ip(1), addr);
-                let (status, body) = trident_tests::exchange(
+                let (status, body) = exchange(
                     stream,
                     VIEWER_TOKEN,
                     "POST",
@@ -92,12 +89,11 @@ fn regression_a_viewer_cannot_delay_the_estop() {
                     let (path, body) = if i == 0 {
                         ("/api/state", "")
                     } else {
-                        ("/api/trajectory?dry_run=true", r#"{"kind":"paper-line"}"#)
+                        ("/api/trajectory?dry_run=true", PAPER_LINE)
                     };
                     let method = if i == 0 { "GET" } else { "POST" };
                     let stream = connect_from(ip(3), addr);
-                    let (status, _) =
-                        trident_tests::exchange(stream, VIEWER_TOKEN, method, path, "", body);
+                    let (status, _) = exchange(stream, VIEWER_TOKEN, method, path, "", body);
                     assert!(status == 200 || status == 503, "flood: {status}");
                     answered += 1;
                 }
@@ -221,11 +217,19 @@ fn regression_slow_and_silent_clients_cannot_hold_the_server() {
     )
     .unwrap();
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    let mut answer = String::new();
-    let _ = s.read_to_string(&mut answer);
+    let mut answer = Vec::new();
+    let _ = s.read_to_end(&mut answer);
     eprintln!("a stalled body was answered after {:?}", started.elapsed());
-    assert!(answer.starts_with("HTTP/1.1 400"), "{answer}");
-    assert!(answer.contains("did not arrive within"), "{answer}");
+    assert!(
+        answer.starts_with(b"HTTP/1.1 "),
+        "{}",
+        String::from_utf8_lossy(&answer)
+    );
+    let (status, body) = parse_response(&answer);
+    let body = json(&String::from_utf8_lossy(&body));
+    assert_eq!(status, 400, "{body}");
+    let message = body["error"]["message"].as_str().unwrap_or_default();
+    assert!(message.contains("did not arrive within"), "{body}");
 }
 
 /// Issue 14, defect 8 (what hyper answered itself): a long URI and large headers answer in
@@ -242,8 +246,7 @@ fn regression_414_and_431_come_in_the_error_shape() {
     let filler: String = (0..20)
         .map(|i| format!("X-Filler-{i}: {}\r\n", "b".repeat(1000)))
         .collect();
-    let (status, body) =
-        trident_tests::exchange(stream, VIEWER_TOKEN, "GET", "/api/state", &filler, "");
+    let (status, body) = exchange(stream, VIEWER_TOKEN, "GET", "/api/state", &filler, "");
     let body = String::from_utf8_lossy(&body);
     assert_eq!(status, 431, "{body}");
     assert_eq!(json(&body)["error"]["code"], "headers_too_large");
@@ -331,17 +334,9 @@ fn unusable_tls_files_stop_start_up_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("cert.pem"), "not a certificate").unwrap();
     std::fs::write(dir.path().join("key.pem"), "not a key").unwrap();
-    let o = trident_tests::trident(
+    let o = trident_tests::trident_line(
         dir.path(),
-        &[
-            "serve",
-            "--listen",
-            "127.0.0.1:0",
-            "--tls-cert",
-            "cert.pem",
-            "--tls-key",
-            "key.pem",
-        ],
+        "serve --listen 127.0.0.1:0 --tls-cert cert.pem --tls-key key.pem",
     );
     assert_eq!(o.code, 2, "{o:?}");
     assert!(o.stderr.contains("cert.pem"), "{}", o.stderr);
@@ -373,17 +368,9 @@ fn unusable_tls_files_stop_start_up_naming_the_file() {
             &format!("{name}.pem"),
         ]);
     }
-    let o = trident_tests::trident(
+    let o = trident_tests::trident_line(
         dir.path(),
-        &[
-            "serve",
-            "--listen",
-            "127.0.0.1:0",
-            "--tls-cert",
-            "a.pem",
-            "--tls-key",
-            "b.key",
-        ],
+        "serve --listen 127.0.0.1:0 --tls-cert a.pem --tls-key b.key",
     );
     assert_eq!(o.code, 2, "{o:?}");
     assert!(
@@ -559,14 +546,7 @@ fn regression_a_full_disk_never_loses_a_run_silently() {
 fn regression_four_downloads_of_a_200_mb_run_do_not_hold_it_in_memory() {
     let dir = tempfile::tempdir().unwrap();
     // A real run, lengthened on disk to 200 MB (its rows again and again, numbered on).
-    let id = {
-        let server = ServerProcess::start(dir.path());
-        start_circle(&server, r#"{"kind":"paper-line"}"#);
-        crate::serve::run_id(&crate::serve::wait_for_complete_run(
-            &server,
-            Duration::from_secs(20),
-        ))
-    };
+    let id = record_one_run(dir.path(), PAPER_LINE);
     let csv_path = dir.path().join("runs").join(&id).join("samples.csv");
     let text = std::fs::read_to_string(&csv_path).unwrap();
     let mut lines = text.lines();
@@ -632,14 +612,7 @@ fn regression_four_downloads_of_a_200_mb_run_do_not_hold_it_in_memory() {
 #[test]
 fn regression_runs_are_paged_and_pruned() {
     let dir = tempfile::tempdir().unwrap();
-    let id = {
-        let server = ServerProcess::start(dir.path());
-        start_circle(&server, r#"{"kind":"paper-line"}"#);
-        crate::serve::run_id(&crate::serve::wait_for_complete_run(
-            &server,
-            Duration::from_secs(20),
-        ))
-    };
+    let id = record_one_run(dir.path(), PAPER_LINE);
     // Five older copies of it.
     let runs = dir.path().join("runs");
     let manifest = json(&std::fs::read_to_string(runs.join(&id).join("manifest.json")).unwrap());
@@ -680,7 +653,7 @@ fn regression_runs_are_paged_and_pruned() {
         assert_eq!(status, 400, "{bad}: {body}");
     }
     // One more run ends: only the newest three remain, on disk and listed.
-    start_circle(&server, r#"{"kind":"paper-line"}"#);
+    start_circle(&server, PAPER_LINE);
     let started = Instant::now();
     loop {
         let (_, listed) = page("");
