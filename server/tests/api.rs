@@ -190,6 +190,11 @@ async fn operate(
     call(s, method, uri, Some(OPERATOR), Some(lease), body).await
 }
 
+/// Load `trajectory` as the operator holding `lease`.
+async fn load(s: &Server, lease: &str, trajectory: &str) -> (StatusCode, Value) {
+    operate(s, lease, "POST", "/api/trajectory", Some(trajectory)).await
+}
+
 async fn lease(s: &Server) -> String {
     let (status, body) = call(
         s,
@@ -206,7 +211,7 @@ async fn lease(s: &Server) -> String {
 
 /// Load `trajectory` and start it; returns once the loop is running.
 async fn load_and_start(s: &Server, lease: &str, trajectory: &str) {
-    let (st, body) = operate(s, lease, "POST", "/api/trajectory", Some(trajectory)).await;
+    let (st, body) = load(s, lease, trajectory).await;
     assert_eq!(st, 200, "{body}");
     let (st, body) = operate(s, lease, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200, "{body}");
@@ -280,14 +285,7 @@ async fn every_route_answers_its_happy_path() {
     assert!(preview["points_m"].as_array().unwrap().len() > 50);
     assert!(preview["peak_torque_nm"][0].as_f64().unwrap() > 1.0);
     assert!(preview["approach_m"].as_f64().unwrap() > 0.05);
-    let (st, loaded) = operate(
-        &s,
-        &id,
-        "POST",
-        "/api/trajectory",
-        Some(r#"{"kind":"paper-circle"}"#),
-    )
-    .await;
+    let (st, loaded) = load(&s, &id, r#"{"kind":"paper-circle"}"#).await;
     assert_eq!(st, 200, "{loaded}");
     assert_eq!(loaded["version"], 1);
     let (st, _) = operate(
@@ -353,22 +351,7 @@ async fn every_route_answers_its_happy_path() {
     let on_disk = std::fs::read_to_string(s.state.runs.samples_path(run_id).unwrap()).unwrap();
     assert_eq!(csv, &on_disk[..on_disk.rfind('\n').unwrap() + 1]);
     let header = csv.lines().next().unwrap();
-    for column in [
-        "seq",
-        "t",
-        "mode",
-        "xd",
-        "yd",
-        "x",
-        "y",
-        "ex",
-        "ey",
-        "tau1",
-        "tau2",
-        "tau3",
-        "V",
-        "gains_version",
-    ] {
+    for column in "seq t mode xd yd x y ex ey tau1 tau2 tau3 V gains_version".split(' ') {
         assert!(
             header.split(',').any(|h| h == column),
             "{column} in {header}"
@@ -403,6 +386,11 @@ async fn every_route_answers_its_happy_path() {
     assert_eq!(st, 200);
 }
 
+/// The paper's line, as a trajectory request.
+const PAPER_LINE: &str = r#"{"kind":"paper-line"}"#;
+/// Computed-torque gains, as a controller request.
+const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
+
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
 const ROUTES: [(&str, &str, Option<&str>, u8); 19] = [
@@ -415,27 +403,12 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 19] = [
     // Runs that do not exist: 404 for a viewer, 401 without a token.
     ("GET", "/api/runs/run-0-000", None, 3),
     ("GET", "/api/runs/run-0-000/samples.csv", None, 3),
-    (
-        "POST",
-        "/api/trajectory?dry_run=true",
-        Some(r#"{"kind":"paper-line"}"#),
-        0,
-    ),
+    ("POST", "/api/trajectory?dry_run=true", Some(PAPER_LINE), 0),
     ("POST", "/api/motion/stop", None, 0),
     ("POST", "/api/motion/estop", None, 0),
     ("POST", "/api/lease", None, 1),
-    (
-        "PUT",
-        "/api/controller",
-        Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
-        2,
-    ),
-    (
-        "POST",
-        "/api/trajectory",
-        Some(r#"{"kind":"paper-line"}"#),
-        2,
-    ),
+    ("PUT", "/api/controller", Some(CT_GAINS), 2),
+    ("POST", "/api/trajectory", Some(PAPER_LINE), 2),
     ("POST", "/api/motion/enable", None, 2),
     ("POST", "/api/motion/disable", None, 2),
     ("POST", "/api/motion/start", None, 2),
@@ -831,14 +804,10 @@ async fn bad_inputs_get_their_status_and_change_nothing() {
     )
     .await;
     assert_eq!(e["error"]["field"], "gains.a1");
-    let (_, e) = operate(
+    let (_, e) = load(
         &s,
         &id,
-        "POST",
-        "/api/trajectory",
-        Some(
-            r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#,
-        ),
+        r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#,
     )
     .await;
     let message = e["error"]["message"].as_str().unwrap();
@@ -1298,14 +1267,8 @@ async fn every_route_is_documented_and_every_documented_route_is_served() {
     );
     // Request bodies and errors are documented as schemas.
     let schemas = doc["components"]["schemas"].as_object().unwrap();
-    for name in [
-        "ControllerBody",
-        "TrajectoryBody",
-        "JogBody",
-        "ErrorBody",
-        "StateResponse",
-        "Manifest",
-    ] {
+    for name in "ControllerBody TrajectoryBody JogBody ErrorBody StateResponse Manifest".split(' ')
+    {
         assert!(schemas.contains_key(name), "schema {name}");
     }
 }
@@ -1331,14 +1294,7 @@ async fn health_and_readiness_need_no_token() {
 async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let s = server();
     let id = enabled_with_lease(&s).await;
-    let (st, body) = operate(
-        &s,
-        &id,
-        "POST",
-        "/api/trajectory",
-        Some(r#"{"kind":"paper-line"}"#),
-    )
-    .await;
+    let (st, body) = load(&s, &id, r#"{"kind":"paper-line"}"#).await;
     assert_eq!(st, 200, "{body}");
     let (_, before) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
     let y0 = before["reference_m"][1].as_f64().unwrap();
@@ -1367,14 +1323,7 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
     assert_eq!(state["mode"], "enabled");
     // Loaded again: the preview starts where the robot is, and Start runs it.
-    let (st, preview) = operate(
-        &s,
-        &id,
-        "POST",
-        "/api/trajectory",
-        Some(r#"{"kind":"paper-line"}"#),
-    )
-    .await;
+    let (st, preview) = load(&s, &id, r#"{"kind":"paper-line"}"#).await;
     assert_eq!(st, 200, "{preview}");
     let first = &preview["points_m"][0];
     let here = &state["reference_m"];

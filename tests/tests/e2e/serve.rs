@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use trident_tests::json;
 use trident_tests::serve::{
-    LONG_CIRCLE, OPERATOR_TOKEN, PAPER_CIRCLE, PAPER_LINE, ServerProcess, VIEWER_TOKEN, only_run,
-    run_id, start_circle, wait_for_complete_run,
+    OPERATOR_TOKEN, PAPER_CIRCLE, PAPER_LINE, ServerProcess, VIEWER_TOKEN, only_run, run_id,
+    start_circle, wait_for_complete_run,
 };
 
 /// The API's contract, checked by an independent fuzzer against the live server: at least
