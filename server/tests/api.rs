@@ -190,6 +190,11 @@ async fn operate(
     call(s, method, uri, Some(OPERATOR), Some(lease), body).await
 }
 
+/// `GET uri` as a viewer.
+async fn view(s: &Server, uri: &str) -> (StatusCode, Value) {
+    call(s, "GET", uri, Some(VIEWER), None, None).await
+}
+
 /// Load `trajectory` as the operator holding `lease`.
 async fn load(s: &Server, lease: &str, trajectory: &str) -> (StatusCode, Value) {
     operate(s, lease, "POST", "/api/trajectory", Some(trajectory)).await
@@ -230,7 +235,7 @@ async fn enabled_with_lease(s: &Server) -> String {
 async fn wait_mode(s: &Server, mode: &str, within: Duration) {
     let start = std::time::Instant::now();
     loop {
-        let (_, state) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        let (_, state) = view(s, "/api/state").await;
         if state["mode"] == mode {
             return;
         }
@@ -251,22 +256,22 @@ async fn every_route_answers_its_happy_path() {
         (st, health["status"].as_str()),
         (StatusCode::OK, Some("ok"))
     );
-    let (st, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (st, state) = view(&s, "/api/state").await;
     assert_eq!(st, 200);
     assert_eq!(state["mode"], "disabled");
     assert!(state["loop"]["cycles"].as_u64().is_some());
-    let (st, robot) = call(&s, "GET", "/api/robot", Some(VIEWER), None, None).await;
+    let (st, robot) = view(&s, "/api/robot").await;
     assert_eq!(st, 200);
     assert_eq!(robot["chains"].as_array().unwrap().len(), 3);
     assert!(robot["workspace_outline_m"].as_array().unwrap().len() > 100);
-    let (st, controller) = call(&s, "GET", "/api/controller", Some(VIEWER), None, None).await;
+    let (st, controller) = view(&s, "/api/controller").await;
     assert_eq!(st, 200);
     assert_eq!(
         (controller["kind"].as_str(), controller["version"].as_u64()),
         (Some("nct"), Some(1))
     );
     assert_eq!(controller["kinds"].as_array().unwrap().len(), 5);
-    let (st, doc) = call(&s, "GET", "/api/openapi.json", Some(VIEWER), None, None).await;
+    let (st, doc) = view(&s, "/api/openapi.json").await;
     assert_eq!(st, 200);
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     assert!(doc["paths"]["/api/trajectory"]["post"].is_object());
@@ -317,34 +322,18 @@ async fn every_route_answers_its_happy_path() {
 
     // The run was recorded.
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (st, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (st, runs) = view(&s, "/api/runs").await;
     assert_eq!(st, 200);
     let runs = runs["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 1, "{runs:?}");
     let run_id = runs[0]["id"].as_str().unwrap();
     assert_eq!(runs[0]["status"], "complete");
     assert!(runs[0]["summary"]["rms_error_m"][0].as_f64().unwrap() > 0.0);
-    let (st, manifest) = call(
-        &s,
-        "GET",
-        &format!("/api/runs/{run_id}"),
-        Some(VIEWER),
-        None,
-        None,
-    )
-    .await;
+    let (st, manifest) = view(&s, &format!("/api/runs/{run_id}")).await;
     assert_eq!(st, 200);
     assert_eq!(manifest["gains"]["2"]["kind"], "ct", "{manifest}");
     assert_eq!(manifest["trajectories"]["1"]["kind"], "paper-circle");
-    let (st, csv) = call(
-        &s,
-        "GET",
-        &format!("/api/runs/{run_id}/samples.csv"),
-        Some(VIEWER),
-        None,
-        None,
-    )
-    .await;
+    let (st, csv) = view(&s, &format!("/api/runs/{run_id}/samples.csv")).await;
     assert_eq!(st, 200);
     let csv = csv.as_str().unwrap();
     // Streamed from the file: byte for byte its complete lines.
@@ -363,7 +352,7 @@ async fn every_route_answers_its_happy_path() {
         manifest["samples"].as_u64().unwrap() + 1
     );
 
-    let (st, metrics) = call(&s, "GET", "/metrics", Some(VIEWER), None, None).await;
+    let (st, metrics) = view(&s, "/metrics").await;
     assert_eq!(st, 200);
     let text = metrics.as_str().unwrap();
     for name in [
@@ -469,7 +458,7 @@ async fn snapshots_have_the_requested_size_and_bad_sizes_get_400() {
     load_and_start(&s, &id, r#"{"kind":"paper-line"}"#).await;
     wait_mode(&s, "enabled", Duration::from_secs(5)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     let (st, png, _) = get_png(
         &s,
@@ -490,7 +479,7 @@ async fn regression_a_long_run_or_a_failed_render_does_not_kill_the_renderer() {
     load_and_start(&s, &id, r#"{"kind":"paper-line"}"#).await;
     wait_mode(&s, "enabled", Duration::from_secs(5)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     // Lengthen the run to 100 000 rows: its recorded cycles again and again, numbered on.
     let csv_path = s.state.runs.samples_path(&run_id).unwrap();
@@ -552,7 +541,7 @@ async fn concurrent_snapshots_answer_and_the_loop_keeps_running() {
     );
     let after = s.state.runtime.stats();
     assert!(after.cycles > before.cycles, "the loop kept cycling");
-    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, state) = view(&s, "/api/state").await;
     assert_eq!(state["mode"], "running", "{state}");
     assert!(state["fault"].is_null());
 }
@@ -598,7 +587,7 @@ async fn without_an_adapter_snapshots_answer_503_and_the_server_keeps_running() 
             .unwrap()
             .contains("no graphics adapter")
     );
-    let (st, _) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (st, _) = view(&s, "/api/state").await;
     assert_eq!(st, 200);
 }
 
@@ -684,7 +673,7 @@ async fn the_auth_matrix_holds_on_every_route() {
     let (st, _) = operate(&s, &id, "POST", "/api/motion/reset", None).await;
     assert_eq!(st, 200);
     // A route that does not exist answers in the same error shape.
-    let (st, e) = call(&s, "GET", "/api/nonesuch", Some(VIEWER), None, None).await;
+    let (st, e) = view(&s, "/api/nonesuch").await;
     assert_eq!(
         (st, e["error"]["code"].as_str()),
         (StatusCode::NOT_FOUND, Some("not_found"))
@@ -692,8 +681,8 @@ async fn the_auth_matrix_holds_on_every_route() {
 }
 
 async fn snapshot(s: &Server) -> (Value, Value) {
-    let (_, c) = call(s, "GET", "/api/controller", Some(VIEWER), None, None).await;
-    let (_, st) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, c) = view(s, "/api/controller").await;
+    let (_, st) = view(s, "/api/state").await;
     (
         json!([c["version"], c["kind"]]),
         json!([st["mode"], st["trajectory_version"], st["gains_version"]]),
@@ -874,7 +863,7 @@ async fn estop_shows_zero_torque_in_the_recording_within_one_cycle() {
     let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     let path = s.state.runs.samples_path(&run_id).unwrap();
     let rows = trident::run_row::read_rows_file(&path).unwrap();
@@ -965,7 +954,7 @@ mod socket {
         ))
         .await;
         assert!(too_slow.is_err());
-        let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        let (_, state) = view(&s, "/api/state").await;
         assert!(state["mode"].is_string());
     }
 
@@ -1057,7 +1046,7 @@ mod socket {
             fast_lost * 2 < dropped,
             "the fast client lost {fast_lost} frames, the slow one {dropped}"
         );
-        let (_, metrics) = call(&s, "GET", "/metrics", Some(VIEWER), None, None).await;
+        let (_, metrics) = view(&s, "/metrics").await;
         assert!(
             !metrics
                 .as_str()
@@ -1081,12 +1070,12 @@ async fn identification_outcome(
 ) -> Result<serde_json::Value, (serde_json::Value, bool)> {
     let started = std::time::Instant::now();
     loop {
-        let (_, state) = call(s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        let (_, state) = view(s, "/api/identify").await;
         match state["state"].as_str().unwrap() {
             "running" => {}
             "done" => return Ok(state["result"].clone()),
             _ => {
-                let (_, now) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+                let (_, now) = view(s, "/api/state").await;
                 let stats = &now["loop"];
                 let stalled = stats["overruns"].as_u64().unwrap_or(0) > 0
                     || stats["period_error_us"]["max"].as_f64().unwrap_or(0.0) > 2000.0;
@@ -1159,7 +1148,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
         assert!((v / 0.7 - 1.0).abs() < 0.1, "viscous {v}: {result}");
     }
     // Each segment was a recorded run.
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     assert!(runs["runs"].as_array().unwrap().len() >= 2, "{runs}");
 
     // Started again and stopped: cancelled, and the robot holds.
@@ -1169,7 +1158,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     assert_eq!(st, 200);
     let started = std::time::Instant::now();
     loop {
-        let (_, state) = call(&s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        let (_, state) = view(&s, "/api/identify").await;
         if state["state"] == "cancelled" {
             assert!(
                 state["reason"].as_str().unwrap().contains("stopping"),
@@ -1219,7 +1208,7 @@ const OPERATIONS: [(&str, &str); 27] = [
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_route_is_documented_and_every_documented_route_is_served() {
     let s = server();
-    let (st, doc) = call(&s, "GET", "/api/openapi.json", Some(VIEWER), None, None).await;
+    let (st, doc) = view(&s, "/api/openapi.json").await;
     assert_eq!(st, 200);
     assert_eq!(doc["openapi"], "3.1.0");
     let mut documented: Vec<(String, String)> = Vec::new();
@@ -1296,14 +1285,14 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let id = enabled_with_lease(&s).await;
     let (st, body) = load(&s, &id, r#"{"kind":"paper-line"}"#).await;
     assert_eq!(st, 200, "{body}");
-    let (_, before) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, before) = view(&s, "/api/state").await;
     let y0 = before["reference_m"][1].as_f64().unwrap();
     // Jog +y at 0.1 m/s with heartbeats until the reference has moved 3 cm.
     loop {
         let (st, body) =
             operate(&s, &id, "POST", "/api/jog", Some(r#"{"velocity":[0,0.1]}"#)).await;
         assert_eq!(st, 200, "{body}");
-        let (_, now) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        let (_, now) = view(&s, "/api/state").await;
         if now["reference_m"][1].as_f64().unwrap() - y0 > 0.03 {
             break;
         }
@@ -1320,7 +1309,7 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
             .contains("load it again"),
         "{body}"
     );
-    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, state) = view(&s, "/api/state").await;
     assert_eq!(state["mode"], "enabled");
     // Loaded again: the preview starts where the robot is, and Start runs it.
     let (st, preview) = load(&s, &id, r#"{"kind":"paper-line"}"#).await;
@@ -1351,15 +1340,7 @@ async fn regression_errors_outside_the_documented_shape() {
     let body: Value =
         serde_json::from_slice(&response.into_body().collect().await.unwrap().to_bytes()).unwrap();
     assert_eq!(body["error"]["code"], "method_not_allowed", "{body}");
-    let (st, body) = call(
-        &s,
-        "GET",
-        "/api/snapshot.png?width=wide",
-        Some(VIEWER),
-        None,
-        None,
-    )
-    .await;
+    let (st, body) = view(&s, "/api/snapshot.png?width=wide").await;
     assert_eq!(st, 400);
     assert_eq!(body["error"]["code"], "bad_request", "{body}");
     assert!(body["error"]["message"].as_str().unwrap().contains("width"));
@@ -1377,7 +1358,7 @@ async fn regression_the_default_lease_holder_leaks_nothing_of_the_token() {
     let s = server_with_tokens(ServerConfig::default(), Default::default(), TOKEN);
     let (st, lease) = call(&s, "POST", "/api/lease", Some(TOKEN), None, None).await;
     assert_eq!(st, 200, "{lease}");
-    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, state) = view(&s, "/api/state").await;
     let holder = state["lease"]["holder"].as_str().unwrap().to_string();
     assert!(holder.starts_with("operator@"), "{holder}");
     for shown in [holder.as_str(), lease["holder"].as_str().unwrap()] {
