@@ -179,6 +179,27 @@ async fn call(
     (status, value)
 }
 
+/// One request through the router as the operator holding `lease`.
+async fn operate(
+    s: &Server,
+    lease: &str,
+    method: &str,
+    uri: &str,
+    body: Option<&str>,
+) -> (StatusCode, Value) {
+    call(s, method, uri, Some(OPERATOR), Some(lease), body).await
+}
+
+/// `GET uri` as a viewer.
+async fn view(s: &Server, uri: &str) -> (StatusCode, Value) {
+    call(s, "GET", uri, Some(VIEWER), None, None).await
+}
+
+/// Load `trajectory` as the operator holding `lease`.
+async fn load(s: &Server, lease: &str, trajectory: &str) -> (StatusCode, Value) {
+    operate(s, lease, "POST", "/api/trajectory", Some(trajectory)).await
+}
+
 async fn lease(s: &Server) -> String {
     let (status, body) = call(
         s,
@@ -195,25 +216,9 @@ async fn lease(s: &Server) -> String {
 
 /// Load `trajectory` and start it; returns once the loop is running.
 async fn load_and_start(s: &Server, lease: &str, trajectory: &str) {
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(lease),
-        Some(trajectory),
-    )
-    .await;
+    let (st, body) = load(s, lease, trajectory).await;
     assert_eq!(st, 200, "{body}");
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(lease),
-        None,
-    )
-    .await;
+    let (st, body) = operate(s, lease, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200, "{body}");
     wait_mode(s, "running", Duration::from_secs(1)).await;
 }
@@ -221,15 +226,7 @@ async fn load_and_start(s: &Server, lease: &str, trajectory: &str) {
 /// Take the lease and enable; returns the lease id.
 async fn enabled_with_lease(s: &Server) -> String {
     let id = lease(s).await;
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/motion/enable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, body) = operate(s, &id, "POST", "/api/motion/enable", None).await;
     assert_eq!(st, 200, "{body}");
     wait_mode(s, "enabled", Duration::from_secs(1)).await;
     id
@@ -238,7 +235,7 @@ async fn enabled_with_lease(s: &Server) -> String {
 async fn wait_mode(s: &Server, mode: &str, within: Duration) {
     let start = std::time::Instant::now();
     loop {
-        let (_, state) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        let (_, state) = view(s, "/api/state").await;
         if state["mode"] == mode {
             return;
         }
@@ -259,38 +256,27 @@ async fn every_route_answers_its_happy_path() {
         (st, health["status"].as_str()),
         (StatusCode::OK, Some("ok"))
     );
-    let (st, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (st, state) = view(&s, "/api/state").await;
     assert_eq!(st, 200);
     assert_eq!(state["mode"], "disabled");
     assert!(state["loop"]["cycles"].as_u64().is_some());
-    let (st, robot) = call(&s, "GET", "/api/robot", Some(VIEWER), None, None).await;
+    let (st, robot) = view(&s, "/api/robot").await;
     assert_eq!(st, 200);
     assert_eq!(robot["chains"].as_array().unwrap().len(), 3);
     assert!(robot["workspace_outline_m"].as_array().unwrap().len() > 100);
-    let (st, controller) = call(&s, "GET", "/api/controller", Some(VIEWER), None, None).await;
+    let (st, controller) = view(&s, "/api/controller").await;
     assert_eq!(st, 200);
     assert_eq!(
         (controller["kind"].as_str(), controller["version"].as_u64()),
         (Some("nct"), Some(1))
     );
     assert_eq!(controller["kinds"].as_array().unwrap().len(), 5);
-    let (st, doc) = call(&s, "GET", "/api/openapi.json", Some(VIEWER), None, None).await;
+    let (st, doc) = view(&s, "/api/openapi.json").await;
     assert_eq!(st, 200);
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     assert!(doc["paths"]["/api/trajectory"]["post"].is_object());
 
-    let id = lease(&s).await;
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/motion/enable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
-    assert_eq!(st, 200, "{body}");
-    wait_mode(&s, "enabled", Duration::from_secs(1)).await;
+    let id = enabled_with_lease(&s).await;
     let (st, preview) = call(
         &s,
         "POST",
@@ -304,48 +290,30 @@ async fn every_route_answers_its_happy_path() {
     assert!(preview["points_m"].as_array().unwrap().len() > 50);
     assert!(preview["peak_torque_nm"][0].as_f64().unwrap() > 1.0);
     assert!(preview["approach_m"].as_f64().unwrap() > 0.05);
-    let (st, loaded) = call(
-        &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(r#"{"kind":"paper-circle"}"#),
-    )
-    .await;
+    let (st, loaded) = load(&s, &id, r#"{"kind":"paper-circle"}"#).await;
     assert_eq!(st, 200, "{loaded}");
     assert_eq!(loaded["version"], 1);
-    let (st, _) = call(
+    let (st, _) = operate(
         &s,
+        &id,
         "PUT",
         "/api/controller",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
     )
     .await;
     assert_eq!(st, 200);
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200);
     wait_mode(&s, "running", Duration::from_secs(1)).await;
     tokio::time::sleep(Duration::from_millis(900)).await;
     let (st, _) = call(&s, "POST", "/api/motion/stop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);
     wait_mode(&s, "enabled", Duration::from_secs(2)).await;
-    let (st, _) = call(
+    let (st, _) = operate(
         &s,
+        &id,
         "POST",
         "/api/jog",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"velocity":[0.02,0]}"#),
     )
     .await;
@@ -354,56 +322,25 @@ async fn every_route_answers_its_happy_path() {
 
     // The run was recorded.
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (st, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (st, runs) = view(&s, "/api/runs").await;
     assert_eq!(st, 200);
     let runs = runs["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 1, "{runs:?}");
     let run_id = runs[0]["id"].as_str().unwrap();
     assert_eq!(runs[0]["status"], "complete");
     assert!(runs[0]["summary"]["rms_error_m"][0].as_f64().unwrap() > 0.0);
-    let (st, manifest) = call(
-        &s,
-        "GET",
-        &format!("/api/runs/{run_id}"),
-        Some(VIEWER),
-        None,
-        None,
-    )
-    .await;
+    let (st, manifest) = view(&s, &format!("/api/runs/{run_id}")).await;
     assert_eq!(st, 200);
     assert_eq!(manifest["gains"]["2"]["kind"], "ct", "{manifest}");
     assert_eq!(manifest["trajectories"]["1"]["kind"], "paper-circle");
-    let (st, csv) = call(
-        &s,
-        "GET",
-        &format!("/api/runs/{run_id}/samples.csv"),
-        Some(VIEWER),
-        None,
-        None,
-    )
-    .await;
+    let (st, csv) = view(&s, &format!("/api/runs/{run_id}/samples.csv")).await;
     assert_eq!(st, 200);
     let csv = csv.as_str().unwrap();
     // Streamed from the file: byte for byte its complete lines.
     let on_disk = std::fs::read_to_string(s.state.runs.samples_path(run_id).unwrap()).unwrap();
     assert_eq!(csv, &on_disk[..on_disk.rfind('\n').unwrap() + 1]);
     let header = csv.lines().next().unwrap();
-    for column in [
-        "seq",
-        "t",
-        "mode",
-        "xd",
-        "yd",
-        "x",
-        "y",
-        "ex",
-        "ey",
-        "tau1",
-        "tau2",
-        "tau3",
-        "V",
-        "gains_version",
-    ] {
+    for column in "seq t mode xd yd x y ex ey tau1 tau2 tau3 V gains_version".split(' ') {
         assert!(
             header.split(',').any(|h| h == column),
             "{column} in {header}"
@@ -415,7 +352,7 @@ async fn every_route_answers_its_happy_path() {
         manifest["samples"].as_u64().unwrap() + 1
     );
 
-    let (st, metrics) = call(&s, "GET", "/metrics", Some(VIEWER), None, None).await;
+    let (st, metrics) = view(&s, "/metrics").await;
     assert_eq!(st, 200);
     let text = metrics.as_str().unwrap();
     for name in [
@@ -431,20 +368,17 @@ async fn every_route_answers_its_happy_path() {
     ] {
         assert!(text.contains(name), "{name} missing from /metrics");
     }
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/motion/disable",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/disable", None).await;
     assert_eq!(st, 200);
     wait_mode(&s, "disabled", Duration::from_secs(1)).await;
-    let (st, _) = call(&s, "DELETE", "/api/lease", Some(OPERATOR), Some(&id), None).await;
+    let (st, _) = operate(&s, &id, "DELETE", "/api/lease", None).await;
     assert_eq!(st, 200);
 }
+
+/// The paper's line, as a trajectory request.
+const PAPER_LINE: &str = r#"{"kind":"paper-line"}"#;
+/// Computed-torque gains, as a controller request.
+const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
 
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
@@ -458,27 +392,12 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 19] = [
     // Runs that do not exist: 404 for a viewer, 401 without a token.
     ("GET", "/api/runs/run-0-000", None, 3),
     ("GET", "/api/runs/run-0-000/samples.csv", None, 3),
-    (
-        "POST",
-        "/api/trajectory?dry_run=true",
-        Some(r#"{"kind":"paper-line"}"#),
-        0,
-    ),
+    ("POST", "/api/trajectory?dry_run=true", Some(PAPER_LINE), 0),
     ("POST", "/api/motion/stop", None, 0),
     ("POST", "/api/motion/estop", None, 0),
     ("POST", "/api/lease", None, 1),
-    (
-        "PUT",
-        "/api/controller",
-        Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
-        2,
-    ),
-    (
-        "POST",
-        "/api/trajectory",
-        Some(r#"{"kind":"paper-line"}"#),
-        2,
-    ),
+    ("PUT", "/api/controller", Some(CT_GAINS), 2),
+    ("POST", "/api/trajectory", Some(PAPER_LINE), 2),
     ("POST", "/api/motion/enable", None, 2),
     ("POST", "/api/motion/disable", None, 2),
     ("POST", "/api/motion/start", None, 2),
@@ -539,7 +458,7 @@ async fn snapshots_have_the_requested_size_and_bad_sizes_get_400() {
     load_and_start(&s, &id, r#"{"kind":"paper-line"}"#).await;
     wait_mode(&s, "enabled", Duration::from_secs(5)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     let (st, png, _) = get_png(
         &s,
@@ -560,7 +479,7 @@ async fn regression_a_long_run_or_a_failed_render_does_not_kill_the_renderer() {
     load_and_start(&s, &id, r#"{"kind":"paper-line"}"#).await;
     wait_mode(&s, "enabled", Duration::from_secs(5)).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     // Lengthen the run to 100 000 rows: its recorded cycles again and again, numbered on.
     let csv_path = s.state.runs.samples_path(&run_id).unwrap();
@@ -622,7 +541,7 @@ async fn concurrent_snapshots_answer_and_the_loop_keeps_running() {
     );
     let after = s.state.runtime.stats();
     assert!(after.cycles > before.cycles, "the loop kept cycling");
-    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, state) = view(&s, "/api/state").await;
     assert_eq!(state["mode"], "running", "{state}");
     assert!(state["fault"].is_null());
 }
@@ -668,7 +587,7 @@ async fn without_an_adapter_snapshots_answer_503_and_the_server_keeps_running() 
             .unwrap()
             .contains("no graphics adapter")
     );
-    let (st, _) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (st, _) = view(&s, "/api/state").await;
     assert_eq!(st, 200);
 }
 
@@ -751,18 +670,10 @@ async fn the_auth_matrix_holds_on_every_route() {
             assert_eq!(e["error"]["code"], "lease_held");
         }
     }
-    let (st, _) = call(
-        &s,
-        "POST",
-        "/api/motion/reset",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/reset", None).await;
     assert_eq!(st, 200);
     // A route that does not exist answers in the same error shape.
-    let (st, e) = call(&s, "GET", "/api/nonesuch", Some(VIEWER), None, None).await;
+    let (st, e) = view(&s, "/api/nonesuch").await;
     assert_eq!(
         (st, e["error"]["code"].as_str()),
         (StatusCode::NOT_FOUND, Some("not_found"))
@@ -770,8 +681,8 @@ async fn the_auth_matrix_holds_on_every_route() {
 }
 
 async fn snapshot(s: &Server) -> (Value, Value) {
-    let (_, c) = call(s, "GET", "/api/controller", Some(VIEWER), None, None).await;
-    let (_, st) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, c) = view(s, "/api/controller").await;
+    let (_, st) = view(s, "/api/state").await;
     (
         json!([c["version"], c["kind"]]),
         json!([st["mode"], st["trajectory_version"], st["gains_version"]]),
@@ -873,25 +784,19 @@ async fn bad_inputs_get_their_status_and_change_nothing() {
         assert_eq!(e["error"]["code"], *code, "{e}");
         assert!(!e["error"]["message"].as_str().unwrap().is_empty());
     }
-    let (_, e) = call(
+    let (_, e) = operate(
         &s,
+        &id,
         "PUT",
         "/api/controller",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"kind":"nct","gains":{"kp":4000,"kd":30,"d1":0.001,"d2":0.01,"a1":2,"a2":1.2}}"#),
     )
     .await;
     assert_eq!(e["error"]["field"], "gains.a1");
-    let (_, e) = call(
+    let (_, e) = load(
         &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(
-            r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#,
-        ),
+        &id,
+        r#"{"kind":"line","from":[0.29,0.25],"to":[0.9,0.25],"vmax":0.5,"amax":10,"jmax":400}"#,
     )
     .await;
     let message = e["error"]["message"].as_str().unwrap();
@@ -926,12 +831,11 @@ async fn mutating_routes_are_rate_limited_but_stop_is_not() {
     let id = lease(&s).await;
     let mut statuses = Vec::new();
     for _ in 0..4 {
-        let (st, _) = call(
+        let (st, _) = operate(
             &s,
+            &id,
             "POST",
             "/api/trajectory?dry_run=true",
-            Some(OPERATOR),
-            Some(&id),
             Some(r#"{"kind":"paper-line"}"#),
         )
         .await;
@@ -959,7 +863,7 @@ async fn estop_shows_zero_torque_in_the_recording_within_one_cycle() {
     let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     let path = s.state.runs.samples_path(&run_id).unwrap();
     let rows = trident::run_row::read_rows_file(&path).unwrap();
@@ -1050,7 +954,7 @@ mod socket {
         ))
         .await;
         assert!(too_slow.is_err());
-        let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        let (_, state) = view(&s, "/api/state").await;
         assert!(state["mode"].is_string());
     }
 
@@ -1142,7 +1046,7 @@ mod socket {
             fast_lost * 2 < dropped,
             "the fast client lost {fast_lost} frames, the slow one {dropped}"
         );
-        let (_, metrics) = call(&s, "GET", "/metrics", Some(VIEWER), None, None).await;
+        let (_, metrics) = view(&s, "/metrics").await;
         assert!(
             !metrics
                 .as_str()
@@ -1154,15 +1058,7 @@ mod socket {
 
 /// Start the identification with `request` under lease `id`; its answer (200 asserted).
 async fn start_identification(s: &Server, id: &str, request: &str) -> serde_json::Value {
-    let (st, body) = call(
-        s,
-        "POST",
-        "/api/identify",
-        Some(OPERATOR),
-        Some(id),
-        Some(request),
-    )
-    .await;
+    let (st, body) = operate(s, id, "POST", "/api/identify", Some(request)).await;
     assert_eq!(st, 200, "{body}");
     body
 }
@@ -1174,12 +1070,12 @@ async fn identification_outcome(
 ) -> Result<serde_json::Value, (serde_json::Value, bool)> {
     let started = std::time::Instant::now();
     loop {
-        let (_, state) = call(s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        let (_, state) = view(s, "/api/identify").await;
         match state["state"].as_str().unwrap() {
             "running" => {}
             "done" => return Ok(state["result"].clone()),
             _ => {
-                let (_, now) = call(s, "GET", "/api/state", Some(VIEWER), None, None).await;
+                let (_, now) = view(s, "/api/state").await;
                 let stats = &now["loop"];
                 let stalled = stats["overruns"].as_u64().unwrap_or(0) > 0
                     || stats["period_error_us"]["max"].as_f64().unwrap_or(0.0) > 2000.0;
@@ -1210,12 +1106,11 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     )
     .await;
     assert_eq!(st, 403);
-    let (st, body) = call(
+    let (st, body) = operate(
         &s,
+        &id,
         "POST",
         "/api/identify",
-        Some(OPERATOR),
-        Some(&id),
         Some(r#"{"speeds_m_s":[]}"#),
     )
     .await;
@@ -1233,15 +1128,8 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
                 eprintln!("identification, attempt {attempt}: {state}; the loop stalled: again");
                 attempt += 1;
                 for action in ["reset", "enable"] {
-                    let (st, body) = call(
-                        &s,
-                        "POST",
-                        &format!("/api/motion/{action}"),
-                        Some(OPERATOR),
-                        Some(&id),
-                        None,
-                    )
-                    .await;
+                    let (st, body) =
+                        operate(&s, &id, "POST", &format!("/api/motion/{action}"), None).await;
                     assert_eq!(st, 200, "{action}: {body}");
                 }
                 wait_mode(&s, "enabled", Duration::from_secs(2)).await;
@@ -1260,7 +1148,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
         assert!((v / 0.7 - 1.0).abs() < 0.1, "viscous {v}: {result}");
     }
     // Each segment was a recorded run.
-    let (_, runs) = call(&s, "GET", "/api/runs", Some(VIEWER), None, None).await;
+    let (_, runs) = view(&s, "/api/runs").await;
     assert!(runs["runs"].as_array().unwrap().len() >= 2, "{runs}");
 
     // Started again and stopped: cancelled, and the robot holds.
@@ -1270,7 +1158,7 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     assert_eq!(st, 200);
     let started = std::time::Instant::now();
     loop {
-        let (_, state) = call(&s, "GET", "/api/identify", Some(VIEWER), None, None).await;
+        let (_, state) = view(&s, "/api/identify").await;
         if state["state"] == "cancelled" {
             assert!(
                 state["reason"].as_str().unwrap().contains("stopping"),
@@ -1320,7 +1208,7 @@ const OPERATIONS: [(&str, &str); 27] = [
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_route_is_documented_and_every_documented_route_is_served() {
     let s = server();
-    let (st, doc) = call(&s, "GET", "/api/openapi.json", Some(VIEWER), None, None).await;
+    let (st, doc) = view(&s, "/api/openapi.json").await;
     assert_eq!(st, 200);
     assert_eq!(doc["openapi"], "3.1.0");
     let mut documented: Vec<(String, String)> = Vec::new();
@@ -1368,14 +1256,8 @@ async fn every_route_is_documented_and_every_documented_route_is_served() {
     );
     // Request bodies and errors are documented as schemas.
     let schemas = doc["components"]["schemas"].as_object().unwrap();
-    for name in [
-        "ControllerBody",
-        "TrajectoryBody",
-        "JogBody",
-        "ErrorBody",
-        "StateResponse",
-        "Manifest",
-    ] {
+    for name in "ControllerBody TrajectoryBody JogBody ErrorBody StateResponse Manifest".split(' ')
+    {
         assert!(schemas.contains_key(name), "schema {name}");
     }
 }
@@ -1401,46 +1283,23 @@ async fn health_and_readiness_need_no_token() {
 async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
     let s = server();
     let id = enabled_with_lease(&s).await;
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(r#"{"kind":"paper-line"}"#),
-    )
-    .await;
+    let (st, body) = load(&s, &id, r#"{"kind":"paper-line"}"#).await;
     assert_eq!(st, 200, "{body}");
-    let (_, before) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, before) = view(&s, "/api/state").await;
     let y0 = before["reference_m"][1].as_f64().unwrap();
     // Jog +y at 0.1 m/s with heartbeats until the reference has moved 3 cm.
     loop {
-        let (st, body) = call(
-            &s,
-            "POST",
-            "/api/jog",
-            Some(OPERATOR),
-            Some(&id),
-            Some(r#"{"velocity":[0,0.1]}"#),
-        )
-        .await;
+        let (st, body) =
+            operate(&s, &id, "POST", "/api/jog", Some(r#"{"velocity":[0,0.1]}"#)).await;
         assert_eq!(st, 200, "{body}");
-        let (_, now) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+        let (_, now) = view(&s, "/api/state").await;
         if now["reference_m"][1].as_f64().unwrap() - y0 > 0.03 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     wait_mode(&s, "enabled", Duration::from_secs(3)).await;
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, body) = operate(&s, &id, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 422, "{body}");
     assert_eq!(body["error"]["code"], "start_away");
     assert!(
@@ -1450,33 +1309,17 @@ async fn regression_load_jog_3cm_start_is_refused_over_the_api() {
             .contains("load it again"),
         "{body}"
     );
-    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, state) = view(&s, "/api/state").await;
     assert_eq!(state["mode"], "enabled");
     // Loaded again: the preview starts where the robot is, and Start runs it.
-    let (st, preview) = call(
-        &s,
-        "POST",
-        "/api/trajectory",
-        Some(OPERATOR),
-        Some(&id),
-        Some(r#"{"kind":"paper-line"}"#),
-    )
-    .await;
+    let (st, preview) = load(&s, &id, r#"{"kind":"paper-line"}"#).await;
     assert_eq!(st, 200, "{preview}");
     let first = &preview["points_m"][0];
     let here = &state["reference_m"];
     let gap = (first[0].as_f64().unwrap() - here[0].as_f64().unwrap())
         .hypot(first[1].as_f64().unwrap() - here[1].as_f64().unwrap());
     assert!(gap < 1e-9, "the preview begins {gap} m from the robot");
-    let (st, body) = call(
-        &s,
-        "POST",
-        "/api/motion/start",
-        Some(OPERATOR),
-        Some(&id),
-        None,
-    )
-    .await;
+    let (st, body) = operate(&s, &id, "POST", "/api/motion/start", None).await;
     assert_eq!(st, 200, "{body}");
 }
 
@@ -1497,15 +1340,7 @@ async fn regression_errors_outside_the_documented_shape() {
     let body: Value =
         serde_json::from_slice(&response.into_body().collect().await.unwrap().to_bytes()).unwrap();
     assert_eq!(body["error"]["code"], "method_not_allowed", "{body}");
-    let (st, body) = call(
-        &s,
-        "GET",
-        "/api/snapshot.png?width=wide",
-        Some(VIEWER),
-        None,
-        None,
-    )
-    .await;
+    let (st, body) = view(&s, "/api/snapshot.png?width=wide").await;
     assert_eq!(st, 400);
     assert_eq!(body["error"]["code"], "bad_request", "{body}");
     assert!(body["error"]["message"].as_str().unwrap().contains("width"));
@@ -1523,7 +1358,7 @@ async fn regression_the_default_lease_holder_leaks_nothing_of_the_token() {
     let s = server_with_tokens(ServerConfig::default(), Default::default(), TOKEN);
     let (st, lease) = call(&s, "POST", "/api/lease", Some(TOKEN), None, None).await;
     assert_eq!(st, 200, "{lease}");
-    let (_, state) = call(&s, "GET", "/api/state", Some(VIEWER), None, None).await;
+    let (_, state) = view(&s, "/api/state").await;
     let holder = state["lease"]["holder"].as_str().unwrap().to_string();
     assert!(holder.starts_with("operator@"), "{holder}");
     for shown in [holder.as_str(), lease["holder"].as_str().unwrap()] {
@@ -1558,16 +1393,7 @@ async fn regression_a_reset_answered_ok_while_the_fault_came_back() {
         .expect("the simulated drive's fault injector");
     faults.set_nan_feedback(true);
     wait_mode(&s, "fault", Duration::from_secs(2)).await;
-    let reset = || {
-        call(
-            &s,
-            "POST",
-            "/api/motion/reset",
-            Some(OPERATOR),
-            Some(&id),
-            None,
-        )
-    };
+    let reset = || operate(&s, &id, "POST", "/api/motion/reset", None);
     let (st, body) = reset().await;
     assert_eq!(st, StatusCode::CONFLICT, "{body}");
     assert_eq!(body["error"]["code"], "fault_not_cleared", "{body}");
