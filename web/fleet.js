@@ -1,22 +1,13 @@
 // The fleet page: one card per robot on the bus, from GET /api/robots (polled), Stop all and
-// per-robot E-stop through the fleet's API (which sends them over the bus).
-'use strict';
+// per-robot E-stop through the fleet's API (which sends them over the bus). An ES module; its
+// HTTP calls go through the dashboard's api.js (the fleet's token as the bearer token).
+
+import { api, useCredentials } from './api.js';
 
 const $ = (id) => document.getElementById(id);
 let token = sessionStorage.getItem('trident-fleet-token') || '';
 let polling = null;
-
-function api(method, path) {
-  return fetch(path, { method, headers: { Authorization: `Bearer ${token}` } }).then(async (r) => {
-    const body = await r.json().catch(() => ({}));
-    if (!r.ok) {
-      const e = new Error(body.error ? body.error.message : `HTTP ${r.status}`);
-      e.status = r.status;
-      throw e;
-    }
-    return body;
-  });
-}
+useCredentials(() => ({ token }));
 
 function fmt(v, scale, digits, unit) {
   return v === null || v === undefined || !Number.isFinite(v) ? '—' : `${(v * scale).toFixed(digits)} ${unit}`;

@@ -59,6 +59,57 @@ async function shot(page, name) {
   await page.evaluate(() => window.scrollTo(0, 0));
   await page.screenshot({ fullPage: true, path: join(shots, name) });
 }
+// The jobs panel against the server's job API (GET /api/jobs, DELETE /api/jobs/{id}): an
+// identification started with POST /api/identify (202, the job, its Location) shows a progress
+// bar named by its kind, message and percentage; a viewer sees it with Cancel disabled; the
+// operator's Cancel ends it as cancelled, listed with the finished jobs. `page` is the
+// operator's, holding the lease, the robot enabled and standing still; it is left enabled.
+// Run only with TRIDENT_JOBS_API=1 until the server has the job API.
+async function jobsPanelCheck(page) {
+  const lease = await page.evaluate(() => app.lease);
+  const started = await page.evaluate(async ({ token, lease }) => {
+    const r = await fetch('/api/identify', {
+      method: 'POST',
+      headers: { Authorization: `Bearer ${token}`, 'X-Lease-Id': lease, 'Content-Type': 'application/json' },
+      body: JSON.stringify({ speeds_m_s: [0.1, 0.3], radius_m: 0.06, max_acceleration_m_s2: 5 }),
+    });
+    return { status: r.status, location: r.headers.get('Location'), job: await r.json() };
+  }, { token: OPERATOR, lease });
+  assert.equal(started.status, 202, JSON.stringify(started.job));
+  const { id } = started.job;
+  assert.equal(started.location, `/api/jobs/${id}`);
+  assert.equal(started.job.kind, 'identify');
+  const bar = page.getByRole('progressbar', { name: /^identify: .+, \d+ %$/ });
+  await bar.waitFor({ timeout: 3000 });
+  assert.equal(await bar.getAttribute('max'), '1');
+  const cancel = page.getByRole('button', { name: `Cancel identify ${id}`, exact: true });
+  assert.equal(await cancel.isDisabled(), false, 'Cancel is disabled for the operator');
+  await axeCheck(page, 'a job running');
+  await page.locator('#jobs-panel').screenshot({ path: join(shots, '05c-job-running.png') });
+  const viewer = await (await browser.newContext({ viewport: { width: 390, height: 844 } })).newPage();
+  await viewer.goto(url);
+  await viewer.getByLabel('Token').fill(VIEWER);
+  await viewer.getByRole('button', { name: 'Log in', exact: true }).click();
+  const viewerCancel = viewer.getByRole('button', { name: `Cancel identify ${id}`, exact: true });
+  await viewerCancel.waitFor({ timeout: 5000 });
+  assert.equal(await viewerCancel.isDisabled(), true, 'Cancel is enabled for a viewer');
+  await axeCheck(viewer, 'a job running, viewer on a phone');
+  await viewer.close();
+  await cancel.click();
+  await page.locator('#jobs-finished li', { hasText: id }).filter({ hasText: 'cancelled' }).waitFor({ timeout: 5000 });
+  await bar.waitFor({ state: 'detached', timeout: 3000 });
+  const job = await page.evaluate(async ({ token, id }) =>
+    (await fetch(`/api/jobs/${id}`, { headers: { Authorization: `Bearer ${token}` } })).json(), { token: OPERATOR, id });
+  assert.equal(job.state, 'cancelled', JSON.stringify(job));
+  assert.equal(typeof job.finished_unix_ms, 'number', JSON.stringify(job));
+  await axeCheck(page, 'a job cancelled');
+  // The cancelled identification leaves the robot standing: enabled again for the next checks.
+  const mode = page.locator('#mode');
+  await page.waitForFunction(() => /^(enabled|disabled)$/.test(document.getElementById('mode').textContent), null, { timeout: 5000 });
+  if ((await mode.textContent()) === 'disabled') await page.getByRole('button', { name: 'Enable', exact: true }).click();
+  await page.getByRole('status').filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+}
+
 let step = 0;
 async function check(name, fn) {
   step += 1;
@@ -139,6 +190,18 @@ try {
     await page.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
     assert.equal(await page.locator('#estop-note').isVisible(), false, 'the token note stays after login');
     await axeCheck(page, 'operator');
+  });
+
+  await check('the jobs panel polls quietly: no job, no error (a server without the job route answers 404)', async () => {
+    const polls = [];
+    const onRequest = (r) => { if (new URL(r.url()).pathname === '/api/jobs') polls.push(Date.now()); };
+    page.on('request', onRequest);
+    await sleep(2500);
+    page.off('request', onRequest);
+    assert.ok(polls.length >= 2, `GET /api/jobs ${polls.length} times in 2.5 s`);
+    await page.locator('#jobs-none').waitFor({ timeout: 1000 });
+    assert.equal(await page.locator('#jobs-error').textContent(), '', 'the jobs panel shows an error');
+    assert.equal(await page.locator('#jobs-panel').getByRole('progressbar').count(), 0);
   });
 
   await check('layouts: 1024×768 shows the motion controls unscrolled; 390×844 is a phone layout; dark mode', async () => {
@@ -453,6 +516,11 @@ try {
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
     await page.getByLabel('jog speed [m/s]').fill('0.02');
   });
+
+  // The server's job API is being built beside the panel: TRIDENT_JOBS_API=1 runs this check.
+  if (process.env.TRIDENT_JOBS_API === '1') {
+    await check('the jobs panel shows an identification\'s progress, and Cancel ends it as cancelled', () => jobsPanelCheck(page));
+  }
 
   await check('a second tab of the same operator can take the lease over (confirmed) and teleoperate with a gamepad; closing it frees the lease', async () => {
     const context2 = await browser.newContext({ viewport: { width: 1440, height: 900 } });

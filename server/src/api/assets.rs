@@ -8,8 +8,9 @@ use axum::response::{IntoResponse, Response};
 
 use super::error::{ApiError, ErrorBody};
 
-/// (path, content type, bytes).
-pub const FILES: [(&str, &str, &[u8]); 6] = [
+/// (path, content type, bytes). The scripts are ES modules (`app.js` the entry, importing the
+/// others), served as JavaScript so the browser runs them under the CSP's `'self'`.
+pub const FILES: [(&str, &str, &[u8]); 24] = [
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -19,6 +20,96 @@ pub const FILES: [(&str, &str, &[u8]); 6] = [
         "app.js",
         "text/javascript; charset=utf-8",
         include_bytes!("../../../web/app.js"),
+    ),
+    (
+        "a11y.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/a11y.js"),
+    ),
+    (
+        "alarms.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/alarms.js"),
+    ),
+    (
+        "api.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/api.js"),
+    ),
+    (
+        "controller.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/controller.js"),
+    ),
+    (
+        "dom.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/dom.js"),
+    ),
+    (
+        "fields.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/fields.js"),
+    ),
+    (
+        "jobs.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/jobs.js"),
+    ),
+    (
+        "jog.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/jog.js"),
+    ),
+    (
+        "lease.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/lease.js"),
+    ),
+    (
+        "motion.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/motion.js"),
+    ),
+    (
+        "plots.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/plots.js"),
+    ),
+    (
+        "runs.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/runs.js"),
+    ),
+    (
+        "session.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/session.js"),
+    ),
+    (
+        "state.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/state.js"),
+    ),
+    (
+        "status.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/status.js"),
+    ),
+    (
+        "stream.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/stream.js"),
+    ),
+    (
+        "trajectory.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/trajectory.js"),
+    ),
+    (
+        "view.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/view.js"),
     ),
     (
         "style.css",

@@ -428,8 +428,8 @@ async fn stop_all(
     Ok(Json(StopAllResponse { replies, no_reply }))
 }
 
-/// The page's files, embedded.
-const FILES: [(&str, &str, &[u8]); 3] = [
+/// The page's files, embedded (`fleet.js` an ES module that imports the dashboard's `api.js`).
+const FILES: [(&str, &str, &[u8]); 4] = [
     (
         "fleet.html",
         "text/html; charset=utf-8",
@@ -439,6 +439,11 @@ const FILES: [(&str, &str, &[u8]); 3] = [
         "fleet.js",
         "text/javascript; charset=utf-8",
         include_bytes!("../../../web/fleet.js"),
+    ),
+    (
+        "api.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/api.js"),
     ),
     (
         "style.css",
@@ -459,6 +464,7 @@ pub fn app(state: SharedFleet) -> Router {
     Router::new()
         .route("/", get(|| async { file("fleet.html") }))
         .route("/fleet.js", get(|| async { file("fleet.js") }))
+        .route("/api.js", get(|| async { file("api.js") }))
         .route("/style.css", get(|| async { file("style.css") }))
         .route(
             "/healthz",
