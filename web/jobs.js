@@ -58,7 +58,7 @@ function makeActiveRow(job) {
   cancel.type = 'button';
   cancel.dataset.cancel = job.id;
   cancel.addEventListener('click', () => cancelJob(job.id));
-  head.append(name, el('span', 'job-pct'), cancel);
+  head.append(name, el('span', 'job-state hint'), el('span', 'job-pct'), cancel);
   const bar = el('progress');
   bar.max = 1;
   li.append(head, bar, el('p', 'job-message hint'));
@@ -68,7 +68,8 @@ function makeActiveRow(job) {
 function fillActiveRow(li, job) {
   const pct = percent(job);
   const what = `${job.kind} ${job.id}`;
-  li.querySelector('.job-name').textContent = `${what} · ${job.state}${job.moves_robot ? ' · moves the robot' : ''}`;
+  li.querySelector('.job-name').textContent = what;
+  li.querySelector('.job-state').textContent = `${job.state}${job.moves_robot ? ' · moves the robot' : ''}`;
   li.querySelector('.job-pct').textContent = `${pct} %`;
   const bar = li.querySelector('progress');
   bar.value = Math.max(0, Math.min(1, job.progress || 0));

@@ -43,7 +43,7 @@ async function takeOver() {
 }
 
 // Give the lease back (Release control, logging out).
-export function releaseLease() {
+function releaseLease() {
   return api('DELETE', '/api/lease').then(forgetLease);
 }
 
