@@ -22,6 +22,8 @@ pub mod alarms;
 pub mod assets;
 pub mod connections;
 pub mod error;
+pub mod error_sets;
+pub mod extract;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;

@@ -15,6 +15,8 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
         description = "Control, monitoring and teleoperation of a three-chain planar parallel manipulator. Send `Authorization: Bearer TOKEN` on every request except `/healthz`, `/readyz` and the dashboard's files (the WebSocket also takes `?token=`). Errors have one shape: {\"error\": {\"code\", \"message\", \"field\"?}}. A refused request changes nothing."
     ),
     modifiers(&BearerScheme),
+    // The shared error sets (`super::error_sets`) refer to it without registering it.
+    components(schemas(super::error::ErrorBody)),
     tags(
         (name = "health", description = "liveness, readiness, metrics, this document"),
         (name = "state", description = "what the robot is doing"),
@@ -62,4 +64,38 @@ pub fn document_json() -> &'static str {
             .to_pretty_json()
             .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+
+    /// Every operation of the document has an `operationId`, and no two share one (OpenAPI
+    /// requires them unique; validators and schemathesis refuse a document that repeats one).
+    #[test]
+    fn every_operation_has_an_operation_id_of_its_own() {
+        let doc = serde_json::to_value(document()).unwrap();
+        let mut ids: BTreeMap<String, Vec<String>> = BTreeMap::new();
+        let mut operations = 0;
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for (method, operation) in item.as_object().unwrap() {
+                let Some(operation) = operation.as_object() else {
+                    continue;
+                };
+                operations += 1;
+                let id = operation
+                    .get("operationId")
+                    .and_then(|id| id.as_str())
+                    .unwrap_or_else(|| panic!("{method} {path} has no operationId"));
+                ids.entry(id.to_string())
+                    .or_default()
+                    .push(format!("{method} {path}"));
+            }
+        }
+        assert!(operations >= 27, "only {operations} operations");
+        let repeated: Vec<_> = ids.iter().filter(|(_, ops)| ops.len() > 1).collect();
+        assert!(repeated.is_empty(), "operationIds used twice: {repeated:?}");
+    }
 }

@@ -13,7 +13,8 @@ use tokio::sync::Semaphore;
 use super::SharedState;
 use super::error::ApiError;
 use super::error::ErrorBody;
-use super::routes::Caller;
+use super::error_sets::AuthErrors;
+use super::extract::Caller;
 use crate::render::{RenderError, Renderer, Scene, TrailPoint};
 use crate::run_row::read_rows_file;
 
@@ -275,12 +276,13 @@ async fn render(
 }
 
 /// The robot now, with the current run's trail and path, as a PNG.
-#[utoipa::path(get, path = "/api/snapshot.png", tag = "snapshots", params(SizeQuery),
+#[utoipa::path(get, path = "/api/snapshot.png", tag = "snapshots", operation_id = "live_snapshot",
+    params(SizeQuery),
     responses(
         (status = 200, description = "the picture; `X-Trident-Error-Scale-M` gives the trail colours' full scale [m]", content_type = "image/png", body = Vec<u8>),
         (status = 400, description = "size out of range (1–4096 px)", body = ErrorBody),
-        (status = 401, description = "no or unknown token", body = ErrorBody),
         (status = 503, description = "busy (more than 8 at once), or no graphics adapter", body = ErrorBody),
+        AuthErrors,
     ),
     security(("bearer" = [])))]
 pub async fn live(
@@ -314,15 +316,15 @@ pub async fn live(
 }
 
 /// A recorded run, its whole path and trail, as a PNG.
-#[utoipa::path(get, path = "/api/runs/{id}/snapshot.png", tag = "runs",
+#[utoipa::path(get, path = "/api/runs/{id}/snapshot.png", tag = "runs", operation_id = "run_snapshot",
     params(("id" = String, Path, description = "the run's id"), SizeQuery),
     responses(
         (status = 200, description = "the picture", content_type = "image/png", body = Vec<u8>),
         (status = 400, description = "size out of range (1–4096 px)", body = ErrorBody),
-        (status = 401, description = "no or unknown token", body = ErrorBody),
         (status = 404, description = "no such run", body = ErrorBody),
         (status = 422, description = "the run's CSV cannot be read", body = ErrorBody),
         (status = 503, description = "busy, or no graphics adapter", body = ErrorBody),
+        AuthErrors,
     ),
     security(("bearer" = [])))]
 pub async fn run(

@@ -1,0 +1,145 @@
+//! The REST handlers, one file per resource: authenticate, check role, lease and rate, hand
+//! the work to the runtime or the library modules, and answer with a typed body. Every route
+//! is registered through [`utoipa_axum`] in [`router`], so registering a route and documenting
+//! it are one act: the OpenAPI document is generated from the handlers' annotations and their
+//! types, with the error responses many share written once in [`super::error_sets`].
+//!
+//! - `health`: liveness, readiness, metrics and the OpenAPI document.
+//! - `state`, `alarms`, `robot`: what the robot is doing and what it is.
+//! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands.
+//! - `lease`: the control lease.
+//! - `runs`: the recorded runs and their files.
+//! - [`views`]: the robot's views and refusals, free of HTTP (shared with the fleet bus).
+
+mod alarms;
+mod controller;
+mod health;
+mod identify;
+mod jog;
+mod lease;
+mod motion;
+mod robot;
+mod runs;
+mod state;
+mod trajectory;
+pub mod views;
+
+use std::time::Instant;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::StatusCode;
+use axum::middleware::Next;
+use axum::response::Response;
+use trident_runtime::CommandError;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::error::ApiError;
+use super::responses::{ControllerResponse, RobotResponse, RunsResponse};
+use super::{AppState, SharedState, count};
+use views::{RefusalClass, ViewError};
+
+/// Every route, with its documentation.
+pub fn router() -> OpenApiRouter<SharedState> {
+    OpenApiRouter::with_openapi(super::openapi::base())
+        .routes(routes!(super::assets::index))
+        .routes(routes!(super::assets::file))
+        .routes(routes!(super::assets::vendor))
+        .routes(routes!(health::healthz))
+        .routes(routes!(health::readyz))
+        .routes(routes!(health::metrics))
+        .routes(routes!(health::openapi))
+        .routes(routes!(state::state))
+        .routes(routes!(alarms::alarms))
+        .routes(routes!(robot::robot))
+        .routes(routes!(
+            controller::get_controller,
+            controller::put_controller
+        ))
+        .routes(routes!(trajectory::post_trajectory))
+        .routes(routes!(motion::motion))
+        .routes(routes!(jog::jog))
+        .routes(routes!(identify::get_identify, identify::post_identify))
+        .routes(routes!(lease::acquire_lease, lease::release_lease))
+        .routes(routes!(runs::runs))
+        .routes(routes!(runs::run))
+        .routes(routes!(runs::run_csv))
+        .routes(routes!(super::snapshot::run))
+        .routes(routes!(runs::run_rrd))
+        .routes(routes!(runs::run_mcap))
+        .routes(routes!(super::snapshot::live))
+        .routes(routes!(super::stream::upgrade))
+        .fallback(not_found)
+}
+
+async fn not_found() -> ApiError {
+    ApiError::not_found("no such route; see /api/openapi.json")
+}
+
+/// Every request in a span of its own (method and route), counted by route and status for
+/// `/metrics`, and logged when it ends (debug; warnings for server errors).
+pub async fn count_requests(
+    State(state): State<SharedState>,
+    request: Request,
+    next: Next,
+) -> Response {
+    use tracing::Instrument;
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
+    let span = tracing::info_span!("request", method = %request.method(), route = %route);
+    let started = Instant::now();
+    let response = next.run(request).instrument(span.clone()).await;
+    let status = response.status().as_u16();
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
+    span.in_scope(|| {
+        if status >= 500 {
+            tracing::warn!(status, elapsed_ms, "request failed");
+        } else {
+            tracing::debug!(status, elapsed_ms, "request");
+        }
+    });
+    count(&state, &route, status);
+    response
+}
+
+/// Run a blocking runtime call off the async threads.
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, CommandError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(command_error)
+}
+
+/// A runtime refusal as an API error: [`views::command_refusal`] with its class as the HTTP
+/// status.
+pub fn command_error(e: CommandError) -> ApiError {
+    let refusal = views::command_refusal(e);
+    let status = match refusal.class {
+        RefusalClass::Invalid => StatusCode::UNPROCESSABLE_ENTITY,
+        RefusalClass::Conflict => StatusCode::CONFLICT,
+        RefusalClass::Unavailable => StatusCode::SERVICE_UNAVAILABLE,
+    };
+    ApiError {
+        field: refusal.field,
+        ..ApiError::new(status, refusal.code, refusal.message)
+    }
+}
+
+/// [`views::robot_view`] of the server's robot (the fleet node's entry).
+pub fn robot_view(state: &AppState) -> Result<RobotResponse, ViewError> {
+    views::robot_view(&state.robot, &state.runtime, &state.config)
+}
+
+/// [`views::controller_view`] of the server's controller (the fleet node's entry).
+pub fn controller_view(state: &AppState) -> Result<ControllerResponse, ViewError> {
+    views::controller_view(&state.runtime, &state.registry, state.config.controller)
+}
+
+/// [`views::runs_page`] of the server's runs (the fleet node's entry).
+pub fn runs_page(state: &AppState, offset: usize, limit: usize) -> RunsResponse {
+    views::runs_page(&state.runs, offset, limit)
+}

@@ -1,0 +1,27 @@
+//! `GET /api/robot`: the robot's geometry, limits and workspace outline, for drawing.
+
+use axum::Json;
+use axum::extract::State;
+
+use super::views::robot_view;
+use crate::api::SharedState;
+use crate::api::error::ApiError;
+use crate::api::error_sets::AuthErrors;
+use crate::api::extract::Caller;
+use crate::api::responses::RobotResponse;
+
+/// Geometry, limits and the workspace outline, for drawing.
+#[utoipa::path(get, path = "/api/robot", tag = "state",
+    responses(
+        (status = 200, description = "the robot", body = RobotResponse),
+        AuthErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn robot(
+    State(state): State<SharedState>,
+    _caller: Caller,
+) -> Result<Json<RobotResponse>, ApiError> {
+    robot_view(&state.robot, &state.runtime, &state.config)
+        .map(Json)
+        .map_err(ApiError::internal)
+}

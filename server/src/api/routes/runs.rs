@@ -1,0 +1,276 @@
+//! The recorded runs: `GET /api/runs` (a page of them), `/api/runs/{id}` (a manifest), and a
+//! run's files — its samples as CSV, its MCAP recording, and a rerun recording made from it.
+//! Files are streamed, never read whole into memory.
+
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path, Query, State};
+#[cfg(not(feature = "rerun"))]
+use axum::http::StatusCode;
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use utoipa::IntoParams;
+
+use super::views::runs_page;
+use crate::api::SharedState;
+use crate::api::error::{ApiError, ErrorBody};
+use crate::api::error_sets::{AuthErrors, BusyErrors};
+use crate::api::extract::Caller;
+use crate::api::responses::RunsResponse;
+use crate::recorder::Manifest;
+
+/// `?offset=&limit=` of `/api/runs`.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+struct RunsQuery {
+    /// Runs to skip, newest first (default 0).
+    #[serde(default)]
+    offset: usize,
+    /// Runs in this page: 1 to 1000 (default 100).
+    #[param(minimum = 1, maximum = 1000)]
+    limit: Option<usize>,
+}
+
+/// The most runs one page of `/api/runs` holds.
+pub const MAX_RUNS_PAGE: usize = 1000;
+
+/// Recorded runs, newest first, a page at a time, with their metrics (from the recorder's
+/// index: no file is read).
+#[utoipa::path(get, path = "/api/runs", tag = "runs", params(RunsQuery),
+    responses(
+        (status = 200, description = "a page of runs; `next_offset` asks for the next", body = RunsResponse),
+        (status = 400, description = "a bad offset or limit", body = ErrorBody),
+        AuthErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn runs(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    query: Result<Query<RunsQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<RunsResponse>, ApiError> {
+    let Query(query) = query.map_err(|e| ApiError::bad_request("invalid_query", e.body_text()))?;
+    let limit = query.limit.unwrap_or(100);
+    if !(1..=MAX_RUNS_PAGE).contains(&limit) {
+        return Err(ApiError::bad_request(
+            "invalid_query",
+            format!("limit must be 1 to {MAX_RUNS_PAGE}"),
+        )
+        .with_field("limit"));
+    }
+    Ok(Json(runs_page(&state.runs, query.offset, limit)))
+}
+
+/// One run's manifest.
+#[utoipa::path(get, path = "/api/runs/{id}", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "the manifest", body = Manifest),
+        (status = 404, description = "no such run", body = ErrorBody),
+        AuthErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn run(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<Manifest>, ApiError> {
+    state
+        .runs
+        .get(&id)
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))
+}
+
+/// A run's every cycle as CSV, streamed from the file (complete rows only).
+#[utoipa::path(get, path = "/api/runs/{id}/samples.csv", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "one row per control cycle (the run schema's columns)", content_type = "text/csv", body = String),
+        (status = 404, description = "no such run", body = ErrorBody),
+        AuthErrors, BusyErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn run_csv(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let path = state
+        .runs
+        .samples_path(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let file = tokio::fs::File::open(&path)
+        .await
+        .map_err(|_| ApiError::not_found(format!("no run {id:?}")))?;
+    // Complete rows only: a run still recording (or cut by a crash) may end mid-line.
+    let complete = complete_length(&state, &path).await?;
+    let body = Body::from_stream(file_body::first_bytes(file, complete));
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.csv\""),
+            ),
+        ],
+        body,
+    )
+        .into_response())
+}
+
+/// The length of `path` up to and including its last newline.
+async fn complete_length(state: &SharedState, path: &std::path::Path) -> Result<u64, ApiError> {
+    let path = path.to_path_buf();
+    state
+        .jobs
+        .run(move || -> std::io::Result<u64> {
+            use std::io::{Read, Seek, SeekFrom};
+            let mut f = std::fs::File::open(&path)?;
+            let len = f.metadata()?.len();
+            // Look back from the end for the last newline, a block at a time.
+            let mut end = len;
+            let mut block = [0u8; 4096];
+            while end > 0 {
+                let start = end.saturating_sub(block.len() as u64);
+                f.seek(SeekFrom::Start(start))?;
+                let chunk = &mut block[..(end - start) as usize];
+                f.read_exact(chunk)?;
+                if let Some(i) = chunk.iter().rposition(|b| *b == b'\n') {
+                    return Ok(start + i as u64 + 1);
+                }
+                end = start;
+            }
+            Ok(0)
+        })
+        .await?
+        .map_err(ApiError::internal)
+}
+
+/// A file's first bytes as a response body, in chunks (never the whole file in memory).
+mod file_body {
+    use futures_util::Stream;
+    use tokio::io::AsyncReadExt;
+
+    /// The first `limit` bytes of `file`, 64 KiB at a time.
+    pub fn first_bytes(
+        file: tokio::fs::File,
+        limit: u64,
+    ) -> impl Stream<Item = std::io::Result<Vec<u8>>> + Send {
+        futures_util::stream::unfold((file.take(limit), false), |(mut f, done)| async move {
+            if done {
+                return None;
+            }
+            let mut buf = vec![0u8; 64 * 1024];
+            match f.read(&mut buf).await {
+                Ok(0) => None,
+                Ok(n) => {
+                    buf.truncate(n);
+                    Some((Ok(buf), (f, false)))
+                }
+                Err(e) => Some((Err(e), (f, true))),
+            }
+        })
+    }
+}
+
+/// A run as MCAP (`run.mcap`: the live Foxglove view's channels), streamed from the file; a
+/// run still recording (or cut by a crash) is served as far as it is written, which MCAP
+/// readers read without its summary.
+#[utoipa::path(get, path = "/api/runs/{id}/recording.mcap", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "open in Foxglove, or read with the `mcap` libraries", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 404, description = "no such run, or it was recorded without MCAP", body = ErrorBody),
+        AuthErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn run_mcap(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let path = state
+        .runs
+        .mcap_path(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let file = tokio::fs::File::open(&path)
+        .await
+        .map_err(|_| ApiError::not_found(format!("run {id:?} has no MCAP recording")))?;
+    let len = file.metadata().await.map_err(ApiError::internal)?.len();
+    let body = Body::from_stream(file_body::first_bytes(file, len));
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.mcap\""),
+            ),
+            (header::CONTENT_LENGTH, len.to_string()),
+        ],
+        body,
+    )
+        .into_response())
+}
+
+/// A run as a rerun recording (`.rrd`).
+#[utoipa::path(get, path = "/api/runs/{id}/recording.rrd", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    responses(
+        (status = 200, description = "open with `rerun FILE.rrd`", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 404, description = "no such run", body = ErrorBody),
+        (status = 422, description = "the run's CSV cannot be read", body = ErrorBody),
+        (status = 501, description = "built without rerun", body = ErrorBody),
+        AuthErrors, BusyErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn run_rrd(
+    State(state): State<SharedState>,
+    _caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let manifest = state
+        .runs
+        .get(&id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let bytes = export_rrd(state.clone(), manifest).await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.rrd\""),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
+#[cfg(feature = "rerun")]
+async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, ApiError> {
+    let outline = crate::api::snapshot::outline(&state);
+    let path = state
+        .runs
+        .samples_path(&manifest.id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.id)))?;
+    // Reading and encoding a long run takes a while: off the async workers.
+    let jobs = state.jobs.clone();
+    jobs.run(move || {
+        let rows = crate::run_row::read_rows_file(&path)
+            .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
+        crate::viewer::export::run_to_rrd(&state.robot, &outline, &manifest, &rows)
+            .map_err(|e| ApiError::unprocessable("unreadable_run", e.0))
+    })
+    .await?
+}
+
+#[cfg(not(feature = "rerun"))]
+async fn export_rrd(_state: SharedState, _manifest: Manifest) -> Result<Vec<u8>, ApiError> {
+    Err(ApiError::new(
+        StatusCode::NOT_IMPLEMENTED,
+        "rerun_unavailable",
+        crate::viewer::unavailable().0,
+    ))
+}

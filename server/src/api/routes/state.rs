@@ -1,0 +1,69 @@
+//! `GET /api/state`: the latest cycle, the lease, the loop's statistics, the stream's
+//! counters, what the OS granted the loop, the alarms and the drive.
+
+use std::time::Instant;
+
+use axum::Json;
+use axum::extract::State;
+
+use super::views::drive_view;
+use crate::api::SharedState;
+use crate::api::error::ApiError;
+use crate::api::error_sets::AuthErrors;
+use crate::api::extract::Caller;
+use crate::api::responses::{Alarm, SampleView, StateResponse, StreamCounters};
+
+/// The latest cycle, the lease, the loop's statistics and what the OS granted it.
+#[utoipa::path(get, path = "/api/state", tag = "state",
+    responses(
+        (status = 200, description = "the latest cycle", body = StateResponse),
+        AuthErrors,
+    ),
+    security(("bearer" = [])))]
+pub(super) async fn state(
+    State(state): State<SharedState>,
+    caller: Caller,
+) -> Result<Json<StateResponse>, ApiError> {
+    let latest = state.runtime.latest().unwrap_or_default();
+    let lease = state
+        .lease
+        .lock()
+        .map_err(ApiError::internal)?
+        .view(Instant::now());
+    let passive_joints_m = state
+        .runtime
+        .model()
+        .dynamics
+        .mechanism
+        .poses(&latest.position_m)
+        .ok()
+        .map(|poses| {
+            poses
+                .iter()
+                .map(|p| [p.passive_joint_m.x, p.passive_joint_m.y])
+                .collect()
+        });
+    use std::sync::atomic::Ordering::Relaxed;
+    Ok(Json(StateResponse {
+        latest: SampleView::from(&latest),
+        passive_joints_m,
+        lease,
+        role: caller.role,
+        loop_stats: state.runtime.stats(),
+        stream: StreamCounters {
+            clients: state.counters.stream_clients.load(Relaxed),
+            dropped_frames: state.counters.stream_dropped_frames.load(Relaxed),
+        },
+        realtime: state.realtime.clone(),
+        alarms: state
+            .recorder
+            .alarm()
+            .map(|message| Alarm {
+                code: "recording_failed".into(),
+                message,
+            })
+            .into_iter()
+            .collect(),
+        drive: drive_view(&state.runtime, latest.fault),
+    }))
+}
