@@ -18,6 +18,8 @@
 pub mod access;
 pub mod admission;
 pub mod connections;
+pub mod error_sets;
+pub mod extract;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
