@@ -183,7 +183,7 @@ async fn request_mix(addr: String, until: Instant, counters: Arc<Counters>) {
 
 /// The manifest's checksum of `bytes` (the recorder's own FNV-1a).
 fn fnv1a64(bytes: &[u8]) -> String {
-    let mut hash = trident::recorder::Fnv1a::default();
+    let mut hash = trident::recording::Fnv1a::default();
     hash.update(bytes);
     hash.hex()
 }

@@ -17,19 +17,19 @@
 //! default. Gains change only through the authenticated HTTP API.
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{ChannelBuilder, Context, Encode, PartialMetadata, RawChannel, Schema};
 use trident_control::RobotDescription;
 
-use crate::recorder::Registry;
+use crate::recording::Registry;
 use crate::run_row::RunRow;
 pub use crate::telemetry::FeedReaders;
 use crate::telemetry::{self, scene::SceneBuilder, state};
+use crate::worker::{StopFlag, StoppableThread};
 use trident_runtime::{Event, ReadOutcome, RuntimeHandle, Sample};
 
 /// What the feed has done, readable from any thread (for `/metrics` and the tests).
@@ -91,8 +91,7 @@ impl ServerListener for Latched {
 
 /// The Foxglove server and its feed thread.
 pub struct FoxgloveFeed {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    thread: StoppableThread,
     server: Option<foxglove::WebSocketServerHandle>,
     stats: Arc<FoxgloveStats>,
     addr: SocketAddr,
@@ -254,12 +253,12 @@ impl Worker {
         self.stats.cycles_sent.fetch_add(1, Ordering::Relaxed);
     }
 
-    fn run(mut self, mut readers: FeedReaders, stop: &AtomicBool) {
+    fn run(mut self, mut readers: FeedReaders, stop: &StopFlag) {
         let mut sample = Sample::default();
         let mut event = Event::default();
         let mut lost_before = readers.samples.lost();
         loop {
-            let last_round = stop.load(Ordering::Acquire);
+            let last_round = stop.is_set();
             while readers.events.next(&mut event) == ReadOutcome::Record {
                 self.event(&event);
             }
@@ -351,15 +350,11 @@ impl FoxgloveFeed {
             path_version: 0,
             buf: Vec::with_capacity(2048),
         };
-        let stop = Arc::new(AtomicBool::new(false));
-        let stopping = stop.clone();
-        let thread = std::thread::Builder::new()
-            .name("trident-foxglove".into())
-            .spawn(move || worker.run(readers, &stopping))
-            .map_err(|e| error(format!("feed thread: {e}")))?;
+        let thread =
+            StoppableThread::spawn("trident-foxglove", move |stop| worker.run(readers, stop))
+                .map_err(|e| error(format!("feed thread: {e}")))?;
         Ok(Self {
-            stop,
-            thread: Some(thread),
+            thread,
             server: Some(server),
             stats,
             addr: bound,
@@ -383,10 +378,8 @@ impl FoxgloveFeed {
     }
 
     fn finish_inner(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        // The feed first: it sends what is left through the server.
+        self.thread.stop_and_join();
         if let Some(server) = self.server.take() {
             // Closing the connections needs the runtime; dropping the handle aborts them.
             drop(server.stop());

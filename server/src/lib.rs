@@ -11,8 +11,10 @@
 //! - The real-time loop itself is the [`trident_runtime`] crate (the `Drive` boundary, the
 //!   simulated drive, the supervisor, the lock-free command queue and sample ring).
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
-//! - [`recorder`]: every run recorded every cycle, crash-tolerant; the run index and the
-//!   registry of gains and trajectories by version.
+//! - [`recording`]: every run recorded every cycle, crash-tolerant; the run index and the
+//!   registry of gains and trajectories by version (one file per concept).
+//! - [`worker`]: a named thread with a stop flag, stopped and joined once (the recorder, the
+//!   rerun sink and the Foxglove feed run on one).
 //! - [`run_row`]: the one schema of a run's CSV ([`run_row::RunRow`]).
 //! - [`requests`]: the API's request bodies (also the manifest's record of what ran), parsed
 //!   into the core's types.
@@ -49,10 +51,11 @@ pub mod fleet;
 pub mod foxglove;
 pub mod identification;
 pub mod logging;
-pub mod recorder;
+pub mod recording;
 pub mod render;
 pub mod requests;
 pub mod run_row;
 pub mod telemetry;
 pub mod tuning;
 pub mod viewer;
+pub mod worker;

@@ -12,7 +12,7 @@ use tower::ServiceExt;
 use trident::api::access::{LeaseBook, RateLimiter, Tokens};
 use trident::api::{self, ApiCounters, AppState, SharedState};
 use trident::config::ServerConfig;
-use trident::recorder::{Recorder, RecorderSettings, Registry, RunIndex};
+use trident::recording::{Recorder, RecorderSettings, Registry, RunIndex};
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
 use trident_runtime::{self as runtime, MonotonicClock, Runtime, SimDrive, SimDriveConfig};
 
@@ -92,7 +92,7 @@ fn server_with_tokens(
             events: Some(events.clone()),
             min_free_bytes: config.recorder.min_free_bytes,
             max_runs: config.recorder.max_runs,
-            mcap: Some(trident::recorder::McapContext {
+            mcap: Some(trident::recording::McapContext {
                 robot: robot.clone(),
                 period_s: handle.config().period_s,
                 outline_m: handle.workspace_outline().to_vec(),

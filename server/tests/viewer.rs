@@ -7,7 +7,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use trident::config::RerunConfig;
-use trident::recorder::Registry;
+use trident::recording::Registry;
 use trident::viewer::RerunTarget;
 use trident::viewer::sink::RerunSink;
 use trident_control::ControllerGains;

@@ -235,7 +235,7 @@ pub fn render(state: &AppState) -> String {
     ] {
         scalar(&mut out, name, "counter", help, value);
     }
-    if let Some(free) = crate::recorder::free_bytes(state.runs.dir()) {
+    if let Some(free) = crate::recording::free_bytes(state.runs.dir()) {
         scalar(
             &mut out,
             "trident_recorder_free_bytes",

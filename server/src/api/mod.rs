@@ -43,7 +43,7 @@ use tokio::sync::broadcast;
 use trident_control::RobotDescription;
 
 use crate::config::ServerConfig;
-use crate::recorder::{Registry, RunIndex};
+use crate::recording::{Registry, RunIndex};
 use access::{LeaseBook, RateLimiter, Tokens};
 use trident_runtime::{FaultInjector, RuntimeHandle};
 
@@ -107,7 +107,7 @@ pub struct AppState {
     /// HTTPS, when configured.
     pub tls: Option<tls::Tls>,
     /// The recorder's counters and alarm.
-    pub recorder: Arc<crate::recorder::RecorderHealth>,
+    pub recorder: Arc<crate::recording::RecorderHealth>,
 }
 
 /// Shared state.

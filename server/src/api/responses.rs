@@ -11,7 +11,7 @@ use trident_runtime::{FaultKind, Mode, RealtimeReport, Sample, StatsSnapshot};
 use utoipa::ToSchema;
 
 use super::access::{LeaseView, Role};
-use crate::recorder::{RunEntry, RunSummary};
+use crate::recording::{RunEntry, RunHeader, RunSummary};
 use crate::requests::ControllerBody;
 
 fn v2(v: &Vector2<f64>) -> [f64; 2] {
@@ -288,19 +288,9 @@ pub struct Ack {
 /// A run in the list.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct RunListItem {
-    /// The run's id.
-    pub id: String,
-    /// `recording`, `complete`, `failed` or `interrupted`.
-    pub status: String,
-    /// Start [ms since the Unix epoch].
-    pub started_unix_ms: u64,
-    /// End, when closed.
-    pub ended_unix_ms: Option<u64>,
-    /// Why it ended.
-    pub end_reason: Option<String>,
-    /// Why it is not whole (`failed`, `interrupted`).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub failure: Option<String>,
+    /// The run's id, status, start and end, and why it is not whole if it is not.
+    #[serde(flatten)]
+    pub header: RunHeader,
     /// Samples written.
     pub samples: u64,
     /// Samples lost.
@@ -316,12 +306,7 @@ pub struct RunListItem {
 impl From<&RunEntry> for RunListItem {
     fn from(m: &RunEntry) -> Self {
         Self {
-            id: m.id.clone(),
-            status: m.status.clone(),
-            started_unix_ms: m.started_unix_ms,
-            ended_unix_ms: m.ended_unix_ms,
-            end_reason: m.end_reason.clone(),
-            failure: m.failure.clone(),
+            header: m.header.clone(),
             samples: m.samples,
             dropped_samples: m.dropped_samples,
             summary: m.summary.clone(),

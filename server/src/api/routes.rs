@@ -33,7 +33,7 @@ use super::responses::{
 };
 use super::{AppState, SharedState, count, stream};
 use crate::identification::{IdentifyRequest, JobState};
-use crate::recorder::{Manifest, RegisteredTrajectory};
+use crate::recording::{Manifest, RegisteredTrajectory};
 use crate::requests::{ControllerBody, TrajectoryBody, gain_bounds};
 
 /// Every route, with its documentation.
@@ -668,7 +668,7 @@ async fn motion(
 /// configuration allows unrecorded runs: 507 saying how much is free.
 fn room_to_record(state: &SharedState) -> Result<(), ApiError> {
     let needed = state.config.recorder.min_free_bytes;
-    match crate::recorder::free_bytes(state.runs.dir()) {
+    match crate::recording::free_bytes(state.runs.dir()) {
         Some(free) if free < needed && !state.config.recorder.allow_unrecorded => {
             Err(ApiError::new(
                 StatusCode::INSUFFICIENT_STORAGE,
@@ -1131,8 +1131,8 @@ async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, A
     let outline = super::snapshot::outline(&state);
     let path = state
         .runs
-        .samples_path(&manifest.id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.id)))?;
+        .samples_path(&manifest.header.id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.header.id)))?;
     // Reading and encoding a long run takes a while: off the async workers.
     let jobs = state.jobs.clone();
     jobs.run(move || {

@@ -261,18 +261,18 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     .map_err(CliError::bad)?;
     let mut events = handle.subscribe_events();
     let sink = start_sink(args, &handle)?;
-    let registry = std::sync::Arc::new(crate::recorder::Registry::default());
+    let registry = std::sync::Arc::new(crate::recording::Registry::default());
     let recorder = match &args.record {
         None => None,
         Some(dir) => {
-            let index = std::sync::Arc::new(crate::recorder::RunIndex::load(dir));
-            let settings = crate::recorder::RecorderSettings {
+            let index = std::sync::Arc::new(crate::recording::RunIndex::load(dir));
+            let settings = crate::recording::RecorderSettings {
                 flush_interval_s: crate::config::RecorderConfig::default().flush_interval_s,
                 configuration: serde_json::json!({"rt_check": true}),
                 events: None,
                 min_free_bytes: 0,
                 max_runs: 0,
-                mcap: Some(crate::recorder::McapContext {
+                mcap: Some(crate::recording::McapContext {
                     robot: robot.clone(),
                     period_s: handle.config().period_s,
                     outline_m: handle.workspace_outline().to_vec(),
@@ -280,7 +280,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
             };
             Some((
                 index.clone(),
-                crate::recorder::Recorder::spawn(
+                crate::recording::Recorder::spawn(
                     handle.subscribe(),
                     Some(handle.subscribe_events()),
                     settings,

@@ -23,7 +23,7 @@ use crate::api::{self, ApiCounters, AppState, connections};
 use crate::config::ServerConfig;
 use crate::fleet::node::FleetNode;
 use crate::foxglove::{FeedReaders, FoxgloveFeed};
-use crate::recorder::{McapContext, Recorder, RecorderSettings, Registry, RunIndex};
+use crate::recording::{McapContext, Recorder, RecorderSettings, Registry, RunIndex};
 use crate::viewer::RerunTarget;
 use crate::viewer::sink::RerunSink;
 use trident_runtime::{self as runtime, Command, Mode, MonotonicClock, Runtime};

@@ -31,7 +31,7 @@ use crate::api::SharedState;
 use crate::api::routes::{command_error, controller_view, robot_view, runs_page};
 use crate::api::stream::event_json;
 use crate::config::FleetConfig;
-use crate::recorder::Accumulator;
+use crate::recording::Accumulator;
 use crate::run_row::{COLUMNS, RunRow};
 use crate::telemetry::{self, FeedReaders, FleetStats};
 use trident_runtime::{Event, Mode, ReadOutcome, Sample};

@@ -12,7 +12,7 @@ use trident_control::{Mechanism, RobotDescription};
 use super::ViewerError;
 use super::cycles::{CycleBatch, CycleRow, LoopTiming};
 use super::entities::{self, Level};
-use crate::recorder::{Manifest, request_points};
+use crate::recording::{Manifest, request_points};
 use crate::run_row::RunRow;
 use trident_runtime::{FaultKind, Mode};
 
@@ -61,7 +61,7 @@ pub fn run_to_rrd(
     rows: &[RunRow],
 ) -> Result<Vec<u8>, ViewerError> {
     let mechanism = Mechanism::from_description(robot);
-    let (rec, storage) = memory_recording("trident", &manifest.id)?;
+    let (rec, storage) = memory_recording("trident", &manifest.header.id)?;
     entities::log_static_layout(&rec, &mechanism, outline_m).map_err(err)?;
     let mut batch = CycleBatch::new(mechanism, BATCH_CYCLES);
     let mut previous: Option<&RunRow> = None;
@@ -75,7 +75,11 @@ pub fn run_to_rrd(
         }
         if mode_before != Some(c.mode) {
             let text = match (mode_before, row.fault) {
-                (None, _) => format!("run {} starts in mode {}", manifest.id, c.mode.name()),
+                (None, _) => format!(
+                    "run {} starts in mode {}",
+                    manifest.header.id,
+                    c.mode.name()
+                ),
                 (Some(from), FaultKind::None) => {
                     format!("mode {} → {}", from.name(), c.mode.name())
                 }

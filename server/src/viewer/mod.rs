@@ -27,7 +27,7 @@ pub mod sink {
 
     use super::{SinkStats, ViewerError, unavailable};
     use crate::config::RerunConfig;
-    use crate::recorder::Registry;
+    use crate::recording::Registry;
     use trident_runtime::RuntimeHandle;
 
     /// Stands in for the rerun sink in a build without it.

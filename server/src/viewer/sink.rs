@@ -10,8 +10,7 @@
 //! the trajectory in use, so a viewer started late still shows the whole scene.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use rerun::sink::{GrpcSink, LogSink, SinkFlushError};
@@ -22,7 +21,8 @@ use super::cycles::{CycleBatch, CycleRow};
 use super::entities;
 use super::{RerunTarget, SinkStats, ViewerError};
 use crate::config::RerunConfig;
-use crate::recorder::Registry;
+use crate::recording::Registry;
+use crate::worker::{StopFlag, StoppableThread};
 use trident_runtime::{Event, EventKind, ReadOutcome, RingReader, RuntimeHandle, Sample};
 
 /// Shares one gRPC sink between the recording (which sends through it) and the sink thread
@@ -150,9 +150,8 @@ impl Link {
 
 /// The sink thread's handle.
 pub struct RerunSink {
-    stop: Arc<AtomicBool>,
     stats: Arc<SinkStats>,
-    thread: Option<JoinHandle<()>>,
+    thread: StoppableThread,
 }
 
 struct Worker {
@@ -247,7 +246,7 @@ impl Worker {
         mut self,
         mut samples: RingReader<Sample>,
         mut events: RingReader<Event>,
-        stop: &AtomicBool,
+        stop: &StopFlag,
     ) {
         let retry = Duration::from_secs_f64(self.settings.retry_interval_s);
         let interval = Duration::from_secs_f64(self.settings.batch_interval_s);
@@ -259,7 +258,7 @@ impl Worker {
         }
         loop {
             // Read the flag before draining: everything published before it is logged.
-            let last_round = stop.load(Ordering::Acquire);
+            let last_round = stop.is_set();
             if let LinkChange::Up = self.link.watch(&self.rec, retry) {
                 self.send_layout();
             }
@@ -369,7 +368,6 @@ impl RerunSink {
             }
         };
         let stats = Arc::new(SinkStats::default());
-        let stop = Arc::new(AtomicBool::new(false));
         let worker = Worker {
             rec,
             link,
@@ -382,16 +380,11 @@ impl RerunSink {
             pending_path: None,
             settings,
         };
-        let stopping = stop.clone();
-        let thread = std::thread::Builder::new()
-            .name("trident-rerun".into())
-            .spawn(move || worker.run(samples, events, &stopping))
-            .map_err(|e| ViewerError(format!("rerun sink thread: {e}")))?;
-        Ok(Self {
-            stop,
-            stats,
-            thread: Some(thread),
+        let thread = StoppableThread::spawn("trident-rerun", move |stop| {
+            worker.run(samples, events, stop)
         })
+        .map_err(|e| ViewerError(format!("rerun sink thread: {e}")))?;
+        Ok(Self { stats, thread })
     }
 
     /// The sink for a runtime: its mechanism and workspace outline, readers on its sample and
@@ -417,22 +410,10 @@ impl RerunSink {
         self.stats.clone()
     }
 
-    /// Log what is left, close the file or the connection, stop the thread.
-    pub fn finish(mut self) {
-        self.finish_inner();
-    }
-
-    fn finish_inner(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for RerunSink {
-    fn drop(&mut self) {
-        self.finish_inner();
+    /// Log what is left, close the file or the connection, stop the thread (dropping it does
+    /// the same).
+    pub fn finish(self) {
+        self.thread.finish();
     }
 }
 

@@ -1,0 +1,184 @@
+//! The index of recorded runs: read once at start-up (closing runs a crash interrupted), then
+//! kept up to date by the recorder, so listing runs reads no file.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use super::disk::{close_from_disk, release_room};
+use super::manifest::{Manifest, RunHeader, RunSummary, write_manifest};
+use crate::requests::TrajectoryBody;
+
+/// What the index keeps of a run: what a listing shows (a few hundred bytes; the manifest
+/// itself is read from its file when asked for).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunEntry {
+    /// The run's id, status, start and end, and why it is not whole if it is not.
+    pub header: RunHeader,
+    /// Samples written.
+    pub samples: u64,
+    /// Samples lost.
+    pub dropped_samples: u64,
+    /// Metrics, once closed.
+    pub summary: Option<RunSummary>,
+    /// The laws that ran, in gains-version order.
+    pub controllers: Vec<&'static str>,
+    /// The trajectory kinds that ran, in version order.
+    pub trajectories: Vec<&'static str>,
+}
+
+impl From<&Manifest> for RunEntry {
+    fn from(m: &Manifest) -> Self {
+        Self {
+            header: m.header.clone(),
+            samples: m.samples,
+            dropped_samples: m.dropped_samples,
+            summary: m.summary.clone(),
+            controllers: m.gains.values().map(|g| g.kind().name()).collect(),
+            trajectories: m.trajectories.values().map(TrajectoryBody::name).collect(),
+        }
+    }
+}
+
+/// The recorded runs, read once at start-up and then kept up to date by the recorder, so
+/// listing runs reads no file. It holds a [`RunEntry`] per run, and whole manifests only where
+/// the file is not current (the run being recorded, a closing manifest the disk refused).
+#[derive(Debug)]
+pub struct RunIndex {
+    dir: PathBuf,
+    runs: Mutex<BTreeMap<String, RunEntry>>,
+    not_on_disk: Mutex<BTreeMap<String, Manifest>>,
+}
+
+/// Whether `id` can name a run folder (no separators, no dots: never a path elsewhere).
+pub fn valid_run_id(id: &str) -> bool {
+    !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+}
+
+impl RunIndex {
+    /// Read every run's manifest in `dir`; a run that never closed (a crash) is closed as
+    /// `interrupted` with the whole rows that survived.
+    pub fn load(dir: &Path) -> Self {
+        let runs = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| read_manifest(dir, &e.file_name().to_string_lossy()))
+            .map(|m| (m.header.id.clone(), RunEntry::from(&m)))
+            .collect();
+        Self {
+            dir: dir.to_path_buf(),
+            runs: Mutex::new(runs),
+            not_on_disk: Mutex::new(BTreeMap::new()),
+        }
+    }
+
+    /// The runs directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Every run, newest first.
+    pub fn list(&self) -> Vec<RunEntry> {
+        let mut runs: Vec<RunEntry> = self
+            .runs
+            .lock()
+            .map(|r| r.values().cloned().collect())
+            .unwrap_or_default();
+        runs.sort_by(|a, b| {
+            b.header
+                .header
+                .started_unix_ms
+                .cmp(&a.header.header.started_unix_ms)
+                .then(b.header.id.cmp(&a.header.id))
+        });
+        runs
+    }
+
+    /// The id of the run being recorded now, if any.
+    pub fn recording(&self) -> Option<String> {
+        let runs = self.runs.lock().ok()?;
+        runs.values()
+            .filter(|r| r.header.status == "recording")
+            .max_by_key(|r| r.header.started_unix_ms)
+            .map(|r| r.header.id.clone())
+    }
+
+    /// One run's manifest: the current one where its file is not (a run being recorded),
+    /// else its file.
+    pub fn get(&self, id: &str) -> Option<Manifest> {
+        if !valid_run_id(id) || !self.runs.lock().ok()?.contains_key(id) {
+            return None;
+        }
+        if let Some(m) = self.not_on_disk.lock().ok()?.get(id) {
+            return Some(m.clone());
+        }
+        std::fs::read(self.dir.join(id).join("manifest.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Manifest>(&b).ok())
+    }
+
+    /// The path of a known run's `samples.csv`.
+    pub fn samples_path(&self, id: &str) -> Option<PathBuf> {
+        (valid_run_id(id) && self.runs.lock().ok()?.contains_key(id))
+            .then(|| self.dir.join(id).join("samples.csv"))
+    }
+
+    /// Where a known run's `run.mcap` is (it may not exist: recorded without MCAP).
+    pub fn mcap_path(&self, id: &str) -> Option<PathBuf> {
+        self.samples_path(id).map(|p| p.with_file_name("run.mcap"))
+    }
+
+    /// Forget run `id` (its folder was deleted).
+    pub(super) fn remove(&self, id: &str) {
+        if let Ok(mut runs) = self.runs.lock() {
+            runs.remove(id);
+        }
+        if let Ok(mut m) = self.not_on_disk.lock() {
+            m.remove(id);
+        }
+    }
+
+    /// A run being recorded (its file holds the manifest as it started).
+    pub(super) fn put(&self, manifest: &Manifest) {
+        self.put_closed(manifest, false);
+    }
+
+    /// A run's manifest, `on_disk` when its file now says the same.
+    pub(super) fn put_closed(&self, manifest: &Manifest, on_disk: bool) {
+        if let Ok(mut runs) = self.runs.lock() {
+            runs.insert(manifest.header.header.id.clone(), RunEntry::from(manifest));
+        }
+        if let Ok(mut m) = self.not_on_disk.lock() {
+            if on_disk {
+                m.remove(&manifest.header.id);
+            } else {
+                m.insert(manifest.header.header.id.clone(), manifest.clone());
+            }
+        }
+    }
+}
+
+/// A run's manifest from disk. A run left `recording` (the server stopped without closing
+/// it) is closed now as `interrupted`: its CSV cut to the last whole row, the manifest
+/// rewritten with what survived.
+fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
+    if !valid_run_id(id) {
+        return None;
+    }
+    let dir = runs_dir.join(id);
+    let mut manifest: Manifest =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
+    if manifest.header.header.status == "recording" {
+        manifest.header.status = "interrupted".into();
+        manifest.header.failure = Some("the server stopped without closing the run".into());
+        if close_from_disk(&dir, &mut manifest).is_err() {
+            manifest.samples = 0;
+        }
+        release_room(&dir);
+        if let Err(e) = write_manifest(&dir, &manifest) {
+            tracing::error!(target: "trident::recorder", run = %id, error = %e, "cannot close the interrupted run's manifest");
+        }
+    }
+    Some(manifest)
+}

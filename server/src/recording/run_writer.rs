@@ -1,0 +1,515 @@
+//! The writer of runs on the recorder thread: it opens a run when the loop starts running,
+//! writes each cycle (CSV and MCAP), syncs them on time, fails a run that cannot be written
+//! (once, loudly), closes it when the loop stops, and prunes old runs.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::fs::File;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use trident_runtime::{Event, Mode, Sample};
+
+use super::accumulator::Accumulator;
+use super::disk::{close_from_disk, free_bytes, reason, release_room, reserve_room};
+use super::hashing_file::HashingFile;
+use super::health::RecorderHealth;
+use super::manifest::{Manifest, RunHeader, write_manifest};
+use super::mcap_writer::OpenMcap;
+use super::registry::Registry;
+use super::run_index::RunIndex;
+use super::writer::RecorderSettings;
+use crate::run_row::{COLUMNS, RunRow};
+use crate::telemetry;
+
+fn unix_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// A run being written.
+struct OpenRun {
+    dir: PathBuf,
+    manifest: Manifest,
+    csv: csv::Writer<HashingFile>,
+    acc: Accumulator,
+    lost_at_start: u64,
+    last_sync: Instant,
+    /// Samples of this run seen (written or not).
+    seen: u64,
+    /// Why the run stopped being written, once it has.
+    failure: Option<String>,
+    /// Tells the file under the CSV writer to write nothing more.
+    abandoned: Arc<AtomicBool>,
+    /// `run.mcap`, while it is being written.
+    mcap: Option<OpenMcap>,
+}
+
+/// What the recorder is doing with the run under way.
+enum Recording {
+    /// No run.
+    Idle,
+    /// A run being written.
+    Open(Box<OpenRun>),
+    /// A run that could not even start being recorded (no room, or its folder could not be
+    /// made): its samples are counted until it ends.
+    Unrecorded {
+        /// Why.
+        reason: String,
+        /// Samples not recorded.
+        samples: u64,
+    },
+}
+
+/// The run's events up to `row`'s cycle, then the cycle, into its MCAP file; the reason when
+/// that failed (the file is then given up, the CSV goes on).
+fn write_mcap(
+    run: &mut OpenRun,
+    events: &mut VecDeque<Event>,
+    registry: &Registry,
+    row: &RunRow,
+) -> Option<String> {
+    let mut written = Ok(());
+    while events.front().is_some_and(|e| e.seq <= row.seq) {
+        let Some(e) = events.pop_front() else { break };
+        if let Some(m) = &mut run.mcap
+            && e.seq >= run.manifest.first_seq
+            && written.is_ok()
+        {
+            written = m.event(&e, registry);
+        }
+    }
+    if let Some(m) = &mut run.mcap
+        && written.is_ok()
+        && run.failure.is_none()
+    {
+        written = m.cycle(row, registry);
+    }
+    let why = written.err()?.to_string();
+    run.mcap = None;
+    run.manifest.mcap_failure = Some(why.clone());
+    Some(why)
+}
+
+/// How often the recorder thread reads the ring.
+pub(super) const POLL: Duration = Duration::from_millis(20);
+
+/// Events kept while waiting for their cycle's sample.
+const EVENTS_QUEUED: usize = 1024;
+
+/// What the recorder thread does with each sample and event it reads.
+pub(super) struct RunWriter {
+    settings: RecorderSettings,
+    registry: Arc<Registry>,
+    index: Arc<RunIndex>,
+    health: Arc<RecorderHealth>,
+    recording: Recording,
+    /// Closing manifests the disk refused, retried until written.
+    pending: Vec<(PathBuf, Manifest)>,
+    counter: u64,
+    /// The loop's events not yet matched with their cycle's sample.
+    events: VecDeque<Event>,
+}
+
+impl RunWriter {
+    /// Nothing recorded yet; runs go into `index`'s directory.
+    pub(super) fn new(
+        settings: RecorderSettings,
+        registry: Arc<Registry>,
+        index: Arc<RunIndex>,
+        health: Arc<RecorderHealth>,
+    ) -> Self {
+        Self {
+            settings,
+            registry,
+            index,
+            health,
+            recording: Recording::Idle,
+            pending: Vec::new(),
+            counter: 0,
+            events: VecDeque::with_capacity(EVENTS_QUEUED),
+        }
+    }
+
+    fn open_run(&mut self, s: &Sample, lost: u64) -> Result<OpenRun, String> {
+        let started = unix_ms();
+        self.counter += 1;
+        let id = format!("run-{started}-{:03}", self.counter % 1000);
+        let dir = self.index.dir().join(&id);
+        if let Some(free) = free_bytes(self.index.dir())
+            && free < self.settings.min_free_bytes
+        {
+            return Err(format!(
+                "only {free} bytes free in the runs directory (recorder.min_free_bytes is {})",
+                self.settings.min_free_bytes
+            ));
+        }
+        let io = |e: std::io::Error| reason(&e);
+        std::fs::create_dir_all(&dir).map_err(io)?;
+        let made = (|| -> std::io::Result<OpenRun> {
+            reserve_room(&dir)?;
+            let abandoned = Arc::new(AtomicBool::new(false));
+            let file = HashingFile::new(File::create(dir.join("samples.csv"))?, abandoned.clone());
+            let mut csv = csv::WriterBuilder::new()
+                .has_headers(false)
+                .buffer_capacity(1 << 14)
+                .from_writer(file);
+            csv.write_record(COLUMNS)?;
+            let manifest = Manifest {
+                header: RunHeader::recording(id.clone(), started),
+                software_version: env!("CARGO_PKG_VERSION").into(),
+                configuration: self.settings.configuration.clone(),
+                gains: BTreeMap::new(),
+                trajectories: BTreeMap::new(),
+                first_seq: s.seq,
+                last_seq: s.seq,
+                samples: 0,
+                dropped_samples: 0,
+                checksum_fnv1a64: None,
+                summary: None,
+                mcap_failure: None,
+            };
+            write_manifest(&dir, &manifest)?;
+            Ok(OpenRun {
+                dir: dir.clone(),
+                manifest,
+                csv,
+                acc: Accumulator::starting_at(s.time_s),
+                lost_at_start: lost,
+                last_sync: Instant::now(),
+                seen: 0,
+                failure: None,
+                abandoned,
+                mcap: None,
+            })
+        })();
+        made.map_err(|e| {
+            // Nothing of it is worth keeping: no manifest, no rows.
+            let _ = std::fs::remove_dir_all(&dir);
+            io(e)
+        })
+    }
+
+    /// Sample `s` (`lost`: samples the ring overwrote so far): opens, writes or closes a run.
+    pub(super) fn write(&mut self, s: &Sample, lost: u64) {
+        let recording = matches!(s.mode, Mode::Running | Mode::Stopping);
+        if matches!(self.recording, Recording::Idle) {
+            if s.mode != Mode::Running {
+                return;
+            }
+            self.recording = match self.open_run(s, lost) {
+                Ok(mut run) => {
+                    if let Some(context) = &self.settings.mcap {
+                        match OpenMcap::create(&run.dir, &run.manifest, context, s) {
+                            Ok(m) => run.mcap = Some(m),
+                            Err(e) => {
+                                let why = e.to_string();
+                                run.manifest.mcap_failure = Some(why.clone());
+                                self.mcap_failed(&run.manifest.header.id, &why);
+                            }
+                        }
+                    }
+                    self.index.put(&run.manifest);
+                    self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": run.manifest.header.id, "seq": s.seq, "t": s.time_s}));
+                    Recording::Open(Box::new(run))
+                }
+                Err(why) => {
+                    let message = format!("a run is not being recorded: {why}");
+                    tracing::error!(target: "trident::recorder", "{message}");
+                    RecorderHealth::count(&self.health.runs_failed, 1);
+                    RecorderHealth::count(&self.health.write_errors, 1);
+                    self.health.raise(message.clone());
+                    self.announce(serde_json::json!({"type": "event", "event": "run-unrecorded", "level": "error", "reason": why, "seq": s.seq}));
+                    self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
+                    Recording::Unrecorded {
+                        reason: why,
+                        samples: 0,
+                    }
+                }
+            };
+        }
+        match &mut self.recording {
+            Recording::Idle => {}
+            Recording::Unrecorded { samples, reason } => {
+                *samples += 1;
+                RecorderHealth::count(&self.health.samples_not_recorded, 1);
+                if !recording {
+                    let (samples, reason) = (*samples, reason.clone());
+                    tracing::error!(target: "trident::recorder", samples, %reason, "the run ended unrecorded");
+                    self.recording = Recording::Idle;
+                }
+            }
+            Recording::Open(run) => {
+                run.seen += 1;
+                let row = RunRow::from_sample(s);
+                let cpu_before = telemetry::thread_cpu_ns();
+                let failed = write_mcap(run, &mut self.events, &self.registry, &row);
+                if run.mcap.is_some() {
+                    RecorderHealth::count(&self.health.mcap_cycles, 1);
+                    RecorderHealth::count(
+                        &self.health.mcap_write_ns,
+                        telemetry::thread_cpu_ns().saturating_sub(cpu_before),
+                    );
+                }
+                if let Some(why) = failed {
+                    let id = run.manifest.header.id.clone();
+                    self.mcap_failed(&id, &why);
+                }
+                let Recording::Open(run) = &mut self.recording else {
+                    return;
+                };
+                if run.failure.is_none() {
+                    if let Err(e) = run.csv.serialize(row) {
+                        let e = match e.into_kind() {
+                            csv::ErrorKind::Io(e) => e,
+                            other => std::io::Error::other(format!("{other:?}")),
+                        };
+                        self.fail(&e);
+                    } else if let Recording::Open(run) = &mut self.recording {
+                        run.acc.add(s);
+                        run.manifest.samples += 1;
+                        run.manifest.last_seq = s.seq;
+                    }
+                } else {
+                    RecorderHealth::count(&self.health.samples_not_recorded, 1);
+                }
+                let Recording::Open(run) = &mut self.recording else {
+                    return;
+                };
+                // Lost in the ring, and (after a failure) not written.
+                run.manifest.dropped_samples =
+                    (lost - run.lost_at_start) + (run.seen - run.manifest.samples);
+                if let Ok(g) = self.registry.gains.lock()
+                    && let Some(gains) = g.get(&s.gains_version)
+                {
+                    run.manifest.gains.entry(s.gains_version).or_insert(*gains);
+                }
+                if s.trajectory_version > 0
+                    && let Ok(t) = self.registry.trajectories.lock()
+                    && let Some(registered) = t.get(&s.trajectory_version)
+                {
+                    run.manifest
+                        .trajectories
+                        .entry(s.trajectory_version)
+                        .or_insert_with(|| registered.request.clone());
+                }
+                if !recording {
+                    let reason = if s.fault == trident_runtime::FaultKind::None {
+                        s.mode.name().to_string()
+                    } else {
+                        format!("{}: {}", s.mode.name(), s.fault.name())
+                    };
+                    self.close(&reason);
+                }
+            }
+        }
+    }
+
+    /// A run's MCAP file was given up (`why`): counted, an alarm, an event, a log line. The
+    /// CSV goes on.
+    fn mcap_failed(&mut self, id: &str, why: &str) {
+        RecorderHealth::count(&self.health.write_errors, 1);
+        let message = format!("run {id}: its MCAP file was given up ({why}); the CSV goes on");
+        tracing::error!(target: "trident::recorder", run = %id, "{message}");
+        self.health.raise(message.clone());
+        self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
+    }
+
+    /// An event of the loop, kept until its cycle's sample is written.
+    pub(super) fn queue_event(&mut self, e: &Event) {
+        if self.events.len() == EVENTS_QUEUED {
+            self.events.pop_front();
+        }
+        self.events.push_back(*e);
+    }
+
+    /// Events of cycles already written (or never part of a run) are let go.
+    pub(super) fn forget_events_up_to(&mut self, seq: u64) {
+        while self.events.front().is_some_and(|e| e.seq <= seq) {
+            self.events.pop_front();
+        }
+    }
+
+    /// The open run cannot be written: stop writing it (once), and say so once.
+    fn fail(&mut self, e: &std::io::Error) {
+        let Recording::Open(run) = &mut self.recording else {
+            return;
+        };
+        RecorderHealth::count(&self.health.write_errors, 1);
+        if run.failure.is_some() {
+            return;
+        }
+        let why = reason(e);
+        run.abandoned.store(true, Ordering::Relaxed);
+        run.failure = Some(why.clone());
+        run.manifest.header.failure = Some(why.clone());
+        // The run failed as a whole: its MCAP file stops where it is too (its whole chunks
+        // read), under the run's one alarm.
+        if run.mcap.take().is_some() {
+            run.manifest.mcap_failure = Some(why.clone());
+        }
+        self.index.put(&run.manifest);
+        // The samples from here on are not written.
+        let unwritten = run.seen - run.manifest.samples;
+        RecorderHealth::count(&self.health.samples_not_recorded, unwritten);
+        RecorderHealth::count(&self.health.runs_failed, 1);
+        let id = run.manifest.header.id.clone();
+        let message = format!("run {id} is no longer being recorded: {why}");
+        tracing::error!(target: "trident::recorder", run = %id, error = %e, "{message}");
+        self.health.raise(message.clone());
+        self.announce(serde_json::json!({"type": "event", "event": "run-failed", "level": "error", "id": id, "reason": why}));
+        self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
+    }
+
+    /// Flush and sync the open run when due (`force`: now), and retry refused manifests.
+    pub(super) fn sync_if_due(&mut self, force: bool) {
+        let interval = Duration::from_secs_f64(self.settings.flush_interval_s);
+        self.retry_pending();
+        let Recording::Open(run) = &mut self.recording else {
+            return;
+        };
+        // Due when the next round would be late: what reaches the disk is then never older
+        // than the interval (a sync takes the rows read in its own round).
+        if run.failure.is_some() || !(force || run.last_sync.elapsed() + POLL >= interval) {
+            return;
+        }
+        let synced = run
+            .csv
+            .flush()
+            .and_then(|()| run.csv.get_ref().file()?.sync_data());
+        match synced {
+            Ok(()) => {
+                run.last_sync = Instant::now();
+                // What is on disk now is what the listing says.
+                self.index.put(&run.manifest);
+            }
+            Err(e) => return self.fail(&e),
+        }
+        let cpu_before = telemetry::thread_cpu_ns();
+        let synced = run.mcap.as_mut().map(OpenMcap::sync);
+        RecorderHealth::count(
+            &self.health.mcap_write_ns,
+            telemetry::thread_cpu_ns().saturating_sub(cpu_before),
+        );
+        if let Some(Err(e)) = synced {
+            let why = e.to_string();
+            run.mcap = None;
+            run.manifest.mcap_failure = Some(why.clone());
+            let id = run.manifest.header.id.clone();
+            self.mcap_failed(&id, &why);
+        }
+    }
+
+    /// Close the open run, ended for `reason`.
+    pub(super) fn close(&mut self, reason: &str) {
+        let Recording::Open(run) = std::mem::replace(&mut self.recording, Recording::Idle) else {
+            return;
+        };
+        let mut run = *run;
+        if run.failure.is_none() {
+            let synced = run
+                .csv
+                .flush()
+                .and_then(|()| run.csv.get_ref().file()?.sync_all());
+            if let Err(e) = synced {
+                self.recording = Recording::Open(Box::new(run));
+                self.fail(&e);
+                let Recording::Open(back) = std::mem::replace(&mut self.recording, Recording::Idle)
+                else {
+                    return;
+                };
+                run = *back;
+            }
+        }
+        run.manifest.header.ended_unix_ms = Some(unix_ms());
+        run.manifest.header.end_reason = Some(reason.to_string());
+        match run.failure.clone() {
+            None => {
+                run.manifest.header.status = "complete".into();
+                run.manifest.checksum_fnv1a64 = Some(run.csv.get_ref().hash().hex());
+                run.manifest.summary = Some(run.acc.summary());
+            }
+            Some(why) => {
+                run.abandoned.store(true, Ordering::Relaxed);
+                run.manifest.header.status = "failed".into();
+                run.manifest.header.failure = Some(why);
+                // The file is the truth: its whole rows, their checksum and summary.
+                if let Err(e) = close_from_disk(&run.dir, &mut run.manifest) {
+                    RecorderHealth::count(&self.health.write_errors, 1);
+                    tracing::error!(target: "trident::recorder", run = %run.manifest.header.id, error = %e, "cannot read the failed run back");
+                }
+                run.manifest.dropped_samples = run.seen.saturating_sub(run.manifest.samples);
+                tracing::error!(target: "trident::recorder", run = %run.manifest.header.id, samples = run.manifest.samples, dropped = run.manifest.dropped_samples, "the run ended with part of it unrecorded");
+            }
+        }
+        if let Some(m) = run.mcap.take()
+            && let Err(e) = m.finish(&run.manifest)
+        {
+            let why = e.to_string();
+            run.manifest.mcap_failure = Some(why.clone());
+            let id = run.manifest.header.id.clone();
+            self.mcap_failed(&id, &why);
+        }
+        release_room(&run.dir);
+        let written = write_manifest(&run.dir, &run.manifest);
+        if let Err(e) = &written {
+            RecorderHealth::count(&self.health.write_errors, 1);
+            tracing::error!(target: "trident::recorder", run = %run.manifest.header.id, error = %e, "cannot write the closing manifest; retrying");
+            self.pending.push((run.dir.clone(), run.manifest.clone()));
+        }
+        self.index.put_closed(&run.manifest, written.is_ok());
+        if run.manifest.header.status == "complete" {
+            self.health.clear();
+        }
+        self.announce(serde_json::json!({
+            "type": "event",
+            "event": "run-ended",
+            "id": run.manifest.header.id,
+            "status": run.manifest.header.status,
+            "reason": reason,
+            "samples": run.manifest.samples,
+            "dropped_samples": run.manifest.dropped_samples,
+            "summary": run.manifest.summary,
+        }));
+        self.prune();
+    }
+
+    /// Write the closing manifests the disk refused before, if it takes them now.
+    pub(super) fn retry_pending(&mut self) {
+        let index = &self.index;
+        self.pending.retain(|(dir, manifest)| {
+            let failed = write_manifest(dir, manifest).is_err();
+            if !failed {
+                index.put_closed(manifest, true);
+            }
+            failed
+        });
+    }
+
+    /// Keep at most `max_runs` closed runs: delete the oldest.
+    fn prune(&mut self) {
+        let keep = self.settings.max_runs;
+        if keep == 0 {
+            return;
+        }
+        let runs = self.index.list();
+        for old in runs
+            .iter()
+            .filter(|m| m.header.status != "recording")
+            .skip(keep)
+        {
+            if std::fs::remove_dir_all(self.index.dir().join(&old.header.id)).is_ok() {
+                self.index.remove(&old.header.id);
+                RecorderHealth::count(&self.health.runs_pruned, 1);
+            }
+        }
+    }
+
+    fn announce(&self, event: serde_json::Value) {
+        if let Some(tx) = &self.settings.events {
+            let _ = tx.send(event.to_string());
+        }
+    }
+}
