@@ -15,8 +15,10 @@
 //!   commands that the API and the fleet translate.
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
 //! - [`http`]: what the API and the fleet page share (tokens, the error shape, embedded files).
-//! - [`recorder`]: every run recorded every cycle, crash-tolerant; the run index and the
-//!   registry of gains and trajectories by version.
+//! - [`recording`]: every run recorded every cycle, crash-tolerant; the run index and the
+//!   registry of gains and trajectories by version (one file per concept).
+//! - [`worker`]: a named thread with a stop flag, stopped and joined once (the recorder, the
+//!   rerun sink and the Foxglove feed run on one).
 //! - [`run_row`]: the one schema of a run's CSV ([`run_row::RunRow`]).
 //! - [`requests`]: the API's request bodies (also the manifest's record of what ran), parsed
 //!   into the core's types.
@@ -54,7 +56,7 @@ pub mod foxglove;
 pub mod http;
 pub mod identification;
 pub mod logging;
-pub mod recorder;
+pub mod recording;
 pub mod render;
 pub mod requests;
 pub mod run_row;
@@ -62,6 +64,7 @@ pub mod station;
 pub mod telemetry;
 pub mod tuning;
 pub mod viewer;
+pub mod worker;
 
 #[cfg(test)]
 mod layering;

@@ -30,7 +30,7 @@ use super::wire::{
 use super::FleetStats;
 use crate::config::FleetConfig;
 use crate::http::auth::Tokens;
-use crate::recorder::Accumulator;
+use crate::recording::Accumulator;
 use crate::run_row::{COLUMNS, RunRow};
 use crate::station::Station;
 use crate::station::views::{command_failure, controller_view, event_json, robot_view, runs_page};

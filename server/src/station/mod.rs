@@ -53,7 +53,7 @@ use crate::config::ServerConfig;
 use crate::fleet::FleetStats;
 use crate::fleet::node::{FleetAccess, FleetNode};
 use crate::foxglove::{FoxgloveFeed, FoxgloveStats};
-use crate::recorder::{McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, RunIndex};
+use crate::recording::{McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, RunIndex};
 use crate::telemetry::FeedReaders;
 use crate::viewer::sink::RerunSink;
 use crate::viewer::{RerunTarget, SinkStats};

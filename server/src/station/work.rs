@@ -33,7 +33,7 @@ impl Station {
     /// unless the configuration allows unrecorded runs.
     pub fn room_to_record(&self) -> Result<(), StartRefusal> {
         let needed = self.config.recorder.min_free_bytes;
-        match crate::recorder::free_bytes(self.runs.dir()) {
+        match crate::recording::free_bytes(self.runs.dir()) {
             Some(free) if free < needed && !self.config.recorder.allow_unrecorded => {
                 Err(StartRefusal::NoRoomToRecord(format!(
                     "the runs directory has {free} bytes free; recording a run needs {needed} (recorder.min_free_bytes): free some space, or set recorder.allow_unrecorded to run without a recording"

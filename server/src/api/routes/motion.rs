@@ -105,7 +105,7 @@ pub(super) async fn motion(
 /// configuration allows unrecorded runs: 507 saying how much is free.
 pub(super) fn room_to_record(state: &SharedState) -> Result<(), ApiError> {
     let needed = state.config.recorder.min_free_bytes;
-    match crate::recorder::free_bytes(state.runs.dir()) {
+    match crate::recording::free_bytes(state.runs.dir()) {
         Some(free) if free < needed && !state.config.recorder.allow_unrecorded => {
             Err(ApiError::new(
                 StatusCode::INSUFFICIENT_STORAGE,

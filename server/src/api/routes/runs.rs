@@ -18,7 +18,7 @@ use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BusyErrors};
 use crate::api::extract::Caller;
 use crate::api::responses::RunsResponse;
-use crate::recorder::Manifest;
+use crate::recording::Manifest;
 
 /// `?offset=&limit=` of `/api/runs`.
 #[derive(Debug, Deserialize, IntoParams)]

@@ -13,7 +13,7 @@ use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BodyErrors, BusyErrors, LeaseErrors};
 use crate::api::extract::{Caller, JsonBody};
 use crate::api::responses::TrajectoryResponse;
-use crate::recorder::RegisteredTrajectory;
+use crate::recording::RegisteredTrajectory;
 use crate::requests::TrajectoryBody;
 
 /// `?dry_run=true`.

@@ -13,7 +13,7 @@ use crate::api::responses::{
     ControllerKindInfo, ControllerResponse, DriveView, GainBound, RobotResponse, RunsResponse,
 };
 use crate::config::ServerConfig;
-use crate::recorder::{Registry, RunIndex};
+use crate::recording::{Registry, RunIndex};
 use crate::requests::{ControllerBody, gain_bounds};
 
 /// A view that could not be built: a lock poisoned by a panic, or a value that would not
