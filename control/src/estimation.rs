@@ -162,11 +162,7 @@ mod tests {
         )
         .unwrap();
         plant.set_velocity(Vector2::new(0.2, -0.1));
-        let mut est = Estimator::new(
-            Mechanism::from_description(&robot),
-            0.002,
-            EstimatorConfig::default(),
-        );
+        let mut est = Estimator::new(robot.mechanism(), 0.002, EstimatorConfig::default());
         let mut out = Estimate::default();
         est.update(&plant.read().unwrap(), &mut out).unwrap();
         assert!((out.position_m - plant.position_m()).norm() < 1e-12);
@@ -188,10 +184,7 @@ mod tests {
             velocity: VelocitySource::Differences,
             cutoff_hz: None,
         };
-        (
-            plant,
-            Estimator::new(Mechanism::from_description(&robot), 0.001, cfg),
-        )
+        (plant, Estimator::new(robot.mechanism(), 0.001, cfg))
     }
 
     /// Regression: after missed deadlines a reading arrives several periods late; differencing

@@ -10,8 +10,6 @@ use std::f64::consts::{PI, TAU};
 
 use nalgebra::{Matrix2, Matrix3x2, Vector2, Vector3};
 
-use crate::robot::RobotDescription;
-
 /// Unit vector u(θ) = (cos θ, sin θ).
 pub fn unit(theta: f64) -> Vector2<f64> {
     let (s, c) = theta.sin_cos();
@@ -147,17 +145,6 @@ pub struct Mechanism {
 }
 
 impl Mechanism {
-    /// The geometry of a description.
-    pub fn from_description(d: &RobotDescription) -> Self {
-        let chain = |i: usize| d.chain[i];
-        Self {
-            base_m: [0, 1, 2].map(|i| Vector2::from(chain(i).base_m)),
-            active_link_m: [0, 1, 2].map(|i| chain(i).active_link_m),
-            passive_link_m: [0, 1, 2].map(|i| chain(i).passive_link_m),
-            working_mode: [0, 1, 2].map(|i| f64::from(chain(i).working_mode)),
-        }
-    }
-
     /// Whether all passive links have the same length (then forward kinematics is closed form).
     pub fn equal_passive_links(&self) -> bool {
         let l = self.passive_link_m;
@@ -433,9 +420,10 @@ pub fn unwrap_near(angle: f64, reference: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::rng::SplitMix64;
+    use crate::robot::RobotDescription;
 
     fn mechanism() -> Mechanism {
-        Mechanism::from_description(&RobotDescription::default_robot())
+        RobotDescription::default_robot().mechanism()
     }
 
     fn random_reachable(m: &Mechanism, rng: &mut SplitMix64) -> Vector2<f64> {

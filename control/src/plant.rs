@@ -357,7 +357,7 @@ impl Plant {
                 format!("must be finite and positive, got {period_s}"),
             ));
         }
-        let mechanism = Mechanism::from_description(robot);
+        let mechanism = robot.mechanism();
         let mut physical = robot.inertial_parameters();
         physical.reflected_rotor_inertia_kg_m2 *= config.inertia.rotor_inertia_scale;
         physical.active_link_mass_kg *= config.inertia.active_link_scale;

@@ -258,7 +258,7 @@ impl RobotDescription {
                 "must be below sqrt(1.5) = 1.2247",
             ));
         }
-        let mechanism = Mechanism::from_description(self);
+        let mechanism = self.mechanism();
         if mechanism.find_workspace_point().is_none() {
             return Err(invalid(
                 "chain",
@@ -284,6 +284,17 @@ impl RobotDescription {
             ));
         }
         Ok(())
+    }
+
+    /// The geometry of the `[[chain]]` tables.
+    pub fn mechanism(&self) -> Mechanism {
+        let chain = |i: usize| self.chain[i];
+        Mechanism {
+            base_m: [0, 1, 2].map(|i| Vector2::from(chain(i).base_m)),
+            active_link_m: [0, 1, 2].map(|i| chain(i).active_link_m),
+            passive_link_m: [0, 1, 2].map(|i| chain(i).passive_link_m),
+            working_mode: [0, 1, 2].map(|i| f64::from(chain(i).working_mode)),
+        }
     }
 
     /// The singularity margins of `[limits]`.
@@ -336,7 +347,7 @@ pub struct RobotModel {
 impl RobotModel {
     /// Build the model from a validated description.
     pub fn new(description: &RobotDescription) -> Self {
-        let mechanism = Mechanism::from_description(description);
+        let mechanism = description.mechanism();
         let physical = description.inertial_parameters();
         let chains = mechanism
             .active_link_m

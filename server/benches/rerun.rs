@@ -30,7 +30,7 @@ impl LogSink for Discard {
 /// Cycles along the paper's circle, as the loop would publish them.
 fn rows(n: usize) -> Vec<CycleRow> {
     let robot = RobotDescription::default_robot();
-    let mechanism = Mechanism::from_description(&robot);
+    let mechanism = robot.mechanism();
     (0..n)
         .map(|k| {
             let t = k as f64 * 0.002;
@@ -58,7 +58,7 @@ fn rows(n: usize) -> Vec<CycleRow> {
 }
 
 fn bench(c: &mut Criterion) {
-    let mechanism = Mechanism::from_description(&RobotDescription::default_robot());
+    let mechanism = RobotDescription::default_robot().mechanism();
     let mut group = c.benchmark_group("rerun");
     let batch_rows = rows(500);
     let rec = RecordingStreamBuilder::new("trident-bench")

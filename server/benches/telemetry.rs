@@ -47,7 +47,7 @@ fn rows(n: usize, mechanism: &Mechanism) -> Vec<RunRow> {
 }
 
 fn telemetry(c: &mut Criterion) {
-    let mechanism = Mechanism::from_description(&RobotDescription::default_robot());
+    let mechanism = RobotDescription::default_robot().mechanism();
     let rows = rows(1000, &mechanism);
     let scene = SceneBuilder::new(mechanism);
     let mut buf = Vec::with_capacity(2048);

@@ -299,7 +299,7 @@ impl OpenMcap {
         let path = dir.join("run.mcap");
         let handle = File::create(&path)?;
         let sync = handle.try_clone()?;
-        let mechanism = Mechanism::from_description(&context.robot);
+        let mechanism = context.robot.mechanism();
         let mut file = mcap_run::McapFile::new(
             BufWriter::with_capacity(1 << 16, handle),
             mechanism,

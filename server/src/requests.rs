@@ -10,7 +10,7 @@ use trident_control::trajectory::{
     CirclePath, CircleStart, Direction, LinePath, MotionLimits, Trajectory, WaypointPath,
 };
 use trident_control::{ControllerGains, ControllerKind};
-use utoipa::ToSchema;
+use utoipa::{PartialSchema, ToSchema};
 
 /// The longest path a request may ask for [s]: validation and the preview sample the whole
 /// path, so an unbounded one would be unbounded work.
@@ -55,41 +55,59 @@ impl RequestError {
     }
 }
 
-/// One number for both axes, or one per axis.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
-#[serde(untagged)]
-pub enum Per2 {
-    /// Both.
-    Both(f64),
-    /// x, y.
-    Each([f64; 2]),
+/// One number for every axis, or one per axis: `N` numbers (see [`Per2`], [`Per3`]). The
+/// OpenAPI schema is `Per2`/`Per3`: a number, or an array of exactly `N` numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(
+    untagged,
+    bound(
+        serialize = "[f64; N]: Serialize",
+        deserialize = "[f64; N]: Deserialize<'de>"
+    )
+)]
+pub enum PerAxis<const N: usize> {
+    /// The same for every axis.
+    All(f64),
+    /// One per axis, in order.
+    Each([f64; N]),
 }
 
-impl Per2 {
-    fn values(self) -> [f64; 2] {
+/// One number for both task-space axes, or one each (x, y).
+pub type Per2 = PerAxis<2>;
+
+/// One number for all three actuators, or one each (actuators 1, 2, 3).
+pub type Per3 = PerAxis<3>;
+
+impl<const N: usize> PerAxis<N> {
+    fn values(self) -> [f64; N] {
         match self {
-            Per2::Both(v) => [v; 2],
-            Per2::Each(v) => v,
+            PerAxis::All(v) => [v; N],
+            PerAxis::Each(v) => v,
         }
     }
 }
 
-/// One number for all three actuators, or one each.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
-#[serde(untagged)]
-pub enum Per3 {
-    /// All.
-    All(f64),
-    /// Actuators 1, 2, 3.
-    Each([f64; 3]),
+impl<const N: usize> PartialSchema for PerAxis<N> {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ArrayBuilder, OneOfBuilder};
+        OneOfBuilder::new()
+            .description(Some(format!(
+                "One number for all {N} axes, or an array of {N}, one per axis."
+            )))
+            .item(f64::schema())
+            .item(
+                ArrayBuilder::new()
+                    .items(f64::schema())
+                    .min_items(Some(N))
+                    .max_items(Some(N)),
+            )
+            .into()
+    }
 }
 
-impl Per3 {
-    fn values(self) -> [f64; 3] {
-        match self {
-            Per3::All(v) => [v; 3],
-            Per3::Each(v) => v,
-        }
+impl<const N: usize> ToSchema for PerAxis<N> {
+    fn name() -> std::borrow::Cow<'static, str> {
+        format!("Per{N}").into()
     }
 }
 
@@ -241,25 +259,25 @@ impl ControllerBody {
 
     /// The request form of `gains` (per-axis arrays).
     pub fn from_gains(gains: &ControllerGains) -> Self {
-        let p2 = |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 2]| Per2::Each([f(&a[0]), f(&a[1])]);
-        let p3 =
-            |f: fn(&NpdAxis) -> f64, a: &[NpdAxis; 3]| Per3::Each([f(&a[0]), f(&a[1]), f(&a[2])]);
+        fn each<const N: usize>(f: fn(&NpdAxis) -> f64, a: &[NpdAxis; N]) -> PerAxis<N> {
+            PerAxis::Each(a.each_ref().map(f))
+        }
         match gains {
             ControllerGains::Nct(a) => ControllerBody::Nct(NctGainsBody {
-                kp: p2(|x| x.kp, a),
-                kd: p2(|x| x.kd, a),
-                d1: p2(|x| x.d1, a),
-                d2: p2(|x| x.d2, a),
-                a1: p2(|x| x.a1, a),
-                a2: p2(|x| x.a2, a),
+                kp: each(|x| x.kp, a),
+                kd: each(|x| x.kd, a),
+                d1: each(|x| x.d1, a),
+                d2: each(|x| x.d2, a),
+                a1: each(|x| x.a1, a),
+                a2: each(|x| x.a2, a),
             }),
             ControllerGains::Npd(a) => ControllerBody::Npd(NpdGainsBody {
-                kp: p3(|x| x.kp, a),
-                kd: p3(|x| x.kd, a),
-                d1: p3(|x| x.d1, a),
-                d2: p3(|x| x.d2, a),
-                a1: p3(|x| x.a1, a),
-                a2: p3(|x| x.a2, a),
+                kp: each(|x| x.kp, a),
+                kd: each(|x| x.kd, a),
+                d1: each(|x| x.d1, a),
+                d2: each(|x| x.d2, a),
+                a1: each(|x| x.a1, a),
+                a2: each(|x| x.a2, a),
             }),
             ControllerGains::Ct(g) => ControllerBody::Ct(CtGainsBody {
                 klp: Per2::Each(g.klp),

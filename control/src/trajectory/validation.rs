@@ -148,10 +148,7 @@ mod tests {
 
     fn setup() -> (Mechanism, PathLimits) {
         let d = RobotDescription::default_robot();
-        (
-            Mechanism::from_description(&d),
-            PathLimits::with_margins(d.margins()),
-        )
+        (d.mechanism(), PathLimits::with_margins(d.margins()))
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! The bus: ethercrab's main device on a raw socket with its TX/RX thread, the bring-up of three
 //! CiA 402 drives to OP (identity, modes, PDO mapping by SDO in PRE-OP, scalings, watchdog,
-//! distributed clocks), the per-cycle exchange, and `scan`.
+//! distributed clocks) and the per-cycle exchange; [`scan`](crate::scan) looks at a bus through
+//! the same main device.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -8,8 +9,7 @@ use std::time::Duration;
 use ethercrab::std::ethercat_now;
 use ethercrab::subdevice_group::{DcConfiguration, HasDc, NoDc, Op, PreOp};
 use ethercrab::{
-    DcSync, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup,
-    SubDeviceState, Timeouts,
+    DcSync, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup, Timeouts,
 };
 use serde::Serialize;
 
@@ -19,7 +19,7 @@ use crate::scaling::AxisScaling;
 use crate::txrx::{TxRx, TxRxCounters};
 use trident_runtime::RealtimeConfig;
 
-/// Slaves a bus may have (Trident drives exactly its three; the room is for `scan`).
+/// Slaves a bus may have (Trident drives exactly its three; the room is for [`scan`](crate::scan)).
 pub const MAX_SUBDEVICES: usize = 16;
 /// Bytes of process data image.
 pub const MAX_PDI: usize = 512;
@@ -27,7 +27,8 @@ const MAX_FRAMES: usize = 16;
 const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
 
 type Storage = PduStorage<MAX_FRAMES, MAX_PDU_DATA>;
-type Group<S, DC> = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, S, DC>;
+pub(crate) type Group<S, DC> =
+    SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, S, DC>;
 
 /// Why the bus could not be used: the operator's explanation.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -53,7 +54,7 @@ pub enum BusError {
     Refused(String),
 }
 
-fn bus_err(what: impl Into<String>) -> impl FnOnce(ethercrab::error::Error) -> BusError {
+pub(crate) fn bus_err(what: impl Into<String>) -> impl FnOnce(ethercrab::error::Error) -> BusError {
     let what = what.into();
     move |e| BusError::Bus {
         what,
@@ -236,7 +237,7 @@ pub struct Exchange {
 /// How the main device waits and retries: cyclic (`retries` 0, the configured frame timeout)
 /// or a one-off look at the bus (`scan`: retried, and patient on a loaded machine).
 #[derive(Debug, Clone, Copy)]
-enum Use {
+pub(crate) enum Use {
     Cyclic,
     Scan,
 }
@@ -296,7 +297,7 @@ fn open(
     Ok((maindevice, txrx))
 }
 
-async fn read_identity<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+pub(crate) async fn read_identity<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     sd: &ethercrab::SubDeviceRef<'_, S>,
     position: usize,
 ) -> Result<(Identity, u32), BusError> {
@@ -357,7 +358,7 @@ async fn write_mapping<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 }
 
 /// Read `index:sub` as u32, `None` when the drive does not have it.
-async fn optional_u32<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
+pub(crate) async fn optional_u32<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     sd: &ethercrab::SubDeviceRef<'_, S>,
     index: u16,
     sub: u8,
@@ -449,7 +450,7 @@ impl Bus {
     }
 
     /// The main device on `config.interface` with its TX/RX thread, nothing discovered yet.
-    fn open(
+    pub(crate) fn open(
         config: &DriveConfig,
         what: Use,
         realtime: Option<RealtimeConfig>,
@@ -727,7 +728,7 @@ impl Bus {
         self.close();
     }
 
-    fn close(&mut self) {
+    pub(crate) fn close(&mut self) {
         if let Some(md) = self.maindevice.take()
             && let Ok(md) = Arc::try_unwrap(md)
         {
@@ -746,129 +747,6 @@ impl Drop for Bus {
     fn drop(&mut self) {
         self.close();
     }
-}
-
-/// One slave as `trident drive scan` shows it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SlaveReport {
-    /// Bus position.
-    pub position: usize,
-    /// Configured station address.
-    pub address: u16,
-    /// Name from the SII.
-    pub name: String,
-    /// 0x1018, where the slave has CoE.
-    pub identity: Option<Identity>,
-    /// 0x1000.
-    pub device_type: Option<u32>,
-    /// 0x6502.
-    pub supported_modes: Option<u32>,
-    /// Whether 0x6502 offers cyclic synchronous torque.
-    pub cst: bool,
-    /// AL state (`PRE-OP` after a scan).
-    pub state: String,
-    /// Distributed clocks.
-    pub distributed_clocks: bool,
-    /// RxPDOs assigned (0x1C12) with their entries.
-    pub rx_pdos: Vec<PdoReport>,
-    /// TxPDOs assigned (0x1C13) with their entries.
-    pub tx_pdos: Vec<PdoReport>,
-}
-
-/// One assigned PDO.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct PdoReport {
-    /// The mapping object (0x16xx, 0x1Axx).
-    pub index: u16,
-    /// What it maps, in order.
-    pub entries: Vec<PdoEntry>,
-}
-
-/// One mapped object.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct PdoEntry {
-    /// Object index.
-    pub index: u16,
-    /// Sub-index.
-    pub sub_index: u8,
-    /// Length [bits].
-    pub bits: u8,
-}
-
-async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
-    sd: &ethercrab::SubDeviceRef<'_, S>,
-    assign: u16,
-) -> Vec<PdoReport> {
-    let mut pdos = Vec::new();
-    let Ok(n) = sd.sdo_read::<u8>(assign, 0).await else {
-        return pdos;
-    };
-    for slot in 1..=n {
-        let Ok(pdo) = sd.sdo_read::<u16>(assign, slot).await else {
-            continue;
-        };
-        let mut entries = Vec::new();
-        if let Ok(m) = sd.sdo_read::<u8>(pdo, 0).await {
-            for sub in 1..=m {
-                if let Ok(e) = sd.sdo_read::<u32>(pdo, sub).await {
-                    entries.push(PdoEntry {
-                        index: (e >> 16) as u16,
-                        sub_index: (e >> 8) as u8,
-                        bits: e as u8,
-                    });
-                }
-            }
-        }
-        pdos.push(PdoReport {
-            index: pdo,
-            entries,
-        });
-    }
-    pdos
-}
-
-/// Discover the slaves on `config.interface` and read what `trident drive scan` shows; the bus
-/// is left in INIT.
-pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
-    let (mut bus, md, interface) = Bus::open(config, Use::Scan, None)?;
-    let reports = futures_lite::future::block_on(async {
-        let group: Group<PreOp, NoDc> = md
-            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
-            .await
-            .map_err(bus_err(format!(
-                "discovering the EtherCAT bus on {interface}"
-            )))?;
-        let mut reports = Vec::new();
-        for (position, sd) in group.iter(&md).enumerate() {
-            let identity = read_identity(&sd, position).await.ok();
-            let state = sd
-                .status()
-                .await
-                .map(|(s, _)| s)
-                .unwrap_or(SubDeviceState::None);
-            let supported_modes = optional_u32(&sd, 0x6502, 0).await;
-            reports.push(SlaveReport {
-                position,
-                address: sd.configured_address(),
-                name: sd.name().to_string(),
-                identity: identity.map(|(i, _)| i),
-                device_type: identity.map(|(_, t)| t),
-                supported_modes,
-                cst: supported_modes.is_some_and(|m| m & (1 << 9) != 0),
-                state: state.to_string(),
-                distributed_clocks: sd.dc_support().any(),
-                rx_pdos: assignment(&sd, pdo::RX_ASSIGN).await,
-                tx_pdos: assignment(&sd, pdo::TX_ASSIGN).await,
-            });
-        }
-        if let Err(e) = group.into_init(&md).await {
-            tracing::warn!(error = %e, "scan: the bus did not go back to INIT");
-        }
-        Ok::<_, BusError>(reports)
-    });
-    drop(md);
-    bus.close();
-    reports
 }
 
 #[cfg(test)]

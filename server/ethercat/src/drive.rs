@@ -38,7 +38,7 @@ use trident_runtime::{LoopCpu, RealtimeConfig};
 
 use crate::bus::{Bus, BusError};
 use crate::config::{DriveConfig, TorqueOff};
-use crate::frozen::FrozenInputs;
+use crate::frozen::{FROZEN_CYCLES, FrozenInputs};
 use crate::pdo::{Inputs, Outputs, RX_BYTES, TX_BYTES};
 use crate::predictor::FeedbackPredictor;
 
@@ -154,7 +154,7 @@ impl EthercatDrive {
             decoded: [Inputs::default(); 3],
             fresh: false,
             timestamp_ns: 0,
-            monitor: Arc::new(DriveMonitor::new(true)),
+            monitor: Arc::new(DriveMonitor::new(true).with_frozen_cycles(FROZEN_CYCLES)),
             late: None,
             cycle_clock: (0, Instant::now()),
             predictor: FeedbackPredictor::default(),
@@ -561,6 +561,12 @@ impl Drive for EthercatDrive {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_monitor_says_when_inputs_count_as_frozen() {
+        let drive = EthercatDrive::new(DriveConfig::default(), 0.002, 30.0);
+        assert_eq!(drive.monitor().frozen_cycles(), FROZEN_CYCLES);
+    }
 
     #[test]
     fn controlwords_walk_the_state_machine_and_reset_on_an_edge() {

@@ -17,7 +17,8 @@
 //! - [`config`]: the `[drive]` table, validated naming the key.
 //! - [`pdo`]: the process data mapped on every drive, packed without allocation.
 //! - [`scaling`]: increments and per-mille to joint radians and N·m.
-//! - [`bus`]: ethercrab's main device, bring-up to OP, the exchange, and [`scan`](bus::scan).
+//! - [`bus`]: ethercrab's main device, bring-up to OP and the exchange.
+//! - [`scan`](mod@scan): what `trident drive scan` shows of every slave on a bus.
 //! - [`drive`]: [`EthercatDrive`], the CiA 402 sequencing per axis and the faults.
 //! - [`predictor`]: feedback carried from its latch to the cycle that uses it.
 //! - [`frozen`]: a drive whose inputs stopped changing while its target moved.
@@ -53,8 +54,10 @@ pub mod pdo;
 pub mod predictor;
 pub mod raw_socket;
 pub mod scaling;
+pub mod scan;
 pub mod txrx;
 
-pub use bus::{BusError, SlaveReport, scan};
+pub use bus::BusError;
 pub use config::{DriveConfig, DriveKind};
 pub use drive::EthercatDrive;
+pub use scan::{SlaveReport, scan};

@@ -1,13 +1,35 @@
 //! [`Cadence`]: the loop's beat on any [`Clock`]: absolute deadlines, period error, compute
-//! time, overruns and skipped deadlines.
+//! time, overruns and skipped deadlines, handed to each cycle as its [`CycleTiming`]. What it
+//! beats is a [`Beat`] (the control loop), so the cadence sits below the loop.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
 use crate::clock::Clock;
-use crate::control_loop::{ControlLoop, CycleTiming};
 use crate::drive::CycleTime;
 use crate::timing::LoopStats;
+
+/// What the scheduler measured about the cycle that is starting.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CycleTiming {
+    /// This cycle's start minus its deadline [s].
+    pub period_error_s: f64,
+    /// The previous cycle's compute time [s].
+    pub previous_compute_s: f64,
+    /// Overruns in a row up to the previous cycle.
+    pub consecutive_overruns: u64,
+}
+
+/// What the cadence runs on each beat ([`ControlLoop`](crate::ControlLoop) is the one).
+pub trait Beat {
+    /// Where the drive wants a deadline: the first deadline lands on this instant's grid of
+    /// periods (`None`: a period from now).
+    fn deadline_anchor(&self) -> Option<std::time::Instant>;
+    /// One cycle at `time`, with what the scheduler measured.
+    fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming);
+    /// The work between cycles, after the cycle's compute time was taken.
+    fn between_cycles(&mut self);
+}
 
 /// Keeps the beat: sleeps to each absolute deadline, measures period error and compute time,
 /// counts overruns and skips deadlines that have already passed.
@@ -70,7 +92,7 @@ impl Cadence {
     }
 
     /// Wait for the next deadline and run one cycle.
-    pub fn run_cycle<C: Clock>(&mut self, clock: &mut C, control: &mut ControlLoop) {
+    pub fn run_cycle<C: Clock>(&mut self, clock: &mut C, control: &mut impl Beat) {
         let deadline = match self.deadline_ns {
             Some(d) => d,
             None => {

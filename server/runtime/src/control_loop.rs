@@ -20,6 +20,8 @@ use trident_control::plant::EncoderReading;
 use trident_control::{ControlInput, Controller, MeasuredState, Status, controller::ControlFault};
 
 use super::active_motion::{ActiveMotion, Tolerances};
+use super::cadence::Beat;
+pub use super::cadence::CycleTiming;
 use super::command::{Answer, Command, Envelope, Garbage, Refusal, Retirer, StopRequests};
 use super::config::{FaultReaction, RuntimeConfig};
 use super::controller_slot::ControllerSlot;
@@ -32,17 +34,6 @@ use super::timing::{LoopStats, Stage};
 
 /// Commands taken from the queue per cycle at most (the rest wait for the next cycle).
 pub const MAX_COMMANDS_PER_CYCLE: usize = 8;
-
-/// What the scheduler measured about the cycle that is starting.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct CycleTiming {
-    /// This cycle's start minus its deadline [s].
-    pub period_error_s: f64,
-    /// The previous cycle's compute time [s].
-    pub previous_compute_s: f64,
-    /// Overruns in a row up to the previous cycle.
-    pub consecutive_overruns: u64,
-}
 
 /// The loop's whole state. Built by [`crate::build`]; run by [`crate::Runtime`] on its own
 /// thread or stepped by [`crate::Stepper`] on a virtual clock.
@@ -118,17 +109,6 @@ impl ControlLoop {
     /// The mode now.
     pub fn mode(&self) -> Mode {
         self.supervisor.mode
-    }
-
-    /// Where the drive wants a deadline (see [`Drive::deadline_anchor`]).
-    pub fn deadline_anchor(&self) -> Option<std::time::Instant> {
-        self.drive.deadline_anchor()
-    }
-
-    /// The drive's work between cycles ([`Drive::between_cycles`]), over the next period.
-    pub fn between_cycles(&mut self) {
-        let period_s = self.config.period_s;
-        self.drive.between_cycles(period_s);
     }
 
     /// The drive (to stop it when the loop ends).
@@ -663,5 +643,24 @@ impl StageClock {
         let now = Instant::now();
         stats.stages[stage as usize].record(now.duration_since(self.last).as_nanos() as u64);
         self.last = now;
+    }
+}
+
+/// The cadence beats the loop: the drive's deadline anchor, one cycle, the drive's work between
+/// cycles.
+impl Beat for ControlLoop {
+    /// Where the drive wants a deadline (see [`Drive::deadline_anchor`]).
+    fn deadline_anchor(&self) -> Option<std::time::Instant> {
+        self.drive.deadline_anchor()
+    }
+
+    fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming) {
+        ControlLoop::cycle(self, time, timing);
+    }
+
+    /// The drive's work between cycles ([`Drive::between_cycles`]), over the next period.
+    fn between_cycles(&mut self) {
+        let period_s = self.config.period_s;
+        self.drive.between_cycles(period_s);
     }
 }

@@ -127,6 +127,9 @@ pub struct DriveMonitor {
     enabling_statusword: [AtomicU32; 3],
     /// The bus position + 1 of a drive whose inputs froze (0: none), until a fault reset.
     frozen_axis: AtomicU8,
+    /// Unchanged exchanges (while the target moved) that make the drive call an axis frozen; 0:
+    /// the drive does not watch for frozen inputs.
+    frozen_cycles: u8,
     /// The bus counters; all zero for a drive without a bus.
     pub bus: BusCounters,
     has_bus: bool,
@@ -145,6 +148,20 @@ impl DriveMonitor {
             m.enabling_statusword[j].store(u32::MAX, Ordering::Relaxed);
         }
         m
+    }
+
+    /// The same monitor, from a drive that calls an axis frozen after `cycles` unchanged
+    /// exchanges while its target moved (see [`frozen_cycles`](Self::frozen_cycles)).
+    pub fn with_frozen_cycles(mut self, cycles: u8) -> Self {
+        self.frozen_cycles = cycles;
+        self
+    }
+
+    /// How many unchanged exchanges (while the target moved) make the drive call an axis
+    /// frozen, for the operator's explanation of [`frozen_axis`](Self::frozen_axis); 0: the
+    /// drive does not watch for frozen inputs.
+    pub fn frozen_cycles(&self) -> u8 {
+        self.frozen_cycles
     }
 
     /// Whether the drive is on a fieldbus.
@@ -256,5 +273,17 @@ mod tests {
         assert_eq!(axes[1].state, Cia402State::Fault);
         assert_eq!(axes[1].error_text, "continuous over-current");
         assert_eq!(m.first_axis_not_enabled().unwrap().axis, 1);
+    }
+
+    #[test]
+    fn a_drive_says_when_it_calls_inputs_frozen() {
+        assert_eq!(DriveMonitor::new(false).frozen_cycles(), 0);
+        let m = DriveMonitor::new(true).with_frozen_cycles(5);
+        assert_eq!(m.frozen_cycles(), 5);
+        assert!(m.frozen_axis().is_none());
+        m.publish_frozen(1);
+        assert_eq!(m.frozen_axis().unwrap().axis, 1);
+        m.clear_frozen();
+        assert!(m.frozen_axis().is_none());
     }
 }

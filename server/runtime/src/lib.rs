@@ -22,8 +22,8 @@
 //! - [`motion`]: the motion primitives: time-scaled paths with braking and blending, jog.
 //! - [`command`]: commands, answers, the garbage hand-back.
 //! - [`handle`]: [`RuntimeHandle`]: plan and validate on the caller's side, send, wait, read.
-//! - [`cadence`], [`stepper`], [`loop_thread`]: the beat; the loop stepped on a virtual clock;
-//!   the loop on its own OS thread.
+//! - [`cadence`], [`stepper`], [`loop_thread`]: the beat ([`Cadence`], each cycle's
+//!   [`CycleTiming`]); the loop stepped on a virtual clock; the loop on its own OS thread.
 //! - [`ring`]: the broadcast sample ring (also the latest-value buffer).
 //! - [`sample`]: [`Sample`], [`Event`], [`Mode`], [`FaultKind`].
 //! - [`timing`]: lock-free histograms and loop counters.
@@ -88,12 +88,12 @@ use trident_control::npd::GainError;
 use trident_control::trajectory::TrajectoryError;
 use trident_control::{Controller, ControllerConfig, RobotDescription, RobotModel};
 
-pub use cadence::Cadence;
+pub use cadence::{Beat, Cadence, CycleTiming};
 pub use cia402::Cia402State;
 pub use clock::{Clock, MonotonicClock, VirtualClock};
 pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
 pub use config::{DEFAULT_FIFO_PRIORITY, FaultReaction, LoopCpu, RealtimeConfig, RuntimeConfig};
-pub use control_loop::{ControlLoop, CycleTiming};
+pub use control_loop::ControlLoop;
 pub use drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };
@@ -169,7 +169,7 @@ pub fn build(
     let controller = Box::new(Controller::new(&model, controller)?);
     let info = drive.start()?;
     let drive_monitor = drive.monitor();
-    let mechanism = Mechanism::from_description(robot);
+    let mechanism = robot.mechanism();
     let estimator = Estimator::new(
         mechanism,
         config.period_s,

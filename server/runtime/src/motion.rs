@@ -429,7 +429,7 @@ mod tests {
             sigma_min_u: robot.limits.min_sigma_u,
         };
         (
-            Mechanism::from_description(&robot),
+            robot.mechanism(),
             margins,
             JogConfig::default(),
             Jog::new(Vector2::from(robot.home_m), 0.0),

@@ -6,8 +6,8 @@ use trident_control::ControlOutput;
 use trident_control::estimation::Estimate;
 use trident_control::kinematics::SingularityMargins;
 
+use super::cadence::CycleTiming;
 use super::config::{FaultReaction, FaultReactions, SafetyLimits};
-use super::control_loop::CycleTiming;
 use super::drive::{CycleTime, DriveError, DriveFeedback, DriveState};
 use super::sample::{FaultKind, Mode};
 

@@ -142,7 +142,7 @@ fn modes_text(modes: u32) -> String {
         .join(",")
 }
 
-fn pdos_text(pdos: &[trident_ethercat::bus::PdoReport]) -> String {
+fn pdos_text(pdos: &[trident_ethercat::scan::PdoReport]) -> String {
     pdos.iter()
         .map(|pdo| {
             let e: Vec<String> = pdo

@@ -94,7 +94,7 @@ pub fn run(args: &FleetArgs) -> Result<(), CliError> {
     }
     let (token, generated) = token(args)?;
     let options = BusOptions {
-        mode: args.zenoh_mode.clone(),
+        mode: args.zenoh_mode.parse().map_err(CliError::bad)?,
         connect: args.zenoh_connect.clone(),
         listen,
         multicast_scouting: args.multicast_scouting,

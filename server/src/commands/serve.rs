@@ -134,7 +134,7 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
         config.fleet.robot = Some(name.clone());
     }
     if !args.fleet_connect.is_empty() {
-        config.fleet.connect = args.fleet_connect.clone();
+        config.fleet.bus.connect = args.fleet_connect.clone();
     }
     args.drive.apply(&mut config.drive);
     if args.no_realtime {
@@ -427,8 +427,8 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         if let Some(robot) = &config.fleet.robot {
             say!(
                 "  fleet: trident/{robot} on zenoh ({}, {}; reconnects by itself)",
-                config.fleet.mode.name(),
-                config.fleet.connect.join(", ")
+                config.fleet.bus.mode.name(),
+                config.fleet.bus.connect.join(", ")
             );
         }
         say!(

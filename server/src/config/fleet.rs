@@ -15,6 +15,8 @@ pub enum ZenohMode {
     Client,
     /// A peer: talks to the peers and routers it connects to or that connect to it.
     Peer,
+    /// A router others connect to: the fleet page's role (a robot's `[fleet]` refuses it).
+    Router,
 }
 
 impl ZenohMode {
@@ -23,6 +25,55 @@ impl ZenohMode {
         match self {
             Self::Client => "client",
             Self::Peer => "peer",
+            Self::Router => "router",
+        }
+    }
+}
+
+impl std::str::FromStr for ZenohMode {
+    type Err = String;
+
+    /// The mode Zenoh calls `name`.
+    fn from_str(name: &str) -> Result<Self, String> {
+        [Self::Client, Self::Peer, Self::Router]
+            .into_iter()
+            .find(|m| m.name() == name)
+            .ok_or_else(|| format!("{name:?} is not a Zenoh mode: client, peer or router"))
+    }
+}
+
+/// How a node joins the Zenoh bus: a robot's (in its `[fleet]` table, whose defaults these
+/// are: a client of a router on this machine) and the fleet page's (from its command line).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BusOptions {
+    /// `client`, `peer` (or, the fleet page only, `router`).
+    pub mode: ZenohMode,
+    /// Zenoh endpoints to connect to (`tcp/HOST:PORT`, `tls/HOST:PORT`).
+    pub connect: Vec<String>,
+    /// Zenoh endpoints to listen on (a peer or router others connect to); none by default.
+    pub listen: Vec<String>,
+    /// Find routers and peers by UDP multicast on the LAN. Off: only `connect` is used.
+    pub multicast_scouting: bool,
+    /// PEM file of the CA that signed the other side's certificate (for `tls/` endpoints).
+    pub tls_root_ca: Option<PathBuf>,
+    /// PEM certificate this node shows: to its clients when it listens, to a router that asks
+    /// for mutual TLS when it connects (with `tls_key`).
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of `tls_cert`.
+    pub tls_key: Option<PathBuf>,
+}
+
+impl Default for BusOptions {
+    fn default() -> Self {
+        Self {
+            mode: ZenohMode::Client,
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: Vec::new(),
+            multicast_scouting: false,
+            tls_root_ca: None,
+            tls_cert: None,
+            tls_key: None,
         }
     }
 }
@@ -35,20 +86,10 @@ pub struct FleetConfig {
     /// Its name on the bus, `trident/<robot>/…`: one key-expression chunk (letters, digits,
     /// `-`, `_`). None: on no fleet.
     pub robot: Option<String>,
-    /// `client` or `peer`.
-    pub mode: ZenohMode,
-    /// Zenoh endpoints to connect to (`tcp/HOST:PORT`, `tls/HOST:PORT`).
-    pub connect: Vec<String>,
-    /// Zenoh endpoints to listen on (a peer others connect to); none by default.
-    pub listen: Vec<String>,
-    /// Find routers and peers by UDP multicast on the LAN. Off: only `connect` is used.
-    pub multicast_scouting: bool,
-    /// PEM file of the CA that signed the router's certificate (for `tls/` endpoints).
-    pub tls_root_ca: Option<PathBuf>,
-    /// PEM client certificate, for a router that asks for mutual TLS (with `tls_key`).
-    pub tls_cert: Option<PathBuf>,
-    /// PEM private key of `tls_cert`.
-    pub tls_key: Option<PathBuf>,
+    /// How it joins the bus: the `mode`, `connect`, `listen`, `multicast_scouting` and `tls_*`
+    /// keys of the same table.
+    #[serde(flatten)]
+    pub bus: BusOptions,
     /// Cycles are sent in batches this often [s] (0.01: five cycles at 2 ms).
     pub batch_interval_s: f64,
     /// The status is sent this often [s].
@@ -61,13 +102,7 @@ impl Default for FleetConfig {
     fn default() -> Self {
         Self {
             robot: None,
-            mode: ZenohMode::Client,
-            connect: vec!["tcp/127.0.0.1:7447".into()],
-            listen: Vec::new(),
-            multicast_scouting: false,
-            tls_root_ca: None,
-            tls_cert: None,
-            tls_key: None,
+            bus: BusOptions::default(),
             batch_interval_s: 0.01,
             status_interval_s: 0.1,
             dashboard_url: None,
@@ -111,9 +146,15 @@ impl FleetConfig {
                 ),
             ));
         }
+        if self.bus.mode == ZenohMode::Router {
+            return Err(invalid(
+                "fleet.mode",
+                "must be client or peer (a robot is not a router: the fleet page is)",
+            ));
+        }
         for (key, endpoints) in [
-            ("fleet.connect", &self.connect),
-            ("fleet.listen", &self.listen),
+            ("fleet.connect", &self.bus.connect),
+            ("fleet.listen", &self.bus.listen),
         ] {
             if let Some(bad) = endpoints.iter().find(|e| !valid_endpoint(e)) {
                 return Err(invalid(
@@ -122,7 +163,7 @@ impl FleetConfig {
                 ));
             }
         }
-        if self.tls_cert.is_some() != self.tls_key.is_some() {
+        if self.bus.tls_cert.is_some() != self.bus.tls_key.is_some() {
             return Err(invalid(
                 "fleet.tls_cert",
                 "tls_cert and tls_key go together",
@@ -147,6 +188,27 @@ impl FleetConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fleet_table_is_flat_and_refuses_unknown_keys() {
+        let text = "robot = \"r1\"\nmode = \"peer\"\nlisten = [\"tcp/0.0.0.0:7448\"]\n\
+                    tls_root_ca = \"ca.pem\"\nbatch_interval_s = 0.02\n";
+        let c: FleetConfig = toml::from_str(text).unwrap();
+        assert_eq!(c.robot.as_deref(), Some("r1"));
+        assert_eq!(c.bus.mode, ZenohMode::Peer);
+        assert_eq!(c.bus.listen, vec!["tcp/0.0.0.0:7448".to_string()]);
+        assert_eq!(c.bus.connect, BusOptions::default().connect);
+        assert_eq!(c.bus.tls_root_ca, Some(PathBuf::from("ca.pem")));
+        assert_eq!(c.batch_interval_s, 0.02);
+        assert_eq!(
+            toml::from_str::<FleetConfig>("").unwrap(),
+            FleetConfig::default()
+        );
+        let e = toml::from_str::<FleetConfig>("robot = \"r1\"\nconect = []\n").unwrap_err();
+        assert!(e.to_string().contains("conect"), "{e}");
+        assert_eq!("router".parse::<ZenohMode>(), Ok(ZenohMode::Router));
+        assert!("server".parse::<ZenohMode>().is_err());
+    }
 
     #[test]
     fn robot_names_are_single_key_expression_chunks() {
@@ -187,21 +249,30 @@ mod tests {
         );
         assert!(
             bad(FleetConfig {
-                connect: vec!["127.0.0.1:7447".into()],
+                bus: BusOptions {
+                    connect: vec!["127.0.0.1:7447".into()],
+                    ..on.bus.clone()
+                },
                 ..on.clone()
             })
             .contains("fleet.connect")
         );
         assert!(
             bad(FleetConfig {
-                listen: vec!["udp/127.0.0.1:7447".into()],
+                bus: BusOptions {
+                    listen: vec!["udp/127.0.0.1:7447".into()],
+                    ..on.bus.clone()
+                },
                 ..on.clone()
             })
             .contains("fleet.listen")
         );
         assert!(
             bad(FleetConfig {
-                tls_cert: Some("c.pem".into()),
+                bus: BusOptions {
+                    tls_cert: Some("c.pem".into()),
+                    ..on.bus.clone()
+                },
                 ..on.clone()
             })
             .contains("fleet.tls_cert")
@@ -212,6 +283,17 @@ mod tests {
                 ..on
             })
             .contains("fleet.batch_interval_s")
+        );
+        assert!(
+            bad(FleetConfig {
+                robot: Some("r1".into()),
+                bus: BusOptions {
+                    mode: ZenohMode::Router,
+                    ..BusOptions::default()
+                },
+                ..FleetConfig::default()
+            })
+            .contains("fleet.mode")
         );
         assert!(valid_endpoint("tls/localhost:7447"));
     }

@@ -12,7 +12,7 @@ use trident_runtime::RuntimeConfig;
 mod fleet;
 mod rerun_target;
 
-pub use fleet::{FleetConfig, ZenohMode, valid_endpoint, valid_robot_name};
+pub use fleet::{BusOptions, FleetConfig, ZenohMode, valid_endpoint, valid_robot_name};
 
 pub use rerun_target::{
     DEFAULT_VIEWER_URL, RERUN_AVAILABLE, RERUN_UNAVAILABLE, RerunTarget, TargetError,

@@ -2,40 +2,7 @@
 
 use std::path::PathBuf;
 
-/// How a node joins the bus.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct BusOptions {
-    /// `router`, `peer` or `client`.
-    pub mode: String,
-    /// Endpoints to connect to (`tcp/HOST:PORT`, `tls/HOST:PORT`).
-    pub connect: Vec<String>,
-    /// Endpoints to listen on.
-    pub listen: Vec<String>,
-    /// UDP multicast scouting (off: only `connect`).
-    pub multicast_scouting: bool,
-    /// PEM CA that signed the other side's certificate (`tls/` endpoints).
-    pub tls_root_ca: Option<PathBuf>,
-    /// PEM certificate this node shows: to its clients when it listens, to a router that
-    /// asks for mutual TLS when it connects.
-    pub tls_cert: Option<PathBuf>,
-    /// PEM private key of `tls_cert`.
-    pub tls_key: Option<PathBuf>,
-}
-
-impl From<&crate::config::FleetConfig> for BusOptions {
-    /// A robot's session, from its `[fleet]` table.
-    fn from(c: &crate::config::FleetConfig) -> Self {
-        Self {
-            mode: c.mode.name().into(),
-            connect: c.connect.clone(),
-            listen: c.listen.clone(),
-            multicast_scouting: c.multicast_scouting,
-            tls_root_ca: c.tls_root_ca.clone(),
-            tls_cert: c.tls_cert.clone(),
-            tls_key: c.tls_key.clone(),
-        }
-    }
-}
+pub use crate::config::BusOptions;
 
 /// The key prefix of every robot: `trident/<robot>`, also its liveliness token.
 pub fn robot_key(robot: &str) -> String {
@@ -69,7 +36,7 @@ pub fn zenoh_config(options: &BusOptions) -> Result<zenoh::Config, String> {
             .insert_json5(key, &value)
             .map_err(|e| format!("zenoh configuration {key}: {e}"))
     };
-    set("mode", json_string(&options.mode))?;
+    set("mode", json_string(options.mode.name()))?;
     set("connect/endpoints", json_list(&options.connect))?;
     set("listen/endpoints", json_list(&options.listen))?;
     set(
@@ -117,7 +84,7 @@ mod tests {
     #[test]
     fn the_configuration_takes_every_option() {
         let config = zenoh_config(&BusOptions {
-            mode: "client".into(),
+            mode: crate::config::ZenohMode::Client,
             connect: vec!["tcp/127.0.0.1:7447".into()],
             listen: vec![],
             multicast_scouting: false,

@@ -515,7 +515,7 @@ impl FleetNode {
             .robot
             .clone()
             .ok_or_else(|| FleetError("no robot name (fleet.robot)".into()))?;
-        let options = BusOptions::from(config);
+        let options = config.bus.clone();
         // Fails now on a configuration Zenoh refuses, rather than later on a thread.
         bus::zenoh_config(&options).map_err(FleetError)?;
         let stop = Arc::new(AtomicBool::new(false));

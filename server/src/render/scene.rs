@@ -65,7 +65,7 @@ impl Scene {
         outline_m: Vec<[f64; 2]>,
         position_m: [f64; 2],
     ) -> Self {
-        let mechanism = Mechanism::from_description(robot);
+        let mechanism = robot.mechanism();
         let angles = mechanism
             .joint_angles(&Vector2::from(position_m), None)
             .map(|a| [a.active_rad[0], a.active_rad[1], a.active_rad[2]])

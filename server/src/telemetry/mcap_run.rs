@@ -257,7 +257,7 @@ pub fn experiment_to_mcap(
     outline_m: &[[f64; 2]],
     runs: &[(&str, &str, &trident_control::experiment::Run)],
 ) -> Result<Vec<u8>, McapError> {
-    let mechanism = Mechanism::from_description(robot);
+    let mechanism = robot.mechanism();
     let mut file = McapFile::new(std::io::Cursor::new(Vec::new()), mechanism, 1 << 20)?;
     file.metadata(
         "experiment",
@@ -369,7 +369,7 @@ mod tests {
     }
 
     fn write(rows: &[RunRow], flush_every: usize) -> Vec<u8> {
-        let mechanism = Mechanism::from_description(&RobotDescription::default_robot());
+        let mechanism = RobotDescription::default_robot().mechanism();
         let mut file = McapFile::new(std::io::Cursor::new(Vec::new()), mechanism, 1 << 22).unwrap();
         let mut ch = file.channels("").unwrap();
         file.metadata("run", BTreeMap::from([("id".into(), "run-1".into())]))

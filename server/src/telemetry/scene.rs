@@ -189,7 +189,7 @@ mod tests {
     #[test]
     fn the_chains_meet_at_the_end_effector_from_the_measured_angles() {
         let robot = RobotDescription::default_robot();
-        let mechanism = Mechanism::from_description(&robot);
+        let mechanism = robot.mechanism();
         let model = trident_control::RobotModel::new(&robot);
         let at = nalgebra::Vector2::new(0.29, 0.25);
         let angles = model

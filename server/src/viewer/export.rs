@@ -60,7 +60,7 @@ pub fn run_to_rrd(
     manifest: &Manifest,
     rows: &[RunRow],
 ) -> Result<Vec<u8>, ViewerError> {
-    let mechanism = Mechanism::from_description(robot);
+    let mechanism = robot.mechanism();
     let (rec, storage) = memory_recording("trident", &manifest.id)?;
     entities::log_static_layout(&rec, &mechanism, outline_m).map_err(err)?;
     let mut batch = CycleBatch::new(mechanism, BATCH_CYCLES);
@@ -124,7 +124,7 @@ pub fn experiment_to_rrd(
     outline_m: &[[f64; 2]],
     runs: &[(String, &Run)],
 ) -> Result<Vec<u8>, ViewerError> {
-    let mechanism = Mechanism::from_description(robot);
+    let mechanism = robot.mechanism();
     let mut storages = Vec::with_capacity(runs.len());
     for (name, run) in runs {
         let (rec, storage) = memory_recording("trident-experiment", name)?;
