@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{BaseParameters, Dynamics, Evaluation};
 use crate::friction::{JointFriction, StribeckFriction};
-use crate::kinematics::{KinematicsError, Mechanism};
+use crate::kinematics::KinematicsError;
 use crate::rng::SplitMix64;
 use crate::robot::RobotDescription;
 

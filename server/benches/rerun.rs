@@ -14,7 +14,7 @@ use nalgebra::{Vector2, Vector3};
 use rerun::RecordingStreamBuilder;
 use rerun::sink::{LogSink, SinkFlushError};
 use trident::viewer::cycles::{CycleBatch, CycleRow, LoopTiming};
-use trident_control::{Mechanism, RobotDescription};
+use trident_control::RobotDescription;
 use trident_runtime::Mode;
 
 /// Takes everything, keeps nothing.

@@ -1,7 +1,7 @@
 //! The web API in-process (`app(state)` with `oneshot`) and over a real socket on port 0,
 //! against the real loop thread on the simulated robot.
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 use axum::body::Body;
@@ -9,29 +9,25 @@ use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use serde_json::{Value, json};
 use tower::ServiceExt;
-use trident::api::access::{LeaseBook, RateLimiter, Tokens};
-use trident::api::{self, ApiCounters, AppState, SharedState};
+use trident::api::access::Tokens;
+use trident::api::{self, AppState, SharedState};
 use trident::config::ServerConfig;
-use trident::recording::{Recorder, RecorderSettings, Registry, RunIndex};
-use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
-use trident_runtime::{self as runtime, MonotonicClock, Runtime, SimDrive, SimDriveConfig};
+use trident::station::{Station, StationOptions};
+use trident_control::{ControllerGains, PlantConfig, RobotDescription};
 
 const OPERATOR: &str = "operator-secret";
 const VIEWER: &str = "viewer-secret";
 
 struct Server {
     state: SharedState,
-    _runtime: Runtime,
-    recorder: Option<Recorder>,
+    station: Arc<Station>,
     _dir: tempfile::TempDir,
     _shutdown: tokio::sync::watch::Sender<bool>,
 }
 
 impl Drop for Server {
     fn drop(&mut self) {
-        if let Some(r) = self.recorder.take() {
-            r.finish();
-        }
+        self.station.stop();
     }
 }
 
@@ -53,92 +49,44 @@ fn server_with_tokens(
 ) -> Server {
     let dir = tempfile::tempdir().unwrap();
     config.runs_dir = dir.path().join("runs");
-    let robot = RobotDescription::default_robot();
-    let drive = SimDrive::new(
-        &robot,
-        &PlantConfig::preset("paper").unwrap(),
-        config.runtime.period_s,
-    )
-    .unwrap()
     // These loops run without real-time priority on shared CI machines, whose stalls of up to
     // 100 ms would trip the default watchdog of three periods; its own tests are in the
     // runtime's tests and the e2e suite.
-    .with_config(SimDriveConfig {
-        watchdog_periods: 500,
-    });
-    let faults = drive.faults();
-    let gains = ControllerGains::NCT_PAPER_1;
+    config.drive.sim_watchdog_periods = 500;
     // Several loops run in this one test process, each of which would lock the whole
     // process's memory and take SCHED_FIFO: they would wait on each other's page population
     // and crowd each other off the two CPUs. The server has one loop per process.
     config.runtime.realtime = config.runtime.realtime.without_realtime();
-    let (control_loop, handle) = runtime::build(
-        config.runtime,
-        &robot,
-        Box::new(drive),
-        ControllerConfig::new(gains),
-    )
-    .unwrap();
-    let registry = Arc::new(Registry::default());
-    registry.gains.lock().unwrap().insert(1, gains);
-    let events = tokio::sync::broadcast::channel(256).0;
-    let runs = Arc::new(RunIndex::load(&config.runs_dir));
-    let recorder = Recorder::spawn(
-        handle.subscribe(),
-        Some(handle.subscribe_events()),
-        RecorderSettings {
-            flush_interval_s: 0.2,
-            configuration: json!({}),
-            events: Some(events.clone()),
-            min_free_bytes: config.recorder.min_free_bytes,
-            max_runs: config.recorder.max_runs,
-            mcap: Some(trident::recording::McapContext {
-                robot: robot.clone(),
-                period_s: handle.config().period_s,
-                outline_m: handle.workspace_outline().to_vec(),
-            }),
-        },
-        registry.clone(),
-        runs.clone(),
-    )
-    .unwrap();
-    let runtime = Runtime::spawn(control_loop, handle.clone(), MonotonicClock).unwrap();
+    config.recorder.flush_interval_s = 0.2;
+    config.foxglove.off = true;
+    let station = Arc::new(
+        Station::start(
+            config,
+            StationOptions {
+                record: true,
+                recorded_configuration: json!({}),
+                gains: Some(ControllerGains::NCT_PAPER_1),
+                work: None,
+                plant: Some(PlantConfig::preset("paper").unwrap()),
+                robot: Some(RobotDescription::default_robot()),
+            },
+        )
+        .unwrap(),
+    );
     let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
-    let state = Arc::new(AppState {
-        limiter: Mutex::new(RateLimiter::new(
-            config.http.rate_limit_per_s,
-            config.http.rate_limit_burst,
-        )),
-        config,
-        robot,
-        runtime: handle,
-        tokens: Tokens {
+    let mut state = AppState::new(
+        station.clone(),
+        Tokens {
             operator: operator_token.into(),
             viewer: VIEWER.into(),
         },
-        lease: Mutex::new(LeaseBook::default()),
-        registry,
-        runs,
-        counters: ApiCounters::default(),
-        events,
-        faults: Some(faults),
-        foxglove: None,
-        realtime: None,
-        shutdown: shutdown_rx,
-        snapshots,
-        viewer: None,
-        identification: Default::default(),
-        alarms: Default::default(),
-        jobs: Default::default(),
-        connections: Default::default(),
-        tls: None,
-        recorder: recorder.health(),
-        fleet: None,
-    });
+        None,
+        shutdown_rx,
+    );
+    state.snapshots = snapshots;
     Server {
-        state,
-        _runtime: runtime,
-        recorder: Some(recorder),
+        state: Arc::new(state),
+        station,
         _dir: dir,
         _shutdown: shutdown_tx,
     }
@@ -337,7 +285,7 @@ async fn every_route_answers_its_happy_path() {
     assert_eq!(st, 200);
     let csv = csv.as_str().unwrap();
     // Streamed from the file: byte for byte its complete lines.
-    let on_disk = std::fs::read_to_string(s.state.runs.samples_path(run_id).unwrap()).unwrap();
+    let on_disk = std::fs::read_to_string(s.state.station.runs.samples_path(run_id).unwrap()).unwrap();
     assert_eq!(csv, &on_disk[..on_disk.rfind('\n').unwrap() + 1]);
     let header = csv.lines().next().unwrap();
     for column in "seq t mode xd yd x y ex ey tau1 tau2 tau3 V gains_version".split(' ') {
@@ -482,7 +430,7 @@ async fn regression_a_long_run_or_a_failed_render_does_not_kill_the_renderer() {
     let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
     // Lengthen the run to 100 000 rows: its recorded cycles again and again, numbered on.
-    let csv_path = s.state.runs.samples_path(&run_id).unwrap();
+    let csv_path = s.state.station.runs.samples_path(&run_id).unwrap();
     let text = std::fs::read_to_string(&csv_path).unwrap();
     let rows: Vec<&str> = text.lines().skip(1).filter(|l| !l.is_empty()).collect();
     let mut out = String::from(text.lines().next().unwrap());
@@ -521,7 +469,7 @@ async fn concurrent_snapshots_answer_and_the_loop_keeps_running() {
     let long =
         r#"{"kind":"circle","center":[0.29,0.25],"start":[0.29,0.31],"speed":0.5,"turns":8}"#;
     load_and_start(&s, &id, long).await;
-    let before = s.state.runtime.stats();
+    let before = s.state.station.runtime.stats();
     let mut rendered = 0;
     for _ in 0..3 {
         let requests: Vec<_> = (0..trident::api::snapshot::MAX_QUEUED_RENDERS)
@@ -539,7 +487,7 @@ async fn concurrent_snapshots_answer_and_the_loop_keeps_running() {
         Some(5),
         "the render thread runs under SCHED_IDLE (policy 5)"
     );
-    let after = s.state.runtime.stats();
+    let after = s.state.station.runtime.stats();
     assert!(after.cycles > before.cycles, "the loop kept cycling");
     let (_, state) = view(&s, "/api/state").await;
     assert_eq!(state["mode"], "running", "{state}");
@@ -865,7 +813,7 @@ async fn estop_shows_zero_torque_in_the_recording_within_one_cycle() {
     tokio::time::sleep(Duration::from_millis(500)).await;
     let (_, runs) = view(&s, "/api/runs").await;
     let run_id = runs["runs"][0]["id"].as_str().unwrap().to_string();
-    let path = s.state.runs.samples_path(&run_id).unwrap();
+    let path = s.state.station.runs.samples_path(&run_id).unwrap();
     let rows = trident::run_row::read_rows_file(&path).unwrap();
     let first = rows
         .iter()
@@ -1171,8 +1119,106 @@ async fn identification_runs_as_motion_and_reports_the_friction() {
     }
 }
 
+/// Wait for job `id` to end; its last view.
+async fn job_outcome(s: &Server, id: &str, within: Duration) -> Value {
+    let started = std::time::Instant::now();
+    loop {
+        let (st, job) = view(s, &format!("/api/jobs/{id}")).await;
+        assert_eq!(st, 200, "{job}");
+        let progress = job["progress"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&progress), "{job}");
+        if ["done", "failed", "cancelled"].contains(&job["state"].as_str().unwrap()) {
+            assert!(job["finished_unix_ms"].as_u64().is_some(), "{job}");
+            return job;
+        }
+        assert!(started.elapsed() < within, "{job}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Long work is one kind of thing: a tuning job and an identification job start with `202`
+/// and a `Location`, report progress under `/api/jobs/{id}`, are listed, and end cancelled by
+/// `DELETE` (the tuning) or by a stop or e-stop (any job that moves the robot); a viewer reads
+/// them but may neither start nor cancel one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn jobs_start_report_progress_and_cancel() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    let (st, jobs) = view(&s, "/api/jobs").await;
+    assert_eq!(st, 200);
+    assert_eq!(jobs, json!({"jobs": []}));
+    let (st, _) = call(&s, "POST", "/api/jobs/tune", Some(VIEWER), None, Some("{}")).await;
+    assert_eq!(st, 403);
+    let (st, body) = operate(&s, &id, "POST", "/api/jobs/tune", Some(r#"{"threads":0}"#)).await;
+    assert_eq!(st, 422, "{body}");
+    assert_eq!(body["error"]["code"], "invalid_tuning");
+
+    // A tuning job (it moves nothing): accepted with where to follow it.
+    let request = Request::builder()
+        .method("POST")
+        .uri("/api/jobs/tune")
+        .header("authorization", format!("Bearer {OPERATOR}"))
+        .header("x-lease-id", &id)
+        .header("content-type", "application/json")
+        .body(Body::from(r#"{"plant":"paper","max_evaluations":500}"#))
+        .unwrap();
+    let response = api::app(s.state.clone()).oneshot(request).await.unwrap();
+    assert_eq!(response.status(), StatusCode::ACCEPTED);
+    let location = response.headers()["location"].to_str().unwrap().to_string();
+    let bytes = response.into_body().collect().await.unwrap().to_bytes();
+    let tune: Value = serde_json::from_slice(&bytes).unwrap();
+    assert_eq!(location, format!("/api/jobs/{}", tune["id"].as_str().unwrap()));
+    assert_eq!(tune["kind"], "tune");
+    assert_eq!(tune["moves_robot"], false);
+    assert!(["queued", "running"].contains(&tune["state"].as_str().unwrap()), "{tune}");
+    // It reports its steps while it runs.
+    let started = std::time::Instant::now();
+    loop {
+        let (_, job) = view(&s, &location).await;
+        if job["step"]["current"].as_u64().unwrap_or(0) >= 1 && job["state"] == "running" {
+            assert!(job["step"]["total"].as_u64().unwrap() >= 7, "{job}");
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "{job}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let (st, jobs) = view(&s, "/api/jobs").await;
+    assert_eq!(st, 200);
+    assert_eq!(jobs["jobs"][0]["id"], tune["id"], "{jobs}");
+    // A viewer may not cancel it; the operator may.
+    let (st, _) = call(&s, "DELETE", &location, Some(VIEWER), None, None).await;
+    assert_eq!(st, 403);
+    let (st, body) = operate(&s, &id, "DELETE", &location, None).await;
+    assert_eq!(st, 202, "{body}");
+    let tune = job_outcome(&s, tune["id"].as_str().unwrap(), Duration::from_secs(60)).await;
+    assert_eq!(tune["state"], "cancelled", "{tune}");
+    assert_eq!(tune["error"]["code"], "cancelled", "{tune}");
+    let (st, _) = view(&s, "/api/jobs/j999").await;
+    assert_eq!(st, 404);
+
+    // An identification job moves the robot: one at a time, and an e-stop cancels it.
+    let request = r#"{"speeds_m_s":[0.1,0.3],"radius_m":0.06,"max_acceleration_m_s2":5}"#;
+    let (st, identify) = operate(&s, &id, "POST", "/api/jobs/identify", Some(request)).await;
+    assert_eq!(st, 202, "{identify}");
+    assert_eq!(identify["kind"], "identify");
+    assert_eq!(identify["moves_robot"], true);
+    let (st, body) = operate(&s, &id, "POST", "/api/jobs/identify", Some(request)).await;
+    assert_eq!(st, 409, "{body}");
+    assert_eq!(body["error"]["code"], "robot_busy");
+    wait_mode(&s, "running", Duration::from_secs(2)).await;
+    let (_, legacy) = view(&s, "/api/identify").await;
+    assert_eq!(legacy["state"], "running", "{legacy}");
+    let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    let identify =
+        job_outcome(&s, identify["id"].as_str().unwrap(), Duration::from_secs(10)).await;
+    assert_eq!(identify["state"], "cancelled", "{identify}");
+    let (_, legacy) = view(&s, "/api/identify").await;
+    assert_eq!(legacy["state"], "cancelled", "{legacy}");
+}
+
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 27] = [
+const OPERATIONS: [(&str, &str); 32] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1190,6 +1236,11 @@ const OPERATIONS: [(&str, &str); 27] = [
     ("post", "/api/jog"),
     ("get", "/api/identify"),
     ("post", "/api/identify"),
+    ("get", "/api/jobs"),
+    ("get", "/api/jobs/{id}"),
+    ("delete", "/api/jobs/{id}"),
+    ("post", "/api/jobs/identify"),
+    ("post", "/api/jobs/tune"),
     ("post", "/api/lease"),
     ("delete", "/api/lease"),
     ("get", "/api/runs"),
@@ -1249,11 +1300,16 @@ async fn every_route_is_documented_and_every_documented_route_is_served() {
     assert_eq!(documented, expected, "the documented operations");
     // Routes reach the router only through utoipa-axum's `routes!` (documented where they are
     // registered); a plain `.route(` would add an undocumented one.
-    let source = include_str!("../src/api/routes.rs");
-    assert!(
-        !source.contains(".route(\""),
-        "an undocumented route in routes.rs"
-    );
+    let routes = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src/api/routes");
+    for file in std::fs::read_dir(&routes).unwrap() {
+        let path = file.unwrap().path();
+        let source = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            !source.contains(".route(\""),
+            "an undocumented route in {}",
+            path.display()
+        );
+    }
     // Request bodies and errors are documented as schemas.
     let schemas = doc["components"]["schemas"].as_object().unwrap();
     for name in "ControllerBody TrajectoryBody JogBody ErrorBody StateResponse Manifest".split(' ')
@@ -1387,7 +1443,7 @@ async fn regression_a_reset_answered_ok_while_the_fault_came_back() {
     let s = server();
     let id = enabled_with_lease(&s).await;
     let faults = s
-        .state
+        .station
         .faults
         .clone()
         .expect("the simulated drive's fault injector");
@@ -1420,7 +1476,9 @@ async fn fleet_commands_check_the_token_like_the_http_api() {
     let state = s.state.clone();
     let run = |key: &'static str, body: &'static str| {
         let state = state.clone();
-        tokio::task::spawn_blocking(move || execute(&state, "r1", key, body.as_bytes()))
+        tokio::task::spawn_blocking(move || {
+            execute(&state.station, &state.tokens, "r1", key, body.as_bytes())
+        })
     };
     for (key, body, code) in [
         (

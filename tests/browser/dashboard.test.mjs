@@ -64,11 +64,10 @@ async function shot(page, name) {
 // bar named by its kind, message and percentage; a viewer sees it with Cancel disabled; the
 // operator's Cancel ends it as cancelled, listed with the finished jobs. `page` is the
 // operator's, holding the lease, the robot enabled and standing still; it is left enabled.
-// Run only with TRIDENT_JOBS_API=1 until the server has the job API.
 async function jobsPanelCheck(page) {
   const lease = await page.evaluate(() => app.lease);
   const started = await page.evaluate(async ({ token, lease }) => {
-    const r = await fetch('/api/identify', {
+    const r = await fetch('/api/jobs/identify', {
       method: 'POST',
       headers: { Authorization: `Bearer ${token}`, 'X-Lease-Id': lease, 'Content-Type': 'application/json' },
       body: JSON.stringify({ speeds_m_s: [0.1, 0.3], radius_m: 0.06, max_acceleration_m_s2: 5 }),
@@ -517,10 +516,7 @@ try {
     await page.getByLabel('jog speed [m/s]').fill('0.02');
   });
 
-  // The server's job API is being built beside the panel: TRIDENT_JOBS_API=1 runs this check.
-  if (process.env.TRIDENT_JOBS_API === '1') {
-    await check('the jobs panel shows an identification\'s progress, and Cancel ends it as cancelled', () => jobsPanelCheck(page));
-  }
+  await check('the jobs panel shows an identification\'s progress, and Cancel ends it as cancelled', () => jobsPanelCheck(page));
 
   await check('a second tab of the same operator can take the lease over (confirmed) and teleoperate with a gamepad; closing it frees the lease', async () => {
     const context2 = await browser.newContext({ viewport: { width: 1440, height: 900 } });

@@ -178,6 +178,21 @@ pub fn schemathesis() -> PathBuf {
     }
 }
 
+/// openapi-spec-validator (an independent OpenAPI validator): `$TRIDENT_OPENAPI_VALIDATOR`,
+/// else `openapi-spec-validator` on the PATH; a missing one fails the test saying how to get
+/// it.
+pub fn openapi_validator() -> PathBuf {
+    let command = std::env::var_os("TRIDENT_OPENAPI_VALIDATOR")
+        .map_or_else(|| PathBuf::from("openapi-spec-validator"), PathBuf::from);
+    match Command::new(&command).arg("--help").output() {
+        Ok(out) if out.status.success() => command,
+        _ => panic!(
+            "cannot run {} --help: validating the API's document needs openapi-spec-validator (pip install openapi-spec-validator==0.7.2; ./scripts/test installs it into a venv beside the build, or set TRIDENT_OPENAPI_VALIDATOR)",
+            command.display()
+        ),
+    }
+}
+
 /// The Python interpreter that has rerun's SDK: `$TRIDENT_PYTHON`, else `python3`.
 pub fn python() -> String {
     std::env::var("TRIDENT_PYTHON").unwrap_or_else(|_| "python3".into())

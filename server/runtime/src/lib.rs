@@ -83,7 +83,6 @@ use std::time::Duration;
 
 use crossbeam_queue::ArrayQueue;
 use trident_control::estimation::{Estimator, EstimatorConfig, VelocitySource};
-use trident_control::kinematics::Mechanism;
 use trident_control::npd::GainError;
 use trident_control::trajectory::TrajectoryError;
 use trident_control::{Controller, ControllerConfig, RobotDescription, RobotModel};

@@ -4,7 +4,7 @@
 //! - Connections are accepted, read and written on that thread's runtime, whose only other
 //!   work is answering stop and e-stop. Every other request is handed to the caller's runtime
 //!   (the "work" runtime, where CPU and file work goes on to its bounded blocking pool, see
-//!   [`super::jobs`]). A stop is answered inline: no request, preview, download or flood on
+//!   [`super::pool`]). A stop is answered inline: no request, preview, download or flood on
 //!   the work runtime can delay it.
 //! - Each connection is admitted by [`Admission`]: in full up to the caps (in all and per
 //!   client address), then a small reserve that may only stop or e-stop, then refused.

@@ -49,10 +49,10 @@ pub enum BodyErrors {
 
 /// Work the server could not take now: the command queue or the work slots were full, the
 /// control loop did not answer, or the drive failed the request ([`command_error`] and
-/// [`Jobs::run`]).
+/// [`WorkPool::run`]).
 ///
 /// [`command_error`]: super::routes::command_error
-/// [`Jobs::run`]: super::jobs::Jobs::run
+/// [`WorkPool::run`]: super::pool::WorkPool::run
 #[derive(IntoResponses)]
 pub enum BusyErrors {
     /// busy: the command queue or the work slots are full, retry (`busy`); or the loop did not answer in time (`loop_unresponsive`); or the drive failed the request (`drive_error`)

@@ -199,13 +199,13 @@ pub fn render(state: &AppState) -> String {
             "trident_jobs_running",
             "gauge",
             "CPU and file jobs (previews, snapshots, run files) running now.",
-            state.jobs.running() as u64,
+            state.pool.running() as u64,
         ),
         (
             "trident_jobs_admitted",
             "gauge",
             "CPU and file jobs running or waiting now.",
-            state.jobs.admitted() as u64,
+            state.pool.admitted() as u64,
         ),
     ] {
         scalar(&mut out, name, kind, help, value);

@@ -5,7 +5,7 @@
 //!
 //! - [`connections`]: the accept loop on its own thread — timeouts, connection caps
 //!   ([`admission`]), TLS ([`tls`]), and stop/e-stop answered there, behind no other work.
-//! - [`jobs`]: CPU and file work, bounded, off the async workers.
+//! - [`pool`]: CPU and file work, bounded, off the async workers.
 //! - [`access`]: the control lease, the rate limit (tokens and roles, the error shape and the
 //!   embedded files are [`crate::http`]'s, shared with the fleet page).
 //! - [`responses`]: the response bodies (pure); request bodies are [`crate::requests`].
@@ -20,7 +20,7 @@ pub mod admission;
 pub mod connections;
 pub mod error_sets;
 pub mod extract;
-pub mod jobs;
+pub mod pool;
 pub mod metrics;
 pub mod openapi;
 pub mod responses;
@@ -74,7 +74,7 @@ pub struct AppState {
     /// The snapshot renderer and the live trail.
     pub snapshots: snapshot::Snapshots,
     /// CPU and file work: bounded slots off the async workers.
-    pub jobs: jobs::Jobs,
+    pub pool: pool::WorkPool,
     /// The accept loop's counters.
     pub connections: Arc<connections::ConnectionStats>,
     /// HTTPS, when configured.
@@ -93,7 +93,7 @@ impl AppState {
         let http = &station.config.http;
         Self {
             limiter: Mutex::new(RateLimiter::new(http.rate_limit_per_s, http.rate_limit_burst)),
-            jobs: jobs::Jobs::new(http.max_jobs, http.max_queued_jobs),
+            pool: pool::WorkPool::new(http.max_jobs, http.max_queued_jobs),
             station,
             tokens,
             lease: Mutex::new(LeaseBook::default()),

@@ -26,6 +26,7 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
         (name = "runs", description = "recorded runs"),
         (name = "snapshots", description = "PNG pictures rendered on the GPU"),
         (name = "identification", description = "friction identification on the live robot"),
+        (name = "jobs", description = "long work (identification, tuning): started, followed, cancelled"),
         (name = "stream", description = "the WebSocket of state frames and events"),
         (name = "dashboard", description = "the browser dashboard's files"),
     )

@@ -1,18 +1,18 @@
 //! The API's response bodies: every one a `Serialize` + [`ToSchema`] type, so the OpenAPI
 //! document is generated from exactly what the handlers return (pure: no I/O).
 
-use std::collections::BTreeMap;
 
 use nalgebra::Vector2;
 use serde::Serialize;
-use trident_control::ControllerGains;
 use trident_control::preview::Preview;
 use trident_runtime::{FaultKind, Mode, RealtimeReport, Sample, StatsSnapshot};
 use utoipa::ToSchema;
 
 use super::access::{LeaseView, Role};
-use crate::recording::{RunEntry, RunHeader, RunSummary};
-use crate::requests::ControllerBody;
+pub use crate::station::views::{
+    ControllerKindInfo, ControllerResponse, DriveView, GainBound, RobotResponse, RunListItem,
+    RunsResponse,
+};
 
 fn v2(v: &Vector2<f64>) -> [f64; 2] {
     [v.x, v.y]
@@ -124,24 +124,6 @@ pub struct StateResponse {
     pub drive: DriveView,
 }
 
-/// The drive as `/api/state` shows it.
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct DriveView {
-    /// `sim` or `ethercat`.
-    pub kind: String,
-    /// What the drive is.
-    pub name: String,
-    /// What it reported at start-up, a line each.
-    pub details: Vec<String>,
-    /// The three axes in bus order.
-    pub axes: Vec<trident_runtime::AxisStatus>,
-    /// Frames, working-counter errors, lost frames and exchange times (EtherCAT only).
-    pub bus: Option<trident_runtime::BusSnapshot>,
-    /// Where the latched fault comes from, for a human: the axis, its CiA 402 state and code
-    /// (null without a drive-related fault).
-    pub fault_detail: Option<String>,
-}
-
 /// A condition an operator must see.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct Alarm {
@@ -149,72 +131,6 @@ pub struct Alarm {
     pub code: String,
     /// For a human.
     pub message: String,
-}
-
-/// `GET /api/robot`.
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct RobotResponse {
-    /// The robot's name.
-    pub name: String,
-    /// Home position [m].
-    pub home_m: [f64; 2],
-    /// The three chains as the robot description gives them (base, link lengths [m], working
-    /// mode).
-    #[schema(value_type = Vec<Object>)]
-    pub chains: serde_json::Value,
-    /// The description's limits (torque [N·m], joint speed, margins).
-    #[schema(value_type = Object)]
-    pub limits: serde_json::Value,
-    /// The outline of the region that keeps the singularity margins [m].
-    pub workspace_outline_m: Vec<[f64; 2]>,
-    /// The fastest jog the server accepts (`[runtime.jog] max_speed_m_s`) [m/s].
-    pub jog_max_speed_m_s: f64,
-    /// The control loop's period [s].
-    pub period_s: f64,
-}
-
-/// A gain's allowed range.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, ToSchema)]
-pub struct GainBound {
-    /// Smallest value.
-    pub min: f64,
-    /// Largest value.
-    pub max: f64,
-}
-
-/// One control law the server offers.
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct ControllerKindInfo {
-    /// Its name.
-    pub kind: String,
-    /// Its default gains, in the body form `PUT /api/controller` takes.
-    pub default: ControllerBody,
-    /// Every gain's bounds, by name.
-    pub bounds: BTreeMap<String, GainBound>,
-}
-
-/// The controller in effect (`GET`, and the answer to `PUT /api/controller`).
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct ControllerResponse {
-    /// Law and gains.
-    #[serde(flatten)]
-    pub controller: ControllerBody,
-    /// The gains version.
-    pub version: u64,
-    /// Every law with its default gains and bounds (`GET` only).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub kinds: Option<Vec<ControllerKindInfo>>,
-}
-
-impl ControllerResponse {
-    /// `gains` as version `version`.
-    pub fn new(gains: &ControllerGains, version: u64) -> Self {
-        Self {
-            controller: ControllerBody::from_gains(gains),
-            version,
-            kinds: None,
-        }
-    }
 }
 
 /// `POST /api/trajectory`: the validated motion's preview, and its version once loaded.
@@ -265,6 +181,8 @@ pub struct IdentifyStarted {
     pub ok: bool,
     /// Excitation segments that will run.
     pub segments: usize,
+    /// The job that runs them (`GET /api/jobs/{id}`).
+    pub job: String,
 }
 
 /// `POST /api/lease`.
@@ -283,48 +201,6 @@ pub struct LeaseGranted {
 pub struct Ack {
     /// Always true.
     pub ok: bool,
-}
-
-/// A run in the list.
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct RunListItem {
-    /// The run's id, status, start and end, and why it is not whole if it is not.
-    #[serde(flatten)]
-    pub header: RunHeader,
-    /// Samples written.
-    pub samples: u64,
-    /// Samples lost.
-    pub dropped_samples: u64,
-    /// Metrics, when complete.
-    pub summary: Option<RunSummary>,
-    /// The laws that ran, in gains-version order.
-    pub controllers: Vec<String>,
-    /// The trajectory kinds that ran, in version order.
-    pub trajectories: Vec<String>,
-}
-
-impl From<&RunEntry> for RunListItem {
-    fn from(m: &RunEntry) -> Self {
-        Self {
-            header: m.header.clone(),
-            samples: m.samples,
-            dropped_samples: m.dropped_samples,
-            summary: m.summary.clone(),
-            controllers: m.controllers.iter().map(|c| c.to_string()).collect(),
-            trajectories: m.trajectories.iter().map(|t| t.to_string()).collect(),
-        }
-    }
-}
-
-/// `GET /api/runs`.
-#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
-pub struct RunsResponse {
-    /// Newest first.
-    pub runs: Vec<RunListItem>,
-    /// Runs recorded in all.
-    pub total: usize,
-    /// The `offset` of the next page; null on the last.
-    pub next_offset: Option<usize>,
 }
 
 /// `GET /healthz`: the process answers.

@@ -334,18 +334,18 @@ pub async fn run(
     Query(query): Query<SizeQuery>,
 ) -> Result<Response, ApiError> {
     let (width, height) = size(&query)?;
-    let path = state
+    let path = state.station
         .runs
         .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
     let job = state.clone();
     // Reading the file and building the scene are CPU and file work: a job.
     let scene = state
-        .jobs
+        .pool
         .run(move || {
             let rows = read_rows_file(&path)
                 .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
-            let mut scene = Scene::from_run(&job.robot, outline(&job), &rows)
+            let mut scene = Scene::from_run(&job.station.robot, outline(&job), &rows)
                 .map_err(|e| ApiError::unprocessable("unreadable_run", e))?;
             scene.caption = Some(format!(
                 "{id} · {}",

@@ -298,12 +298,15 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
     let count = specs.len();
     let mut progress = super::progress::Progress::new("experiment");
     for (i, spec) in specs.into_iter().enumerate() {
-        progress.update(&format!(
+        progress.advance(
+            i as f64 / count as f64,
+            &format!(
             "run {} of {count}: {} with {}",
             i + 1,
             spec.trajectory_name,
             spec.controller_name
-        ));
+        ),
+        );
         let run = experiment::run(&robot, &plant, spec.controller, &spec.trajectory, &config)
             .map_err(|e| {
                 CliError::bad(format!(

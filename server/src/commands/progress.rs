@@ -65,6 +65,11 @@ impl Progress {
         self.update(text);
     }
 
+    /// Run `f` (which prints) with the bar hidden, then draw it again below what it printed.
+    pub fn suspend<R>(&self, f: impl FnOnce() -> R) -> R {
+        self.bar.suspend(f)
+    }
+
     /// Clear the bar (before the command prints its result).
     pub fn finish(&mut self) {
         self.bar.finish_and_clear();

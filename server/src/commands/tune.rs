@@ -236,14 +236,19 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     // Each step prints as it finishes (the report, not extra output); on a terminal a live line
     // says which step is running.
     let mut progress = super::progress::Progress::new("tune");
-    progress.update("step 1 (raise kp until it rings)…");
+    let steps = if options.nct { 7 } else { 3 } + usize::from(options.optimize);
+    progress.advance(0.0, "step 1 (raise kp until it rings)…");
     let json = args.json;
+    let mut done = 0;
     let result = tune_with_progress(&evaluator, &plant, &options, &mut |s| {
-        progress.finish();
         if !json {
-            println!("{}", step_line(s));
+            progress.suspend(|| println!("{}", step_line(s)));
         }
-        progress.update(&format!("step {} done; next…", s.step));
+        done += 1;
+        progress.advance(
+            done as f64 / steps as f64,
+            &format!("step {} done; next…", s.step),
+        );
     });
     progress.finish();
     std::fs::create_dir_all(&args.out)

@@ -33,7 +33,7 @@ use crate::http::auth::Tokens;
 use crate::recording::Accumulator;
 use crate::run_row::{COLUMNS, RunRow};
 use crate::station::Station;
-use crate::station::views::{command_failure, controller_view, event_json, robot_view, runs_page};
+use crate::station::views::{command_refusal, event_json};
 use crate::telemetry::{self, FeedReaders};
 use trident_runtime::{Event, Mode, ReadOutcome, Sample};
 
@@ -130,8 +130,8 @@ fn info(station: &Station, robot: &str, dashboard_url: &str) -> serde_json::Valu
         "software_version": env!("CARGO_PKG_VERSION"),
         "dashboard_url": dashboard_url,
         "period_s": station.runtime.config().period_s,
-        "description": robot_view(station).ok(),
-        "controller": controller_view(station).ok(),
+        "description": station.robot_view().ok(),
+        "controller": station.controller_view().ok(),
         "trajectory": trajectory,
         "trajectory_version": latest.trajectory_version,
         "cycles": {
@@ -209,7 +209,7 @@ fn open_bus(
                     .unwrap_or(default)
             };
             let (offset, limit) = (number("offset", 0), number("limit", 100).clamp(1, 1000));
-            let page = runs_page(&answering, offset, limit);
+            let page = answering.runs_page(offset, limit);
             reply_json(&query, &serde_json::to_value(page).unwrap_or_default());
             answered.queries_answered.fetch_add(1, Ordering::Relaxed);
         }),
@@ -305,7 +305,7 @@ pub fn execute(
             received_cycle,
         },
         Err(e) => {
-            let e = command_failure(e);
+            let e = command_refusal(e);
             refused(robot, name, e.code, &e.message)
         }
     }
@@ -339,7 +339,7 @@ impl Publishing {
             self.said_unreached = true;
             tracing::warn!(target: "trident::fleet", robot = %self.robot,
                 "fleet bus not reached yet ({}): what would be published is dropped and counted (/metrics) until it is; control is not affected",
-                self.config.connect.join(", "));
+                self.config.bus.connect.join(", "));
         }
         if now_reachable != self.reachable {
             if now_reachable {

@@ -7,7 +7,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use trident_control::{Mechanism, RobotDescription};
+use trident_control::RobotDescription;
 use trident_runtime::{Event, Sample};
 
 use super::manifest::Manifest;

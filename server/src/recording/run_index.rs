@@ -87,9 +87,8 @@ impl RunIndex {
             .unwrap_or_default();
         runs.sort_by(|a, b| {
             b.header
-                .header
                 .started_unix_ms
-                .cmp(&a.header.header.started_unix_ms)
+                .cmp(&a.header.started_unix_ms)
                 .then(b.header.id.cmp(&a.header.id))
         });
         runs
@@ -147,13 +146,13 @@ impl RunIndex {
     /// A run's manifest, `on_disk` when its file now says the same.
     pub(super) fn put_closed(&self, manifest: &Manifest, on_disk: bool) {
         if let Ok(mut runs) = self.runs.lock() {
-            runs.insert(manifest.header.header.id.clone(), RunEntry::from(manifest));
+            runs.insert(manifest.header.id.clone(), RunEntry::from(manifest));
         }
         if let Ok(mut m) = self.not_on_disk.lock() {
             if on_disk {
                 m.remove(&manifest.header.id);
             } else {
-                m.insert(manifest.header.header.id.clone(), manifest.clone());
+                m.insert(manifest.header.id.clone(), manifest.clone());
             }
         }
     }
@@ -169,7 +168,7 @@ fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
     let dir = runs_dir.join(id);
     let mut manifest: Manifest =
         serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
-    if manifest.header.header.status == "recording" {
+    if manifest.header.status == "recording" {
         manifest.header.status = "interrupted".into();
         manifest.header.failure = Some("the server stopped without closing the run".into());
         if close_from_disk(&dir, &mut manifest).is_err() {

@@ -10,7 +10,6 @@
 
 use nalgebra::Vector2;
 use trident_control::RobotDescription;
-use trident_control::kinematics::Mechanism;
 use trident_runtime::Mode;
 
 use crate::run_row::RunRow;

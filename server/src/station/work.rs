@@ -74,7 +74,9 @@ impl Station {
 }
 
 /// Which law a tuning job tunes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, utoipa::ToSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum TuneLaw {
     /// Nonlinear computed torque: the paper's seven steps.

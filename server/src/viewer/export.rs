@@ -7,7 +7,7 @@ use rerun::sink::MemorySinkStorage;
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use trident_control::experiment::Run;
 use trident_control::kinematics::JointAngles;
-use trident_control::{Mechanism, RobotDescription};
+use trident_control::RobotDescription;
 
 use super::ViewerError;
 use super::cycles::{CycleBatch, CycleRow, LoopTiming};

@@ -8,7 +8,7 @@ use trident_tests::serve::{
     OPERATOR_TOKEN, PAPER_CIRCLE, ServerProcess, first_run, metric, run_id, start_circle,
     wait_for_complete_run,
 };
-use trident_tests::{foxglove_watch, foxglove_watch_result, json, read_mcap};
+use trident_tests::{foxglove_watch, foxglove_watch_result, read_mcap};
 
 fn topics(client: &serde_json::Value) -> Vec<(String, String, String, String)> {
     let mut t: Vec<_> = client["channels"]

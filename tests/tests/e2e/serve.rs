@@ -10,6 +10,30 @@ use trident_tests::serve::{
     start_circle, wait_for_complete_run,
 };
 
+/// The served OpenAPI document is valid OpenAPI 3.1 by an independent validator (schemathesis
+/// refused it once, for an operation id used twice).
+#[test]
+fn the_openapi_document_validates() {
+    let validator = trident_tests::openapi_validator();
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start(dir.path());
+    let (status, doc) = server.http("GET", "/api/openapi.json", None, None);
+    assert_eq!(status, 200);
+    let path = dir.path().join("openapi.json");
+    std::fs::write(&path, doc).unwrap();
+    let out = std::process::Command::new(&validator)
+        .args(["--schema", "3.1", "--errors", "all"])
+        .arg(&path)
+        .output()
+        .expect("running openapi-spec-validator");
+    assert!(
+        out.status.success(),
+        "openapi-spec-validator refused the document:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// The API's contract, checked by an independent fuzzer against the live server: at least
 /// 1000 cases generated from the OpenAPI document over every operation, with the operator
 /// token and a lease; no response is a server error or outside its documented schema;
@@ -74,7 +98,7 @@ fn schemathesis_finds_no_server_error_and_no_undocumented_response() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
     assert!(generated >= 1000, "only {generated} cases:\n{report}");
-    assert!(report.contains("27 selected / 27 total"), "{report}");
+    assert!(report.contains("32 selected / 32 total"), "{report}");
     // The server survived and the loop never faulted.
     let (status, _) = server.http("GET", "/healthz", None, None);
     assert_eq!(status, 200);

@@ -20,5 +20,5 @@ pub(super) async fn alarms(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Json<AlarmsResponse> {
-    Json(state.alarms.snapshot())
+    Json(state.station.alarms.snapshot())
 }

@@ -5,7 +5,7 @@ use axum::extract::State;
 use trident_control::ControllerConfig;
 
 use super::blocking;
-use super::views::controller_view;
+
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BodyErrors, BusyErrors, LeaseErrors};
@@ -24,7 +24,7 @@ pub(super) async fn get_controller(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Result<Json<ControllerResponse>, ApiError> {
-    controller_view(&state.runtime, &state.registry, state.config.controller)
+    state.station.controller_view()
         .map(Json)
         .map_err(ApiError::internal)
 }
@@ -46,9 +46,9 @@ pub(super) async fn put_controller(
 ) -> Result<Json<ControllerResponse>, ApiError> {
     caller.commanding(&state)?;
     let gains = body.to_gains()?;
-    let handle = state.runtime.clone();
+    let handle = state.station.runtime.clone();
     let version = blocking(move || handle.set_controller(ControllerConfig::new(gains))).await?;
-    state.registry.remember_gains(version, gains);
+    state.station.registry.remember_gains(version, gains);
     // The loop announces the change itself (a gains-changed event with the version).
     Ok(Json(ControllerResponse::new(&gains, version)))
 }

@@ -30,16 +30,16 @@ pub(super) async fn healthz() -> Json<Health> {
         (status = 503, description = "the loop is not running", body = Readiness),
     ))]
 pub(super) async fn readyz(State(state): State<SharedState>) -> Response {
-    let before = state.runtime.stats().cycles;
+    let before = state.station.runtime.stats().cycles;
     // A few periods, at least 20 ms: long enough for a running loop to tick, short for a probe.
-    let wait = Duration::from_secs_f64((5.0 * state.config.runtime.period_s).max(0.02));
+    let wait = Duration::from_secs_f64((5.0 * state.station.config.runtime.period_s).max(0.02));
     tokio::time::sleep(wait).await;
-    let after = state.runtime.stats().cycles;
+    let after = state.station.runtime.stats().cycles;
     let ready = after > before;
     let body = Readiness {
         ready,
         loop_cycles: after,
-        mode: state.runtime.latest().map(|s| s.mode),
+        mode: state.station.runtime.latest().map(|s| s.mode),
     };
     let status = if ready {
         StatusCode::OK

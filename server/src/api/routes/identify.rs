@@ -1,27 +1,32 @@
-//! `POST` and `GET /api/identify`: the friction identification on the live robot, started and
-//! followed.
+//! `POST` and `GET /api/identify`: the friction identification on the live robot in the shape
+//! these routes have always had. It runs as a station job (`/api/jobs/{id}`, which
+//! `POST /api/jobs/identify` starts with a `202`); this `POST` answers `200` with the job's id
+//! and its `Location`, and `GET` shows the newest identification job.
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::StatusCode;
-use trident_runtime::Mode;
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
 
-use super::motion::room_to_record;
+use super::jobs::identify;
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BodyErrors, BusyErrors, LeaseErrors};
 use crate::api::extract::{Caller, JsonBody};
 use crate::api::responses::IdentifyStarted;
-use crate::identification::{IdentifyRequest, JobState};
+use crate::identification::{IdentifyRequest, IdentifyState};
+use crate::station::jobs::JobKind;
 
 /// Start the friction identification (operator + lease, robot enabled).
 ///
-/// A robot that is not enabled answers 409 `not_enabled`.
+/// A robot that is not enabled answers 409 `not_enabled`; another job moving it, 409
+/// `robot_busy`.
 #[utoipa::path(post, path = "/api/identify", tag = "identification",
     request_body = IdentifyRequest,
     params(("x-lease-id" = String, Header, description = "the control lease")),
     responses(
-        (status = 200, description = "started", body = IdentifyStarted),
+        (status = 200, description = "started", body = IdentifyStarted,
+            headers(("location" = String, description = "the job that runs it"))),
         (status = 422, description = "the excitation does not fit the robot", body = ErrorBody),
         (status = 507, description = "too little free space to record the runs", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
@@ -31,41 +36,31 @@ pub(super) async fn post_identify(
     State(state): State<SharedState>,
     caller: Caller,
     JsonBody(request): JsonBody<IdentifyRequest>,
-) -> Result<Json<IdentifyStarted>, ApiError> {
+) -> Result<Response, ApiError> {
     caller.commanding(&state)?;
-    if state.runtime.latest().map(|s| s.mode) != Some(Mode::Enabled) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
-            "not_enabled",
-            "enable the robot (and let it stand still) before identifying",
-        ));
-    }
-    room_to_record(&state)?;
-    let handle = state.runtime.clone();
-    let job = state.clone();
-    // Validating the excitation plans every segment: CPU work, off the async workers.
-    let segments = state
-        .jobs
-        .run(move || job.identification.start(handle, request))
-        .await?
-        .map_err(|e| ApiError::unprocessable("invalid_identification", e))?;
-    let _ = state.events.send(
-        serde_json::json!({"type": "event", "event": "identify-started", "segments": segments})
-            .to_string(),
-    );
-    Ok(Json(IdentifyStarted { ok: true, segments }))
+    let (job, segments) = identify(&state, request).await?;
+    let location = format!("/api/jobs/{}", job.id);
+    Ok((
+        [(header::LOCATION, location)],
+        Json(IdentifyStarted {
+            ok: true,
+            segments,
+            job: job.id,
+        }),
+    )
+        .into_response())
 }
 
-/// The identification's state and, once done, its result.
+/// The newest identification's state and, once done, its result.
 #[utoipa::path(get, path = "/api/identify", tag = "identification",
     responses(
-        (status = 200, description = "where it is", body = JobState),
+        (status = 200, description = "where it is", body = IdentifyState),
         AuthErrors,
     ),
     security(("bearer" = [])))]
 pub(super) async fn get_identify(
     State(state): State<SharedState>,
     _caller: Caller,
-) -> Json<JobState> {
-    Json(state.identification.state())
+) -> Json<IdentifyState> {
+    Json(IdentifyState::of(state.station.jobs.latest(JobKind::Identify)))
 }

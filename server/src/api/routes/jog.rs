@@ -45,10 +45,10 @@ pub(super) async fn jog(
                 .with_field("velocity"),
         );
     }
-    let handle = state.runtime.clone();
+    let handle = state.station.runtime.clone();
     blocking(move || handle.jog(v)).await?;
     Ok(Json(JogResponse {
         ok: true,
-        heartbeat_timeout_s: state.config.runtime.jog.heartbeat_timeout_s,
+        heartbeat_timeout_s: state.station.config.runtime.jog.heartbeat_timeout_s,
     }))
 }

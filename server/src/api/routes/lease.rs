@@ -65,7 +65,7 @@ pub(super) async fn acquire_lease(
                 .with_field("holder"),
         );
     }
-    let ttl = Duration::from_secs_f64(state.config.lease.ttl_s);
+    let ttl = Duration::from_secs_f64(state.station.config.lease.ttl_s);
     let lease = state.lease.lock().map_err(ApiError::internal)?.acquire(
         caller.lease_id.as_deref(),
         &holder,
@@ -73,7 +73,7 @@ pub(super) async fn acquire_lease(
         ttl,
         Instant::now(),
     )?;
-    let _ = state.events.send(
+    let _ = state.station.events.send(
         serde_json::json!({"type": "event", "event": "lease-changed", "holder": lease.holder})
             .to_string(),
     );
@@ -104,7 +104,7 @@ pub(super) async fn release_lease(
         .lock()
         .map_err(ApiError::internal)?
         .release(caller.lease_id.as_deref(), Instant::now())?;
-    let _ = state.events.send(
+    let _ = state.station.events.send(
         serde_json::json!({"type": "event", "event": "lease-changed", "holder": null}).to_string(),
     );
     Ok(Json(Ack { ok: true }))

@@ -7,14 +7,18 @@
 //! - `health`: liveness, readiness, metrics and the OpenAPI document.
 //! - `state`, `alarms`, `robot`: what the robot is doing and what it is.
 //! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands.
+//! - `jobs`: long work (identification, tuning), started, followed and cancelled.
 //! - `lease`: the control lease.
 //! - `runs`: the recorded runs and their files.
-//! - [`views`]: the robot's views and refusals, free of HTTP (shared with the fleet bus).
+//!
+//! The robot's views and refusals are the station's ([`crate::station::views`]): a handler
+//! translates them.
 
 mod alarms;
 mod controller;
 mod health;
 mod identify;
+mod jobs;
 mod jog;
 mod lease;
 mod motion;
@@ -22,7 +26,6 @@ mod robot;
 mod runs;
 mod state;
 mod trajectory;
-pub mod views;
 
 use std::time::Instant;
 
@@ -35,9 +38,8 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::error::ApiError;
-use super::responses::{ControllerResponse, RobotResponse, RunsResponse};
-use super::{AppState, SharedState, count};
-use views::{RefusalClass, ViewError};
+use super::{SharedState, count};
+use crate::station::views::{self, RefusalClass};
 
 /// Every route, with its documentation.
 pub fn router() -> OpenApiRouter<SharedState> {
@@ -60,6 +62,10 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(motion::motion))
         .routes(routes!(jog::jog))
         .routes(routes!(identify::get_identify, identify::post_identify))
+        .routes(routes!(jobs::list_jobs))
+        .routes(routes!(jobs::get_job, jobs::cancel_job))
+        .routes(routes!(jobs::start_identify))
+        .routes(routes!(jobs::start_tune))
         .routes(routes!(lease::acquire_lease, lease::release_lease))
         .routes(routes!(runs::runs))
         .routes(routes!(runs::run))
@@ -127,19 +133,4 @@ pub fn command_error(e: CommandError) -> ApiError {
         field: refusal.field,
         ..ApiError::new(status, refusal.code, refusal.message)
     }
-}
-
-/// [`views::robot_view`] of the server's robot (the fleet node's entry).
-pub fn robot_view(state: &AppState) -> Result<RobotResponse, ViewError> {
-    views::robot_view(&state.robot, &state.runtime, &state.config)
-}
-
-/// [`views::controller_view`] of the server's controller (the fleet node's entry).
-pub fn controller_view(state: &AppState) -> Result<ControllerResponse, ViewError> {
-    views::controller_view(&state.runtime, &state.registry, state.config.controller)
-}
-
-/// [`views::runs_page`] of the server's runs (the fleet node's entry).
-pub fn runs_page(state: &AppState, offset: usize, limit: usize) -> RunsResponse {
-    views::runs_page(&state.runs, offset, limit)
 }

@@ -1,9 +1,8 @@
 //! `POST /api/motion/{action}`: the supervisor's commands (enable, disable, start, stop,
-//! e-stop, reset), and the free-space check a recorded start needs.
+//! e-stop, reset).
 
 use axum::Json;
 use axum::extract::{Path, State};
-use axum::http::StatusCode;
 use serde::Deserialize;
 use trident_runtime::Command;
 use utoipa::ToSchema;
@@ -48,7 +47,7 @@ pub(super) async fn motion(
     caller: Caller,
     Path(action): Path<String>,
 ) -> Result<Json<MotionResponse>, ApiError> {
-    let received_cycle = state.runtime.latest().map(|s| s.seq);
+    let received_cycle = state.station.runtime.latest().map(|s| s.seq);
     let Ok(parsed) =
         serde_json::from_value::<MotionAction>(serde_json::Value::String(action.clone()))
     else {
@@ -56,11 +55,18 @@ pub(super) async fn motion(
             "no motion command {action:?}: enable, disable, start, stop, estop, reset"
         )));
     };
-    let handle = state.runtime.clone();
+    let handle = state.station.runtime.clone();
     let timeout = trident_runtime::ANSWER_TIMEOUT;
     match parsed {
-        MotionAction::Stop => blocking(move || handle.stop(timeout)).await?,
-        MotionAction::Estop => blocking(move || handle.estop(timeout)).await?,
+        // Through the station: a stop or an e-stop also cancels any job that moves the robot.
+        MotionAction::Stop => {
+            let station = state.station.clone();
+            blocking(move || station.stop_motion(timeout)).await?
+        }
+        MotionAction::Estop => {
+            let station = state.station.clone();
+            blocking(move || station.estop(timeout)).await?
+        }
         MotionAction::Reset => {
             caller.commanding(&state)?;
             if let Some(kind) = blocking(move || handle.reset_confirmed(timeout)).await? {
@@ -74,7 +80,7 @@ pub(super) async fn motion(
                     ),
                 ));
             }
-            state.alarms.clear(&format!(
+            state.station.alarms.clear(&format!(
                 "{} (lease {})",
                 caller.role.name(),
                 caller.lease_id.as_deref().unwrap_or("none")
@@ -83,7 +89,7 @@ pub(super) async fn motion(
         other => {
             caller.commanding(&state)?;
             if other == MotionAction::Start {
-                room_to_record(&state)?;
+                state.station.room_to_record().map_err(super::jobs::start_refusal)?;
             }
             let command = match other {
                 MotionAction::Enable => Command::Enable,
@@ -96,25 +102,7 @@ pub(super) async fn motion(
     Ok(Json(MotionResponse {
         ok: true,
         command: action,
-        mode: state.runtime.latest().map(|s| s.mode),
+        mode: state.station.runtime.latest().map(|s| s.mode),
         received_cycle,
     }))
-}
-
-/// Start only with room to record the run (`recorder.min_free_bytes`), unless the
-/// configuration allows unrecorded runs: 507 saying how much is free.
-pub(super) fn room_to_record(state: &SharedState) -> Result<(), ApiError> {
-    let needed = state.config.recorder.min_free_bytes;
-    match crate::recording::free_bytes(state.runs.dir()) {
-        Some(free) if free < needed && !state.config.recorder.allow_unrecorded => {
-            Err(ApiError::new(
-                StatusCode::INSUFFICIENT_STORAGE,
-                "insufficient_storage",
-                format!(
-                    "the runs directory has {free} bytes free; recording a run needs {needed} (recorder.min_free_bytes): free some space, or set recorder.allow_unrecorded to run without a recording"
-                ),
-            ))
-        }
-        _ => Ok(()),
-    }
 }

@@ -3,7 +3,7 @@
 use axum::Json;
 use axum::extract::State;
 
-use super::views::robot_view;
+
 use crate::api::SharedState;
 use crate::api::error::ApiError;
 use crate::api::error_sets::AuthErrors;
@@ -21,7 +21,7 @@ pub(super) async fn robot(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Result<Json<RobotResponse>, ApiError> {
-    robot_view(&state.robot, &state.runtime, &state.config)
+    state.station.robot_view()
         .map(Json)
         .map_err(ApiError::internal)
 }

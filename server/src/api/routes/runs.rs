@@ -12,7 +12,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use utoipa::IntoParams;
 
-use super::views::runs_page;
+
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BusyErrors};
@@ -24,7 +24,7 @@ use crate::recording::Manifest;
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
-struct RunsQuery {
+pub(super) struct RunsQuery {
     /// Runs to skip, newest first (default 0).
     #[serde(default)]
     offset: usize,
@@ -59,7 +59,7 @@ pub(super) async fn runs(
         )
         .with_field("limit"));
     }
-    Ok(Json(runs_page(&state.runs, query.offset, limit)))
+    Ok(Json(state.station.runs_page(query.offset, limit)))
 }
 
 /// One run's manifest.
@@ -76,7 +76,7 @@ pub(super) async fn run(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Json<Manifest>, ApiError> {
-    state
+    state.station
         .runs
         .get(&id)
         .map(Json)
@@ -97,7 +97,7 @@ pub(super) async fn run_csv(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let path = state
+    let path = state.station
         .runs
         .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
@@ -124,7 +124,7 @@ pub(super) async fn run_csv(
 async fn complete_length(state: &SharedState, path: &std::path::Path) -> Result<u64, ApiError> {
     let path = path.to_path_buf();
     state
-        .jobs
+        .pool
         .run(move || -> std::io::Result<u64> {
             use std::io::{Read, Seek, SeekFrom};
             let mut f = std::fs::File::open(&path)?;
@@ -191,7 +191,7 @@ pub(super) async fn run_mcap(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let path = state
+    let path = state.station
         .runs
         .mcap_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
@@ -230,7 +230,7 @@ pub(super) async fn run_rrd(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let manifest = state
+    let manifest = state.station
         .runs
         .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
@@ -251,16 +251,16 @@ pub(super) async fn run_rrd(
 #[cfg(feature = "rerun")]
 async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, ApiError> {
     let outline = crate::api::snapshot::outline(&state);
-    let path = state
+    let path = state.station
         .runs
-        .samples_path(&manifest.id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.id)))?;
+        .samples_path(&manifest.header.id)
+        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.header.id)))?;
     // Reading and encoding a long run takes a while: off the async workers.
-    let jobs = state.jobs.clone();
+    let jobs = state.pool.clone();
     jobs.run(move || {
         let rows = crate::run_row::read_rows_file(&path)
             .map_err(|e| ApiError::unprocessable("unreadable_run", e.to_string()))?;
-        crate::viewer::export::run_to_rrd(&state.robot, &outline, &manifest, &rows)
+        crate::viewer::export::run_to_rrd(&state.station.robot, &outline, &manifest, &rows)
             .map_err(|e| ApiError::unprocessable("unreadable_run", e.0))
     })
     .await?

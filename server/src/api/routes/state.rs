@@ -6,7 +6,7 @@ use std::time::Instant;
 use axum::Json;
 use axum::extract::State;
 
-use super::views::drive_view;
+
 use crate::api::SharedState;
 use crate::api::error::ApiError;
 use crate::api::error_sets::AuthErrors;
@@ -24,13 +24,13 @@ pub(super) async fn state(
     State(state): State<SharedState>,
     caller: Caller,
 ) -> Result<Json<StateResponse>, ApiError> {
-    let latest = state.runtime.latest().unwrap_or_default();
+    let latest = state.station.runtime.latest().unwrap_or_default();
     let lease = state
         .lease
         .lock()
         .map_err(ApiError::internal)?
         .view(Instant::now());
-    let passive_joints_m = state
+    let passive_joints_m = state.station
         .runtime
         .model()
         .dynamics
@@ -49,13 +49,13 @@ pub(super) async fn state(
         passive_joints_m,
         lease,
         role: caller.role,
-        loop_stats: state.runtime.stats(),
+        loop_stats: state.station.runtime.stats(),
         stream: StreamCounters {
             clients: state.counters.stream_clients.load(Relaxed),
             dropped_frames: state.counters.stream_dropped_frames.load(Relaxed),
         },
-        realtime: state.realtime.clone(),
-        alarms: state
+        realtime: Some(state.station.realtime.clone()),
+        alarms: state.station
             .recorder
             .alarm()
             .map(|message| Alarm {
@@ -64,6 +64,6 @@ pub(super) async fn state(
             })
             .into_iter()
             .collect(),
-        drive: drive_view(&state.runtime, latest.fault),
+        drive: state.station.drive_view(latest.fault),
     }))
 }

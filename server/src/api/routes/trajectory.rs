@@ -19,7 +19,7 @@ use crate::requests::TrajectoryBody;
 /// `?dry_run=true`.
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
-struct TrajectoryQuery {
+pub(super) struct TrajectoryQuery {
     /// Validate and preview only; nothing is loaded (any token may).
     #[serde(default)]
     dry_run: bool,
@@ -50,9 +50,9 @@ pub(super) async fn post_trajectory(
     let trajectory = body.to_trajectory()?;
     let approach = body.approach();
     // Planning, validation and the preview are CPU work: off the async workers.
-    let handle = state.runtime.clone();
+    let handle = state.station.runtime.clone();
     let (planned, shown) = state
-        .jobs
+        .pool
         .run(move || {
             let planned = handle.plan(trajectory, approach)?;
             let shown = preview(
@@ -75,13 +75,13 @@ pub(super) async fn post_trajectory(
         out.dry_run = Some(true);
         return Ok(Json(out));
     }
-    let handle = state.runtime.clone();
+    let handle = state.station.runtime.clone();
     let registered = RegisteredTrajectory {
         request: body,
         planned: planned.loaded.clone(),
     };
     let report = blocking(move || handle.load_planned(planned)).await?;
-    state
+    state.station
         .registry
         .remember_trajectory(report.version, registered);
     out.version = Some(report.version);

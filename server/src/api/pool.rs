@@ -9,22 +9,22 @@ use tokio::sync::Semaphore;
 
 use super::error::ApiError;
 
-/// The job slots.
+/// The pool's slots: work running and waiting.
 #[derive(Debug, Clone)]
-pub struct Jobs {
+pub struct WorkPool {
     running: Arc<Semaphore>,
     admitted: Arc<Semaphore>,
     slots: usize,
     places: usize,
 }
 
-impl Default for Jobs {
+impl Default for WorkPool {
     fn default() -> Self {
         Self::new(2, 16)
     }
 }
 
-impl Jobs {
+impl WorkPool {
     /// `running` jobs at once, `queued` more waiting.
     pub fn new(running: usize, queued: usize) -> Self {
         let slots = running.max(1);
@@ -87,10 +87,10 @@ mod tests {
 
     #[tokio::test]
     async fn beyond_the_slots_and_the_queue_a_job_is_refused_at_once() {
-        let jobs = Jobs::new(1, 1);
+        let jobs = WorkPool::new(1, 1);
         let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
         let release_rx = Arc::new(std::sync::Mutex::new(release_rx));
-        let hold = |jobs: &Jobs| {
+        let hold = |jobs: &WorkPool| {
             let jobs = jobs.clone();
             let rx = release_rx.clone();
             tokio::spawn(async move {
