@@ -82,10 +82,17 @@ impl IdentifyState {
         let Some(job) = job else {
             return Self::Idle;
         };
-        let reason = || job.error.as_ref().map_or_else(|| job.message.clone(), |e| e.message.clone());
+        let reason = || {
+            job.error
+                .as_ref()
+                .map_or_else(|| job.message.clone(), |e| e.message.clone())
+        };
         match job.state {
             JobState::Queued | JobState::Running => {
-                let step = job.step.unwrap_or(JobStep { current: 1, total: 1 });
+                let step = job.step.unwrap_or(JobStep {
+                    current: 1,
+                    total: 1,
+                });
                 Self::Running {
                     segment: step.current,
                     segments: step.total,
@@ -146,7 +153,10 @@ pub fn run(
     let started = Instant::now();
     for (k, trajectory) in segments.into_iter().enumerate() {
         if job.cancelled() {
-            return Err(cancelled(format!("cancelled before segment {} of {n}", k + 1)));
+            return Err(cancelled(format!(
+                "cancelled before segment {} of {n}",
+                k + 1
+            )));
         }
         job.step(k + 1, n, format!("segment {} of {n}", k + 1));
         let duration = trajectory.duration_s();

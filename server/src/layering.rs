@@ -121,7 +121,10 @@ fn the_lower_crates_never_depend_on_the_server() {
 fn sibling_graph(folder: &Path, module_path: &str) -> BTreeMap<String, BTreeSet<String>> {
     let mut siblings = BTreeSet::new();
     let mut files = Vec::new();
-    for entry in std::fs::read_dir(folder).expect("a module folder").flatten() {
+    for entry in std::fs::read_dir(folder)
+        .expect("a module folder")
+        .flatten()
+    {
         let path = entry.path();
         let name = if path.is_dir() {
             path.join("mod.rs")
@@ -223,7 +226,12 @@ fn no_module_folder_has_an_import_circle() {
             .to_string_lossy()
             .replace('/', "::");
         let graph = sibling_graph(&folder, &module_path);
-        assert_eq!(circle(&graph), None, "a circle of imports in {}", folder.display());
+        assert_eq!(
+            circle(&graph),
+            None,
+            "a circle of imports in {}",
+            folder.display()
+        );
     }
 }
 

@@ -285,7 +285,8 @@ async fn every_route_answers_its_happy_path() {
     assert_eq!(st, 200);
     let csv = csv.as_str().unwrap();
     // Streamed from the file: byte for byte its complete lines.
-    let on_disk = std::fs::read_to_string(s.state.station.runs.samples_path(run_id).unwrap()).unwrap();
+    let on_disk =
+        std::fs::read_to_string(s.state.station.runs.samples_path(run_id).unwrap()).unwrap();
     assert_eq!(csv, &on_disk[..on_disk.rfind('\n').unwrap() + 1]);
     let header = csv.lines().next().unwrap();
     for column in "seq t mode xd yd x y ex ey tau1 tau2 tau3 V gains_version".split(' ') {
@@ -1167,10 +1168,16 @@ async fn jobs_start_report_progress_and_cancel() {
     let location = response.headers()["location"].to_str().unwrap().to_string();
     let bytes = response.into_body().collect().await.unwrap().to_bytes();
     let tune: Value = serde_json::from_slice(&bytes).unwrap();
-    assert_eq!(location, format!("/api/jobs/{}", tune["id"].as_str().unwrap()));
+    assert_eq!(
+        location,
+        format!("/api/jobs/{}", tune["id"].as_str().unwrap())
+    );
     assert_eq!(tune["kind"], "tune");
     assert_eq!(tune["moves_robot"], false);
-    assert!(["queued", "running"].contains(&tune["state"].as_str().unwrap()), "{tune}");
+    assert!(
+        ["queued", "running"].contains(&tune["state"].as_str().unwrap()),
+        "{tune}"
+    );
     // It reports its steps while it runs.
     let started = std::time::Instant::now();
     loop {
@@ -1210,8 +1217,12 @@ async fn jobs_start_report_progress_and_cancel() {
     assert_eq!(legacy["state"], "running", "{legacy}");
     let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
     assert_eq!(st, 200);
-    let identify =
-        job_outcome(&s, identify["id"].as_str().unwrap(), Duration::from_secs(10)).await;
+    let identify = job_outcome(
+        &s,
+        identify["id"].as_str().unwrap(),
+        Duration::from_secs(10),
+    )
+    .await;
     assert_eq!(identify["state"], "cancelled", "{identify}");
     let (_, legacy) = view(&s, "/api/identify").await;
     assert_eq!(legacy["state"], "cancelled", "{legacy}");

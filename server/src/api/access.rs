@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use axum::http::StatusCode;
 use serde::Serialize;
 
-use crate::http::error::ApiError;
 pub use crate::http::auth::{Role, Tokens, bearer_token, generate_token, require, same};
+use crate::http::error::ApiError;
 
 /// Whether `sent` is the live lease's id (compared in constant time, like the tokens).
 fn is_lease(lease: &Lease, sent: Option<&str>) -> bool {

@@ -20,9 +20,9 @@ pub mod admission;
 pub mod connections;
 pub mod error_sets;
 pub mod extract;
-pub mod pool;
 pub mod metrics;
 pub mod openapi;
+pub mod pool;
 pub mod responses;
 pub mod routes;
 pub mod snapshot;
@@ -39,8 +39,8 @@ use axum::extract::DefaultBodyLimit;
 use tokio::net::TcpListener;
 
 pub use crate::http::{assets, error};
-pub use crate::station::alarms;
 use crate::station::Station;
+pub use crate::station::alarms;
 use access::{LeaseBook, RateLimiter, Tokens};
 
 /// Counters for `/metrics` that the API keeps itself.
@@ -92,7 +92,10 @@ impl AppState {
     ) -> Self {
         let http = &station.config.http;
         Self {
-            limiter: Mutex::new(RateLimiter::new(http.rate_limit_per_s, http.rate_limit_burst)),
+            limiter: Mutex::new(RateLimiter::new(
+                http.rate_limit_per_s,
+                http.rate_limit_burst,
+            )),
             pool: pool::WorkPool::new(http.max_jobs, http.max_queued_jobs),
             station,
             tokens,
@@ -146,7 +149,10 @@ pub async fn follow_events(state: SharedState) {
                 detail,
             } = e.kind
             {
-                state.station.alarms.raise(kind, controlled_stop, detail, e.time_s);
+                state
+                    .station
+                    .alarms
+                    .raise(kind, controlled_stop, detail, e.time_s);
                 if let Ok(mut f) = state.counters.faults.lock() {
                     *f.entry(kind.name()).or_insert(0) += 1;
                 }

@@ -2,8 +2,6 @@
 //! handlers' annotations and the request and response types: what the router serves is what
 //! the document says.
 
-use std::sync::OnceLock;
-
 use utoipa::OpenApi;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 
@@ -50,53 +48,4 @@ pub fn base() -> utoipa::openapi::OpenApi {
     let mut doc = Base::openapi();
     doc.info.version = env!("CARGO_PKG_VERSION").to_string();
     doc
-}
-
-/// The whole document: the base with every route of the router.
-pub fn document() -> utoipa::openapi::OpenApi {
-    super::routes::router().split_for_parts().1
-}
-
-/// [`document`] as JSON text, generated once.
-pub fn document_json() -> &'static str {
-    static JSON: OnceLock<String> = OnceLock::new();
-    JSON.get_or_init(|| {
-        document()
-            .to_pretty_json()
-            .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
-    })
-}
-
-#[cfg(test)]
-mod tests {
-    use std::collections::BTreeMap;
-
-    use super::*;
-
-    /// Every operation of the document has an `operationId`, and no two share one (OpenAPI
-    /// requires them unique; validators and schemathesis refuse a document that repeats one).
-    #[test]
-    fn every_operation_has_an_operation_id_of_its_own() {
-        let doc = serde_json::to_value(document()).unwrap();
-        let mut ids: BTreeMap<String, Vec<String>> = BTreeMap::new();
-        let mut operations = 0;
-        for (path, item) in doc["paths"].as_object().unwrap() {
-            for (method, operation) in item.as_object().unwrap() {
-                let Some(operation) = operation.as_object() else {
-                    continue;
-                };
-                operations += 1;
-                let id = operation
-                    .get("operationId")
-                    .and_then(|id| id.as_str())
-                    .unwrap_or_else(|| panic!("{method} {path} has no operationId"));
-                ids.entry(id.to_string())
-                    .or_default()
-                    .push(format!("{method} {path}"));
-            }
-        }
-        assert!(operations >= 27, "only {operations} operations");
-        let repeated: Vec<_> = ids.iter().filter(|(_, ops)| ops.len() > 1).collect();
-        assert!(repeated.is_empty(), "operationIds used twice: {repeated:?}");
-    }
 }

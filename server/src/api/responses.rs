@@ -1,7 +1,6 @@
 //! The API's response bodies: every one a `Serialize` + [`ToSchema`] type, so the OpenAPI
 //! document is generated from exactly what the handlers return (pure: no I/O).
 
-
 use nalgebra::Vector2;
 use serde::Serialize;
 use trident_control::preview::Preview;

@@ -291,7 +291,11 @@ pub async fn live(
     Query(query): Query<SizeQuery>,
 ) -> Result<Response, ApiError> {
     let (width, height) = size(&query)?;
-    let mut scene = Scene::at_rest(&state.station.robot, outline(&state), state.station.robot.home_m);
+    let mut scene = Scene::at_rest(
+        &state.station.robot,
+        outline(&state),
+        state.station.robot.home_m,
+    );
     if let Some(s) = state.station.runtime.latest() {
         scene.angles_rad = [
             s.joint_angles_rad[0],
@@ -304,7 +308,11 @@ pub async fn live(
             scene.reference_m = Some([s.reference_m.x, s.reference_m.y]);
             scene.error_m = [s.error_m.x, s.error_m.y];
         }
-        if let Some(path) = state.station.registry.path_points(s.trajectory_version, 400) {
+        if let Some(path) = state
+            .station
+            .registry
+            .path_points(s.trajectory_version, 400)
+        {
             scene.path_m = path;
         }
     }
@@ -334,7 +342,8 @@ pub async fn run(
     Query(query): Query<SizeQuery>,
 ) -> Result<Response, ApiError> {
     let (width, height) = size(&query)?;
-    let path = state.station
+    let path = state
+        .station
         .runs
         .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;

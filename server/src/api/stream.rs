@@ -94,7 +94,9 @@ pub async fn upgrade(
         ));
     }
     let max = state.station.config.stream.max_rate_hz;
-    let rate = query.rate_hz.unwrap_or(state.station.config.stream.default_rate_hz);
+    let rate = query
+        .rate_hz
+        .unwrap_or(state.station.config.stream.default_rate_hz);
     if !rate_ok(rate, max) {
         return Err(ApiError::bad_request(
             "invalid_rate",

@@ -301,11 +301,11 @@ pub fn run(args: &ExperimentArgs) -> Result<(), CliError> {
         progress.advance(
             i as f64 / count as f64,
             &format!(
-            "run {} of {count}: {} with {}",
-            i + 1,
-            spec.trajectory_name,
-            spec.controller_name
-        ),
+                "run {} of {count}: {} with {}",
+                i + 1,
+                spec.trajectory_name,
+                spec.controller_name
+            ),
         );
         let run = experiment::run(&robot, &plant, spec.controller, &spec.trajectory, &config)
             .map_err(|e| {

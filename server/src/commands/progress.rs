@@ -61,7 +61,8 @@ impl Progress {
         } else {
             0.0
         };
-        self.bar.set_position((fraction * BAR_STEPS as f64).round() as u64);
+        self.bar
+            .set_position((fraction * BAR_STEPS as f64).round() as u64);
         self.update(text);
     }
 

@@ -241,7 +241,10 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         ..Default::default()
     };
     args.drive.apply(&mut server.drive);
-    server.rerun.target = args.rerun.clone().unwrap_or(crate::viewer::RerunTarget::Off);
+    server.rerun.target = args
+        .rerun
+        .clone()
+        .unwrap_or(crate::viewer::RerunTarget::Off);
     match &args.foxglove {
         Some(listen) => server.foxglove.listen = listen.clone(),
         None => server.foxglove.off = true,
@@ -311,13 +314,13 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
             progress.advance(
                 started.elapsed().as_secs_f64() / args.seconds,
                 &format!(
-                "{:.1} / {:.1} s, {} cycles, {} overruns, {circles} circles, {} faults",
-                started.elapsed().as_secs_f64(),
-                args.seconds,
-                s.cycles,
-                s.overruns,
-                faults.len()
-            ),
+                    "{:.1} / {:.1} s, {} cycles, {} overruns, {circles} circles, {} faults",
+                    started.elapsed().as_secs_f64(),
+                    args.seconds,
+                    s.cycles,
+                    s.overruns,
+                    faults.len()
+                ),
             );
         }
         let latest = handle.latest();
@@ -373,7 +376,11 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let rerun = rerun_stats.map(|s| {
         let logged = s.cycles_logged.load(Ordering::Relaxed);
         SinkReport {
-            target: args.rerun.as_ref().map(|t| t.to_string()).unwrap_or_default(),
+            target: args
+                .rerun
+                .as_ref()
+                .map(|t| t.to_string())
+                .unwrap_or_default(),
             cycles_logged: logged,
             cycles_dropped: s.cycles_dropped.load(Ordering::Relaxed),
             batches: s.batches.load(Ordering::Relaxed),

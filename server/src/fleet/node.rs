@@ -23,11 +23,11 @@ use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 
+use super::FleetStats;
 use super::bus::{self, BusOptions};
 use super::wire::{
     BatchHeader, BatchWriter, BusCommand, CommandRefusal, CommandReply, CommandRequest, Status,
 };
-use super::FleetStats;
 use crate::config::FleetConfig;
 use crate::http::auth::Tokens;
 use crate::recording::Accumulator;
@@ -124,7 +124,9 @@ impl Bus {
 /// layout.
 fn info(station: &Station, robot: &str, dashboard_url: &str) -> serde_json::Value {
     let latest = station.runtime.latest().unwrap_or_default();
-    let trajectory = station.registry.trajectory_request(latest.trajectory_version);
+    let trajectory = station
+        .registry
+        .trajectory_request(latest.trajectory_version);
     json!({
         "robot": robot,
         "software_version": env!("CARGO_PKG_VERSION"),
@@ -187,8 +189,11 @@ fn open_bus(
             .wait()
             .map_err(|e| e.to_string())
     };
-    let (robot_name, url, answering) =
-        (robot.to_string(), dashboard_url.to_string(), station.clone());
+    let (robot_name, url, answering) = (
+        robot.to_string(),
+        dashboard_url.to_string(),
+        station.clone(),
+    );
     let answered = stats.clone();
     let info_queryable = queryable(
         "info",

@@ -21,9 +21,9 @@ use zenoh::sample::SampleKind;
 
 use super::bus::{self, BusOptions};
 use super::wire::{self, CommandReply, CommandRequest, Status};
+use crate::config::valid_robot_name;
 use crate::http::auth::{bearer_token, same};
 use crate::http::error::ApiError;
-use crate::config::valid_robot_name;
 
 /// Points kept per robot for the error sparkline (about 10 s at [`SPARK_HZ`]).
 pub const SPARK_POINTS: usize = 250;

@@ -59,4 +59,5 @@ pub use registry::{
     REMEMBERED_VERSIONS, RegisteredTrajectory, Registry, motion_points, request_points,
 };
 pub use run_index::{RunEntry, RunIndex, valid_run_id};
-pub use writer::{Recorder, RecorderSettings};
+pub use run_writer::RecorderSettings;
+pub use writer::Recorder;

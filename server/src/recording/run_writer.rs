@@ -16,12 +16,28 @@ use super::disk::{close_from_disk, free_bytes, reason, release_room, reserve_roo
 use super::hashing_file::HashingFile;
 use super::health::RecorderHealth;
 use super::manifest::{Manifest, RunHeader, write_manifest};
-use super::mcap_writer::OpenMcap;
+use super::mcap_writer::{McapContext, OpenMcap};
 use super::registry::Registry;
 use super::run_index::RunIndex;
-use super::writer::RecorderSettings;
 use crate::run_row::{COLUMNS, RunRow};
 use crate::telemetry;
+
+/// What the recorder needs to know.
+#[derive(Debug, Clone)]
+pub struct RecorderSettings {
+    /// Longest time data may sit in memory [s].
+    pub flush_interval_s: f64,
+    /// The configuration to record in each manifest.
+    pub configuration: serde_json::Value,
+    /// Where to announce runs starting and ending (the stream's event channel), if anywhere.
+    pub events: Option<tokio::sync::broadcast::Sender<String>>,
+    /// A run starts being recorded only with this much free space [bytes].
+    pub min_free_bytes: u64,
+    /// Runs kept (0: all); see [`crate::config::RecorderConfig::max_runs`].
+    pub max_runs: usize,
+    /// What each run's `run.mcap` carries besides its cycles; `None`: no MCAP files.
+    pub mcap: Option<McapContext>,
+}
 
 fn unix_ms() -> u64 {
     SystemTime::now()

@@ -1,34 +1,15 @@
 //! The recorder thread: [`Recorder::spawn`] starts it on the loop's sample (and event) rings,
-//! [`Recorder::finish`] closes the open run and stops it; [`RecorderSettings`] say what it
-//! needs to know.
+//! [`Recorder::finish`] closes the open run and stops it.
 
 use std::sync::Arc;
 
 use trident_runtime::{Event, ReadOutcome, RingReader, Sample};
 
 use super::health::RecorderHealth;
-use super::mcap_writer::McapContext;
 use super::registry::Registry;
 use super::run_index::RunIndex;
-use super::run_writer::{POLL, RunWriter};
+use super::run_writer::{POLL, RecorderSettings, RunWriter};
 use crate::worker::StoppableThread;
-
-/// What the recorder needs to know.
-#[derive(Debug, Clone)]
-pub struct RecorderSettings {
-    /// Longest time data may sit in memory [s].
-    pub flush_interval_s: f64,
-    /// The configuration to record in each manifest.
-    pub configuration: serde_json::Value,
-    /// Where to announce runs starting and ending (the stream's event channel), if anywhere.
-    pub events: Option<tokio::sync::broadcast::Sender<String>>,
-    /// A run starts being recorded only with this much free space [bytes].
-    pub min_free_bytes: u64,
-    /// Runs kept (0: all); see [`crate::config::RecorderConfig::max_runs`].
-    pub max_runs: usize,
-    /// What each run's `run.mcap` carries besides its cycles; `None`: no MCAP files.
-    pub mcap: Option<McapContext>,
-}
 
 /// The recorder thread.
 pub struct Recorder {

@@ -61,7 +61,10 @@ pub enum JobState {
 impl JobState {
     /// Whether it has ended.
     pub fn is_finished(self) -> bool {
-        matches!(self, JobState::Done | JobState::Failed | JobState::Cancelled)
+        matches!(
+            self,
+            JobState::Done | JobState::Failed | JobState::Cancelled
+        )
     }
 }
 
@@ -150,7 +153,10 @@ struct Entry {
 
 impl Entry {
     fn view(&self) -> JobView {
-        self.view.lock().map(|v| v.clone()).unwrap_or_else(|p| p.into_inner().clone())
+        self.view
+            .lock()
+            .map(|v| v.clone())
+            .unwrap_or_else(|p| p.into_inner().clone())
     }
 
     fn update(&self, f: impl FnOnce(&mut JobView)) {
@@ -169,7 +175,11 @@ pub struct JobContext {
 impl JobContext {
     /// Report `fraction` (clamped to 0–1) done, with what it is doing in words.
     pub fn progress(&self, fraction: f64, message: impl Into<String>) {
-        let fraction = if fraction.is_finite() { fraction.clamp(0.0, 1.0) } else { 0.0 };
+        let fraction = if fraction.is_finite() {
+            fraction.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         let message = message.into();
         self.entry.update(|v| {
             v.progress = fraction;
@@ -182,7 +192,8 @@ impl JobContext {
         let total = total.max(1);
         let current = current.clamp(1, total);
         self.progress((current - 1) as f64 / total as f64, message);
-        self.entry.update(|v| v.step = Some(JobStep { current, total }));
+        self.entry
+            .update(|v| v.step = Some(JobStep { current, total }));
     }
 
     /// Whether it was asked to stop; the body returns soon after it reads `true`.
@@ -226,7 +237,9 @@ pub struct JobBook {
 
 impl std::fmt::Debug for JobBook {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("JobBook").field("jobs", &self.list().len()).finish()
+        f.debug_struct("JobBook")
+            .field("jobs", &self.list().len())
+            .finish()
     }
 }
 
@@ -252,7 +265,11 @@ impl JobBook {
     ) -> Result<JobView, JobRefusal> {
         let mut book = self.book.lock().unwrap_or_else(|p| p.into_inner());
         if moves_robot
-            && let Some(busy) = book.jobs.iter().map(|e| e.view()).find(|v| v.moves_robot && !v.state.is_finished())
+            && let Some(busy) = book
+                .jobs
+                .iter()
+                .map(|e| e.view())
+                .find(|v| v.moves_robot && !v.state.is_finished())
         {
             return Err(JobRefusal::RobotBusy(busy.kind.name()));
         }
@@ -307,7 +324,11 @@ impl JobBook {
 
     /// Keep every unfinished job and the newest finished ones.
     fn prune(book: &mut Book) {
-        let finished = book.jobs.iter().filter(|e| e.view().state.is_finished()).count();
+        let finished = book
+            .jobs
+            .iter()
+            .filter(|e| e.view().state.is_finished())
+            .count();
         let mut excess = finished.saturating_sub(Self::KEPT_FINISHED);
         book.jobs.retain(|e| {
             if excess > 0 && e.view().state.is_finished() {
@@ -365,7 +386,9 @@ impl JobBook {
 
     /// Whether any job that moves the robot is queued or running.
     pub fn moving(&self) -> bool {
-        self.list().iter().any(|v| v.moves_robot && !v.state.is_finished())
+        self.list()
+            .iter()
+            .any(|v| v.moves_robot && !v.state.is_finished())
     }
 }
 
@@ -475,7 +498,10 @@ mod tests {
             std::thread::sleep(Duration::from_millis(2));
         }
         let mid = book.get("j1").unwrap();
-        assert_eq!((mid.state, mid.progress, mid.message.as_str()), (JobState::Running, 0.5, "half way"));
+        assert_eq!(
+            (mid.state, mid.progress, mid.message.as_str()),
+            (JobState::Running, 0.5, "half way")
+        );
         go_tx.send(()).unwrap();
         let done = wait_for(&book, "j1", JobState::Done);
         assert_eq!(done.state, JobState::Done);
@@ -501,7 +527,9 @@ mod tests {
         assert_eq!(v.state, JobState::Cancelled);
         assert_eq!(v.error.unwrap().code, "cancelled");
         let failing = book
-            .start(JobKind::Tune, false, |_| Err(JobError::new("fit", "no fit")))
+            .start(JobKind::Tune, false, |_| {
+                Err(JobError::new("fit", "no fit"))
+            })
             .unwrap();
         let v = wait_for(&book, &failing.id, JobState::Failed);
         assert_eq!((v.state, v.message.as_str()), (JobState::Failed, "no fit"));
@@ -528,8 +556,14 @@ mod tests {
             .start(JobKind::Tune, false, |_| Ok(serde_json::Value::Null))
             .unwrap();
         assert_eq!(book.cancel_moving(), 1);
-        assert_eq!(wait_for(&book, &first.id, JobState::Cancelled).state, JobState::Cancelled);
-        assert_eq!(wait_for(&book, &computing.id, JobState::Done).state, JobState::Done);
+        assert_eq!(
+            wait_for(&book, &first.id, JobState::Cancelled).state,
+            JobState::Cancelled
+        );
+        assert_eq!(
+            wait_for(&book, &computing.id, JobState::Done).state,
+            JobState::Done
+        );
         assert_eq!(book.cancel_moving(), 0);
         assert!(!book.moving());
     }
@@ -554,7 +588,11 @@ mod tests {
         // The first runs and has left the queue: one more fits, then the queue is full.
         wait_for(&book, &ids[0], JobState::Running);
         std::thread::sleep(Duration::from_millis(20));
-        assert!(ids[1..].iter().all(|id| book.get(id).unwrap().state == JobState::Queued));
+        assert!(
+            ids[1..]
+                .iter()
+                .all(|id| book.get(id).unwrap().state == JobState::Queued)
+        );
         let rx = go_rx.clone();
         ids.push(
             book.start(JobKind::Tune, false, move |_| {
@@ -573,9 +611,16 @@ mod tests {
         for _ in 0..JobBook::MAX_WAITING + 1 {
             let _ = go_tx.send(());
         }
-        assert_eq!(wait_for(&book, &ids[2], JobState::Cancelled).state, JobState::Cancelled);
+        assert_eq!(
+            wait_for(&book, &ids[2], JobState::Cancelled).state,
+            JobState::Cancelled
+        );
         for (k, id) in ids.iter().enumerate().filter(|(k, _)| *k != 2) {
-            assert_eq!(wait_for(&book, id, JobState::Done).state, JobState::Done, "job {k}");
+            assert_eq!(
+                wait_for(&book, id, JobState::Done).state,
+                JobState::Done,
+                "job {k}"
+            );
         }
         assert_eq!(book.list()[0].id, ids[ids.len() - 1]);
     }
@@ -589,7 +634,12 @@ mod tests {
         let v = wait_for(&book, &job.id, JobState::Failed);
         assert_eq!(v.error.unwrap().code, "internal");
         // The turn was given back: the next one runs.
-        let next = book.start(JobKind::Tune, false, |_| Ok(serde_json::Value::Null)).unwrap();
-        assert_eq!(wait_for(&book, &next.id, JobState::Done).state, JobState::Done);
+        let next = book
+            .start(JobKind::Tune, false, |_| Ok(serde_json::Value::Null))
+            .unwrap();
+        assert_eq!(
+            wait_for(&book, &next.id, JobState::Done).state,
+            JobState::Done
+        );
     }
 }

@@ -53,7 +53,9 @@ use crate::config::ServerConfig;
 use crate::fleet::FleetStats;
 use crate::fleet::node::{FleetAccess, FleetNode};
 use crate::foxglove::{FoxgloveFeed, FoxgloveStats};
-use crate::recording::{McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, RunIndex};
+use crate::recording::{
+    McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, RunIndex,
+};
 use crate::telemetry::FeedReaders;
 use crate::viewer::sink::RerunSink;
 use crate::viewer::{RerunTarget, SinkStats};
@@ -239,10 +241,8 @@ impl Station {
             services.fleet_readers = Some(FeedReaders::new(&handle));
             Arc::new(FleetStats::default())
         });
-        let loop_thread =
-            Runtime::spawn(control_loop, handle.clone(), MonotonicClock).map_err(|e| {
-                StationError::Failure(format!("the loop thread could not start: {e}"))
-            })?;
+        let loop_thread = Runtime::spawn(control_loop, handle.clone(), MonotonicClock)
+            .map_err(|e| StationError::Failure(format!("the loop thread could not start: {e}")))?;
         let realtime = loop_thread.realtime().clone();
         services.runtime = Some(loop_thread);
         if let Some(readers) = foxglove_readers {

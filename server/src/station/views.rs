@@ -13,7 +13,9 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use serde_json::{Value, json};
 use trident_control::{ControllerGains, ControllerKind, RobotDescription};
-use trident_runtime::{AxisStatus, CommandError, Event, EventKind, FaultKind, Refusal, RuntimeHandle};
+use trident_runtime::{
+    AxisStatus, CommandError, Event, EventKind, FaultKind, Refusal, RuntimeHandle,
+};
 use utoipa::ToSchema;
 
 use crate::config::ServerConfig;

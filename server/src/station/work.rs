@@ -75,7 +75,15 @@ impl Station {
 
 /// Which law a tuning job tunes.
 #[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, utoipa::ToSchema,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    utoipa::ToSchema,
 )]
 #[serde(rename_all = "lowercase")]
 pub enum TuneLaw {
@@ -154,7 +162,9 @@ impl Station {
             Some(body) => body
                 .to_trajectory()
                 .map_err(|e| invalid(format!("trajectory: {}", e.message)))?,
-            None => trident_control::Trajectory::Circle(trident_control::trajectory::CirclePath::paper()),
+            None => {
+                trident_control::Trajectory::Circle(trident_control::trajectory::CirclePath::paper())
+            }
         };
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         if !(1..=cores).contains(&request.threads) {
@@ -181,14 +191,15 @@ impl Station {
             let steps = if options.nct { 7 } else { 3 } + usize::from(options.optimize);
             job.step(1, steps, "step 1");
             let mut done = 0;
-            let result = crate::tuning::tune_with_progress(&evaluator, &plant, &options, &mut |s| {
-                done += 1;
-                job.step(
-                    (done + 1).min(steps),
-                    steps,
-                    format!("step {} done: {}", s.step, s.detail),
-                );
-            });
+            let result =
+                crate::tuning::tune_with_progress(&evaluator, &plant, &options, &mut |s| {
+                    done += 1;
+                    job.step(
+                        (done + 1).min(steps),
+                        steps,
+                        format!("step {} done: {}", s.step, s.detail),
+                    );
+                });
             if job.cancelled() {
                 return Err(super::jobs::JobError::new("cancelled", "tuning cancelled"));
             }

@@ -170,7 +170,9 @@ impl Evaluator {
 
     /// Whether the work it is part of was cancelled.
     pub fn cancelled(&self) -> bool {
-        self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Acquire))
+        self.cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Acquire))
     }
 
     /// Simulated runs so far.

@@ -5,9 +5,9 @@
 use nalgebra::Vector3;
 use rerun::sink::MemorySinkStorage;
 use rerun::{RecordingStream, RecordingStreamBuilder};
+use trident_control::RobotDescription;
 use trident_control::experiment::Run;
 use trident_control::kinematics::JointAngles;
-use trident_control::RobotDescription;
 
 use super::ViewerError;
 use super::cycles::{CycleBatch, CycleRow, LoopTiming};

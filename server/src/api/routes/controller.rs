@@ -24,7 +24,9 @@ pub(super) async fn get_controller(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Result<Json<ControllerResponse>, ApiError> {
-    state.station.controller_view()
+    state
+        .station
+        .controller_view()
         .map(Json)
         .map_err(ApiError::internal)
 }

@@ -74,7 +74,7 @@ pub(super) async fn metrics(State(state): State<SharedState>, _caller: Caller) -
 pub(super) async fn openapi(_caller: Caller) -> Response {
     (
         [(header::CONTENT_TYPE, "application/json")],
-        crate::api::openapi::document_json(),
+        super::document_json(),
     )
         .into_response()
 }

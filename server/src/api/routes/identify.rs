@@ -62,5 +62,7 @@ pub(super) async fn get_identify(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Json<IdentifyState> {
-    Json(IdentifyState::of(state.station.jobs.latest(JobKind::Identify)))
+    Json(IdentifyState::of(
+        state.station.jobs.latest(JobKind::Identify),
+    ))
 }

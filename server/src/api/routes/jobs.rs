@@ -21,10 +21,14 @@ pub(super) fn start_refusal(e: StartRefusal) -> ApiError {
     match e {
         StartRefusal::NotEnabled => ApiError::conflict("not_enabled", message),
         StartRefusal::Invalid { code, .. } => ApiError::unprocessable(code, message),
-        StartRefusal::NoRoomToRecord(_) => {
-            ApiError::new(StatusCode::INSUFFICIENT_STORAGE, "insufficient_storage", message)
+        StartRefusal::NoRoomToRecord(_) => ApiError::new(
+            StatusCode::INSUFFICIENT_STORAGE,
+            "insufficient_storage",
+            message,
+        ),
+        StartRefusal::Refused(JobRefusal::RobotBusy(_)) => {
+            ApiError::conflict("robot_busy", message)
         }
-        StartRefusal::Refused(JobRefusal::RobotBusy(_)) => ApiError::conflict("robot_busy", message),
         StartRefusal::Refused(JobRefusal::QueueFull(_)) => {
             ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", message)
         }
@@ -51,7 +55,10 @@ fn no_job(id: &str) -> ApiError {
 #[utoipa::path(get, path = "/api/jobs", tag = "jobs",
     responses((status = 200, description = "the jobs", body = JobsResponse), AuthErrors),
     security(("bearer" = [])))]
-pub(super) async fn list_jobs(State(state): State<SharedState>, _caller: Caller) -> Json<JobsResponse> {
+pub(super) async fn list_jobs(
+    State(state): State<SharedState>,
+    _caller: Caller,
+) -> Json<JobsResponse> {
     Json(JobsResponse {
         jobs: state.station.jobs.list(),
     })
@@ -71,7 +78,12 @@ pub(super) async fn get_job(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Json<JobView>, ApiError> {
-    state.station.jobs.get(&id).map(Json).ok_or_else(|| no_job(&id))
+    state
+        .station
+        .jobs
+        .get(&id)
+        .map(Json)
+        .ok_or_else(|| no_job(&id))
 }
 
 /// Cancel a job (operator + lease). It ends at its next check: a job that moves the robot

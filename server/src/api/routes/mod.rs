@@ -27,6 +27,7 @@ mod runs;
 mod state;
 mod trajectory;
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use axum::extract::{MatchedPath, Request, State};
@@ -76,6 +77,21 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(super::snapshot::live))
         .routes(routes!(super::stream::upgrade))
         .fallback(not_found)
+}
+
+/// The whole document: the base with every route of the router.
+pub fn document() -> utoipa::openapi::OpenApi {
+    router().split_for_parts().1
+}
+
+/// [`document`] as JSON text, generated once.
+pub fn document_json() -> &'static str {
+    static JSON: OnceLock<String> = OnceLock::new();
+    JSON.get_or_init(|| {
+        document()
+            .to_pretty_json()
+            .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+    })
 }
 
 async fn not_found() -> ApiError {
@@ -132,5 +148,39 @@ pub fn command_error(e: CommandError) -> ApiError {
     ApiError {
         field: refusal.field,
         ..ApiError::new(status, refusal.code, refusal.message)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+
+    /// Every operation of the document has an `operationId`, and no two share one (OpenAPI
+    /// requires them unique; validators and schemathesis refuse a document that repeats one).
+    #[test]
+    fn every_operation_has_an_operation_id_of_its_own() {
+        let doc = serde_json::to_value(document()).unwrap();
+        let mut ids: BTreeMap<String, Vec<String>> = BTreeMap::new();
+        let mut operations = 0;
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for (method, operation) in item.as_object().unwrap() {
+                let Some(operation) = operation.as_object() else {
+                    continue;
+                };
+                operations += 1;
+                let id = operation
+                    .get("operationId")
+                    .and_then(|id| id.as_str())
+                    .unwrap_or_else(|| panic!("{method} {path} has no operationId"));
+                ids.entry(id.to_string())
+                    .or_default()
+                    .push(format!("{method} {path}"));
+            }
+        }
+        assert!(operations >= 27, "only {operations} operations");
+        let repeated: Vec<_> = ids.iter().filter(|(_, ops)| ops.len() > 1).collect();
+        assert!(repeated.is_empty(), "operationIds used twice: {repeated:?}");
     }
 }

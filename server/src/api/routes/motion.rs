@@ -89,7 +89,10 @@ pub(super) async fn motion(
         other => {
             caller.commanding(&state)?;
             if other == MotionAction::Start {
-                state.station.room_to_record().map_err(super::jobs::start_refusal)?;
+                state
+                    .station
+                    .room_to_record()
+                    .map_err(super::jobs::start_refusal)?;
             }
             let command = match other {
                 MotionAction::Enable => Command::Enable,

@@ -3,7 +3,6 @@
 use axum::Json;
 use axum::extract::State;
 
-
 use crate::api::SharedState;
 use crate::api::error::ApiError;
 use crate::api::error_sets::AuthErrors;
@@ -21,7 +20,9 @@ pub(super) async fn robot(
     State(state): State<SharedState>,
     _caller: Caller,
 ) -> Result<Json<RobotResponse>, ApiError> {
-    state.station.robot_view()
+    state
+        .station
+        .robot_view()
         .map(Json)
         .map_err(ApiError::internal)
 }

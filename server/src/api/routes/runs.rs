@@ -12,7 +12,6 @@ use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use utoipa::IntoParams;
 
-
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BusyErrors};
@@ -76,7 +75,8 @@ pub(super) async fn run(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Json<Manifest>, ApiError> {
-    state.station
+    state
+        .station
         .runs
         .get(&id)
         .map(Json)
@@ -97,7 +97,8 @@ pub(super) async fn run_csv(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let path = state.station
+    let path = state
+        .station
         .runs
         .samples_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
@@ -191,7 +192,8 @@ pub(super) async fn run_mcap(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let path = state.station
+    let path = state
+        .station
         .runs
         .mcap_path(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
@@ -230,7 +232,8 @@ pub(super) async fn run_rrd(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let manifest = state.station
+    let manifest = state
+        .station
         .runs
         .get(&id)
         .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
@@ -251,7 +254,8 @@ pub(super) async fn run_rrd(
 #[cfg(feature = "rerun")]
 async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, ApiError> {
     let outline = crate::api::snapshot::outline(&state);
-    let path = state.station
+    let path = state
+        .station
         .runs
         .samples_path(&manifest.header.id)
         .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.header.id)))?;

@@ -6,7 +6,6 @@ use std::time::Instant;
 use axum::Json;
 use axum::extract::State;
 
-
 use crate::api::SharedState;
 use crate::api::error::ApiError;
 use crate::api::error_sets::AuthErrors;
@@ -30,7 +29,8 @@ pub(super) async fn state(
         .lock()
         .map_err(ApiError::internal)?
         .view(Instant::now());
-    let passive_joints_m = state.station
+    let passive_joints_m = state
+        .station
         .runtime
         .model()
         .dynamics
@@ -55,7 +55,8 @@ pub(super) async fn state(
             dropped_frames: state.counters.stream_dropped_frames.load(Relaxed),
         },
         realtime: Some(state.station.realtime.clone()),
-        alarms: state.station
+        alarms: state
+            .station
             .recorder
             .alarm()
             .map(|message| Alarm {

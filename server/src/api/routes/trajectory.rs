@@ -81,7 +81,8 @@ pub(super) async fn post_trajectory(
         planned: planned.loaded.clone(),
     };
     let report = blocking(move || handle.load_planned(planned)).await?;
-    state.station
+    state
+        .station
         .registry
         .remember_trajectory(report.version, registered);
     out.version = Some(report.version);
