@@ -29,8 +29,9 @@ pub(super) fn start_refusal(e: StartRefusal) -> ApiError {
         StartRefusal::Refused(JobRefusal::RobotBusy(_)) => {
             ApiError::conflict("robot_busy", message)
         }
+        // Too many requests, not a server error: the client retries once a job has ended.
         StartRefusal::Refused(JobRefusal::QueueFull(_)) => {
-            ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", message)
+            ApiError::new(StatusCode::TOO_MANY_REQUESTS, "queue_full", message)
         }
         StartRefusal::Refused(JobRefusal::Spawn(detail)) => ApiError::internal(detail),
     }
@@ -148,6 +149,8 @@ pub(super) async fn identify(
 
 /// Start the paper's gain tuning (then the robust refinement) on the simulated plant as a job
 /// (operator + lease). It moves nothing; its result's `gains` are for `PUT /api/controller`.
+///
+/// With four computing jobs waiting already it answers 429 `queue_full`.
 #[utoipa::path(post, path = "/api/jobs/tune", tag = "jobs",
     request_body = TuneRequest,
     params(("x-lease-id" = String, Header, description = "the control lease")),
