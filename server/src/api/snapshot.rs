@@ -59,21 +59,6 @@ impl Default for Snapshots {
     }
 }
 
-fn lower_priority() {
-    use thread_priority::{
-        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let idle = set_thread_priority_and_policy(
-        thread_native_id(),
-        ThreadPriority::Min,
-        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
-    );
-    if idle.is_err() {
-        let _ = thread_priority::set_current_thread_priority(ThreadPriority::Min);
-    }
-}
-
 impl Snapshots {
     /// Snapshots that always answer 503 with `reason` (a machine without any adapter).
     pub fn unavailable(reason: &str) -> Self {
@@ -143,7 +128,7 @@ fn render_thread(
     built: std::sync::Arc<std::sync::atomic::AtomicU64>,
 ) {
     use std::panic::{AssertUnwindSafe, catch_unwind};
-    lower_priority();
+    crate::worker::lower_to_idle();
     let mut renderer: Option<Result<Renderer, RenderError>> = None;
     for job in jobs {
         // Made here, so the driver's worker threads inherit the low priority.

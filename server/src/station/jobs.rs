@@ -400,6 +400,8 @@ fn run(
     body: impl FnOnce(&JobContext) -> JobOutcome,
 ) {
     if let Some(turns) = &turns {
+        // A computing job (and its worker threads) yields the CPU to the loop and the server.
+        crate::worker::lower_to_idle();
         let (lock, wake) = &**turns;
         let mut t = lock.lock().unwrap_or_else(|p| p.into_inner());
         while (t.running || t.waiting.front() != Some(&number)) && !context.cancelled() {

@@ -44,6 +44,9 @@ kind = "ethercat"
 interface = "{interface}"
 frame_timeout_s = {frame_timeout_s}
 watchdog_s = 0.05
+# The segment is simulated by this test process beside the other tests (a tuning among them):
+# a bring-up on a loaded machine may miss a short frame timeout a few times.
+startup_attempts = 10
 
 [[drive.axes]]
 joint = 0
