@@ -59,3 +59,11 @@ pub enum BusyErrors {
     #[response(status = 503)]
     Unavailable(ErrorBody),
 }
+
+/// What the routes of one recorded run refuse when the run is not in the index.
+#[derive(IntoResponses)]
+pub enum RunErrors {
+    /// no such run (`not_found`)
+    #[response(status = 404)]
+    NotFound(ErrorBody),
+}

@@ -100,3 +100,8 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
         }
     }
 }
+
+/// A run that is not in the index (404 `not_found`, the API's words for it).
+pub fn no_run(id: &str) -> ApiError {
+    ApiError::not_found(format!("no run {id:?}"))
+}

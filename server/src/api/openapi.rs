@@ -13,6 +13,9 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
         description = "Control, monitoring and teleoperation of a three-chain planar parallel manipulator. Send `Authorization: Bearer TOKEN` on every request except `/healthz`, `/readyz` and the dashboard's files (the WebSocket also takes `?token=`). Errors have one shape: {\"error\": {\"code\", \"message\", \"field\"?}}. A refused request changes nothing."
     ),
     modifiers(&BearerScheme),
+    // Every operation needs the bearer token unless it says otherwise (`security(())`: the
+    // probes and the dashboard's files).
+    security(("bearer" = [])),
     // The shared error sets (`super::error_sets`) refer to it without registering it.
     components(schemas(super::error::ErrorBody)),
     tags(

@@ -13,7 +13,7 @@ use tokio::sync::Semaphore;
 use super::SharedState;
 use super::error::ApiError;
 use super::error::ErrorBody;
-use super::error_sets::AuthErrors;
+use super::error_sets::{AuthErrors, RunErrors};
 use super::extract::Caller;
 use crate::render::{RenderError, Renderer, Scene, TrailPoint};
 use crate::run_row::read_rows_file;
@@ -268,8 +268,7 @@ async fn render(
         (status = 400, description = "size out of range (1–4096 px)", body = ErrorBody),
         (status = 503, description = "busy (more than 8 at once), or no graphics adapter", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub async fn live(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -314,12 +313,11 @@ pub async fn live(
     responses(
         (status = 200, description = "the picture", content_type = "image/png", body = Vec<u8>),
         (status = 400, description = "size out of range (1–4096 px)", body = ErrorBody),
-        (status = 404, description = "no such run", body = ErrorBody),
+        RunErrors,
         (status = 422, description = "the run's CSV cannot be read", body = ErrorBody),
         (status = 503, description = "busy, or no graphics adapter", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub async fn run(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -331,7 +329,7 @@ pub async fn run(
         .station
         .runs
         .samples_path(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+        .ok_or_else(|| crate::api::extract::no_run(&id))?;
     let job = state.clone();
     // Reading the file and building the scene are CPU and file work: a job.
     let scene = state

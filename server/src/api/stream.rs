@@ -66,8 +66,7 @@ pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[Strin
         (status = 400, description = "a bad rate or query, or not a WebSocket upgrade", body = ErrorBody),
         (status = 401, description = "no or unknown token", body = ErrorBody),
         (status = 403, description = "origin not allowed", body = ErrorBody),
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub async fn upgrade(
     State(state): State<SharedState>,
     headers: HeaderMap,

@@ -170,7 +170,8 @@ pub fn serve_from(
 
 /// The dashboard (no token: it asks for one).
 #[utoipa::path(get, path = "/", tag = "dashboard",
-    responses((status = 200, description = "the dashboard's page", content_type = "text/html", body = String)))]
+    responses((status = 200, description = "the dashboard's page", content_type = "text/html", body = String)),
+    security(()))]
 pub async fn index() -> Result<Response, ApiError> {
     serve("index.html")
 }
@@ -181,7 +182,8 @@ pub async fn index() -> Result<Response, ApiError> {
     responses(
         (status = 200, description = "the file", content_type = "text/plain", body = String),
         (status = 404, description = "no such file", body = ErrorBody),
-    ))]
+    ),
+    security(()))]
 pub async fn file(Path(path): Path<String>) -> Result<Response, ApiError> {
     serve(&path)
 }
@@ -192,7 +194,8 @@ pub async fn file(Path(path): Path<String>) -> Result<Response, ApiError> {
     responses(
         (status = 200, description = "the file", content_type = "text/plain", body = String),
         (status = 404, description = "no such file", body = ErrorBody),
-    ))]
+    ),
+    security(()))]
 pub async fn vendor(Path(path): Path<String>) -> Result<Response, ApiError> {
     serve(&format!("vendor/{path}"))
 }

@@ -64,7 +64,9 @@ fn schemathesis_finds_no_server_error_and_no_undocumented_response() {
         format!("[parameters]\nid = \"{run_id}\"\nfile = \"app.js\"\n"),
     )
     .unwrap();
+    // In the test's own directory: schemathesis keeps a cache where it runs.
     let out = std::process::Command::new(&schemathesis)
+        .current_dir(dir.path())
         .arg("--config-file")
         .arg(dir.path().join("schemathesis.toml"))
         .arg("run")

@@ -14,8 +14,7 @@ use crate::api::extract::Caller;
     responses(
         (status = 200, description = "the alarm list, oldest first", body = AlarmsResponse),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn alarms(
     State(state): State<SharedState>,
     _caller: Caller,

@@ -18,8 +18,7 @@ use crate::requests::ControllerBody;
     responses(
         (status = 200, description = "the controller in effect", body = ControllerResponse),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn get_controller(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -39,8 +38,7 @@ pub(super) async fn get_controller(
         (status = 200, description = "switched", body = ControllerResponse),
         (status = 422, description = "a gain out of its bounds (the field names it)", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn put_controller(
     State(state): State<SharedState>,
     caller: Caller,

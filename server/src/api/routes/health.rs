@@ -15,7 +15,8 @@ use crate::api::responses::{Health, Readiness};
 
 /// The process answers (no token: liveness probes send none, and it reveals nothing).
 #[utoipa::path(get, path = "/healthz", tag = "health",
-    responses((status = 200, description = "alive", body = Health)))]
+    responses((status = 200, description = "alive", body = Health)),
+    security(()))]
 pub(super) async fn healthz() -> Json<Health> {
     Json(Health {
         status: "ok".into(),
@@ -28,7 +29,8 @@ pub(super) async fn healthz() -> Json<Health> {
     responses(
         (status = 200, description = "the loop is running", body = Readiness),
         (status = 503, description = "the loop is not running", body = Readiness),
-    ))]
+    ),
+    security(()))]
 pub(super) async fn readyz(State(state): State<SharedState>) -> Response {
     let before = state.station.runtime.stats().cycles;
     // A few periods, at least 20 ms: long enough for a running loop to tick, short for a probe.
@@ -54,8 +56,7 @@ pub(super) async fn readyz(State(state): State<SharedState>) -> Response {
     responses(
         (status = 200, description = "Prometheus text format 0.0.4", content_type = "text/plain", body = String),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn metrics(State(state): State<SharedState>, _caller: Caller) -> Response {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
@@ -69,8 +70,7 @@ pub(super) async fn metrics(State(state): State<SharedState>, _caller: Caller) -
     responses(
         (status = 200, description = "the OpenAPI document", body = Object),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn openapi(_caller: Caller) -> Response {
     (
         [(header::CONTENT_TYPE, "application/json")],

@@ -30,8 +30,7 @@ use crate::station::jobs::JobKind;
         (status = 422, description = "the excitation does not fit the robot", body = ErrorBody),
         (status = 507, description = "too little free space to record the runs", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn post_identify(
     State(state): State<SharedState>,
     caller: Caller,
@@ -56,8 +55,7 @@ pub(super) async fn post_identify(
     responses(
         (status = 200, description = "where it is", body = IdentifyState),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn get_identify(
     State(state): State<SharedState>,
     _caller: Caller,

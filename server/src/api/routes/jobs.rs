@@ -54,8 +54,7 @@ fn no_job(id: &str) -> ApiError {
 
 /// Every job kept: those queued and running, and the newest finished (newest first).
 #[utoipa::path(get, path = "/api/jobs", tag = "jobs",
-    responses((status = 200, description = "the jobs", body = JobsResponse), AuthErrors),
-    security(("bearer" = [])))]
+    responses((status = 200, description = "the jobs", body = JobsResponse), AuthErrors))]
 pub(super) async fn list_jobs(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -72,8 +71,7 @@ pub(super) async fn list_jobs(
         (status = 200, description = "the job", body = JobView),
         (status = 404, description = "no such job", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn get_job(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -96,8 +94,7 @@ pub(super) async fn get_job(
         (status = 202, description = "asked to stop; it ends shortly", body = JobView),
         (status = 404, description = "no such job", body = ErrorBody),
         AuthErrors, LeaseErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn cancel_job(
     State(state): State<SharedState>,
     caller: Caller,
@@ -122,8 +119,7 @@ pub(super) async fn cancel_job(
         (status = 422, description = "the excitation does not fit the robot", body = ErrorBody),
         (status = 507, description = "too little free space to record the runs", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn start_identify(
     State(state): State<SharedState>,
     caller: Caller,
@@ -159,8 +155,7 @@ pub(super) async fn identify(
             headers(("location" = String, description = "the job"))),
         (status = 422, description = "the plant, trajectory or threads do not fit", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn start_tune(
     State(state): State<SharedState>,
     caller: Caller,

@@ -30,8 +30,7 @@ pub struct JogBody {
         (status = 200, description = "jogging", body = JogResponse),
         (status = 422, description = "too fast, or not finite", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn jog(
     State(state): State<SharedState>,
     caller: Caller,

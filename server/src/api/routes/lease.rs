@@ -41,8 +41,7 @@ pub struct LeaseBody {
         (status = 422, description = "holder too long", body = ErrorBody),
         (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn acquire_lease(
     State(state): State<SharedState>,
     caller: Caller,
@@ -92,8 +91,7 @@ pub(super) async fn acquire_lease(
         (status = 403, description = "needs the operator token", body = ErrorBody),
         (status = 409, description = "held by another client", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn release_lease(
     State(state): State<SharedState>,
     caller: Caller,

@@ -180,6 +180,16 @@ mod tests {
             }
         }
         assert!(operations >= 27, "only {operations} operations");
+        // The token is required once, for the whole document; the probes and the dashboard's
+        // files say they need none.
+        assert_eq!(doc["security"], serde_json::json!([{"bearer": []}]));
+        for path in ["/healthz", "/readyz", "/", "/{file}", "/vendor/{file}"] {
+            assert_eq!(
+                doc["paths"][path]["get"]["security"],
+                serde_json::json!([{}]),
+                "{path}"
+            );
+        }
         let repeated: Vec<_> = ids.iter().filter(|(_, ops)| ops.len() > 1).collect();
         assert!(repeated.is_empty(), "operationIds used twice: {repeated:?}");
     }

@@ -40,8 +40,7 @@ enum MotionAction {
         (status = 422, description = "start: the robot is not where the loaded motion begins", body = ErrorBody),
         (status = 507, description = "start: too little free space to record the run", body = ErrorBody),
         AuthErrors, LeaseErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn motion(
     State(state): State<SharedState>,
     caller: Caller,

@@ -14,8 +14,7 @@ use crate::api::responses::RobotResponse;
     responses(
         (status = 200, description = "the robot", body = RobotResponse),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn robot(
     State(state): State<SharedState>,
     _caller: Caller,

@@ -14,8 +14,8 @@ use utoipa::IntoParams;
 
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
-use crate::api::error_sets::{AuthErrors, BusyErrors};
-use crate::api::extract::Caller;
+use crate::api::error_sets::{AuthErrors, BusyErrors, RunErrors};
+use crate::api::extract::{Caller, no_run};
 use crate::api::responses::RunsResponse;
 use crate::recording::Manifest;
 
@@ -42,8 +42,7 @@ pub const MAX_RUNS_PAGE: usize = 1000;
         (status = 200, description = "a page of runs; `next_offset` asks for the next", body = RunsResponse),
         (status = 400, description = "a bad offset or limit", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn runs(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -66,10 +65,8 @@ pub(super) async fn runs(
     params(("id" = String, Path, description = "the run's id")),
     responses(
         (status = 200, description = "the manifest", body = Manifest),
-        (status = 404, description = "no such run", body = ErrorBody),
-        AuthErrors,
-    ),
-    security(("bearer" = [])))]
+        RunErrors, AuthErrors,
+    ))]
 pub(super) async fn run(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -80,7 +77,7 @@ pub(super) async fn run(
         .runs
         .get(&id)
         .map(Json)
-        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))
+        .ok_or_else(|| no_run(&id))
 }
 
 /// A run's every cycle as CSV, streamed from the file (complete rows only).
@@ -88,10 +85,8 @@ pub(super) async fn run(
     params(("id" = String, Path, description = "the run's id")),
     responses(
         (status = 200, description = "one row per control cycle (the run schema's columns)", content_type = "text/csv", body = String),
-        (status = 404, description = "no such run", body = ErrorBody),
-        AuthErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+        RunErrors, AuthErrors, BusyErrors,
+    ))]
 pub(super) async fn run_csv(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -101,24 +96,42 @@ pub(super) async fn run_csv(
         .station
         .runs
         .samples_path(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+        .ok_or_else(|| no_run(&id))?;
     let file = tokio::fs::File::open(&path)
         .await
-        .map_err(|_| ApiError::not_found(format!("no run {id:?}")))?;
+        .map_err(|_| no_run(&id))?;
     // Complete rows only: a run still recording (or cut by a crash) may end mid-line.
     let complete = complete_length(&state, &path).await?;
     let body = Body::from_stream(file_body::first_bytes(file, complete));
-    Ok((
+    Ok(attachment(
+        "text/csv; charset=utf-8",
+        &format!("{id}.csv"),
+        None,
+        body,
+    ))
+}
+
+const OCTET_STREAM: &str = "application/octet-stream";
+
+/// `body` as a download named `filename`, of `length` bytes where known.
+fn attachment(content_type: &str, filename: &str, length: Option<u64>, body: Body) -> Response {
+    let mut response = (
         [
-            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+            (header::CONTENT_TYPE, content_type.to_string()),
             (
                 header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}.csv\""),
+                format!("attachment; filename=\"{filename}\""),
             ),
         ],
         body,
     )
-        .into_response())
+        .into_response();
+    if let Some(length) = length {
+        response
+            .headers_mut()
+            .insert(header::CONTENT_LENGTH, length.into());
+    }
+    response
 }
 
 /// The length of `path` up to and including its last newline.
@@ -185,8 +198,7 @@ mod file_body {
         (status = 200, description = "open in Foxglove, or read with the `mcap` libraries", content_type = "application/octet-stream", body = Vec<u8>),
         (status = 404, description = "no such run, or it was recorded without MCAP", body = ErrorBody),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn run_mcap(
     State(state): State<SharedState>,
     _caller: Caller,
@@ -196,24 +208,18 @@ pub(super) async fn run_mcap(
         .station
         .runs
         .mcap_path(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+        .ok_or_else(|| no_run(&id))?;
     let file = tokio::fs::File::open(&path)
         .await
         .map_err(|_| ApiError::not_found(format!("run {id:?} has no MCAP recording")))?;
     let len = file.metadata().await.map_err(ApiError::internal)?.len();
     let body = Body::from_stream(file_body::first_bytes(file, len));
-    Ok((
-        [
-            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}.mcap\""),
-            ),
-            (header::CONTENT_LENGTH, len.to_string()),
-        ],
+    Ok(attachment(
+        OCTET_STREAM,
+        &format!("{id}.mcap"),
+        Some(len),
         body,
-    )
-        .into_response())
+    ))
 }
 
 /// A run as a rerun recording (`.rrd`).
@@ -221,34 +227,24 @@ pub(super) async fn run_mcap(
     params(("id" = String, Path, description = "the run's id")),
     responses(
         (status = 200, description = "open with `rerun FILE.rrd`", content_type = "application/octet-stream", body = Vec<u8>),
-        (status = 404, description = "no such run", body = ErrorBody),
+        RunErrors,
         (status = 422, description = "the run's CSV cannot be read", body = ErrorBody),
         (status = 501, description = "built without rerun", body = ErrorBody),
         AuthErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn run_rrd(
     State(state): State<SharedState>,
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let manifest = state
-        .station
-        .runs
-        .get(&id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {id:?}")))?;
+    let manifest = state.station.runs.get(&id).ok_or_else(|| no_run(&id))?;
     let bytes = export_rrd(state.clone(), manifest).await?;
-    Ok((
-        [
-            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{id}.rrd\""),
-            ),
-        ],
-        bytes,
-    )
-        .into_response())
+    Ok(attachment(
+        OCTET_STREAM,
+        &format!("{id}.rrd"),
+        None,
+        Body::from(bytes),
+    ))
 }
 
 #[cfg(feature = "rerun")]
@@ -258,7 +254,7 @@ async fn export_rrd(state: SharedState, manifest: Manifest) -> Result<Vec<u8>, A
         .station
         .runs
         .samples_path(&manifest.header.id)
-        .ok_or_else(|| ApiError::not_found(format!("no run {:?}", manifest.header.id)))?;
+        .ok_or_else(|| no_run(&manifest.header.id))?;
     // Reading and encoding a long run takes a while: off the async workers.
     let jobs = state.pool.clone();
     jobs.run(move || {

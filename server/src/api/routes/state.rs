@@ -17,8 +17,7 @@ use crate::api::responses::{Alarm, SampleView, StateResponse, StreamCounters};
     responses(
         (status = 200, description = "the latest cycle", body = StateResponse),
         AuthErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn state(
     State(state): State<SharedState>,
     caller: Caller,

@@ -34,8 +34,7 @@ pub(super) struct TrajectoryQuery {
         (status = 200, description = "validated (and loaded unless a dry run)", body = TrajectoryResponse),
         (status = 422, description = "the path is invalid: the message names the time and point, or the field", body = ErrorBody),
         AuthErrors, LeaseErrors, BodyErrors, BusyErrors,
-    ),
-    security(("bearer" = [])))]
+    ))]
 pub(super) async fn post_trajectory(
     State(state): State<SharedState>,
     caller: Caller,
