@@ -74,6 +74,24 @@ impl Drop for StoppableThread {
     }
 }
 
+/// Put the calling thread under SCHED_IDLE (else the lowest normal priority): it, and the
+/// threads it starts (which inherit the policy), get only the CPU that the control loop and the
+/// server do not want. For background computation: snapshots, tuning.
+pub fn lower_to_idle() {
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let idle = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    );
+    if idle.is_err() {
+        let _ = thread_priority::set_current_thread_priority(ThreadPriority::Min);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,23 +142,5 @@ mod tests {
         let dropped = Arc::new(std::sync::Mutex::new(None));
         drop(StoppableThread::spawn("trident-dropped", counting(rounds, dropped.clone())).unwrap());
         assert_eq!(dropped.lock().unwrap().as_deref(), Some("trident-dropped"));
-    }
-}
-
-/// Put the calling thread under SCHED_IDLE (else the lowest normal priority): it, and the
-/// threads it starts (which inherit the policy), get only the CPU that the control loop and the
-/// server do not want. For background computation: snapshots, tuning.
-pub fn lower_to_idle() {
-    use thread_priority::{
-        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let idle = set_thread_priority_and_policy(
-        thread_native_id(),
-        ThreadPriority::Min,
-        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
-    );
-    if idle.is_err() {
-        let _ = thread_priority::set_current_thread_priority(ThreadPriority::Min);
     }
 }
