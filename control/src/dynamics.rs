@@ -231,6 +231,19 @@ mod tests {
         e
     }
 
+    /// A position within 8 cm of the centre (0.29, 0.25) and a velocity up to 1 m/s per axis.
+    fn random_state(rng: &mut SplitMix64) -> (Vector2<f64>, Vector2<f64>) {
+        let q =
+            Vector2::new(0.29, 0.25) + Vector2::new(rng.range(-0.08, 0.08), rng.range(-0.08, 0.08));
+        let qd = Vector2::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+        (q, qd)
+    }
+
+    /// Ṁe along the motion q̇e, by a central difference of step `h` in time.
+    fn mass_derivative(d: &Dynamics, q: Vector2<f64>, qd: Vector2<f64>, h: f64) -> Matrix2<f64> {
+        (eval(d, q + h * qd, qd).mass - eval(d, q - h * qd, qd).mass) / (2.0 * h)
+    }
+
     #[test]
     fn mass_matrix_is_symmetric_positive_definite_on_a_grid() {
         let d = dynamics();
@@ -275,13 +288,8 @@ mod tests {
         let d = dynamics();
         let mut rng = SplitMix64::new(23);
         for _ in 0..500 {
-            let q = Vector2::new(0.29, 0.25)
-                + Vector2::new(rng.range(-0.08, 0.08), rng.range(-0.08, 0.08));
-            let qd = Vector2::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
-            let h = 1e-6;
-            let m_plus = eval(&d, q + h * qd, qd).mass;
-            let m_minus = eval(&d, q - h * qd, qd).mass;
-            let m_dot = (m_plus - m_minus) / (2.0 * h);
+            let (q, qd) = random_state(&mut rng);
+            let m_dot = mass_derivative(&d, q, qd, 1e-6);
             let e = eval(&d, q, qd);
             let n = m_dot - 2.0 * e.coriolis;
             let sym = n + n.transpose();
@@ -298,11 +306,9 @@ mod tests {
         let d = dynamics();
         let mut rng = SplitMix64::new(29);
         for _ in 0..500 {
-            let q = Vector2::new(0.29, 0.25)
-                + Vector2::new(rng.range(-0.08, 0.08), rng.range(-0.08, 0.08));
-            let qd = Vector2::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+            let (q, qd) = random_state(&mut rng);
             let h = 1e-6;
-            let m_dot = (eval(&d, q + h * qd, qd).mass - eval(&d, q - h * qd, qd).mass) / (2.0 * h);
+            let m_dot = mass_derivative(&d, q, qd, h);
             let energy = |p: Vector2<f64>| qd.dot(&(eval(&d, p, qd).mass * qd));
             let grad = Vector2::new(
                 (energy(q + Vector2::x() * h) - energy(q - Vector2::x() * h)) / (2.0 * h),

@@ -151,17 +151,20 @@ mod tests {
     use crate::plant::{Plant, PlantConfig};
     use crate::robot::RobotDescription;
 
+    /// A frictionless plant stepped every `period_s`, at the centre (0.29, 0.25) moving at
+    /// `velocity`.
+    fn coasting_plant(robot: &RobotDescription, period_s: f64, velocity: Vector2<f64>) -> Plant {
+        let frictionless = PlantConfig::preset("frictionless").unwrap();
+        let mut plant =
+            Plant::new(robot, &frictionless, period_s, Vector2::new(0.29, 0.25)).unwrap();
+        plant.set_velocity(velocity);
+        plant
+    }
+
     #[test]
     fn exact_encoders_give_the_true_state() {
         let robot = RobotDescription::default_robot();
-        let mut plant = Plant::new(
-            &robot,
-            &PlantConfig::preset("frictionless").unwrap(),
-            0.002,
-            Vector2::new(0.29, 0.25),
-        )
-        .unwrap();
-        plant.set_velocity(Vector2::new(0.2, -0.1));
+        let mut plant = coasting_plant(&robot, 0.002, Vector2::new(0.2, -0.1));
         let mut est = Estimator::new(robot.mechanism(), 0.002, EstimatorConfig::default());
         let mut out = Estimate::default();
         est.update(&plant.read().unwrap(), &mut out).unwrap();
@@ -172,14 +175,7 @@ mod tests {
     /// A frictionless plant at 1 ms coasting at `velocity`, and an estimator on raw differences.
     fn differencing(velocity: Vector2<f64>) -> (Plant, Estimator) {
         let robot = RobotDescription::default_robot();
-        let mut plant = Plant::new(
-            &robot,
-            &PlantConfig::preset("frictionless").unwrap(),
-            0.001,
-            Vector2::new(0.29, 0.25),
-        )
-        .unwrap();
-        plant.set_velocity(velocity);
+        let plant = coasting_plant(&robot, 0.001, velocity);
         let cfg = EstimatorConfig {
             velocity: VelocitySource::Differences,
             cutoff_hz: None,

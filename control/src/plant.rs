@@ -611,6 +611,12 @@ impl Plant {
 mod tests {
     use super::*;
 
+    /// The default robot under `config`, stepped every 2 ms, at rest at the centre (0.29, 0.25).
+    fn plant_at_centre(config: &PlantConfig) -> Plant {
+        let robot = RobotDescription::default_robot();
+        Plant::new(&robot, config, 0.002, Vector2::new(0.29, 0.25)).unwrap()
+    }
+
     #[test]
     fn presets_load() {
         for (name, _) in PRESETS {
@@ -632,10 +638,9 @@ mod tests {
 
     #[test]
     fn delay_holds_the_command_back() {
-        let robot = RobotDescription::default_robot();
         let mut config = PlantConfig::preset("frictionless").unwrap();
         config.actuation.delay_cycles = 2;
-        let mut plant = Plant::new(&robot, &config, 0.002, Vector2::new(0.29, 0.25)).unwrap();
+        let mut plant = plant_at_centre(&config);
         let cmd = Vector3::new(1.0, 0.0, 0.0);
         plant.step(&cmd).unwrap();
         assert_eq!(plant.applied_torque_nm(), Vector3::zeros());
@@ -647,12 +652,10 @@ mod tests {
 
     #[test]
     fn a_braked_joint_barely_moves_under_a_push() {
-        let robot = RobotDescription::default_robot();
         let config = PlantConfig::preset("frictionless").unwrap();
-        let start = Vector2::new(0.29, 0.25);
         let push = Vector3::new(5.0, 0.0, 0.0);
         let run = |brake| {
-            let mut plant = Plant::new(&robot, &config, 0.002, start).unwrap();
+            let mut plant = plant_at_centre(&config);
             plant.set_joint_brake(brake);
             let before = plant.read().unwrap().angles_rad[0];
             for _ in 0..50 {
@@ -668,10 +671,9 @@ mod tests {
 
     #[test]
     fn quantization_rounds_to_counts() {
-        let robot = RobotDescription::default_robot();
         let mut config = PlantConfig::preset("ideal").unwrap();
         config.encoder.counts_per_rev = 4096;
-        let mut plant = Plant::new(&robot, &config, 0.002, Vector2::new(0.29, 0.25)).unwrap();
+        let mut plant = plant_at_centre(&config);
         let r = plant.read().unwrap();
         let res = std::f64::consts::TAU / 4096.0;
         for a in r.angles_rad.iter() {

@@ -82,15 +82,8 @@ fn main() {
         std::thread::Builder::new()
             .name("bench-render".into())
             .spawn(move || {
-                use thread_priority::{
-                    NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-                    set_thread_priority_and_policy, thread_native_id,
-                };
-                let _ = set_thread_priority_and_policy(
-                    thread_native_id(),
-                    ThreadPriority::Min,
-                    ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
-                );
+                // Under SCHED_IDLE, as the server puts its snapshot renderer.
+                trident::worker::lower_to_idle();
                 let renderer = Renderer::new().expect("a graphics adapter");
                 let scene = Scene::at_rest(&robot, outline, robot.home_m);
                 while !done.load(Ordering::Relaxed) {

@@ -18,7 +18,9 @@ use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
 use serde_json::Value;
-use support::{OPERATOR, VIEWER, get_bytes, http, json, start_server_with};
+use support::{
+    PAPER_CIRCLE, VIEWER, get_bytes, http, json, operator_post, start_server_with, take_lease,
+};
 
 /// Whether `SOAK_SKIP` (a comma-separated list: circles, streams, snapshots, downloads,
 /// requests) leaves `part` out — for finding what a growth comes from.
@@ -90,32 +92,24 @@ async fn stream_client(addr: String, until: Instant, counters: Arc<Counters>) {
 /// Circles back to back until `until`: each one loaded and started as soon as the last has
 /// ended (a fault or e-stop is reset and counted by the server's fault counters).
 async fn circles(addr: String, until: Instant) {
-    let (_, body) = http(&addr, "POST", "/api/lease", OPERATOR, None, "{}").await;
-    let lease = json(&body)["lease_id"]
-        .as_str()
-        .unwrap_or_default()
-        .to_string();
-    let op = |method: &'static str, path: &'static str, body: &'static str| {
-        let (addr, lease) = (addr.clone(), lease.clone());
-        async move { http(&addr, method, path, OPERATOR, Some(&lease), body).await }
-    };
-    op("POST", "/api/motion/enable", "").await;
+    let lease = take_lease(&addr).await;
+    operator_post(&addr, &lease, "/api/motion/enable", "").await;
     while Instant::now() < until {
         let state = json(&http(&addr, "GET", "/api/state", VIEWER, None, "").await.1);
         match state["mode"].as_str() {
             Some("enabled") => {
-                op("POST", "/api/trajectory", r#"{"kind":"paper-circle"}"#).await;
-                op("POST", "/api/motion/start", "").await;
+                operator_post(&addr, &lease, "/api/trajectory", PAPER_CIRCLE).await;
+                operator_post(&addr, &lease, "/api/motion/start", "").await;
             }
             Some("fault") | Some("estop") | Some("disabled") => {
-                op("POST", "/api/motion/reset", "").await;
-                op("POST", "/api/motion/enable", "").await;
+                operator_post(&addr, &lease, "/api/motion/reset", "").await;
+                operator_post(&addr, &lease, "/api/motion/enable", "").await;
             }
             _ => {}
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    op("POST", "/api/motion/stop", "").await;
+    operator_post(&addr, &lease, "/api/motion/stop", "").await;
 }
 
 /// One request; counted, a status of 500 or more (or none) as a failure.

@@ -4,7 +4,7 @@
 
 use nalgebra::Vector3;
 
-use super::{ControlInput, ControlOutput, FrictionPlacement};
+use super::{ControlInput, ControlOutput, FrictionPlacement, evaluate_desired_and_measured};
 use crate::dynamics::Evaluation;
 use crate::kinematics::{KinematicsError, wrap_to_pi};
 use crate::npd::{NpdAxis, potential};
@@ -19,13 +19,7 @@ pub(super) fn joint_pd(
     desired_eval: &mut Evaluation,
     output: &mut ControlOutput,
 ) -> Result<(), KinematicsError> {
-    let (reference, measured) = (&input.reference, &input.measured);
-    model
-        .dynamics
-        .evaluate(&reference.position_m, &reference.velocity_m_s, desired_eval)?;
-    model
-        .dynamics
-        .evaluate(&measured.position_m, &measured.velocity_m_s, measured_eval)?;
+    evaluate_desired_and_measured(model, input, desired_eval, measured_eval)?;
     let mut torque = Vector3::zeros();
     let mut potential_energy = 0.0;
     for i in 0..3 {

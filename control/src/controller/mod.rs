@@ -301,3 +301,21 @@ fn fault(output: &mut ControlOutput, fault: ControlFault) -> Status {
     output.lyapunov = 0.0;
     Status::Fault(fault)
 }
+
+/// The model along the reference into `desired_eval` and at the measured state into
+/// `measured_eval`: for the laws that compensate along the desired trajectory, which still
+/// need the measured evaluation (the error energy, the preload's null space, diagnostics).
+fn evaluate_desired_and_measured(
+    model: &RobotModel,
+    input: &ControlInput,
+    desired_eval: &mut Evaluation,
+    measured_eval: &mut Evaluation,
+) -> Result<(), KinematicsError> {
+    let (reference, measured) = (&input.reference, &input.measured);
+    model
+        .dynamics
+        .evaluate(&reference.position_m, &reference.velocity_m_s, desired_eval)?;
+    model
+        .dynamics
+        .evaluate(&measured.position_m, &measured.velocity_m_s, measured_eval)
+}

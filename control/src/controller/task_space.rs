@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix3x2, Vector2, Vector3};
 
-use super::{ControlInput, ControlOutput, FrictionPlacement};
+use super::{ControlInput, ControlOutput, FrictionPlacement, evaluate_desired_and_measured};
 use crate::dynamics::Evaluation;
 use crate::kinematics::KinematicsError;
 use crate::npd::NpdAxis;
@@ -62,15 +62,7 @@ pub(super) fn augmented_pd(
     output: &mut ControlOutput,
 ) -> Result<(), KinematicsError> {
     let reference = &input.reference;
-    model
-        .dynamics
-        .evaluate(&reference.position_m, &reference.velocity_m_s, desired_eval)?;
-    // The measured evaluation is kept for the preload's null space and for diagnostics.
-    model.dynamics.evaluate(
-        &input.measured.position_m,
-        &input.measured.velocity_m_s,
-        measured_eval,
-    )?;
+    evaluate_desired_and_measured(model, input, desired_eval, measured_eval)?;
     let (e, ed) = (output.error_m, output.error_rate_m_s);
     let force = Vector2::new(axes[0].control(e.x, ed.x), axes[1].control(e.y, ed.y));
     let dynamics = desired_eval.mass * reference.acceleration_m_s2

@@ -41,6 +41,14 @@ pub enum CircleStart {
     Step,
 }
 
+impl CircleStart {
+    /// The paper's ramp: the line's limits, 10 m/s² and 400 m/s³.
+    pub const PAPER_RAMP: Self = Self::Ramp {
+        max_acceleration: MotionLimits::PAPER.max_acceleration,
+        max_jerk: MotionLimits::PAPER.max_jerk,
+    };
+}
+
 // Both variants live inline: a trajectory is built once and sampled in place, never moved per cycle.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,20 +136,23 @@ impl CirclePath {
     /// The paper's circle: centre (0.29, 0.25), start (0.29, 0.31), 0.5 m/s, one turn,
     /// counter-clockwise, ramped with the line's limits (10 m/s², 400 m/s³).
     pub fn paper() -> Self {
-        Self::paper_with(CircleStart::Ramp {
-            max_acceleration: 10.0,
-            max_jerk: 400.0,
-        })
+        Self::paper_with(CircleStart::PAPER_RAMP)
     }
 
     /// The paper's circle with a chosen start.
     pub fn paper_with(start: CircleStart) -> Self {
+        Self::paper_turns(1.0, Direction::Ccw, start)
+    }
+
+    /// The paper's circle (centre (0.29, 0.25), start (0.29, 0.31), 0.5 m/s) for `turns`
+    /// (> 0) revolutions in `direction`, with a chosen start.
+    pub fn paper_turns(turns: f64, direction: Direction, start: CircleStart) -> Self {
         Self::new(
             Vector2::new(0.29, 0.25),
             Vector2::new(0.29, 0.31),
             0.5,
-            1.0,
-            Direction::Ccw,
+            turns,
+            direction,
             start,
         )
         .expect("valid")

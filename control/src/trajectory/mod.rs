@@ -232,15 +232,7 @@ mod tests {
     fn ccw_goes_left_first_from_the_top_and_cw_right() {
         let ccw = CirclePath::paper();
         assert!(ccw.sample(0.1).position_m.x < 0.29);
-        let cw = CirclePath::new(
-            Vector2::new(0.29, 0.25),
-            Vector2::new(0.29, 0.31),
-            0.5,
-            0.25,
-            Direction::Cw,
-            CircleStart::Step,
-        )
-        .unwrap();
+        let cw = CirclePath::paper_turns(0.25, Direction::Cw, CircleStart::Step);
         assert!(cw.sample(0.01).position_m.x > 0.29);
         // A quarter turn clockwise from the top ends on the right.
         assert!((cw.sample(cw.duration_s()).position_m - Vector2::new(0.35, 0.25)).norm() < 1e-12);

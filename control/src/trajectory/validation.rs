@@ -144,23 +144,34 @@ pub fn validate(
 mod tests {
     use super::*;
     use crate::robot::RobotDescription;
-    use crate::trajectory::{CirclePath, CircleStart, Direction, LinePath, MotionLimits};
+    use crate::trajectory::{CirclePath, CircleStart, LinePath, MotionLimits};
 
     fn setup() -> (Mechanism, PathLimits) {
         let d = RobotDescription::default_robot();
         (d.mechanism(), PathLimits::with_margins(d.margins()))
     }
 
-    #[test]
-    fn paper_paths_are_valid() {
+    /// The paper's line validated with the default limits for a robot standing at `current_m`.
+    fn validate_paper_line(current_m: Vector2<f64>) -> Result<PathSummary, TrajectoryError> {
         let (m, l) = setup();
-        let line = validate(
+        validate(
             &Trajectory::Line(LinePath::paper()),
             &m,
             &l,
-            Some(&Vector2::new(0.22, 0.19)),
+            Some(&current_m),
         )
-        .unwrap();
+    }
+
+    /// A line at the paper's limits from the workspace centre (0.29, 0.25) to `end_m`.
+    fn line_from_centre(end_m: Vector2<f64>) -> Trajectory {
+        let centre_m = Vector2::new(0.29, 0.25);
+        Trajectory::Line(LinePath::new(centre_m, end_m, &MotionLimits::PAPER).unwrap())
+    }
+
+    #[test]
+    fn paper_paths_are_valid() {
+        let (m, l) = setup();
+        let line = validate_paper_line(Vector2::new(0.22, 0.19)).unwrap();
         assert!((line.peak_speed_m_s - 0.5).abs() < 1e-9);
         let circle = validate(&Trajectory::Circle(CirclePath::paper()), &m, &l, None).unwrap();
         assert!(circle.worst_margins.sigma_min_u > 1.0);
@@ -169,13 +180,8 @@ mod tests {
     #[test]
     fn unreachable_names_time_and_point() {
         let (m, l) = setup();
-        let line = LinePath::new(
-            Vector2::new(0.29, 0.25),
-            Vector2::new(0.29, 0.9),
-            &MotionLimits::PAPER,
-        )
-        .unwrap();
-        match validate(&Trajectory::Line(line), &m, &l, None).unwrap_err() {
+        let line = line_from_centre(Vector2::new(0.29, 0.9));
+        match validate(&line, &m, &l, None).unwrap_err() {
             TrajectoryError::Unreachable { t_s, y, .. }
             | TrajectoryError::Singularity { t_s, y, .. } => {
                 assert!(t_s > 0.0 && y > 0.3, "t {t_s} y {y}");
@@ -188,13 +194,8 @@ mod tests {
     fn singularity_margin_is_enforced() {
         let (m, l) = setup();
         // Towards chain 1's full stretch (distance 0.488 m from A1 = (0, 0.25)).
-        let line = LinePath::new(
-            Vector2::new(0.29, 0.25),
-            Vector2::new(0.487, 0.25),
-            &MotionLimits::PAPER,
-        )
-        .unwrap();
-        let e = validate(&Trajectory::Line(line), &m, &l, None).unwrap_err();
+        let line = line_from_centre(Vector2::new(0.487, 0.25));
+        let e = validate(&line, &m, &l, None).unwrap_err();
         assert!(matches!(e, TrajectoryError::Singularity { .. }), "{e}");
         assert!(e.to_string().contains("t = "), "{e}");
     }
@@ -207,29 +208,14 @@ mod tests {
         assert!(matches!(e, TrajectoryError::Speed { .. }), "{e}");
         let (_, mut l) = setup();
         l.max_acceleration_m_s2 = 4.0;
-        let c = CirclePath::new(
-            Vector2::new(0.29, 0.25),
-            Vector2::new(0.29, 0.31),
-            0.5,
-            1.0,
-            Direction::Ccw,
-            CircleStart::Step,
-        )
-        .unwrap();
+        let c = CirclePath::paper_with(CircleStart::Step);
         let e = validate(&Trajectory::Circle(c), &m, &l, None).unwrap_err();
         assert!(matches!(e, TrajectoryError::Acceleration { .. }), "{e}");
     }
 
     #[test]
     fn start_far_from_current_position_is_rejected() {
-        let (m, l) = setup();
-        let e = validate(
-            &Trajectory::Line(LinePath::paper()),
-            &m,
-            &l,
-            Some(&Vector2::new(0.29, 0.25)),
-        )
-        .unwrap_err();
+        let e = validate_paper_line(Vector2::new(0.29, 0.25)).unwrap_err();
         assert!(matches!(e, TrajectoryError::StartTooFar { .. }), "{e}");
     }
 }

@@ -297,6 +297,18 @@ fn open(
     Ok((maindevice, txrx))
 }
 
+/// Discover the slaves on `interface` as one group, in PRE-OP (bring-up and the scan alike).
+pub(crate) async fn discover(
+    md: &MainDevice<'static>,
+    interface: &str,
+) -> Result<Group<PreOp, NoDc>, BusError> {
+    md.init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
+        .await
+        .map_err(bus_err(format!(
+            "discovering the EtherCAT bus on {interface}"
+        )))
+}
+
 pub(crate) async fn read_identity<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     sd: &ethercrab::SubDeviceRef<'_, S>,
     position: usize,
@@ -476,12 +488,7 @@ impl Bus {
         period_s: f64,
         interface: &str,
     ) -> Result<(), BusError> {
-        let mut group: Group<PreOp, NoDc> = md
-            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
-            .await
-            .map_err(bus_err(format!(
-                "discovering the EtherCAT bus on {interface}"
-            )))?;
+        let mut group = discover(md, interface).await?;
         let mut identities = Vec::new();
         for (p, sd) in group.iter(md).enumerate() {
             let (identity, device_type) = read_identity(&sd, p).await?;

@@ -3,14 +3,9 @@
 //! mapping anything; the bus is left in INIT.
 
 use ethercrab::SubDeviceState;
-use ethercrab::std::ethercat_now;
-use ethercrab::subdevice_group::{NoDc, PreOp};
 use serde::Serialize;
 
-use crate::bus::{
-    Bus, BusError, Group, Identity, MAX_PDI, MAX_SUBDEVICES, Use, bus_err, optional_u32,
-    read_identity,
-};
+use crate::bus::{Bus, BusError, Identity, Use, discover, optional_u32, read_identity};
 use crate::config::DriveConfig;
 use crate::pdo;
 
@@ -98,12 +93,7 @@ async fn assignment<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 pub fn scan(config: &DriveConfig) -> Result<Vec<SlaveReport>, BusError> {
     let (mut bus, md, interface) = Bus::open(config, Use::Scan, None)?;
     let reports = futures_lite::future::block_on(async {
-        let group: Group<PreOp, NoDc> = md
-            .init_single_group::<MAX_SUBDEVICES, MAX_PDI>(ethercat_now)
-            .await
-            .map_err(bus_err(format!(
-                "discovering the EtherCAT bus on {interface}"
-            )))?;
+        let group = discover(&md, &interface).await?;
         let mut reports = Vec::new();
         for (position, sd) in group.iter(&md).enumerate() {
             let identity = read_identity(&sd, position).await.ok();

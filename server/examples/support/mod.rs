@@ -11,6 +11,8 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 pub const OPERATOR: &str = "load-operator-token";
 pub const VIEWER: &str = "load-viewer-token";
+/// The request body that loads the paper's circle.
+pub const PAPER_CIRCLE: &str = r#"{"kind":"paper-circle"}"#;
 
 pub fn monotonic_ns() -> u64 {
     let t = nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC).expect("clock");
@@ -156,72 +158,41 @@ pub fn json(text: &str) -> Value {
     serde_json::from_str(text.get(start..end).unwrap_or("")).unwrap_or(Value::Null)
 }
 
-/// Keep the robot on the paper's circle until `until`.
-pub async fn drive_circles(addr: String, until: Instant) {
-    let (_, body) = http(&addr, "POST", "/api/lease", OPERATOR, None, "{}").await;
-    let lease = json(&body)["lease_id"]
+/// Take the operator's lease: its id ("" where none was granted).
+pub async fn take_lease(addr: &str) -> String {
+    let (_, body) = http(addr, "POST", "/api/lease", OPERATOR, None, "{}").await;
+    json(&body)["lease_id"]
         .as_str()
         .unwrap_or_default()
-        .to_string();
-    http(
-        &addr,
-        "POST",
-        "/api/motion/enable",
-        OPERATOR,
-        Some(&lease),
-        "",
-    )
-    .await;
+        .to_string()
+}
+
+/// A POST of the operator's under `lease`.
+pub async fn operator_post(addr: &str, lease: &str, path: &str, body: &str) -> (u16, String) {
+    http(addr, "POST", path, OPERATOR, Some(lease), body).await
+}
+
+/// Keep the robot on the paper's circle until `until`.
+pub async fn drive_circles(addr: String, until: Instant) {
+    let lease = take_lease(&addr).await;
+    operator_post(&addr, &lease, "/api/motion/enable", "").await;
     tokio::time::sleep(Duration::from_millis(100)).await;
-    let circle = r#"{"kind":"paper-circle"}"#;
-    http(
-        &addr,
-        "POST",
-        "/api/trajectory",
-        OPERATOR,
-        Some(&lease),
-        circle,
-    )
-    .await;
+    operator_post(&addr, &lease, "/api/trajectory", PAPER_CIRCLE).await;
     while Instant::now() < until {
         let (_, body) = http(&addr, "GET", "/api/state", VIEWER, None, "").await;
         let state = json(&body);
         match state["mode"].as_str() {
             Some("enabled") => {
-                http(
-                    &addr,
-                    "POST",
-                    "/api/motion/start",
-                    OPERATOR,
-                    Some(&lease),
-                    "",
-                )
-                .await;
+                operator_post(&addr, &lease, "/api/motion/start", "").await;
             }
             Some("fault") | Some("estop") => {
-                http(
-                    &addr,
-                    "POST",
-                    "/api/motion/reset",
-                    OPERATOR,
-                    Some(&lease),
-                    "",
-                )
-                .await;
-                http(
-                    &addr,
-                    "POST",
-                    "/api/motion/enable",
-                    OPERATOR,
-                    Some(&lease),
-                    "",
-                )
-                .await;
+                operator_post(&addr, &lease, "/api/motion/reset", "").await;
+                operator_post(&addr, &lease, "/api/motion/enable", "").await;
             }
             _ => {}
         }
         if state["lease"].is_null() {
-            http(&addr, "POST", "/api/lease", OPERATOR, Some(&lease), "{}").await;
+            operator_post(&addr, &lease, "/api/lease", "{}").await;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }

@@ -3,7 +3,6 @@
 
 use std::sync::Arc;
 
-use nalgebra::Vector2;
 use trident_control::trajectory::{CirclePath, CircleStart, Direction, Trajectory};
 use trident_control::{ControllerConfig, ControllerGains, PlantConfig, RobotDescription};
 
@@ -102,18 +101,9 @@ impl SimRig {
 /// A circle of 6 cm radius around the robot's home at 0.5 m/s, 1000 turns (ramped in at the
 /// paper's limits): a motion that outlasts any benchmark, so every measured cycle is on it.
 pub fn endless_circle() -> Trajectory {
-    Trajectory::Circle(
-        CirclePath::new(
-            Vector2::new(0.29, 0.25),
-            Vector2::new(0.29, 0.31),
-            0.5,
-            1000.0,
-            Direction::Ccw,
-            CircleStart::Ramp {
-                max_acceleration: 10.0,
-                max_jerk: 400.0,
-            },
-        )
-        .expect("a valid circle"),
-    )
+    Trajectory::Circle(CirclePath::paper_turns(
+        1000.0,
+        Direction::Ccw,
+        CircleStart::PAPER_RAMP,
+    ))
 }

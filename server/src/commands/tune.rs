@@ -124,7 +124,7 @@ fn step_line(s: &StepReport) -> String {
         s.step,
         s.detail,
         mm(s.rms_error_m),
-        s.peak_torque_nm.iter().fold(0.0f64, |a, b| a.max(*b)),
+        s.peak_torque_max_nm(),
         s.oscillation,
         s.runs
     )
@@ -154,7 +154,7 @@ fn markdown(args: &TuneArgs, r: &TuneResult) -> String {
             s.step,
             s.detail,
             mm(s.rms_error_m),
-            s.peak_torque_nm.iter().fold(0.0f64, |a, b| a.max(*b)),
+            s.peak_torque_max_nm(),
             s.oscillation,
             s.runs
         );

@@ -240,6 +240,8 @@ mod tests {
             ..FleetConfig::default()
         };
         on.validate().unwrap();
+        // `on` with other bus options.
+        let bad_bus = |bus: BusOptions| bad(FleetConfig { bus, ..on.clone() });
         assert!(
             bad(FleetConfig {
                 robot: Some("a/b".into()),
@@ -248,32 +250,23 @@ mod tests {
             .contains("fleet.robot")
         );
         assert!(
-            bad(FleetConfig {
-                bus: BusOptions {
-                    connect: vec!["127.0.0.1:7447".into()],
-                    ..on.bus.clone()
-                },
-                ..on.clone()
+            bad_bus(BusOptions {
+                connect: vec!["127.0.0.1:7447".into()],
+                ..on.bus.clone()
             })
             .contains("fleet.connect")
         );
         assert!(
-            bad(FleetConfig {
-                bus: BusOptions {
-                    listen: vec!["udp/127.0.0.1:7447".into()],
-                    ..on.bus.clone()
-                },
-                ..on.clone()
+            bad_bus(BusOptions {
+                listen: vec!["udp/127.0.0.1:7447".into()],
+                ..on.bus.clone()
             })
             .contains("fleet.listen")
         );
         assert!(
-            bad(FleetConfig {
-                bus: BusOptions {
-                    tls_cert: Some("c.pem".into()),
-                    ..on.bus.clone()
-                },
-                ..on.clone()
+            bad_bus(BusOptions {
+                tls_cert: Some("c.pem".into()),
+                ..on.bus.clone()
             })
             .contains("fleet.tls_cert")
         );

@@ -363,10 +363,7 @@ impl ServerConfig {
         }
         self.runtime
             .validate()
-            .map_err(|e| ConfigFileError::Invalid {
-                key: format!("runtime.{}", e.key),
-                reason: e.reason,
-            })?;
+            .map_err(|e| invalid(&format!("runtime.{}", e.key), e.reason))?;
         for (key, token) in [
             ("auth.operator_token", &self.auth.operator_token),
             ("auth.viewer_token", &self.auth.viewer_token),
@@ -477,10 +474,7 @@ impl ServerConfig {
         }
         self.drive
             .validate()
-            .map_err(|e| ConfigFileError::Invalid {
-                key: format!("drive.{}", e.key),
-                reason: e.reason,
-            })?;
+            .map_err(|e| invalid(&format!("drive.{}", e.key), e.reason))?;
         if self.rerun.max_bytes_in_flight < 1 << 20 {
             return Err(invalid(
                 "rerun.max_bytes_in_flight",

@@ -455,7 +455,7 @@ impl Publishing {
             cycles: stats.cycles,
             dashboard_url: self.dashboard_url.clone(),
             t: latest.time_s,
-            unix_ms: telemetry::unix_now_ns() / 1_000_000,
+            unix_ms: telemetry::unix_now_ms(),
         }
     }
 

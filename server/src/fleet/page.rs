@@ -188,7 +188,7 @@ impl Robots {
             if let Some(e) = m.get_mut(&reply.robot) {
                 e.last_reply = Some(LastReply {
                     reply: reply.clone(),
-                    unix_ms: crate::telemetry::unix_now_ns() / 1_000_000,
+                    unix_ms: crate::telemetry::unix_now_ms(),
                 });
             }
         });

@@ -7,7 +7,7 @@ use std::fs::File;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use trident_runtime::{Event, Mode, Sample};
 
@@ -37,12 +37,6 @@ pub struct RecorderSettings {
     pub max_runs: usize,
     /// What each run's `run.mcap` carries besides its cycles; `None`: no MCAP files.
     pub mcap: Option<McapContext>,
-}
-
-fn unix_ms() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as u64)
 }
 
 /// A run being written.
@@ -150,7 +144,7 @@ impl RunWriter {
     }
 
     fn open_run(&mut self, s: &Sample, lost: u64) -> Result<OpenRun, String> {
-        let started = unix_ms();
+        let started = telemetry::unix_now_ms();
         self.counter += 1;
         let id = format!("run-{started}-{:03}", self.counter % 1000);
         let dir = self.index.dir().join(&id);
@@ -439,7 +433,7 @@ impl RunWriter {
                 run = *back;
             }
         }
-        run.manifest.header.ended_unix_ms = Some(unix_ms());
+        run.manifest.header.ended_unix_ms = Some(telemetry::unix_now_ms());
         run.manifest.header.end_reason = Some(reason.to_string());
         match run.failure.clone() {
             None => {

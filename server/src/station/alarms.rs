@@ -8,6 +8,8 @@ use std::sync::Mutex;
 use serde::Serialize;
 use trident_runtime::FaultKind;
 
+use crate::telemetry::unix_now_ms;
+
 /// One latched fault.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Alarm {
@@ -55,12 +57,6 @@ struct Log {
 #[derive(Debug, Default)]
 pub struct AlarmLog(Mutex<Log>);
 
-fn now_unix_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as u64)
-}
-
 impl AlarmLog {
     /// Alarms kept.
     pub const CAPACITY: usize = 1000;
@@ -94,7 +90,7 @@ impl AlarmLog {
         log.raised += 1;
         let alarm = Alarm {
             id: log.raised,
-            raised_unix_ms: now_unix_ms(),
+            raised_unix_ms: unix_now_ms(),
             loop_time_s,
             kind: kind.to_string(),
             detail,
@@ -114,7 +110,7 @@ impl AlarmLog {
         let Ok(mut log) = self.0.lock() else {
             return;
         };
-        let now = now_unix_ms();
+        let now = unix_now_ms();
         for a in log.alarms.iter_mut().filter(|a| a.cleared_by.is_none()) {
             a.cleared_by = Some(by.to_string());
             a.cleared_unix_ms = Some(now);

@@ -22,6 +22,8 @@ use std::sync::{Arc, Condvar, Mutex};
 
 use serde::Serialize;
 
+use crate::telemetry::unix_now_ms;
+
 /// What a job does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
@@ -243,12 +245,6 @@ impl std::fmt::Debug for JobBook {
     }
 }
 
-fn now_unix_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as u64)
-}
-
 impl JobBook {
     /// Finished jobs kept for `GET /api/jobs`.
     pub const KEPT_FINISHED: usize = 32;
@@ -291,7 +287,7 @@ impl JobBook {
                 message: "queued".into(),
                 step: None,
                 moves_robot,
-                started_unix_ms: now_unix_ms(),
+                started_unix_ms: unix_now_ms(),
                 finished_unix_ms: None,
                 result: None,
                 error: None,
@@ -441,7 +437,7 @@ fn cancelled_error() -> JobError {
 fn finish(context: &JobContext, outcome: JobOutcome) {
     let cancelled = context.cancelled();
     context.entry.update(|v| {
-        v.finished_unix_ms = Some(now_unix_ms());
+        v.finished_unix_ms = Some(unix_now_ms());
         match outcome {
             Ok(result) if !cancelled => {
                 v.state = JobState::Done;
@@ -575,18 +571,17 @@ mod tests {
         let book = JobBook::default();
         let (go_tx, go_rx) = std::sync::mpsc::channel::<()>();
         let go_rx = Arc::new(Mutex::new(go_rx));
-        let mut ids = Vec::new();
-        for _ in 0..JobBook::MAX_WAITING {
+        // A computing job that runs until it is let go (one `go_tx` message each).
+        let start_held = || {
             let rx = go_rx.clone();
-            ids.push(
-                book.start(JobKind::Tune, false, move |_| {
-                    let _ = rx.lock().unwrap().recv();
-                    Ok(serde_json::Value::Null)
-                })
-                .unwrap()
-                .id,
-            );
-        }
+            book.start(JobKind::Tune, false, move |_| {
+                let _ = rx.lock().unwrap().recv();
+                Ok(serde_json::Value::Null)
+            })
+            .unwrap()
+            .id
+        };
+        let mut ids: Vec<String> = (0..JobBook::MAX_WAITING).map(|_| start_held()).collect();
         // The first runs and has left the queue: one more fits, then the queue is full.
         wait_for(&book, &ids[0], JobState::Running);
         std::thread::sleep(Duration::from_millis(20));
@@ -595,15 +590,7 @@ mod tests {
                 .iter()
                 .all(|id| book.get(id).unwrap().state == JobState::Queued)
         );
-        let rx = go_rx.clone();
-        ids.push(
-            book.start(JobKind::Tune, false, move |_| {
-                let _ = rx.lock().unwrap().recv();
-                Ok(serde_json::Value::Null)
-            })
-            .unwrap()
-            .id,
-        );
+        ids.push(start_held());
         assert_eq!(
             book.start(JobKind::Tune, false, |_| Ok(serde_json::Value::Null)),
             Err(JobRefusal::QueueFull(JobBook::MAX_WAITING))

@@ -133,6 +133,21 @@ impl<W: Write + Seek> McapFile<W> {
         Ok(())
     }
 
+    /// Encode `message` (a Foxglove protobuf message) and write it on channel `k`.
+    fn write_message(
+        &mut self,
+        ch: &mut Channels,
+        k: usize,
+        message: &impl Encode,
+        log_time_ns: u64,
+    ) -> Result<(), McapError> {
+        self.buf.clear();
+        message
+            .encode(&mut self.buf)
+            .map_err(|e| McapError(e.to_string()))?;
+        self.write(ch, k, log_time_ns)
+    }
+
     /// One cycle: its state and its scene.
     pub fn cycle(
         &mut self,
@@ -143,11 +158,7 @@ impl<W: Write + Seek> McapFile<W> {
         state::encode(row, &mut self.buf);
         self.write(ch, STATE, log_time_ns)?;
         let update = self.scene.cycle(row, log_time_ns);
-        self.buf.clear();
-        update
-            .encode(&mut self.buf)
-            .map_err(|e| McapError(e.to_string()))?;
-        self.write(ch, SCENE, log_time_ns)
+        self.scene(ch, &update, log_time_ns)
     }
 
     /// A scene update that is not a cycle (the layout, a new path).
@@ -157,11 +168,7 @@ impl<W: Write + Seek> McapFile<W> {
         update: &foxglove::messages::SceneUpdate,
         log_time_ns: u64,
     ) -> Result<(), McapError> {
-        self.buf.clear();
-        update
-            .encode(&mut self.buf)
-            .map_err(|e| McapError(e.to_string()))?;
-        self.write(ch, SCENE, log_time_ns)
+        self.write_message(ch, SCENE, update, log_time_ns)
     }
 
     /// The layout (bases and workspace outline).
@@ -183,11 +190,8 @@ impl<W: Write + Seek> McapFile<W> {
         text: &str,
         log_time_ns: u64,
     ) -> Result<(), McapError> {
-        self.buf.clear();
-        super::log_message(level, text, log_time_ns)
-            .encode(&mut self.buf)
-            .map_err(|e| McapError(e.to_string()))?;
-        self.write(ch, EVENTS, log_time_ns)
+        let message = super::log_message(level, text, log_time_ns);
+        self.write_message(ch, EVENTS, &message, log_time_ns)
     }
 
     /// The robot channel's message ([`super::robot_message`]).

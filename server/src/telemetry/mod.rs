@@ -183,6 +183,14 @@ pub fn unix_now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// Now, in milliseconds since the Unix epoch (the `*_unix_ms` fields of manifests, jobs,
+/// alarms and the fleet's messages).
+pub fn unix_now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
 /// The Unix time [ns] of control time 0 of the loop that produced `s`: the cycle's start on
 /// `CLOCK_MONOTONIC` (its `timestamp_ns`) carried over to the Unix clock, so a message's log time
 /// is when its cycle ran (what latency is measured from). A sample without a stamp (a virtual

@@ -17,36 +17,16 @@ use trident_control::Mechanism;
 use super::{FRAME_ID, timestamp};
 use crate::run_row::RunRow;
 
-const CHAIN: Color = Color {
-    r: 0.16,
-    g: 0.38,
-    b: 0.70,
-    a: 1.0,
-};
-const END_EFFECTOR: Color = Color {
-    r: 0.10,
-    g: 0.10,
-    b: 0.12,
-    a: 1.0,
-};
-const REFERENCE: Color = Color {
-    r: 0.84,
-    g: 0.15,
-    b: 0.16,
-    a: 0.9,
-};
-const OUTLINE: Color = Color {
-    r: 0.45,
-    g: 0.45,
-    b: 0.50,
-    a: 0.8,
-};
-const PATH: Color = Color {
-    r: 0.84,
-    g: 0.15,
-    b: 0.16,
-    a: 0.5,
-};
+/// A colour from its red, green, blue and alpha (opacity) channels, each from 0 to 1.
+const fn rgba(r: f64, g: f64, b: f64, a: f64) -> Color {
+    Color { r, g, b, a }
+}
+
+const CHAIN: Color = rgba(0.16, 0.38, 0.70, 1.0);
+const END_EFFECTOR: Color = rgba(0.10, 0.10, 0.12, 1.0);
+const REFERENCE: Color = rgba(0.84, 0.15, 0.16, 0.9);
+const OUTLINE: Color = rgba(0.45, 0.45, 0.50, 0.8);
+const PATH: Color = rgba(0.84, 0.15, 0.16, 0.5);
 
 fn p3(p: [f64; 2]) -> Point3 {
     Point3 {

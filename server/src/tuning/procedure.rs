@@ -59,6 +59,13 @@ pub struct StepReport {
     pub runs: usize,
 }
 
+impl StepReport {
+    /// Largest peak torque [N·m].
+    pub fn peak_torque_max_nm(&self) -> f64 {
+        self.peak_torque_nm.iter().fold(0.0, |a, b| a.max(*b))
+    }
+}
+
 /// Everything the tuning found.
 #[derive(Debug, Clone)]
 pub struct TuneResult {

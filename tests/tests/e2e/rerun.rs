@@ -56,6 +56,22 @@ fn assert_every_cycle(recording: &serde_json::Value, entity: &str, first: u64, l
     );
 }
 
+/// `entity`'s count `field` ("rows", "static_rows") in `recording`.
+fn entity_count(recording: &serde_json::Value, entity: &str, field: &str) -> u64 {
+    recording["entities"][entity][field].as_u64().unwrap()
+}
+
+/// The one recording in the `.rrd` file at `path` (`expected` says why there is only one).
+fn only_recording(path: &std::path::Path, expected: &str) -> serde_json::Value {
+    let mut summary = trident_tests::read_rrd(path);
+    assert_eq!(
+        summary["recordings"].as_array().map(Vec::len),
+        Some(1),
+        "{expected}: {summary}"
+    );
+    summary["recordings"][0].take()
+}
+
 #[test]
 fn rerun_save_holds_every_cycle_of_the_paper_circle_and_runs_export_as_rrd() {
     let dir = tempfile::tempdir().unwrap();
@@ -101,19 +117,11 @@ fn rerun_save_holds_every_cycle_of_the_paper_circle_and_runs_export_as_rrd() {
     assert_eq!(recording["entities"]["robot/chains"]["cycles"]["min"], 0);
     for entity in ["robot/bases", "robot/workspace"] {
         assert!(
-            recording["entities"][entity]["static_rows"]
-                .as_u64()
-                .unwrap()
-                >= 1,
+            entity_count(recording, entity, "static_rows") >= 1,
             "{entity} static"
         );
     }
-    assert!(
-        recording["entities"]["robot/path"]["rows"]
-            .as_u64()
-            .unwrap()
-            >= 1
-    );
+    assert!(entity_count(recording, "robot/path", "rows") >= 1);
     let texts: Vec<&str> = recording["texts"]
         .as_array()
         .unwrap()
@@ -137,18 +145,9 @@ fn rerun_save_holds_every_cycle_of_the_paper_circle_and_runs_export_as_rrd() {
     let samples = manifest["samples"].as_u64().unwrap();
     for entity in PER_CYCLE.iter().chain(&["loop/period_error"]) {
         assert_every_cycle(recording, entity, first, last);
-        assert_eq!(
-            recording["entities"][entity]["rows"].as_u64().unwrap(),
-            samples,
-            "{entity}"
-        );
+        assert_eq!(entity_count(recording, entity, "rows"), samples, "{entity}");
     }
-    assert!(
-        recording["entities"]["robot/path"]["rows"]
-            .as_u64()
-            .unwrap()
-            >= 1
-    );
+    assert!(entity_count(recording, "robot/path", "rows") >= 1);
 }
 
 /// The paper's circle on a fresh server with `extra` arguments: its manifest, and the
@@ -285,13 +284,7 @@ fn a_live_viewer_gets_every_cycle_and_one_that_comes_back_gets_the_scene_again()
     server.terminate();
     stop_receiver(viewer);
 
-    let first = trident_tests::read_rrd(&first_file);
-    assert_eq!(
-        first["recordings"].as_array().map(Vec::len),
-        Some(1),
-        "one recording: {first}"
-    );
-    let recording = &first["recordings"][0];
+    let recording = &only_recording(&first_file, "one recording");
     let (a, b) = (
         manifest["first_seq"].as_u64().unwrap(),
         manifest["last_seq"].as_u64().unwrap(),
@@ -299,30 +292,14 @@ fn a_live_viewer_gets_every_cycle_and_one_that_comes_back_gets_the_scene_again()
     for entity in PER_CYCLE {
         assert_every_cycle(recording, entity, a, b);
     }
-    let second = trident_tests::read_rrd(&second_file);
-    assert_eq!(
-        second["recordings"].as_array().map(Vec::len),
-        Some(1),
-        "one recording after reconnecting: {second}"
-    );
-    let recording = &second["recordings"][0];
+    let recording = &only_recording(&second_file, "one recording after reconnecting");
     assert!(
-        recording["entities"]["robot/bases"]["static_rows"]
-            .as_u64()
-            .unwrap()
-            >= 1,
+        entity_count(recording, "robot/bases", "static_rows") >= 1,
         "the layout again: {}",
         recording["entities"]
     );
-    assert!(
-        recording["entities"]["robot/path"]["rows"]
-            .as_u64()
-            .unwrap()
-            >= 1
-    );
-    let rows = recording["entities"]["robot/chains"]["rows"]
-        .as_u64()
-        .unwrap();
+    assert!(entity_count(recording, "robot/path", "rows") >= 1);
+    let rows = entity_count(recording, "robot/chains", "rows");
     assert!(rows > 100, "{rows} cycles after reconnecting");
     assert_every_cycle(
         recording,
