@@ -1228,6 +1228,53 @@ async fn jobs_start_report_progress_and_cancel() {
     assert_eq!(legacy["state"], "cancelled", "{legacy}");
 }
 
+/// A loop that dies is never silent: the drive is stopped, `/readyz` answers 503 with why,
+/// `/api/state` says so and the alarm list has it (the server process then exits: the e2e
+/// suite checks that).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_a_dead_loop_left_the_api_saying_all_was_well() {
+    let s = server();
+    let _id = enabled_with_lease(&s).await;
+    s.station.faults.as_ref().unwrap().inject_panic();
+    let started = std::time::Instant::now();
+    let alarms = loop {
+        let (_, alarms) = view(&s, "/api/alarms").await;
+        if alarms["alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a["kind"] == "loop-died")
+        {
+            break alarms;
+        }
+        assert!(started.elapsed() < Duration::from_secs(5), "{alarms}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let alarm = alarms["alarms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["kind"] == "loop-died")
+        .unwrap();
+    assert!(
+        alarm["detail"].as_str().unwrap().contains("injected panic"),
+        "{alarm}"
+    );
+    let (st, ready) = call(&s, "GET", "/readyz", None, None, None).await;
+    assert_eq!(st, 503, "{ready}");
+    assert_eq!(ready["ready"], false);
+    assert!(
+        ready["loop_failure"].as_str().unwrap().contains("panicked"),
+        "{ready}"
+    );
+    let (st, state) = view(&s, "/api/state").await;
+    assert_eq!(st, 200);
+    assert!(
+        state["loop_failure"].as_str().unwrap().contains("panicked"),
+        "{state}"
+    );
+}
+
 /// Every operation of the API, as a client sees it.
 const OPERATIONS: [(&str, &str); 32] = [
     ("get", "/"),

@@ -43,16 +43,32 @@ impl ServerProcess {
 
     /// The same with more arguments, and standard error going to `stderr`.
     pub fn start_with(dir: &Path, extra: &[&str], stderr: Stdio) -> Self {
-        Self::spawn(dir, extra, stderr, true)
+        Self::spawn(dir, extra, stderr, true, &[])
+    }
+
+    /// [`start_with`](Self::start_with), with `envs` set in the server's environment.
+    pub fn start_with_env(
+        dir: &Path,
+        extra: &[&str],
+        stderr: Stdio,
+        envs: &[(&str, &str)],
+    ) -> Self {
+        Self::spawn(dir, extra, stderr, true, envs)
     }
 
     /// [`start`](Self::start), then standard output closed once the banner is read (as when
     /// it is piped into a program that exits): the server's later prints meet a broken pipe.
     pub fn start_then_close_stdout(dir: &Path) -> Self {
-        Self::spawn(dir, &[], Stdio::inherit(), false)
+        Self::spawn(dir, &[], Stdio::inherit(), false, &[])
     }
 
-    fn spawn(dir: &Path, extra: &[&str], stderr: Stdio, keep_stdout: bool) -> Self {
+    fn spawn(
+        dir: &Path,
+        extra: &[&str],
+        stderr: Stdio,
+        keep_stdout: bool,
+        envs: &[(&str, &str)],
+    ) -> Self {
         use std::io::{BufRead, BufReader};
         // The harness's choice for `flag`, unless the test gives its own.
         let default = |flag: &'static str, value: &'static str| {
@@ -73,6 +89,7 @@ impl ServerProcess {
             .args(default("--sim-watchdog-periods", "250"))
             // Many servers run at once: each one's Foxglove view on a port of its own.
             .args(default("--foxglove", "127.0.0.1:0"))
+            .envs(envs.iter().copied())
             .current_dir(dir)
             .stdout(Stdio::piped())
             .stderr(stderr)

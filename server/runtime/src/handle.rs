@@ -65,6 +65,8 @@ pub(crate) struct Shared {
     pub drive_monitor: Arc<crate::DriveMonitor>,
     /// What the drive said at start-up.
     pub drive_info: crate::DriveInfo,
+    /// Why the loop thread died (a panic), set once when it does; never set by a shutdown.
+    pub loop_failure: std::sync::OnceLock<String>,
 }
 
 /// The rest of the system's side of the loop: send commands, read samples, events and
@@ -78,6 +80,13 @@ pub struct RuntimeHandle {
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl RuntimeHandle {
+    /// Why the loop thread died, if it did: it panicked, sent the drive torque off and
+    /// stopped. `None` while it runs and after an orderly shutdown. Nothing moves the robot
+    /// any more; whoever serves it should say so and exit.
+    pub fn loop_failure(&self) -> Option<&str> {
+        self.shared.loop_failure.get().map(String::as_str)
+    }
+
     /// The runtime's configuration.
     pub fn config(&self) -> &RuntimeConfig {
         &self.shared.config

@@ -220,6 +220,7 @@ pub fn build(
             outline_m: model.workspace_outline(),
             drive_monitor,
             drive_info: info.clone(),
+            loop_failure: std::sync::OnceLock::new(),
         }),
     };
     Ok((control_loop, handle))

@@ -295,6 +295,21 @@ fn request_cpu_latency(us: u32) -> (Grant, Option<std::fs::File>) {
     }
 }
 
+/// Put the calling thread back under the normal scheduler (SCHED_OTHER, default nice): what a
+/// dying loop thread does before its panic is reported, so that formatting the report (a
+/// backtrace takes a while) never holds a real-time CPU that another loop may share.
+pub fn leave_realtime() {
+    use thread_priority::{
+        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let _ = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    );
+}
+
 fn set_fifo(priority: u8) -> Grant {
     use thread_priority::{
         RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,

@@ -66,6 +66,7 @@ pub struct FaultInjector {
     failed_writes: AtomicU32,
     failed_reads: AtomicU32,
     refuse_requests: AtomicBool,
+    panic_in_read: AtomicBool,
 }
 
 impl FaultInjector {
@@ -76,6 +77,11 @@ impl FaultInjector {
     /// The encoders stop changing while the timestamp still advances (a broken encoder).
     pub fn set_frozen_encoder(&self, on: bool) {
         self.frozen_encoder.store(on, Ordering::Release);
+    }
+    /// The next read panics on the loop thread (a bug in the loop, for the tests of what a
+    /// dying loop does: torque off, reported, the server exits).
+    pub fn inject_panic(&self) {
+        self.panic_in_read.store(true, Ordering::Release);
     }
     /// The first encoder reads NaN.
     pub fn set_nan_feedback(&self, on: bool) {
@@ -318,6 +324,9 @@ impl Drive for SimDrive {
             return Err(DriveError::NotStarted);
         }
         let faults = self.faults.clone();
+        if faults.panic_in_read.swap(false, Ordering::AcqRel) {
+            panic!("injected panic in the simulated drive's read");
+        }
         if FaultInjector::take(&faults.failed_reads) {
             return Err(DriveError::Communication);
         }

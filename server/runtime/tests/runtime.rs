@@ -927,6 +927,124 @@ fn built(config: RuntimeConfig) -> (runtime::ControlLoop, RuntimeHandle) {
     .unwrap()
 }
 
+/// The simulated drive, watched: whether `stop` (torque off, communication down) was called,
+/// and whether anything was written after it.
+struct WatchedDrive {
+    inner: SimDrive,
+    stopped: Arc<std::sync::atomic::AtomicBool>,
+    written_after_stop: Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl runtime::Drive for WatchedDrive {
+    fn start(&mut self) -> Result<runtime::DriveInfo, runtime::DriveStartError> {
+        self.inner.start()
+    }
+    fn read(
+        &mut self,
+        time: &runtime::CycleTime,
+        feedback: &mut runtime::DriveFeedback,
+    ) -> Result<(), runtime::DriveError> {
+        self.inner.read(time, feedback)
+    }
+    fn write(&mut self, torque_nm: &Vector3<f64>) -> Result<(), runtime::DriveError> {
+        if self.stopped.load(std::sync::atomic::Ordering::Acquire) {
+            self.written_after_stop
+                .store(true, std::sync::atomic::Ordering::Release);
+        }
+        self.inner.write(torque_nm)
+    }
+    fn enable(&mut self) -> Result<(), runtime::DriveError> {
+        self.inner.enable()
+    }
+    fn disable(&mut self) -> Result<(), runtime::DriveError> {
+        self.inner.disable()
+    }
+    fn reset_fault(&mut self) -> Result<(), runtime::DriveError> {
+        self.inner.reset_fault()
+    }
+    fn stop(&mut self) {
+        self.stopped
+            .store(true, std::sync::atomic::Ordering::Release);
+        self.inner.stop();
+    }
+    fn monitor(&self) -> Arc<runtime::DriveMonitor> {
+        self.inner.monitor()
+    }
+    fn between_cycles(&mut self, period_s: f64) {
+        self.inner.between_cycles(period_s);
+    }
+}
+
+/// A panic on the loop thread used to skip the torque-off frame and leave nothing behind to
+/// say so: now the drive is stopped on the way out, the handle says why the loop died, and the
+/// thread still joins.
+#[test]
+fn regression_a_panic_on_the_loop_thread_skipped_torque_off() {
+    let config = RuntimeConfig::default();
+    let robot = RobotDescription::default_robot();
+    let inner = SimDrive::new(
+        &robot,
+        &PlantConfig::preset("paper").unwrap(),
+        config.period_s,
+    )
+    .unwrap();
+    let faults = inner.faults();
+    let stopped = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let written_after_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let drive = WatchedDrive {
+        inner,
+        stopped: stopped.clone(),
+        written_after_stop: written_after_stop.clone(),
+    };
+    let (control_loop, handle) = runtime::build(
+        config,
+        &robot,
+        Box::new(drive),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+    )
+    .unwrap();
+    let runtime = Runtime::spawn(control_loop, handle.clone(), VirtualClock::new()).unwrap();
+    handle
+        .command(Command::Enable, Duration::from_secs(2))
+        .unwrap();
+    assert_eq!(handle.loop_failure(), None);
+    assert!(!stopped.load(std::sync::atomic::Ordering::Acquire));
+    faults.inject_panic();
+    let started = std::time::Instant::now();
+    while handle.loop_failure().is_none() {
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "the loop never died"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let why = handle.loop_failure().unwrap().to_string();
+    assert!(why.contains("injected panic"), "{why}");
+    assert!(
+        stopped.load(std::sync::atomic::Ordering::Acquire),
+        "torque was not taken off"
+    );
+    assert!(!written_after_stop.load(std::sync::atomic::Ordering::Acquire));
+    // Nothing answers commands any more, and the thread still joins.
+    assert!(
+        handle
+            .command(Command::Enable, Duration::from_millis(50))
+            .is_err()
+    );
+    let cycles = runtime.shutdown().cycles;
+    assert!(cycles > 0);
+    assert_eq!(handle.loop_failure(), Some(why.as_str()));
+}
+
+/// An orderly shutdown is no failure.
+#[test]
+fn a_shutdown_is_not_a_loop_failure() {
+    let (control_loop, handle) = built(RuntimeConfig::default());
+    let runtime = Runtime::spawn(control_loop, handle.clone(), VirtualClock::new()).unwrap();
+    runtime.shutdown();
+    assert_eq!(handle.loop_failure(), None);
+}
+
 /// A reader that never reads only loses samples; the loop runs all its cycles regardless.
 #[test]
 fn a_slow_consumer_never_delays_the_loop() {

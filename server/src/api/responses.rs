@@ -118,6 +118,9 @@ pub struct StateResponse {
     pub realtime: Option<RealtimeReport>,
     /// Conditions an operator must see (e.g. runs not being recorded); empty when all is well.
     pub alarms: Vec<Alarm>,
+    /// Why the control loop died, if it did: it panicked, took torque off and stopped, and the
+    /// server is exiting; null while the loop runs.
+    pub loop_failure: Option<String>,
     /// The drive: per axis its CiA 402 state, statusword, actual torque and error code; the
     /// bus counters for EtherCAT.
     pub drive: DriveView,
@@ -218,4 +221,7 @@ pub struct Readiness {
     pub loop_cycles: u64,
     /// The mode now.
     pub mode: Option<Mode>,
+    /// Why the control loop died, if it did (the server then exits).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loop_failure: Option<String>,
 }

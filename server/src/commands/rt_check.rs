@@ -347,7 +347,15 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         station.viewer.clone(),
     );
     let foxglove_addr = station.foxglove_addr;
-    let stats: StatsSnapshot = station.stop().unwrap_or_default();
+    // The measured window ends here: the station's stop (a controlled stop of the circling
+    // robot, then torque off) is not part of it. The loop thread's OS usage is known only once
+    // the thread has ended, so that one figure includes the stop.
+    let window = handle.stats();
+    let last: StatsSnapshot = station.stop().unwrap_or_default();
+    let stats = StatsSnapshot {
+        thread_usage: last.thread_usage,
+        ..window
+    };
     if let Some(work) = work {
         work.shutdown_timeout(Duration::from_secs(1));
     }

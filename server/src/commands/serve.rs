@@ -163,6 +163,16 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
     Ok(config)
 }
 
+/// Resolves once the loop thread has died (checked every 50 ms), with why.
+async fn loop_death(station: &Station) -> String {
+    loop {
+        if let Some(why) = station.runtime.loop_failure() {
+            return why.to_string();
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 async fn shutdown_signal() {
     let terminate = async {
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
@@ -345,10 +355,19 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         );
         let state = Arc::new(AppState::new(station.clone(), tokens.clone(), tls, shutdown_rx));
         let stopping = station.clone();
+        let dying = station.clone();
         let shutdown = async move {
-            shutdown_signal().await;
-            say!("trident: stopping the robot");
-            let _ = tokio::task::spawn_blocking(move || stopping.stop_robot()).await;
+            tokio::select! {
+                () = shutdown_signal() => {
+                    say!("trident: stopping the robot");
+                    let _ = tokio::task::spawn_blocking(move || stopping.stop_robot()).await;
+                }
+                why = loop_death(&dying) => {
+                    eprintln!("trident: {why}; the drive was stopped (torque off); exiting");
+                    // Long enough for the fleet's next status and the stream to say so.
+                    tokio::time::sleep(Duration::from_millis(300)).await;
+                }
+            }
             let _ = shutdown_tx.send(true);
         };
         if config.fleet.enabled() {
@@ -370,6 +389,11 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     // The fleet's last status, the feed (on the work runtime: closed before it), the
     // recording, the sinks, the loop.
     let stats = station.stop();
+    if let Some(why) = station.runtime.loop_failure() {
+        // A non-zero status, so that a service manager restarts the server.
+        tokio_runtime.shutdown_timeout(Duration::from_secs(2));
+        return Err(CliError::Failure(anyhow::anyhow!("{why}")));
+    }
     tokio_runtime.shutdown_timeout(Duration::from_secs(2));
     if let Some(stats) = stats {
         say!(

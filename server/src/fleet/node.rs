@@ -438,9 +438,15 @@ impl Publishing {
             .registry
             .trajectory_request(latest.trajectory_version)
             .map(|r| r.name().to_string());
+        let loop_failure = station.runtime.loop_failure().map(str::to_string);
         Status {
             robot: self.robot.clone(),
-            mode: latest.mode.name().into(),
+            // A dead loop's last sample still shows the mode it died in.
+            mode: if loop_failure.is_some() {
+                "loop-died".into()
+            } else {
+                latest.mode.name().into()
+            },
             fault: latest.fault.name().into(),
             fault_detail,
             lease_holder,
@@ -456,6 +462,7 @@ impl Publishing {
             dashboard_url: self.dashboard_url.clone(),
             t: latest.time_s,
             unix_ms: telemetry::unix_now_ms(),
+            loop_failure,
         }
     }
 

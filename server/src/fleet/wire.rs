@@ -291,6 +291,10 @@ pub struct Status {
     pub t: f64,
     /// Unix time of this status [ms].
     pub unix_ms: u64,
+    /// Why the robot's control loop died, if it did (then `mode` is `loop-died` and the robot's
+    /// server is exiting).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loop_failure: Option<String>,
 }
 
 /// The body of `cmd/stop` and `cmd/estop` (JSON).

@@ -83,6 +83,17 @@ impl AlarmLog {
         );
     }
 
+    /// The loop thread died (`why`) at `loop_time_s`; its drive was stopped on the way out.
+    pub fn raise_loop_died(&self, why: &str, loop_time_s: f64) {
+        self.push(
+            "loop-died",
+            why.to_string(),
+            "torque off; the server exits",
+            "the server exits with a failure status for its service manager to restart it; report the message (it is a bug)",
+            loop_time_s,
+        );
+    }
+
     fn push(&self, kind: &str, detail: String, reaction: &str, remedy: &str, loop_time_s: f64) {
         let Ok(mut log) = self.0.lock() else {
             return;

@@ -59,6 +59,7 @@ use crate::recording::{
 use crate::telemetry::FeedReaders;
 use crate::viewer::sink::RerunSink;
 use crate::viewer::{RerunTarget, SinkStats};
+use crate::worker::StoppableThread;
 use alarms::AlarmLog;
 use jobs::JobBook;
 
@@ -115,6 +116,7 @@ impl StationOptions {
 /// The services the station owns until it stops, in the order they stop.
 #[derive(Default)]
 struct Services {
+    loop_watch: Option<StoppableThread>,
     fleet_readers: Option<FeedReaders>,
     fleet: Option<FleetNode>,
     foxglove: Option<FoxgloveFeed>,
@@ -143,7 +145,7 @@ pub struct Station {
     /// The loop's events as the stream's JSON text, for whoever listens.
     pub events: broadcast::Sender<String>,
     /// Every fault latched since start, and who cleared it.
-    pub alarms: AlarmLog,
+    pub alarms: Arc<AlarmLog>,
     /// Long work: identification, tuning.
     pub jobs: JobBook,
     /// The recorder's counters and alarm (all zero when nothing is recorded).
@@ -245,6 +247,14 @@ impl Station {
             .map_err(|e| StationError::Failure(format!("the loop thread could not start: {e}")))?;
         let realtime = loop_thread.realtime().clone();
         services.runtime = Some(loop_thread);
+        let alarms = Arc::new(AlarmLog::default());
+        services.loop_watch = Some(
+            watch_loop(handle.clone(), alarms.clone(), events.clone())
+                .map_err(|e| StationError::Failure(format!("the loop's watcher: {e}")))?,
+        );
+        if let Some(faults) = &faults {
+            panic_on_request(faults.clone());
+        }
         if let Some(readers) = foxglove_readers {
             let work = options.work.as_ref().ok_or_else(|| {
                 StationError::Failure("the Foxglove feed needs an async runtime".into())
@@ -276,7 +286,7 @@ impl Station {
             faults,
             realtime,
             events,
-            alarms: AlarmLog::default(),
+            alarms,
             jobs: JobBook::default(),
             recorder,
             fleet,
@@ -328,6 +338,10 @@ impl Station {
     /// Stop the robot under control, then take torque off; waits at most the stop time limit.
     pub fn stop_robot(&self) {
         self.jobs.cancel_moving();
+        if self.runtime.loop_failure().is_some() {
+            // The loop stopped the drive as it died; nothing would answer.
+            return;
+        }
         let handle = &self.runtime;
         let _ = handle.stop(runtime::ANSWER_TIMEOUT);
         let limit = Duration::from_secs_f64(handle.config().stop.time_limit_s + 0.5);
@@ -349,6 +363,9 @@ impl Station {
     pub fn stop(&self) -> Option<StatsSnapshot> {
         self.stop_robot();
         let mut services = std::mem::take(&mut *self.services());
+        if let Some(watch) = services.loop_watch.take() {
+            watch.finish();
+        }
         if let Some(node) = services.fleet.take() {
             node.finish();
         }
@@ -367,4 +384,49 @@ impl Station {
         }
         services.runtime.take().map(Runtime::shutdown)
     }
+}
+
+/// Watch for the loop thread's death: the moment it reports one (a panic; the drive already
+/// stopped), say so once — the log, the alarm list, the stream's clients — and end. Polling
+/// every 20 ms costs nothing and keeps the loop free of any notification work.
+fn watch_loop(
+    handle: RuntimeHandle,
+    alarms: Arc<AlarmLog>,
+    events: broadcast::Sender<String>,
+) -> std::io::Result<StoppableThread> {
+    StoppableThread::spawn("trident-loop-watch", move |stop| {
+        while !stop.is_set() {
+            if let Some(why) = handle.loop_failure() {
+                tracing::error!(target: "trident::loop", "{why}; the drive was stopped (torque off)");
+                let loop_time_s = handle.latest().map_or(0.0, |s| s.time_s);
+                alarms.raise_loop_died(why, loop_time_s);
+                let _ = events.send(
+                    serde_json::json!({"type": "event", "event": "loop-died", "reason": why})
+                        .to_string(),
+                );
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    })
+}
+
+/// The test hook for a dying loop: with `TRIDENT_TEST_LOOP_PANIC_AFTER_S` set (seconds), the
+/// simulated drive panics on the loop thread that long after start. Only the simulated drive
+/// has it; the end-to-end tests use it to check what a server does when its loop dies.
+fn panic_on_request(faults: Arc<FaultInjector>) {
+    let Some(after_s) = std::env::var("TRIDENT_TEST_LOOP_PANIC_AFTER_S")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s >= 0.0)
+    else {
+        return;
+    };
+    tracing::warn!(target: "trident::loop", "TRIDENT_TEST_LOOP_PANIC_AFTER_S: the loop will panic in {after_s} s (a test)");
+    let _ = std::thread::Builder::new()
+        .name("trident-test-panic".into())
+        .spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(after_s));
+            faults.inject_panic();
+        });
 }

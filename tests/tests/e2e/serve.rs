@@ -10,6 +10,39 @@ use trident_tests::serve::{
     start_circle, wait_for_complete_run,
 };
 
+/// A loop thread that panics used to leave the process up, the fleet publishing the last mode
+/// and nothing saying so: now the server says why on standard error and exits with a failure
+/// status (for its service manager to restart it), having stopped the drive.
+#[test]
+fn regression_a_panicking_loop_left_the_server_running() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut server = ServerProcess::start_with_env(
+        dir.path(),
+        &[],
+        std::process::Stdio::piped(),
+        &[("TRIDENT_TEST_LOOP_PANIC_AFTER_S", "0.5")],
+    );
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = server.child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(15),
+            "the server is still up after its loop died"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(server.child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success(), "exited with {status}:\n{stderr}");
+    assert!(
+        stderr.contains("the control loop panicked: injected panic"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("torque off"), "{stderr}");
+}
+
 /// The served OpenAPI document is valid OpenAPI 3.1 by an independent validator (schemathesis
 /// refused it once, for an operation id used twice).
 #[test]

@@ -37,11 +37,13 @@ pub(super) async fn readyz(State(state): State<SharedState>) -> Response {
     let wait = Duration::from_secs_f64((5.0 * state.station.config.runtime.period_s).max(0.02));
     tokio::time::sleep(wait).await;
     let after = state.station.runtime.stats().cycles;
-    let ready = after > before;
+    let loop_failure = state.station.runtime.loop_failure().map(str::to_string);
+    let ready = after > before && loop_failure.is_none();
     let body = Readiness {
         ready,
         loop_cycles: after,
         mode: state.station.runtime.latest().map(|s| s.mode),
+        loop_failure,
     };
     let status = if ready {
         StatusCode::OK

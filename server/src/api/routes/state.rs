@@ -65,5 +65,6 @@ pub(super) async fn state(
             .into_iter()
             .collect(),
         drive: state.station.drive_view(latest.fault),
+        loop_failure: state.station.runtime.loop_failure().map(str::to_string),
     }))
 }
