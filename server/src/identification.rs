@@ -43,6 +43,50 @@ impl Default for IdentifyRequest {
     }
 }
 
+/// The fastest sweep an identification may ask for [m/s]: well above what the excitation's
+/// short sweeps reach on this robot, far below a value that only a typo gives.
+pub const MAX_SWEEP_SPEED_M_S: f64 = 5.0;
+/// The longest reach of a sweep from its centre [m].
+pub const MAX_SWEEP_RADIUS_M: f64 = 0.25;
+/// The largest acceleration limit an identification may ask for [m/s²].
+pub const MAX_SWEEP_ACCELERATION_M_S2: f64 = 100.0;
+
+impl IdentifyRequest {
+    /// The request's own values in range: finite, positive, within the limits above (a
+    /// negative radius or a speed of 1e308 m/s used to be planned). Whether the sweeps fit the
+    /// robot is planning's to say.
+    pub fn check(&self) -> Result<(), String> {
+        let within = |name: &str, v: f64, max: f64, unit: &str| {
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{name} must be above 0 and at most {max} {unit}, got {v}"
+                ))
+            }
+        };
+        if self.speeds_m_s.is_empty() || self.speeds_m_s.len() > 8 {
+            return Err("speeds_m_s needs 1 to 8 speeds".into());
+        }
+        for &speed in &self.speeds_m_s {
+            within("each of speeds_m_s", speed, MAX_SWEEP_SPEED_M_S, "m/s")?;
+        }
+        within("radius_m", self.radius_m, MAX_SWEEP_RADIUS_M, "m")?;
+        within(
+            "max_acceleration_m_s2",
+            self.max_acceleration_m_s2,
+            MAX_SWEEP_ACCELERATION_M_S2,
+            "m/s²",
+        )?;
+        if let Some(c) = self.centre_m
+            && !c.iter().all(|v| v.is_finite())
+        {
+            return Err("centre_m must be finite".into());
+        }
+        Ok(())
+    }
+}
+
 /// `GET /api/identify`: where the newest identification is, in the shape this route has
 /// always had (the job itself is at `/api/jobs/{id}`).
 #[derive(Debug, Clone, Serialize, Default, utoipa::ToSchema)]
@@ -117,9 +161,7 @@ pub fn prepare(
     let centre = request
         .centre_m
         .map_or(model.home_m, nalgebra::Vector2::from);
-    if request.speeds_m_s.is_empty() || request.speeds_m_s.len() > 8 {
-        return Err("speeds_m_s needs 1 to 8 speeds".into());
-    }
+    request.check()?;
     let segments = excitation(
         centre,
         request.radius_m,
@@ -307,5 +349,55 @@ pub fn report(
         samples_used: fit.samples_used,
         samples_total: fit.samples_total,
         duration_s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A negative radius and a speed of 1e308 m/s were planned and run; now they are refused
+    /// before anything is planned, as are NaN, zero and an empty or long list of speeds.
+    #[test]
+    fn regression_a_negative_radius_and_an_absurd_speed_were_accepted() {
+        let ok = IdentifyRequest::default();
+        assert_eq!(ok.check(), Ok(()));
+        let bad = [
+            IdentifyRequest {
+                radius_m: -0.06,
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                radius_m: 0.0,
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                speeds_m_s: vec![1e308],
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                speeds_m_s: vec![0.1, f64::NAN],
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                speeds_m_s: vec![],
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                speeds_m_s: vec![0.1; 9],
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                max_acceleration_m_s2: f64::INFINITY,
+                ..ok.clone()
+            },
+            IdentifyRequest {
+                centre_m: Some([f64::NAN, 0.2]),
+                ..ok.clone()
+            },
+        ];
+        for request in bad {
+            assert!(request.check().is_err(), "{request:?}");
+        }
     }
 }

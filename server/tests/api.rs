@@ -1275,6 +1275,65 @@ async fn regression_a_dead_loop_left_the_api_saying_all_was_well() {
     );
 }
 
+/// A stream URL whose query did not parse answered 401 even with a valid token in it: the
+/// token is read first and alone, so a bad parameter is a 400 and only a bad token a 401.
+/// Lease holder names with markup or control characters are refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_a_bad_stream_query_said_the_token_was_missing() {
+    let s = server();
+    let (st, body) = call(
+        &s,
+        "GET",
+        &format!("/api/stream?token={VIEWER}&rate_hz=fast"),
+        None,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(st, 400, "{body}");
+    assert_eq!(body["error"]["code"], "invalid_query");
+    let (st, _) = call(
+        &s,
+        "GET",
+        "/api/stream?token=nope&rate_hz=fast",
+        None,
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(st, 401);
+    let (st, body) = call(
+        &s,
+        "POST",
+        "/api/lease",
+        Some(OPERATOR),
+        None,
+        Some(r#"{"holder":"<b>Ada</b>"}"#),
+    )
+    .await;
+    assert_eq!(st, 422, "{body}");
+    assert_eq!(body["error"]["field"], "holder");
+    let (st, _) = view(&s, "/api/state").await;
+    assert_eq!(st, 200);
+}
+
+/// The identification refuses a negative radius and absurd speeds before planning anything.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_the_identification_took_a_negative_radius() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    for body in [
+        r#"{"speeds_m_s":[0.1],"radius_m":-0.06}"#,
+        r#"{"speeds_m_s":[1e308]}"#,
+    ] {
+        let (st, answer) = operate(&s, &id, "POST", "/api/jobs/identify", Some(body)).await;
+        assert_eq!(st, 422, "{body}: {answer}");
+        assert_eq!(answer["error"]["code"], "invalid_identification");
+    }
+    let (_, jobs) = view(&s, "/api/jobs").await;
+    assert_eq!(jobs, json!({"jobs": []}));
+}
+
 /// Every operation of the API, as a client sees it.
 const OPERATIONS: [(&str, &str); 32] = [
     ("get", "/"),

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use axum::extract::rejection::QueryRejection;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Query, State};
+use axum::extract::{Query, RawQuery, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::Response;
 use futures_util::{SinkExt, StreamExt};
@@ -57,6 +57,14 @@ pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[Strin
     own || allowed.iter().any(|a| a.trim_end_matches('/') == origin)
 }
 
+/// The `token` parameter of a query string, however its other parameters parse.
+fn token_in_query(query: &str) -> Option<String> {
+    serde_urlencoded::from_str::<Vec<(String, String)>>(query)
+        .ok()?
+        .into_iter()
+        .find_map(|(k, v)| (k == "token").then_some(v))
+}
+
 /// The stream: state frames at the client's rate (each with the interval's error min/max and
 /// the frames lost so far), events, and jog over the socket. Authenticates with the header or
 /// `?token=` before anything else, then checks the Origin and the rate.
@@ -70,11 +78,14 @@ pub fn origin_allowed(origin: Option<&str>, host: Option<&str>, allowed: &[Strin
 pub async fn upgrade(
     State(state): State<SharedState>,
     headers: HeaderMap,
+    RawQuery(raw_query): RawQuery,
     query: Result<Query<StreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     // The token first: an unauthenticated caller learns nothing, not even what else is wrong.
-    let query_token = query.as_ref().ok().and_then(|q| q.token.clone());
+    // It is read from the raw query, so that a valid token beside a bad parameter is told
+    // about the parameter (400), not that it has no token (401).
+    let query_token = raw_query.as_deref().and_then(token_in_query);
     let (role, _) = state
         .tokens
         .authenticate(&headers, query_token.as_deref())?;

@@ -15,11 +15,27 @@ use crate::api::error_sets::AuthErrors;
 use crate::api::extract::Caller;
 use crate::api::responses::{Ack, LeaseGranted};
 
+/// What is wrong with `holder` as a lease holder's name, which every viewer is shown: too
+/// long, or carrying markup or control characters (a name is text, never a page fragment).
+fn holder_problem(holder: &str) -> Option<&'static str> {
+    if holder.len() > 64 {
+        Some("`holder` is at most 64 characters")
+    } else if holder.chars().any(char::is_control) {
+        Some("`holder` may not contain control characters")
+    } else if holder.contains(['<', '>']) {
+        // Tags; quotes and ampersands stay (O'Brien, R&D), they are text once escaped.
+        Some("`holder` may not contain markup (< or >)")
+    } else {
+        None
+    }
+}
+
 /// `POST /api/lease`.
 #[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct LeaseBody {
-    /// A name for the holder, shown to others (at most 64 characters).
+    /// A name for the holder, shown to others (at most 64 bytes; no control characters, no `<`
+    /// or `>`).
     #[serde(default)]
     pub holder: Option<String>,
     /// Take the lease over from a holder of the same name (its other tab, or one that closed
@@ -38,7 +54,7 @@ pub struct LeaseBody {
         (status = 403, description = "needs the operator token", body = ErrorBody),
         (status = 409, description = "held by another client", body = ErrorBody),
         (status = 413, description = "body too large", body = ErrorBody),
-        (status = 422, description = "holder too long", body = ErrorBody),
+        (status = 422, description = "holder too long, or with markup or control characters", body = ErrorBody),
         (status = 429, description = "rate limit; see Retry-After", body = ErrorBody),
         AuthErrors,
     ))]
@@ -58,11 +74,8 @@ pub(super) async fn acquire_lease(
             .unwrap_or_default()
     };
     let holder = body.holder.unwrap_or_else(|| caller.client.clone());
-    if holder.len() > 64 {
-        return Err(
-            ApiError::unprocessable("invalid_body", "`holder` is at most 64 characters")
-                .with_field("holder"),
-        );
+    if let Some(problem) = holder_problem(&holder) {
+        return Err(ApiError::unprocessable("invalid_body", problem).with_field("holder"));
     }
     let ttl = Duration::from_secs_f64(state.station.config.lease.ttl_s);
     let lease = state.lease.lock().map_err(ApiError::internal)?.acquire(
@@ -106,4 +119,33 @@ pub(super) async fn release_lease(
         serde_json::json!({"type": "event", "event": "lease-changed", "holder": null}).to_string(),
     );
     Ok(Json(Ack { ok: true }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::holder_problem;
+
+    /// Holder names took markup and control characters and showed them to every viewer.
+    #[test]
+    fn regression_a_lease_holder_named_itself_in_markup() {
+        for ok in [
+            "Ada",
+            "cell 3 · night shift",
+            "127.0.0.1:53312",
+            "Zoë",
+            "O'Brien",
+            "R&D \"2\"",
+        ] {
+            assert_eq!(holder_problem(ok), None, "{ok}");
+        }
+        for bad in [
+            "<img src=x onerror=alert(1)>",
+            "a > b",
+            "line\nbreak",
+            "bell\u{7}",
+            &"x".repeat(65),
+        ] {
+            assert!(holder_problem(bad).is_some(), "{bad:?}");
+        }
+    }
 }
