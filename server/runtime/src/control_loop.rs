@@ -141,6 +141,18 @@ impl ControlLoop {
 
     /// Latch `trip`. A controlled-stop reaction only applies while under control.
     fn latch(&mut self, trip: Trip) {
+        if self.supervisor.in_fault_stop() {
+            // A second fault during a fault stop escalates it: torque off in this cycle, and
+            // the second fault recorded (a fault event without a controlled stop) beside the
+            // first, which stays the latched one.
+            self.event(EventKind::Fault {
+                kind: trip.kind,
+                controlled_stop: false,
+                detail: trip.detail,
+            });
+            self.torque_off();
+            return;
+        }
         if !self.supervisor.can_latch() {
             return;
         }
@@ -155,6 +167,10 @@ impl ControlLoop {
         });
         if controlled {
             self.supervisor.fault_stop = true;
+            self.supervisor.begin_fault_stop(
+                self.estimate.velocity_m_s.norm(),
+                self.config.stop.standstill_speed_m_s,
+            );
             self.begin_stop();
         } else {
             self.torque_off();

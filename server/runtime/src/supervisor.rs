@@ -61,6 +61,9 @@ pub(crate) struct Supervisor {
     pub fault_stop: bool,
     /// When the current stop began [s of control time].
     pub stop_started_s: f64,
+    /// The fastest the robot may move during a fault stop [m/s]: its speed when the stop
+    /// began, with a margin; faster means the stop is not slowing it.
+    pub stop_speed_bound_m_s: f64,
     /// When enabling began [s of control time].
     pub enable_started_s: f64,
     following_since_s: Option<f64>,
@@ -84,6 +87,7 @@ impl Supervisor {
             fault: FaultKind::None,
             fault_stop: false,
             stop_started_s: 0.0,
+            stop_speed_bound_m_s: f64::INFINITY,
             enable_started_s: 0.0,
             following_since_s: None,
             saturated_since_s: None,
@@ -105,6 +109,18 @@ impl Supervisor {
     /// Whether a new fault can latch (not while one, or an e-stop, already is).
     pub fn can_latch(&self) -> bool {
         !matches!(self.mode, Mode::Fault | Mode::EStop)
+    }
+
+    /// A fault stop is braking under control: a second fault ends it with torque off (it
+    /// escalates) instead of being ignored.
+    pub fn in_fault_stop(&self) -> bool {
+        self.mode == Mode::Fault && self.fault_stop
+    }
+
+    /// A fault stop begins with the robot at `speed_m_s`: from now on it must not go faster
+    /// than that, with a margin of 10 % and the standstill speed (`standstill_m_s`) for noise.
+    pub fn begin_fault_stop(&mut self, speed_m_s: f64, standstill_m_s: f64) {
+        self.stop_speed_bound_m_s = 1.1 * speed_m_s + standstill_m_s;
     }
 
     /// The drive reached "operation enabled": the windowed checks start afresh.
@@ -141,10 +157,39 @@ impl Supervisor {
         estimate: Option<&Estimate>,
     ) -> Verdict {
         use Verdict::{Continue, DriveEnabled};
+        let trip = |t: Trip| Verdict::Trip(t);
+        if self.in_fault_stop() {
+            // A controlled stop (IEC 60204-1 category 1) is monitored like a drive's SS1: what
+            // would make the braking blind or unpowered, or a robot that does not slow down,
+            // ends it with torque off in this cycle.
+            if feedback.state == DriveState::Fault {
+                return trip(Trip::torque_off(
+                    FaultKind::Drive,
+                    feedback.fault_code as f64,
+                ));
+            }
+            let Some(estimate) = estimate else {
+                return trip(Trip::torque_off(FaultKind::NonFinite, 0.0));
+            };
+            let age_s = time.now_ns.saturating_sub(feedback.timestamp_ns) as f64 * 1e-9;
+            if age_s > self.limits.feedback_watchdog_s {
+                return trip(Trip::torque_off(FaultKind::StaleFeedback, age_s));
+            }
+            if feedback.state != DriveState::Enabled {
+                return trip(Trip::torque_off(
+                    FaultKind::Drive,
+                    feedback.fault_code as f64,
+                ));
+            }
+            let speed = estimate.velocity_m_s.norm();
+            if speed > self.stop_speed_bound_m_s {
+                return trip(Trip::torque_off(FaultKind::StopTimeout, speed));
+            }
+            return Continue;
+        }
         if !self.can_latch() {
             return Continue;
         }
-        let trip = |t: Trip| Verdict::Trip(t);
         if feedback.state == DriveState::Fault {
             return trip(Trip::torque_off(
                 FaultKind::Drive,

@@ -724,6 +724,105 @@ fn a_fault_stop_ends_with_torque_off_within_the_stop_time_limit() {
     assert_eq!(rig.last().mode, Mode::Fault);
 }
 
+/// Every fault event since the rig started: (kind, whether it began a controlled stop).
+fn fault_events(rig: &Rig) -> Vec<(FaultKind, bool)> {
+    let mut events = rig.handle.subscribe_events();
+    let mut e = runtime::Event::default();
+    let mut faults = Vec::new();
+    while events.next(&mut e) == ReadOutcome::Record {
+        if let runtime::EventKind::Fault {
+            kind,
+            controlled_stop,
+            ..
+        } = e.kind
+        {
+            faults.push((kind, controlled_stop));
+        }
+    }
+    faults
+}
+
+/// During a controlled fault stop every check used to be skipped: a drive fault, lost
+/// communication, stale or non-finite feedback, or a robot the brake did not slow, went
+/// unnoticed until the stop's time limit, torque on. Now each ends the stop with torque off
+/// within a cycle or two, recorded as a second fault event (no controlled stop) while the first
+/// stays latched.
+#[test]
+fn regression_a_second_fault_during_a_fault_stop_was_ignored() {
+    type Inject = fn(&FaultInjector);
+    // The first fault: a frozen encoder (the following error's reaction is a controlled stop),
+    // or a hard push (the same, from a robot that really moves).
+    let frozen: Inject = |f| f.set_frozen_encoder(true);
+    let push: Inject = |f| f.set_external_force(Vector2::new(300.0, 0.0));
+    let cases: [(&str, Inject, Inject, FaultKind, usize); 5] = [
+        (
+            "drive fault",
+            frozen,
+            |f| f.trigger_drive_fault(0x2310),
+            FaultKind::Drive,
+            2,
+        ),
+        (
+            "stale feedback",
+            frozen,
+            |f| f.set_stale_feedback(true),
+            FaultKind::StaleFeedback,
+            30,
+        ),
+        (
+            "lost communication",
+            frozen,
+            |f| f.fail_reads(50),
+            FaultKind::Communication,
+            10,
+        ),
+        (
+            "non-finite feedback",
+            frozen,
+            |f| f.set_nan_feedback(true),
+            FaultKind::NonFinite,
+            2,
+        ),
+        (
+            "a push the brake cannot hold",
+            push,
+            |_| {},
+            FaultKind::StopTimeout,
+            100,
+        ),
+    ];
+    for (name, first, inject, expected, within_cycles) in cases {
+        let (mut rig, _, _) = run_with_fault(
+            first,
+            RuntimeConfig::default(),
+            0.5,
+            FaultKind::FollowingError,
+        );
+        let s = rig.last();
+        assert!(
+            s.flags & flags::FAULT_STOP != 0 && s.flags & flags::TORQUE_ON != 0,
+            "{name}: no fault stop to escalate: {s:?}"
+        );
+        inject(&rig.faults);
+        rig.run(within_cycles);
+        let s = rig.last();
+        assert_eq!(s.torque_nm, Vector3::zeros(), "{name}: {s:?}");
+        assert_eq!(s.flags & flags::TORQUE_ON, 0, "{name}");
+        assert_eq!(s.mode, Mode::Fault, "{name}");
+        assert_eq!(
+            s.fault,
+            FaultKind::FollowingError,
+            "{name}: the first fault stays latched"
+        );
+        let faults = fault_events(&rig);
+        assert_eq!(
+            faults.last(),
+            Some(&(expected, false)),
+            "{name}: {faults:?}"
+        );
+    }
+}
+
 fn torque_of(controller: &mut Controller, s: &Sample) -> Vector3<f64> {
     let input = ControlInput {
         reference: Reference {
