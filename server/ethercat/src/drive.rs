@@ -91,6 +91,39 @@ fn controlword_for(
     }
 }
 
+/// Per axis, whether it reached "operation enabled" under the present enable request. An axis
+/// that then leaves it by itself (safe torque off, a quick-stop input, undervoltage) is not
+/// walked back to enabled: that takes a new request from the operator (the loop latches a drive
+/// fault meanwhile, whose reset and enable are that request).
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+struct EnableWatch {
+    /// Seen below "operation enabled" under this request: only an axis that came up under it
+    /// counts as reached (a statusword read just after a disable may still show it enabled).
+    below: [bool; 3],
+    reached: [bool; 3],
+    dropped: [bool; 3],
+}
+
+impl EnableWatch {
+    /// A new request: nothing reached, nothing dropped.
+    fn restart(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Whether `axis`, now in `state` under an enable request, has dropped out of "operation
+    /// enabled" on its own since the request (it stays so until the next one).
+    fn dropped_out(&mut self, axis: usize, state: Cia402State) -> bool {
+        if state == Cia402State::OperationEnabled {
+            self.reached[axis] |= self.below[axis];
+        } else if self.reached[axis] {
+            self.dropped[axis] = true;
+        } else {
+            self.below[axis] = true;
+        }
+        self.dropped[axis]
+    }
+}
+
 /// Three CiA 402 drives on an EtherCAT bus (see the module docs).
 pub struct EthercatDrive {
     config: DriveConfig,
@@ -105,6 +138,8 @@ pub struct EthercatDrive {
     sent_controlword: [u16; 3],
     /// `enable` came while a fault reset ran: enable once it is done.
     enable_after_reset: bool,
+    /// Which axes reached "operation enabled" under the present enable request.
+    enable_watch: EnableWatch,
     /// Good exchanges since the last request (enable, disable, reset): a request is done when
     /// fresh statuswords say so (those from before it, or from a bus that was out of OP, prove
     /// nothing: a disable then an enable at once must not find the drives still enabled).
@@ -148,6 +183,7 @@ impl EthercatDrive {
             request: Request::Off,
             sent_controlword: [0; 3],
             enable_after_reset: false,
+            enable_watch: EnableWatch::default(),
             exchanges_since_request: 0,
             outputs: [[0; RX_BYTES]; 3],
             inputs: [[0; TX_BYTES]; 3],
@@ -379,6 +415,7 @@ impl Drive for EthercatDrive {
                 (true, true) => Request::Enable,
                 (true, false) => Request::Off,
             };
+            self.enable_watch.restart();
             if !matches!(self.request, Request::Reset(_)) {
                 self.enable_after_reset = false;
             }
@@ -386,12 +423,18 @@ impl Drive for EthercatDrive {
         let (state, _) = self.reduce();
         for axis in 0..3 {
             let ax_state = self.state_of(axis);
-            let cw = controlword_for(
-                self.request,
-                ax_state,
-                self.sent_controlword[axis],
-                self.config.torque_off,
-            );
+            let dropped_out =
+                self.request == Request::Enable && self.enable_watch.dropped_out(axis, ax_state);
+            let cw = if dropped_out {
+                controlword::DISABLE_VOLTAGE
+            } else {
+                controlword_for(
+                    self.request,
+                    ax_state,
+                    self.sent_controlword[axis],
+                    self.config.torque_off,
+                )
+            };
             self.sent_controlword[axis] = cw;
             let joint = self.joints[axis];
             let target = if state == DriveState::Enabled && self.request == Request::Enable {
@@ -504,6 +547,7 @@ impl Drive for EthercatDrive {
         if self.request != Request::Enable {
             self.request = Request::Enable;
             self.exchanges_since_request = 0;
+            self.enable_watch.restart();
         }
         Ok(())
     }
@@ -513,6 +557,7 @@ impl Drive for EthercatDrive {
             self.request = Request::Off;
             self.exchanges_since_request = 0;
         }
+        self.enable_watch.restart();
         self.enable_after_reset = false;
         if self.bus.is_none() {
             return Err(DriveError::NotStarted);
@@ -566,6 +611,31 @@ mod tests {
     fn the_monitor_says_when_inputs_count_as_frozen() {
         let drive = EthercatDrive::new(DriveConfig::default(), 0.002, 30.0);
         assert_eq!(drive.monitor().frozen_cycles(), FROZEN_CYCLES);
+    }
+
+    /// An axis that left "operation enabled" by itself (safe torque off, a quick-stop input)
+    /// was walked back to enabled while the enable request stood; now it stays out until a new
+    /// request, and the others are unaffected.
+    #[test]
+    fn regression_an_axis_that_dropped_out_was_walked_back_to_enabled() {
+        use Cia402State::*;
+        let mut watch = EnableWatch::default();
+        // A stale "operation enabled" read just after a disable is not reaching it.
+        assert!(!watch.dropped_out(0, OperationEnabled));
+        // Walking up is not dropping out.
+        for state in [SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn] {
+            assert!(!watch.dropped_out(0, state));
+        }
+        assert!(!watch.dropped_out(0, OperationEnabled));
+        assert!(!watch.dropped_out(1, SwitchedOn));
+        // Axis 0 loses "operation enabled" on its own: it stays out, whatever it shows next.
+        assert!(watch.dropped_out(0, SwitchOnDisabled));
+        assert!(watch.dropped_out(0, ReadyToSwitchOn));
+        assert!(watch.dropped_out(0, OperationEnabled));
+        assert!(!watch.dropped_out(1, OperationEnabled));
+        // A new request starts afresh.
+        watch.restart();
+        assert!(!watch.dropped_out(0, SwitchOnDisabled));
     }
 
     #[test]
