@@ -553,9 +553,10 @@ try {
     assert.equal(await tab.evaluate(() => app.latest.mode), 'enabled', 'the stick jogged without the dead-man button');
     await tab.evaluate(() => { window.__pad.axes[0] = -0.9; window.__pad.buttons[4].pressed = true; });
     await tabStatus.filter({ hasText: 'jogging' }).waitFor({ timeout: 3000 });
-    await sleep(300);
-    const vx = await tab.evaluate(() => app.latest.velocity_m_s[0]);
-    assert.ok(vx < -0.005, `the pad jogged at ${vx} m/s in x`);
+    // The jog ramps up at its acceleration limit: wait for the speed (not a fixed time, which a
+    // stall of the machine can eat).
+    await tab.waitForFunction(() => app.latest.velocity_m_s[0] < -0.005, null, { timeout: 3000 })
+      .catch(async () => assert.fail(`the pad jogged at ${await tab.evaluate(() => app.latest.velocity_m_s[0])} m/s in x`));
     await tab.evaluate(() => { window.__pad.buttons[4].pressed = false; });
     await tabStatus.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
     // Losing the pad mid-jog stops too.

@@ -147,6 +147,8 @@ pub struct EthercatDrive {
     outputs: [[u8; RX_BYTES]; 3],
     inputs: [[u8; TX_BYTES]; 3],
     decoded: [Inputs; 3],
+    /// Each axis's position counter, unwrapped across its 32-bit roll-over.
+    unwrapped: [crate::scaling::CountUnwrap; 3],
     fresh: bool,
     timestamp_ns: u64,
     monitor: Arc<DriveMonitor>,
@@ -188,6 +190,7 @@ impl EthercatDrive {
             outputs: [[0; RX_BYTES]; 3],
             inputs: [[0; TX_BYTES]; 3],
             decoded: [Inputs::default(); 3],
+            unwrapped: Default::default(),
             fresh: false,
             timestamp_ns: 0,
             monitor: Arc::new(DriveMonitor::new(true).with_frozen_cycles(FROZEN_CYCLES)),
@@ -374,7 +377,8 @@ impl Drive for EthercatDrive {
             } else {
                 0.0
             };
-            angles[joint] = s.angle_rad(i.position) + s.rad_per_count() * ahead;
+            let counts = self.unwrapped[axis].update(i.position);
+            angles[joint] = s.angle_rad_of(counts) + s.rad_per_count() * ahead;
             rates[joint] = s.rate_rad_s(i.velocity);
             torque[joint] = s.torque_nm(i.torque);
             self.monitor.publish_axis(

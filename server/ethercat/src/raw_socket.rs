@@ -6,7 +6,9 @@ use std::ffi::CString;
 use std::io;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 
-const ETH_P_ALL: u16 = 0x0003;
+/// EtherCAT's EtherType: the socket receives EtherCAT frames only, never the interface's other
+/// traffic (which the master would otherwise have to read and drop, cycle after cycle).
+const ETH_P_ECAT: u16 = 0x88A4;
 const PACKET_IGNORE_OUTGOING: libc::c_int = 23;
 
 /// An `AF_PACKET` socket bound to one interface.
@@ -15,7 +17,8 @@ pub struct RawSocket {
 }
 
 impl RawSocket {
-    /// Open `interface` (needs root or CAP_NET_RAW); frames this socket sends are not read back.
+    /// Open `interface` for EtherCAT frames (EtherType 0x88A4; needs root or CAP_NET_RAW);
+    /// frames this socket sends are not read back.
     pub fn open(interface: &str) -> io::Result<Self> {
         let name = CString::new(interface).map_err(|_| io::Error::other("bad interface name"))?;
         // SAFETY: plain libc calls with valid arguments; the fd is owned at once.
@@ -27,7 +30,7 @@ impl RawSocket {
             let fd = libc::socket(
                 libc::AF_PACKET,
                 libc::SOCK_RAW | libc::SOCK_CLOEXEC,
-                ETH_P_ALL.to_be() as libc::c_int,
+                ETH_P_ECAT.to_be() as libc::c_int,
             );
             if fd < 0 {
                 return Err(io::Error::last_os_error());
@@ -35,7 +38,7 @@ impl RawSocket {
             let fd = OwnedFd::from_raw_fd(fd);
             let mut addr: libc::sockaddr_ll = std::mem::zeroed();
             addr.sll_family = libc::AF_PACKET as u16;
-            addr.sll_protocol = ETH_P_ALL.to_be();
+            addr.sll_protocol = ETH_P_ECAT.to_be();
             addr.sll_ifindex = index as i32;
             let rc = libc::bind(
                 fd.as_raw_fd(),

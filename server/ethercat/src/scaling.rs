@@ -3,6 +3,28 @@
 
 use std::f64::consts::{PI, TAU};
 
+/// A drive's 32-bit position counter, unwrapped: the counter rolls over from 2³¹ − 1 to −2³¹
+/// (after 2¹⁵ motor turns at 2¹⁷ counts each), and unless 2³² counts are whole joint turns the
+/// angle computed from it would jump there. Each read adds the wrapped difference from the
+/// last one (a drive moves far less than 2³¹ counts between two reads).
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct CountUnwrap {
+    last: Option<i32>,
+    total: i64,
+}
+
+impl CountUnwrap {
+    /// The count read now, unwrapped.
+    pub fn update(&mut self, counts: i32) -> i64 {
+        self.total = match self.last {
+            None => i64::from(counts),
+            Some(last) => self.total + i64::from(counts.wrapping_sub(last)),
+        };
+        self.last = Some(counts);
+        self.total
+    }
+}
+
 /// One axis's conversion.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AxisScaling {
@@ -31,6 +53,11 @@ impl AxisScaling {
 
     /// The absolute joint angle, wrapped to (−π, π] as the robot measures it [rad].
     pub fn angle_rad(&self, counts: i32) -> f64 {
+        self.angle_rad_of(i64::from(counts))
+    }
+
+    /// [`angle_rad`](Self::angle_rad) of a count past the 32-bit range (see [`CountUnwrap`]).
+    pub fn angle_rad_of(&self, counts: i64) -> f64 {
         let a = self.zero_offset_rad + counts as f64 * self.rad_per_count();
         let wrapped = (a + PI).rem_euclid(TAU) - PI;
         if wrapped <= -PI {
@@ -100,5 +127,39 @@ mod tests {
             assert!((back - t).abs() <= a.nm_per_permille().abs() / 2.0 + 1e-12);
             t += 0.0137;
         }
+    }
+
+    /// The joint angle jumped where the drive's 32-bit position counter rolled over.
+    #[test]
+    fn regression_the_angle_jumped_where_the_position_counter_wrapped() {
+        let axis = AxisScaling {
+            counts_per_revolution: 131_072.0 * 3.0,
+            gear_ratio: 10.0,
+            rated_torque_nm: 1.0,
+            direction: 1.0,
+            zero_offset_rad: 0.0,
+        };
+        let mut unwrap = CountUnwrap::default();
+        let mut previous: Option<f64> = None;
+        let mut counts = i32::MAX - 5_000;
+        for _ in 0..10 {
+            let angle = axis.angle_rad_of(unwrap.update(counts));
+            if let Some(p) = previous {
+                let step = (angle - p + PI).rem_euclid(TAU) - PI;
+                assert!(
+                    (step - 1_000.0 * axis.rad_per_count()).abs() < 1e-9,
+                    "{step}"
+                );
+            }
+            previous = Some(angle);
+            counts = counts.wrapping_add(1_000);
+        }
+        // Without unwrapping, the step across the wrap is not one of 1000 counts.
+        let across = axis.angle_rad(i32::MIN + 500) - axis.angle_rad(i32::MAX - 499);
+        let across = (across + PI).rem_euclid(TAU) - PI;
+        assert!(
+            (across - 1_000.0 * axis.rad_per_count()).abs() > 1e-3,
+            "{across}"
+        );
     }
 }
