@@ -1334,6 +1334,30 @@ async fn regression_the_identification_took_a_negative_radius() {
     assert_eq!(jobs, json!({"jobs": []}));
 }
 
+/// The alarm list followed the loop's events only once the HTTP server ran: a fault latched
+/// before (at start-up, or with no HTTP side at all) was missing. The station follows them
+/// from the loop's first cycle.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn regression_the_alarm_list_missed_faults_from_before_the_api_started() {
+    let s = server();
+    // Straight to the station, no request: as a fault the loop latched before the API served.
+    s.station.estop(trident_runtime::ANSWER_TIMEOUT).unwrap();
+    let started = std::time::Instant::now();
+    loop {
+        let (_, alarms) = view(&s, "/api/alarms").await;
+        if alarms["alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a["kind"] == "e-stop")
+        {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(3), "{alarms}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 /// Every operation of the API, as a client sees it.
 const OPERATIONS: [(&str, &str); 32] = [
     ("get", "/"),

@@ -264,8 +264,8 @@ pub fn render(state: &AppState) -> String {
     let _ = writeln!(out, "# HELP trident_faults_total Faults latched, by kind.");
     let _ = writeln!(out, "# TYPE trident_faults_total counter");
     let faults = state
-        .counters
-        .faults
+        .station
+        .fault_counts
         .lock()
         .map(|f| f.clone())
         .unwrap_or_default();

@@ -32,7 +32,6 @@ pub mod tls;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
@@ -52,8 +51,6 @@ pub struct ApiCounters {
     pub stream_clients: AtomicU64,
     /// Frames dropped for slow stream clients.
     pub stream_dropped_frames: AtomicU64,
-    /// Faults latched, by kind name.
-    pub faults: Mutex<HashMap<&'static str, u64>>,
 }
 
 /// Everything the handlers share: the HTTP side's own state, and the station whose views
@@ -135,44 +132,6 @@ pub fn app(state: SharedState) -> Router {
         .with_state(state)
 }
 
-/// Follow the runtime's events: count faults for `/metrics`, list them as alarms, fan them out
-/// to stream clients.
-pub async fn follow_events(state: SharedState) {
-    let mut events = state.station.runtime.subscribe_events();
-    events.skip_to_latest();
-    let mut e = trident_runtime::Event::default();
-    loop {
-        while events.next(&mut e) == trident_runtime::ReadOutcome::Record {
-            if let trident_runtime::EventKind::Fault {
-                kind,
-                controlled_stop,
-                detail,
-            } = e.kind
-            {
-                state
-                    .station
-                    .alarms
-                    .raise(kind, controlled_stop, detail, e.time_s);
-                if let Ok(mut f) = state.counters.faults.lock() {
-                    *f.entry(kind.name()).or_insert(0) += 1;
-                }
-            }
-            if let trident_runtime::EventKind::ModeChanged {
-                to: trident_runtime::Mode::EStop,
-                ..
-            } = e.kind
-            {
-                state.station.alarms.raise_estop(e.time_s);
-            }
-            let _ = state
-                .station
-                .events
-                .send(crate::station::views::event_json(&e).to_string());
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-}
-
 /// Serve `state` on `listener` until `shutdown` resolves.
 ///
 /// Connections are accepted and read on a thread of their own ([`connections`]); requests
@@ -182,7 +141,6 @@ pub async fn run(
     state: SharedState,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    let follower = tokio::spawn(follow_events(state.clone()));
     let trail = tokio::spawn(snapshot::follow_trail(state.clone()));
     let limits = connections::Limits::new(&state.station.config.http, connections::fd_limit());
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -198,7 +156,6 @@ pub async fn run(
     shutdown.await;
     let _ = stop_tx.send(true);
     let result = done_rx.await.unwrap_or(Ok(()));
-    follower.abort();
     trail.abort();
     result
 }

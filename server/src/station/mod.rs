@@ -116,7 +116,7 @@ impl StationOptions {
 /// The services the station owns until it stops, in the order they stop.
 #[derive(Default)]
 struct Services {
-    loop_watch: Option<StoppableThread>,
+    event_follower: Option<StoppableThread>,
     fleet_readers: Option<FeedReaders>,
     fleet: Option<FleetNode>,
     foxglove: Option<FoxgloveFeed>,
@@ -146,6 +146,8 @@ pub struct Station {
     pub events: broadcast::Sender<String>,
     /// Every fault latched since start, and who cleared it.
     pub alarms: Arc<AlarmLog>,
+    /// Faults latched since start, by kind name (for `/metrics`).
+    pub fault_counts: Arc<Mutex<std::collections::HashMap<&'static str, u64>>>,
     /// Long work: identification, tuning.
     pub jobs: JobBook,
     /// The recorder's counters and alarm (all zero when nothing is recorded).
@@ -243,15 +245,23 @@ impl Station {
             services.fleet_readers = Some(FeedReaders::new(&handle));
             Arc::new(FleetStats::default())
         });
+        // The loop's events are followed from its first cycle on: a fault latched before the
+        // API serves is in the alarm list too.
+        let alarms = Arc::new(AlarmLog::default());
+        let fault_counts = Arc::new(Mutex::new(std::collections::HashMap::new()));
+        services.event_follower = Some(
+            follow_loop(
+                handle.clone(),
+                alarms.clone(),
+                fault_counts.clone(),
+                events.clone(),
+            )
+            .map_err(|e| StationError::Failure(format!("the loop's event follower: {e}")))?,
+        );
         let loop_thread = Runtime::spawn(control_loop, handle.clone(), MonotonicClock)
             .map_err(|e| StationError::Failure(format!("the loop thread could not start: {e}")))?;
         let realtime = loop_thread.realtime().clone();
         services.runtime = Some(loop_thread);
-        let alarms = Arc::new(AlarmLog::default());
-        services.loop_watch = Some(
-            watch_loop(handle.clone(), alarms.clone(), events.clone())
-                .map_err(|e| StationError::Failure(format!("the loop's watcher: {e}")))?,
-        );
         if let Some(faults) = &faults {
             panic_on_request(faults.clone());
         }
@@ -287,6 +297,7 @@ impl Station {
             realtime,
             events,
             alarms,
+            fault_counts,
             jobs: JobBook::default(),
             recorder,
             fleet,
@@ -363,8 +374,8 @@ impl Station {
     pub fn stop(&self) -> Option<StatsSnapshot> {
         self.stop_robot();
         let mut services = std::mem::take(&mut *self.services());
-        if let Some(watch) = services.loop_watch.take() {
-            watch.finish();
+        if let Some(follower) = services.event_follower.take() {
+            follower.finish();
         }
         if let Some(node) = services.fleet.take() {
             node.finish();
@@ -386,16 +397,42 @@ impl Station {
     }
 }
 
-/// Watch for the loop thread's death: the moment it reports one (a panic; the drive already
-/// stopped), say so once — the log, the alarm list, the stream's clients — and end. Polling
-/// every 20 ms costs nothing and keeps the loop free of any notification work.
-fn watch_loop(
+/// Follow the loop (the `trident-events` thread, its reader made before the loop starts):
+/// every fault and e-stop into the alarm list and the fault counts, every event to the
+/// stream's clients as JSON; and the loop's death, the moment it is reported (a panic; the
+/// drive already stopped), said once — the log, the alarm list, the stream — after which the
+/// thread ends. Polling every 10 ms costs nothing and keeps the loop free of notification work.
+fn follow_loop(
     handle: RuntimeHandle,
     alarms: Arc<AlarmLog>,
+    fault_counts: Arc<Mutex<std::collections::HashMap<&'static str, u64>>>,
     events: broadcast::Sender<String>,
 ) -> std::io::Result<StoppableThread> {
-    StoppableThread::spawn("trident-loop-watch", move |stop| {
-        while !stop.is_set() {
+    use trident_runtime::{Event, EventKind, ReadOutcome};
+    let mut reader = handle.subscribe_events();
+    StoppableThread::spawn("trident-events", move |stop| {
+        let mut e = Event::default();
+        loop {
+            let last_round = stop.is_set();
+            while reader.next(&mut e) == ReadOutcome::Record {
+                match e.kind {
+                    EventKind::Fault {
+                        kind,
+                        controlled_stop,
+                        detail,
+                    } => {
+                        alarms.raise(kind, controlled_stop, detail, e.time_s);
+                        if let Ok(mut counts) = fault_counts.lock() {
+                            *counts.entry(kind.name()).or_insert(0) += 1;
+                        }
+                    }
+                    EventKind::ModeChanged {
+                        to: Mode::EStop, ..
+                    } => alarms.raise_estop(e.time_s),
+                    _ => {}
+                }
+                let _ = events.send(views::event_json(&e).to_string());
+            }
             if let Some(why) = handle.loop_failure() {
                 tracing::error!(target: "trident::loop", "{why}; the drive was stopped (torque off)");
                 let loop_time_s = handle.latest().map_or(0.0, |s| s.time_s);
@@ -406,7 +443,10 @@ fn watch_loop(
                 );
                 return;
             }
-            std::thread::sleep(Duration::from_millis(20));
+            if last_round {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
         }
     })
 }
