@@ -158,36 +158,11 @@ impl Supervisor {
     ) -> Verdict {
         use Verdict::{Continue, DriveEnabled};
         let trip = |t: Trip| Verdict::Trip(t);
-        if self.in_fault_stop() {
-            // A controlled stop (IEC 60204-1 category 1) is monitored like a drive's SS1: what
-            // would make the braking blind or unpowered, or a robot that does not slow down,
-            // ends it with torque off in this cycle.
-            if feedback.state == DriveState::Fault {
-                return trip(Trip::torque_off(
-                    FaultKind::Drive,
-                    feedback.fault_code as f64,
-                ));
-            }
-            let Some(estimate) = estimate else {
-                return trip(Trip::torque_off(FaultKind::NonFinite, 0.0));
-            };
-            let age_s = time.now_ns.saturating_sub(feedback.timestamp_ns) as f64 * 1e-9;
-            if age_s > self.limits.feedback_watchdog_s {
-                return trip(Trip::torque_off(FaultKind::StaleFeedback, age_s));
-            }
-            if feedback.state != DriveState::Enabled {
-                return trip(Trip::torque_off(
-                    FaultKind::Drive,
-                    feedback.fault_code as f64,
-                ));
-            }
-            let speed = estimate.velocity_m_s.norm();
-            if speed > self.stop_speed_bound_m_s {
-                return trip(Trip::torque_off(FaultKind::StopTimeout, speed));
-            }
-            return Continue;
-        }
-        if !self.can_latch() {
+        // A fault stop (a controlled stop, IEC 60204-1 category 1) is monitored like a drive's
+        // SS1: what would make the braking blind or unpowered, or a robot that does not slow
+        // down, ends it with torque off in this cycle. Other faults latch only once.
+        let in_fault_stop = self.in_fault_stop();
+        if !in_fault_stop && !self.can_latch() {
             return Continue;
         }
         if feedback.state == DriveState::Fault {
@@ -199,10 +174,23 @@ impl Supervisor {
         let Some(estimate) = estimate else {
             return trip(Trip::torque_off(FaultKind::NonFinite, 0.0));
         };
-        let watched = self.mode.is_controlled() || self.mode == Mode::Enabling;
+        let watched = in_fault_stop || self.mode.is_controlled() || self.mode == Mode::Enabling;
         let age_s = time.now_ns.saturating_sub(feedback.timestamp_ns) as f64 * 1e-9;
         if watched && age_s > self.limits.feedback_watchdog_s {
             return trip(Trip::torque_off(FaultKind::StaleFeedback, age_s));
+        }
+        if in_fault_stop {
+            if feedback.state != DriveState::Enabled {
+                return trip(Trip::torque_off(
+                    FaultKind::Drive,
+                    feedback.fault_code as f64,
+                ));
+            }
+            let speed = estimate.velocity_m_s.norm();
+            if speed > self.stop_speed_bound_m_s {
+                return trip(Trip::torque_off(FaultKind::StopTimeout, speed));
+            }
+            return Continue;
         }
         if self.mode == Mode::Enabling {
             if feedback.state == DriveState::Enabled {
