@@ -83,7 +83,7 @@ fn main() {
             .name("bench-render".into())
             .spawn(move || {
                 // Under SCHED_IDLE, as the server puts its snapshot renderer.
-                trident::worker::lower_to_idle();
+                trident_runtime::realtime::lower_to_idle();
                 let renderer = Renderer::new().expect("a graphics adapter");
                 let scene = Scene::at_rest(&robot, outline, robot.home_m);
                 while !done.load(Ordering::Relaxed) {

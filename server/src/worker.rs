@@ -6,8 +6,6 @@
 //! The thread's body polls [`StopFlag::is_set`]; reading the flag before draining its inputs
 //! makes the round that sees it set the last one, so everything published before the flag
 //! was set is handled.
-//!
-//! [`lower_to_idle`] puts background computation (snapshots, tuning jobs) under SCHED_IDLE.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -71,24 +69,6 @@ impl StoppableThread {
 impl Drop for StoppableThread {
     fn drop(&mut self) {
         self.stop_and_join();
-    }
-}
-
-/// Put the calling thread under SCHED_IDLE (else the lowest normal priority): it, and the
-/// threads it starts (which inherit the policy), get only the CPU that the control loop and the
-/// server do not want. For background computation: snapshots, tuning.
-pub fn lower_to_idle() {
-    use thread_priority::{
-        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
-    };
-    let idle = set_thread_priority_and_policy(
-        thread_native_id(),
-        ThreadPriority::Min,
-        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
-    );
-    if idle.is_err() {
-        let _ = thread_priority::set_current_thread_priority(ThreadPriority::Min);
     }
 }
 

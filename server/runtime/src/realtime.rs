@@ -299,15 +299,30 @@ fn request_cpu_latency(us: u32) -> (Grant, Option<std::fs::File>) {
 /// dying loop thread does before its panic is reported, so that formatting the report (a
 /// backtrace takes a while) never holds a real-time CPU that another loop may share.
 pub fn leave_realtime() {
+    set_normal(thread_priority::NormalThreadSchedulePolicy::Other);
+}
+
+/// Put the calling thread under SCHED_IDLE (else the lowest normal priority): it, and the
+/// threads it starts (which inherit the policy), get only the CPU that the control loop and the
+/// rest of the process do not want. For background computation: snapshots, tuning.
+pub fn lower_to_idle() {
+    if !set_normal(thread_priority::NormalThreadSchedulePolicy::Idle) {
+        let _ = thread_priority::set_current_thread_priority(thread_priority::ThreadPriority::Min);
+    }
+}
+
+/// The calling thread under the normal-class `policy` at its lowest priority; whether the OS
+/// granted it.
+fn set_normal(policy: thread_priority::NormalThreadSchedulePolicy) -> bool {
     use thread_priority::{
-        NormalThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
-        set_thread_priority_and_policy, thread_native_id,
+        ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
     };
-    let _ = set_thread_priority_and_policy(
+    set_thread_priority_and_policy(
         thread_native_id(),
         ThreadPriority::Min,
-        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
-    );
+        ThreadSchedulePolicy::Normal(policy),
+    )
+    .is_ok()
 }
 
 fn set_fifo(priority: u8) -> Grant {

@@ -128,7 +128,7 @@ fn render_thread(
     built: std::sync::Arc<std::sync::atomic::AtomicU64>,
 ) {
     use std::panic::{AssertUnwindSafe, catch_unwind};
-    crate::worker::lower_to_idle();
+    trident_runtime::realtime::lower_to_idle();
     let mut renderer: Option<Result<Renderer, RenderError>> = None;
     for job in jobs {
         // Made here, so the driver's worker threads inherit the low priority.

@@ -207,11 +207,6 @@ impl JobContext {
     pub fn cancel_flag(&self) -> Arc<AtomicBool> {
         self.entry.cancel.clone()
     }
-
-    /// The job's id.
-    pub fn id(&self) -> String {
-        self.entry.view().id
-    }
 }
 
 /// How a job's body ended.
@@ -260,13 +255,7 @@ impl JobBook {
         body: impl FnOnce(&JobContext) -> JobOutcome + Send + 'static,
     ) -> Result<JobView, JobRefusal> {
         let mut book = self.book.lock().unwrap_or_else(|p| p.into_inner());
-        if moves_robot
-            && let Some(busy) = book
-                .jobs
-                .iter()
-                .map(|e| e.view())
-                .find(|v| v.moves_robot && !v.state.is_finished())
-        {
+        if moves_robot && let Some(busy) = moving_job(&book) {
             return Err(JobRefusal::RobotBusy(busy.kind.name()));
         }
         let number = self.next_id.fetch_add(1, Ordering::Relaxed) + 1;
@@ -380,12 +369,20 @@ impl JobBook {
         going
     }
 
-    /// Whether any job that moves the robot is queued or running.
-    pub fn moving(&self) -> bool {
-        self.list()
-            .iter()
-            .any(|v| v.moves_robot && !v.state.is_finished())
+    /// Whether any job that moves the robot is queued or running (for the tests: the book
+    /// itself asks [`moving_job`] under its lock).
+    #[cfg(test)]
+    fn moving(&self) -> bool {
+        moving_job(&self.book.lock().unwrap_or_else(|p| p.into_inner())).is_some()
     }
+}
+
+/// The job that moves the robot, queued or running, if there is one.
+fn moving_job(book: &Book) -> Option<JobView> {
+    book.jobs
+        .iter()
+        .map(|e| e.view())
+        .find(|v| v.moves_robot && !v.state.is_finished())
 }
 
 /// The job's thread: wait for its turn (computing jobs), run the body, record the outcome.
@@ -397,7 +394,7 @@ fn run(
 ) {
     if let Some(turns) = &turns {
         // A computing job (and its worker threads) yields the CPU to the loop and the server.
-        crate::worker::lower_to_idle();
+        trident_runtime::realtime::lower_to_idle();
         let (lock, wake) = &**turns;
         let mut t = lock.lock().unwrap_or_else(|p| p.into_inner());
         while (t.running || t.waiting.front() != Some(&number)) && !context.cancelled() {

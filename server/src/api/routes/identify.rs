@@ -8,7 +8,7 @@ use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 
-use super::jobs::identify;
+use super::jobs::{identify, location};
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
 use crate::api::error_sets::{AuthErrors, BodyErrors, BusyErrors, LeaseErrors};
@@ -38,9 +38,8 @@ pub(super) async fn post_identify(
 ) -> Result<Response, ApiError> {
     caller.commanding(&state)?;
     let (job, segments) = identify(&state, request).await?;
-    let location = format!("/api/jobs/{}", job.id);
     Ok((
-        [(header::LOCATION, location)],
+        [(header::LOCATION, location(&job))],
         Json(IdentifyStarted {
             ok: true,
             segments,

@@ -37,9 +37,14 @@ pub(super) fn start_refusal(e: StartRefusal) -> ApiError {
     }
 }
 
+/// Where job `job` is followed: its `Location`.
+pub(super) fn location(job: &JobView) -> String {
+    format!("/api/jobs/{}", job.id)
+}
+
 /// `202 Accepted`, the job, and where to follow it.
 pub(super) fn accepted(job: JobView) -> Response {
-    let location = format!("/api/jobs/{}", job.id);
+    let location = location(&job);
     (
         StatusCode::ACCEPTED,
         [(header::LOCATION, location)],
