@@ -8,7 +8,8 @@ import { state } from './state.js';
 // GET /api/runs: the last 30, with their end flagged when it was not clean.
 export async function loadRuns() {
   if (!state.role) return;
-  const { runs } = await api('GET', '/api/runs');
+  const { runs, retention } = await api('GET', '/api/runs');
+  $('runs-retention').textContent = retentionText(retention);
   const body = $('runs');
   body.innerHTML = '';
   const um = (m) => (m * 1e6).toFixed(0);
@@ -40,6 +41,14 @@ export async function loadRuns() {
   for (const a of body.querySelectorAll('[data-mcap]')) a.addEventListener('click', () => downloadRecording(a.dataset.mcap, 'mcap'));
   for (const c of body.querySelectorAll('[data-run]')) c.addEventListener('change', updateCompare);
   updateCompare();
+}
+
+// What the runs directory keeps (recorder.max_runs, recorder.max_total_bytes) and holds.
+export function retentionText({ max_runs: runs, max_total_bytes: bytes, total_bytes: now }) {
+  const size = (b) => (b >= 1e9 ? `${(b / 1e9).toFixed(1)} GB` : `${(b / 1e6).toFixed(1)} MB`);
+  const limits = [runs ? `the newest ${runs} runs` : null, bytes ? `at most ${size(bytes)}` : null].filter(Boolean);
+  const keeps = limits.length ? `Keeps ${limits.join(', ')} (oldest deleted first)` : 'Keeps every run (no retention limit)';
+  return `${keeps}; ${size(now)} on disk now.`;
 }
 
 function checkedRuns() {

@@ -590,7 +590,7 @@ try {
     await button('Close').click();
   });
 
-  await check('the runs list shows the full id, start, duration and a flagged end; CSV downloads by keyboard', async () => {
+  await check('the runs list shows the full id, start, duration and a flagged end, and the retention; CSV downloads by keyboard', async () => {
     const rows = await page.locator('#runs tr').allInnerTexts();
     const cells = rows.map((r) => r.split('\t'));
     for (const c of cells) {
@@ -598,6 +598,9 @@ try {
       assert.match(c[2], /\d/, `started ${c[2]}`);
       assert.match(c[3], /^\d+\.\d s$|^recording$/, `duration ${c[3]}`);
     }
+    // The default retention (issue 32: the runs directory grew without bound), and what it holds.
+    assert.match(await page.locator('#runs-retention').innerText(),
+      /^Keeps the newest 1000 runs, at most 2\.1 GB \(oldest deleted first\); \d+\.\d MB on disk now\.$/);
     const estopped = page.locator('#runs td.flag', { hasText: 'estop' });
     assert.ok(await estopped.count() > 0, `no e-stopped run flagged: ${rows.join(' / ')}`);
     const csv = page.getByRole('button', { name: /^CSV of run-/ }).first();

@@ -19,7 +19,7 @@ import math
 import sys
 
 import mcap
-from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -126,6 +126,16 @@ def main():
                                 out["scene_entities"].append(e.id)
         except Exception as e:  # the record a crash cut short
             out["cut_short"] = f"{type(e).__name__}: {e}"
+    # The library's default way in: make_reader, messages in log-time order (which, without
+    # a summary, holds every message until the file ends and yields nothing if it ends badly).
+    with open(path, "rb") as f:
+        default = {"count": 0, "error": None}
+        try:
+            for _ in make_reader(f).iter_messages():
+                default["count"] += 1
+        except Exception as e:
+            default["error"] = type(e).__name__
+        out["default_order"] = default
     # Metadata and attachments: through the summary's index, or scanned from the start.
     with open(path, "rb") as f:
         reader = SeekingReader(f) if summary is not None else NonSeekingReader(f)

@@ -229,7 +229,7 @@ pub fn render(state: &AppState) -> String {
         ),
         (
             "trident_recorder_runs_pruned_total",
-            "Old runs deleted to keep recorder.max_runs.",
+            "Old runs deleted to keep recorder.max_runs and recorder.max_total_bytes.",
             load(&r.runs_pruned),
         ),
     ] {

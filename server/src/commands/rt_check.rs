@@ -254,6 +254,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     }
     server.recorder.min_free_bytes = 0;
     server.recorder.max_runs = 0;
+    server.recorder.max_total_bytes = 0;
     let work = match &args.foxglove {
         Some(_) => Some(
             tokio::runtime::Builder::new_multi_thread()

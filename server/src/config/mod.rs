@@ -138,9 +138,14 @@ pub struct RecorderConfig {
     /// With less than that free: `false` refuses Start (507, saying why); `true` lets the robot
     /// run without a recording (an alarm and an event say so).
     pub allow_unrecorded: bool,
-    /// Recorded runs kept: when a run ends beyond this many, the oldest are deleted (0: keep
-    /// every run).
+    /// Recorded runs kept: when a run ends (and at start-up) beyond this many closed runs,
+    /// the oldest are deleted (0: no limit). 1000 by default.
     pub max_runs: usize,
+    /// The runs directory kept under this size: when a run ends (and at start-up) the oldest
+    /// runs are deleted until it fits, never the run being recorded nor the newest closed one
+    /// [bytes] (0: no limit). 2 GiB by default: about an hour of back-to-back 2 ms circles
+    /// (a circle run is about 0.5 MB of CSV and MCAP).
+    pub max_total_bytes: u64,
     /// Also record each run as `run.mcap` (the live Foxglove view's channels).
     pub mcap: bool,
 }
@@ -151,7 +156,8 @@ impl Default for RecorderConfig {
             flush_interval_s: 0.1,
             min_free_bytes: 64 << 20,
             allow_unrecorded: false,
-            max_runs: 0,
+            max_runs: 1000,
+            max_total_bytes: 2 << 30,
             mcap: true,
         }
     }

@@ -13,7 +13,7 @@ pub struct RecorderHealth {
     pub runs_failed: AtomicU64,
     /// Samples of failed or unrecorded runs that were not written.
     pub samples_not_recorded: AtomicU64,
-    /// Old runs deleted to keep `recorder.max_runs`.
+    /// Old runs deleted to keep `recorder.max_runs` and `recorder.max_total_bytes`.
     pub runs_pruned: AtomicU64,
     /// Cycles written to MCAP files.
     pub mcap_cycles: AtomicU64,

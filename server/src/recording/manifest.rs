@@ -95,6 +95,10 @@ pub struct Manifest {
     /// Why `run.mcap` stopped being written, if it did (the CSV is unaffected).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mcap_failure: Option<String>,
+    /// What start-up recovery did to a `run.mcap` a crash cut short (rewritten complete with
+    /// its whole records and a summary), if it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mcap_recovered: Option<String>,
 }
 
 /// FNV-1a, 64 bit.

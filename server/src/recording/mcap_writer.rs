@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::Path;
 
 use trident_control::RobotDescription;
@@ -12,6 +12,7 @@ use trident_runtime::{Event, Sample};
 
 use super::manifest::Manifest;
 use super::registry::Registry;
+use super::whole_records::WholeRecords;
 use crate::run_row::RunRow;
 use crate::telemetry::{self, mcap_run};
 
@@ -28,7 +29,8 @@ pub struct McapContext {
 
 /// A run's MCAP file being written.
 pub(super) struct OpenMcap {
-    file: mcap_run::McapFile<BufWriter<File>>,
+    /// Written at record boundaries only, so a kill leaves whole records ([`WholeRecords`]).
+    file: mcap_run::McapFile<WholeRecords>,
     /// The same file, to fsync it.
     sync: File,
     channels: mcap_run::Channels,
@@ -51,11 +53,8 @@ impl OpenMcap {
         let handle = File::create(&path)?;
         let sync = handle.try_clone()?;
         let mechanism = context.robot.mechanism();
-        let mut file = mcap_run::McapFile::new(
-            BufWriter::with_capacity(1 << 16, handle),
-            mechanism,
-            MCAP_CHUNK_BYTES,
-        )?;
+        let mut file =
+            mcap_run::McapFile::new(WholeRecords::new(handle), mechanism, MCAP_CHUNK_BYTES)?;
         let mut channels = file.channels("")?;
         let now_ns = manifest.header.started_unix_ms * 1_000_000;
         let anchor_ns = telemetry::anchor_ns(first);
@@ -77,6 +76,8 @@ impl OpenMcap {
         let robot = telemetry::robot_message(&context.robot, context.period_s, &context.outline_m);
         file.robot(&mut channels, &robot, now_ns)?;
         file.layout(&mut channels, &context.outline_m, now_ns)?;
+        // The header, metadata, attachments and the first chunk on the disk at once.
+        file.flush()?;
         Ok(Self {
             file,
             sync,
@@ -113,7 +114,7 @@ impl OpenMcap {
         self.file.event(&mut self.channels, level, &text, log_time)
     }
 
-    /// Close the chunk under way and put it on the disk.
+    /// Close the chunk under way and put it on the disk (in one write, length first).
     pub(super) fn sync(&mut self) -> Result<(), mcap_run::McapError> {
         self.file.flush()?;
         self.sync.sync_data()?;
@@ -135,7 +136,7 @@ impl OpenMcap {
 const MCAP_CHUNK_BYTES: u64 = 4 << 20;
 
 /// A manifest as MCAP metadata: each field as text (objects as JSON).
-fn manifest_metadata(manifest: &Manifest) -> BTreeMap<String, String> {
+pub(super) fn manifest_metadata(manifest: &Manifest) -> BTreeMap<String, String> {
     let Ok(serde_json::Value::Object(fields)) = serde_json::to_value(manifest) else {
         return BTreeMap::new();
     };

@@ -20,7 +20,10 @@
 //! it): the live Foxglove view's channels and schemas ([`crate::telemetry`]) with the run's
 //! events, the manifest as metadata, the robot description and the configuration as
 //! attachments. Its chunks are closed and fsynced with the CSV, so a crash loses the same few
-//! cycles from both; a file cut by a crash lacks only its summary (readers scan its chunks).
+//! cycles from both; each chunk reaches the file whole, length first, in one write, so a file
+//! cut by a crash ends at a record boundary and lacks only its summary. At the next start-up
+//! such a file is rewritten complete (its whole records, the closing manifest, a summary: what
+//! `mcap recover` does), and the manifest's `mcap_recovered` says so.
 //! An MCAP file that cannot be written is given up on its own (the manifest's `mcap_failure`
 //! says why, an alarm is raised): the CSV, the run's record of truth, goes on.
 //!
@@ -31,6 +34,8 @@
 //!   index and the API's run list), [`RunSummary`], the [`Fnv1a`] checksum.
 //! - `accumulator`: [`Accumulator`], a run's metrics as its cycles come.
 //! - `mcap_writer`: a run's `run.mcap` being written, and the [`McapContext`] it carries.
+//! - `whole_records`: the file under it, written at record boundaries only, one write each.
+//! - `mcap_recover`: a torn `run.mcap` rewritten complete at start-up (as `mcap recover`).
 //! - `health`: [`RecorderHealth`], the counters and the alarm.
 //! - `disk`: free space ([`free_bytes`]), the room reserved for a closing manifest, closing
 //!   a run from what its folder holds.
@@ -38,16 +43,20 @@
 //! - `run_writer`: the run under way: opened, written, synced, failed, closed; pruning.
 //! - `writer`: the recorder thread ([`Recorder`]) and its [`RecorderSettings`].
 //! - `run_index`: [`RunIndex`] and its [`RunEntry`] per run.
+//! - `retention`: [`Retention`], the runs and bytes the directory keeps (oldest deleted first).
 
 mod accumulator;
 mod disk;
 mod hashing_file;
 mod health;
 mod manifest;
+mod mcap_recover;
 mod mcap_writer;
 mod registry;
+mod retention;
 mod run_index;
 mod run_writer;
+mod whole_records;
 mod writer;
 
 pub use accumulator::Accumulator;
@@ -58,6 +67,7 @@ pub use mcap_writer::McapContext;
 pub use registry::{
     REMEMBERED_VERSIONS, RegisteredTrajectory, Registry, motion_points, request_points,
 };
+pub use retention::Retention;
 pub use run_index::{RunEntry, RunIndex, valid_run_id};
 pub use run_writer::RecorderSettings;
 pub use writer::Recorder;

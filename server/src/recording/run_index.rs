@@ -7,6 +7,9 @@ use std::sync::Mutex;
 
 use super::disk::{close_from_disk, release_room};
 use super::manifest::{Manifest, RunHeader, RunSummary, write_manifest};
+use super::mcap_recover::recover;
+use super::mcap_writer::manifest_metadata;
+use super::retention::{Retention, RunSize, folder_bytes, runs_to_delete};
 use crate::requests::TrajectoryBody;
 
 /// What the index keeps of a run: what a listing shows (a few hundred bytes; the manifest
@@ -25,6 +28,8 @@ pub struct RunEntry {
     pub controllers: Vec<&'static str>,
     /// The trajectory kinds that ran, in version order.
     pub trajectories: Vec<&'static str>,
+    /// The size of its folder's files, as of its closing (0 while it records) [bytes].
+    pub bytes: u64,
 }
 
 impl From<&Manifest> for RunEntry {
@@ -36,6 +41,7 @@ impl From<&Manifest> for RunEntry {
             summary: m.summary.clone(),
             controllers: m.gains.values().map(|g| g.kind().name()).collect(),
             trajectories: m.trajectories.values().map(TrajectoryBody::name).collect(),
+            bytes: 0,
         }
     }
 }
@@ -46,6 +52,7 @@ impl From<&Manifest> for RunEntry {
 #[derive(Debug)]
 pub struct RunIndex {
     dir: PathBuf,
+    retention: Retention,
     runs: Mutex<BTreeMap<String, RunEntry>>,
     not_on_disk: Mutex<BTreeMap<String, Manifest>>,
 }
@@ -57,20 +64,76 @@ pub fn valid_run_id(id: &str) -> bool {
 
 impl RunIndex {
     /// Read every run's manifest in `dir`; a run that never closed (a crash) is closed as
-    /// `interrupted` with the whole rows that survived.
-    pub fn load(dir: &Path) -> Self {
+    /// `interrupted` with the whole rows that survived. Then the oldest runs beyond
+    /// `retention` are deleted.
+    pub fn load(dir: &Path, retention: Retention) -> Self {
         let runs = std::fs::read_dir(dir)
             .into_iter()
             .flatten()
             .flatten()
             .filter_map(|e| read_manifest(dir, &e.file_name().to_string_lossy()))
-            .map(|m| (m.header.id.clone(), RunEntry::from(&m)))
+            .map(|m| {
+                let mut entry = RunEntry::from(&m);
+                entry.bytes = folder_bytes(&dir.join(&m.header.id));
+                (m.header.id.clone(), entry)
+            })
             .collect();
-        Self {
+        let index = Self {
             dir: dir.to_path_buf(),
+            retention,
             runs: Mutex::new(runs),
             not_on_disk: Mutex::new(BTreeMap::new()),
+        };
+        let pruned = index.prune();
+        if pruned > 0 {
+            tracing::info!(target: "trident::recorder", pruned, ?retention, "old runs deleted at start-up to keep the retention");
         }
+        index
+    }
+
+    /// The limits the runs directory is kept within.
+    pub fn retention(&self) -> Retention {
+        self.retention
+    }
+
+    /// The size of every run's files, the one being recorded included [bytes].
+    pub fn total_bytes(&self) -> u64 {
+        let recording = self.recording();
+        self.runs.lock().map_or(0, |runs| {
+            runs.values()
+                .map(|r| match &recording {
+                    Some(id) if *id == r.header.id => folder_bytes(&self.dir.join(id)),
+                    _ => r.bytes,
+                })
+                .sum()
+        })
+    }
+
+    /// Delete the oldest closed runs beyond the retention (never the run being recorded,
+    /// never the newest closed one); how many were deleted.
+    pub(super) fn prune(&self) -> u64 {
+        let mut runs = self.list();
+        if let Some(id) = self.recording() {
+            for r in runs.iter_mut().filter(|r| r.header.id == id) {
+                r.bytes = folder_bytes(&self.dir.join(&id));
+            }
+        }
+        let sizes: Vec<RunSize> = runs
+            .iter()
+            .map(|r| RunSize {
+                id: &r.header.id,
+                recording: r.header.status == "recording",
+                bytes: r.bytes,
+            })
+            .collect();
+        let mut deleted = 0;
+        for id in runs_to_delete(&sizes, self.retention) {
+            if std::fs::remove_dir_all(self.dir.join(&id)).is_ok() {
+                self.remove(&id);
+                deleted += 1;
+            }
+        }
+        deleted
     }
 
     /// The runs directory.
@@ -146,7 +209,11 @@ impl RunIndex {
     /// A run's manifest, `on_disk` when its file now says the same.
     pub(super) fn put_closed(&self, manifest: &Manifest, on_disk: bool) {
         if let Ok(mut runs) = self.runs.lock() {
-            runs.insert(manifest.header.id.clone(), RunEntry::from(manifest));
+            let mut entry = RunEntry::from(manifest);
+            if manifest.header.status != "recording" {
+                entry.bytes = folder_bytes(&self.dir.join(&manifest.header.id));
+            }
+            runs.insert(manifest.header.id.clone(), entry);
         }
         if let Ok(mut m) = self.not_on_disk.lock() {
             if on_disk {
@@ -154,6 +221,28 @@ impl RunIndex {
             } else {
                 m.insert(manifest.header.id.clone(), manifest.clone());
             }
+        }
+    }
+}
+
+/// A torn `run.mcap` of an interrupted run rewritten complete, the manifest saying what was
+/// done (or, when it cannot be, why in `mcap_failure`).
+fn recover_mcap(dir: &Path, manifest: &mut Manifest) {
+    let path = dir.join("run.mcap");
+    if !path.exists() {
+        return;
+    }
+    match recover(&path, manifest_metadata(manifest)) {
+        Ok(None) => {}
+        Ok(Some(done)) => {
+            manifest.mcap_recovered = Some(format!(
+                "cut short by the stop; rewritten complete at start-up with its {} whole messages and a summary ({} bytes of a torn record dropped)",
+                done.messages, done.dropped_bytes
+            ));
+        }
+        Err(e) => {
+            tracing::error!(target: "trident::recorder", run = %manifest.header.id, error = %e, "cannot recover the interrupted run's MCAP file");
+            manifest.mcap_failure = Some(format!("cut short by the stop and not recoverable: {e}"));
         }
     }
 }
@@ -175,6 +264,7 @@ fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
             manifest.samples = 0;
         }
         release_room(&dir);
+        recover_mcap(&dir, &mut manifest);
         if let Err(e) = write_manifest(&dir, &manifest) {
             tracing::error!(target: "trident::recorder", run = %id, error = %e, "cannot close the interrupted run's manifest");
         }

@@ -33,8 +33,6 @@ pub struct RecorderSettings {
     pub events: Option<tokio::sync::broadcast::Sender<String>>,
     /// A run starts being recorded only with this much free space [bytes].
     pub min_free_bytes: u64,
-    /// Runs kept (0: all); see [`crate::config::RecorderConfig::max_runs`].
-    pub max_runs: usize,
     /// What each run's `run.mcap` carries besides its cycles; `None`: no MCAP files.
     pub mcap: Option<McapContext>,
 }
@@ -180,6 +178,7 @@ impl RunWriter {
                 checksum_fnv1a64: None,
                 summary: None,
                 mcap_failure: None,
+                mcap_recovered: None,
             };
             write_manifest(&dir, &manifest)?;
             Ok(OpenRun {
@@ -498,23 +497,9 @@ impl RunWriter {
         });
     }
 
-    /// Keep at most `max_runs` closed runs: delete the oldest.
+    /// Keep the runs directory within its retention: delete the oldest runs.
     fn prune(&mut self) {
-        let keep = self.settings.max_runs;
-        if keep == 0 {
-            return;
-        }
-        let runs = self.index.list();
-        for old in runs
-            .iter()
-            .filter(|m| m.header.status != "recording")
-            .skip(keep)
-        {
-            if std::fs::remove_dir_all(self.index.dir().join(&old.header.id)).is_ok() {
-                self.index.remove(&old.header.id);
-                RecorderHealth::count(&self.health.runs_pruned, 1);
-            }
-        }
+        RecorderHealth::count(&self.health.runs_pruned, self.index.prune());
     }
 
     fn announce(&self, event: serde_json::Value) {

@@ -54,7 +54,7 @@ use crate::fleet::FleetStats;
 use crate::fleet::node::{FleetAccess, FleetNode};
 use crate::foxglove::{FoxgloveFeed, FoxgloveStats};
 use crate::recording::{
-    McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, RunIndex,
+    McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, Retention, RunIndex,
 };
 use crate::telemetry::FeedReaders;
 use crate::viewer::sink::RerunSink;
@@ -205,7 +205,13 @@ impl Station {
             .lock()
             .map_err(|e| StationError::Failure(e.to_string()))?
             .insert(1, gains);
-        let runs = Arc::new(RunIndex::load(&config.runs_dir));
+        let runs = Arc::new(RunIndex::load(
+            &config.runs_dir,
+            Retention {
+                max_runs: config.recorder.max_runs,
+                max_total_bytes: config.recorder.max_total_bytes,
+            },
+        ));
         let events = broadcast::channel(1024).0;
         let mut services = Services::default();
         // Every reader of the rings before the loop starts, so each sees its first cycle.
@@ -219,7 +225,6 @@ impl Station {
                     configuration: options.recorded_configuration,
                     events: Some(events.clone()),
                     min_free_bytes: config.recorder.min_free_bytes,
-                    max_runs: config.recorder.max_runs,
                     mcap: config.recorder.mcap.then(|| McapContext {
                         robot: robot.clone(),
                         period_s: handle.config().period_s,

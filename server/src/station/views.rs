@@ -122,6 +122,8 @@ pub struct RunListItem {
     pub controllers: Vec<String>,
     /// The trajectory kinds that ran, in version order.
     pub trajectories: Vec<String>,
+    /// The size of its files as of its closing (0 while it records) [bytes].
+    pub bytes: u64,
 }
 
 impl From<&RunEntry> for RunListItem {
@@ -133,6 +135,7 @@ impl From<&RunEntry> for RunListItem {
             summary: m.summary.clone(),
             controllers: m.controllers.iter().map(|c| c.to_string()).collect(),
             trajectories: m.trajectories.iter().map(|t| t.to_string()).collect(),
+            bytes: m.bytes,
         }
     }
 }
@@ -146,6 +149,21 @@ pub struct RunsResponse {
     pub total: usize,
     /// The `offset` of the next page; null on the last.
     pub next_offset: Option<usize>,
+    /// What the runs directory keeps, and what it holds now.
+    pub retention: RetentionView,
+}
+
+/// The runs directory's retention (`recorder.max_runs`, `recorder.max_total_bytes`): the
+/// oldest closed runs are deleted beyond it, never the run being recorded nor the newest
+/// closed one.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct RetentionView {
+    /// Closed runs kept (0: no limit).
+    pub max_runs: usize,
+    /// Total size kept [bytes] (0: no limit).
+    pub max_total_bytes: u64,
+    /// The runs' size now [bytes].
+    pub total_bytes: u64,
 }
 
 /// A view that could not be built: a lock poisoned by a panic, or a value that would not
@@ -226,10 +244,16 @@ pub fn runs_page(runs: &RunIndex, offset: usize, limit: usize) -> RunsResponse {
         .map(Into::into)
         .collect();
     let end = offset.saturating_add(page.len());
+    let retention = runs.retention();
     RunsResponse {
         runs: page,
         total,
         next_offset: (end < total).then_some(end),
+        retention: RetentionView {
+            max_runs: retention.max_runs,
+            max_total_bytes: retention.max_total_bytes,
+            total_bytes: runs.total_bytes(),
+        },
     }
 }
 

@@ -31,6 +31,13 @@ const PROFILE: &str = "";
 #[error("MCAP: {0}")]
 pub struct McapError(String);
 
+impl McapError {
+    /// An error that says `why`.
+    pub fn new(why: impl Into<String>) -> Self {
+        Self(why.into())
+    }
+}
+
 impl From<mcap::McapError> for McapError {
     fn from(e: mcap::McapError) -> Self {
         Self(e.to_string())

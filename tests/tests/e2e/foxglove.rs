@@ -246,10 +246,14 @@ fn foxglove_clients_get_every_cycle_and_the_run_reads_back_from_mcap() {
     assert_eq!(from_csv.stdout, from_mcap.stdout, "{}", from_mcap.stderr);
 }
 
-/// SIGKILL mid-run: the MCAP file reads without its summary, whole chunks only, with every
-/// cycle up to at most a flush interval (100 ms, 50 cycles at 2 ms) before the kill.
+/// SIGKILL mid-run: the MCAP file ends at a record boundary (each chunk reached the file
+/// whole, length first) and reads without its summary, whole chunks only, with every cycle up
+/// to at most a flush interval (100 ms, 50 cycles at 2 ms) before the kill. The next start-up
+/// recovers it as `mcap recover` does: the library's default, log-time-ordered iteration then
+/// yields every message, with the summary and the closing manifest (issue 32: a placeholder
+/// chunk length made the readers yield nothing).
 #[test]
-fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
+fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file_recovered_at_start_up() {
     let dir = tempfile::tempdir().unwrap();
     let mut server = ServerProcess::start(dir.path());
     let seq_at_kill = server.kill_mid_run(Duration::from_millis(1800));
@@ -259,6 +263,9 @@ fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
         read["summary"], false,
         "killed before it could close: {read}"
     );
+    // Read record by record, the file ends where a record ends: at the end of the data, not
+    // at a record whose length says more than the file holds.
+    assert_eq!(read["cut_short"], "EndOfFile: ", "{read}");
     assert_eq!(read["state"]["gaps"], 0, "{read}");
     let last = read["state"]["last"].as_u64().unwrap();
     let lost = seq_at_kill.saturating_sub(last);
@@ -268,6 +275,34 @@ fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file() {
     assert_eq!(read["csv"]["mismatches"], 0, "{}", read["csv"]);
     assert_eq!(read["metadata"]["run"]["status"], "recording");
     assert!(read["metadata"].get("manifest").is_none());
+    let messages: u64 = read["channels"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c["count"].as_u64().unwrap())
+        .sum();
+
+    // Started again on the same runs directory: the torn file is recovered.
+    drop(server);
+    let server = ServerProcess::start(dir.path());
+    let recovered = read_mcap(&run.join("run.mcap"), Some(&run.join("samples.csv")));
+    assert_eq!(recovered["summary"], true, "{recovered}");
+    assert_eq!(recovered["summary_message_count"], messages);
+    assert_eq!(recovered["default_order"]["count"], messages, "{recovered}");
+    assert_eq!(recovered["default_order"]["error"], serde_json::Value::Null);
+    assert_eq!(recovered["state"]["last"], last);
+    assert_eq!(recovered["csv"]["mismatches"], 0);
+    assert_eq!(recovered["metadata"]["manifest"]["status"], "interrupted");
+    assert_eq!(recovered["attachments"].as_array().unwrap().len(), 2);
+    let id = run.file_name().unwrap().to_string_lossy().to_string();
+    let (status, body) = server.http("GET", &format!("/api/runs/{id}"), None, None);
+    assert_eq!(status, 200, "{body}");
+    let manifest = trident_tests::json(&body);
+    let said = manifest["mcap_recovered"].as_str().unwrap_or_default();
+    assert!(
+        said.contains(&format!("its {messages} whole messages")),
+        "{manifest}"
+    );
 }
 
 /// `trident experiment paper --mcap FILE`: one file, each run's channels under

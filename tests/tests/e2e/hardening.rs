@@ -629,7 +629,7 @@ fn regression_runs_are_paged_and_pruned() {
         m["started_unix_ms"] = k.into();
         std::fs::write(runs.join(&copy).join("manifest.json"), m.to_string()).unwrap();
     }
-    std::fs::write(dir.path().join("keep.toml"), "[recorder]\nmax_runs = 3\n").unwrap();
+    std::fs::write(dir.path().join("keep.toml"), "[recorder]\nmax_runs = 6\n").unwrap();
     let server = ServerProcess::start_with(
         dir.path(),
         &["--config", "keep.toml"],
@@ -642,6 +642,14 @@ fn regression_runs_are_paged_and_pruned() {
     let (status, first) = page("?limit=2");
     assert_eq!(status, 200, "{first}");
     assert_eq!(first["total"], 6);
+    assert_eq!(first["retention"]["max_runs"], 6);
+    assert_eq!(
+        first["retention"]["max_total_bytes"],
+        2u64 << 30,
+        "the default"
+    );
+    assert!(first["retention"]["total_bytes"].as_u64().unwrap() > 0);
+    assert!(first["runs"][0]["bytes"].as_u64().unwrap() > 0);
     assert_eq!(first["runs"].as_array().unwrap().len(), 2);
     assert_eq!(first["runs"][0]["id"], id.as_str(), "newest first");
     assert_eq!(first["next_offset"], 2);
@@ -652,12 +660,13 @@ fn regression_runs_are_paged_and_pruned() {
         let (status, body) = page(bad);
         assert_eq!(status, 400, "{bad}: {body}");
     }
-    // One more run ends: only the newest three remain, on disk and listed.
+    // One more run ends: only the newest six remain, on disk and listed.
     start_circle(&server, PAPER_LINE);
     let started = Instant::now();
     loop {
         let (_, listed) = page("");
-        if listed["total"] == 3 && listed["runs"][0]["status"] == "complete" {
+        let newest = &listed["runs"][0];
+        if listed["total"] == 6 && newest["id"] != id.as_str() && newest["status"] == "complete" {
             let ids: Vec<&str> = listed["runs"]
                 .as_array()
                 .unwrap()
@@ -672,8 +681,61 @@ fn regression_runs_are_paged_and_pruned() {
         std::thread::sleep(Duration::from_millis(100));
     }
     let on_disk = std::fs::read_dir(&runs).unwrap().count();
-    assert_eq!(on_disk, 3);
-    assert_eq!(metric(&server, "trident_recorder_runs_pruned_total"), 4.0);
+    assert_eq!(on_disk, 6);
+    assert!(!runs.join("run-1-000").exists(), "the oldest went");
+    assert_eq!(metric(&server, "trident_recorder_runs_pruned_total"), 1.0);
+}
+
+/// Issue 32: the runs directory grew without bound by default. By default it keeps 1000 runs
+/// and 2 GiB; at start-up, runs beyond `recorder.max_total_bytes` go, oldest first, never the
+/// newest.
+#[test]
+fn regression_the_runs_directory_is_bounded_by_size_at_start_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = record_one_run(dir.path(), PAPER_LINE);
+    let runs = dir.path().join("runs");
+    let one_run: u64 = std::fs::read_dir(runs.join(&id))
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().len())
+        .sum();
+    let manifest = json(&std::fs::read_to_string(runs.join(&id).join("manifest.json")).unwrap());
+    for k in 1..=5u64 {
+        let copy = format!("run-{k}-000");
+        std::fs::create_dir(runs.join(&copy)).unwrap();
+        for file in ["samples.csv", "run.mcap"] {
+            std::fs::copy(runs.join(&id).join(file), runs.join(&copy).join(file)).unwrap();
+        }
+        let mut m = manifest.clone();
+        m["id"] = copy.clone().into();
+        m["started_unix_ms"] = k.into();
+        std::fs::write(runs.join(&copy).join("manifest.json"), m.to_string()).unwrap();
+    }
+    // Room for two and a half runs: the newest (the recorded one) and the two copies after it.
+    let budget = one_run * 5 / 2;
+    std::fs::write(
+        dir.path().join("keep.toml"),
+        format!("[recorder]\nmax_total_bytes = {budget}\n"),
+    )
+    .unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--config", "keep.toml"],
+        std::process::Stdio::inherit(),
+    );
+    let (status, body) = server.http("GET", "/api/runs", None, None);
+    assert_eq!(status, 200, "{body}");
+    let listed = json(&body);
+    let ids: Vec<&str> = listed["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, [id.as_str(), "run-5-000"], "{listed}");
+    assert_eq!(listed["retention"]["max_runs"], 1000, "the default");
+    assert_eq!(listed["retention"]["max_total_bytes"], budget);
+    assert!(listed["retention"]["total_bytes"].as_u64().unwrap() <= budget);
+    assert_eq!(std::fs::read_dir(&runs).unwrap().count(), 2);
 }
 
 /// Issue 16: `SimDrive` integrated the plant over a host stall under the last torque (50
