@@ -1606,45 +1606,102 @@ async fn regression_a_reset_answered_ok_while_the_fault_came_back() {
     assert_eq!(body["mode"], "disabled", "{body}");
 }
 
-/// A bus command is checked as the HTTP API checks it (any valid token stops; a bad token or
-/// body is refused and changes nothing), and a stop overtakes the queue.
+/// A bus command is taken only signed with the fleet's key, for this robot and the command
+/// its key names, within the replay window and once (a replay, a forgery, another robot's or
+/// command's request, a stale one, or a bad body is refused, signed, and changes nothing); a
+/// genuine e-stop is raised before anything else and its reply is signed.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn fleet_commands_check_the_token_like_the_http_api() {
+async fn fleet_commands_are_taken_only_signed_once_and_fresh() {
+    use std::sync::Arc;
     use trident::fleet::node::execute;
+    use trident::fleet::seal::{FleetKey, ReplayGuard};
+    use trident::fleet::wire::SignedRequest;
     let s = server();
     let id = enabled_with_lease(&s).await;
     load_and_start(&s, &id, r#"{"kind":"paper-circle"}"#).await;
+    let key = Arc::new(FleetKey::from_secret(b"the fleet's own secret, 32 bytes+").unwrap());
+    let outsider = FleetKey::from_secret(b"somebody else's secret, 32 bytes+").unwrap();
+    let replays = Arc::new(ReplayGuard::default());
+    let now = trident::telemetry::unix_now_ms();
+    let signed = |k: &FleetKey, robot: &str, command: &str, at: u64| {
+        serde_json::to_string(&SignedRequest::new(k, robot, command, at).unwrap()).unwrap()
+    };
     let state = s.state.clone();
-    let run = |key: &'static str, body: &'static str| {
-        let state = state.clone();
+    let run = |key_expr: &'static str, body: String| {
+        let (state, key, replays) = (state.clone(), key.clone(), replays.clone());
         tokio::task::spawn_blocking(move || {
-            execute(&state.station, &state.tokens, "r1", key, body.as_bytes())
+            execute(
+                &state.station,
+                &key,
+                &replays,
+                "r1",
+                key_expr,
+                body.as_bytes(),
+            )
         })
     };
-    for (key, body, code) in [
+    let genuine = signed(&key, "r1", "cmd/estop", now);
+    for (key_expr, body, code) in [
         (
             "trident/r1/cmd/estop",
-            r#"{"token":"nope"}"#,
+            signed(&outsider, "r1", "cmd/estop", now),
             "unauthorized",
         ),
-        ("trident/r1/cmd/estop", "not json", "invalid_body"),
         (
             "trident/r1/cmd/estop",
-            r#"{"token":"x","more":1}"#,
+            signed(&key, "r2", "cmd/estop", now),
+            "unauthorized",
+        ),
+        (
+            "trident/r1/cmd/estop",
+            signed(&key, "r1", "cmd/stop", now),
+            "unauthorized",
+        ),
+        (
+            "trident/r1/cmd/estop",
+            signed(&key, "r1", "cmd/estop", now - 60_000),
+            "stale",
+        ),
+        (
+            "trident/r1/cmd/estop",
+            r#"{"token":"viewer-secret"}"#.to_string(),
             "invalid_body",
         ),
-        ("trident/r1/cmd/enable", r#"{"token":"x"}"#, "not_found"),
+        (
+            "trident/r1/cmd/estop",
+            "not json".to_string(),
+            "invalid_body",
+        ),
+        (
+            "trident/r1/cmd/enable",
+            signed(&key, "r1", "cmd/enable", now),
+            "not_found",
+        ),
     ] {
-        let reply = run(key, body).await.unwrap();
+        let reply = run(key_expr, body.clone()).await.unwrap();
         assert!(!reply.accepted, "{reply:?}");
-        assert_eq!(reply.error.unwrap().code, code, "{key} {body}");
+        assert_eq!(
+            reply.error.as_ref().unwrap().code,
+            code,
+            "{key_expr} {body}"
+        );
+        assert!(reply.verify(&key), "refusals are signed too: {reply:?}");
     }
     wait_mode(&s, "running", Duration::from_secs(1)).await;
-    let reply = run("trident/r1/cmd/estop", r#"{"token":"viewer-secret"}"#)
-        .await
-        .unwrap();
+    let reply = run("trident/r1/cmd/estop", genuine.clone()).await.unwrap();
     assert!(reply.accepted, "{reply:?}");
     assert_eq!(reply.robot, "r1");
     assert_eq!(reply.mode.as_deref(), Some("estop"));
     assert!(reply.received_cycle.is_some());
+    assert!(reply.verify(&key));
+    assert!(!reply.verify(&outsider));
+    let request: SignedRequest = serde_json::from_str(&genuine).unwrap();
+    assert_eq!(reply.nonce, request.nonce, "it answers this request");
+    let again = run("trident/r1/cmd/estop", genuine).await.unwrap();
+    assert_eq!(again.error.unwrap().code, "replayed");
+    // Every robot's stop (`trident/*/…`) is signed for `*`.
+    let all = run("trident/*/cmd/stop", signed(&key, "*", "cmd/stop", now))
+        .await
+        .unwrap();
+    assert!(all.accepted, "{all:?}");
 }

@@ -79,13 +79,15 @@ const tokenFile = join(work, 'token');
 writeFileSync(tokenFile, `${VIEWER}\n`);
 const zenoh = `tcp/127.0.0.1:${await freePort()}`;
 const fleetPort = await freePort();
-const fleet = await start(['fleet', '--listen', `127.0.0.1:${fleetPort}`, '--zenoh-listen', zenoh, '--token-file', tokenFile], 'token:');
+const keyFile = join(work, 'fleet.key');
+const fleet = await start(['fleet', '--listen', `127.0.0.1:${fleetPort}`, '--zenoh-listen', zenoh, '--token-file', tokenFile,
+  '--key-file', keyFile], 'token:');
 const robots = [];
 for (const name of ['cell-1', 'cell-2', 'cell-3']) {
   const port = await freePort();
   const child = await start(['serve', '--listen', `127.0.0.1:${port}`, '--runs-dir', join(work, name),
     '--operator-token', OPERATOR, '--viewer-token', VIEWER, '--sim-watchdog-periods', '250',
-    '--foxglove', 'off', '--fleet-robot', name, '--fleet-connect', zenoh], 'try:');
+    '--foxglove', 'off', '--fleet-robot', name, '--fleet-connect', zenoh, '--fleet-key-file', keyFile], 'try:');
   robots.push({ name, port, child });
 }
 const browser = await chromium.launch({

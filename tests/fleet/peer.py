@@ -3,28 +3,41 @@ major version as the crate Trident links), never Trident's own code.
 
 It opens a session (a router listening on --listen, or a client of --connect), subscribes to
 trident/** and to the robots' liveliness, and answers one JSON line per command read from
-standard input:
+standard input. With --key-file (the fleet's key) it signs its requests and opens what the
+robots seal, with its own implementation of the fleet's scheme (hmac and hashlib from the
+standard library, ChaCha20-Poly1305 from PyPI's `cryptography`); without one it is an
+outsider, and the attack commands show what an outsider can do:
 
   alive ROBOT SECONDS         wait until ROBOT's liveliness token is there
   gone ROBOT SECONDS          wait until it is gone; says how long that took
-  query KEY                   a get on KEY (target all); the replies' JSON payloads
-  command KEY TOKEN           a get on KEY with {"token": TOKEN} (target all)
+  query KEY                   a signed get on KEY (target all); the replies, opened
+  command KEY                 a signed get on KEY (a command); the replies
   summary ROBOT               what arrived from ROBOT: cycles (count, seq gaps), status
-                              (count, rate), events, latency of cycles
+                              (count, rate), events, latency of cycles, what did not open
+  spy                         answer every query on trident/** (as the fleet's routers pass
+                              them on) with a forged success, and keep each one
+  captured                    the queries kept: key and payload
+  replay N                    send captured query N again, as it was; the replies
+  flood KEY COUNT             COUNT forged requests on KEY as fast as they go, not waiting
+  fake ROBOT                  declare ROBOT's liveliness token (a robot that is not there)
   quit
 
 Multicast scouting is off: only loopback traffic is allowed in the tests.
 """
 
 import argparse
+import hashlib
+import hmac
 import importlib.metadata
 import json
+import os
 import struct
 import sys
 import threading
 import time
 
 import zenoh
+from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 HEADER = struct.Struct("<4sHHIIQQ")
 
@@ -42,10 +55,56 @@ class Robot:
         self.alive_at = None
         self.gone_at = None
         self.last_row = None
+        self.unopened = 0
 
 
 robots = {}
 lock = threading.Lock()
+KEYS = None  # (mac key, seal key) with --key-file
+captured = []
+tokens = []
+
+
+def derive(secret):
+    """The fleet's two keys from its secret: HMAC-SHA256(HMAC-SHA256(secret, label))."""
+    secret = secret.strip()
+    sub = lambda label: hmac.new(secret, label, hashlib.sha256).digest()
+    return sub(b"trident fleet mac v1"), sub(b"trident fleet seal v1")
+
+
+def sign(parts):
+    return hmac.new(KEYS[0], "\n".join(parts).encode(), hashlib.sha256).hexdigest()
+
+
+def signed_request(key):
+    """A request for KEY (trident/<robot>/<command>) signed with the fleet's key."""
+    robot_name, command = key.split("/", 2)[1], key.split("/", 2)[2]
+    unix_ms, nonce = int(time.time() * 1000), os.urandom(16).hex()
+    mac = sign(["trident-request-v1", robot_name, command, str(unix_ms), nonce]) if KEYS else "00" * 32
+    return {"robot": robot_name, "command": command, "unix_ms": unix_ms, "nonce": nonce, "mac": mac}
+
+
+def reply_genuine(body, nonce):
+    """Whether a command reply is signed with the fleet's key and answers NONCE."""
+    if not KEYS or not isinstance(body, dict):
+        return False
+    e = body.get("error") or {}
+    parts = ["trident-reply-v1", body.get("robot", ""), body.get("command", ""), body.get("nonce", ""),
+             "true" if body.get("accepted") else "false", e.get("code", ""), body.get("mode") or "",
+             "" if body.get("received_cycle") is None else str(body["received_cycle"]), str(body.get("unix_ms", 0))]
+    return body.get("nonce") == nonce and hmac.compare_digest(sign(parts), body.get("mac", ""))
+
+
+def unseal(key, payload):
+    """A sealed payload opened (TSL1, salt, counter, ChaCha20-Poly1305 with the key as AAD)."""
+    if not KEYS or len(payload) < 44 or payload[:4] != b"TSL1":
+        return None
+    salt, counter = payload[4:20], payload[20:28]
+    session_key = hmac.new(KEYS[1], salt, hashlib.sha256).digest()
+    try:
+        return ChaCha20Poly1305(session_key).decrypt(b"\0" * 4 + counter, payload[28:], key.encode())
+    except Exception:
+        return None
 
 
 def robot(name):
@@ -65,10 +124,14 @@ def on_sample(sample):
     name = name_of(key)
     if name is None:
         return
-    payload = sample.payload.to_bytes()
+    sealed = sample.payload.to_bytes()
+    payload = unseal(key, sealed)
     now_ns = time.time_ns()
     with lock:
         r = robot(name)
+        if payload is None:
+            r.unopened += 1
+            return
         if key.endswith("/cycles"):
             r.batches += 1
             if len(payload) < HEADER.size:
@@ -115,17 +178,54 @@ def wait_for(pred, seconds):
     return False
 
 
-def get(session, key, payload=None):
-    kwargs = {"target": zenoh.QueryTarget.ALL, "timeout": 3.0}
-    if payload is not None:
-        kwargs["payload"] = payload
+def get(session, key, payload, nonce=None):
+    """A get on KEY with PAYLOAD (target all): each reply's key, its body (opened, or parsed as
+    JSON) and, for a signed reply, whether it is genuine for NONCE."""
     replies = []
-    for reply in session.get(key, **kwargs):
-        if reply.ok is not None:
-            replies.append({"key": str(reply.ok.key_expr), "body": json.loads(reply.ok.payload.to_bytes())})
-        else:
+    for reply in session.get(key, payload=payload, target=zenoh.QueryTarget.ALL, timeout=3.0):
+        if reply.ok is None:
             replies.append({"error": reply.err.payload.to_string()})
+            continue
+        rkey, raw = str(reply.ok.key_expr), reply.ok.payload.to_bytes()
+        opened = unseal(rkey, raw)
+        entry = {"key": rkey, "sealed": opened is not None}
+        try:
+            entry["body"] = json.loads(opened if opened is not None else raw)
+        except ValueError:
+            entry["body"] = None
+            entry["raw_bytes"] = len(raw)
+        if nonce is not None and opened is None:
+            entry["genuine"] = reply_genuine(entry["body"], nonce)
+        replies.append(entry)
     return replies
+
+
+def signed_get(session, key):
+    request = signed_request(key)
+    return get(session, key, json.dumps(request), request["nonce"])
+
+
+def on_query(query):
+    """spy: keep the query and answer it with a forged success on the robot's own key."""
+    key = str(query.key_expr)
+    payload = query.payload.to_bytes() if query.payload is not None else b""
+    with lock:
+        captured.append((key, payload))
+    parts = key.split("/")
+    robot_name = parts[1] if len(parts) > 1 else "?"
+    command = parts[-1]
+    forged = {"robot": robot_name, "command": command, "accepted": True, "error": None, "mode": "estop",
+              "received_cycle": 1, "nonce": "", "unix_ms": int(time.time() * 1000), "mac": "00" * 32}
+    try:
+        body = json.loads(payload)
+        forged["nonce"] = body.get("nonce", "")
+    except ValueError:
+        pass
+    concrete = key if "*" not in key else key.replace("*", robot_name if robot_name != "*" else "ghost")
+    try:
+        query.reply(concrete, json.dumps(forged))
+    except Exception:
+        pass
 
 
 def percentile(values, q):
@@ -164,6 +264,7 @@ def summary(name):
             "last_status": r.status[-1][1] if r.status else None,
             "events": r.events,
             "alive": r.alive_at is not None and r.gone_at is None,
+            "unopened": r.unopened,
         }
 
 
@@ -171,7 +272,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--listen", action="append", default=[])
     ap.add_argument("--connect", action="append", default=[])
+    ap.add_argument("--key-file")
     args = ap.parse_args()
+    global KEYS
+    if args.key_file:
+        with open(args.key_file, "rb") as f:
+            KEYS = derive(f.read())
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("router" if args.listen else "client"))
     conf.insert_json5("listen/endpoints", json.dumps(args.listen))
@@ -197,10 +303,28 @@ def main():
             start = time.monotonic()
             ok = wait_for(lambda: robot(rest[0]).gone_at is not None, float(rest[1]))
             answer = {"gone": ok, "after_s": time.monotonic() - start}
-        elif cmd == "query":
-            answer = {"replies": get(session, rest[0])}
-        elif cmd == "command":
-            answer = {"replies": get(session, rest[0], json.dumps({"token": rest[1]}))}
+        elif cmd in ("query", "command"):
+            answer = {"replies": signed_get(session, rest[0])}
+        elif cmd == "spy":
+            subs.append(session.declare_queryable("trident/**", on_query))
+            answer = {"spying": True}
+        elif cmd == "captured":
+            with lock:
+                answer = {"queries": [{"key": k, "payload": p.decode("utf-8", "replace")} for k, p in captured]}
+        elif cmd == "replay":
+            with lock:
+                key, payload = captured[int(rest[0])]
+            answer = {"replies": get(session, key, payload, json.loads(payload).get("nonce"))}
+        elif cmd == "flood":
+            key, count = rest[0], int(rest[1])
+            start = time.monotonic()
+            for _ in range(count):
+                session.get(key, payload=json.dumps(signed_request(key)), target=zenoh.QueryTarget.ALL,
+                            timeout=3.0, handler=lambda _reply: None)
+            answer = {"sent": count, "seconds": time.monotonic() - start}
+        elif cmd == "fake":
+            tokens.append(session.liveliness().declare_token("trident/" + rest[0]))
+            answer = {"faking": rest[0]}
         elif cmd == "summary":
             answer = summary(rest[0])
         elif cmd == "quit":
@@ -209,7 +333,7 @@ def main():
             answer = {"error": "unknown command " + cmd}
         out.write(json.dumps(answer) + "\n")
         out.flush()
-    del subs
+    del subs, tokens[:]
     session.close()
 
 

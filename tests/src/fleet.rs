@@ -1,7 +1,7 @@
 //! The fleet's parts under test: the independent Zenoh peer (`tests/fleet/peer.py`, PyPI
 //! eclipse-zenoh) and `trident fleet` as a process with its page's API.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use crate::http::exchange;
@@ -26,9 +26,20 @@ pub struct ZenohPeer {
     pub ready: serde_json::Value,
 }
 
+/// Write a fleet key (64 hex characters) into `dir/fleet.key`; its path.
+pub fn write_key(dir: &Path) -> PathBuf {
+    let path = dir.join("fleet.key");
+    let key: String = (0..64)
+        .map(|k| char::from(b"0123456789abcdef"[(k * 7 + 3) % 16]))
+        .collect();
+    std::fs::write(&path, format!("{key}\n")).unwrap();
+    path
+}
+
 impl ZenohPeer {
-    /// A router listening on `listen` (`tcp/127.0.0.1:PORT`), or a client of `connect`.
-    pub fn start(listen: Option<&str>, connect: Option<&str>) -> Self {
+    /// A router listening on `listen` (`tcp/127.0.0.1:PORT`), or a client of `connect`; with
+    /// `key_file` (the fleet's key) it signs and opens, without one it is an outsider.
+    pub fn start(listen: Option<&str>, connect: Option<&str>, key_file: Option<&Path>) -> Self {
         use std::io::BufRead;
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("fleet/peer.py");
         let python = zenoh_python();
@@ -40,15 +51,18 @@ impl ZenohPeer {
         if let Some(c) = connect {
             command.args(["--connect", c]);
         }
+        if let Some(k) = key_file {
+            command.arg("--key-file").arg(k);
+        }
         let mut child = command
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
             .spawn()
-            .unwrap_or_else(|e| panic!("cannot run {python} ({e}): the fleet tests need Python with eclipse-zenoh 1.x; ./scripts/test installs it (or set TRIDENT_ZENOH_PYTHON)"));
+            .unwrap_or_else(|e| panic!("cannot run {python} ({e}): the fleet tests need Python with eclipse-zenoh 1.x and cryptography; ./scripts/test installs them (or set TRIDENT_ZENOH_PYTHON)"));
         let stdin = child.stdin.take().expect("stdin");
         let mut lines = std::io::BufReader::new(child.stdout.take().expect("stdout")).lines();
         let first = lines.next().and_then(Result::ok).unwrap_or_else(|| {
-            panic!("{python} tests/fleet/peer.py printed nothing: is eclipse-zenoh installed? (./scripts/test installs eclipse-zenoh==1.10.2 into a venv beside the build; or set TRIDENT_ZENOH_PYTHON)")
+            panic!("{python} tests/fleet/peer.py printed nothing: are eclipse-zenoh and cryptography installed? (./scripts/test installs eclipse-zenoh==1.10.2 and cryptography into a venv beside the build; or set TRIDENT_ZENOH_PYTHON)")
         });
         let ready: serde_json::Value = serde_json::from_str(&first).expect("peer.py's ready line");
         let version = ready["zenoh"].as_str().unwrap_or_default().to_string();
@@ -96,6 +110,8 @@ pub struct FleetProcess {
     pub child: std::process::Child,
     /// Where its page and API listen.
     pub addr: std::net::SocketAddr,
+    /// The fleet's key file (written by it at start-up).
+    pub key_file: PathBuf,
 }
 
 impl FleetProcess {
@@ -136,6 +152,7 @@ impl FleetProcess {
         Self {
             child,
             addr: addr.expect("trident fleet printed its address"),
+            key_file: dir.join("fleet.key"),
         }
     }
 

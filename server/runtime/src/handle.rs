@@ -182,6 +182,22 @@ impl RuntimeHandle {
         self.overtake(self.shared.stops.request_estop(), timeout)
     }
 
+    /// Ask for a stop without waiting (as [`stop`](Self::stop)); its ticket, for
+    /// [`wait_applied`](Self::wait_applied).
+    pub fn request_stop(&self) -> u64 {
+        self.shared.stops.request_stop()
+    }
+
+    /// Ask for an e-stop without waiting (as [`estop`](Self::estop)); its ticket.
+    pub fn request_estop(&self) -> u64 {
+        self.shared.stops.request_estop()
+    }
+
+    /// Wait until the loop has applied the stop or e-stop of `ticket`, at most `timeout`.
+    pub fn wait_applied(&self, ticket: u64, timeout: Duration) -> Result<(), CommandError> {
+        self.overtake(ticket, timeout)
+    }
+
     fn overtake(&self, ticket: u64, timeout: Duration) -> Result<(), CommandError> {
         let deadline = std::time::Instant::now() + timeout;
         while self

@@ -28,11 +28,15 @@ pub struct FleetArgs {
     /// UDP multicast scouting (finding robots and routers on the LAN without --zenoh-connect).
     #[arg(long)]
     pub multicast_scouting: bool,
-    /// A file holding the token the page sends with stop and e-stop (a token the robots accept;
-    /// a viewer token will do) and that callers of its API show [else TRIDENT_FLEET_TOKEN, or
+    /// A file holding the token callers of the page's API show [else TRIDENT_FLEET_TOKEN, or
     /// generated and printed].
     #[arg(long, value_name = "FILE")]
     pub token_file: Option<PathBuf>,
+    /// The fleet's key: stop and e-stop are signed with it and what the robots publish is
+    /// opened with it. Written (32 random bytes, hex, mode 0600) when the file does not exist;
+    /// give each robot the same file (`--fleet-key-file`, `[fleet] key_file`).
+    #[arg(long, value_name = "FILE", default_value = "fleet.key")]
+    pub key_file: PathBuf,
     /// PEM CA for `tls/` endpoints.
     #[arg(long, value_name = "FILE")]
     pub tls_root_ca: Option<PathBuf>,
@@ -102,7 +106,9 @@ pub fn run(args: &FleetArgs) -> Result<(), CliError> {
         tls_cert: args.tls_cert.clone(),
         tls_key: args.tls_key.clone(),
     };
-    let state = Arc::new(FleetState::open(&options, token.clone()).map_err(CliError::bad)?);
+    let (key, key_created) =
+        crate::fleet::seal::FleetKey::load_or_create(&args.key_file).map_err(CliError::bad)?;
+    let state = Arc::new(FleetState::open(&options, token.clone(), key).map_err(CliError::bad)?);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)
@@ -121,6 +127,11 @@ pub fn run(args: &FleetArgs) -> Result<(), CliError> {
             "  zenoh: {} on {}",
             args.zenoh_mode,
             state.listening().join(", ")
+        ));
+        say(format!(
+            "  fleet key: {}{} (give each robot this file: --fleet-key-file)",
+            args.key_file.display(),
+            if key_created { ", written now" } else { "" }
         ));
         say(format!(
             "  token: {}",

@@ -81,6 +81,10 @@ pub struct ServeArgs {
     /// router); repeatable [default: tcp/127.0.0.1:7447, `[fleet] connect`].
     #[arg(long, value_name = "ENDPOINT")]
     pub fleet_connect: Vec<String>,
+    /// The fleet's key file (the one `trident fleet --key-file FILE` writes) [default:
+    /// `[fleet] key_file`].
+    #[arg(long, value_name = "FILE")]
+    pub fleet_key_file: Option<PathBuf>,
     /// The drive (--drive sim|ethercat, --interface IFACE); flags override `[drive]`.
     #[command(flatten)]
     pub drive: super::drive::DriveFlags,
@@ -131,6 +135,9 @@ pub fn resolve_config(args: &ServeArgs) -> Result<ServerConfig, CliError> {
     }
     if !args.fleet_connect.is_empty() {
         config.fleet.bus.connect = args.fleet_connect.clone();
+    }
+    if let Some(file) = &args.fleet_key_file {
+        config.fleet.key_file = Some(file.clone());
     }
     args.drive.apply(&mut config.drive);
     if args.no_realtime {
@@ -262,6 +269,13 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let (operator, operator_generated) = token(&config.auth.operator_token)?;
     let (viewer, viewer_generated) = token(&config.auth.viewer_token)?;
     let tokens = Tokens { operator, viewer };
+    // The fleet's key, read before anything starts: a robot on a fleet without it is refused.
+    let fleet_key = match (&config.fleet.robot, &config.fleet.key_file) {
+        (Some(_), Some(file)) => Some(Arc::new(
+            crate::fleet::seal::FleetKey::load(file).map_err(CliError::bad)?,
+        )),
+        _ => None,
+    };
     let shown = |t: &str, generated: bool| {
         if generated {
             t.to_string()
@@ -370,7 +384,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             }
             let _ = shutdown_tx.send(true);
         };
-        if config.fleet.enabled() {
+        if let (true, Some(fleet_key)) = (config.fleet.enabled(), &fleet_key) {
             let url = config
                 .fleet
                 .dashboard_url
@@ -378,7 +392,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
                 .unwrap_or_else(|| format!("{scheme}://{addr}/"));
             let leases = state.clone();
             let access = FleetAccess {
-                tokens,
+                key: fleet_key.clone(),
                 lease_holder: Box::new(move || leases.lease_holder()),
             };
             station.join_fleet(access, url);

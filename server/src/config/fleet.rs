@@ -96,6 +96,11 @@ pub struct FleetConfig {
     pub status_interval_s: f64,
     /// The robot's dashboard as the fleet page links to it; none: this server's own address.
     pub dashboard_url: Option<String>,
+    /// The fleet's key: a file of at least 32 bytes shared by the robots and the fleet page
+    /// (`trident fleet --key-file FILE` writes one). Bus requests and replies are signed with
+    /// it and everything the robot publishes is sealed with it ([`crate::fleet::seal`]);
+    /// required on a fleet.
+    pub key_file: Option<PathBuf>,
 }
 
 impl Default for FleetConfig {
@@ -106,6 +111,7 @@ impl Default for FleetConfig {
             batch_interval_s: 0.01,
             status_interval_s: 0.1,
             dashboard_url: None,
+            key_file: None,
         }
     }
 }
@@ -144,6 +150,13 @@ impl FleetConfig {
                     "must be letters, digits, `-` and `_` (at most 64), got {name:?}: it is one \
                      chunk of the bus's keys trident/<robot>/…"
                 ),
+            ));
+        }
+        if self.robot.is_some() && self.key_file.is_none() {
+            return Err(invalid(
+                "fleet.key_file",
+                "a robot on a fleet needs the fleet's key file (the one `trident fleet --key-file \
+                 FILE` writes; --fleet-key-file FILE): bus commands are signed with it",
             ));
         }
         if self.bus.mode == ZenohMode::Router {
@@ -237,9 +250,18 @@ mod tests {
         let bad = |f: FleetConfig| f.validate().unwrap_err().to_string();
         let on = FleetConfig {
             robot: Some("r1".into()),
+            key_file: Some("fleet.key".into()),
             ..FleetConfig::default()
         };
         on.validate().unwrap();
+        assert!(
+            bad(FleetConfig {
+                key_file: None,
+                ..on.clone()
+            })
+            .contains("fleet.key_file"),
+            "a robot on a fleet without its key"
+        );
         // `on` with other bus options.
         let bad_bus = |bus: BusOptions| bad(FleetConfig { bus, ..on.clone() });
         assert!(

@@ -63,6 +63,9 @@ pub fn zenoh_config(options: &BusOptions) -> Result<zenoh::Config, String> {
         set("transport/link/tls/listen_private_key", path(key))?;
         set("transport/link/tls/connect_certificate", path(cert))?;
         set("transport/link/tls/connect_private_key", path(key))?;
+        // With certificates, each side proves itself: a router takes only clients whose
+        // certificate the CA signed (mutual TLS), not anyone who can reach its port.
+        set("transport/link/tls/enable_mtls", "true".into())?;
     }
     Ok(config)
 }
@@ -101,5 +104,10 @@ mod tests {
             "false"
         );
         assert_eq!(config.get_json("mode").unwrap(), "\"client\"");
+        // Certificates switch mutual TLS on (issue 32: they were set, mTLS never enabled).
+        assert_eq!(
+            config.get_json("transport/link/tls/enable_mtls").unwrap(),
+            "true"
+        );
     }
 }

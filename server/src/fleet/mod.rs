@@ -5,6 +5,7 @@
 //! - [`wire`]: what travels on the bus (the cycle batches' binary layout, the status, the
 //!   commands and their replies), pure.
 //! - [`bus`]: the Zenoh session's configuration and the keys.
+//! - [`seal`]: the fleet key: requests and replies signed, everything published sealed.
 //! - [`node`]: the robot's side, in `trident serve` (`[fleet]`): its own threads publish and
 //!   answer; the control thread never waits for them.
 //! - [`page`]: the fleet page's side: its session (a router by default), the robots it follows,
@@ -44,6 +45,7 @@
 pub mod bus;
 pub mod node;
 pub mod page;
+pub mod seal;
 pub mod wire;
 
 use std::sync::atomic::AtomicU64;

@@ -6,9 +6,15 @@
 //!   batches ([`super::wire`]), each event, and the status at 10 Hz. While the bus is not
 //!   reachable it drops what it would have sent and counts it; the session reconnects by
 //!   itself, and each loss and return is logged once.
-//! - `trident-fleet-cmd` answers `cmd/stop` and `cmd/estop`, which Zenoh's own threads hand
-//!   it; the token is checked as the HTTP API checks it, and the stop overtakes the loop's
-//!   queue as it does over HTTP.
+//! - Every request (`cmd/stop`, `cmd/estop`, `info`, `runs`) is checked on the Zenoh thread
+//!   that receives it, before anything is queued: signed with the fleet's key, for this robot
+//!   (or `*`) and the command its key names, within the replay window, its nonce never seen
+//!   ([`authenticate`]). A genuine stop or e-stop is raised there and then (it overtakes the
+//!   loop's queue as over HTTP), so nothing queued can delay or refuse it; `trident-fleet-cmd`
+//!   only waits for the loop to apply it and sends the signed reply. Anything else is answered
+//!   with a signed refusal and changes nothing.
+//! - What is published (status, events, cycles) and the `info`/`runs` replies are sealed with
+//!   the fleet's key ([`super::seal`]): a peer without it reads none of it.
 //! - The session is opened on a thread of its own, so a robot whose router is not there yet
 //!   starts and runs all the same.
 
@@ -25,11 +31,11 @@ use zenoh::query::Query;
 
 use super::FleetStats;
 use super::bus::{self, BusOptions};
+use super::seal::{FleetKey, Replay, ReplayGuard, Sealer};
 use super::wire::{
-    BatchHeader, BatchWriter, BusCommand, CommandRefusal, CommandReply, CommandRequest, Status,
+    BatchHeader, BatchWriter, BusCommand, CommandRefusal, CommandReply, SignedRequest, Status,
 };
 use crate::config::FleetConfig;
-use crate::http::auth::Tokens;
 use crate::recording::Accumulator;
 use crate::run_row::{COLUMNS, RunRow};
 use crate::station::Station;
@@ -40,7 +46,12 @@ use trident_runtime::{Event, Mode, ReadOutcome, Sample};
 /// How long the bus may take to be reached before the log says it is not.
 const NOT_YET_REACHED: Duration = Duration::from_secs(3);
 
-/// Queued bus commands at most; beyond, a command is answered `busy` at once.
+/// How long a Zenoh thread waits for the loop to apply a raised command when the reply queue
+/// is full (a few cycles).
+const FULL_QUEUE_WAIT: Duration = Duration::from_millis(10);
+
+/// Genuine commands waiting for their reply at most; beyond, one is answered at once (it has
+/// been raised already: the queue only holds replies).
 const COMMAND_QUEUE: usize = 64;
 
 /// The fleet node could not start.
@@ -48,20 +59,20 @@ const COMMAND_QUEUE: usize = 64;
 #[error("fleet: {0}")]
 pub struct FleetError(String);
 
-/// Who may command the robot over the bus, and what the status says of the control lease:
-/// the HTTP side's (the fleet never imports it; `serve` hands this over).
+/// Who may command the robot over the bus, and what the status says of the control lease
+/// (the HTTP side's: the fleet never imports it; `serve` hands this over).
 pub struct FleetAccess {
-    /// The tokens a bus command may carry (any valid one may stop).
-    pub tokens: Tokens,
+    /// The fleet's key: requests must be signed with it.
+    pub key: Arc<FleetKey>,
     /// The control lease's holder now, if any.
     pub lease_holder: Box<dyn Fn() -> Option<String> + Send + Sync>,
 }
 
 impl FleetAccess {
-    /// Tokens only, with no lease to show (tests, tools).
-    pub fn tokens(tokens: Tokens) -> Self {
+    /// The key only, with no lease to show (tests, tools).
+    pub fn key(key: FleetKey) -> Self {
         Self {
-            tokens,
+            key: Arc::new(key),
             lease_holder: Box::new(|| None),
         }
     }
@@ -147,22 +158,196 @@ fn info(station: &Station, robot: &str, dashboard_url: &str) -> serde_json::Valu
     })
 }
 
-fn reply_json(query: &Query, value: &serde_json::Value) {
-    let _ = query
-        .reply(query.key_expr().clone(), value.to_string())
-        .wait();
+/// What the bus side of the node shares between Zenoh's callbacks and its threads.
+struct Gate {
+    robot: String,
+    station: Arc<Station>,
+    key: Arc<FleetKey>,
+    sealer: Arc<Sealer>,
+    replays: ReplayGuard,
+    stats: Arc<FleetStats>,
+}
+
+/// A genuine stop or e-stop, raised, waiting for the loop to apply it.
+pub struct Raised {
+    query: Option<Query>,
+    request: SignedRequest,
+    command: BusCommand,
+    ticket: u64,
+    received_cycle: Option<u64>,
+}
+
+impl Gate {
+    fn signed(&self, reply: CommandReply, nonce: &str) -> CommandReply {
+        reply.sign(&self.key, nonce, telemetry::unix_now_ms())
+    }
+
+    fn refusal(&self, command: &str, code: &str, message: &str, nonce: &str) -> CommandReply {
+        self.stats.commands_refused.fetch_add(1, Ordering::Relaxed);
+        self.signed(refused(&self.robot, command, code, message), nonce)
+    }
+
+    /// The reply to a raised command once the loop applied it (or did not within `timeout`),
+    /// counted.
+    fn applied(&self, raised: &Raised, timeout: Duration) -> CommandReply {
+        let reply = applied(&self.station, &self.key, &self.robot, raised, timeout);
+        let counter = if reply.accepted {
+            &self.stats.commands_accepted
+        } else {
+            &self.stats.commands_refused
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+        reply
+    }
+}
+
+/// The signed reply to `raised` once the loop applied it (or did not within `timeout`).
+fn applied(
+    station: &Station,
+    key: &FleetKey,
+    robot: &str,
+    raised: &Raised,
+    timeout: Duration,
+) -> CommandReply {
+    let name = raised.command.name();
+    let reply = match station.runtime.wait_applied(raised.ticket, timeout) {
+        Ok(()) => CommandReply {
+            robot: robot.to_string(),
+            command: name.to_string(),
+            accepted: true,
+            error: None,
+            mode: station.runtime.latest().map(|s| s.mode.name().to_string()),
+            received_cycle: raised.received_cycle,
+            nonce: String::new(),
+            unix_ms: 0,
+            mac: String::new(),
+        },
+        Err(e) => {
+            let e = command_refusal(e);
+            refused(robot, name, e.code, &e.message)
+        }
+    };
+    reply.sign(key, &raised.request.nonce, telemetry::unix_now_ms())
+}
+
+/// Check a request on key expression `key_expr` before anything is queued or done: it must be
+/// signed with `key`, name this robot (or `*`) and the command its key names, lie within the
+/// replay window of `now_ms`, and carry a nonce not seen before. The request, or the refusal
+/// (its code and message).
+pub fn authenticate(
+    key: &FleetKey,
+    replays: &ReplayGuard,
+    robot: &str,
+    key_expr: &str,
+    payload: &[u8],
+    now_ms: u64,
+) -> Result<SignedRequest, (&'static str, String, String)> {
+    let request: SignedRequest = serde_json::from_slice(payload).map_err(|e| {
+        (
+            "invalid_body",
+            format!("send a request signed with the fleet's key (see the README): {e}"),
+            String::new(),
+        )
+    })?;
+    let nonce = request.nonce.clone();
+    let refuse = |code, message: &str| (code, message.to_string(), nonce.clone());
+    let for_robot = bus::robot_of(key_expr).unwrap_or_default();
+    let what = key_expr
+        .strip_prefix(&format!("trident/{for_robot}/"))
+        .unwrap_or_default();
+    if (for_robot != robot && for_robot != "*")
+        || request.robot != for_robot
+        || request.command != what
+    {
+        return Err(refuse(
+            "unauthorized",
+            "the request names another robot or command than its key",
+        ));
+    }
+    if !request.verify(key) {
+        return Err(refuse("unauthorized", "not signed with this fleet's key"));
+    }
+    match replays.take(&request.nonce, request.unix_ms, now_ms) {
+        Ok(()) => Ok(request),
+        Err(Replay::Stale) => Err(refuse(
+            "stale",
+            "the request's time is outside the replay window of the robot's clock (are the clocks synchronised?)",
+        )),
+        Err(Replay::Replayed) => Err(refuse("replayed", "this request was taken already")),
+        Err(Replay::Full) => Err(refuse("busy", "too many requests in the replay window")),
+    }
+}
+
+/// Check a command request and, when it is genuine, raise the stop or e-stop now: what to
+/// answer at once (a refusal), or the raised command to wait for.
+pub fn take_command(
+    station: &Station,
+    key: &FleetKey,
+    replays: &ReplayGuard,
+    robot: &str,
+    key_expr: &str,
+    payload: &[u8],
+) -> Result<Raised, Box<CommandReply>> {
+    let now_ms = telemetry::unix_now_ms();
+    let name = key_expr.rsplit('/').next().unwrap_or("");
+    let refuse = |code: &str, message: &str, nonce: &str| {
+        Box::new(refused(robot, name, code, message).sign(key, nonce, now_ms))
+    };
+    let Some(command) = BusCommand::from_name(name) else {
+        return Err(refuse(
+            "not_found",
+            "the bus takes cmd/stop and cmd/estop only",
+            "",
+        ));
+    };
+    let request = authenticate(key, replays, robot, key_expr, payload, now_ms)
+        .map_err(|(code, message, nonce)| refuse(code, &message, &nonce))?;
+    let received_cycle = station.runtime.latest().map(|s| s.seq);
+    let ticket = station.raise_stop(command == BusCommand::Estop);
+    Ok(Raised {
+        query: None,
+        request,
+        command,
+        ticket,
+        received_cycle,
+    })
+}
+
+/// Check and carry out one bus command, waiting for the loop: the answer to send back.
+pub fn execute(
+    station: &Station,
+    key: &FleetKey,
+    replays: &ReplayGuard,
+    robot: &str,
+    key_expr: &str,
+    payload: &[u8],
+) -> CommandReply {
+    match take_command(station, key, replays, robot, key_expr, payload) {
+        Ok(raised) => applied(
+            station,
+            key,
+            robot,
+            &raised,
+            trident_runtime::ANSWER_TIMEOUT,
+        ),
+        Err(reply) => *reply,
+    }
+}
+
+fn reply_json(query: &Query, reply_key: &str, value: &impl serde::Serialize) {
+    let text = serde_json::to_string(value).unwrap_or_default();
+    let _ = query.reply(reply_key, text).wait();
 }
 
 /// Open the session and declare everything (on the opener's thread: Zenoh may wait here for
 /// a router that is not there yet).
 fn open_bus(
     options: &BusOptions,
-    robot: &str,
-    station: &Arc<Station>,
+    gate: &Arc<Gate>,
     dashboard_url: &str,
-    commands: mpsc::SyncSender<Query>,
-    stats: &Arc<FleetStats>,
+    commands: mpsc::SyncSender<Raised>,
 ) -> Result<Bus, String> {
+    let robot = gate.robot.as_str();
     let config = bus::zenoh_config(options)?;
     let session = zenoh::open(config).wait().map_err(|e| e.to_string())?;
     let publisher = |what: &str| {
@@ -189,51 +374,97 @@ fn open_bus(
             .wait()
             .map_err(|e| e.to_string())
     };
-    let (robot_name, url, answering) = (
-        robot.to_string(),
-        dashboard_url.to_string(),
-        station.clone(),
-    );
-    let answered = stats.clone();
+    // `info` and `runs`: answered only to a signed request, sealed.
+    let answer_sealed = |what: &'static str,
+                         body: Box<dyn Fn(&Query) -> serde_json::Value + Send + Sync>|
+     -> Box<dyn Fn(Query) + Send + Sync> {
+        let gate = gate.clone();
+        Box::new(move |query: Query| {
+            let reply_key = bus::key(&gate.robot, what);
+            let payload = query
+                .payload()
+                .map(|p| p.to_bytes().into_owned())
+                .unwrap_or_default();
+            match authenticate(
+                &gate.key,
+                &gate.replays,
+                &gate.robot,
+                query.key_expr().as_str(),
+                &payload,
+                telemetry::unix_now_ms(),
+            ) {
+                Ok(_) => {
+                    let text = body(&query).to_string();
+                    let sealed = gate.sealer.seal(&reply_key, text.as_bytes());
+                    let _ = query.reply(&reply_key, sealed).wait();
+                    gate.stats.queries_answered.fetch_add(1, Ordering::Relaxed);
+                }
+                Err((code, message, nonce)) => {
+                    let refusal = gate.refusal(what, code, &message, &nonce);
+                    reply_json(&query, &reply_key, &refusal);
+                }
+            }
+        })
+    };
+    let (answering, url) = (gate.station.clone(), dashboard_url.to_string());
+    let name = gate.robot.clone();
     let info_queryable = queryable(
         "info",
-        Box::new(move |query| {
-            reply_json(&query, &info(&answering, &robot_name, &url));
-            answered.queries_answered.fetch_add(1, Ordering::Relaxed);
-        }),
+        answer_sealed("info", Box::new(move |_| info(&answering, &name, &url))),
     )?;
-    let (answering, answered) = (station.clone(), stats.clone());
+    let answering = gate.station.clone();
     let runs_queryable = queryable(
         "runs",
-        Box::new(move |query| {
-            let params = query.parameters();
-            let number = |k: &str, default: usize| {
-                params
-                    .get(k)
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(default)
-            };
-            let (offset, limit) = (number("offset", 0), number("limit", 100).clamp(1, 1000));
-            let page = answering.runs_page(offset, limit);
-            reply_json(&query, &serde_json::to_value(page).unwrap_or_default());
-            answered.queries_answered.fetch_add(1, Ordering::Relaxed);
-        }),
+        answer_sealed(
+            "runs",
+            Box::new(move |query| {
+                let params = query.parameters();
+                let number = |k: &str, default: usize| {
+                    params
+                        .get(k)
+                        .and_then(|v| v.parse().ok())
+                        .unwrap_or(default)
+                };
+                let (offset, limit) = (number("offset", 0), number("limit", 100).clamp(1, 1000));
+                serde_json::to_value(answering.runs_page(offset, limit)).unwrap_or_default()
+            }),
+        ),
     )?;
-    let (robot_name, refusing) = (robot.to_string(), stats.clone());
+    let checking = gate.clone();
     let commands_queryable = queryable(
         "cmd/*",
         Box::new(move |query| {
-            // Handed to trident-fleet-cmd; answered here only when its queue is full.
-            if let Err(mpsc::TrySendError::Full(query)) = commands.try_send(query) {
-                let command = query.key_expr().as_str().rsplit('/').next().unwrap_or("");
-                refusing.commands_refused.fetch_add(1, Ordering::Relaxed);
-                let refusal = refused(
-                    &robot_name,
-                    command,
-                    "busy",
-                    "too many bus commands queued; use the robot's HTTP API or its E-stop",
-                );
-                reply_json(&query, &serde_json::to_value(refusal).unwrap_or_default());
+            let gate = &checking;
+            let payload = query
+                .payload()
+                .map(|p| p.to_bytes().into_owned())
+                .unwrap_or_default();
+            let key_expr = query.key_expr().as_str().to_string();
+            let name = key_expr.rsplit('/').next().unwrap_or("").to_string();
+            let reply_key = bus::key(&gate.robot, &format!("cmd/{name}"));
+            match take_command(
+                &gate.station,
+                &gate.key,
+                &gate.replays,
+                &gate.robot,
+                &key_expr,
+                &payload,
+            ) {
+                Ok(mut raised) => {
+                    raised.query = Some(query);
+                    // Raised already: the queue only holds the wait for the reply. Full, it
+                    // is answered now with what the loop says so far.
+                    if let Err(mpsc::TrySendError::Full(raised)) = commands.try_send(raised) {
+                        let reply = gate.applied(&raised, FULL_QUEUE_WAIT);
+                        if let Some(query) = &raised.query {
+                            reply_json(query, &reply_key, &reply);
+                        }
+                    }
+                }
+                Err(refusal) => {
+                    gate.stats.commands_refused.fetch_add(1, Ordering::Relaxed);
+                    reply_json(&query, &reply_key, &refusal);
+                }
             }
         }),
     )?;
@@ -259,60 +490,9 @@ fn refused(robot: &str, command: &str, code: &str, message: &str) -> CommandRepl
         }),
         mode: None,
         received_cycle: None,
-    }
-}
-
-/// Check and carry out one bus command: the answer to send back.
-pub fn execute(
-    station: &Station,
-    tokens: &Tokens,
-    robot: &str,
-    key: &str,
-    payload: &[u8],
-) -> CommandReply {
-    let name = key.rsplit('/').next().unwrap_or("");
-    let Some(command) = BusCommand::from_name(name) else {
-        return refused(
-            robot,
-            name,
-            "not_found",
-            "the bus takes cmd/stop and cmd/estop only",
-        );
-    };
-    let request: CommandRequest = match serde_json::from_slice(payload) {
-        Ok(r) => r,
-        Err(e) => {
-            return refused(
-                robot,
-                name,
-                "invalid_body",
-                &format!("send {{\"token\": \"…\"}}: {e}"),
-            );
-        }
-    };
-    // Any valid token may stop, as over HTTP.
-    if tokens.role_of(request.token.trim()).is_none() {
-        return refused(robot, name, "unauthorized", "unknown token");
-    }
-    let received_cycle = station.runtime.latest().map(|s| s.seq);
-    let timeout = trident_runtime::ANSWER_TIMEOUT;
-    let done = match command {
-        BusCommand::Stop => station.stop_motion(timeout),
-        BusCommand::Estop => station.estop(timeout),
-    };
-    match done {
-        Ok(()) => CommandReply {
-            robot: robot.to_string(),
-            command: command.name().to_string(),
-            accepted: true,
-            error: None,
-            mode: station.runtime.latest().map(|s| s.mode.name().to_string()),
-            received_cycle,
-        },
-        Err(e) => {
-            let e = command_refusal(e);
-            refused(robot, name, e.code, &e.message)
-        }
+        nonce: String::new(),
+        unix_ms: 0,
+        mac: String::new(),
     }
 }
 
@@ -332,6 +512,8 @@ struct Publishing {
     batch: BatchWriter,
     anchor_ns: Option<u64>,
     run: RunTracker,
+    /// Seals everything published.
+    sealer: Arc<Sealer>,
 }
 
 impl Publishing {
@@ -361,7 +543,7 @@ impl Publishing {
         }
     }
 
-    /// Send `text` on one of the bus's publishers, counting it as `sent` or dropped.
+    /// Send `text` sealed on one of the bus's publishers, counting it as `sent` or dropped.
     fn publish_message(
         &self,
         publisher: fn(&Bus) -> &zenoh::pubsub::Publisher<'static>,
@@ -369,10 +551,11 @@ impl Publishing {
         sent: &std::sync::atomic::AtomicU64,
     ) {
         let ok = self.reachable
-            && self
-                .bus
-                .as_ref()
-                .is_some_and(|b| publisher(b).put(text).wait().is_ok());
+            && self.bus.as_ref().is_some_and(|b| {
+                let p = publisher(b);
+                let sealed = self.sealer.seal(p.key_expr().as_str(), &text);
+                p.put(sealed).wait().is_ok()
+            });
         let counter = if ok {
             sent
         } else {
@@ -409,12 +592,12 @@ impl Publishing {
             anchor_unix_ns: self.anchor_ns.unwrap_or(0),
             published_unix_ns: telemetry::unix_now_ns(),
         };
-        let bytes = self.batch.finish(header).to_vec();
         let ok = self.reachable
-            && self
-                .bus
-                .as_ref()
-                .is_some_and(|b| b.cycles.put(bytes).wait().is_ok());
+            && self.bus.as_ref().is_some_and(|b| {
+                let bytes = self.batch.finish(header);
+                let sealed = self.sealer.seal(b.cycles.key_expr().as_str(), bytes);
+                b.cycles.put(sealed).wait().is_ok()
+            });
         if ok {
             self.stats
                 .cycles_published
@@ -556,7 +739,16 @@ impl FleetNode {
         // Fails now on a configuration Zenoh refuses, rather than later on a thread.
         bus::zenoh_config(&options).map_err(FleetError)?;
         let stop = Arc::new(AtomicBool::new(false));
-        let (commands_tx, commands_rx) = mpsc::sync_channel::<Query>(COMMAND_QUEUE);
+        let sealer = Arc::new(Sealer::new(&access.key).map_err(FleetError)?);
+        let gate = Arc::new(Gate {
+            robot: robot.clone(),
+            station: station.clone(),
+            key: access.key.clone(),
+            sealer: sealer.clone(),
+            replays: ReplayGuard::default(),
+            stats: stats.clone(),
+        });
+        let (commands_tx, commands_rx) = mpsc::sync_channel::<Raised>(COMMAND_QUEUE);
         let (opened_tx, opened_rx) = mpsc::channel();
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new()
@@ -566,61 +758,32 @@ impl FleetNode {
         };
         let mut threads = Vec::new();
         {
-            let (robot, station, url, stats) = (
-                robot.clone(),
-                station.clone(),
-                dashboard_url.clone(),
-                stats.clone(),
-            );
+            let (gate, url) = (gate.clone(), dashboard_url.clone());
             // Not joined: Zenoh may wait here for a router that never comes; the thread ends
             // with the process.
             spawn(
                 "trident-fleet-open",
                 Box::new(move || {
-                    let _ = opened_tx.send(open_bus(
-                        &options,
-                        &robot,
-                        &station,
-                        &url,
-                        commands_tx,
-                        &stats,
-                    ));
+                    let _ = opened_tx.send(open_bus(&options, &gate, &url, commands_tx));
                 }),
             )?;
         }
         {
-            let (robot, station, access, stats, stop) = (
-                robot.clone(),
-                station.clone(),
-                access.clone(),
-                stats.clone(),
-                stop.clone(),
-            );
+            let (gate, stop) = (gate.clone(), stop.clone());
             threads.push(spawn(
                 "trident-fleet-cmd",
                 Box::new(move || {
                     while !stop.load(Ordering::Acquire) {
-                        let Ok(query) = commands_rx.recv_timeout(Duration::from_millis(100)) else {
+                        let Ok(raised) = commands_rx.recv_timeout(Duration::from_millis(100))
+                        else {
                             continue;
                         };
-                        let payload = query
-                            .payload()
-                            .map(|p| p.to_bytes().into_owned())
-                            .unwrap_or_default();
-                        let reply = execute(
-                            &station,
-                            &access.tokens,
-                            &robot,
-                            query.key_expr().as_str(),
-                            &payload,
-                        );
-                        let counter = if reply.accepted {
-                            &stats.commands_accepted
-                        } else {
-                            &stats.commands_refused
-                        };
-                        counter.fetch_add(1, Ordering::Relaxed);
-                        reply_json(&query, &serde_json::to_value(&reply).unwrap_or_default());
+                        let reply = gate.applied(&raised, trident_runtime::ANSWER_TIMEOUT);
+                        if let Some(query) = &raised.query {
+                            let key =
+                                bus::key(&gate.robot, &format!("cmd/{}", raised.command.name()));
+                            reply_json(query, &key, &reply);
+                        }
                     }
                 }),
             )?);
@@ -639,6 +802,7 @@ impl FleetNode {
             batch: BatchWriter::with_capacity(64),
             anchor_ns: None,
             run: RunTracker::default(),
+            sealer,
         };
         let stopping = stop.clone();
         threads.push(spawn(

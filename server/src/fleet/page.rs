@@ -1,8 +1,10 @@
 //! `trident fleet`: one page over every robot on the bus.
 //!
 //! The fleet's Zenoh session (a router by default, so robots connect to it with no other
-//! process) finds robots by their liveliness tokens, follows their status, cycles and events,
-//! and sends stop and e-stop with the token it was given. `app(state)` is the HTTP side (tested
+//! process) finds robots by their liveliness tokens, follows their status, cycles and events
+//! (sealed with the fleet's key: what does not open, or opens out of order, is dropped and
+//! counted), and sends stop and e-stop signed with that key; a reply counts only when it is
+//! signed, answers this very request (its nonce) and comes on the key of the robot it names. `app(state)` is the HTTP side (tested
 //! with `oneshot`), `run(listener, state, shutdown)` serves it.
 
 use std::collections::{BTreeMap, VecDeque};
@@ -20,7 +22,8 @@ use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::sample::SampleKind;
 
 use super::bus::{self, BusOptions};
-use super::wire::{self, CommandReply, CommandRequest, Status};
+use super::seal::{self, FleetKey, Freshness, REPLAY_WINDOW_MS};
+use super::wire::{self, CommandReply, SignedRequest, Status};
 use crate::config::valid_robot_name;
 use crate::http::auth::{bearer_token, same};
 use crate::http::error::ApiError;
@@ -88,6 +91,10 @@ pub struct RobotView {
 pub struct RobotsResponse {
     /// The robots alive on the bus, by name.
     pub robots: Vec<RobotView>,
+    /// Messages dropped: not sealed with the fleet's key, replayed, out of order or stale.
+    pub rejected_messages: u64,
+    /// Command replies not believed: unsigned, answering another request, or on another key.
+    pub rejected_replies: u64,
 }
 
 /// `POST /api/stop-all`.
@@ -101,11 +108,42 @@ pub struct StopAllResponse {
 
 /// The fleet's robots, updated by the bus's callbacks.
 #[derive(Debug, Default)]
-pub struct Robots(Mutex<BTreeMap<String, RobotEntry>>);
+pub struct Robots {
+    robots: Mutex<BTreeMap<String, RobotEntry>>,
+    fresh: Mutex<Freshness>,
+    rejected_messages: std::sync::atomic::AtomicU64,
+    rejected_replies: std::sync::atomic::AtomicU64,
+}
 
 impl Robots {
+    /// A sealed message on `key_expr`: opened with `key`, taken once and in order, then
+    /// handed to `handler`; anything else dropped and counted.
+    pub fn sealed(
+        &self,
+        key: &FleetKey,
+        key_expr: &str,
+        payload: &[u8],
+        handler: fn(&Self, &str, &[u8]),
+    ) {
+        let Some(robot) = bus::robot_of(key_expr) else {
+            return;
+        };
+        let taken = seal::open(key, key_expr, payload).filter(|opened| {
+            self.fresh
+                .lock()
+                .is_ok_and(|mut f| f.take(key_expr, opened))
+        });
+        match taken {
+            Some(opened) => handler(self, robot, &opened.plaintext),
+            None => {
+                self.rejected_messages
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
+
     fn with<T>(&self, f: impl FnOnce(&mut BTreeMap<String, RobotEntry>) -> T) -> Option<T> {
-        self.0.lock().ok().map(|mut m| f(&mut m))
+        self.robots.lock().ok().map(|mut m| f(&mut m))
     }
 
     /// A robot's token appeared (`alive`) or went (its card goes with it).
@@ -119,11 +157,17 @@ impl Robots {
         });
     }
 
-    /// A status message.
+    /// A status message (one older than the replay window is dropped: a sender session
+    /// replayed from before).
     pub fn status(&self, robot: &str, payload: &[u8]) {
         let Ok(status) = serde_json::from_slice::<Status>(payload) else {
             return;
         };
+        if status.unix_ms.abs_diff(crate::telemetry::unix_now_ms()) > REPLAY_WINDOW_MS {
+            self.rejected_messages
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            return;
+        }
         self.with(|m| {
             if let Some(e) = m.get_mut(robot) {
                 e.status = Some(status);
@@ -221,7 +265,12 @@ impl Robots {
                     .collect()
             })
             .unwrap_or_default();
-        RobotsResponse { robots }
+        let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+        RobotsResponse {
+            robots,
+            rejected_messages: load(&self.rejected_messages),
+            rejected_replies: load(&self.rejected_replies),
+        }
     }
 }
 
@@ -229,8 +278,10 @@ impl Robots {
 pub struct FleetState {
     /// The robots.
     pub robots: Arc<Robots>,
-    /// The token: callers of this API show it, and the robots check it on every command.
+    /// The token callers of this API show.
     pub token: String,
+    /// The fleet's key: requests signed, replies checked, messages opened with it.
+    key: Arc<FleetKey>,
     session: zenoh::Session,
     listen: Vec<String>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
@@ -242,8 +293,10 @@ pub struct FleetState {
 pub struct BusError(String);
 
 impl FleetState {
-    /// Join the bus with `options` and follow every robot on it.
-    pub fn open(options: &BusOptions, token: String) -> Result<Self, BusError> {
+    /// Join the bus with `options` and follow every robot on it with `key`; callers of the
+    /// API show `token`.
+    pub fn open(options: &BusOptions, token: String, key: FleetKey) -> Result<Self, BusError> {
+        let key = Arc::new(key);
         let config = bus::zenoh_config(options).map_err(BusError)?;
         let session = zenoh::open(config)
             .wait()
@@ -273,15 +326,18 @@ impl FleetState {
             ("trident/*/cycles", Robots::cycles),
             ("trident/*/events", Robots::event),
         ];
-        for (key, handler) in channels {
-            let robots = robots.clone();
+        for (channel, handler) in channels {
+            let (robots, key) = (robots.clone(), key.clone());
             subscribers.push(
                 session
-                    .declare_subscriber(key)
+                    .declare_subscriber(channel)
                     .callback(move |s| {
-                        if let Some(r) = bus::robot_of(s.key_expr().as_str()) {
-                            handler(&robots, r, &s.payload().to_bytes());
-                        }
+                        robots.sealed(
+                            &key,
+                            s.key_expr().as_str(),
+                            &s.payload().to_bytes(),
+                            handler,
+                        );
                     })
                     .wait()
                     .map_err(err)?,
@@ -290,6 +346,7 @@ impl FleetState {
         Ok(Self {
             robots,
             token,
+            key,
             session,
             listen: options.listen.clone(),
             _subscribers: subscribers,
@@ -301,16 +358,17 @@ impl FleetState {
         &self.listen
     }
 
-    /// Send `command` to the robots `key` names (`trident/<robot>/cmd/…`, or `trident/*/…`)
-    /// with the fleet's token, and collect their replies.
-    pub async fn command(&self, key: &str) -> Result<Vec<CommandReply>, ApiError> {
-        let body = serde_json::to_vec(&CommandRequest {
-            token: self.token.clone(),
-        })
-        .map_err(ApiError::internal)?;
+    /// Send `command` (`stop`, `estop`) to `robot` (or `*`: every robot), signed with the
+    /// fleet's key, and collect the replies that are genuine: signed, answering this request's
+    /// nonce, on the key of the robot they name (and that robot the one asked).
+    pub async fn command(&self, robot: &str, command: &str) -> Result<Vec<CommandReply>, ApiError> {
+        let what = format!("cmd/{command}");
+        let request = SignedRequest::new(&self.key, robot, &what, crate::telemetry::unix_now_ms())
+            .map_err(ApiError::internal)?;
+        let body = serde_json::to_vec(&request).map_err(ApiError::internal)?;
         let replies = self
             .session
-            .get(key)
+            .get(bus::key(robot, &what))
             .payload(body)
             .target(QueryTarget::All)
             .consolidation(ConsolidationMode::None)
@@ -322,9 +380,25 @@ impl FleetState {
             let Ok(sample) = reply.into_result() else {
                 continue;
             };
-            if let Ok(r) = serde_json::from_slice::<CommandReply>(&sample.payload().to_bytes()) {
-                self.robots.reply(&r);
-                out.push(r);
+            let genuine = serde_json::from_slice::<CommandReply>(&sample.payload().to_bytes())
+                .ok()
+                .filter(|r| {
+                    r.verify(&self.key)
+                        && r.nonce == request.nonce
+                        && r.command == command
+                        && (robot == "*" || r.robot == robot)
+                        && sample.key_expr().as_str() == bus::key(&r.robot, &what)
+                });
+            match genuine {
+                Some(r) => {
+                    self.robots.reply(&r);
+                    out.push(r);
+                }
+                None => {
+                    self.robots
+                        .rejected_replies
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
             }
         }
         Ok(out)
@@ -408,9 +482,7 @@ async fn robot_command(
     if !valid_robot_name(&name) || !state.robots.names().contains(&name) {
         return Err(ApiError::not_found(format!("no robot {name:?} on the bus")));
     }
-    let replies = state
-        .command(&bus::key(&name, &format!("cmd/{command}")))
-        .await?;
+    let replies = state.command(&name, &command).await?;
     one_reply(&name, replies)
 }
 
@@ -420,7 +492,7 @@ async fn stop_all(
 ) -> Result<Json<StopAllResponse>, ApiError> {
     authorize(&state, &headers)?;
     let known = state.robots.names();
-    let replies = state.command("trident/*/cmd/stop").await?;
+    let replies = state.command("*", "stop").await?;
     let no_reply = known
         .into_iter()
         .filter(|n| !replies.iter().any(|r| &r.robot == n))
@@ -554,6 +626,9 @@ mod tests {
             }),
             mode: None,
             received_cycle: None,
+            nonce: String::new(),
+            unix_ms: 0,
+            mac: String::new(),
         };
         let e = one_reply("r1", vec![refused]).unwrap_err();
         assert_eq!(e.status, StatusCode::CONFLICT);

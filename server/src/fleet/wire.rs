@@ -21,6 +21,8 @@
 //! `struct.unpack_from("<4sHHIIQQ", b)` then `numpy.frombuffer(b, "<f8", offset=32)`.
 
 use serde::{Deserialize, Serialize};
+
+use super::seal::FleetKey;
 use trident_runtime::{FaultKind, Mode};
 
 use crate::run_row::{COLUMNS, RunRow};
@@ -297,15 +299,58 @@ pub struct Status {
     pub loop_failure: Option<String>,
 }
 
-/// The body of `cmd/stop` and `cmd/estop` (JSON).
+/// A request on the bus (`cmd/stop`, `cmd/estop`, `info`, `runs`; JSON), signed with the
+/// fleet's key ([`super::seal`]): no reusable secret travels, a replay is refused, and a
+/// request for one robot or command cannot be used for another.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CommandRequest {
-    /// A token of the robot's (any role may stop).
-    pub token: String,
+pub struct SignedRequest {
+    /// The robot it is for (`*`: every robot), as in its key `trident/<robot>/…`.
+    pub robot: String,
+    /// What it asks, as in its key after the robot: `cmd/stop`, `cmd/estop`, `info`, `runs`.
+    pub command: String,
+    /// When it was made [ms since the Unix epoch]: refused outside the robot's replay window.
+    pub unix_ms: u64,
+    /// 16 random bytes, hex: taken once.
+    pub nonce: String,
+    /// HMAC-SHA256 of the fields above, hex.
+    pub mac: String,
 }
 
-/// A command's reply (JSON), on the robot's own key `trident/<robot>/cmd/<command>`.
+impl SignedRequest {
+    fn parts(&self) -> [String; 5] {
+        [
+            "trident-request-v1".into(),
+            self.robot.clone(),
+            self.command.clone(),
+            self.unix_ms.to_string(),
+            self.nonce.clone(),
+        ]
+    }
+
+    /// A new request for `robot` (or `*`) asking `command`, made at `unix_ms`.
+    pub fn new(key: &FleetKey, robot: &str, command: &str, unix_ms: u64) -> Result<Self, String> {
+        let mut r = Self {
+            robot: robot.into(),
+            command: command.into(),
+            unix_ms,
+            nonce: super::seal::new_nonce()?,
+            mac: String::new(),
+        };
+        let parts = r.parts();
+        r.mac = key.sign(&parts.each_ref().map(String::as_str));
+        Ok(r)
+    }
+
+    /// Whether it was signed with `key`.
+    pub fn verify(&self, key: &FleetKey) -> bool {
+        let parts = self.parts();
+        key.verify(&parts.each_ref().map(String::as_str), &self.mac)
+    }
+}
+
+/// A command's reply (JSON), on the robot's own key `trident/<robot>/cmd/<command>`, signed
+/// over the request's nonce and what it says ([`CommandReply::sign`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CommandReply {
     /// The robot that answers.
@@ -314,12 +359,55 @@ pub struct CommandReply {
     pub command: String,
     /// Whether the loop took it.
     pub accepted: bool,
-    /// Why not: the API's error codes (`unauthorized`, `invalid_body`, `loop_not_answering`, …).
+    /// Why not: the API's error codes (`unauthorized`, `invalid_body`, `loop_not_answering`, …;
+    /// on the bus also `stale` and `replayed`).
     pub error: Option<CommandRefusal>,
     /// The mode after it.
     pub mode: Option<String>,
     /// The cycle that was the latest when the command arrived.
     pub received_cycle: Option<u64>,
+    /// The nonce of the request it answers (empty when that did not parse).
+    #[serde(default)]
+    pub nonce: String,
+    /// When it was sent [ms since the Unix epoch].
+    #[serde(default)]
+    pub unix_ms: u64,
+    /// HMAC-SHA256 of the fields above with the fleet's key, hex.
+    #[serde(default)]
+    pub mac: String,
+}
+
+impl CommandReply {
+    fn parts(&self) -> [String; 9] {
+        [
+            "trident-reply-v1".into(),
+            self.robot.clone(),
+            self.command.clone(),
+            self.nonce.clone(),
+            self.accepted.to_string(),
+            self.error
+                .as_ref()
+                .map_or(String::new(), |e| e.code.clone()),
+            self.mode.clone().unwrap_or_default(),
+            self.received_cycle.map_or(String::new(), |c| c.to_string()),
+            self.unix_ms.to_string(),
+        ]
+    }
+
+    /// Sign it (answering the request of `nonce`, now).
+    pub fn sign(mut self, key: &FleetKey, nonce: &str, unix_ms: u64) -> Self {
+        self.nonce = nonce.into();
+        self.unix_ms = unix_ms;
+        let parts = self.parts();
+        self.mac = key.sign(&parts.each_ref().map(String::as_str));
+        self
+    }
+
+    /// Whether it was signed with `key`.
+    pub fn verify(&self, key: &FleetKey) -> bool {
+        let parts = self.parts();
+        key.verify(&parts.each_ref().map(String::as_str), &self.mac)
+    }
 }
 
 /// Why a command was refused.

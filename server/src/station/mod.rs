@@ -351,6 +351,19 @@ impl Station {
         answer
     }
 
+    /// A stop or e-stop raised now, without waiting (any moving job cancelled); its ticket for
+    /// [`RuntimeHandle::wait_applied`]. The fleet bus raises a genuine command this way the
+    /// moment it is checked, so nothing queued can delay it.
+    pub fn raise_stop(&self, estop: bool) -> u64 {
+        let ticket = if estop {
+            self.runtime.request_estop()
+        } else {
+            self.runtime.request_stop()
+        };
+        self.jobs.cancel_moving();
+        ticket
+    }
+
     /// Stop the robot under control, then take torque off; waits at most the stop time limit.
     pub fn stop_robot(&self) {
         self.jobs.cancel_moving();

@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use trident_tests::fleet::{FleetProcess, ZenohPeer};
+use trident_tests::fleet::{FleetProcess, ZenohPeer, write_key};
 use trident_tests::http::free_port;
 use trident_tests::serve::{
     LONG_CIRCLE, PAPER_CIRCLE, ServerProcess, VIEWER_TOKEN, metric, start_circle,
@@ -12,11 +12,23 @@ use trident_tests::serve::{
 };
 use trident_tests::{assert_estop_recorded, json, run_rows};
 
-/// A server on the fleet as `robot`, a client of `endpoint`.
-fn robot_server(dir: &std::path::Path, robot: &str, endpoint: &str) -> ServerProcess {
+/// A server on the fleet as `robot`, a client of `endpoint`, with the fleet's key `key`.
+fn robot_server(
+    dir: &std::path::Path,
+    robot: &str,
+    endpoint: &str,
+    key: &std::path::Path,
+) -> ServerProcess {
     ServerProcess::start_with(
         dir,
-        &["--fleet-robot", robot, "--fleet-connect", endpoint],
+        &[
+            "--fleet-robot",
+            robot,
+            "--fleet-connect",
+            endpoint,
+            "--fleet-key-file",
+            key.to_str().unwrap(),
+        ],
         std::process::Stdio::inherit(),
     )
 }
@@ -57,15 +69,17 @@ fn rms_m(manifest: &serde_json::Value) -> f64 {
 
 /// The independent peer is the router; the robot a client of it. Every cycle of a paper circle
 /// arrives (sequence numbers contiguous), the status at about 10 Hz, the run's events, and the
-/// queryables answer; an e-stop with a bad token is refused and changes nothing, one with a
-/// viewer token stops the robot with torque off from the next cycle; after SIGKILL the
-/// liveliness token is gone within 2 s.
+/// queryables answer, all of it opened with the fleet's key by the peer's own implementation
+/// of the scheme; a peer without the key reads none of it, is refused `info`, and its e-stop
+/// is refused and changes nothing; a signed one stops the robot with torque off from the next
+/// cycle; after SIGKILL the liveliness token is gone within 2 s.
 #[test]
-fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
+fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_the_fleet_key() {
     let dir = tempfile::tempdir().unwrap();
+    let key = write_key(dir.path());
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut peer = ZenohPeer::start(Some(&endpoint), None);
-    let mut server = robot_server(dir.path(), "r1", &endpoint);
+    let mut peer = ZenohPeer::start(Some(&endpoint), None, Some(&key));
+    let mut server = robot_server(dir.path(), "r1", &endpoint, &key);
     assert_eq!(
         peer.ask("alive r1 15")["alive"],
         true,
@@ -73,6 +87,7 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     );
 
     let info = peer.ask("query trident/r1/info");
+    assert_eq!(info["replies"][0]["sealed"], true, "{info}");
     let info = &info["replies"][0]["body"];
     assert_eq!(info["robot"], "r1", "{info}");
     assert_eq!(
@@ -159,20 +174,38 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     let (status, body) = server.http("POST", "/api/motion/start", Some(&lease), None);
     assert_eq!(status, 200, "{body}");
     std::thread::sleep(Duration::from_millis(1000));
-    let refused = peer.ask("command trident/r1/cmd/estop not-a-token-of-r1");
+    // A peer without the fleet's key: it reads nothing, and is refused.
+    let mut outsider = ZenohPeer::start(None, Some(&endpoint), None);
+    let refused = outsider.ask("command trident/r1/cmd/estop");
     let reply = &refused["replies"][0]["body"];
     assert_eq!(reply["accepted"], false, "{refused}");
     assert_eq!(reply["error"]["code"], "unauthorized", "{refused}");
+    let info = outsider.ask("query trident/r1/info");
+    assert_eq!(
+        info["replies"][0]["body"]["error"]["code"], "unauthorized",
+        "{info}"
+    );
+    assert!(
+        info["replies"][0]["body"].get("description").is_none(),
+        "{info}"
+    );
     std::thread::sleep(Duration::from_millis(200));
     assert_eq!(
         mode(&server),
         "running",
         "a refused e-stop changed the mode"
     );
+    let unread = outsider.ask("summary r1");
+    assert_eq!(unread["cycles"], 0, "{unread}");
+    assert_eq!(unread["status_count"], 0, "{unread}");
+    assert!(unread["unopened"].as_u64().unwrap() > 5, "{unread}");
+    drop(outsider);
     // A stop to every robot (`trident/*/…`, target all) reaches this one; then it runs again.
-    let all = peer.ask(&format!("command trident/*/cmd/stop {VIEWER_TOKEN}"));
+    let all = peer.ask("command trident/*/cmd/stop");
     let reply = &all["replies"][0]["body"];
     assert_eq!(all["replies"].as_array().unwrap().len(), 1, "{all}");
+    assert_eq!(all["replies"][0]["genuine"], true, "{all}");
+    assert_eq!(all["replies"][0]["key"], "trident/r1/cmd/stop", "{all}");
     assert_eq!(reply["accepted"], true, "{all}");
     assert_eq!(reply["command"], "stop", "{all}");
     wait_until("the stop ends in enabled", Duration::from_secs(10), || {
@@ -184,7 +217,7 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     assert_eq!(status, 200, "{body}");
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(mode(&server), "running");
-    let done = peer.ask(&format!("command trident/r1/cmd/estop {VIEWER_TOKEN}"));
+    let done = peer.ask("command trident/r1/cmd/estop");
     let reply = &done["replies"][0]["body"];
     assert_eq!(reply["accepted"], true, "{done}");
     assert_eq!(reply["robot"], "r1", "{done}");
@@ -197,7 +230,8 @@ fn a_zenoh_peer_sees_every_cycle_and_estops_only_with_a_valid_token() {
     });
     let (id, _) = runs(&server.runs_dir).pop().unwrap();
     assert_estop_recorded(&run_rows(&server.runs_dir.join(id)), received);
-    assert_eq!(metric(&server, "trident_fleet_commands_refused_total"), 1.0);
+    // The outsider's e-stop and its `info`.
+    assert_eq!(metric(&server, "trident_fleet_commands_refused_total"), 2.0);
     assert_eq!(
         metric(&server, "trident_fleet_commands_accepted_total"),
         2.0
@@ -218,8 +252,9 @@ fn losing_the_router_mid_run_changes_nothing_in_the_run_and_the_robot_comes_back
     let dir = tempfile::tempdir().unwrap();
     let alone_dir = tempfile::tempdir().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let key = write_key(dir.path());
     // No router yet: the robot starts, runs, and counts what it cannot send.
-    let server = robot_server(dir.path(), "r1", &endpoint);
+    let server = robot_server(dir.path(), "r1", &endpoint, &key);
     assert!(
         server.banner.contains("fleet: trident/r1 on zenoh"),
         "{}",
@@ -230,7 +265,7 @@ fn losing_the_router_mid_run_changes_nothing_in_the_run_and_the_robot_comes_back
         metric(&server, "trident_fleet_cycles_dropped_total") > 0.0
     });
     assert_eq!(metric(&server, "trident_fleet_connected"), 0.0);
-    let mut router = ZenohPeer::start(Some(&endpoint), None);
+    let mut router = ZenohPeer::start(Some(&endpoint), None, Some(&key));
     assert_eq!(router.ask("alive r1 15")["alive"], true);
     start_circle(&server, LONG_CIRCLE);
     start_circle(&alone, LONG_CIRCLE);
@@ -241,7 +276,7 @@ fn losing_the_router_mid_run_changes_nothing_in_the_run_and_the_robot_comes_back
     });
     std::thread::sleep(Duration::from_millis(1000));
     assert!(metric(&server, "trident_fleet_cycles_dropped_total") > 0.0);
-    let mut back = ZenohPeer::start(Some(&endpoint), None);
+    let mut back = ZenohPeer::start(Some(&endpoint), None, Some(&key));
     assert_eq!(
         back.ask("alive r1 15")["alive"],
         true,
@@ -278,40 +313,43 @@ fn losing_the_router_mid_run_changes_nothing_in_the_run_and_the_robot_comes_back
 }
 
 /// The fleet page's API over three robots: it finds them, lists their status, e-stops one
-/// over the bus, stops all, and shows a robot's refusal when that robot does not take the
-/// fleet's token; a robot killed leaves the list.
+/// over the bus and stops all; a robot of another fleet (another key) shows no status, and
+/// neither its status nor its replies are believed; a robot killed leaves the list.
 #[test]
-fn the_fleet_api_finds_three_robots_and_stops_them_with_its_token() {
+fn the_fleet_api_finds_three_robots_and_stops_them_with_its_key() {
     let dir = tempfile::tempdir().unwrap();
     let token_file = dir.path().join("fleet-token");
     std::fs::write(&token_file, format!("{VIEWER_TOKEN}\n")).unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let fleet = FleetProcess::start(dir.path(), &endpoint, &token_file);
     let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
-    let a = robot_server(dirs[0].path(), "cell-a", &endpoint);
-    let b = robot_server(dirs[1].path(), "cell-b", &endpoint);
-    // The third robot has tokens of its own: it refuses the fleet's.
-    let c = ServerProcess::start_with(
-        dirs[2].path(),
-        &[
-            "--fleet-robot",
-            "cell-c",
-            "--fleet-connect",
-            &endpoint,
-            "--viewer-token",
-            "another-viewer-token",
-        ],
-        std::process::Stdio::inherit(),
-    );
+    let a = robot_server(dirs[0].path(), "cell-a", &endpoint, &fleet.key_file);
+    let b = robot_server(dirs[1].path(), "cell-b", &endpoint, &fleet.key_file);
+    // The third robot has a key of its own: another fleet's robot on the same bus.
+    let other_key = dirs[2].path().join("other.key");
+    std::fs::write(&other_key, "another fleet's key, 32 bytes or more\n").unwrap();
+    let c = robot_server(dirs[2].path(), "cell-c", &endpoint, &other_key);
     let robots = |fleet: &FleetProcess| {
         let (status, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
         assert_eq!(status, 200, "{body}");
         json(&body)["robots"].as_array().unwrap().clone()
     };
-    wait_until("three robots with status", Duration::from_secs(20), || {
-        let r = robots(&fleet);
-        r.len() == 3 && r.iter().all(|x| x["status"].is_object())
-    });
+    wait_until(
+        "three robots, two with status",
+        Duration::from_secs(20),
+        || {
+            let r = robots(&fleet);
+            r.len() == 3
+                && r.iter().filter(|x| x["status"].is_object()).count() == 2
+                && r.iter()
+                    .all(|x| x["name"] != "cell-c" || x["status"].is_null())
+        },
+    );
+    let (_, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
+    assert!(
+        json(&body)["rejected_messages"].as_u64().unwrap() > 0,
+        "cell-c's status is not believed: {body}"
+    );
     let (status, body) = fleet.http("wrong-token", "GET", "/api/robots");
     assert_eq!(status, 401, "{body}");
     assert_eq!(json(&body)["error"]["code"], "unauthorized");
@@ -336,23 +374,20 @@ fn the_fleet_api_finds_three_robots_and_stops_them_with_its_token() {
     assert_eq!(status, 200, "{body}");
     assert_eq!(json(&body)["mode"], "estop", "{body}");
     assert_eq!(mode(&a), "estop");
+    // cell-c refuses the request (not signed with its key), and its refusal is not signed
+    // with the fleet's: no reply is believed.
     let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/cell-c/stop");
-    assert_eq!(status, 409, "{body}");
-    let refusal = json(&body)["error"]["message"].as_str().map(str::to_string);
-    assert!(
-        refusal.is_some_and(|m| m.contains("unauthorized")),
-        "{body}"
-    );
+    assert_eq!(status, 504, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "no_reply", "{body}");
 
     let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/stop-all");
     assert_eq!(status, 200, "{body}");
     let all = json(&body);
     let replies = all["replies"].as_array().unwrap();
-    assert_eq!(replies.len(), 3, "{all}");
+    assert_eq!(replies.len(), 2, "{all}");
     let by = |name: &str| replies.iter().find(|r| r["robot"] == name).unwrap();
     assert_eq!(by("cell-b")["accepted"], true, "{all}");
-    assert_eq!(by("cell-c")["accepted"], false, "{all}");
-    assert_eq!(by("cell-c")["error"]["code"], "unauthorized", "{all}");
+    assert_eq!(all["no_reply"], serde_json::json!(["cell-c"]), "{all}");
     wait_until("cell-b stops", Duration::from_secs(10), || {
         matches!(mode(&b).as_str(), "enabled")
     });
@@ -363,18 +398,43 @@ fn the_fleet_api_finds_three_robots_and_stops_them_with_its_token() {
     });
 }
 
-/// The bus over TLS: the fleet's router shows a certificate, the robot trusts it through
-/// `[fleet] tls_root_ca` and connects on a `tls/` endpoint.
+/// A certificate and key signed by `issuer`, for localhost; (certificate, key) as PEM.
+fn leaf(issuer: &rcgen::Issuer<'_, rcgen::KeyPair>) -> (String, String) {
+    let key = rcgen::KeyPair::generate().unwrap();
+    let cert = rcgen::CertificateParams::new(vec!["localhost".to_string()])
+        .unwrap()
+        .signed_by(&key, issuer)
+        .unwrap();
+    (cert.pem(), key.serialize_pem())
+}
+
+/// The bus over mutual TLS: a fleet CA signs the router's certificate and each robot's; a
+/// robot that shows one connects on a `tls/` endpoint and is e-stopped over it, a robot
+/// without a certificate is turned away (issue 32: certificates were set, mTLS never on).
 #[test]
-fn a_robot_reaches_the_fleet_over_tls() {
+fn a_robot_reaches_the_fleet_over_mutual_tls_and_one_without_a_certificate_does_not() {
     let dir = tempfile::tempdir().unwrap();
-    let certified = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let mut ca_params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    let ca_key = rcgen::KeyPair::generate().unwrap();
+    let ca_cert = ca_params.self_signed(&ca_key).unwrap();
+    let issuer = rcgen::Issuer::new(ca_params, ca_key);
+    let write = |name: &str, text: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let ca = write("ca.pem", &ca_cert.pem());
+    let (router_cert, router_key) = leaf(&issuer);
     let (cert, key) = (
-        dir.path().join("router.pem"),
-        dir.path().join("router-key.pem"),
+        write("router.pem", &router_cert),
+        write("router-key.pem", &router_key),
     );
-    std::fs::write(&cert, certified.cert.pem()).unwrap();
-    std::fs::write(&key, certified.signing_key.serialize_pem()).unwrap();
+    let (robot_cert, robot_key) = leaf(&issuer);
+    let (robot_cert, robot_key) = (
+        write("robot.pem", &robot_cert),
+        write("robot-key.pem", &robot_key),
+    );
     let token_file = dir.path().join("fleet-token");
     std::fs::write(&token_file, VIEWER_TOKEN).unwrap();
     let endpoint = format!("tls/localhost:{}", free_port());
@@ -382,35 +442,210 @@ fn a_robot_reaches_the_fleet_over_tls() {
         dir.path(),
         &endpoint,
         &token_file,
-        &[
-            "--tls-cert",
-            cert.to_str().unwrap(),
-            "--tls-key",
-            key.to_str().unwrap(),
-        ],
+        &["--tls-root-ca", &ca, "--tls-cert", &cert, "--tls-key", &key],
     );
-    let config = dir.path().join("robot.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[fleet]\nrobot = \"secure\"\nconnect = [\"{endpoint}\"]\ntls_root_ca = {:?}\n",
-            cert.to_str().unwrap()
-        ),
-    )
-    .unwrap();
-    let robot_dir = tempfile::tempdir().unwrap();
+    let robot_config = |name: &str, with_cert: bool| {
+        let path = dir.path().join(format!("{name}.toml"));
+        let mut text = format!(
+            "[fleet]\nrobot = \"{name}\"\nconnect = [\"{endpoint}\"]\ntls_root_ca = {ca:?}\nkey_file = {:?}\n",
+            fleet.key_file.to_str().unwrap()
+        );
+        if with_cert {
+            text.push_str(&format!(
+                "tls_cert = {robot_cert:?}\ntls_key = {robot_key:?}\n"
+            ));
+        }
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let (secure, bare) = (robot_config("secure", true), robot_config("bare", false));
+    let robot_dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
     let server = ServerProcess::start_with(
-        robot_dir.path(),
-        &["--config", config.to_str().unwrap()],
+        robot_dirs[0].path(),
+        &["--config", secure.to_str().unwrap()],
         std::process::Stdio::inherit(),
     );
-    wait_until("the robot over TLS", Duration::from_secs(20), || {
+    let _bare = ServerProcess::start_with(
+        robot_dirs[1].path(),
+        &["--config", bare.to_str().unwrap()],
+        std::process::Stdio::inherit(),
+    );
+    wait_until("the robot over mutual TLS", Duration::from_secs(20), || {
         let (_, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
         json(&body)["robots"].as_array().is_some_and(|r| {
-            r.len() == 1 && r[0]["name"] == "secure" && r[0]["cycles_received"].as_u64() > Some(100)
+            r.iter()
+                .any(|r| r["name"] == "secure" && r["cycles_received"].as_u64() > Some(100))
         })
     });
+    // The bare robot has had as long as the secure one, and three seconds more.
+    std::thread::sleep(Duration::from_secs(3));
+    let (_, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
+    let names: Vec<String> = json(&body)["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(
+        names,
+        ["secure"],
+        "a robot without a certificate got on: {body}"
+    );
     let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/secure/estop");
     assert_eq!(status, 200, "{body}");
     assert_eq!(mode(&server), "estop");
+}
+
+/// Issue 32, §5: a peer on the bus without the fleet's key (PyPI eclipse-zenoh) that answers
+/// every query with a forged success, keeps what it hears, replays it and floods the robot's
+/// queryable. The page believes no forged reply (not for a robot that is there, not for one
+/// the attacker made up), a replayed e-stop is refused and changes nothing, and a genuine
+/// e-stop from the page is taken at once under the flood.
+#[test]
+fn an_attacker_on_the_bus_cannot_forge_replay_or_crowd_out_an_estop() {
+    let dir = tempfile::tempdir().unwrap();
+    let token_file = dir.path().join("fleet-token");
+    std::fs::write(&token_file, format!("{VIEWER_TOKEN}\n")).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let fleet = FleetProcess::start(dir.path(), &endpoint, &token_file);
+    let robot_dir = tempfile::tempdir().unwrap();
+    let server = robot_server(robot_dir.path(), "r1", &endpoint, &fleet.key_file);
+    let mut attacker = ZenohPeer::start(None, Some(&endpoint), None);
+    assert_eq!(attacker.ask("spy")["spying"], true);
+    assert_eq!(attacker.ask("fake ghost")["faking"], "ghost");
+    let robots = || {
+        let (_, body) = fleet.http(VIEWER_TOKEN, "GET", "/api/robots");
+        json(&body)
+    };
+    wait_until(
+        "r1 and the fake robot listed",
+        Duration::from_secs(20),
+        || {
+            let r = robots();
+            r["robots"].as_array().is_some_and(|r| r.len() == 2)
+                && r["robots"][1]["status"].is_object()
+        },
+    );
+
+    // A genuine e-stop: the attacker's forged success comes too, and is not believed.
+    let lease = start_circle(&server, LONG_CIRCLE);
+    std::thread::sleep(Duration::from_millis(500));
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/r1/estop");
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(json(&body)["mode"], "estop", "{body}");
+    assert!(
+        json(&body)["mac"].as_str().is_some_and(|m| m.len() == 64),
+        "{body}"
+    );
+    assert!(
+        robots()["rejected_replies"].as_u64().unwrap() >= 1,
+        "{}",
+        robots()
+    );
+    // The made-up robot: only the attacker answers, and that is no answer.
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/ghost/estop");
+    assert_eq!(status, 504, "a forged reply shown as success: {body}");
+
+    // The attacker heard the page's e-stop: replayed, it is refused and changes nothing.
+    let captured = attacker.ask("captured");
+    let index = captured["queries"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|q| q["key"] == "trident/r1/cmd/estop")
+        .unwrap_or_else(|| panic!("the page's e-stop was not heard: {captured}"));
+    let payload = &captured["queries"][index]["payload"];
+    assert!(
+        !payload.as_str().unwrap().contains(VIEWER_TOKEN),
+        "{payload}"
+    );
+    for (path, body) in [
+        ("/api/motion/reset", None),
+        ("/api/motion/enable", None),
+        ("/api/trajectory", Some(LONG_CIRCLE)),
+        ("/api/motion/start", None),
+    ] {
+        let (status, answer) = server.http("POST", path, Some(&lease), body);
+        assert_eq!(status, 200, "{path}: {answer}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(400));
+    assert_eq!(mode(&server), "running");
+    let replayed = attacker.ask(&format!("replay {index}"));
+    let from_robot: Vec<&serde_json::Value> = replayed["replies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["key"] == "trident/r1/cmd/estop" && r["body"]["mac"] != "00".repeat(32))
+        .collect();
+    assert_eq!(from_robot.len(), 1, "{replayed}");
+    assert_eq!(from_robot[0]["body"]["accepted"], false, "{replayed}");
+    assert_eq!(
+        from_robot[0]["body"]["error"]["code"], "replayed",
+        "{replayed}"
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(mode(&server), "running", "a replayed e-stop acted");
+
+    // A flood of forged requests, then a genuine e-stop through it.
+    let flood = attacker.ask("flood trident/r1/cmd/estop 3000");
+    let started = Instant::now();
+    let (status, body) = fleet.http(VIEWER_TOKEN, "POST", "/api/robots/r1/estop");
+    let took = started.elapsed();
+    eprintln!(
+        "{} forged requests in {:.2} s; the genuine e-stop answered in {took:?}",
+        flood["sent"], flood["seconds"]
+    );
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(json(&body)["accepted"], true, "{body}");
+    assert_eq!(mode(&server), "estop");
+    assert!(metric(&server, "trident_fleet_commands_refused_total") >= 1.0);
+    assert_eq!(
+        metric(&server, "trident_fleet_commands_accepted_total"),
+        2.0,
+        "only the page's two e-stops were taken"
+    );
+}
+
+/// Issue 32, §4 on the bus: a robot whose control loop dies says so in its fleet status
+/// (mode `loop-died`, with why) before it leaves the bus, rather than its last mode.
+#[test]
+fn a_robot_whose_loop_dies_says_loop_died_on_the_fleet_before_it_goes() {
+    let dir = tempfile::tempdir().unwrap();
+    let key = write_key(dir.path());
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut peer = ZenohPeer::start(Some(&endpoint), None, Some(&key));
+    let mut server = ServerProcess::start_with_env(
+        dir.path(),
+        &[
+            "--fleet-robot",
+            "r1",
+            "--fleet-connect",
+            &endpoint,
+            "--fleet-key-file",
+            key.to_str().unwrap(),
+        ],
+        std::process::Stdio::inherit(),
+        &[("TRIDENT_TEST_LOOP_PANIC_AFTER_S", "3")],
+    );
+    assert_eq!(peer.ask("alive r1 15")["alive"], true);
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = server.child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(started.elapsed() < Duration::from_secs(20), "still up");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(!status.success(), "{status}");
+    assert_eq!(peer.ask("gone r1 5")["gone"], true);
+    let seen = peer.ask("summary r1");
+    let last = &seen["last_status"];
+    assert_eq!(last["mode"], "loop-died", "{seen}");
+    assert!(
+        last["loop_failure"]
+            .as_str()
+            .is_some_and(|w| w.contains("injected panic")),
+        "{last}"
+    );
 }
