@@ -27,6 +27,10 @@ pub enum Admit {
     Full,
     /// Only `POST /api/motion/stop` and `/api/motion/estop`; everything else answers 503.
     StopOnly,
+    /// Over every cap and the reserve, in the place of a connection evicted for it
+    /// ([`super::tenants`]): stop only, and not counted here (the evicted one's place is freed
+    /// as it closes).
+    InPlaceOfEvicted,
     /// Nothing: closed at once.
     Refused,
 }

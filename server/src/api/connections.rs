@@ -7,7 +7,11 @@
 //!   [`super::pool`]). A stop is answered inline: no request, preview, download or flood on
 //!   the work runtime can delay it.
 //! - Each connection is admitted by [`Admission`]: in full up to the caps (in all and per
-//!   client address), then a small reserve that may only stop or e-stop, then refused.
+//!   client address), then a small reserve that may only stop or e-stop; beyond that it takes
+//!   the place of the oldest connection that has not shown a valid token ([`Tenants`]), stop
+//!   only, and is refused only when every open connection has shown one.
+//! - TLS handshakes run on the work runtime, never on this thread: a flood of them costs the
+//!   work runtime CPU, not the stop's answer.
 //! - Timeouts: the headers of each request (and the keep-alive wait) within
 //!   `header_read_timeout_s`, its body within `body_read_timeout_s`, and no connection on
 //!   which nothing moved for `idle_timeout_s`.
@@ -37,8 +41,10 @@ use tower::ServiceExt;
 
 use super::admission::{Admission, Admit, Caps};
 use super::error::ApiError;
+use super::tenants::{Tenant, Tenants};
 use super::tls::{HANDSHAKE_RECORD, Tls, plain_http_refusal};
 use crate::config::HttpConfig;
+use crate::http::auth::{Tokens, bearer_token};
 
 /// The longest request target (path and query) served [bytes]; longer ones answer 414.
 pub const MAX_URI_BYTES: usize = 8 * 1024;
@@ -114,8 +120,10 @@ pub fn fd_limit() -> Option<u64> {
 pub struct ConnectionStats {
     /// Connections accepted.
     pub accepted: AtomicU64,
-    /// Connections closed at once: over every cap and the reserve.
+    /// Connections closed at once: over every cap and the reserve, with nothing to evict.
     pub refused: AtomicU64,
+    /// Connections without a valid token closed to make room for a newcomer.
+    pub evicted: AtomicU64,
     /// Connections served only to stop (over a cap).
     pub reserve_admitted: AtomicU64,
     /// Connections closed for moving no byte for `idle_timeout_s`.
@@ -136,7 +144,9 @@ struct Front {
     work: tokio::runtime::Handle,
     limits: Limits,
     admission: Mutex<Admission>,
+    tenants: Mutex<Tenants>,
     tls: Option<Tls>,
+    tokens: Tokens,
     stats: Arc<ConnectionStats>,
 }
 
@@ -150,6 +160,8 @@ pub struct Serving {
     pub limits: Limits,
     /// HTTPS, if configured.
     pub tls: Option<Tls>,
+    /// The tokens: a connection that shows one is never evicted.
+    pub tokens: Tokens,
     /// Counters for `/metrics`.
     pub stats: Arc<ConnectionStats>,
 }
@@ -167,7 +179,9 @@ pub fn spawn(
         work: serving.work,
         limits: serving.limits,
         admission: Mutex::new(Admission::new(serving.limits.caps)),
+        tenants: Mutex::new(Tenants::default()),
         tls: serving.tls,
+        tokens: serving.tokens,
         stats: serving.stats,
     });
     let runtime = tokio::runtime::Builder::new_current_thread()
@@ -223,17 +237,26 @@ async fn accept_loop(
 
 fn admit(front: &Arc<Front>, tcp: TcpStream, peer: SocketAddr, stop: &watch::Receiver<bool>) {
     front.stats.accepted.fetch_add(1, Ordering::Relaxed);
-    let admit = front
+    let mut admit = front
         .admission
         .lock()
         .map_or(Admit::Refused, |mut a| a.admit(peer.ip()));
+    if admit == Admit::Refused
+        && front
+            .tenants
+            .lock()
+            .is_ok_and(|mut t| t.evict_oldest_untrusted())
+    {
+        front.stats.evicted.fetch_add(1, Ordering::Relaxed);
+        admit = Admit::InPlaceOfEvicted;
+    }
     let open = match admit {
         Admit::Refused => {
             front.stats.refused.fetch_add(1, Ordering::Relaxed);
             return; // dropping `tcp` closes it
         }
         Admit::Full => &front.stats.open_full,
-        Admit::StopOnly => {
+        Admit::StopOnly | Admit::InPlaceOfEvicted => {
             front.stats.reserve_admitted.fetch_add(1, Ordering::Relaxed);
             &front.stats.open_reserve
         }
@@ -242,10 +265,14 @@ fn admit(front: &Arc<Front>, tcp: TcpStream, peer: SocketAddr, stop: &watch::Rec
     let _ = tcp.set_nodelay(true);
     let _ =
         nix::sys::socket::setsockopt(&tcp, nix::sys::socket::sockopt::SndBuf, &SEND_BUFFER_BYTES);
+    let Ok((tenant_id, tenant)) = front.tenants.lock().map(|mut t| t.join()) else {
+        return;
+    };
     let slot = Slot {
         front: front.clone(),
         client: peer.ip(),
         admit,
+        tenant_id,
     };
     let front = front.clone();
     let stop = stop.clone();
@@ -257,26 +284,36 @@ fn admit(front: &Arc<Front>, tcp: TcpStream, peer: SocketAddr, stop: &watch::Rec
             _slot: slot,
         };
         match front.tls.clone() {
-            None => serve(io, peer, admit, activity, &front, stop).await,
+            None => serve(io, peer, admit, activity, &front, tenant, stop).await,
             Some(tls) => {
-                let Some(io) = handshake(io, &tls, &front).await else {
+                // On the work runtime: the handshake's CPU never delays a stop here.
+                let mut handshake =
+                    front
+                        .work
+                        .spawn(handshake(io, tls, front.limits.header_read_timeout));
+                let done = tokio::select! {
+                    done = &mut handshake => done.ok().flatten(),
+                    _ = tenant.evicted() => {
+                        handshake.abort();
+                        None
+                    }
+                };
+                let Some(io) = done else {
                     front.stats.tls_failed.fetch_add(1, Ordering::Relaxed);
                     return;
                 };
-                serve(io, peer, admit, activity, &front, stop).await;
+                serve(io, peer, admit, activity, &front, tenant, stop).await;
             }
         }
     });
 }
 
-/// The TLS handshake, in the header timeout; a client speaking plain HTTP is told to use
-/// HTTPS.
+/// The TLS handshake, within `timeout`; a client speaking plain HTTP is told to use HTTPS.
 async fn handshake(
     mut io: Watched,
-    tls: &Tls,
-    front: &Front,
+    tls: Tls,
+    timeout: Duration,
 ) -> Option<tokio_rustls::server::TlsStream<Watched>> {
-    let timeout = front.limits.header_read_timeout;
     let mut first = [0u8; 1];
     match tokio::time::timeout(timeout, io.io.peek(&mut first)).await {
         Ok(Ok(1)) if first[0] == HANDSHAKE_RECORD => {}
@@ -302,11 +339,12 @@ async fn serve<I>(
     admit: Admit,
     activity: Arc<Activity>,
     front: &Arc<Front>,
+    tenant: Arc<Tenant>,
     mut stop: watch::Receiver<bool>,
 ) where
     I: AsyncRead + AsyncWrite + Unpin + Send + 'static,
 {
-    let stop_only = admit == Admit::StopOnly;
+    let stop_only = admit != Admit::Full;
     let limits = front.limits;
     let mut builder = hyper::server::conn::http1::Builder::new();
     builder
@@ -319,8 +357,12 @@ async fn serve<I>(
         .max_buf_size(READ_BUFFER_BYTES)
         .keep_alive(!stop_only);
     let dispatch = front.clone();
+    let shown = tenant.clone();
     let service = hyper::service::service_fn(move |request: Request<Incoming>| {
         let front = dispatch.clone();
+        if shows_a_token(&front.tokens, &request) {
+            shown.trust();
+        }
         async move { Ok::<_, Infallible>(dispatch_request(front, peer, stop_only, request).await) }
     });
     let connection = builder
@@ -332,6 +374,7 @@ async fn serve<I>(
     loop {
         tokio::select! {
             _ = connection.as_mut() => break,
+            _ = tenant.evicted() => break,
             _ = stop.wait_for(|s| *s), if !stopping => {
                 connection.as_mut().graceful_shutdown();
                 stopping = true;
@@ -344,6 +387,23 @@ async fn serve<I>(
             }
         }
     }
+}
+
+/// Whether `request` carries a valid token (the bearer header, or a stream's `?token=`).
+fn shows_a_token<B>(tokens: &Tokens, request: &Request<B>) -> bool {
+    let header = request
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(bearer_token);
+    let query = request
+        .uri()
+        .query()
+        .and_then(|q| q.split('&').find_map(|pair| pair.strip_prefix("token=")));
+    header
+        .into_iter()
+        .chain(query)
+        .any(|t| tokens.role_of(t.trim()).is_some())
 }
 
 /// Whether a request is a stop or an e-stop (answered on the front thread).
@@ -425,6 +485,7 @@ struct Slot {
     front: Arc<Front>,
     client: IpAddr,
     admit: Admit,
+    tenant_id: u64,
 }
 
 impl Drop for Slot {
@@ -432,9 +493,12 @@ impl Drop for Slot {
         if let Ok(mut a) = self.front.admission.lock() {
             a.release(self.client, self.admit);
         }
+        if let Ok(mut t) = self.front.tenants.lock() {
+            t.leave(self.tenant_id);
+        }
         let open = match self.admit {
             Admit::Full => &self.front.stats.open_full,
-            Admit::StopOnly => &self.front.stats.open_reserve,
+            Admit::StopOnly | Admit::InPlaceOfEvicted => &self.front.stats.open_reserve,
             Admit::Refused => return,
         };
         open.fetch_sub(1, Ordering::Relaxed);

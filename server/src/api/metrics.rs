@@ -156,8 +156,14 @@ pub fn render(state: &AppState) -> String {
         (
             "trident_connections_refused_total",
             "counter",
-            "Connections closed at once: over every cap and the stop reserve.",
+            "Connections closed at once: over every cap and the stop reserve, with no connection without a token to evict.",
             load(&c.refused),
+        ),
+        (
+            "trident_connections_evicted_total",
+            "counter",
+            "Connections that never showed a valid token, closed to make room for a newcomer (stop only).",
+            load(&c.evicted),
         ),
         (
             "trident_connections_reserve_total",

@@ -4,7 +4,9 @@
 //! shutdown)` serves it until `shutdown` resolves, so tests bind port 0.
 //!
 //! - [`connections`]: the accept loop on its own thread — timeouts, connection caps
-//!   ([`admission`]), TLS ([`tls`]), and stop/e-stop answered there, behind no other work.
+//!   ([`admission`]; eviction of connections without a token when full, [`tenants`]), TLS
+//!   ([`tls`]; handshakes on the work runtime), and stop/e-stop answered there, behind no
+//!   other work.
 //! - [`pool`]: CPU and file work, bounded, off the async workers.
 //! - [`access`]: the control lease, the rate limit (tokens and roles, the error shape and the
 //!   embedded files are [`crate::http`]'s, shared with the fleet page).
@@ -27,6 +29,7 @@ pub mod responses;
 pub mod routes;
 pub mod snapshot;
 pub mod stream;
+pub mod tenants;
 pub mod tls;
 
 use std::collections::HashMap;
@@ -150,6 +153,7 @@ pub async fn run(
         work: tokio::runtime::Handle::current(),
         limits,
         tls: state.tls.clone(),
+        tokens: state.tokens.clone(),
         stats: state.connections.clone(),
     };
     connections::spawn(serving, listener.into_std()?, stop_rx, done_tx)?;

@@ -183,7 +183,7 @@ fn regression_slow_and_silent_clients_cannot_hold_the_server() {
     let mut slow: Vec<TcpStream> = (0..200).map(|_| slowloris(ip(1), &server)).collect();
     // Silent connections from another client, to the cap and beyond (its 4 reserve places,
     // then refused).
-    let mut silent: Vec<TcpStream> = (0..110).map(|_| connect_from(ip(3), server.addr)).collect();
+    let mut silent: Vec<TcpStream> = (0..104).map(|_| connect_from(ip(3), server.addr)).collect();
     std::thread::sleep(Duration::from_millis(300));
     let (status, body, took) = estop_from(&server, ip(2));
     eprintln!("e-stop answered in {took:?} with the server at its connection cap");
@@ -192,16 +192,21 @@ fn regression_slow_and_silent_clients_cannot_hold_the_server() {
     let (status, body) = server.http_from(ip(2), VIEWER_TOKEN, "GET", "/api/state", None);
     assert_eq!(status, 503, "{body}");
     assert_eq!(json(&body)["error"]["code"], "too_many_connections");
+    // Past the reserve, newcomers take the places of the oldest connections without a token.
+    silent.extend((0..10).map(|_| connect_from(ip(3), server.addr)));
+    std::thread::sleep(Duration::from_millis(300));
     // The header timeout (3 s) closes every slow and silent connection.
     let closed = slow
         .iter_mut()
         .chain(silent.iter_mut())
         .filter_map(|s| closed_by_server(s, Duration::from_secs(8)).then_some(()))
         .count();
-    assert_eq!(closed, 310, "connections the server closed");
+    assert_eq!(closed, 314, "connections the server closed");
     let (status, body) = server.http("GET", "/api/state", None, None);
     assert_eq!(status, 200, "serving again: {body}");
-    assert!(metric(&server, "trident_connections_refused_total") >= 1.0);
+    // (An evicted connection's place, once it closes, takes the next newcomer in full.)
+    let evicted = metric(&server, "trident_connections_evicted_total");
+    assert!((1.0..=10.0).contains(&evicted), "{evicted} evicted");
     assert!(metric(&server, "trident_connections_reserve_total") >= 4.0);
     assert_eq!(
         metric(&server, "trident_connections_open"),
@@ -792,4 +797,152 @@ fn regression_a_stalled_loop_ran_the_simulated_robot_on_under_held_torque() {
     assert_eq!(status, 200, "{body}");
     let (_, body) = server.http("GET", "/api/state", None, None);
     assert_ne!(json(&body)["mode"], "fault", "{body}");
+}
+
+/// Write a keep-alive request with `token` on `stream` and read its answer; its status.
+fn keep_alive_request(stream: &mut TcpStream, token: &str, path: &str) -> u16 {
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer {token}\r\n\r\n"
+    )
+    .unwrap();
+    let mut head = Vec::new();
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        if stream.read(&mut byte).unwrap_or(0) == 0 {
+            return 0;
+        }
+        head.push(byte[0]);
+    }
+    let head = String::from_utf8_lossy(&head).to_string();
+    let length: usize = head
+        .lines()
+        .find_map(|l| {
+            l.to_ascii_lowercase()
+                .strip_prefix("content-length:")
+                .map(|v| v.trim().parse().unwrap_or(0))
+        })
+        .unwrap_or(0);
+    let mut body = vec![0u8; length];
+    stream.read_exact(&mut body).unwrap();
+    head.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+/// Issue 32, §6: a client with no token holding slow connections from ten addresses filled the
+/// caps and the 4-per-address stop reserve, and e-stops on fresh connections were refused (2 of
+/// 20 got through). Now a newcomer with every place taken evicts the oldest connection that
+/// never showed a token: 20 of 20 e-stops on fresh connections are answered while the flood
+/// goes on, and a connection that showed a token is never evicted.
+#[test]
+fn regression_unauthenticated_slow_connections_cannot_exhaust_the_stop_reserve() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = server_with(
+        dir.path(),
+        "[http]\nheader_read_timeout_s = 60.0\nmax_connections = 200\nmax_connections_per_client = 30\nstop_reserve_connections = 8\n",
+    );
+    // A viewer's connection that showed its token, kept open through the flood.
+    let mut trusted = connect_from(ip(3), server.addr);
+    assert_eq!(
+        keep_alive_request(&mut trusted, VIEWER_TOKEN, "/api/state"),
+        200
+    );
+    // Ten addresses, 34 slow connections each: past the caps and the reserve.
+    let mut slow: Vec<TcpStream> = (10..20)
+        .flat_map(|a| (0..34).map(move |_| a))
+        .map(|a| slowloris(ip(a), &server))
+        .collect();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut answered = 0;
+    for round in 0..20u8 {
+        // The flood goes on: more slow connections, from the same addresses.
+        slow.extend((0..10).map(|k| slowloris(ip(10 + (round + k) % 10), &server)));
+        let (status, body, took) = estop_from(&server, ip(2));
+        if status == 200 {
+            answered += 1;
+        } else {
+            eprintln!("round {round}: {status} {body} after {took:?}");
+        }
+    }
+    assert_eq!(answered, 20, "e-stops answered on fresh connections");
+    assert_eq!(
+        keep_alive_request(&mut trusted, VIEWER_TOKEN, "/api/state"),
+        200,
+        "the connection that showed a token was evicted"
+    );
+    drop(slow);
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(metric(&server, "trident_connections_evicted_total") >= 20.0);
+}
+
+/// A thread's CPU time so far, from `/proc` (`schedstat`: nanoseconds on the CPU).
+fn thread_cpu_ns(pid: u32, tid: &str) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/schedstat"))
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
+}
+
+/// CPU time of `pid`'s threads whose name starts with `prefix` [ns].
+fn threads_cpu_ns(pid: u32, prefix: &str) -> u64 {
+    std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .flatten()
+        .filter(|t| {
+            std::fs::read_to_string(t.path().join("comm"))
+                .is_ok_and(|c| c.trim_end().starts_with(prefix))
+        })
+        .map(|t| thread_cpu_ns(pid, &t.file_name().to_string_lossy()))
+        .sum()
+}
+
+/// Issue 32, §6: a flood of completed TLS handshakes delayed the e-stop up to 1.1 s, because
+/// the handshakes ran on the thread that answers stops (`trident-http`). Now they run on the
+/// work runtime: over 150 HTTPS requests (each a full handshake), the stop thread spends a
+/// small share of the CPU the work runtime does (measured in CPU time, not wall time).
+#[test]
+fn regression_tls_handshakes_run_off_the_thread_that_answers_stops() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--tls-self-signed", "lab-cert.pem"],
+        std::process::Stdio::inherit(),
+    );
+    let pid = server.child.id();
+    let url = format!("https://127.0.0.1:{}/healthz", server.addr.port());
+    let (front_before, work_before) = (
+        threads_cpu_ns(pid, "trident-http"),
+        threads_cpu_ns(pid, "tokio-rt-worker"),
+    );
+    let clients: Vec<_> = (0..3)
+        .map(|_| {
+            let url = url.clone();
+            std::thread::spawn(move || {
+                for _ in 0..50 {
+                    let out = std::process::Command::new("curl")
+                        .args(["--silent", "--insecure", "--max-time", "10", &url])
+                        .output()
+                        .expect("running curl (apt-get install curl)");
+                    assert!(out.status.success(), "{out:?}");
+                }
+            })
+        })
+        .collect();
+    for c in clients {
+        c.join().unwrap();
+    }
+    let front = threads_cpu_ns(pid, "trident-http") - front_before;
+    let work = threads_cpu_ns(pid, "tokio-rt-worker") - work_before;
+    let share = front as f64 / (front + work).max(1) as f64;
+    eprintln!(
+        "150 TLS handshakes: the stop thread {:.1} ms of CPU, the work runtime {:.1} ms (share {share:.2})",
+        front as f64 / 1e6,
+        work as f64 / 1e6
+    );
+    assert!(
+        share < 0.5,
+        "the stop thread did {share:.2} of the TLS work"
+    );
 }
