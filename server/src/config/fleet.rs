@@ -301,12 +301,11 @@ mod tests {
         );
         assert!(
             bad(FleetConfig {
-                robot: Some("r1".into()),
                 bus: BusOptions {
                     mode: ZenohMode::Router,
                     ..BusOptions::default()
                 },
-                ..FleetConfig::default()
+                ..on.clone()
             })
             .contains("fleet.mode")
         );
