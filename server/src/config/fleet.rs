@@ -295,7 +295,7 @@ mod tests {
         assert!(
             bad(FleetConfig {
                 batch_interval_s: 0.5,
-                ..on
+                ..on.clone()
             })
             .contains("fleet.batch_interval_s")
         );
