@@ -219,10 +219,15 @@ pub struct FaultReactions {
 }
 
 impl Default for FaultReactions {
+    /// Overspeed takes torque off at once: the controller and feedback that let a joint run
+    /// too fast are not trusted to brake it (drives treat overspeed the same way). A following
+    /// error is more often a collision or a path too fast for the payload, where a monitored
+    /// controlled stop (SS1) stops a fast robot shorter than letting it coast; the monitoring
+    /// ends that stop with torque off at the first sign of bad feedback.
     fn default() -> Self {
         Self {
             following_error: FaultReaction::StopThenTorqueOff,
-            joint_speed: FaultReaction::StopThenTorqueOff,
+            joint_speed: FaultReaction::TorqueOff,
             torque_limit: FaultReaction::StopThenTorqueOff,
             workspace: FaultReaction::TorqueOff,
             overruns: FaultReaction::StopThenTorqueOff,

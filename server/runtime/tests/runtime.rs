@@ -1261,6 +1261,32 @@ fn a_fault_reaction_can_be_torque_off_at_once() {
     assert!(after.iter().all(|s| s.flags & flags::FAULT_STOP == 0));
 }
 
+/// Issue 32, §1: overspeed defaults to torque off at once (it was a controlled stop, braking
+/// with the controller and feedback that let the joint run too fast).
+#[test]
+fn overspeed_takes_torque_off_at_once_by_default() {
+    let mut config = RuntimeConfig::default();
+    config.limits.max_joint_speed_rad_s = 1.0;
+    let mut rig = Rig::with_sim_drive(
+        "paper",
+        config,
+        ControllerGains::NCT_PAPER_1,
+        SimDriveConfig::default(),
+    );
+    rig.start_on_path(circle());
+    rig.run_until(5.0, |s| s.mode == Mode::Fault);
+    let first = rig
+        .samples
+        .iter()
+        .position(|s| s.fault != FaultKind::None)
+        .expect("a fault");
+    let s = &rig.samples[first];
+    assert_eq!(s.fault, FaultKind::JointSpeed, "{s:?}");
+    assert_eq!(s.mode, Mode::Fault, "no controlled stop first: {s:?}");
+    assert_eq!(s.torque_nm, Vector3::zeros());
+    assert!(rig.samples.iter().all(|s| s.flags & flags::FAULT_STOP == 0));
+}
+
 /// The fault event's (kind, detail) of the last fault `rig` published.
 fn last_fault_event(rig: &Rig) -> Option<(FaultKind, f64)> {
     let mut events = rig.handle.subscribe_events();
