@@ -445,19 +445,27 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
 }
 
 impl Bus {
-    /// Bring the bus on `config.interface` up to OP with the loop's `period_s`; torque stays
-    /// off (controlwords 0 until the drive is enabled). The TX/RX thread gets the loop's
+    /// Bring the bus on `config.interface` up to OP with the loop's `period_s`, each drive's
+    /// own torque limit (0x6072) set from `torque_limit_nm` at its joint; torque stays off
+    /// (controlwords 0 until the drive is enabled). The TX/RX thread gets the loop's
     /// scheduling `realtime`.
     pub fn start(
         config: &DriveConfig,
         period_s: f64,
+        torque_limit_nm: f64,
         realtime: &RealtimeConfig,
     ) -> Result<Self, BusError> {
         let (mut bus, md, interface) = Bus::open(config, Use::Cyclic, Some(*realtime))?;
         if let Some(granted) = bus.txrx.as_ref().and_then(|t| t.realtime.clone()) {
             bus.details.push(format!("TX/RX thread: {granted}"));
         }
-        futures_lite::future::block_on(bus.bring_up(&md, config, period_s, &interface))?;
+        futures_lite::future::block_on(bus.bring_up(
+            &md,
+            config,
+            period_s,
+            torque_limit_nm,
+            &interface,
+        ))?;
         Ok(bus)
     }
 
@@ -486,6 +494,7 @@ impl Bus {
         md: &MainDevice<'static>,
         config: &DriveConfig,
         period_s: f64,
+        torque_limit_nm: f64,
         interface: &str,
     ) -> Result<(), BusError> {
         let mut group = discover(md, interface).await?;
@@ -546,6 +555,21 @@ impl Bus {
                     "setting CST (0x6060 = 10) at bus position {p}"
                 )))?;
             let scaling = scaling(&sd, axis, i).await?;
+            let max_torque = max_torque_permille(torque_limit_nm, scaling.nm_per_permille());
+            sd.sdo_write(0x6072, 0, max_torque)
+                .await
+                .map_err(bus_err(format!(
+                    "setting the drive's max torque (0x6072 = {max_torque} ‰) at bus position {p}"
+                )))?;
+            // The drive's own reactions, so that it ends as Trident would (torque off) when
+            // Trident cannot act: optional objects, reported where a drive lacks one.
+            for (index, value, what) in DRIVE_REACTIONS {
+                if sd.sdo_write(index, 0, value).await.is_err() {
+                    self.details.push(format!(
+                        "axis {i}: {what} ({index:#06x}) not settable: the drive's own default applies"
+                    ));
+                }
+            }
             sd.register_write(0x0400u16, divider)
                 .await
                 .map_err(bus_err("setting the watchdog divider"))?;
@@ -557,7 +581,7 @@ impl Bus {
             }
             self.details.push(format!(
                 "axis {i} → joint {}: bus position {p}, {} ({}), {} counts/rev, gear {}, rated \
-                 {:.3} N·m, direction {:+}",
+                 {:.3} N·m, direction {:+}, max torque {max_torque} ‰",
                 axis.joint,
                 sd.name(),
                 identities[p],
@@ -756,8 +780,44 @@ impl Drop for Bus {
     }
 }
 
+/// The drive's own reactions Trident sets (CiA 402 option codes), each with why:
+/// - 0x605A quick stop option 2: a quick stop brakes on the quick-stop ramp and ends in
+///   "switch on disabled" (torque off), as Trident's own stop ends;
+/// - 0x605E fault reaction option 0: a drive fault disables the power stage at once, torque off
+///   (Trident's reaction to a drive fault);
+/// - 0x6007 abort connection option 1: losing the master (the frames stop) is a drive fault,
+///   so 0x605E applies: torque off, and the fault stays latched until the operator's reset.
+pub const DRIVE_REACTIONS: [(u16, i16, &str); 3] = [
+    (0x605A, 2, "quick stop option code"),
+    (0x605E, 0, "fault reaction option code"),
+    (0x6007, 1, "abort connection option code"),
+];
+
+/// 0x6072 (max torque, per mille of the rated torque) for `limit_nm` at the joint, with
+/// `nm_per_permille` joint N·m per per mille: rounded up, so the drive never clips below the
+/// limit Trident enforces itself, and at least 1 ‰.
+pub fn max_torque_permille(limit_nm: f64, nm_per_permille: f64) -> u16 {
+    let permille = (limit_nm / nm_per_permille.abs()).ceil();
+    if permille.is_finite() {
+        permille.clamp(1.0, u16::MAX as f64) as u16
+    } else {
+        u16::MAX
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_drives_max_torque_is_the_limit_rounded_up() {
+        // 2 N·m rated, gear 10: 0.02 N·m at the joint per per mille.
+        let nm_per_permille = -2.0 * 10.0 / 1000.0;
+        assert_eq!(max_torque_permille(30.0, nm_per_permille), 1500);
+        assert_eq!(max_torque_permille(30.001, nm_per_permille), 1501);
+        assert_eq!(max_torque_permille(0.0, nm_per_permille), 1);
+        assert_eq!(max_torque_permille(1e9, nm_per_permille), u16::MAX);
+        assert_eq!(max_torque_permille(30.0, 0.0), u16::MAX);
+    }
+
     use super::*;
 
     fn id(serial: u32) -> Identity {

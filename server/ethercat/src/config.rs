@@ -166,7 +166,52 @@ fn bad(key: impl Into<String>, reason: impl Into<String>) -> DriveConfigError {
     }
 }
 
+/// The longest a frame may be waited for, in loop periods (the e2e rig on a loaded 2-core VM
+/// needs 20 ms at 2 ms).
+pub const MAX_FRAME_TIMEOUT_PERIODS: f64 = 10.0;
+
 impl DriveConfig {
+    /// Check the timing against the loop's `period_s` (on EtherCAT): the loop waits for each
+    /// frame, so a frame may be waited for at most [`MAX_FRAME_TIMEOUT_PERIODS`] periods; each
+    /// drive's watchdog must outlast three periods (one late or lost frame must not trip it)
+    /// and the frame timeout (else the drives take torque off before the master knows a frame
+    /// is lost).
+    pub fn validate_for_period(&self, period_s: f64) -> Result<(), DriveConfigError> {
+        if self.kind != DriveKind::Ethercat {
+            return Ok(());
+        }
+        let most = MAX_FRAME_TIMEOUT_PERIODS * period_s;
+        if self.frame_timeout_s > most + 1e-12 {
+            return Err(bad(
+                "frame_timeout_s",
+                format!(
+                    "must be at most {MAX_FRAME_TIMEOUT_PERIODS} loop periods ({most} s), got {}",
+                    self.frame_timeout_s
+                ),
+            ));
+        }
+        if self.watchdog_s <= self.frame_timeout_s {
+            return Err(bad(
+                "watchdog_s",
+                format!(
+                    "must be longer than frame_timeout_s ({} s), got {}",
+                    self.frame_timeout_s, self.watchdog_s
+                ),
+            ));
+        }
+        if self.watchdog_s < 3.0 * period_s {
+            return Err(bad(
+                "watchdog_s",
+                format!(
+                    "must be at least three loop periods ({} s), got {}",
+                    3.0 * period_s,
+                    self.watchdog_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Check every value; the error names the first bad key.
     pub fn validate(&self) -> Result<(), DriveConfigError> {
         if self.kind == DriveKind::Ethercat && self.interface.as_deref().unwrap_or("").is_empty() {
@@ -265,6 +310,41 @@ impl DriveConfig {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_frame_timeout_and_the_watchdog_are_checked_against_the_period() {
+        let ethercat = DriveConfig {
+            kind: DriveKind::Ethercat,
+            interface: Some("eth0".into()),
+            ..DriveConfig::default()
+        };
+        ethercat.validate_for_period(0.002).unwrap();
+        ethercat.validate_for_period(0.00025).unwrap();
+        let e = ethercat.validate_for_period(0.0001).unwrap_err();
+        assert_eq!(e.key, "frame_timeout_s", "2 ms is 20 periods of 0.1 ms");
+        let short_watchdog = DriveConfig {
+            watchdog_s: 0.004,
+            ..ethercat.clone()
+        };
+        assert_eq!(
+            short_watchdog.validate_for_period(0.002).unwrap_err().key,
+            "watchdog_s"
+        );
+        let watchdog_before_timeout = DriveConfig {
+            frame_timeout_s: 0.015,
+            watchdog_s: 0.012,
+            ..ethercat.clone()
+        };
+        assert_eq!(
+            watchdog_before_timeout
+                .validate_for_period(0.002)
+                .unwrap_err()
+                .key,
+            "watchdog_s"
+        );
+        // The simulated drive has neither.
+        DriveConfig::default().validate_for_period(0.0001).unwrap();
+    }
+
     use super::*;
 
     #[test]

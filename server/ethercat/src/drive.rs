@@ -266,6 +266,14 @@ impl EthercatDrive {
                 let code = self.decoded[axis].error_code;
                 return (DriveState::Fault, if code == 0 { 0x1000 } else { code });
             }
+            // Enabled in another mode than cyclic synchronous torque, the drive would take the
+            // target torque for something else (or ignore it): a fault, never torque.
+            if self.state_of(axis) == Cia402State::OperationEnabled
+                && self.exchanges_since_request >= 2
+                && self.decoded[axis].mode_display != MODE_CST
+            {
+                return (DriveState::Fault, WRONG_MODE_CODE);
+            }
         }
         // Two: a drive's statusword may show its state a cycle after the controlword.
         let all_enabled = self.exchanges_since_request >= 2
@@ -279,12 +287,25 @@ impl EthercatDrive {
     }
 }
 
+/// Cyclic synchronous torque (0x6060/0x6061 = 10).
+pub const MODE_CST: i8 = 10;
+
+/// The fault code Trident reports for an enabled axis whose mode display (0x6061) is not
+/// cyclic synchronous torque: CiA 301's "parameter error" (0x6320), the drive's setting of its
+/// mode being what is wrong.
+pub const WRONG_MODE_CODE: u16 = 0x6320;
+
 impl Drive for EthercatDrive {
     fn start(&mut self) -> Result<DriveInfo, DriveStartError> {
         let attempts = self.config.startup_attempts.max(1);
         let mut last = None;
         for attempt in 1..=attempts {
-            match Bus::start(&self.config, self.period_s, &self.realtime) {
+            match Bus::start(
+                &self.config,
+                self.period_s,
+                self.torque_limit_nm,
+                &self.realtime,
+            ) {
                 Ok(bus) => {
                     self.predictor.clear();
                     self.dc_minus_loop_ns = None;
@@ -451,7 +472,7 @@ impl Drive for EthercatDrive {
             Outputs {
                 controlword: cw,
                 target_torque: target,
-                mode: 10,
+                mode: MODE_CST,
             }
             .pack(&mut self.outputs[self.positions[axis]]);
         }
@@ -589,7 +610,7 @@ impl Drive for EthercatDrive {
                 Outputs {
                     controlword: controlword::DISABLE_VOLTAGE,
                     target_torque: 0,
-                    mode: 10,
+                    mode: MODE_CST,
                 }
                 .pack(out);
             }

@@ -20,6 +20,9 @@ pub fn open_drive(
     runtime: &RuntimeConfig,
 ) -> Result<OpenedDrive, StationError> {
     config.validate().map_err(StationError::config)?;
+    config
+        .validate_for_period(runtime.period_s)
+        .map_err(StationError::config)?;
     match config.kind {
         DriveKind::Sim => {
             let drive = SimDrive::new(robot, plant, runtime.period_s)

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU8, AtomicU32, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
@@ -55,6 +55,8 @@ pub struct SegmentFaults {
     axis_fault: [AtomicU32; 3],
     frozen: [AtomicBool; 3],
     refused: [AtomicU8; 3],
+    /// 0x6061 forced, as its value + 256 (0: not forced).
+    mode_shown: [AtomicU32; 3],
 }
 
 fn state_code(state: Option<State402>) -> u8 {
@@ -103,6 +105,12 @@ impl SegmentFaults {
     pub fn refuse_state(&self, position: usize, state: Option<State402>) {
         self.refused[position].store(state_code(state), Ordering::Release);
     }
+    /// The drive at `position` shows mode of operation `mode` (0x6061) whatever it was set to
+    /// (`None`: the mode it was set to).
+    pub fn show_mode(&self, position: usize, mode: Option<i8>) {
+        let code = mode.map_or(0, |m| m as i32 as u32 + 256);
+        self.mode_shown[position].store(code, Ordering::Release);
+    }
     /// Remove every injected fault (a drive in fault still needs a reset).
     pub fn clear(&self) {
         self.drop_frames(0);
@@ -111,6 +119,7 @@ impl SegmentFaults {
         for p in 0..3 {
             self.freeze_axis(p, false);
             self.refuse_state(p, None);
+            self.show_mode(p, None);
         }
     }
 }
@@ -134,7 +143,13 @@ pub struct SegmentStats {
     pub applied_nm: [AtomicU64; 3],
     /// Per bus position: the AL state (1 INIT, 2 PRE-OP, 4 SAFE-OP, 8 OP; +0x10 error).
     pub al_state: [AtomicU32; 3],
+    /// Per bus position: the settings a master wrote, as the drive holds them: max torque
+    /// 0x6072, quick stop option 0x605A, fault reaction 0x605E, abort connection 0x6007.
+    pub settings: [[AtomicI64; 4]; 3],
 }
+
+/// The objects [`SegmentStats::settings`] mirrors, in its order.
+pub const MIRRORED_SETTINGS: [u16; 4] = [0x6072, 0x605A, 0x605E, 0x6007];
 
 impl SegmentStats {
     /// The joint torque the drive at `position` applies now [N·m].
@@ -295,6 +310,10 @@ impl Segment {
             let joint = s.servo.config.joint;
             s.servo.frozen = self.faults.frozen[p].load(Ordering::Acquire);
             s.servo.refused_state = code_state(self.faults.refused[p].load(Ordering::Acquire));
+            s.servo.mode_shown = match self.faults.mode_shown[p].load(Ordering::Acquire) {
+                0 => None,
+                code => Some((code as i32 - 256) as i8),
+            };
             let code = self.faults.axis_fault[p].swap(0, Ordering::AcqRel);
             if code != 0 {
                 s.servo.fault(code as u16);
@@ -317,6 +336,9 @@ impl Segment {
             st.controlword[p].store(s.servo.controlword() as u32, Ordering::Release);
             st.statusword[p].store(s.servo.statusword() as u32, Ordering::Release);
             st.applied_nm[p].store(s.servo.applied_nm.to_bits(), Ordering::Release);
+            for (k, index) in MIRRORED_SETTINGS.iter().enumerate() {
+                st.settings[p][k].store(s.servo.object(*index, 0), Ordering::Release);
+            }
             let (state, error, _) = s.al_status();
             st.al_state[p].store(
                 state as u32 | if error { 0x10 } else { 0 },

@@ -205,6 +205,9 @@ pub struct Servo {
     pub refused_state: Option<State402>,
     /// The encoder and statusword stop updating (fault injection).
     pub frozen: bool,
+    /// The mode of operation this drive shows (0x6061) whatever it was set to (fault
+    /// injection: a drive that left cyclic synchronous torque on its own).
+    pub mode_shown: Option<i8>,
     unwrapped_rad: Option<f64>,
 }
 
@@ -223,6 +226,7 @@ impl Servo {
             fault_reaction_frames: 0,
             refused_state: None,
             frozen: false,
+            mode_shown: None,
             unwrapped_rad: None,
             config,
         };
@@ -259,7 +263,9 @@ impl Servo {
         s.def(0x603F, 0, U16, false, Tx, 0);
         s.def(0x6040, 0, U16, true, Rx, 0);
         s.def(0x6041, 0, U16, false, Tx, s.state.statusword() as i64);
+        s.def(0x6007, 0, I16, true, No, 3);
         s.def(0x605A, 0, I16, true, No, 2);
+        s.def(0x605E, 0, I16, true, No, 2);
         s.def(0x6060, 0, I8, true, Rx, 0);
         s.def(0x6061, 0, I8, false, Tx, 0);
         s.def(0x6064, 0, I32, false, Tx, 0);
@@ -303,6 +309,11 @@ impl Servo {
                 value: text.as_bytes().to_vec(),
             },
         );
+    }
+
+    /// The value of object `index:sub` (0 when there is none), as a master sets and reads it.
+    pub fn object(&self, index: u16, sub: u8) -> i64 {
+        self.get(index, sub)
     }
 
     fn get(&self, index: u16, sub: u8) -> i64 {
@@ -559,7 +570,9 @@ impl Servo {
         let mode = self.get(0x6060, 0) as i8;
         let supported =
             mode > 0 && mode < 32 && self.config.supported_modes & (1 << (mode - 1)) != 0;
-        if supported {
+        if let Some(shown) = self.mode_shown {
+            self.set(0x6061, 0, shown as i64);
+        } else if supported {
             self.set(0x6061, 0, mode as i64);
         }
         self.refresh_status();

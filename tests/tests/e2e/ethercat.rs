@@ -619,3 +619,68 @@ fn drives_without_distributed_clocks_run_free_and_say_so() {
         |s| s["mode"] == "enabled",
     );
 }
+
+/// Issue 32, §3: the master sets each drive's own torque limit (0x6072) from the limit it
+/// enforces itself, rounded up, and the drive's reactions to a quick stop, a fault and a lost
+/// master (0x605A = 2, 0x605E = 0, 0x6007 = 1: each ends in torque off); the details say the
+/// limit. Before, 0x6072 stayed at the drive's default (here 300 %).
+#[test]
+fn bring_up_sets_each_drives_torque_limit_and_reactions() {
+    let _turn = bus_turn();
+    let rig = rig();
+    let server = rig.serve();
+    let s = state(&server);
+    let details: Vec<String> = s["drive"]["details"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_str().unwrap().to_string())
+        .collect();
+    for p in 0..3 {
+        let settings: Vec<i64> = rig.segment.stats.settings[p]
+            .iter()
+            .map(|v| v.load(std::sync::atomic::Ordering::Acquire))
+            .collect();
+        assert_eq!(&settings[1..], [2, 0, 1], "bus position {p}: {settings:?}");
+        let max_torque = settings[0];
+        assert_ne!(max_torque, 3000, "left at the drive's default");
+        assert!(
+            details
+                .iter()
+                .any(|d| d.contains(&format!("bus position {p},"))
+                    && d.contains(&format!("max torque {max_torque} ‰"))),
+            "{details:?}"
+        );
+    }
+}
+
+/// Issue 32, §3: mode of operation display (0x6061) was read and never used. An enabled axis
+/// that shows another mode than cyclic synchronous torque (here 8, cyclic synchronous
+/// position, as a drive switched by its own panel would) is a drive fault: torque off.
+#[test]
+fn an_enabled_axis_out_of_cyclic_synchronous_torque_is_a_fault() {
+    let _turn = bus_turn();
+    let rig = rig();
+    let server = rig.serve();
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    let (status, body) = motion(&server, &lease, "enable");
+    assert_eq!(status, 200, "{body}");
+    wait_state(&server, "enabled", Duration::from_secs(3), |s| {
+        s["mode"] == "enabled"
+    });
+    rig.segment.faults.show_mode(2, Some(8));
+    wait_state(&server, "a drive fault", Duration::from_secs(3), |s| {
+        s["fault"] == "drive"
+    });
+    let started = Instant::now();
+    while !rig.torque_off() {
+        assert!(
+            started.elapsed() < Duration::from_secs(1),
+            "torque still on"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    rig.segment.faults.show_mode(2, None);
+}
