@@ -281,8 +281,12 @@ impl StopRequests {
     /// Ask for an e-stop; returns its ticket.
     pub fn request_estop(&self) -> u64 {
         let t = self.ticket();
-        self.estop.fetch_max(t, Ordering::AcqRel);
+        self.raise_estop(t);
         t
+    }
+    /// Raise the e-stop of ticket `t` (taken with [`ticket`](Self::ticket)).
+    pub(crate) fn raise_estop(&self, t: u64) {
+        self.estop.fetch_max(t, Ordering::AcqRel);
     }
     /// The newest stop and e-stop tickets (0 = none yet).
     pub fn latest(&self) -> (u64, u64) {

@@ -382,7 +382,11 @@ impl ControlLoop {
             self.applied_stop = stop;
             self.apply_stop();
         }
-        self.stats()
+        let stats = self.stats();
+        stats
+            .estop_ticket_applied
+            .fetch_max(estop, Ordering::Release);
+        stats
             .stop_ticket_applied
             .fetch_max(stop.max(estop), Ordering::Release);
     }

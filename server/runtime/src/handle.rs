@@ -153,7 +153,7 @@ impl RuntimeHandle {
     /// queued before it, and is never refused. Returns once the loop has applied it, or after
     /// `timeout`.
     pub fn stop(&self, timeout: Duration) -> Result<(), CommandError> {
-        self.overtake(self.shared.stops.request_stop(), timeout)
+        self.overtake(self.shared.stops.request_stop(), false, timeout)
     }
 
     /// Reset a latched fault, then watch a few cycles: `Some(kind)` when the fault latched
@@ -179,7 +179,7 @@ impl RuntimeHandle {
 
     /// E-stop now: torque off at the loop's next cycle, whatever is queued.
     pub fn estop(&self, timeout: Duration) -> Result<(), CommandError> {
-        self.overtake(self.shared.stops.request_estop(), timeout)
+        self.overtake(self.shared.stops.request_estop(), true, timeout)
     }
 
     /// Ask for a stop without waiting (as [`stop`](Self::stop)); its ticket, for
@@ -193,20 +193,26 @@ impl RuntimeHandle {
         self.shared.stops.request_estop()
     }
 
-    /// Wait until the loop has applied the stop or e-stop of `ticket`, at most `timeout`.
-    pub fn wait_applied(&self, ticket: u64, timeout: Duration) -> Result<(), CommandError> {
-        self.overtake(ticket, timeout)
+    /// Wait until the loop has applied the stop (`estop` false) or e-stop of `ticket`, at
+    /// most `timeout`.
+    pub fn wait_applied(
+        &self,
+        ticket: u64,
+        estop: bool,
+        timeout: Duration,
+    ) -> Result<(), CommandError> {
+        self.overtake(ticket, estop, timeout)
     }
 
-    fn overtake(&self, ticket: u64, timeout: Duration) -> Result<(), CommandError> {
+    fn overtake(&self, ticket: u64, estop: bool, timeout: Duration) -> Result<(), CommandError> {
         let deadline = std::time::Instant::now() + timeout;
-        while self
-            .shared
-            .stats
-            .stop_ticket_applied
-            .load(Ordering::Acquire)
-            < ticket
-        {
+        let stats = &self.shared.stats;
+        let applied = if estop {
+            &stats.estop_ticket_applied
+        } else {
+            &stats.stop_ticket_applied
+        };
+        while applied.load(Ordering::Acquire) < ticket {
             if std::time::Instant::now() >= deadline {
                 return Err(CommandError::Timeout(timeout));
             }
@@ -325,5 +331,41 @@ impl RuntimeHandle {
     /// The live statistics (histogram buckets for export).
     pub fn loop_stats(&self) -> &LoopStats {
         &self.shared.stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use trident_control::ControllerGains;
+
+    use crate::{Mode, SimRig};
+
+    /// Issue 32, §7: a stop and an e-stop racing. The e-stop takes its ticket, a stop takes a
+    /// newer one and is raised first, and the loop applies the stop: the e-stop's answer
+    /// waited on the newest ticket applied, and so reported the e-stop applied a cycle before
+    /// the loop applied it. It now waits on the e-stops applied only.
+    #[test]
+    fn regression_a_stop_racing_an_estop_reported_the_estop_applied_a_cycle_early() {
+        let mut rig = SimRig::paper(ControllerGains::NCT_PAPER_1);
+        rig.stepper.run(10);
+        let stops = &rig.handle.shared.stops;
+        let estop = stops.ticket();
+        let stop = rig.handle.request_stop();
+        assert!(stop > estop);
+        rig.stepper.run(1);
+        assert!(rig.handle.wait_applied(stop, false, Duration::ZERO).is_ok());
+        assert!(
+            rig.handle
+                .wait_applied(estop, true, Duration::ZERO)
+                .is_err(),
+            "the e-stop reported applied before the loop saw it"
+        );
+        assert_ne!(rig.handle.latest().unwrap().mode, Mode::EStop);
+        stops.raise_estop(estop);
+        rig.stepper.run(1);
+        assert!(rig.handle.wait_applied(estop, true, Duration::ZERO).is_ok());
+        assert_eq!(rig.handle.latest().unwrap().mode, Mode::EStop);
     }
 }

@@ -278,8 +278,12 @@ pub struct LoopStats {
     pub commands_dropped: AtomicU64,
     /// Retired objects the loop had to drop itself because the garbage queue was full.
     pub garbage_overflow: AtomicU64,
-    /// The newest stop or e-stop ticket the loop has applied.
+    /// The newest stop or e-stop ticket the loop has applied (a stop's answer waits on it: an
+    /// e-stop applied after it stops the robot too).
     pub stop_ticket_applied: AtomicU64,
+    /// The newest e-stop ticket the loop has applied (an e-stop's answer waits on this one:
+    /// a stop with a newer ticket applied first must not report the e-stop done).
+    pub estop_ticket_applied: AtomicU64,
     /// `Drive::read` calls that failed.
     pub drive_read_errors: AtomicU64,
     /// `Drive::write` calls that failed.

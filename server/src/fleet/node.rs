@@ -210,7 +210,8 @@ fn applied(
     timeout: Duration,
 ) -> CommandReply {
     let name = raised.command.name();
-    let reply = match station.runtime.wait_applied(raised.ticket, timeout) {
+    let estop = raised.command == BusCommand::Estop;
+    let reply = match station.runtime.wait_applied(raised.ticket, estop, timeout) {
         Ok(()) => CommandReply {
             robot: robot.to_string(),
             command: name.to_string(),
