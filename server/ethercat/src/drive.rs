@@ -287,6 +287,11 @@ impl EthercatDrive {
     }
 }
 
+/// How long a reset is watched before it is reported cleared [s]: drives re-check their power
+/// stage and encoder after a fault reset and may fault again about half a second later when
+/// the cause is still there.
+pub const RESET_SETTLE_S: f64 = 1.0;
+
 /// Cyclic synchronous torque (0x6060/0x6061 = 10).
 pub const MODE_CST: i8 = 10;
 
@@ -356,6 +361,7 @@ impl Drive for EthercatDrive {
                         torque_limit_nm: limit,
                         rate_feedback: self.config.use_velocity_actual,
                         kind: "ethercat",
+                        reset_settle_s: RESET_SETTLE_S,
                         details,
                     });
                 }

@@ -114,6 +114,10 @@ pub struct DriveInfo {
     pub rate_feedback: bool,
     /// `sim` or `ethercat`.
     pub kind: &'static str,
+    /// How long after a reset a drive may take to fault again when the cause is still there
+    /// (a real drive re-checks its power stage and encoder before it reports ready): a reset
+    /// is reported cleared only once this long has passed without the fault [s].
+    pub reset_settle_s: f64,
     /// What it said about itself at start-up, a line each (identities, distributed clocks,
     /// scalings), for the log and the API.
     pub details: Vec<String>,

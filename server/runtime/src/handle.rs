@@ -156,10 +156,11 @@ impl RuntimeHandle {
         self.overtake(self.shared.stops.request_stop(), false, timeout)
     }
 
-    /// Reset a latched fault, then watch a few cycles: `Some(kind)` when the fault latched
-    /// again at once (its cause is still there: a drive still in fault, an encoder still
-    /// reading NaN), `None` when it stayed cleared. Blocks for at most five periods (50 ms at
-    /// least); call it off the async workers.
+    /// Reset a latched fault, then watch: `Some(kind)` when the fault latched again (its cause
+    /// is still there: a drive still in fault, an encoder still reading NaN), `None` when it
+    /// stayed cleared. Watches five periods (50 ms at least), or the drive's
+    /// [`reset_settle_s`](crate::DriveInfo::reset_settle_s) when longer (a second on
+    /// EtherCAT); returns at once when the fault comes back. Call it off the async workers.
     pub fn reset_confirmed(
         &self,
         timeout: Duration,
@@ -167,14 +168,27 @@ impl RuntimeHandle {
         self.command(Command::Reset, timeout)?;
         let from = self.latest().map_or(0, |s| s.seq);
         let period = Duration::from_secs_f64(self.config().period_s);
-        let until = std::time::Instant::now() + (period * 5).max(Duration::from_millis(50));
-        while self.latest().is_none_or(|s| s.seq < from + 3) && std::time::Instant::now() < until {
+        let settle = Duration::from_secs_f64(self.drive_info().reset_settle_s.max(0.0));
+        let watch = (period * 5).max(Duration::from_millis(50)).max(settle);
+        let until = std::time::Instant::now() + watch;
+        let faulted = |s: &crate::Sample| s.seq > from && s.mode == crate::Mode::Fault;
+        loop {
+            let latest = self.latest();
+            if let Some(s) = latest.filter(|s| faulted(s)) {
+                return Ok(Some(s.fault));
+            }
+            let seen = latest.is_some_and(|s| s.seq >= from + 3);
+            if seen && std::time::Instant::now() >= until {
+                return Ok(None);
+            }
+            if std::time::Instant::now() >= until + Duration::from_secs(1) {
+                // The loop stopped publishing: report what it shows last.
+                return Ok(latest
+                    .filter(|s| s.mode == crate::Mode::Fault)
+                    .map(|s| s.fault));
+            }
             std::thread::sleep(period.max(Duration::from_millis(1)));
         }
-        Ok(self
-            .latest()
-            .filter(|s| s.mode == crate::Mode::Fault)
-            .map(|s| s.fault))
     }
 
     /// E-stop now: torque off at the loop's next cycle, whatever is queued.

@@ -311,6 +311,7 @@ impl Drive for SimDrive {
     fn start(&mut self) -> Result<DriveInfo, DriveStartError> {
         self.started = true;
         Ok(DriveInfo {
+            reset_settle_s: 0.0,
             name: "simulated robot".into(),
             torque_limit_nm: self.torque_limit_nm,
             rate_feedback: self.rate_feedback,

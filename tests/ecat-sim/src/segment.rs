@@ -57,6 +57,8 @@ pub struct SegmentFaults {
     refused: [AtomicU8; 3],
     /// 0x6061 forced, as its value + 256 (0: not forced).
     mode_shown: [AtomicU32; 3],
+    /// A persistent fault: code << 32 | frames before it returns after a reset (0: none).
+    persistent: [AtomicU64; 3],
 }
 
 fn state_code(state: Option<State402>) -> u8 {
@@ -111,6 +113,17 @@ impl SegmentFaults {
         let code = mode.map_or(0, |m| m as i32 as u32 + 256);
         self.mode_shown[position].store(code, Ordering::Release);
     }
+    /// The drive at `position` faults with `code` now, and again `frames` process-data frames
+    /// after every reset, while this stays set (`None`: its cause is gone).
+    pub fn persistent_fault(&self, position: usize, fault: Option<(u16, u32)>) {
+        let v = fault.map_or(0, |(code, frames)| {
+            (code.max(1) as u64) << 32 | frames as u64
+        });
+        self.persistent[position].store(v, Ordering::Release);
+        if let Some((code, _)) = fault {
+            self.fault_axis(position, code);
+        }
+    }
     /// Remove every injected fault (a drive in fault still needs a reset).
     pub fn clear(&self) {
         self.drop_frames(0);
@@ -120,6 +133,7 @@ impl SegmentFaults {
             self.freeze_axis(p, false);
             self.refuse_state(p, None);
             self.show_mode(p, None);
+            self.persistent_fault(p, None);
         }
     }
 }
@@ -310,6 +324,10 @@ impl Segment {
             let joint = s.servo.config.joint;
             s.servo.frozen = self.faults.frozen[p].load(Ordering::Acquire);
             s.servo.refused_state = code_state(self.faults.refused[p].load(Ordering::Acquire));
+            s.servo.persistent_fault = match self.faults.persistent[p].load(Ordering::Acquire) {
+                0 => None,
+                v => Some(((v >> 32) as u16, v as u32)),
+            };
             s.servo.mode_shown = match self.faults.mode_shown[p].load(Ordering::Acquire) {
                 0 => None,
                 code => Some((code as i32 - 256) as i8),

@@ -208,6 +208,10 @@ pub struct Servo {
     /// The mode of operation this drive shows (0x6061) whatever it was set to (fault
     /// injection: a drive that left cyclic synchronous torque on its own).
     pub mode_shown: Option<i8>,
+    /// A fault whose cause stays (fault injection): after a reset the drive faults again with
+    /// this code this many process-data frames later, as a drive re-checking its power stage.
+    pub persistent_fault: Option<(u16, u32)>,
+    refault_in: Option<u32>,
     unwrapped_rad: Option<f64>,
 }
 
@@ -227,6 +231,8 @@ impl Servo {
             refused_state: None,
             frozen: false,
             mode_shown: None,
+            persistent_fault: None,
+            refault_in: None,
             unwrapped_rad: None,
             config,
         };
@@ -535,6 +541,19 @@ impl Servo {
         let shutdown = cw & 0x87 == 0x06;
         let switch_on = cw & 0x8F == 0x07;
         let enable_operation = cw & 0x8F == 0x0F;
+        if let Some(n) = self.refault_in {
+            if n == 0 {
+                self.refault_in = None;
+                if let Some((code, _)) = self.persistent_fault {
+                    self.fault(code);
+                }
+            } else {
+                self.refault_in = Some(n - 1);
+            }
+        }
+        if reset_edge && self.state == Fault {
+            self.refault_in = self.persistent_fault.map(|(_, frames)| frames);
+        }
         match self.state {
             NotReadyToSwitchOn => self.enter(SwitchOnDisabled),
             SwitchOnDisabled if shutdown => self.enter(ReadyToSwitchOn),
