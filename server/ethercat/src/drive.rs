@@ -26,7 +26,7 @@
 //! shows as a jump of motion in the error or the velocity.
 
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 use trident_runtime::cia402::{Cia402State, controlword};
@@ -39,6 +39,7 @@ use trident_runtime::{LoopCpu, RealtimeConfig};
 use crate::bus::{Bus, BusError};
 use crate::config::{DriveConfig, TorqueOff};
 use crate::frozen::{FROZEN_CYCLES, FrozenInputs};
+use crate::keepalive::KeepAlive;
 use crate::pdo::{Inputs, Outputs, RX_BYTES, TX_BYTES};
 use crate::predictor::FeedbackPredictor;
 
@@ -130,6 +131,8 @@ pub struct EthercatDrive {
     period_s: f64,
     torque_limit_nm: f64,
     bus: Option<Bus>,
+    /// The bus while start-up hands it to the loop (kept exchanging: the drives' watchdog).
+    held: Option<KeepAlive>,
     /// Per configured axis: its bus position and joint.
     joints: [usize; 3],
     positions: [usize; 3],
@@ -180,6 +183,7 @@ impl EthercatDrive {
             period_s,
             torque_limit_nm,
             bus: None,
+            held: None,
             joints: [0, 1, 2],
             positions: [0, 1, 2],
             request: Request::Off,
@@ -300,6 +304,19 @@ pub const MODE_CST: i8 = 10;
 /// mode being what is wrong.
 pub const WRONG_MODE_CODE: u16 = 0x6320;
 
+impl EthercatDrive {
+    /// Take the bus back from the keep-alive thread (once, at the loop's first call of any
+    /// kind — a command can come before the first read —; at most a period's wait).
+    fn resume(&mut self) {
+        if let Some(held) = self.held.take()
+            && let Some((bus, inputs)) = held.finish()
+        {
+            self.bus = Some(bus);
+            self.inputs = inputs;
+        }
+    }
+}
+
 impl Drive for EthercatDrive {
     fn start(&mut self) -> Result<DriveInfo, DriveStartError> {
         let attempts = self.config.startup_attempts.max(1);
@@ -353,6 +370,19 @@ impl Drive for EthercatDrive {
                         self.predictor.clear();
                         self.dc_minus_loop_ns = None;
                     }
+                    // Kept exchanging until the loop's first cycle takes the bus.
+                    if let Some(bus) = self.bus.take() {
+                        let period = Duration::from_secs_f64(self.period_s);
+                        match KeepAlive::start(bus, self.outputs, period) {
+                            Ok(held) => self.held = Some(held),
+                            Err(e) => {
+                                return Err(Self::start_error(BusError::Bus {
+                                    what: "the keep-alive thread".into(),
+                                    reason: e.to_string(),
+                                }));
+                            }
+                        }
+                    }
                     return Ok(DriveInfo {
                         name: format!(
                             "EtherCAT: three CiA 402 drives on {}",
@@ -378,6 +408,7 @@ impl Drive for EthercatDrive {
     }
 
     fn read(&mut self, time: &CycleTime, feedback: &mut DriveFeedback) -> Result<(), DriveError> {
+        self.resume();
         if self.bus.is_none() {
             return Err(DriveError::NotStarted);
         }
@@ -434,6 +465,7 @@ impl Drive for EthercatDrive {
     }
 
     fn write(&mut self, torque_nm: &Vector3<f64>) -> Result<(), DriveError> {
+        self.resume();
         let Some(bus) = self.bus.as_ref() else {
             return Err(DriveError::NotStarted);
         };
@@ -564,6 +596,7 @@ impl Drive for EthercatDrive {
     }
 
     fn enable(&mut self) -> Result<(), DriveError> {
+        self.resume();
         if self.bus.is_none() {
             return Err(DriveError::NotStarted);
         }
@@ -584,6 +617,7 @@ impl Drive for EthercatDrive {
     }
 
     fn disable(&mut self) -> Result<(), DriveError> {
+        self.resume();
         if self.request != Request::Off {
             self.request = Request::Off;
             self.exchanges_since_request = 0;
@@ -597,6 +631,7 @@ impl Drive for EthercatDrive {
     }
 
     fn reset_fault(&mut self) -> Result<(), DriveError> {
+        self.resume();
         let Some(bus) = self.bus.as_ref() else {
             return Err(DriveError::NotStarted);
         };
@@ -609,6 +644,7 @@ impl Drive for EthercatDrive {
     }
 
     fn stop(&mut self) {
+        self.resume();
         if let Some(mut bus) = self.bus.take() {
             // Torque off on every axis before the bus goes down.
             self.request = Request::Off;

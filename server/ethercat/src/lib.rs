@@ -22,6 +22,7 @@
 //! - [`drive`]: [`EthercatDrive`], the CiA 402 sequencing per axis and the faults.
 //! - [`predictor`]: feedback carried from its latch to the cycle that uses it.
 //! - [`frozen`]: a drive whose inputs stopped changing while its target moved.
+//! - `keepalive`: the bus kept exchanging from start-up to the loop's first cycle.
 //! - [`txrx`]: the TX/RX thread on a [`raw_socket`] (late frames are counted, not fatal).
 //!
 //! # Example
@@ -50,6 +51,7 @@ pub mod bus;
 pub mod config;
 pub mod drive;
 pub mod frozen;
+mod keepalive;
 pub mod pdo;
 pub mod predictor;
 pub mod raw_socket;

@@ -723,3 +723,33 @@ fn a_reset_is_not_reported_cleared_when_the_drive_faults_again_half_a_second_lat
     assert_eq!(status, 200, "the cause is gone: {body}");
     assert!(state(&server)["fault"].is_null());
 }
+
+/// Issue 32, §3: the bus reached OP in the drive's start-up and then sent nothing while the
+/// server started its threads, longer than the drives' default 10 ms watchdog. With the
+/// default watchdog the drives stay in OP from start-up to the first cycle (the exchange is
+/// kept alive until the loop takes the bus over), and enable.
+#[test]
+fn the_default_drive_watchdog_holds_through_start_up() {
+    let _turn = bus_turn();
+    let rig = rig_of(segment_config(), |interface| {
+        // The default watchdog (10 ms), with a frame timeout inside it.
+        drive_table(interface, 0.004).replace("watchdog_s = 0.05\n", "")
+    });
+    let server = rig.serve();
+    std::thread::sleep(Duration::from_millis(300));
+    for p in 0..3 {
+        let al = rig.segment.stats.al_state[p].load(std::sync::atomic::Ordering::Acquire);
+        assert_eq!(
+            al, 8,
+            "bus position {p}: AL state {al:#x} (8 = OP, +0x10 error)"
+        );
+    }
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    let (status, body) = motion(&server, &lease, "enable");
+    assert_eq!(status, 200, "{body}");
+    wait_state(&server, "enabled", Duration::from_secs(3), |s| {
+        s["mode"] == "enabled"
+    });
+}
