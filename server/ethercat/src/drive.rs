@@ -370,6 +370,12 @@ impl Drive for EthercatDrive {
                         self.predictor.clear();
                         self.dc_minus_loop_ns = None;
                     }
+                    let mut resolution = [0.0; 3];
+                    if let Some(bus) = &self.bus {
+                        for a in &bus.axes {
+                            resolution[a.joint] = a.scaling.rad_per_count().abs();
+                        }
+                    }
                     // Kept exchanging until the loop's first cycle takes the bus.
                     if let Some(bus) = self.bus.take() {
                         let period = Duration::from_secs_f64(self.period_s);
@@ -392,6 +398,7 @@ impl Drive for EthercatDrive {
                         rate_feedback: self.config.use_velocity_actual,
                         kind: "ethercat",
                         reset_settle_s: RESET_SETTLE_S,
+                        joint_rad_per_count: Some(resolution),
                         details,
                     });
                 }

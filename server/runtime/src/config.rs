@@ -314,7 +314,9 @@ pub struct RuntimeConfig {
     /// moves on while it validates; the blend (`blend_s`) absorbs this much, beyond it the
     /// load is refused.
     pub replace_tolerance_m: f64,
-    /// Velocity filter cut-off for encoder differences [Hz] (none: raw differences).
+    /// Velocity filter cut-off for encoder differences [Hz]: unset chooses one from the
+    /// encoders' resolution ([`crate::velocity_filter`]: none for fine encoders or drives that
+    /// report rates); 0: raw differences.
     pub velocity_cutoff_hz: Option<f64>,
     /// Samples the ring keeps for slow readers.
     pub sample_ring_capacity: usize,
@@ -491,7 +493,7 @@ impl RuntimeConfig {
         positive("start_tolerance_m", self.start_tolerance_m)?;
         positive("replace_tolerance_m", self.replace_tolerance_m)?;
         if let Some(hz) = self.velocity_cutoff_hz {
-            positive("velocity_cutoff_hz", hz)?;
+            non_negative("velocity_cutoff_hz", hz)?;
         }
         for (key, n) in [
             ("sample_ring_capacity", self.sample_ring_capacity),

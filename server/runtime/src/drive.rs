@@ -114,6 +114,9 @@ pub struct DriveInfo {
     pub rate_feedback: bool,
     /// `sim` or `ethercat`.
     pub kind: &'static str,
+    /// The encoders' resolution at each joint [rad per count], when the drive knows it: the
+    /// loop filters differenced rates by it ([`crate::velocity_filter`]).
+    pub joint_rad_per_count: Option<[f64; 3]>,
     /// How long after a reset a drive may take to fault again when the cause is still there
     /// (a real drive re-checks its power stage and encoder before it reports ready): a reset
     /// is reported cleared only once this long has passed without the fault [s].

@@ -77,6 +77,7 @@ pub mod sim_rig;
 pub mod stepper;
 mod supervisor;
 pub mod timing;
+pub mod velocity_filter;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -166,15 +167,17 @@ pub fn build(
     robot.validate()?;
     let model = RobotModel::new(robot);
     let controller = Box::new(Controller::new(&model, controller)?);
-    let info = drive.start()?;
+    let mut info = drive.start()?;
     let drive_monitor = drive.monitor();
     let mechanism = robot.mechanism();
+    let filter = velocity_filter::choose(config.velocity_cutoff_hz, config.period_s, &info);
+    info.details.extend(filter.note.clone());
     let estimator = Estimator::new(
         mechanism,
         config.period_s,
         EstimatorConfig {
             velocity: VelocitySource::Auto,
-            cutoff_hz: config.velocity_cutoff_hz,
+            cutoff_hz: filter.cutoff_hz,
         },
     );
     let queue = Arc::new(ArrayQueue::new(config.command_queue_capacity));

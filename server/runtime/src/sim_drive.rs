@@ -162,6 +162,8 @@ pub struct SimDrive {
     plant: Plant,
     torque_limit_nm: f64,
     rate_feedback: bool,
+    /// The plant's encoder counts per joint revolution (0: exact).
+    counts_per_rev: u64,
     faults: Arc<FaultInjector>,
     state: DriveState,
     fault_code: u16,
@@ -201,6 +203,7 @@ impl SimDrive {
                 .torque_limit_nm
                 .unwrap_or(robot.limits.torque_nm),
             rate_feedback: plant.encoder.joint_rate_feedback,
+            counts_per_rev: plant.encoder.counts_per_rev,
             faults: Arc::default(),
             state: DriveState::Disabled,
             fault_code: 0,
@@ -312,6 +315,8 @@ impl Drive for SimDrive {
         self.started = true;
         Ok(DriveInfo {
             reset_settle_s: 0.0,
+            joint_rad_per_count: (self.counts_per_rev > 0)
+                .then(|| [std::f64::consts::TAU / self.counts_per_rev as f64; 3]),
             name: "simulated robot".into(),
             torque_limit_nm: self.torque_limit_nm,
             rate_feedback: self.rate_feedback,

@@ -39,6 +39,16 @@ impl Rig {
         gains: ControllerGains,
         sim: SimDriveConfig,
     ) -> Self {
+        Self::with_plant_config(PlantConfig::load(plant).unwrap(), config, gains, sim)
+    }
+
+    /// The same on the plant `plant`.
+    fn with_plant_config(
+        plant: PlantConfig,
+        config: RuntimeConfig,
+        gains: ControllerGains,
+        sim: SimDriveConfig,
+    ) -> Self {
         let SimRig {
             handle,
             stepper,
@@ -46,7 +56,7 @@ impl Rig {
             ..
         } = SimRig::with_sim_drive(
             &RobotDescription::default_robot(),
-            &PlantConfig::load(plant).unwrap(),
+            &plant,
             config,
             ControllerConfig::new(gains),
             sim,
@@ -1285,6 +1295,74 @@ fn overspeed_takes_torque_off_at_once_by_default() {
     assert_eq!(s.mode, Mode::Fault, "no controlled stop first: {s:?}");
     assert_eq!(s.torque_nm, Vector3::zeros());
     assert!(rig.samples.iter().all(|s| s.flags & flags::FAULT_STOP == 0));
+}
+
+/// Issue 32, §3: against drives with 2048 counts per motor revolution (here 20 480 per joint
+/// revolution, as through a 10:1 gear) a slow move differenced the encoders into steps of
+/// 0.15 rad/s, and the controller's damping turned each into a torque step. The loop now
+/// filters the rates by the encoders' resolution (and says so in the drive's details, with a
+/// warning that they stay coarse): a 0.02 m/s move tracks without a fault and its largest
+/// cycle-to-cycle torque step is about half that of raw differences (3.6 against 6.8 N·m).
+#[test]
+fn coarse_encoders_get_rates_filtered_by_their_resolution() {
+    let mut plant = PlantConfig::load("paper").unwrap();
+    plant.encoder.counts_per_rev = 20_480;
+    plant.encoder.noise_counts = 0.0;
+    plant.encoder.joint_rate_feedback = false;
+    let slow = Trajectory::Circle(
+        CirclePath::new(
+            Vector2::new(0.29, 0.25),
+            Vector2::new(0.29, 0.31),
+            0.02,
+            0.05,
+            Direction::Ccw,
+            CircleStart::PAPER_RAMP,
+        )
+        .unwrap(),
+    );
+    let steps = |config: RuntimeConfig| {
+        let mut rig = Rig::with_plant_config(
+            plant.clone(),
+            config,
+            ControllerGains::NCT_PAPER_1,
+            SimDriveConfig::default(),
+        );
+        let details = rig.handle.drive_info().details.join("; ");
+        rig.start_on_path(slow.clone());
+        let from = rig.samples.len();
+        rig.run(1000);
+        let moving = &rig.samples[from..];
+        assert!(
+            moving.iter().all(|s| s.fault == FaultKind::None),
+            "cut-off {:?}: {:?}",
+            config.velocity_cutoff_hz,
+            rig.last()
+        );
+        let step = moving
+            .windows(2)
+            .map(|w| (w[1].torque_nm - w[0].torque_nm).amax())
+            .fold(0.0, f64::max);
+        (step, details)
+    };
+    let (filtered, details) = steps(RuntimeConfig::default());
+    let raw_config = RuntimeConfig {
+        velocity_cutoff_hz: Some(0.0),
+        ..RuntimeConfig::default()
+    };
+    let (raw, raw_details) = steps(raw_config);
+    eprintln!("largest torque step per cycle: {filtered:.3} N·m filtered, {raw:.3} N·m raw");
+    assert!(
+        details.contains("low-pass filtered at 40.0 Hz") && details.contains("warning: still"),
+        "{details}"
+    );
+    assert!(
+        raw_details.contains("warning: joint rates are raw"),
+        "{raw_details}"
+    );
+    assert!(
+        raw > 1.5 * filtered,
+        "{filtered:.3} N·m filtered against {raw:.3} N·m raw"
+    );
 }
 
 /// The fault event's (kind, detail) of the last fault `rig` published.
