@@ -399,6 +399,10 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
         .await
         .filter(|&t| t > 0)
         .map(|t| t as f64 * 1e-3);
+    let feed = ratio(
+        optional_u32(sd, 0x6092, 1).await,
+        optional_u32(sd, 0x6092, 2).await,
+    );
     let pick = |name: &str,
                 object: &str,
                 configured: Option<f64>,
@@ -442,6 +446,33 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
         direction: axis.direction as f64,
         zero_offset_rad: axis.zero_offset_rad,
     })
+    .and_then(|scaling| {
+        check_factor_group(i, &scaling, feed)?;
+        Ok(scaling)
+    })
+}
+
+/// The scaling takes position actual (0x6064) in encoder increments, 0x608F × 0x6091 per
+/// shaft revolution: a drive whose feed constant (0x6092, position units per shaft revolution)
+/// says otherwise reports position in user units (CiA 402's position factor is not 1), and
+/// every angle would be off by that factor. Refused, naming the values.
+pub fn check_factor_group(
+    i: usize,
+    scaling: &AxisScaling,
+    feed: Option<f64>,
+) -> Result<(), BusError> {
+    let increments = scaling.counts_per_revolution * scaling.gear_ratio;
+    match feed {
+        Some(feed) if ((feed - increments) / increments).abs() > 1e-9 => {
+            Err(BusError::Refused(format!(
+                "axis {i}: the drive's feed constant 0x6092 is {feed} position units per shaft \
+                 revolution, so its position actual (0x6064) is not in encoder increments \
+                 ({increments} per shaft revolution: 0x608F × 0x6091) as Trident's scaling \
+                 takes it; set 0x6092 to {increments}:1 on the drive (a position factor of 1)"
+            )))
+        }
+        _ => Ok(()),
+    }
 }
 
 impl Bus {
@@ -807,6 +838,28 @@ pub fn max_torque_permille(limit_nm: f64, nm_per_permille: f64) -> u16 {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_feed_constant_that_is_not_the_increments_per_revolution_is_refused() {
+        let scaling = crate::scaling::AxisScaling {
+            counts_per_revolution: 131_072.0,
+            gear_ratio: 50.0,
+            rated_torque_nm: 0.64,
+            direction: 1.0,
+            zero_offset_rad: 0.0,
+        };
+        assert!(
+            super::check_factor_group(0, &scaling, None).is_ok(),
+            "no factor group"
+        );
+        assert!(super::check_factor_group(0, &scaling, Some(6_553_600.0)).is_ok());
+        let e = super::check_factor_group(2, &scaling, Some(360_000.0)).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("axis 2") && text.contains("6553600:1"),
+            "{text}"
+        );
+    }
+
     #[test]
     fn the_drives_max_torque_is_the_limit_rounded_up() {
         // 2 N·m rated, gear 10: 0.02 N·m at the joint per per mille.

@@ -50,6 +50,9 @@ pub struct ServoConfig {
     pub supported_modes: u32,
     /// Whether the ESC has distributed clocks.
     pub distributed_clocks: bool,
+    /// 0x6092:1 feed per 0x6092:2 (= 1) shaft revolution; `None`: encoder increments per
+    /// shaft revolution (0x608F × 0x6091), so position is in increments.
+    pub feed_constant: Option<u32>,
 }
 
 impl ServoConfig {
@@ -72,6 +75,7 @@ impl ServoConfig {
             rated_torque_mnm: 640,
             supported_modes: DEFAULT_SUPPORTED_MODES,
             distributed_clocks: true,
+            feed_constant: None,
         }
     }
 
@@ -287,6 +291,12 @@ impl Servo {
         s.def(0x6091, 0, U8, false, No, 2);
         s.def(0x6091, 1, U32, false, No, c.gear_ratio as i64);
         s.def(0x6091, 2, U32, false, No, 1);
+        s.def(0x6092, 0, U8, false, No, 2);
+        let feed = c
+            .feed_constant
+            .unwrap_or(c.counts_per_revolution * c.gear_ratio);
+        s.def(0x6092, 1, U32, false, No, feed as i64);
+        s.def(0x6092, 2, U32, false, No, 1);
         s.def(0x6502, 0, U32, false, No, c.supported_modes as i64);
         s
     }

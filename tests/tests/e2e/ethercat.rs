@@ -753,3 +753,19 @@ fn the_default_drive_watchdog_holds_through_start_up() {
         s["mode"] == "enabled"
     });
 }
+
+/// Issue 32, §3: the factor group was never read. A drive whose feed constant (0x6092) puts its
+/// position in user units (here 360 000 per shaft revolution, not the 6 553 600 increments the
+/// scaling takes) is refused at start-up, naming the axis and the value to set.
+#[test]
+fn serve_refuses_a_drive_whose_position_is_not_in_increments() {
+    let _turn = bus_turn();
+    let mut segment = segment_config();
+    segment.servos[1].feed_constant = Some(360_000);
+    let rig = rig_of(segment, |interface| drive_table(interface, 0.02));
+    let refusal = serve_refusal(&rig);
+    assert!(
+        refusal.contains("feed constant 0x6092 is 360000") && refusal.contains("6553600:1"),
+        "{refusal}"
+    );
+}
