@@ -41,6 +41,7 @@ use crate::config::{DriveConfig, TorqueOff};
 use crate::frozen::{FROZEN_CYCLES, FrozenInputs};
 use crate::keepalive::KeepAlive;
 use crate::pdo::{Inputs, Outputs, RX_BYTES, TX_BYTES};
+use crate::phase_lock::PhaseLock;
 use crate::predictor::FeedbackPredictor;
 
 /// What the master asks of an axis.
@@ -164,6 +165,10 @@ pub struct EthercatDrive {
     /// (a frame passes the reference clock after it is sent, never before), creeping up so as
     /// to follow the clocks' drift.
     dc_minus_loop_ns: Option<i64>,
+    /// The loop's deadlines steered to their phase on the distributed clock.
+    phase_lock: PhaseLock,
+    /// The shift the last exchange asked for [ns], handed to the cadence once.
+    deadline_shift_ns: i64,
     /// Where the loop's deadlines should fall (distributed clocks only).
     anchor: Option<Instant>,
     /// Drives whose inputs stopped changing.
@@ -202,6 +207,8 @@ impl EthercatDrive {
             cycle_clock: (0, Instant::now()),
             predictor: FeedbackPredictor::default(),
             dc_minus_loop_ns: None,
+            phase_lock: PhaseLock::new(period_s),
+            deadline_shift_ns: 0,
             anchor: None,
             frozen: FrozenInputs::default(),
             targets: [0; 3],
@@ -370,6 +377,9 @@ impl Drive for EthercatDrive {
                         self.predictor.clear();
                         self.dc_minus_loop_ns = None;
                     }
+                    // The phases above were off the loop's grid: learn the target from its own.
+                    self.phase_lock.clear();
+                    self.deadline_shift_ns = 0;
                     let mut resolution = [0.0; 3];
                     if let Some(bus) = &self.bus {
                         for a in &bus.axes {
@@ -537,6 +547,9 @@ impl Drive for EthercatDrive {
                 counters
                     .dc_cycle_offset_ns
                     .store(x.dc_cycle_offset_ns, Relaxed);
+                if bus.distributed_clocks {
+                    self.deadline_shift_ns = self.phase_lock.update(x.dc_cycle_offset_ns);
+                }
                 if x.working_counter != bus.expected_wkc {
                     counters.working_counter_errors.fetch_add(1, Relaxed);
                     return Err(DriveError::Communication);
@@ -670,6 +683,11 @@ impl Drive for EthercatDrive {
 
     fn deadline_anchor(&self) -> Option<Instant> {
         self.anchor
+    }
+
+    /// The phase lock's correction of the next deadline ([`PhaseLock`]), once.
+    fn deadline_shift_ns(&mut self) -> i64 {
+        std::mem::take(&mut self.deadline_shift_ns)
     }
 
     fn monitor(&self) -> Arc<DriveMonitor> {

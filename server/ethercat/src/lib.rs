@@ -21,6 +21,7 @@
 //! - [`scan`](mod@scan): what `trident drive scan` shows of every slave on a bus.
 //! - [`drive`]: [`EthercatDrive`], the CiA 402 sequencing per axis and the faults.
 //! - [`predictor`]: feedback carried from its latch to the cycle that uses it.
+//! - [`phase_lock`]: the loop's deadlines steered to their phase on the drives' clock.
 //! - [`frozen`]: a drive whose inputs stopped changing while its target moved.
 //! - `keepalive`: the bus kept exchanging from start-up to the loop's first cycle.
 //! - [`txrx`]: the TX/RX thread on a [`raw_socket`] (late frames are counted, not fatal).
@@ -53,6 +54,7 @@ pub mod drive;
 pub mod frozen;
 mod keepalive;
 pub mod pdo;
+pub mod phase_lock;
 pub mod predictor;
 pub mod raw_socket;
 pub mod scaling;

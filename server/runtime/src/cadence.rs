@@ -29,7 +29,16 @@ pub trait Beat {
     fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming);
     /// The work between cycles, after the cycle's compute time was taken.
     fn between_cycles(&mut self);
+    /// How far to move the next deadline (the drive's clock steering the grid) [ns]; the
+    /// cadence takes at most [`MAX_SHIFT_FRACTION`] of a period per cycle.
+    fn deadline_shift_ns(&mut self) -> i64 {
+        0
+    }
 }
+
+/// The largest deadline shift the cadence takes in one cycle, as a fraction of the period
+/// (0.5 %: 5000 ppm, far beyond any crystal's difference).
+pub const MAX_SHIFT_FRACTION: f64 = 0.005;
 
 /// Keeps the beat: sleeps to each absolute deadline, measures period error and compute time,
 /// counts overruns and skips deadlines that have already passed.
@@ -140,7 +149,9 @@ impl Cadence {
             .record(end.saturating_sub(computed));
         self.stats.cycles.fetch_add(1, Ordering::Relaxed);
         self.previous_compute_s = compute_ns as f64 * 1e-9;
-        let mut next = deadline + self.period_ns;
+        let bound = (self.period_ns as f64 * MAX_SHIFT_FRACTION) as i64;
+        let shift = control.deadline_shift_ns().clamp(-bound, bound);
+        let mut next = deadline.saturating_add_signed(shift) + self.period_ns;
         if end > next {
             self.stats.overruns.fetch_add(1, Ordering::Relaxed);
             self.consecutive_overruns += 1;
@@ -210,5 +221,43 @@ mod tests {
         assert_eq!(first_deadline_ns(10_000, 2_000, Some(12_000)), 12_000);
         assert_eq!(first_deadline_ns(10_000, 2_000, Some(20_100)), 12_100);
         assert_eq!(first_deadline_ns(10_000, 2_000, Some(-3_900)), 12_100);
+    }
+
+    /// A beat whose drive asks for `shift_ns` every cycle, recording each cycle's deadline.
+    struct Steered {
+        shift_ns: i64,
+        deadlines: Vec<u64>,
+    }
+
+    impl Beat for Steered {
+        fn deadline_anchor(&self) -> Option<std::time::Instant> {
+            None
+        }
+        fn cycle(&mut self, time: &CycleTime, _: &CycleTiming) {
+            self.deadlines.push(time.deadline_ns);
+        }
+        fn between_cycles(&mut self) {}
+        fn deadline_shift_ns(&mut self) -> i64 {
+            self.shift_ns
+        }
+    }
+
+    #[test]
+    fn the_drive_steers_the_grid_within_the_bound() {
+        let stats = Arc::new(LoopStats::default());
+        for (asked, taken) in [(-200i64, -200i64), (300, 300), (1_000_000, 10_000)] {
+            let mut clock = TickingClock::default();
+            let mut cadence = Cadence::new(0.002, stats.clone());
+            let mut beat = Steered {
+                shift_ns: asked,
+                deadlines: vec![],
+            };
+            for _ in 0..4 {
+                cadence.run_cycle(&mut clock, &mut beat);
+            }
+            for w in beat.deadlines.windows(2) {
+                assert_eq!(w[1] as i64 - w[0] as i64, 2_000_000 + taken, "{asked}");
+            }
+        }
     }
 }

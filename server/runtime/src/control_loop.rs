@@ -678,6 +678,11 @@ impl Beat for ControlLoop {
         ControlLoop::cycle(self, time, timing);
     }
 
+    /// The drive's steering of the grid ([`Drive::deadline_shift_ns`]).
+    fn deadline_shift_ns(&mut self) -> i64 {
+        self.drive.deadline_shift_ns()
+    }
+
     /// The drive's work between cycles ([`Drive::between_cycles`]), over the next period.
     fn between_cycles(&mut self) {
         let period_s = self.config.period_s;

@@ -185,6 +185,14 @@ pub trait Drive: Send {
     fn deadline_anchor(&self) -> Option<std::time::Instant> {
         None
     }
+    /// How far to move the next deadline to stay at its phase on the drive's clock, once per
+    /// cycle (on the loop thread, after `write`) [ns]: a drive with a clock of its own (EtherCAT
+    /// distributed clocks) steers the loop's host-clock grid by the phase it measures, since
+    /// the two crystals differ by tens of ppm. Bounded by the drive; 0 (the default): the host
+    /// grid.
+    fn deadline_shift_ns(&mut self) -> i64 {
+        0
+    }
     /// Work of the drive's own between cycles, on the loop thread after the cycle's compute
     /// time is taken and before it sleeps: the simulated robot moves its plant on through the
     /// next `period_s` here, so that `read` only reads — as a real drive's would — and neither

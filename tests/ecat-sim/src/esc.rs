@@ -106,6 +106,8 @@ pub struct Esc {
     code: u16,
     mailbox_response_full: bool,
     local_base_ns: u64,
+    /// How much faster this ESC's clock runs than the segment's [ppm].
+    drift_ppm: f64,
     last_outputs_ns: u64,
     /// Outputs arrived in the frame being processed.
     pub outputs_arrived: bool,
@@ -135,6 +137,7 @@ impl Esc {
             mailbox_response_full: false,
             // Every ESC's local clock started at its own power-on.
             local_base_ns: 1_000_000_007 * (position as u64 + 1),
+            drift_ppm: 0.0,
             last_outputs_ns: 0,
             outputs_arrived: false,
             refused_state: None,
@@ -186,7 +189,14 @@ impl Esc {
     }
 
     fn local_ns(&self, now_ns: u64) -> u64 {
-        now_ns + self.local_base_ns
+        let drift = (now_ns as f64 * self.drift_ppm * 1e-6) as i64;
+        now_ns.saturating_add_signed(drift) + self.local_base_ns
+    }
+
+    /// This ESC's clock runs `ppm` faster than the segment's (the host's).
+    pub fn with_clock_drift_ppm(mut self, ppm: f64) -> Self {
+        self.drift_ppm = ppm;
+        self
     }
 
     /// Sync manager `n`: (start, length, control, enabled).

@@ -32,6 +32,9 @@ pub struct SegmentConfig {
     /// The master's cycle [s]: the plant's nominal step, and the time after which a master
     /// that sends no process data is taken for gone (the plant then moves on in real time).
     pub period_s: f64,
+    /// How much faster the drives' clocks (the distributed clocks, SYNC0) run than the host's
+    /// [ppm]: real crystals differ by 10–50 ppm, 100 at worst.
+    pub clock_drift_ppm: f64,
 }
 
 impl SegmentConfig {
@@ -42,6 +45,7 @@ impl SegmentConfig {
             robot: RobotDescription::default_robot(),
             plant: PlantConfig::load(plant)?,
             period_s: 0.002,
+            clock_drift_ppm: 0.0,
         })
     }
 }
@@ -205,7 +209,10 @@ impl Segment {
             .servos
             .iter()
             .enumerate()
-            .map(|(i, s)| Esc::new(Servo::new(s.clone()), i, n - 1 - i))
+            .map(|(i, s)| {
+                Esc::new(Servo::new(s.clone()), i, n - 1 - i)
+                    .with_clock_drift_ppm(config.clock_drift_ppm)
+            })
             .collect();
         let mut segment = Self {
             slaves,

@@ -769,3 +769,55 @@ fn serve_refuses_a_drive_whose_position_is_not_in_increments() {
         "{refusal}"
     );
 }
+
+/// The median of `v` (sorted in place).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Issue 32, §2: the loop ran a fixed grid on the host clock while SYNC0 runs on the drives'
+/// distributed clock, so at tens of ppm the frame drifted across SYNC0 within seconds. With
+/// the drives' clocks 100 ppm fast, 62 s is three crossings' worth of drift (2 ms each at
+/// 0.2 µs per cycle); the loop steered by the measured phase keeps each 5-s block's median
+/// phase within ±100 µs of where it started (unsteered, it would walk 1 ms per block).
+#[test]
+fn the_loop_holds_its_phase_on_drives_whose_clock_runs_100_ppm_fast() {
+    let _turn = bus_turn();
+    let mut segment = segment_config();
+    segment.clock_drift_ppm = 100.0;
+    let rig = rig_of(segment, |interface| drive_table(interface, 0.02));
+    let server = rig.serve();
+    let period_s = 0.002;
+    let offset = |s: &serde_json::Value| s["drive"]["bus"]["dc_cycle_offset_s"].as_f64().unwrap();
+    // The lock learns its target over its first exchanges.
+    std::thread::sleep(Duration::from_secs(2));
+    let mut blocks: Vec<f64> = Vec::new();
+    let mut reference = None;
+    for _ in 0..12 {
+        let mut block = Vec::new();
+        let until = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < until {
+            let phase = offset(&state(&server));
+            let r = *reference.get_or_insert(phase);
+            // Wrapped into (−period/2, period/2].
+            let d = (phase - r).rem_euclid(period_s);
+            block.push(if d > period_s / 2.0 { d - period_s } else { d });
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        blocks.push(median(&mut block));
+    }
+    let s = state(&server);
+    eprintln!(
+        "block medians of the phase against its start [µs]: {:?}; lost frames {}",
+        blocks.iter().map(|b| (b * 1e6).round()).collect::<Vec<_>>(),
+        s["drive"]["bus"]["lost_frames"]
+    );
+    for (k, b) in blocks.iter().enumerate() {
+        assert!(
+            b.abs() < 100e-6,
+            "block {k}: the phase moved {:.0} µs",
+            b * 1e6
+        );
+    }
+}
