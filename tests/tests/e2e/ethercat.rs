@@ -821,3 +821,40 @@ fn the_loop_holds_its_phase_on_drives_whose_clock_runs_100_ppm_fast() {
         );
     }
 }
+
+/// Issue 32, §3, on the simulated segment: drives with 2048 counts per motor revolution (here
+/// through the rig's 50:1, 0.031 rad/s per count at the joint at 2 ms). Start-up says the rates
+/// are filtered for them, and the robot runs a circle on the bus without a fault.
+#[test]
+fn coarse_encoders_on_the_bus_are_filtered_and_the_robot_runs() {
+    let _turn = bus_turn();
+    let mut segment = segment_config();
+    for servo in &mut segment.servos {
+        servo.counts_per_revolution = 2048;
+    }
+    let rig = rig_of(segment, |interface| drive_table(interface, 0.02));
+    let server = rig.serve();
+    let s = state(&server);
+    let details = s["drive"]["details"].to_string();
+    assert!(
+        details.contains("coarse encoders") && details.contains("low-pass filtered at"),
+        "{details}"
+    );
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    let (status, body) = motion(&server, &lease, "enable");
+    assert_eq!(status, 200, "{body}");
+    wait_state(&server, "enabled", Duration::from_secs(3), |s| {
+        s["mode"] == "enabled"
+    });
+    start_circle_on(&server, &lease);
+    wait_state(&server, "running", Duration::from_secs(5), |s| {
+        s["mode"] == "running"
+    });
+    let done = wait_state(&server, "the circle done", Duration::from_secs(30), |s| {
+        s["mode"] == "enabled" || s["mode"] == "fault"
+    });
+    assert_eq!(done["mode"], "enabled", "{}", done);
+    assert!(done["fault"].is_null(), "{}", done);
+}
