@@ -207,6 +207,8 @@ pub struct Bus {
     pub expected_wkc: u16,
     /// What start-up found, a line each.
     pub details: Vec<String>,
+    /// How long an exchange waits for its frame: the caller's thread gives up then.
+    frame_timeout: Duration,
 }
 
 impl Bus {
@@ -243,8 +245,11 @@ pub(crate) enum Use {
 }
 
 fn timeouts(config: &DriveConfig, what: Use) -> Timeouts {
+    // Cyclic exchanges time out on the loop's own thread at `frame_timeout_s`
+    // (crate::deadline); ethercrab's timer, fired from async-io's thread, is a backstop behind
+    // it (and what the SDO transfers of bring-up wait on).
     let pdu_s = match what {
-        Use::Cyclic => config.frame_timeout_s,
+        Use::Cyclic => (4.0 * config.frame_timeout_s).max(0.05),
         Use::Scan => config.frame_timeout_s.max(0.05),
     };
     Timeouts {
@@ -382,6 +387,7 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
     sd: &ethercrab::SubDeviceRef<'_, S>,
     axis: &AxisConfig,
     i: usize,
+    use_velocity_actual: bool,
 ) -> Result<AxisScaling, BusError> {
     let ratio = |a: Option<u32>, b: Option<u32>| match (a, b) {
         (Some(a), Some(b)) if a > 0 && b > 0 => Some(a as f64 / b as f64),
@@ -403,6 +409,11 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
         optional_u32(sd, 0x6092, 1).await,
         optional_u32(sd, 0x6092, 2).await,
     );
+    let units = SiUnits {
+        position: optional_u32(sd, 0x60A8, 0).await,
+        velocity: optional_u32(sd, 0x60A9, 0).await,
+    };
+    check_si_units(i, units, use_velocity_actual)?;
     let pick = |name: &str,
                 object: &str,
                 configured: Option<f64>,
@@ -450,6 +461,52 @@ async fn scaling<S: std::ops::Deref<Target = ethercrab::SubDevice>>(
         check_factor_group(i, &scaling, feed)?;
         Ok(scaling)
     })
+}
+
+/// A drive's SI units (CiA 402 0x60A8 position, 0x60A9 velocity; ETG.6010's coding: prefix
+/// exponent in bits 31–24, unit in 23–16, time denominator in 15–8), where it has them.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SiUnits {
+    /// 0x60A8.
+    pub position: Option<u32>,
+    /// 0x60A9.
+    pub velocity: Option<u32>,
+}
+
+/// 0x60A8 for increments (prefix 10⁰, unit 0xB5 "inc"), as the scaling takes position actual.
+pub const SI_POSITION_INCREMENTS: u32 = 0x00B5_0000;
+/// 0x60A9 for increments per second (denominator 0x03: second), as the scaling takes 0x606C.
+pub const SI_VELOCITY_INCREMENTS_PER_S: u32 = 0x00B5_0300;
+
+/// The scaling takes position actual (0x6064) in increments and velocity actual (0x606C) in
+/// increments per second: a drive whose SI units say otherwise (a Nanotec's default 0x60A9 is
+/// rev/min, 0x00B44700) would be read wrong by that factor. Position is checked always, velocity
+/// only where the loop uses the drive's velocity (`drive.use_velocity_actual`). A drive without
+/// the objects is taken at its word (most have none).
+pub fn check_si_units(i: usize, units: SiUnits, use_velocity_actual: bool) -> Result<(), BusError> {
+    let refuse = |object: &str, read: u32, want: u32, what: &str| {
+        Err(BusError::Refused(format!(
+            "axis {i}: the drive's {object} is {read:#010x}, not {want:#010x} ({what}) as \
+             Trident's scaling takes it; set {object} to {want:#010x} on the drive"
+        )))
+    };
+    match units.position {
+        Some(read) if read != SI_POSITION_INCREMENTS => refuse(
+            "SI unit position 0x60A8",
+            read,
+            SI_POSITION_INCREMENTS,
+            "increments",
+        ),
+        _ => match units.velocity {
+            Some(read) if use_velocity_actual && read != SI_VELOCITY_INCREMENTS_PER_S => refuse(
+                "SI unit velocity 0x60A9",
+                read,
+                SI_VELOCITY_INCREMENTS_PER_S,
+                "increments per second",
+            ),
+            _ => Ok(()),
+        },
+    }
 }
 
 /// The scaling takes position actual (0x6064) in encoder increments, 0x608F × 0x6091 per
@@ -516,6 +573,7 @@ impl Bus {
             distributed_clocks: false,
             expected_wkc: 0,
             details: Vec::new(),
+            frame_timeout: Duration::from_secs_f64(config.frame_timeout_s),
         };
         Ok((bus, md, interface))
     }
@@ -585,7 +643,7 @@ impl Bus {
                 .map_err(bus_err(format!(
                     "setting CST (0x6060 = 10) at bus position {p}"
                 )))?;
-            let scaling = scaling(&sd, axis, i).await?;
+            let scaling = scaling(&sd, axis, i, config.use_velocity_actual).await?;
             let max_torque = max_torque_permille(torque_limit_nm, scaling.nm_per_permille());
             sd.sdo_write(0x6072, 0, max_torque)
                 .await
@@ -695,7 +753,19 @@ impl Bus {
                     let sd = group.subdevice(md, p)?;
                     sd.outputs_raw_mut()[..RX_BYTES].copy_from_slice(out);
                 }
-                let response = futures_lite::future::block_on(group.$txrx(md))?;
+                let deadline = std::time::Instant::now() + self.frame_timeout;
+                let Some(response) = crate::deadline::block_on_until(group.$txrx(md), deadline)
+                else {
+                    if let Some(t) = &self.txrx {
+                        t.counters
+                            .timed_out_on_caller
+                            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
+                    return Err(ethercrab::error::Error::Timeout(
+                        ethercrab::error::TimeoutError::Pdu,
+                    ));
+                };
+                let response = response?;
                 for (p, input) in inputs.iter_mut().enumerate() {
                     let sd = group.subdevice(md, p)?;
                     input.copy_from_slice(&sd.inputs_raw()[..TX_BYTES]);
@@ -856,6 +926,38 @@ mod tests {
         let text = e.to_string();
         assert!(
             text.contains("axis 2") && text.contains("6553600:1"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn si_units_other_than_increments_are_refused() {
+        use super::{SiUnits, check_si_units};
+        assert!(check_si_units(0, SiUnits::default(), true).is_ok(), "none");
+        let ours = SiUnits {
+            position: Some(0x00B5_0000),
+            velocity: Some(0x00B5_0300),
+        };
+        assert!(check_si_units(0, ours, true).is_ok());
+        // Tenths of a degree (prefix 10⁻¹, unit 0x41 degree).
+        let degrees = SiUnits {
+            position: Some(0xFF41_0000),
+            ..ours
+        };
+        let text = check_si_units(1, degrees, false).unwrap_err().to_string();
+        assert!(
+            text.contains("axis 1") && text.contains("0x60A8 is 0xff410000"),
+            "{text}"
+        );
+        // rev/min velocity: refused only where the loop uses the drive's velocity.
+        let rpm = SiUnits {
+            velocity: Some(0x00B4_4700),
+            ..ours
+        };
+        assert!(check_si_units(2, rpm, false).is_ok());
+        let text = check_si_units(2, rpm, true).unwrap_err().to_string();
+        assert!(
+            text.contains("0x60A9 is 0x00b44700") && text.contains("0x00b50300"),
             "{text}"
         );
     }

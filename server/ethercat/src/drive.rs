@@ -228,6 +228,12 @@ impl EthercatDrive {
         self
     }
 
+    /// The TX/RX thread's counters (frames sent, received, late; exchanges timed out on the
+    /// loop's own thread), once the bus is up.
+    pub fn txrx_counters(&self) -> Option<Arc<crate::txrx::TxRxCounters>> {
+        self.late.clone()
+    }
+
     fn start_error(e: BusError) -> DriveStartError {
         let error = match &e {
             BusError::Refused(_) => DriveError::Refused { code: 0 },

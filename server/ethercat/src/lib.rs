@@ -50,6 +50,7 @@
 
 pub mod bus;
 pub mod config;
+pub mod deadline;
 pub mod drive;
 pub mod frozen;
 mod keepalive;

@@ -24,6 +24,10 @@ pub struct TxRxCounters {
     pub late: AtomicU64,
     /// Failed sends (the frame is retried or times out).
     pub send_errors: AtomicU64,
+    /// Exchanges their caller's own thread gave up on at its deadline (the frame timeout):
+    /// every cyclic timeout, not ethercrab's timer on async-io's thread
+    /// ([`crate::deadline`]).
+    pub timed_out_on_caller: AtomicU64,
 }
 
 struct WakeTx(Wakeup);

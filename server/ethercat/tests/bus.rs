@@ -137,3 +137,43 @@ fn bus_cycles_neither_allocate_nor_free() {
         "500 bus cycles made {counted} allocator calls on the loop's thread ({bus:?})"
     );
 }
+
+/// Issue 32, §3: a lost frame was timed out by ethercrab's timer on async-io's helper thread
+/// (normal priority) while the loop blocked on it. The loop's own thread gives up at the frame
+/// timeout: the lost frame is counted there, and the next cycle exchanges as before.
+#[test]
+fn a_lost_frame_times_out_on_the_loops_own_thread() {
+    let (_link, segment, config) = setup();
+    let mut drive = EthercatDrive::new(config, 0.002, 30.0);
+    drive.start().expect("the bus comes up");
+    for n in 0..5 {
+        cycle(&mut drive, n, Vector3::zeros());
+    }
+    let counters = drive.txrx_counters().expect("the TX/RX thread's counters");
+    assert_eq!(counters.timed_out_on_caller.load(Ordering::Relaxed), 0);
+    segment.faults.drop_frames(1);
+    let mut fb = DriveFeedback::default();
+    let time = CycleTime {
+        now_ns: 5 * 2_000_000,
+        deadline_ns: 5 * 2_000_000,
+        dt_s: 0.002,
+    };
+    // The exchange goes out with the cycle's write.
+    let _ = drive.read(&time, &mut fb);
+    let _ = drive.write(&Vector3::zeros());
+    assert_eq!(
+        counters.timed_out_on_caller.load(Ordering::Relaxed),
+        1,
+        "the lost frame was not timed out on the loop's thread"
+    );
+    assert_eq!(drive.monitor().bus.snapshot().lost_frames, 1);
+    for n in 6..10 {
+        cycle(&mut drive, n, Vector3::zeros());
+    }
+    assert_eq!(
+        drive.monitor().bus.snapshot().lost_frames,
+        1,
+        "later frames were lost too"
+    );
+    drive.stop();
+}

@@ -53,6 +53,11 @@ pub struct ServoConfig {
     /// 0x6092:1 feed per 0x6092:2 (= 1) shaft revolution; `None`: encoder increments per
     /// shaft revolution (0x608F × 0x6091), so position is in increments.
     pub feed_constant: Option<u32>,
+    /// 0x60A8, the SI unit of position (CiA 402 / ETG.6010: prefix, unit, denominator, 0):
+    /// increments (0x00B50000) by default.
+    pub si_unit_position: u32,
+    /// 0x60A9, the SI unit of velocity: increments per second (0x00B50300) by default.
+    pub si_unit_velocity: u32,
 }
 
 impl ServoConfig {
@@ -76,6 +81,8 @@ impl ServoConfig {
             supported_modes: DEFAULT_SUPPORTED_MODES,
             distributed_clocks: true,
             feed_constant: None,
+            si_unit_position: 0x00B5_0000,
+            si_unit_velocity: 0x00B5_0300,
         }
     }
 
@@ -297,6 +304,8 @@ impl Servo {
             .unwrap_or(c.counts_per_revolution * c.gear_ratio);
         s.def(0x6092, 1, U32, false, No, feed as i64);
         s.def(0x6092, 2, U32, false, No, 1);
+        s.def(0x60A8, 0, U32, false, No, c.si_unit_position as i64);
+        s.def(0x60A9, 0, U32, false, No, c.si_unit_velocity as i64);
         s.def(0x6502, 0, U32, false, No, c.supported_modes as i64);
         s
     }
