@@ -1,7 +1,8 @@
 // Trident dashboard: watch, command and tune the robot live. ES modules, no build step; uPlot
 // (vendored, a classic script loaded before this module) draws the time series, a canvas draws
 // the mechanism to scale. This entry module wires the panels up in order and logs back in with
-// the token this tab kept.
+// the token this tab kept. The layout (tabs.js): the robot on the left, the controls and the
+// panels (tabs) on the right.
 //
 // How state flows: one object, `state` (state.js), holds the session, the robot, the latest
 // stream frame, the series and the jobs. Loaders (loadRobot, loadController, loadRuns,
@@ -13,6 +14,7 @@ import { setupTextSummaries } from './a11y.js';
 import { useCredentials } from './api.js';
 import { setupController } from './controller.js';
 import { $ } from './dom.js';
+import { setupEvents } from './events.js';
 import { setupJobs } from './jobs.js';
 import { setupJog } from './jog.js';
 import { setupLease } from './lease.js';
@@ -23,6 +25,7 @@ import { applyRole, login, setupSession } from './session.js';
 import { state } from './state.js';
 import { setupStatus, showLoopHealth } from './status.js';
 import { setupStream } from './stream.js';
+import { setupTabs } from './tabs.js';
 import { setupTrajectory } from './trajectory.js';
 import { setupView } from './view.js';
 
@@ -33,6 +36,7 @@ useCredentials(() => ({ token: state.token, lease: state.lease }));
 // (window.tridentView is written by view.js as it draws).
 Object.assign(window, { app: state, $, showLoopHealth });
 
+setupTabs();
 setupSession();
 setupLease();
 setupStatus();
@@ -44,6 +48,7 @@ setupTrajectory();
 setupController();
 setupRuns();
 setupJobs();
+setupEvents();
 setupPlots();
 applyRole();
 setupView();

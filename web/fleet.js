@@ -1,5 +1,5 @@
 // The fleet page: one card per robot on the bus, from GET /api/robots (polled), Stop all and
-// per-robot E-stop through the fleet's API (which sends them over the bus). An ES module; its
+// per-robot Stop and E-stop through the fleet's API (which sends them over the bus). An ES module; its
 // HTTP calls go through the dashboard's api.js (the fleet's token as the bearer token).
 
 import { api, useCredentials } from './api.js';
@@ -44,9 +44,11 @@ function makeCard(name) {
   card.append(svg);
   card.append(el('p', { class: 'spark-note', 'data-field': 'spark-note', text: 'tracking error |e|, last 10 s' }));
   const link = el('a', { 'data-field': 'dashboard', text: 'Open dashboard', href: '#' });
+  const stop = el('button', { class: 'stop-one', type: 'button', 'aria-label': `Stop ${name}`, title: 'A controlled stop of this robot', text: 'Stop' });
+  stop.addEventListener('click', () => command(name, 'stop'));
   const estop = el('button', { class: 'estop', type: 'button', 'aria-label': `E-stop ${name}`, text: 'E-STOP' });
   estop.addEventListener('click', () => command(name, 'estop'));
-  card.append(el('div', { class: 'actions' }, link, estop));
+  card.append(el('div', { class: 'actions' }, link, el('span', { class: 'stops' }, stop, estop)));
   card.append(el('p', { class: 'reply', 'data-field': 'reply', role: 'status', 'aria-live': 'polite' }));
   return card;
 }
@@ -65,7 +67,11 @@ function fill(card, robot) {
   badge.textContent = s ? (stale ? `${s.mode}?` : s.mode) : 'no status yet';
   badge.className = `badge ${s && !stale ? s.mode : ''}`;
   set('age', robot.status_age_s === null ? 'none yet' : stale ? `none for ${robot.status_age_s.toFixed(1)} s` : 'live');
-  set('fault', s && s.fault !== 'none' ? `${s.fault}${s.fault_detail ? ` — ${s.fault_detail}` : ''}` : 'none');
+  // What stopped it: the latched fault with its detail, or the e-stop (which latches no fault
+  // of its own), so the card says why the robot stands.
+  set('fault', s && s.fault !== 'none' ? `${s.fault}${s.fault_detail ? ` — ${s.fault_detail}` : ''}`
+    : s && s.mode === 'estop' ? 'e-stop (torque off until a reset on the robot)' : 'none');
+  card.querySelector('[data-field="fault"]').classList.toggle('cause', !!s && (s.fault !== 'none' || s.mode === 'estop'));
   set('lease', (s && s.lease_holder) || 'free');
   set('controller', s ? `${s.controller} (gains v${s.gains_version})` : '—');
   set('trajectory', (s && s.trajectory) || 'none');

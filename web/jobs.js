@@ -119,6 +119,9 @@ function renderJobs() {
   }
   $('jobs-finished-box').hidden = finished.length === 0;
   $('jobs-summary').textContent = jobs.length ? `${running.length} running or queued` : '';
+  const badge = $('jobs-badge');
+  badge.hidden = running.length === 0;
+  badge.textContent = running.length ? String(running.length) : '';
   // Say when a job this page showed running has finished (a screen reader hears it).
   const ended = jobs.filter((j) => !active(j) && shownActive.has(j.id));
   if (ended.length) $('jobs-note').textContent = ended.map((j) => `${j.kind} ${j.id}: ${outcome(j)}`).join('; ');

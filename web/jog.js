@@ -118,6 +118,13 @@ function pollGamepad() {
   }
 }
 
+// Whether Escape is the dialog's Cancel or the focused field's own key, not an e-stop.
+export function escapeBelongsElsewhere(e) {
+  if (document.querySelector('dialog[open]')) return true;
+  const t = e.target instanceof Element ? e.target : document.activeElement;
+  return !!(t && t.closest('input, select, textarea, [contenteditable="true"]'));
+}
+
 const keyDirs = { ArrowUp: [0, 1], ArrowDown: [0, -1], ArrowLeft: [-1, 0], ArrowRight: [1, 0] };
 const jogFocus = () => document.activeElement === $('mechanism') || !!document.activeElement.closest('.jog-pad');
 
@@ -138,9 +145,16 @@ export function setupJog() {
     b.addEventListener('blur', jogStop);
   }
   // Arrow keys jog only while the mechanism view or the jog pad has focus, so scrolling the page
-  // with them never moves the robot. Escape e-stops from anywhere.
+  // with them never moves the robot. Escape e-stops from anywhere but an open dialog (where it
+  // is Cancel, handled by the dialog) and a text field, select or textarea (where it belongs to
+  // the field: an operator clearing a typo must not e-stop a running robot).
   window.addEventListener('keydown', (e) => {
-    if (e.key === 'Escape') { e.preventDefault(); estop(); return; }
+    if (e.key === 'Escape') {
+      if (escapeBelongsElsewhere(e)) return;
+      e.preventDefault();
+      estop();
+      return;
+    }
     if (keyDirs[e.key] && jogFocus()) { e.preventDefault(); if (!e.repeat) jogStart(keyDirs[e.key], null); }
   });
   window.addEventListener('keyup', (e) => { if (keyDirs[e.key]) jogStop(); });

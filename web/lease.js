@@ -10,11 +10,15 @@ function keepLease(id) {
   state.lease = id;
   sessionStorage.setItem('trident-lease', id);
   $('lease-takeover').hidden = true;
+  $('lease-take').hidden = true;
+  $('lease-release').hidden = false;
 }
 
 function forgetLease() {
   state.lease = '';
   sessionStorage.removeItem('trident-lease');
+  $('lease-take').hidden = false;
+  $('lease-release').hidden = true;
 }
 
 // Take the lease if this tab has none. Held by this operator's name elsewhere (a second tab, a
@@ -72,9 +76,12 @@ export async function command(fn, errorId) {
 // closes.
 export function setupLease() {
   $('lease-takeover').addEventListener('click', () => takeOver().catch((e) => showError('session-error', e)));
+  // Take control while this tab holds the lease does nothing (it is hidden then): the tab's
+  // lease id is never thrown away, or every later command (Disable too) would be refused as
+  // held by this very name (issue 33).
   $('lease-take').addEventListener('click', async () => {
     showError('session-error', null);
-    try { state.lease = ''; await ensureLease(); pollState(); } catch (e) { showError('session-error', e); }
+    try { await ensureLease(); pollState(); } catch (e) { showError('session-error', e); }
   });
   $('lease-release').addEventListener('click', async () => {
     try { await releaseLease(); pollState(); }

@@ -5,7 +5,8 @@
 import { $, css } from './dom.js';
 import { HISTORY_S, state } from './state.js';
 
-function emptySeries() {
+// The series, empty (at start, and when the server's clock starts again: a restart).
+export function emptySeries() {
   return { t: [], ex: [], exmin: [], exmax: [], ey: [], eymin: [], eymax: [], t1: [], t2: [], t3: [], v: [], pe: [] };
 }
 // A frame's values appended to the series (the oldest beyond HISTORY_S dropped).
@@ -25,6 +26,15 @@ export function pushSeries(f) {
 }
 
 const PLOT_HEIGHT = 170;
+
+// The height to give a plot in its box: on the station layout the box has a height of its own
+// (a quarter of the plots panel) and the plot fills it less its title and legend; on a phone
+// the box follows the plot, at PLOT_HEIGHT.
+function plotHeight(el, u) {
+  if (getComputedStyle(el.parentElement).gridTemplateRows === 'none') return PLOT_HEIGHT;
+  const extra = u ? Math.max(0, u.root.getBoundingClientRect().height - u.height) : 44;
+  return Math.max(70, Math.min(400, Math.floor(el.clientHeight - extra)));
+}
 // Axis numbers that stay readable from 1e-6 to 1e4.
 const tidy = (u, values) => values.map((v) => (v === 0 ? '0' : Math.abs(v) < 0.01 || Math.abs(v) >= 1e5 ? v.toExponential(0) : String(+v.toPrecision(3))));
 // A flat signal still gets a range (±10 %, at least ±1 unit around it) and so sensible ticks.
@@ -76,9 +86,9 @@ function makePlot(el, title, yLabel, series, extra = {}) {
   const grid = css('--line');
   const axis = { stroke: ink, grid: { stroke: grid }, ticks: { stroke: grid } };
   return new uPlot({
-    title, width, height: PLOT_HEIGHT,
+    title, width, height: plotHeight(el, null),
     scales: { x: { time: false }, y: { range: yRange } },
-    axes: [{ ...axis, label: 'time since the run started [s]', size: 34 }, { ...axis, label: yLabel, size: 64, values: tidy }],
+    axes: [{ ...axis, size: 28 }, { ...axis, label: yLabel, size: 60, values: tidy }],
     series: [{ label: 't [s]', value: (u, v) => (v == null ? '—' : v.toFixed(3)) }, ...series],
     legend: { live: true },
     cursor: { drag: { x: true, y: false, setScale: true } },
@@ -130,13 +140,18 @@ export function setupPlots() {
   initPlots();
   // Plots follow their boxes (window resizes, layout changes): each box is observed, and the
   // grid's minmax(0, 1fr) columns let a box shrink below the plot it holds.
-  const plotResizer = new ResizeObserver(() => {
+  const fitPlots = () => {
     for (const [k, p] of Object.entries(state.plots)) {
-      const w = $(plotBoxes[k]).clientWidth;
-      if (w > 0 && Math.abs(w - p.width) > 1) p.setSize({ width: w, height: PLOT_HEIGHT });
+      const box = $(plotBoxes[k]);
+      const w = box.clientWidth;
+      const h = plotHeight(box, p);
+      if (w > 0 && (Math.abs(w - p.width) > 1 || Math.abs(h - p.height) > 1)) p.setSize({ width: w, height: h });
     }
-  });
+  };
+  const plotResizer = new ResizeObserver(fitPlots);
   for (const id of Object.values(plotBoxes)) plotResizer.observe($(id));
+  // Once drawn, each plot's title and legend are known: fit again to what is left.
+  requestAnimationFrame(() => requestAnimationFrame(fitPlots));
   // Dark mode follows the system while the page is open.
   window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => { initPlots(); state.dirty = true; });
   $('pause').addEventListener('click', () => {

@@ -1,4 +1,5 @@
-// The recorded runs: the list (how each ended, RMS and peak values), downloads (CSV, rerun's
+// The recorded runs: the list (the run id stays in view as the table scrolls sideways, the
+// downloads beside it; how each ended, RMS and peak values), downloads (CSV, rerun's
 // .rrd, MCAP) and two runs compared on one plot.
 
 import { api, apiBlob, apiText } from './api.js';
@@ -21,19 +22,22 @@ export async function loadRuns() {
     check.innerHTML = `<input type="checkbox" data-run="${r.id}" aria-label="compare ${r.id}">`;
     const started = new Date(r.started_unix_ms);
     const duration = r.ended_unix_ms ? `${((r.ended_unix_ms - r.started_unix_ms) / 1000).toFixed(1)} s` : 'recording';
-    // The end: complete, stopped, e-stop or a fault with its kind; anything but a clean end
-    // (and a recording that is not whole) flagged.
-    const reason = r.end_reason || (r.status === 'recording' ? 'running' : r.status);
-    const bad = /fault|estop|e-stop/.test(reason) || (r.status !== 'complete' && r.status !== 'recording');
+    // The end told apart (end_kind: completed, stopped by the operator, disabled mid-run,
+    // e-stop, a fault with its kind); anything but a clean end (and a recording that is not
+    // whole) flagged.
+    const kind = r.end_kind || (r.status === 'recording' ? 'running' : '');
+    const reason = r.end_reason || kind || r.status;
+    const bad = ['fault', 'estop', 'disabled'].includes(kind) || /fault|estop|e-stop/.test(reason)
+      || (r.status !== 'complete' && r.status !== 'recording');
     const ended = `${bad ? '⚠ ' : ''}${reason}${r.status !== 'complete' && r.status !== 'recording' ? ` (${r.status}${r.failure ? `: ${r.failure}` : ''})` : ''}`;
     const downloads = document.createElement('td');
     downloads.innerHTML = `<button type="button" class="link" data-csv="${r.id}" aria-label="CSV of ${r.id}">CSV</button>` +
       `<button type="button" class="link" data-rrd="${r.id}" aria-label="rerun recording of ${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</button>` +
       `<button type="button" class="link" data-mcap="${r.id}" aria-label="MCAP recording of ${r.id}" title="MCAP recording: open in Foxglove">mcap</button>`;
-    tr.append(check, cell(r.id), cell(`${started.toLocaleDateString()} ${started.toLocaleTimeString()}`), cell(duration),
+    tr.append(cell(r.id), downloads, check, cell(`${started.toLocaleDateString()} ${started.toLocaleTimeString()}`), cell(duration),
       cell(ended, bad ? 'flag' : ''), cell([...new Set(r.controllers)].join('→')), cell(r.trajectories.join(', ')),
       cell(s ? `${um(s.rms_error_m[0])}/${um(s.rms_error_m[1])}` : '—'), cell(s ? um(Math.max(...s.max_error_m)) : '—'),
-      cell(s ? Math.max(...s.peak_torque_nm).toFixed(1) : '—'), downloads);
+      cell(s ? Math.max(...s.peak_torque_nm).toFixed(1) : '—'));
     body.appendChild(tr);
   }
   for (const a of body.querySelectorAll('[data-csv]')) a.addEventListener('click', () => downloadCsv(a.dataset.csv));

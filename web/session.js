@@ -4,11 +4,13 @@
 import { api } from './api.js';
 import { $, showError } from './dom.js';
 import { loadAlarms } from './alarms.js';
+import { loadConnect } from './connect.js';
 import { loadController } from './controller.js';
+import { loadEvents } from './events.js';
 import { loadJobs } from './jobs.js';
 import { ensureLease } from './lease.js';
 import { loadRuns } from './runs.js';
-import { isOperator, state } from './state.js';
+import { holderName, isOperator, state } from './state.js';
 import { pollState } from './status.js';
 import { connect } from './stream.js';
 import { loadRobot } from './view.js';
@@ -29,7 +31,7 @@ export async function login(token) {
     return;
   }
   applyRole();
-  await Promise.all([loadRobot(), loadController(), loadRuns(), loadAlarms(), loadJobs()]);
+  await Promise.all([loadRobot(), loadController(), loadRuns(), loadAlarms(), loadJobs(), loadEvents(), loadConnect()]);
   if (isOperator()) ensureLease().catch(() => {});
   connect();
   pollState();
@@ -51,8 +53,10 @@ export function applyRole() {
   const viewer = state.role === 'viewer';
   const loggedIn = !!state.role;
   $('login-form').hidden = loggedIn;
+  document.body.classList.toggle('logged-out', !loggedIn);
   $('who').hidden = !loggedIn;
   $('role').textContent = state.role || '';
+  $('who-name').textContent = loggedIn ? `(${holderName()})` : '';
   $('viewer-note').hidden = !viewer;
   for (const el of document.querySelectorAll('[data-motion], [data-operator], #gain-fields input, #trajectory-fields input')) {
     if (el.closest('#trajectory-fields')) continue; // viewers may still preview paths

@@ -28,7 +28,10 @@ export async function pollState() {
     state.leaseHolder = s.lease ? s.lease.holder : null;
     const mine = s.lease && state.lease && s.lease.holder === holderName();
     $('lease-holder').textContent = s.lease ? `${s.lease.holder}${mine ? ' (you)' : ''}` : 'free';
-    // Held by this name but not by this tab: offer to take it over.
+    // Holding it: Release, not Take control. Held by this name but not by this tab: offer to
+    // take it over.
+    $('lease-take').hidden = !!mine;
+    $('lease-release').hidden = !mine;
     $('lease-takeover').hidden = !(isOperator() && s.lease && !state.lease && s.lease.holder === holderName());
     showLoopHealth(s.loop);
     const alarm = $('alarm');

@@ -6,10 +6,11 @@ import { $ } from './dom.js';
 import { loadAlarms } from './alarms.js';
 import { loadController } from './controller.js';
 import { jogEdgeCheck } from './jog.js';
-import { pushSeries } from './plots.js';
+import { emptySeries, pushSeries } from './plots.js';
 import { loadRuns } from './runs.js';
 import { state } from './state.js';
 import { pollState, setConnection, setMode } from './status.js';
+import { toast } from './toast.js';
 import { loadRobot } from './view.js';
 
 export function connect() {
@@ -48,10 +49,38 @@ function onEvent(e) {
   if (e.event === 'mode-changed' && e.to === 'estop') loadAlarms().catch(() => {});
 }
 
+// The motion segment running now, from the stream's frames: the sum of squared errors per axis,
+// frames, the peak |torque|, and the modes it went through since (how it ended).
+const segment = { on: false, sum: [0, 0], n: 0, peak: 0, via: '' };
+
+// A toast when the robot stops running: how it ended, its RMS error and peak torque (from the
+// frames the page received, so at the stream's rate).
+function followSegment(f) {
+  if (f.mode === 'running') {
+    if (!segment.on) Object.assign(segment, { on: true, sum: [0, 0], n: 0, peak: 0, via: '' });
+    segment.sum[0] += f.error_m[0] ** 2;
+    segment.sum[1] += f.error_m[1] ** 2;
+    segment.n += 1;
+    segment.peak = Math.max(segment.peak, ...f.torque_nm.map(Math.abs));
+    return;
+  }
+  if (!segment.on) return;
+  if (f.mode === 'stopping') { segment.via = 'stopping'; return; }
+  segment.on = false;
+  const how = f.mode === 'fault' ? `fault${f.fault ? `: ${f.fault}` : ''}` : f.mode === 'estop' ? 'e-stop'
+    : f.mode === 'disabled' ? 'disabled mid-run' : segment.via === 'stopping' ? 'stopped' : 'completed';
+  const rms = segment.sum.map((s) => (Math.sqrt(s / Math.max(1, segment.n)) * 1e6).toFixed(0));
+  toast(`Run ended — ${how}: RMS error x/y ${rms[0]}/${rms[1]} µm, peak torque ${segment.peak.toFixed(1)} N·m ` +
+    `(from the ${state.rateHz} Hz stream; the recorded run has every cycle).`, { bad: /fault|e-stop|disabled/.test(how) });
+}
+
 function onFrame(f) {
   state.lastFrameMs = Date.now();
+  followSegment(f);
   // Plots run on the time since the current run started (or since the first frame seen).
   const running = f.mode === 'running';
+  // The server restarted (its time starts again): the old series and their time origin go.
+  if (state.latest && f.t < state.latest.t) { state.series = emptySeries(); state.runT0 = null; }
   if (state.runT0 === null || (running && !state.wasRunning)) state.runT0 = f.t;
   state.wasRunning = running;
   state.latest = f;

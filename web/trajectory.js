@@ -16,7 +16,7 @@ const TRAJECTORY_FIELDS = {
   ],
   circle: [
     ['center', 'centre x [m]', 0.29, 0], ['center', 'centre y [m]', 0.25, 1], ['start', 'start x [m]', 0.29, 0],
-    ['start', 'start y [m]', 0.30, 1], ['speed', 'speed [m/s]', 0.3], ['turns', 'turns', 1],
+    ['start', 'start y [m]', 0.30, 1], ['speed', 'speed [m/s]', 0.3], ['turns', 'turns', 8],
   ],
   waypoints: [['vmax', 'vmax [m/s]', 0.3], ['amax', 'amax [m/s²]', 5], ['jmax', 'jmax [m/s³]', 200]],
 };

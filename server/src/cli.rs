@@ -78,7 +78,9 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(CliError::BadInput(reason)) => {
-            eprintln!("trident: {}", reason.replace('\n', " "));
+            // As written: most reasons are one line, and a TOML error's lines (the line at
+            // fault, a caret under the spot) only read as lines.
+            eprintln!("trident: {}", reason.trim_end());
             ExitCode::from(2)
         }
         Err(CliError::Failure(e)) => {

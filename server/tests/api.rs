@@ -43,12 +43,34 @@ fn server_with_snapshots(
 }
 
 fn server_with_tokens(
-    mut config: ServerConfig,
+    config: ServerConfig,
     snapshots: trident::api::snapshot::Snapshots,
     operator_token: &str,
 ) -> Server {
     let dir = tempfile::tempdir().unwrap();
-    config.runs_dir = dir.path().join("runs");
+    let runs = dir.path().join("runs");
+    server_in(config, snapshots, operator_token, dir, runs)
+}
+
+/// A server recording into `runs` (a second server on the same folder is a restart).
+fn server_on(runs: &std::path::Path) -> Server {
+    server_in(
+        ServerConfig::default(),
+        Default::default(),
+        OPERATOR,
+        tempfile::tempdir().unwrap(),
+        runs.to_path_buf(),
+    )
+}
+
+fn server_in(
+    mut config: ServerConfig,
+    snapshots: trident::api::snapshot::Snapshots,
+    operator_token: &str,
+    dir: tempfile::TempDir,
+    runs: std::path::PathBuf,
+) -> Server {
+    config.runs_dir = runs;
     // These loops run without real-time priority on shared CI machines, whose stalls of up to
     // 100 ms would trip the default watchdog of three periods; its own tests are in the
     // runtime's tests and the e2e suite.
@@ -331,11 +353,16 @@ const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
 
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
-const ROUTES: [(&str, &str, Option<&str>, u8); 19] = [
+const ROUTES: [(&str, &str, Option<&str>, u8); 24] = [
     ("GET", "/metrics", None, 0),
     ("GET", "/api/openapi.json", None, 0),
     ("GET", "/api/state", None, 0),
+    ("GET", "/api/alarms", None, 0),
+    ("GET", "/api/events?kind=fault,reset&limit=10", None, 0),
+    ("GET", "/api/events.csv", None, 0),
+    ("GET", "/api/events.jsonl?q=lease", None, 0),
     ("GET", "/api/robot", None, 0),
+    ("GET", "/api/connect", None, 0),
     ("GET", "/api/controller", None, 0),
     ("GET", "/api/runs", None, 0),
     // Runs that do not exist: 404 for a viewer, 401 without a token.
@@ -1359,7 +1386,7 @@ async fn regression_the_alarm_list_missed_faults_from_before_the_api_started() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 32] = [
+const OPERATIONS: [(&str, &str); 36] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1369,7 +1396,11 @@ const OPERATIONS: [(&str, &str); 32] = [
     ("get", "/api/openapi.json"),
     ("get", "/api/state"),
     ("get", "/api/alarms"),
+    ("get", "/api/events"),
+    ("get", "/api/events.csv"),
+    ("get", "/api/events.jsonl"),
     ("get", "/api/robot"),
+    ("get", "/api/connect"),
     ("get", "/api/controller"),
     ("put", "/api/controller"),
     ("post", "/api/trajectory"),
@@ -1704,4 +1735,428 @@ async fn fleet_commands_are_taken_only_signed_once_and_fresh() {
         .await
         .unwrap();
     assert!(all.accepted, "{all:?}");
+}
+
+/// One request through the router: status, headers and the body's bytes.
+async fn call_raw(
+    s: &Server,
+    uri: &str,
+    token: &str,
+) -> (StatusCode, axum::http::HeaderMap, Vec<u8>) {
+    let req = Request::builder()
+        .uri(uri)
+        .header("authorization", format!("Bearer {token}"))
+        .body(Body::empty())
+        .unwrap();
+    let response = api::app(s.state.clone()).oneshot(req).await.unwrap();
+    let (parts, body) = response.into_parts();
+    let bytes = body.collect().await.unwrap().to_bytes().to_vec();
+    (parts.status, parts.headers, bytes)
+}
+
+/// Take the lease as `holder`; its id.
+async fn lease_as(s: &Server, holder: &str) -> String {
+    let (status, body) = call(
+        s,
+        "POST",
+        "/api/lease",
+        Some(OPERATOR),
+        None,
+        Some(&json!({ "holder": holder }).to_string()),
+    )
+    .await;
+    assert_eq!(status, 200, "{body}");
+    body["lease_id"].as_str().unwrap().to_string()
+}
+
+/// The events of `kind` in the log now (newest last).
+async fn events_of(s: &Server, query: &str) -> Vec<Value> {
+    let (st, page) = view(s, &format!("/api/events?{query}")).await;
+    assert_eq!(st, 200, "{page}");
+    page["events"].as_array().unwrap().clone()
+}
+
+/// Wait until an event of `kind` is in the log (the event follower writes the loop's within
+/// 10 ms); the newest.
+async fn wait_event(s: &Server, kind: &str, within: Duration) -> Value {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(e) = events_of(s, &format!("kind={kind}")).await.pop() {
+            return e;
+        }
+        assert!(
+            start.elapsed() < within,
+            "no {kind} event within {within:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Issue 33: the event log says who changed the gains (the lease holder's name, never the
+/// lease id), the law and the version, and each gain from → to; a reset with the person's
+/// name (the alarm's `cleared_by` too); the lease taken; filtered by kind, text and seq; and
+/// exported as CSV and JSON lines (downloads).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_event_log_says_who_changed_the_gains_and_who_reset() {
+    let s = server();
+    let id = lease_as(&s, "Ada Lovelace").await;
+    let taken = wait_event(&s, "lease-taken", Duration::from_secs(1)).await;
+    assert_eq!(taken["who"], "Ada Lovelace", "{taken}");
+    // A law change (NCT → CT), then one gain of the same law.
+    let (st, body) = operate(&s, &id, "PUT", "/api/controller", Some(CT_GAINS)).await;
+    assert_eq!(st, 200, "{body}");
+    let (st, body) = operate(
+        &s,
+        &id,
+        "PUT",
+        "/api/controller",
+        Some(r#"{"kind":"ct","gains":{"klp":25000,"kld":150}}"#),
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    let changes = events_of(&s, "kind=gains-changed").await;
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    let (law, gain) = (&changes[0], &changes[1]);
+    assert_eq!(law["who"], "Ada Lovelace");
+    assert_eq!(law["details"]["from_controller"], "nct", "{law}");
+    assert_eq!(law["details"]["from_version"], 1, "{law}");
+    assert_eq!(law["details"]["controller"], "ct", "{law}");
+    assert_eq!(law["details"]["version"], 2, "{law}");
+    assert!(
+        law["text"]
+            .as_str()
+            .unwrap()
+            .starts_with("Ada Lovelace changed the gains: NCT v1 → CT v2"),
+        "{law}"
+    );
+    let text = gain["text"].as_str().unwrap();
+    assert!(text.contains("CT v2 → CT v3: klp 20000 → 25000"), "{gain}");
+    let klp = gain["details"]["changes"].as_array().unwrap();
+    assert_eq!(klp.len(), 1, "only klp changed: {gain}");
+    assert_eq!(klp[0]["gain"], "klp");
+    assert_eq!(klp[0]["from"], json!([20000.0, 20000.0]));
+    assert_eq!(klp[0]["to"], json!([25000.0, 25000.0]));
+    // An e-stop, then a reset: who did each, by name.
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/estop", None).await;
+    assert_eq!(st, 200);
+    wait_mode(&s, "estop", Duration::from_secs(1)).await;
+    let (st, body) = operate(&s, &id, "POST", "/api/motion/reset", None).await;
+    assert_eq!(st, 200, "{body}");
+    let reset = wait_event(&s, "reset", Duration::from_secs(1)).await;
+    assert_eq!(reset["who"], "Ada Lovelace", "{reset}");
+    assert_eq!(reset["details"]["cleared"], true, "{reset}");
+    let estop = wait_event(&s, "estop", Duration::from_secs(1)).await;
+    assert_eq!(estop["who"], "Ada Lovelace", "{estop}");
+    let (_, alarms) = view(&s, "/api/alarms").await;
+    let cleared = alarms["alarms"][0]["cleared_by"].as_str().unwrap();
+    assert!(cleared.contains("Ada Lovelace"), "{alarms}");
+    // The loop's own events are there too: the mode changes, in order.
+    let modes = events_of(&s, "kind=mode-changed").await;
+    assert!(
+        modes.iter().any(|e| e["details"]["to"] == "estop"),
+        "{modes:?}"
+    );
+    // Never the lease id, anywhere in the log.
+    let (_, all) = view(&s, "/api/events").await;
+    assert!(!all.to_string().contains(&id), "the lease id leaked: {all}");
+
+    // Filters: kinds (a prefix takes its family), text in any case, after a seq, a limit.
+    let kinds = |events: &[Value]| -> Vec<String> {
+        events
+            .iter()
+            .map(|e| e["kind"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(
+        kinds(&events_of(&s, "kind=reset,lease").await),
+        ["lease-taken", "reset"]
+    );
+    assert_eq!(kinds(&events_of(&s, "q=25000").await), ["gains-changed"]);
+    assert_eq!(
+        kinds(&events_of(&s, "q=LOVELACE%20TOOK").await),
+        ["lease-taken"]
+    );
+    let all = events_of(&s, "").await;
+    let seqs: Vec<u64> = all.iter().map(|e| e["seq"].as_u64().unwrap()).collect();
+    assert!(
+        seqs.windows(2).all(|w| w[0] < w[1]),
+        "newest last: {seqs:?}"
+    );
+    let (_, page) = view(&s, &format!("/api/events?since_seq={}&limit=2", seqs[0])).await;
+    assert_eq!(page["events"].as_array().unwrap().len(), 2, "{page}");
+    assert_eq!(page["events"][0]["seq"], seqs[1]);
+    assert_eq!(page["truncated"], true, "{page}");
+    assert_eq!(page["next_seq"], seqs[2], "{page}");
+    let (_, tail) = view(&s, "/api/events?limit=1").await;
+    assert_eq!(tail["events"][0]["seq"], *seqs.last().unwrap(), "{tail}");
+    for bad in ["limit=0", "limit=10001", "since_seq=-1", "nonesuch=1"] {
+        let (st, e) = view(&s, &format!("/api/events?{bad}")).await;
+        assert_eq!(st, 400, "{bad}: {e}");
+        assert_eq!(e["error"]["code"], "invalid_query", "{bad}: {e}");
+    }
+
+    // Exports: the same filters, as downloads.
+    let (st, headers, csv) = call_raw(&s, "/api/events.csv?kind=gains-changed", VIEWER).await;
+    assert_eq!(st, 200);
+    assert!(
+        headers["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/csv")
+    );
+    let disposition = headers["content-disposition"].to_str().unwrap();
+    assert!(disposition.starts_with("attachment"), "{disposition}");
+    assert!(disposition.contains("trident-events.csv"), "{disposition}");
+    let mut reader = csv::Reader::from_reader(csv.as_slice());
+    assert_eq!(
+        reader.headers().unwrap(),
+        vec![
+            "seq", "unix_ms", "time_utc", "kind", "who", "text", "details"
+        ]
+    );
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(&rows[1][3], "gains-changed");
+    assert_eq!(&rows[1][4], "Ada Lovelace");
+    assert!(rows[1][2].ends_with('Z'), "{:?}", rows[1]);
+    let details: Value = serde_json::from_str(&rows[1][6]).unwrap();
+    assert_eq!(details["changes"][0]["gain"], "klp");
+    let (st, headers, jsonl) = call_raw(&s, "/api/events.jsonl?kind=reset", VIEWER).await;
+    assert_eq!(st, 200);
+    assert!(
+        headers["content-disposition"]
+            .to_str()
+            .unwrap()
+            .contains("trident-events.jsonl")
+    );
+    let lines: Vec<Value> = String::from_utf8(jsonl)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 1);
+    assert_eq!(lines[0]["who"], "Ada Lovelace");
+}
+
+/// Issue 33: the event log is kept with the runs: a second server on the same runs directory
+/// (a restart) lists the first one's events, in order, and numbers on after them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_event_log_is_kept_across_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let first = server_on(&runs);
+    let id = lease_as(&first, "Grace Hopper").await;
+    let (st, body) = operate(&first, &id, "PUT", "/api/controller", Some(CT_GAINS)).await;
+    assert_eq!(st, 200, "{body}");
+    let before = events_of(&first, "").await;
+    let last_seq = before.last().unwrap()["seq"].as_u64().unwrap();
+    drop(first);
+    assert!(runs.join(trident::recording::EVENTS_FILE).exists());
+
+    let second = server_on(&runs);
+    let after = events_of(&second, "").await;
+    let change = after
+        .iter()
+        .find(|e| e["kind"] == "gains-changed")
+        .expect("the first server's gain change");
+    assert_eq!(change["who"], "Grace Hopper", "{change}");
+    assert_eq!(change["details"]["controller"], "ct");
+    // The first server's events as they were, then the second's, numbered on.
+    assert_eq!(after[..before.len()], before[..]);
+    assert!(
+        after.iter().any(|e| e["kind"] == "server-stopping"),
+        "{after:?}"
+    );
+    let started: Vec<&Value> = after
+        .iter()
+        .filter(|e| e["kind"] == "server-started")
+        .collect();
+    assert_eq!(started.len(), 2, "{after:?}");
+    assert!(started[1]["seq"].as_u64().unwrap() > last_seq);
+}
+
+/// Wait until the newest run is closed and there are `n` runs in all; the newest.
+async fn closed_run(s: &Server, n: usize, within: Duration) -> Value {
+    let start = std::time::Instant::now();
+    loop {
+        let (_, runs) = view(s, "/api/runs").await;
+        let newest = &runs["runs"][0];
+        if runs["total"] == n && newest["status"] != "recording" {
+            return newest.clone();
+        }
+        assert!(start.elapsed() < within, "{runs}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Issue 33: the runs list told "enabled" for a run that completed and for one an operator
+/// stopped. Each end is told apart, in `end_kind` (stable words) and `end_reason` (words):
+/// completed, stopped (by whom), disabled mid-run (by whom), e-stop (by whom), and a fault
+/// with its kind and the engineering detail; the event log has each run's start and end.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_runs_end_is_told_apart() {
+    let s = server();
+    let id = lease_as(&s, "Ada").await;
+    let enable = || async {
+        let (st, body) = operate(&s, &id, "POST", "/api/motion/enable", None).await;
+        assert_eq!(st, 200, "{body}");
+        wait_mode(&s, "enabled", Duration::from_secs(2)).await;
+    };
+    let circle = r#"{"kind":"paper-circle"}"#;
+    enable().await;
+
+    // Completed: the paper's line runs to its end.
+    load_and_start(&s, &id, PAPER_LINE).await;
+    let run = closed_run(&s, 1, Duration::from_secs(10)).await;
+    assert_eq!(run["end_kind"], "completed", "{run}");
+    assert!(run["end_reason"].as_str().unwrap().starts_with("completed"));
+    assert!(
+        run.get("end_by").is_none() || run["end_by"].is_null(),
+        "{run}"
+    );
+
+    // Stopped by the operator.
+    load_and_start(&s, &id, circle).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/stop", None).await;
+    assert_eq!(st, 200);
+    let run = closed_run(&s, 2, Duration::from_secs(5)).await;
+    assert_eq!(run["end_kind"], "stopped", "{run}");
+    assert_eq!(run["end_reason"], "stopped by Ada", "{run}");
+    assert_eq!(run["end_by"], "Ada", "{run}");
+
+    // Disabled mid-run.
+    wait_mode(&s, "enabled", Duration::from_secs(2)).await;
+    load_and_start(&s, &id, circle).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (st, _) = operate(&s, &id, "POST", "/api/motion/disable", None).await;
+    assert_eq!(st, 200);
+    let run = closed_run(&s, 3, Duration::from_secs(5)).await;
+    assert_eq!(run["end_kind"], "disabled", "{run}");
+    assert_eq!(run["end_reason"], "disabled mid-run by Ada", "{run}");
+
+    // E-stop (a viewer's: its role and address, no lease).
+    enable().await;
+    load_and_start(&s, &id, circle).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (st, _) = call(&s, "POST", "/api/motion/estop", Some(VIEWER), None, None).await;
+    assert_eq!(st, 200);
+    let run = closed_run(&s, 4, Duration::from_secs(5)).await;
+    assert_eq!(run["end_kind"], "estop", "{run}");
+    assert_eq!(run["end_by"], "viewer@local", "{run}");
+    assert_eq!(run["end_reason"], "e-stop by viewer@local", "{run}");
+    let (st, body) = operate(&s, &id, "POST", "/api/motion/reset", None).await;
+    assert_eq!(st, 200, "{body}");
+
+    // A fault: a frozen encoder makes a following error.
+    enable().await;
+    load_and_start(&s, &id, circle).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let faults = s.station.faults.clone().expect("the simulated drive");
+    faults.set_frozen_encoder(true);
+    wait_mode(&s, "fault", Duration::from_secs(2)).await;
+    let run = closed_run(&s, 5, Duration::from_secs(5)).await;
+    faults.set_frozen_encoder(false);
+    assert_eq!(run["end_kind"], "fault", "{run}");
+    assert_eq!(run["end_fault"], "following-error", "{run}");
+    let reason = run["end_reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("fault: following-error (following error ")
+            && reason.contains(" mm > 3 mm limit for ")
+            && reason.contains(", on NCT gains v1)"),
+        "{reason}"
+    );
+    // The manifest says the same.
+    let (_, manifest) = view(&s, &format!("/api/runs/{}", run["id"].as_str().unwrap())).await;
+    assert_eq!(manifest["end_kind"], "fault", "{manifest}");
+    assert_eq!(manifest["end_fault"], "following-error", "{manifest}");
+    // The event log has every run's start and end, and how it ended.
+    let ended = events_of(&s, "kind=run-ended").await;
+    let ends: Vec<&str> = ended
+        .iter()
+        .map(|e| e["details"]["end_kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(ends, ["completed", "stopped", "disabled", "estop", "fault"]);
+    assert_eq!(events_of(&s, "kind=run-started").await.len(), 5);
+}
+
+/// Issue 33: an alarm reads in engineering terms — the value against its limit, for how
+/// long, the controller and gains version in effect — with the same as values; the fault's
+/// event in the log carries them too; and `GET /api/alarms` has the safety limits in effect.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_alarm_says_the_value_the_limit_how_long_and_the_gains() {
+    let s = server();
+    let id = enabled_with_lease(&s).await;
+    load_and_start(&s, &id, r#"{"kind":"paper-circle"}"#).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let faults = s.station.faults.clone().expect("the simulated drive");
+    faults.set_frozen_encoder(true);
+    wait_mode(&s, "fault", Duration::from_secs(2)).await;
+    wait_event(&s, "fault", Duration::from_secs(1)).await;
+    faults.set_frozen_encoder(false);
+    // The first fault (a second one may end the controlled stop).
+    let fault = events_of(&s, "kind=fault").await[0].clone();
+    let (st, alarms) = view(&s, "/api/alarms").await;
+    assert_eq!(st, 200);
+    let alarm = alarms["alarms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["kind"] == "following-error")
+        .unwrap_or_else(|| panic!("{alarms}"));
+    let detail = alarm["detail"].as_str().unwrap();
+    assert!(
+        detail.starts_with("following error ")
+            && detail.contains(" mm > 3 mm limit for ")
+            && detail.ends_with(" ms, on NCT gains v1"),
+        "{alarm}"
+    );
+    assert!(alarm["value"].as_f64().unwrap() > 0.003, "{alarm}");
+    assert_eq!(alarm["limit"], 0.003, "{alarm}");
+    assert!(alarm["held_s"].as_f64().unwrap() >= 0.02, "{alarm}");
+    assert_eq!(alarm["value_meaning"], "error norm [m]", "{alarm}");
+    assert_eq!(alarm["controller"], "nct", "{alarm}");
+    assert_eq!(alarm["gains_version"], 1, "{alarm}");
+    // The log's fault event: the same words and values.
+    assert_eq!(fault["details"]["limit"], 0.003, "{fault}");
+    assert_eq!(fault["details"]["fault"], "following-error", "{fault}");
+    assert!(fault["text"].as_str().unwrap().contains(detail), "{fault}");
+    // The limits in effect (the defaults), resolved against the robot and the drive.
+    let limits = &alarms["limits"];
+    assert_eq!(limits["following_error_m"], 0.003, "{limits}");
+    assert_eq!(limits["following_error_timeout_s"], 0.02, "{limits}");
+    assert_eq!(limits["max_joint_speed_rad_s"], 12.0, "{limits}");
+    assert_eq!(limits["stop_time_limit_s"], 1.0, "{limits}");
+    let torque = limits["torque_limit_nm"].as_f64().unwrap();
+    assert!(
+        torque > 0.0 && torque <= limits["robot_torque_limit_nm"].as_f64().unwrap(),
+        "{limits}"
+    );
+    let fraction = limits["margin_fraction"].as_f64().unwrap();
+    let serial = limits["min_sin_passive"].as_f64().unwrap();
+    let path = limits["path_min_sin_passive"].as_f64().unwrap();
+    assert!((serial - path * fraction).abs() < 1e-12, "{limits}");
+    assert_eq!(
+        limits["reactions"]["following-error"], "stop-then-torque-off",
+        "{limits}"
+    );
+    assert_eq!(limits["reactions"]["joint-speed"], "torque-off", "{limits}");
+}
+
+/// Issue 33: the dashboard showed neither Foxglove's address nor the layout to import.
+/// `GET /api/connect` says where Foxglove connects (nothing when the feed is off, as here) and
+/// the shipped layout is served beside the dashboard, without a token (a plain link).
+#[tokio::test]
+async fn the_connect_panel_learns_foxglove_and_the_layout_is_served() {
+    let s = server();
+    let (st, connect) = view(&s, "/api/connect").await;
+    assert_eq!(st, 200, "{connect}");
+    assert!(connect["foxglove"].is_null(), "{connect}");
+    assert!(connect["rerun"].is_null(), "{connect}");
+    let (st, layout) = call(&s, "GET", "/trident-layout.json", None, None, None).await;
+    assert_eq!(st, 200);
+    assert!(layout.is_object(), "the layout is not JSON: {layout}");
+    let shipped: Value =
+        serde_json::from_str(include_str!("../../assets/foxglove/trident-layout.json")).unwrap();
+    assert_eq!(layout, shipped);
 }

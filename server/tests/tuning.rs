@@ -3,7 +3,7 @@
 //! ±20 % in inertia and friction.
 
 use trident::tuning::evaluate::corners;
-use trident::tuning::{Evaluator, TuneOptions, tune};
+use trident::tuning::{Evaluator, TuneOptions, TuneProgress, tune, tune_reporting};
 use trident_control::trajectory::{CirclePath, LinePath};
 use trident_control::{ControllerGains, PlantConfig, RobotDescription, Trajectory};
 
@@ -81,4 +81,66 @@ fn perturbed_plants_scale_inertia_and_friction() {
         panic!("Stribeck kept");
     };
     assert!((a.coulomb_nm - 0.8 * b.coulomb_nm).abs() < 1e-12);
+}
+
+/// Issue 33: the optimizer's progress, evaluation k of n with an estimate of the time left, as
+/// `trident tune` shows it: every evaluation counted, in order, within the budget but for the
+/// last move's few points, after the procedure's steps and before the optimizer's own step.
+#[test]
+fn the_optimizer_reports_each_evaluation_of_its_budget() {
+    let robot = RobotDescription::default_robot();
+    let plant = PlantConfig::preset("paper").unwrap();
+    let evaluator = Evaluator::new(robot, Trajectory::Line(LinePath::paper()), 2);
+    let budget = 12;
+    let mut seen = Vec::new();
+    let result = tune_reporting(
+        &evaluator,
+        &plant,
+        &TuneOptions {
+            max_evaluations: budget,
+            ..TuneOptions::default()
+        },
+        &mut |p| match p {
+            TuneProgress::Step(s) => seen.push(format!("step {}", s.step)),
+            TuneProgress::Evaluation {
+                done,
+                budget: of,
+                elapsed_s,
+            } => {
+                assert_eq!(of, budget);
+                assert!(elapsed_s >= 0.0);
+                let eta_s = p.eta_s().expect("an ETA");
+                assert!(eta_s >= 0.0 && eta_s.is_finite(), "{eta_s}");
+                if done >= budget {
+                    assert_eq!(eta_s, 0.0);
+                }
+                seen.push(format!("evaluation {done} of {of}"));
+            }
+        },
+    );
+    let steps: Vec<&str> = result.steps.iter().map(|s| s.step.as_str()).collect();
+    assert_eq!(steps, ["1", "2", "3", "4-5", "6", "7", "optimizer"]);
+    // The initial simplex (7 points for NCT's 6 dimensions) is one batch, then one or two
+    // points a move; a shrink is 6 more.
+    let done: Vec<usize> = seen
+        .iter()
+        .filter_map(|s| s.strip_prefix("evaluation "))
+        .map(|s| s.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(done[0], 7, "{seen:?}");
+    assert!(done.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
+    let last = *done.last().unwrap();
+    assert!((budget..budget + 7).contains(&last), "{seen:?}");
+    let first = seen
+        .iter()
+        .position(|s| s.starts_with("evaluation"))
+        .unwrap();
+    assert_eq!(seen[first - 1], "step 7", "{seen:?}");
+    assert_eq!(seen.last().unwrap(), "step optimizer", "{seen:?}");
+    assert!(
+        seen[first..seen.len() - 1]
+            .iter()
+            .all(|s| s.starts_with("evaluation")),
+        "{seen:?}"
+    );
 }

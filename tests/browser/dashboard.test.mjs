@@ -89,6 +89,7 @@ async function jobsPanelCheck(page) {
   await viewer.goto(url);
   await viewer.getByLabel('Token').fill(VIEWER);
   await viewer.getByRole('button', { name: 'Log in', exact: true }).click();
+  await viewer.getByRole('tab', { name: /^Jobs/ }).click();
   const viewerCancel = viewer.getByRole('button', { name: `Cancel identify ${id}`, exact: true });
   await viewerCancel.waitFor({ timeout: 5000 });
   assert.equal(await viewerCancel.isDisabled(), true, 'Cancel is enabled for a viewer');
@@ -135,6 +136,8 @@ try {
   page.on('pageerror', (e) => pageErrors.push(e.message));
   const status = page.getByRole('status');
   const button = (name) => page.getByRole('button', { name, exact: true });
+  // The station's panels are tabs beside the robot: open one before using its controls.
+  const panel = (name, p = page) => p.getByRole('tab', { name: new RegExp(`^${name}`) }).click();
   const canvasData = (selector) => page.$eval(selector, (c) => c.toDataURL());
 
   await check('the page loads without a token and asks for one', async () => {
@@ -174,7 +177,35 @@ try {
       await mode.evaluate((e) => { e.className = 'mode estop'; e.textContent = 'estop'; });
       assert.equal(await mode.evaluate((e) => e.tagName), 'DIV');
       assert.ok(!red(await mode.evaluate((e) => getComputedStyle(e).backgroundColor)), 'the mode badge is a red block');
-      if (width === 390) await shot(p, '00-phone.png');
+      if (width === 390) {
+        // The phone's bar: the mode and the E-stop on top, under 8 % of the height.
+        const bar = await p.locator('header.bar').boundingBox();
+        assert.ok(bar.height <= 0.08 * height, `the bar takes ${bar.height} px of ${height}`);
+        const modeBox = await mode.boundingBox();
+        assert.ok(modeBox.y + modeBox.height <= bar.y + bar.height, 'the mode is not in the bar');
+        await shot(p, '00-phone.png');
+      }
+      // Every mode pill's text and its "mode" prefix at 4.5:1 or more against the pill (or the
+      // bar behind a transparent one), computed as WCAG does.
+      const contrasts = await p.evaluate(() => {
+        const rgb = (c) => c.match(/[\d.]+/g).map(Number);
+        const lum = ([r, g, b]) => [r, g, b].map((v) => { v /= 255; return v <= 0.03928 ? v / 12.92 : ((v + 0.055) / 1.055) ** 2.4; })
+          .reduce((a, v, i) => a + v * [0.2126, 0.7152, 0.0722][i], 0);
+        const ratio = (a, b) => { const [x, y] = [lum(a), lum(b)].sort((m, n) => n - m); return (x + 0.05) / (y + 0.05); };
+        const el = document.getElementById('mode');
+        const bar = rgb(getComputedStyle(document.querySelector('.bar')).backgroundColor);
+        const out = {};
+        for (const m of ['offline', 'disabled', 'enabling', 'enabled', 'running', 'jogging', 'stopping', 'fault', 'estop']) {
+          el.className = `mode ${m}`;
+          const bgc = rgb(getComputedStyle(el).backgroundColor);
+          const bg = bgc.length === 4 && bgc[3] === 0 ? bar : bgc.slice(0, 3);
+          out[m] = [ratio(rgb(getComputedStyle(el).color), bg), ratio(rgb(getComputedStyle(el, '::before').color), bg)];
+        }
+        return out;
+      });
+      for (const [m, [text, prefix]] of Object.entries(contrasts)) {
+        assert.ok(text >= 4.5 && prefix >= 4.5, `mode ${m}: text ${text.toFixed(2)}:1, prefix ${prefix.toFixed(2)}:1`);
+      }
       await p.close();
     }
   });
@@ -192,6 +223,7 @@ try {
   });
 
   await check('the jobs panel polls quietly: no job, no error (a server without the job route answers 404)', async () => {
+    await panel('Jobs');
     const polls = [];
     const onRequest = (r) => { if (new URL(r.url()).pathname === '/api/jobs') polls.push(Date.now()); };
     page.on('request', onRequest);
@@ -258,7 +290,79 @@ try {
     await dark.close();
   });
 
+  await check('the station at 1280×800: the mechanism and every plot stay in view with a gain field focused, after Preview, and with the newest alarm in view', async () => {
+    // Issue 33: the controls pushed the view entirely off screen.
+    const p = await (await browser.newContext({ viewport: { width: 1280, height: 800 } })).newPage();
+    await p.goto(url);
+    await p.getByLabel('Token').fill(OPERATOR);
+    await p.getByLabel('Your name').fill('Layout check');
+    await p.getByRole('button', { name: 'Log in', exact: true }).click();
+    await p.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    await p.locator('#plot-error .uplot').waitFor();
+    const header = (await p.locator('header.bar').boundingBox()).height;
+    // The share of a box inside the viewport and below the header.
+    const visible = async (sel) => p.locator(sel).evaluate((e, top) => {
+      const r = e.getBoundingClientRect();
+      const w = Math.max(0, Math.min(r.right, innerWidth) - Math.max(r.left, 0));
+      const h = Math.max(0, Math.min(r.bottom, innerHeight) - Math.max(r.top, top));
+      return (w * h) / (r.width * r.height);
+    }, header);
+    const boxes = ['#mechanism', '#plot-error', '#plot-torque', '#plot-v', '#plot-period'];
+    const assertInView = async (when) => {
+      await sleep(300);
+      for (const sel of boxes) {
+        const share = await visible(sel);
+        assert.ok(share >= 0.5, `${when}: ${(share * 100).toFixed(0)} % of ${sel} in view`);
+      }
+    };
+    await panel('Gains', p);
+    await p.getByLabel(/^kp/).focus();
+    await assertInView('a gain field focused');
+    await shot(p, '09a-station-gain.png');
+    await panel('Trajectory', p);
+    await p.getByRole('button', { name: 'Preview', exact: true }).click();
+    await p.locator('#trajectory-info', { hasText: /\S/ }).waitFor({ timeout: 5000 });
+    await assertInView('after Preview');
+    await shot(p, '09b-station-preview.png');
+    await panel('Alarms', p);
+    const newest = p.locator('#alarms tr').first();
+    if (await newest.count()) await newest.scrollIntoViewIfNeeded();
+    await assertInView('the newest alarm in view');
+    await panel('Runs', p);
+    await p.getByRole('button', { name: 'Wide', exact: true }).first().click();
+    await assertInView('a table made wide');
+    await shot(p, '09c-station-wide.png');
+    await p.getByRole('button', { name: 'Narrow', exact: true }).first().click();
+    await axeCheck(p, 'the station at 1280×800');
+    // The tabs follow the ARIA pattern: arrow keys move between them.
+    await p.getByRole('tab', { name: /^Runs/ }).focus();
+    await p.keyboard.press('ArrowRight');
+    assert.equal(await p.getByRole('tab', { name: /^Alarms/ }).getAttribute('aria-selected'), 'true');
+    await p.close();
+  });
+
+  await check('holding the lease, Take control is hidden and a press of it keeps the lease (it locked the tab out)', async () => {
+    // Issue 33: pressed while holding, the tab threw its lease id away and every lease command,
+    // Disable included, was refused as held by the operator's own name.
+    await page.locator('#lease-release').waitFor({ timeout: 5000 });
+    assert.equal(await page.locator('#lease-take').isVisible(), false, 'Take control shown while holding the lease');
+    const before = await page.evaluate(() => app.lease);
+    assert.ok(before, 'no lease after login');
+    await page.evaluate(() => document.getElementById('lease-take').click());
+    await sleep(300);
+    assert.equal(await page.evaluate(() => app.lease), before, 'Take control threw the lease away');
+    await button('Disable').click();
+    await sleep(300);
+    assert.equal(await page.locator('#motion-error').textContent(), '', 'Disable refused after Take control');
+    await button('Release control').click();
+    await page.locator('#lease-holder', { hasText: 'free' }).waitFor({ timeout: 5000 });
+    assert.equal(await page.locator('#session-error').textContent(), '');
+    await button('Take control').click();
+    await page.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
+  });
+
   await check('CT first, so that the switch to NCT is visible', async () => {
+    await panel('Gains');
     await page.getByLabel('Controller').selectOption('ct');
     await page.getByLabel('Klp').fill('20000');
     await page.getByLabel('Kld').fill('150');
@@ -267,7 +371,8 @@ try {
   });
 
   await check('load the paper circle, preview drawn', async () => {
-    await page.getByLabel('Trajectory').selectOption('paper-circle');
+    await panel('Trajectory');
+    await page.getByRole('combobox', { name: 'Trajectory' }).selectOption('paper-circle');
     await button('Load').click();
     await page.locator('#trajectory-info', { hasText: 'loaded as v1' }).waitFor({ timeout: 5000 });
   });
@@ -275,6 +380,7 @@ try {
   await check('start it: running, and the 2D view and the plots change over time', async () => {
     await button('Start').click();
     await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    await axeCheck(page, 'running');
     const view1 = await canvasData('#mechanism');
     const plot1 = await canvasData('#plot-error canvas');
     await sleep(400);
@@ -295,6 +401,7 @@ try {
   });
 
   await check('the drive panel shows each axis in CiA 402 terms while the robot runs', async () => {
+    await panel('Drive');
     const axes = page.getByRole('table', { name: 'Drive axes' });
     await axes.locator('tbody tr').nth(2).waitFor({ timeout: 3000 });
     await axes.locator('tbody tr', { hasText: 'operation-enabled' }).nth(2).waitFor({ timeout: 3000 });
@@ -313,10 +420,11 @@ try {
   });
 
   await check('switch to NCT with the paper\'s parameters 1 mid-way; the gains version changes', async () => {
+    await panel('Gains');
     await page.getByLabel('Controller').selectOption('nct');
-    assert.equal(await page.getByLabel('kp', { exact: true }).inputValue(), '2400');
-    assert.equal(await page.getByLabel('a1', { exact: true }).inputValue(), '0.7');
-    assert.equal(await page.getByLabel('d1', { exact: true }).inputValue(), '0.0003');
+    assert.equal(await page.getByLabel(/^kp /).inputValue(), '2400');
+    assert.equal(await page.getByLabel(/^a1 /).inputValue(), '0.7');
+    assert.equal(await page.getByLabel(/^d1 /).inputValue(), '0.0003');
     await button('Apply').click();
     await page.locator('#gains-version', { hasText: '3' }).waitFor({ timeout: 5000 });
     await page.locator('#controller-kind', { hasText: 'NCT' }).waitFor({ timeout: 5000 });
@@ -342,8 +450,10 @@ try {
     }, OPERATOR);
     assert.deepEqual(torque, [0, 0, 0]);
     // It is in the alarm list, not cleared.
+    await panel('Alarms');
     const alarms = page.getByRole('table', { name: 'alarms' });
     await alarms.locator('tr.active', { hasText: 'e-stop' }).waitFor({ timeout: 3000 });
+    await axeCheck(page, 'e-stop');
     await shot(page, '04-estop.png');
   });
 
@@ -390,8 +500,9 @@ try {
   });
 
   await check('an empty gain is refused next to its field (linked for screen readers) and never sent', async () => {
+    await panel('Gains');
     const before = await page.locator('#gains-version').textContent();
-    const kp = page.getByLabel('kp', { exact: true });
+    const kp = page.getByLabel(/^kp /);
     await kp.fill('');
     await button('Apply').click();
     const error = page.locator('#gain-kp-error');
@@ -413,11 +524,13 @@ try {
 
   await check('a gain changed by more than 2× asks first; Cancel applies nothing', async () => {
     const before = await page.locator('#gains-version').textContent();
-    await page.getByLabel('kp', { exact: true }).fill('9000');
+    await page.getByLabel(/^kp /).fill('9000');
     await button('Apply').click();
     const dialog = page.getByRole('dialog', { name: 'Large gain change' });
     await dialog.waitFor({ timeout: 2000 });
     assert.match(await dialog.innerText(), /kp 2400 → 9000/);
+    // In e-stop the dialog does not speak of a running loop.
+    assert.doesNotMatch(await dialog.innerText(), /running loop/);
     await axeCheck(page, 'confirmation dialog');
     await dialog.getByRole('button', { name: 'Cancel' }).click();
     await page.locator('#controller-error', { hasText: 'not confirmed' }).waitFor({ timeout: 2000 });
@@ -425,16 +538,17 @@ try {
     await button('Defaults').click();
   });
 
-  await check('a bad gain (a1 = 2) shows the server\'s error next to the field and changes nothing', async () => {
+  await check('a gain outside its bounds (a1 = 2) is refused at the field, before any confirmation, and changes nothing', async () => {
+    // Issue 33: it opened the "Large gain change" dialog (in e-stop too) instead.
     const before = await page.locator('#gains-version').textContent();
-    await page.getByLabel('a1', { exact: true }).fill('2');
+    const a1 = page.getByLabel(/^a1/);
+    await a1.fill('2');
     await button('Apply').click();
-    // More than 2× the a1 in effect: confirmed, then the server refuses it.
-    await page.getByRole('dialog', { name: 'Large gain change' }).getByRole('button', { name: 'Apply these gains' }).click();
-    const fieldError = page.locator('.field[data-field="a1"] .error');
-    await fieldError.filter({ hasText: 'a1' }).waitFor({ timeout: 3000 });
-    assert.match(await fieldError.textContent(), /a1/);
-    assert.equal(await page.getByLabel('a1', { exact: true }).getAttribute('aria-invalid'), 'true');
+    const fieldError = page.locator('#gain-a1-error');
+    await fieldError.filter({ hasText: 'a1 must lie in 0.5–1' }).waitFor({ timeout: 3000 });
+    assert.equal(await page.getByRole('dialog', { name: 'Large gain change' }).count(), 0, 'the dialog opened for an invalid value');
+    assert.equal(await a1.getAttribute('aria-invalid'), 'true');
+    assert.match(await a1.getAttribute('aria-describedby'), /gain-a1-error/);
     await sleep(300);
     assert.equal(await page.locator('#gains-version').textContent(), before);
     await shot(page, '05-bad-gain.png');
@@ -445,14 +559,49 @@ try {
     assert.equal(await page.locator('[aria-invalid="true"]').count(), 0);
   });
 
+  await check('gains as parameters: units, the default, a marker where a field differs, history with revert, save and load as a file', async () => {
+    const kp = page.getByLabel(/^kp/);
+    assert.match(await page.locator('label[for="gain-kp"]').innerText(), /kp \[s⁻²\]/);
+    assert.match(await page.locator('label[for="gain-d1"]').innerText(), /d1 \[m\]/);
+    assert.match(await page.locator('#gain-kp-range').innerText(), /range .* · default 2400/);
+    await kp.fill('2500');
+    await page.locator('.field[data-field="kp"].changed').waitFor({ timeout: 2000 });
+    assert.match(await page.locator('#gain-kp-changed').innerText(), /in effect: 2400/);
+    assert.equal(await page.locator('.field.changed').count(), 1);
+    // Save writes the fields as the body PUT /api/controller takes; Load puts a file back.
+    const [saved] = await Promise.all([page.waitForEvent('download'), button('Save…').click()]);
+    const savedPath = join(shots, 'gains-saved.json');
+    await saved.saveAs(savedPath);
+    const body = JSON.parse(readFileSync(savedPath, 'utf8'));
+    assert.equal(body.kind, 'nct');
+    assert.equal(body.gains.kp, 2500);
+    await button('Defaults').click();
+    assert.equal(await page.locator('.field.changed').count(), 0);
+    await page.locator('#gains-file').setInputFiles(savedPath);
+    await page.locator('.field[data-field="kp"].changed').waitFor({ timeout: 2000 });
+    assert.equal(await kp.inputValue(), '2500');
+    // The history lists the versions that ran; Revert puts one back in the fields.
+    const ctRow = page.locator('#gains-history tr').filter({ has: page.locator('td:nth-child(2)', { hasText: /^CT$/ }) }).first();
+    await ctRow.waitFor({ timeout: 5000 });
+    assert.match(await ctRow.innerText(), /Klp 20000/);
+    await ctRow.getByRole('button', { name: /^Revert/ }).click();
+    assert.equal(await page.getByLabel('Controller').inputValue(), 'ct');
+    assert.equal(await page.getByLabel(/^Klp/).inputValue(), '20000');
+    await page.locator('#gains-panel, #controller-panel').first().screenshot({ path: join(shots, '05b-gains.png') });
+    await page.getByLabel('Controller').selectOption('nct');
+    await button('Defaults').click();
+  });
+
   await check('reset, jog with the on-screen arrow while held, stop on release', async () => {
     await button('Reset').click();
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 3000 });
     // The reset cleared the e-stop's alarm, and the list says by whom.
-    await page.getByRole('table', { name: 'alarms' }).locator('tr', { hasText: 'by operator' })
+    await panel('Alarms');
+    await page.getByRole('table', { name: 'alarms' }).locator('tr:not(.details)', { hasText: 'by Ada' })
       .filter({ hasText: 'e-stop' }).waitFor({ timeout: 3000 });
     await button('Enable').click();
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+    await axeCheck(page, 'enabled');
     const jog = page.getByRole('button', { name: 'Jog +x' });
     const box = await jog.boundingBox();
     await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
@@ -463,19 +612,51 @@ try {
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
   });
 
-  await check('Start after a jog plans the loaded path again from where the robot is; Escape is an e-stop', async () => {
+  await check('Start after a jog plans the loaded path again from where the robot is; Escape is an e-stop, but not in a dialog or a field', async () => {
     await button('Start').click();
     await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
     assert.match(await page.locator('#trajectory-info').textContent(), /planned again from here/);
-    await page.locator('body').click({ position: { x: 5, y: 990 } });
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 10000 });
+    // Eight turns of a circle (8 s): time to change a gain and press keys while it runs.
+    await panel('Trajectory');
+    await page.getByRole('combobox', { name: 'Trajectory' }).selectOption('circle');
+    assert.equal(await page.getByLabel('turns').inputValue(), '8');
+    await button('Load').click();
+    await page.locator('#trajectory-info', { hasText: 'loaded as' }).waitFor({ timeout: 5000 });
+    await button('Start').click();
+    await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    // Issue 33: Escape in the "Large gain change" dialog e-stopped a running robot and left
+    // the dialog open; Escape in a text field e-stopped too.
+    await panel('Gains');
+    await page.getByLabel(/^kp/).fill('9000');
+    await button('Apply').click();
+    const dialog = page.getByRole('dialog', { name: 'Large gain change' });
+    await dialog.waitFor({ timeout: 2000 });
+    assert.match(await dialog.innerText(), /Apply them to the running loop\?/);
+    await page.keyboard.press('Escape');
+    await dialog.waitFor({ state: 'hidden', timeout: 2000 });
+    await page.locator('#controller-error', { hasText: 'not confirmed' }).waitFor({ timeout: 2000 });
+    await sleep(200);
+    assert.equal(await page.evaluate(() => app.latest.mode), 'running', 'Escape in the dialog e-stopped the robot');
+    await page.getByLabel(/^kp/).focus();
+    await page.keyboard.press('Escape');
+    await page.getByLabel('jog speed [m/s]').focus();
+    await page.keyboard.press('Escape');
+    await page.getByLabel('Controller').focus();
+    await page.keyboard.press('Escape');
+    await sleep(200);
+    assert.equal(await page.evaluate(() => app.latest.mode), 'running', 'Escape in a field e-stopped the robot');
+    await button('Defaults').click();
+    await page.locator('body').click({ position: { x: 5, y: 790 } });
     await page.keyboard.press('Escape');
     await status.filter({ hasText: 'estop' }).waitFor({ timeout: 3000 });
   });
 
   await check('Start loads a selected trajectory and starts it in one press; a refused one never enables the robot', async () => {
+    await panel('Trajectory');
     await button('Reset').click();
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 3000 });
-    await page.getByLabel('Trajectory', { exact: true }).selectOption('line');
+    await page.getByRole('combobox', { name: 'Trajectory' }).selectOption('line');
     await page.getByLabel('to x [m]').fill('5');
     await button('Start').click();
     await page.locator('#trajectory-error, .field[data-field="to"] .error').filter({ hasText: /\S/ }).first().waitFor({ timeout: 3000 });
@@ -488,6 +669,39 @@ try {
     assert.match(await page.locator('#trajectory-info').textContent(), /loaded by Start/);
     await button('Stop').click();
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('a following-error fault: the alarm in engineering terms, axe clean, reset', async () => {
+    // CT with gains far too soft for the paper circle: the error passes the following-error
+    // limit and the loop stops on it.
+    await panel('Gains');
+    await page.getByLabel('Controller').selectOption('ct');
+    await page.getByLabel(/^Klp/).fill('1');
+    await page.getByLabel(/^Kld/).fill('1');
+    // Another law than the one in effect: applied without the 2× question.
+    await button('Apply').click();
+    await page.locator('#controller-kind', { hasText: /^CT$/ }).waitFor({ timeout: 5000 });
+    await panel('Trajectory');
+    await page.getByRole('combobox', { name: 'Trajectory' }).selectOption('paper-circle');
+    await button('Start').click();
+    await status.filter({ hasText: 'fault' }).waitFor({ timeout: 10000 });
+    await panel('Alarms');
+    const row = page.locator('#alarms tr.active', { hasText: 'following' }).first();
+    await row.waitFor({ timeout: 5000 });
+    assert.match(await row.innerText(), /mm/, 'the alarm gives no value in mm');
+    await row.getByRole('button', { name: /^Details/ }).click();
+    await page.locator('#alarms tr.details:not([hidden])', { hasText: 'what to do' }).waitFor({ timeout: 2000 });
+    await axeCheck(page, 'following-error fault');
+    await shot(page, '04b-following-error.png');
+    await button('Reset').click();
+    await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
+    await panel('Gains');
+    await page.getByLabel('Controller').selectOption('nct');
+    await button('Defaults').click();
+    await button('Apply').click();
+    await page.locator('#controller-kind', { hasText: 'NCT' }).waitFor({ timeout: 5000 });
+    await button('Enable').click();
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
   });
 
   await check('keyboard: arrows jog only with the view or the pad focused; Space held on a jog button jogs; jogging into the edge says so', async () => {
@@ -516,7 +730,10 @@ try {
     await page.getByLabel('jog speed [m/s]').fill('0.02');
   });
 
-  await check('the jobs panel shows an identification\'s progress, and Cancel ends it as cancelled', () => jobsPanelCheck(page));
+  await check('the jobs panel shows an identification\'s progress, and Cancel ends it as cancelled', async () => {
+    await panel('Jobs');
+    await jobsPanelCheck(page);
+  });
 
   await check('a second tab of the same operator can take the lease over (confirmed) and teleoperate with a gamepad; closing it frees the lease', async () => {
     const context2 = await browser.newContext({ viewport: { width: 1440, height: 900 } });
@@ -576,6 +793,7 @@ try {
   });
 
   await check('recorded runs are listed and two compare side by side', async () => {
+    await panel('Runs');
     await button('Refresh').click();
     const rows = page.locator('#runs tr');
     await rows.nth(1).waitFor({ timeout: 5000 });
@@ -594,14 +812,15 @@ try {
     const rows = await page.locator('#runs tr').allInnerTexts();
     const cells = rows.map((r) => r.split('\t'));
     for (const c of cells) {
-      assert.match(c[1], /^run-[\w-]+$/, `run id ${c[1]}`);
-      assert.match(c[2], /\d/, `started ${c[2]}`);
-      assert.match(c[3], /^\d+\.\d s$|^recording$/, `duration ${c[3]}`);
+      assert.match(c[0], /^run-[\w-]+$/, `run id ${c[0]}`);
+      assert.match(c[1], /CSV/, `downloads beside the id ${c[1]}`);
+      assert.match(c[3], /\d/, `started ${c[3]}`);
+      assert.match(c[4], /^\d+\.\d s$|^recording$/, `duration ${c[4]}`);
     }
     // The default retention (issue 32: the runs directory grew without bound), and what it holds.
     assert.match(await page.locator('#runs-retention').innerText(),
       /^Keeps the newest 1000 runs, at most 2\.1 GB \(oldest deleted first\); \d+\.\d MB on disk now\.$/);
-    const estopped = page.locator('#runs td.flag', { hasText: 'estop' });
+    const estopped = page.locator('#runs td.flag', { hasText: /e-?stop/ });
     assert.ok(await estopped.count() > 0, `no e-stopped run flagged: ${rows.join(' / ')}`);
     const csv = page.getByRole('button', { name: /^CSV of run-/ }).first();
     await csv.focus();
@@ -626,6 +845,17 @@ try {
     assert.deepEqual([...readFileSync(path).subarray(0, 8)], [0x89, 0x4d, 0x43, 0x41, 0x50, 0x30, 0x0d, 0x0a]);
   });
 
+  await check('the Connect panel gives Foxglove\'s address and the layout to import', async () => {
+    await panel('Connect');
+    await page.locator('#connect dd', { hasText: /ws:\/\/127\.0\.0\.1:\d+/ }).waitFor({ timeout: 5000 });
+    const layout = page.getByRole('link', { name: /trident-layout\.json/ });
+    const [download] = await Promise.all([page.waitForEvent('download'), layout.click()]);
+    const path = join(shots, 'trident-layout.json');
+    await download.saveAs(path);
+    assert.ok(typeof JSON.parse(readFileSync(path, 'utf8')) === 'object');
+    await axeCheck(page, 'connect panel');
+  });
+
   await check('the page reconnects by itself after the server restarts', async () => {
     await stopServer(server);
     await page.locator('#connection', { hasText: 'reconnecting' }).waitFor({ timeout: 5000 });
@@ -637,6 +867,30 @@ try {
     await page.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 15000 });
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
     await page.locator('#stale-view').waitFor({ state: 'hidden', timeout: 5000 });
+  });
+
+  await check('the event log keeps what happened and who did it across the restart; filter and export', async () => {
+    await panel('Events');
+    // From before the restart: Ada's gain change, from what to what, and her reset.
+    const gains = page.locator('#events tr', { hasText: 'Ada' }).filter({ hasText: /gain/i }).first();
+    await gains.waitFor({ timeout: 5000 });
+    assert.match(await gains.innerText(), /→/, 'a gain change without from → to');
+    await page.locator('#events tr', { hasText: 'Ada' }).filter({ hasText: /reset/i }).first().waitFor({ timeout: 5000 });
+    assert.equal(await page.locator('#events tr', { hasText: /[0-9a-f]{32}/ }).count(), 0, 'a lease id in the log');
+    const kinds = await page.locator('#events-kind option').evaluateAll((os) => os.map((o) => o.value).filter(Boolean));
+    assert.ok(kinds.length >= 3, `kinds ${kinds}`);
+    const kind = kinds.find((k) => /gain/.test(k)) || kinds[0];
+    await page.getByLabel('Kind').selectOption(kind);
+    await sleep(500);
+    const shownKinds = await page.locator('#events tr td:nth-child(3)').allInnerTexts();
+    assert.ok(shownKinds.length > 0 && shownKinds.every((k) => k === kind.replace(/_/g, ' ')), `filtered: ${shownKinds}`);
+    const [download] = await Promise.all([page.waitForEvent('download'), button('Export CSV').click()]);
+    const path = join(shots, 'events.csv');
+    await download.saveAs(path);
+    const csv = readFileSync(path, 'utf8').trim().split('\n');
+    assert.ok(csv.length >= 2 && /seq/.test(csv[0]), `the export: ${csv.slice(0, 2)}`);
+    await page.getByLabel('Kind').selectOption('');
+    await shot(page, '06c-events.png');
   });
 
   await check('a viewer sees everything but cannot start motion', async () => {

@@ -150,11 +150,29 @@ try {
     await page.screenshot({ fullPage: true, path: join(shots, 'fleet-02-stopped.png') });
   });
 
-  await check('a card\'s E-stop e-stops that robot only', async () => {
+  await check('a card\'s Stop stops that robot only', async () => {
+    await startCircle(robots[1].port);
+    await card('cell-2').getByRole('status', { name: 'cell-2 mode' }).filter({ hasText: 'running' }).waitFor({ timeout: 10000 });
+    await card('cell-2').getByRole('button', { name: 'Stop cell-2', exact: true }).click();
+    await card('cell-2').getByRole('status', { name: 'cell-2 mode' }).filter({ hasText: 'enabled' }).waitFor({ timeout: 10000 });
+    await card('cell-2').locator('[data-field="reply"]', { hasText: 'stop: accepted' }).waitFor();
+  });
+
+  await check('a card\'s E-stop e-stops that robot only; the card names the e-stop as the cause; the badge is no button', async () => {
     await card('cell-1').getByRole('button', { name: 'E-stop cell-1' }).click();
     await card('cell-1').getByRole('status', { name: 'cell-1 mode' }).filter({ hasText: 'estop' }).waitFor({ timeout: 5000 });
     await card('cell-1').locator('[data-field="reply"]', { hasText: 'estop: accepted' }).waitFor();
+    await card('cell-1').locator('[data-field="fault"].cause', { hasText: 'e-stop' }).waitFor({ timeout: 3000 });
     await card('cell-2').getByRole('status', { name: 'cell-2 mode' }).filter({ hasText: 'enabled' }).waitFor();
+    // The e-stop badge is an outline, not a red block like the card's E-STOP button.
+    const looks = await page.evaluate(() => {
+      const b = document.querySelector('#robot-cell-1 .badge');
+      const e = document.querySelector('#robot-cell-1 .estop');
+      return { badge: getComputedStyle(b).backgroundColor, estop: getComputedStyle(e).backgroundColor };
+    });
+    assert.notEqual(looks.badge, looks.estop, JSON.stringify(looks));
+    assert.match(looks.badge, /rgba\(0, 0, 0, 0\)|transparent/, `the badge is filled: ${looks.badge}`);
+    await page.screenshot({ fullPage: true, path: join(shots, 'fleet-03-estop.png') });
     await axeCheck(page, 'after the commands');
   });
 

@@ -112,6 +112,8 @@ pub struct FleetProcess {
     pub addr: std::net::SocketAddr,
     /// The fleet's key file (written by it at start-up).
     pub key_file: PathBuf,
+    /// The banner's `token:` line after the label (the token when it was generated).
+    pub banner_token: String,
 }
 
 impl FleetProcess {
@@ -140,11 +142,13 @@ impl FleetProcess {
             .expect("starting trident fleet");
         let mut lines = BufReader::new(child.stdout.take().expect("stdout")).lines();
         let mut addr = None;
+        let mut banner_token = String::new();
         while let Some(Ok(line)) = lines.next() {
             if let Some(rest) = line.strip_prefix("Trident fleet on http://") {
                 addr = rest.split_whitespace().next().and_then(|a| a.parse().ok());
             }
-            if line.trim_start().starts_with("token:") {
+            if let Some(rest) = line.trim_start().strip_prefix("token:") {
+                banner_token = rest.trim().to_string();
                 break;
             }
         }
@@ -153,6 +157,7 @@ impl FleetProcess {
             child,
             addr: addr.expect("trident fleet printed its address"),
             key_file: dir.join("fleet.key"),
+            banner_token,
         }
     }
 

@@ -84,8 +84,9 @@ impl ServerProcess {
             .args(default("--operator-token", OPERATOR_TOKEN))
             .args(default("--viewer-token", VIEWER_TOKEN))
             .args(extra)
-            // The simulated drive's watchdog (3 periods by default) would fault these servers
-            // on a shared machine's stalls (up to 100 ms); the test of the watchdog sets it.
+            // Twice the simulated drive's default watchdog (125 periods, 250 ms): many servers
+            // and tests share the machine here, so stalls run longer than on a quiet host; the
+            // tests of the watchdog set their own.
             .args(default("--sim-watchdog-periods", "250"))
             // Many servers run at once: each one's Foxglove view on a port of its own.
             .args(default("--foxglove", "127.0.0.1:0"))
@@ -305,21 +306,26 @@ pub fn record_one_run(dir: &Path, trajectory: &str) -> String {
     run_id(&wait_for_complete_run(&server, Duration::from_secs(20)))
 }
 
-/// The folder of the first run in `runs_dir` (as the directory lists it).
-pub fn first_run(runs_dir: &Path) -> PathBuf {
+/// The run folders in `runs_dir`, as the directory lists them (not the event log beside them).
+pub fn run_folders(runs_dir: &Path) -> Vec<PathBuf> {
     std::fs::read_dir(runs_dir)
         .unwrap()
         .flatten()
-        .next()
-        .expect("a run")
-        .path()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect()
+}
+
+/// The folder of the first run in `runs_dir` (as the directory lists it).
+pub fn first_run(runs_dir: &Path) -> PathBuf {
+    run_folders(runs_dir).into_iter().next().expect("a run")
 }
 
 /// The folder of the only run in `runs_dir`.
 pub fn only_run(runs_dir: &Path) -> PathBuf {
-    let runs: Vec<_> = std::fs::read_dir(runs_dir).unwrap().flatten().collect();
+    let runs = run_folders(runs_dir);
     assert_eq!(runs.len(), 1, "one run recorded");
-    runs[0].path()
+    runs[0].clone()
 }
 
 /// The value of the metric `name` in the server's `/metrics` now.

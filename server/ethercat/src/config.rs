@@ -122,7 +122,9 @@ pub struct DriveConfig {
     pub axes: Vec<AxisConfig>,
     /// The simulated drive's process-data watchdog [loop periods]: with `kind = "sim"`, torque
     /// applies for at most this long after the loop's last write, then the drive faults
-    /// (0x8130) with torque off; 0 = off.
+    /// (0x8130) with torque off; 0 = off. The default (125: 250 ms at 2 ms) rides out a shared
+    /// host's stalls ([`trident_runtime::sim_drive::DEFAULT_WATCHDOG_PERIODS`]); 3 is strict
+    /// like a real drive's.
     pub sim_watchdog_periods: u32,
 }
 
@@ -138,7 +140,7 @@ impl Default for DriveConfig {
             use_velocity_actual: false,
             extrapolate_feedback: true,
             startup_attempts: 3,
-            sim_watchdog_periods: 3,
+            sim_watchdog_periods: trident_runtime::sim_drive::DEFAULT_WATCHDOG_PERIODS,
             axes: (0..3)
                 .map(|j| AxisConfig {
                     joint: j,

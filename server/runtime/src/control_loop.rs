@@ -139,17 +139,27 @@ impl ControlLoop {
         }
     }
 
+    /// The event of `trip`, with the controller and gains version in effect.
+    fn fault_event(&self, trip: &Trip, controlled_stop: bool) -> EventKind {
+        EventKind::Fault {
+            kind: trip.kind,
+            controlled_stop,
+            detail: trip.detail,
+            limit: trip.limit,
+            duration_s: trip.duration_s,
+            which: trip.which,
+            controller: self.controller.kind(),
+            gains_version: self.controller.version(),
+        }
+    }
+
     /// Latch `trip`. A controlled-stop reaction only applies while under control.
     fn latch(&mut self, trip: Trip) {
         if self.supervisor.in_fault_stop() {
             // A second fault during a fault stop escalates it: torque off in this cycle, and
             // the second fault recorded (a fault event without a controlled stop) beside the
             // first, which stays the latched one.
-            self.event(EventKind::Fault {
-                kind: trip.kind,
-                controlled_stop: false,
-                detail: trip.detail,
-            });
+            self.event(self.fault_event(&trip, false));
             self.torque_off();
             return;
         }
@@ -160,11 +170,7 @@ impl ControlLoop {
             && self.supervisor.mode.is_controlled();
         self.supervisor.fault = trip.kind;
         self.set_mode(Mode::Fault);
-        self.event(EventKind::Fault {
-            kind: trip.kind,
-            controlled_stop: controlled,
-            detail: trip.detail,
-        });
+        self.event(self.fault_event(&trip, controlled));
         if controlled {
             self.supervisor.fault_stop = true;
             self.supervisor.begin_fault_stop(
@@ -443,11 +449,13 @@ impl ControlLoop {
                 self.set_mode(Mode::Enabled);
             }
             Mode::Stopping if stopping_too_long => {
-                self.latch(Trip {
-                    kind: FaultKind::StopTimeout,
-                    detail: speed,
-                    reaction: FaultReaction::TorqueOff,
-                });
+                // Still moving when the time was up: the speed against the standstill speed
+                // it had to get under, after the time stopping.
+                let mut trip = Trip::torque_off(FaultKind::StopTimeout, speed);
+                trip.limit = self.config.stop.standstill_speed_m_s;
+                trip.duration_s = now - self.supervisor.stop_started_s;
+                trip.which = 1;
+                self.latch(trip);
             }
             Mode::Fault
                 if self.supervisor.fault_stop && ((done && standstill) || stopping_too_long) =>
@@ -517,11 +525,7 @@ impl ControlLoop {
             .or((!torque.iter().all(|t| t.is_finite())).then_some((FaultKind::NonFinite, 1.0)));
         if let Some((kind, detail)) = fault {
             torque = Vector3::zeros();
-            self.latch(Trip {
-                kind,
-                detail,
-                reaction: FaultReaction::TorqueOff,
-            });
+            self.latch(Trip::torque_off(kind, detail));
         }
         if let Some(trip) = self
             .supervisor

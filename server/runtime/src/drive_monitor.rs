@@ -7,6 +7,8 @@ use std::sync::atomic::{AtomicU8, AtomicU32, AtomicU64, Ordering};
 use serde::Serialize;
 
 use crate::cia402::{self, Cia402State};
+use crate::sample::FaultKind;
+use crate::sim_drive::SIM_WATCHDOG;
 
 /// Upper bounds of the exchange-time histogram's buckets [µs] (the last bucket is open).
 pub const EXCHANGE_BUCKETS_US: [u64; 10] = [25, 50, 100, 200, 300, 500, 1000, 2000, 5000, 20000];
@@ -118,6 +120,51 @@ pub struct AxisStatus {
     pub torque_actual_nm: f64,
 }
 
+/// The simulated drive's watchdog as it expired: how long the loop had written no torque, and
+/// the watchdog it outlasted. A host stall, not a drive fault: the texts say so and name the
+/// setting (`--sim-watchdog-periods`), where a real drive's 0x8130 sends the operator to the drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimWatchdogTrip {
+    /// Plant time from the loop's last write to the read that found the watchdog expired [s].
+    pub gap_s: f64,
+    /// The watchdog [s].
+    pub watchdog_s: f64,
+    /// The watchdog [loop periods].
+    pub periods: u32,
+}
+
+impl SimWatchdogTrip {
+    /// The fault in words, with what to do.
+    pub fn text(&self) -> String {
+        format!(
+            "the simulated drive's watchdog: the loop wrote no torque for {} (watchdog {} = {} \
+             periods); the host stalled — raise --sim-watchdog-periods ([drive] \
+             sim_watchdog_periods) or run with real-time priority",
+            ms(self.gap_s),
+            ms(self.watchdog_s),
+            self.periods
+        )
+    }
+}
+
+/// A duration in milliseconds, to 0.1 ms below 10 ms.
+fn ms(s: f64) -> String {
+    let ms = s * 1e3;
+    if ms < 10.0 {
+        format!("{ms:.1} ms")
+    } else {
+        format!("{ms:.0} ms")
+    }
+}
+
+/// [`SimWatchdogTrip`] in atomics (`gap_ns` 0: none since the last reset).
+#[derive(Debug, Default)]
+struct SimWatchdogCell {
+    gap_ns: AtomicU64,
+    watchdog_ns: AtomicU64,
+    periods: AtomicU32,
+}
+
 /// What a drive publishes (see the module docs).
 #[derive(Debug, Default)]
 pub struct DriveMonitor {
@@ -133,6 +180,8 @@ pub struct DriveMonitor {
     /// The bus counters; all zero for a drive without a bus.
     pub bus: BusCounters,
     has_bus: bool,
+    /// The simulated drive's last watchdog expiry, until a fault reset.
+    sim_watchdog: SimWatchdogCell,
 }
 
 impl DriveMonitor {
@@ -197,7 +246,13 @@ impl DriveMonitor {
                     state: Cia402State::from_statusword(statusword),
                     statusword,
                     error_code,
-                    error_text: cia402::error_text(error_code).to_string(),
+                    error_text: match self.sim_watchdog_trip() {
+                        Some(trip) if error_code == SIM_WATCHDOG => format!(
+                            "the simulated drive's watchdog: no torque for {} (the host stalled)",
+                            ms(trip.gap_s)
+                        ),
+                        _ => cia402::error_text(error_code).to_string(),
+                    },
                     torque_actual_nm: f64::from_bits(a.torque_actual_bits.load(Ordering::Relaxed)),
                 }
             })
@@ -218,6 +273,65 @@ impl DriveMonitor {
     pub fn frozen_axis(&self) -> Option<AxisStatus> {
         let p = self.frozen_axis.load(Ordering::Relaxed).checked_sub(1)?;
         self.axes().into_iter().nth(p as usize)
+    }
+
+    /// The simulated drive's watchdog expired `gap_s` after the loop's last write (watchdog
+    /// `watchdog_s`, `periods` loop periods). Atomics only: called on the loop thread.
+    pub fn publish_sim_watchdog(&self, gap_s: f64, watchdog_s: f64, periods: u32) {
+        let c = &self.sim_watchdog;
+        c.watchdog_ns
+            .store((watchdog_s * 1e9) as u64, Ordering::Relaxed);
+        c.periods.store(periods, Ordering::Relaxed);
+        // Last, and released: whoever sees the gap sees the rest.
+        c.gap_ns
+            .store(((gap_s * 1e9) as u64).max(1), Ordering::Release);
+    }
+
+    /// A fault reset: the simulated drive's watchdog expiry is forgotten.
+    pub fn clear_sim_watchdog(&self) {
+        self.sim_watchdog.gap_ns.store(0, Ordering::Release);
+    }
+
+    /// The simulated drive's watchdog expiry since the last fault reset, if any.
+    pub fn sim_watchdog_trip(&self) -> Option<SimWatchdogTrip> {
+        let c = &self.sim_watchdog;
+        let gap_ns = c.gap_ns.load(Ordering::Acquire);
+        (gap_ns > 0).then(|| SimWatchdogTrip {
+            gap_s: gap_ns as f64 * 1e-9,
+            watchdog_s: c.watchdog_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            periods: c.periods.load(Ordering::Relaxed),
+        })
+    }
+
+    /// The detail of a fault event in words, with what this drive knows about it: the
+    /// simulated drive's watchdog says the loop stalled and by how much; anything else is
+    /// [`FaultKind::describe_detail`]. Off the loop (it allocates).
+    pub fn describe_fault(&self, kind: FaultKind, detail: f64) -> String {
+        match self.sim_watchdog_for(kind, detail) {
+            Some(trip) => format!("drive fault code {SIM_WATCHDOG:#06X}: {}", trip.text()),
+            None => kind.describe_detail(detail),
+        }
+    }
+
+    /// What an operator does about a fault before a reset ([`FaultKind::remedy`], except for
+    /// the simulated drive's watchdog: not the drive's cause but the host's).
+    pub fn fault_remedy(&self, kind: FaultKind, detail: f64) -> &'static str {
+        match self.sim_watchdog_for(kind, detail) {
+            Some(_) => {
+                "the host stalled the loop past the simulated drive's watchdog: reset and enable; \
+                 to ride out such stalls raise --sim-watchdog-periods ([drive] \
+                 sim_watchdog_periods), or run serve with real-time priority (its default) on a \
+                 quieter machine"
+            }
+            None => kind.remedy(),
+        }
+    }
+
+    /// The simulated drive's watchdog expiry, when a fault event of `kind` with `detail` is it.
+    fn sim_watchdog_for(&self, kind: FaultKind, detail: f64) -> Option<SimWatchdogTrip> {
+        (kind == FaultKind::Drive && detail == f64::from(SIM_WATCHDOG))
+            .then(|| self.sim_watchdog_trip())
+            .flatten()
     }
 
     /// While an enable is under way: `axis` shows `statusword`.
@@ -273,6 +387,47 @@ mod tests {
         assert_eq!(axes[1].state, Cia402State::Fault);
         assert_eq!(axes[1].error_text, "continuous over-current");
         assert_eq!(m.first_axis_not_enabled().unwrap().axis, 1);
+    }
+
+    #[test]
+    fn the_simulated_watchdog_is_explained_as_a_host_stall_until_a_reset() {
+        let m = DriveMonitor::new(false);
+        let code = f64::from(SIM_WATCHDOG);
+        // A real drive's 0x8130: the standard text and remedy.
+        assert!(
+            m.describe_fault(FaultKind::Drive, code)
+                .contains("life guard")
+        );
+        assert_eq!(
+            m.fault_remedy(FaultKind::Drive, code),
+            FaultKind::Drive.remedy()
+        );
+        m.publish_sim_watchdog(0.0431, 0.006, 3);
+        let text = m.describe_fault(FaultKind::Drive, code);
+        assert_eq!(
+            text,
+            "drive fault code 0x8130: the simulated drive's watchdog: the loop wrote no torque \
+             for 43 ms (watchdog 6.0 ms = 3 periods); the host stalled — raise \
+             --sim-watchdog-periods ([drive] sim_watchdog_periods) or run with real-time \
+             priority"
+        );
+        assert!(
+            m.fault_remedy(FaultKind::Drive, code)
+                .contains("--sim-watchdog-periods")
+        );
+        // Other faults keep their own words.
+        assert_eq!(
+            m.describe_fault(FaultKind::Drive, 65281.0),
+            FaultKind::Drive.describe_detail(65281.0)
+        );
+        m.publish_axis(0, 0x0208, SIM_WATCHDOG, 0.0);
+        assert!(m.axes()[0].error_text.contains("the host stalled"));
+        m.clear_sim_watchdog();
+        assert!(m.sim_watchdog_trip().is_none());
+        assert!(
+            m.describe_fault(FaultKind::Drive, code)
+                .contains("life guard")
+        );
     }
 
     #[test]

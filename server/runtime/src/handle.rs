@@ -65,6 +65,9 @@ pub(crate) struct Shared {
     pub drive_monitor: Arc<crate::DriveMonitor>,
     /// What the drive said at start-up.
     pub drive_info: crate::DriveInfo,
+    /// The torque limit the controllers clamp at: the smallest of the configured one, the
+    /// robot's and the drive's [N·m].
+    pub torque_limit_nm: f64,
     /// Why the loop thread died (a panic), set once when it does; never set by a shutdown.
     pub loop_failure: std::sync::OnceLock<String>,
 }
@@ -111,6 +114,12 @@ impl RuntimeHandle {
     /// What the drive said at start-up (kind, name, details).
     pub fn drive_info(&self) -> &crate::DriveInfo {
         &self.shared.drive_info
+    }
+
+    /// The torque limit the controllers clamp at: the smallest of `limits.torque_limit_nm`,
+    /// the robot's and the drive's [N·m].
+    pub fn torque_limit_nm(&self) -> f64 {
+        self.shared.torque_limit_nm
     }
 
     /// Drop whatever the loop handed back.

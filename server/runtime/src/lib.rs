@@ -97,7 +97,7 @@ pub use control_loop::ControlLoop;
 pub use drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };
-pub use drive_monitor::{AxisStatus, BusSnapshot, DriveMonitor};
+pub use drive_monitor::{AxisStatus, BusSnapshot, DriveMonitor, SimWatchdogTrip};
 pub use handle::{ANSWER_TIMEOUT, LoadReport, PlannedMotion, RuntimeHandle};
 pub use loop_thread::Runtime;
 pub use realtime::RealtimeReport;
@@ -223,6 +223,7 @@ pub fn build(
             outline_m: model.workspace_outline(),
             drive_monitor,
             drive_info: info.clone(),
+            torque_limit_nm,
             loop_failure: std::sync::OnceLock::new(),
         }),
     };

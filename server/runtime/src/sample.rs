@@ -241,7 +241,9 @@ impl FaultKind {
             FaultKind::StaleFeedback => "feedback age [s]",
             FaultKind::JointSpeed => "joint speed [rad/s]",
             FaultKind::TorqueLimit => "saturated time [s]",
-            FaultKind::Workspace => "min |sin θb| (NaN when out of reach)",
+            FaultKind::Workspace => {
+                "min |sin θb| (which 1) or σmin(U) (which 2); NaN when out of reach"
+            }
             FaultKind::Overruns => "consecutive overruns",
             FaultKind::EnableTimeout => "waited [s]",
             FaultKind::StopTimeout => "speed at timeout [m/s]",
@@ -468,6 +470,21 @@ pub enum EventKind {
         controlled_stop: bool,
         /// A number that says how bad (see [`FaultKind::detail_meaning`]).
         detail: f64,
+        /// The limit `detail` crossed, in the same unit (NaN where the check has none: a
+        /// drive's code, a value that is not a number).
+        limit: f64,
+        /// How long the condition had held when it tripped [s]: the time outside the window
+        /// of a windowed check, the time stopping or enabling; 0 for a check that trips in the
+        /// cycle it sees the condition.
+        duration_s: f64,
+        /// Which one, from 1: the joint (joint speed), the actuator (torque limit), the margin
+        /// crossed (workspace: 1 |sin θb|, 2 σmin(U)), how a stop failed (stop timeout: 1 the
+        /// time ran out, 2 it sped up during a fault stop); 0: none in particular.
+        which: u8,
+        /// The control law in effect.
+        controller: ControllerKind,
+        /// The gains version in effect.
+        gains_version: u64,
     },
     /// New controller or gains in effect.
     GainsChanged {
@@ -502,25 +519,51 @@ pub struct Event {
 }
 
 impl Record for Event {
-    const WORDS: usize = 6;
+    const WORDS: usize = 8;
 
     fn encode(&self, words: &mut [u64]) {
-        let (tag, a, b, c) = match self.kind {
-            EventKind::None => (0, 0, 0, 0.0),
-            EventKind::ModeChanged { from, to } => (1, from as u64, to as u64, 0.0),
+        let (tag, a, b, c, d, e) = match self.kind {
+            EventKind::None => (0, 0, 0, 0.0, 0.0, 0.0),
+            EventKind::ModeChanged { from, to } => (1, from as u64, to as u64, 0.0, 0.0, 0.0),
             EventKind::Fault {
                 kind,
                 controlled_stop,
                 detail,
-            } => (2, kind as u64, controlled_stop as u64, detail),
-            EventKind::GainsChanged { version, kind } => (3, version, kind_code(kind) as u64, 0.0),
+                limit,
+                duration_s,
+                which,
+                controller,
+                gains_version,
+            } => (
+                2,
+                kind as u64
+                    | (controlled_stop as u64) << 8
+                    | (which as u64) << 16
+                    | (kind_code(controller) as u64) << 24,
+                gains_version,
+                detail,
+                limit,
+                duration_s,
+            ),
+            EventKind::GainsChanged { version, kind } => {
+                (3, version, kind_code(kind) as u64, 0.0, 0.0, 0.0)
+            }
             EventKind::TrajectoryLoaded {
                 version,
                 duration_s,
-            } => (4, version, 0, duration_s),
-            EventKind::TrajectoryDone { version } => (5, version, 0, 0.0),
+            } => (4, version, 0, duration_s, 0.0, 0.0),
+            EventKind::TrajectoryDone { version } => (5, version, 0, 0.0, 0.0, 0.0),
         };
-        words.copy_from_slice(&[self.seq, self.time_s.to_bits(), tag, a, b, c.to_bits()]);
+        words.copy_from_slice(&[
+            self.seq,
+            self.time_s.to_bits(),
+            tag,
+            a,
+            b,
+            c.to_bits(),
+            d.to_bits(),
+            e.to_bits(),
+        ]);
     }
 
     fn decode(w: &[u64]) -> Self {
@@ -532,8 +575,13 @@ impl Record for Event {
             },
             2 => EventKind::Fault {
                 kind: FaultKind::from_code(w[3] as u8),
-                controlled_stop: w[4] != 0,
+                controlled_stop: (w[3] >> 8) & 1 != 0,
                 detail: c,
+                limit: f64::from_bits(w[6]),
+                duration_s: f64::from_bits(w[7]),
+                which: (w[3] >> 16) as u8,
+                controller: kind_from_code((w[3] >> 24) as u8),
+                gains_version: w[4],
             },
             3 => EventKind::GainsChanged {
                 version: w[3],
@@ -606,6 +654,21 @@ mod tests {
                 kind: FaultKind::Workspace,
                 controlled_stop: true,
                 detail: 0.12,
+                limit: 0.2,
+                duration_s: 0.0,
+                which: 2,
+                controller: ControllerKind::Ct,
+                gains_version: 7,
+            },
+            EventKind::Fault {
+                kind: FaultKind::FollowingError,
+                controlled_stop: false,
+                detail: 0.0048,
+                limit: 0.003,
+                duration_s: 0.02,
+                which: 0,
+                controller: ControllerKind::Nct,
+                gains_version: u64::MAX,
             },
             EventKind::GainsChanged {
                 version: 9,

@@ -23,6 +23,14 @@ pub const SIM_PLANT_FAILURE: u16 = 0xFF01;
 /// heartbeat error").
 pub const SIM_WATCHDOG: u16 = 0x8130;
 
+/// The simulated drive's default watchdog [loop periods]: 250 ms at the default 2 ms period.
+/// The host's stalls, not a drive, end the loop's writes here: on a shared 2-core VM under
+/// ordinary load they reach about 100 ms, and three periods (a real drive's setting) faulted
+/// the simulated robot during the README's First steps. 250 ms rides out 2.5 times the largest
+/// such stall and still takes torque off a loop that hung for a quarter of a second.
+/// [`SimDriveConfig::STRICT`] is a real drive's.
+pub const DEFAULT_WATCHDOG_PERIODS: u32 = 125;
+
 /// How the simulated drive behaves where a real one would be configured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SimDriveConfig {
@@ -36,12 +44,17 @@ pub struct SimDriveConfig {
 impl Default for SimDriveConfig {
     fn default() -> Self {
         Self {
-            watchdog_periods: 3,
+            watchdog_periods: DEFAULT_WATCHDOG_PERIODS,
         }
     }
 }
 
 impl SimDriveConfig {
+    /// Strict like a real drive's watchdog: three periods (one late write must not trip it).
+    pub const STRICT: Self = Self {
+        watchdog_periods: 3,
+    };
+
     /// The watchdog in time for a loop of period `period_s` [s]; `None` when off.
     fn watchdog_s(self, period_s: f64) -> Option<f64> {
         (self.watchdog_periods > 0).then(|| period_s * f64::from(self.watchdog_periods))
@@ -183,6 +196,8 @@ pub struct SimDrive {
     period_s: f64,
     /// The process-data watchdog [s]; `None` when off.
     watchdog_s: Option<f64>,
+    /// The same [loop periods], for the fault's explanation.
+    watchdog_periods: u32,
     /// Plant time since the last write that reached the drive [s].
     since_write_s: f64,
 }
@@ -218,6 +233,7 @@ impl SimDrive {
             plant_failed: false,
             period_s,
             watchdog_s: SimDriveConfig::default().watchdog_s(period_s),
+            watchdog_periods: SimDriveConfig::default().watchdog_periods,
             since_write_s: 0.0,
         })
     }
@@ -225,6 +241,7 @@ impl SimDrive {
     /// The drive's own settings (its watchdog).
     pub fn with_config(mut self, config: SimDriveConfig) -> Self {
         self.watchdog_s = config.watchdog_s(self.period_s);
+        self.watchdog_periods = config.watchdog_periods;
         self
     }
 
@@ -280,7 +297,13 @@ impl SimDrive {
             && self.since_write_s + dt_s > watchdog_s
         {
             // Process data stopped coming: the held torque applies up to the watchdog, then
-            // the drive faults and takes it off, whatever the loop does later.
+            // the drive faults and takes it off, whatever the loop does later. How long the
+            // loop was silent goes to the monitor, for the fault's explanation (a host stall).
+            self.monitor.publish_sim_watchdog(
+                self.since_write_s + dt_s,
+                watchdog_s,
+                self.watchdog_periods,
+            );
             let held_s = (watchdog_s - self.since_write_s).max(0.0);
             if held_s > 0.0 && self.plant.step_for(&self.command_nm, held_s).is_err() {
                 self.fail(SIM_PLANT_FAILURE);
@@ -460,6 +483,7 @@ impl Drive for SimDrive {
             }
             self.state = DriveState::Disabled;
             self.fault_code = 0;
+            self.monitor.clear_sim_watchdog();
         }
         Ok(())
     }

@@ -12,20 +12,53 @@ use super::drive::{CycleTime, DriveError, DriveFeedback, DriveState};
 use super::sample::{FaultKind, Mode};
 
 /// A fault the supervisor found: what, the detail value its event carries (see
-/// [`FaultKind::detail_meaning`]) and how to react.
+/// [`FaultKind::detail_meaning`]), the limit it crossed (same unit; NaN: none), how long the
+/// condition had held [s], which joint, actuator, margin or way of failing it concerns (from
+/// 1; 0: none; see the event's `which`), and how to react.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Trip {
     pub kind: FaultKind,
     pub detail: f64,
+    pub limit: f64,
+    pub duration_s: f64,
+    pub which: u8,
     pub reaction: FaultReaction,
 }
 
 impl Trip {
-    fn torque_off(kind: FaultKind, detail: f64) -> Self {
+    /// `kind` with `detail` and no limit, taking torque off at once.
+    pub fn torque_off(kind: FaultKind, detail: f64) -> Self {
+        Self::new(kind, detail, FaultReaction::TorqueOff)
+    }
+
+    /// `kind` with `detail` and no limit, reacting with `reaction`.
+    pub fn new(kind: FaultKind, detail: f64, reaction: FaultReaction) -> Self {
         Self {
             kind,
             detail,
-            reaction: FaultReaction::TorqueOff,
+            limit: f64::NAN,
+            duration_s: 0.0,
+            which: 0,
+            reaction,
+        }
+    }
+
+    /// The same, with the limit `detail` crossed.
+    fn over(self, limit: f64) -> Self {
+        Self { limit, ..self }
+    }
+
+    /// The same, the condition having held for `duration_s`.
+    fn held(self, duration_s: f64) -> Self {
+        Self { duration_s, ..self }
+    }
+
+    /// The same, about joint or actuator `index` (from 0), or the margin or way of failing
+    /// numbered `index + 1`.
+    fn at(self, index: usize) -> Self {
+        Self {
+            which: (index + 1).min(u8::MAX as usize) as u8,
+            ..self
         }
     }
 
@@ -177,7 +210,11 @@ impl Supervisor {
         let watched = in_fault_stop || self.mode.is_controlled() || self.mode == Mode::Enabling;
         let age_s = time.now_ns.saturating_sub(feedback.timestamp_ns) as f64 * 1e-9;
         if watched && age_s > self.limits.feedback_watchdog_s {
-            return trip(Trip::torque_off(FaultKind::StaleFeedback, age_s));
+            return trip(
+                Trip::torque_off(FaultKind::StaleFeedback, age_s)
+                    .over(self.limits.feedback_watchdog_s)
+                    .held(age_s),
+            );
         }
         if in_fault_stop {
             if feedback.state != DriveState::Enabled {
@@ -188,7 +225,12 @@ impl Supervisor {
             }
             let speed = estimate.velocity_m_s.norm();
             if speed > self.stop_speed_bound_m_s {
-                return trip(Trip::torque_off(FaultKind::StopTimeout, speed));
+                return trip(
+                    Trip::torque_off(FaultKind::StopTimeout, speed)
+                        .over(self.stop_speed_bound_m_s)
+                        .held(time_s - self.stop_started_s)
+                        .at(1),
+                );
             }
             return Continue;
         }
@@ -198,7 +240,11 @@ impl Supervisor {
             }
             let waited = time_s - self.enable_started_s;
             if waited > self.limits.enable_timeout_s {
-                return trip(Trip::torque_off(FaultKind::EnableTimeout, waited));
+                return trip(
+                    Trip::torque_off(FaultKind::EnableTimeout, waited)
+                        .over(self.limits.enable_timeout_s)
+                        .held(waited),
+                );
             }
             return Continue;
         }
@@ -214,29 +260,41 @@ impl Supervisor {
         }
         let (limits, reactions) = (self.limits, self.reactions);
         if timing.consecutive_overruns > limits.max_consecutive_overruns as u64 {
-            return trip(Trip {
-                kind: FaultKind::Overruns,
-                detail: timing.consecutive_overruns as f64,
-                reaction: reactions.overruns,
-            });
+            return trip(
+                Trip::new(
+                    FaultKind::Overruns,
+                    timing.consecutive_overruns as f64,
+                    reactions.overruns,
+                )
+                .over(limits.max_consecutive_overruns as f64),
+            );
         }
         // The estimator evaluated the margins at this position already (an unreachable
-        // position never gets here: the estimate itself fails).
+        // position never gets here: the estimate itself fails). The serial margin (|sin θb|)
+        // is the event's detail, `which` 1; a parallel singularity (σmin(U) too small with
+        // |sin θb| fine) carries σmin(U) and its limit, `which` 2.
         let margins = estimate.margins;
         if !margins.satisfies(&self.runtime_margins) {
-            return trip(Trip {
-                kind: FaultKind::Workspace,
-                detail: margins.min_sin_passive,
-                reaction: reactions.workspace,
+            let required = self.runtime_margins;
+            let workspace = |detail| Trip::new(FaultKind::Workspace, detail, reactions.workspace);
+            return trip(if margins.min_sin_passive < required.min_sin_passive {
+                workspace(margins.min_sin_passive)
+                    .over(required.min_sin_passive)
+                    .at(0)
+            } else {
+                workspace(margins.sigma_min_u)
+                    .over(required.sigma_min_u)
+                    .at(1)
             });
         }
         let joint_speed = estimate.joint_rates_rad_s.amax();
         if joint_speed > limits.max_joint_speed_rad_s {
-            return trip(Trip {
-                kind: FaultKind::JointSpeed,
-                detail: joint_speed,
-                reaction: reactions.joint_speed,
-            });
+            let fastest = estimate.joint_rates_rad_s.iamax();
+            return trip(
+                Trip::new(FaultKind::JointSpeed, joint_speed, reactions.joint_speed)
+                    .over(limits.max_joint_speed_rad_s)
+                    .at(fastest),
+            );
         }
         Continue
     }
@@ -252,11 +310,11 @@ impl Supervisor {
             let since = *self.following_since_s.get_or_insert(time_s);
             if time_s - since >= limits.following_error_timeout_s {
                 self.following_since_s = None;
-                return Some(Trip {
-                    kind: FaultKind::FollowingError,
-                    detail: error,
-                    reaction: reactions.following_error,
-                });
+                return Some(
+                    Trip::new(FaultKind::FollowingError, error, reactions.following_error)
+                        .over(limits.following_error_m)
+                        .held(time_s - since),
+                );
             }
         } else {
             self.following_since_s = None;
@@ -265,11 +323,17 @@ impl Supervisor {
             let since = *self.saturated_since_s.get_or_insert(time_s);
             if time_s - since >= limits.torque_saturation_timeout_s {
                 self.saturated_since_s = None;
-                return Some(Trip {
-                    kind: FaultKind::TorqueLimit,
-                    detail: time_s - since,
-                    reaction: reactions.torque_limit,
-                });
+                let actuator = output.saturated.iter().position(|s| *s).unwrap_or(0);
+                return Some(
+                    Trip::new(
+                        FaultKind::TorqueLimit,
+                        time_s - since,
+                        reactions.torque_limit,
+                    )
+                    .over(limits.torque_saturation_timeout_s)
+                    .held(time_s - since)
+                    .at(actuator),
+                );
             }
         } else {
             self.saturated_since_s = None;

@@ -1378,10 +1378,11 @@ fn last_fault_event(rig: &Rig) -> Option<(FaultKind, f64)> {
     fault
 }
 
-/// A loop that stalls for 100 ms (50 periods) mid-circle, on the simulated drive with its
-/// watchdog (3 periods) and without: `SimDrive` used to integrate the plant over the whole
-/// stall under the last torque, 50 cycles of open-loop torque. With the watchdog the held
-/// torque applies for at most 3 periods, then the drive faults (0x8130) and coasts torque-off.
+/// A loop that stalls for 100 ms (50 periods) mid-circle, on the simulated drive with a strict
+/// watchdog (3 periods, a real drive's) and without: `SimDrive` used to integrate the plant over
+/// the whole stall under the last torque, 50 cycles of open-loop torque. With the watchdog the
+/// held torque applies for at most 3 periods, then the drive faults (0x8130) and coasts
+/// torque-off.
 #[test]
 fn a_stalled_loop_trips_the_simulated_drives_watchdog_and_torque_goes_off() {
     let jump_over_stall = |sim: SimDriveConfig| {
@@ -1401,7 +1402,7 @@ fn a_stalled_loop_trips_the_simulated_drives_watchdog_and_torque_goes_off() {
         let after = rig.samples[rig.samples.len() - 3];
         (rig, before, after)
     };
-    let (rig, before, after) = jump_over_stall(SimDriveConfig::default());
+    let (rig, before, after) = jump_over_stall(SimDriveConfig::STRICT);
     assert_eq!(after.mode, Mode::Fault, "{after:?}");
     assert_eq!(after.fault, FaultKind::Drive);
     assert_eq!(after.torque_nm, Vector3::zeros());
@@ -1425,6 +1426,94 @@ fn a_stalled_loop_trips_the_simulated_drives_watchdog_and_torque_goes_off() {
     let (v0_off, v1_off) = speeds(&before_off, &after_off);
     assert!(v1 < v0, "{v0} → {v1} m/s with the watchdog");
     assert!(v1_off > v0_off, "{v0_off} → {v1_off} m/s without");
+}
+
+/// Issue 33: a host stall that tripped the simulated drive's watchdog read like a real drive's
+/// fault ("0x8130 life guard or heartbeat error … remove the cause at the drive"). The fault's
+/// words now say the loop stalled, by how much (a 43 ms stall at 2 ms: 22 silent periods, the
+/// stall and the period the drive had stepped ahead), against which watchdog, and name
+/// `--sim-watchdog-periods`; the remedy too; a reset forgets it.
+#[test]
+fn regression_the_simulated_watchdogs_fault_read_like_a_real_drives() {
+    let mut rig = Rig::with_sim_drive(
+        "paper",
+        RuntimeConfig::default(),
+        ControllerGains::NCT_PAPER_1,
+        SimDriveConfig::STRICT,
+    );
+    rig.start_on_path(circle());
+    rig.run(100);
+    rig.faults.set_stalled_write(0.042);
+    rig.run(1);
+    rig.faults.set_stalled_write(0.0);
+    rig.run(3);
+    let (kind, detail) = last_fault_event(&rig).expect("a fault event");
+    assert_eq!((kind, detail), (FaultKind::Drive, f64::from(SIM_WATCHDOG)));
+    let monitor = rig.handle.drive_monitor().clone();
+    let text = monitor.describe_fault(kind, detail);
+    assert!(
+        text.contains("0x8130")
+            && text.contains("the loop wrote no torque for 44 ms")
+            && text.contains("(watchdog 6.0 ms = 3 periods)")
+            && text.contains("the host stalled")
+            && text.contains("--sim-watchdog-periods"),
+        "{text}"
+    );
+    assert!(!text.contains("life guard"), "{text}");
+    let remedy = monitor.fault_remedy(kind, detail);
+    assert!(
+        remedy.contains("--sim-watchdog-periods") && !remedy.contains("at the drive"),
+        "{remedy}"
+    );
+    let axis = &monitor.axes()[0];
+    assert!(axis.error_text.contains("the host stalled"), "{axis:?}");
+    assert!(matches!(rig.cmd(Command::Reset), Answer::Accepted(_)));
+    assert!(monitor.sim_watchdog_trip().is_none());
+    assert!(monitor.describe_fault(kind, detail).contains("life guard"));
+}
+
+/// Issue 33: the simulated drive's default watchdog is 125 periods (250 ms at 2 ms), so that
+/// a shared host's ordinary stalls (up to about 100 ms) do not trip it as three periods did: a
+/// 100 ms stall while the robot holds goes by without a fault (the strict watchdog faults), and
+/// so does a 30 ms stall mid-circle. (A longer stall mid-motion moves the arm open-loop under
+/// the held torque: the following-error check, not the watchdog, answers that.)
+#[test]
+fn the_simulated_drives_default_watchdog_rides_out_a_shared_hosts_stalls() {
+    assert_eq!(runtime::sim_drive::DEFAULT_WATCHDOG_PERIODS, 125);
+    assert_eq!(SimDriveConfig::default().watchdog_periods, 125);
+    assert_eq!(SimDriveConfig::STRICT.watchdog_periods, 3);
+    let stall = |sim: SimDriveConfig, moving: bool, stall_s: f64| {
+        let mut rig = Rig::with_sim_drive(
+            "paper",
+            RuntimeConfig::default(),
+            ControllerGains::NCT_PAPER_1,
+            sim,
+        );
+        if moving {
+            rig.start_on_path(circle());
+            rig.run(100);
+        } else {
+            rig.enable();
+            rig.run(50);
+        }
+        rig.faults.set_stalled_write(stall_s);
+        rig.run(1);
+        rig.faults.set_stalled_write(0.0);
+        rig.run(100);
+        rig
+    };
+    let holding = stall(SimDriveConfig::default(), false, 0.1);
+    assert!(last_fault_event(&holding).is_none(), "{:?}", holding.last());
+    assert_eq!(holding.last().mode, Mode::Enabled);
+    assert!(holding.handle.drive_monitor().sim_watchdog_trip().is_none());
+    let strict = stall(SimDriveConfig::STRICT, false, 0.1);
+    assert_eq!(
+        last_fault_event(&strict),
+        Some((FaultKind::Drive, f64::from(SIM_WATCHDOG)))
+    );
+    let running = stall(SimDriveConfig::default(), true, 0.03);
+    assert!(last_fault_event(&running).is_none(), "{:?}", running.last());
+    assert_eq!(running.last().mode, Mode::Running);
 }
 
 /// Overruns on a stalled machine are counted and flagged, and below the limit the loop goes on
@@ -1466,4 +1555,85 @@ fn stop_requests_overtake_and_cancel_queued_motion() {
     // Commands queued after it are handled normally.
     assert_eq!(rig.cmd(Command::Reset), Answer::Accepted(0));
     assert_eq!(rig.last().mode, Mode::Disabled);
+}
+
+/// Every fault event of `rig`'s loop so far, in order.
+fn fault_event_kinds(rig: &Rig) -> Vec<runtime::EventKind> {
+    let mut events = rig.handle.subscribe_events();
+    let mut e = runtime::Event::default();
+    let mut faults = Vec::new();
+    while events.next(&mut e) == ReadOutcome::Record {
+        if matches!(e.kind, runtime::EventKind::Fault { .. }) {
+            faults.push(e.kind);
+        }
+    }
+    faults
+}
+
+/// Issue 33: a fault event carries what its alarm says in engineering terms — the value, the
+/// limit it crossed, how long the condition held, which joint, and the controller and gains
+/// version in effect — as fixed-size fields (the cycle allocates nothing for it).
+#[test]
+fn a_fault_event_carries_its_limit_how_long_and_the_gains_in_effect() {
+    let config = RuntimeConfig::default();
+    let (rig, _, _) = run_with_fault(
+        |f| f.set_frozen_encoder(true),
+        config,
+        0.5,
+        FaultKind::FollowingError,
+    );
+    let Some(runtime::EventKind::Fault {
+        kind,
+        detail,
+        limit,
+        duration_s,
+        controller,
+        gains_version,
+        ..
+    }) = fault_event_kinds(&rig).first().copied()
+    else {
+        panic!("no fault event");
+    };
+    assert_eq!(kind, FaultKind::FollowingError);
+    assert_eq!(limit, config.limits.following_error_m);
+    assert!(detail > limit, "{detail} > {limit}");
+    assert!(
+        duration_s >= config.limits.following_error_timeout_s && duration_s < 0.1,
+        "{duration_s}"
+    );
+    assert_eq!(controller, trident_control::ControllerKind::Nct);
+    assert_eq!(gains_version, 1);
+
+    // Overspeed: the joint, its speed against the limit.
+    let mut config = RuntimeConfig::default();
+    config.limits.max_joint_speed_rad_s = 1.0;
+    let mut rig = Rig::with_sim_drive(
+        "paper",
+        config,
+        ControllerGains::NCT_PAPER_1,
+        SimDriveConfig::default(),
+    );
+    rig.start_on_path(circle());
+    rig.run_until(5.0, |s| s.mode == Mode::Fault);
+    let Some(runtime::EventKind::Fault {
+        kind,
+        detail,
+        limit,
+        which,
+        ..
+    }) = fault_event_kinds(&rig).first().copied()
+    else {
+        panic!("no fault event");
+    };
+    assert_eq!(kind, FaultKind::JointSpeed);
+    assert_eq!(limit, 1.0);
+    assert!(detail > 1.0, "{detail}");
+    assert!((1..=3).contains(&which), "joint {which}");
+    let rates = rig
+        .samples
+        .iter()
+        .find(|s| s.mode == Mode::Fault)
+        .unwrap()
+        .joint_rates_rad_s;
+    assert_eq!(rates.iamax() + 1, which as usize, "{rates:?}");
 }

@@ -53,6 +53,13 @@ impl LeaseBook {
         self.current.as_ref()
     }
 
+    /// The holder's name when `id` is the live lease (`None` otherwise).
+    pub fn holder_of(&mut self, id: Option<&str>, now: Instant) -> Option<String> {
+        self.live(now)
+            .filter(|l| is_lease(l, id))
+            .map(|l| l.holder.clone())
+    }
+
     /// Who holds it now.
     pub fn view(&mut self, now: Instant) -> Option<LeaseView> {
         self.live(now).map(|l| LeaseView {

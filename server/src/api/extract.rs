@@ -62,6 +62,18 @@ impl Caller {
         self.within_rate(state)
     }
 
+    /// Who the caller is in the event log and the alarm list: the lease holder's name when it
+    /// sent the live lease's id, else its role and address (`viewer@10.0.0.7`); never the
+    /// lease id or the token.
+    pub fn name(&self, state: &SharedState) -> String {
+        state
+            .lease
+            .lock()
+            .ok()
+            .and_then(|mut l| l.holder_of(self.lease_id.as_deref(), Instant::now()))
+            .unwrap_or_else(|| self.client.clone())
+    }
+
     /// Within the rate limit (429 with Retry-After beyond it).
     pub fn within_rate(&self, state: &SharedState) -> Result<(), ApiError> {
         state

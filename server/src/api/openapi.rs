@@ -21,6 +21,7 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
     tags(
         (name = "health", description = "liveness, readiness, metrics, this document"),
         (name = "state", description = "what the robot is doing"),
+        (name = "events", description = "the event log: what happened and who did it, kept across restarts"),
         (name = "motion", description = "trajectories, supervisor commands, jog"),
         (name = "controller", description = "the control law and its gains"),
         (name = "lease", description = "the operator's control lease"),

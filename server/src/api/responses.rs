@@ -8,10 +8,22 @@ use trident_runtime::{FaultKind, Mode, RealtimeReport, Sample, StatsSnapshot};
 use utoipa::ToSchema;
 
 use super::access::{LeaseView, Role};
+pub use crate::recording::{EndKind, EventPage, LoggedEvent};
 pub use crate::station::views::{
-    ControllerKindInfo, ControllerResponse, DriveView, GainBound, RobotResponse, RunListItem,
-    RunsResponse,
+    ActiveLimits, ControllerKindInfo, ControllerResponse, DriveView, GainBound, RobotResponse,
+    RunListItem, RunsResponse,
 };
+
+/// `GET /api/alarms`: the alarm list and the safety limits in effect.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct AlarmsView {
+    /// The alarms, their counts.
+    #[serde(flatten)]
+    pub list: crate::station::alarms::AlarmsResponse,
+    /// The safety limits the supervisor enforces now (the dashboard shows them beside the
+    /// alarms).
+    pub limits: ActiveLimits,
+}
 
 fn v2(v: &Vector2<f64>) -> [f64; 2] {
     [v.x, v.y]

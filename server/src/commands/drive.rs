@@ -18,8 +18,8 @@ pub struct DriveFlags {
     #[arg(long, value_name = "IFACE")]
     pub interface: Option<String>,
     /// The simulated drive's watchdog in loop periods: torque off and a drive fault (0x8130)
-    /// when no torque command came for this long; 0 = off [default: 3, `[drive]
-    /// sim_watchdog_periods`].
+    /// when no torque command came for this long (a host stall); 0 = off, 3 = strict like a
+    /// real drive's [default: 125 (250 ms at 2 ms), `[drive] sim_watchdog_periods`].
     #[arg(long, value_name = "PERIODS")]
     pub sim_watchdog_periods: Option<u32>,
 }

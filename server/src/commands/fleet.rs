@@ -28,8 +28,9 @@ pub struct FleetArgs {
     /// UDP multicast scouting (finding robots and routers on the LAN without --zenoh-connect).
     #[arg(long)]
     pub multicast_scouting: bool,
-    /// A file holding the token callers of the page's API show [else TRIDENT_FLEET_TOKEN, or
-    /// generated and printed].
+    /// A file holding the token callers of the page's API show: written (a new token, mode
+    /// 0600) and printed when the file does not exist [else TRIDENT_FLEET_TOKEN, or generated
+    /// and printed].
     #[arg(long, value_name = "FILE")]
     pub token_file: Option<PathBuf>,
     /// The fleet's key: stop and e-stop are signed with it and what the robots publish is
@@ -51,9 +52,17 @@ pub struct FleetArgs {
     pub log_format: crate::logging::LogFormat,
 }
 
-/// The token of `--token-file`, TRIDENT_FLEET_TOKEN, or a new one (and whether it is new).
+/// The token of `--token-file` (written with a new token when the file does not exist),
+/// TRIDENT_FLEET_TOKEN, or a new one (and whether it is new).
 fn token(args: &FleetArgs) -> Result<(String, bool), CliError> {
     if let Some(file) = &args.token_file {
+        if !file.exists() {
+            let t = generate_token()
+                .map_err(|e| CliError::Failure(anyhow::anyhow!("no random token: {e}")))?;
+            crate::fleet::seal::write_private(file, format!("{t}\n").as_bytes())
+                .map_err(|e| CliError::bad(format!("--token-file {}: {e}", file.display())))?;
+            return Ok((t, true));
+        }
         let text = std::fs::read_to_string(file)
             .map_err(|e| CliError::bad(format!("--token-file {}: {e}", file.display())))?;
         let t = text.trim().to_string();
@@ -135,10 +144,13 @@ pub fn run(args: &FleetArgs) -> Result<(), CliError> {
         ));
         say(format!(
             "  token: {}",
-            if generated {
-                format!("{token} (generated: robots accept it only if configured with it)")
-            } else {
-                "(as configured)".into()
+            match (generated, &args.token_file) {
+                (true, Some(file)) => format!(
+                    "{token} (generated, written to {}: give it to the page)",
+                    file.display()
+                ),
+                (true, None) => format!("{token} (generated: give it to the page)"),
+                (false, _) => "(as configured)".into(),
             }
         ));
         let shutdown = async {

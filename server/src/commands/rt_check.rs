@@ -151,9 +151,11 @@ pub struct RecorderReport {
     pub write_errors: u64,
 }
 
-/// Follow the events; count completed circles and latched faults.
+/// Follow the events; count completed circles and latched faults (in the words of `drive`,
+/// which explains its own: the simulated drive's watchdog is a host stall).
 fn scan_events(
     events: &mut runtime::RingReader<Event>,
+    drive: &runtime::DriveMonitor,
     circles: &mut u64,
     faults: &mut Vec<String>,
 ) {
@@ -165,7 +167,7 @@ fn scan_events(
                 "{} at {:.3} s ({})",
                 kind.name(),
                 e.time_s,
-                kind.describe_detail(detail)
+                drive.describe_fault(kind, detail)
             )),
             _ => {}
         }
@@ -283,6 +285,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     })?;
     let handle = station.runtime.clone();
     let mut events = handle.subscribe_events();
+    let drive = handle.drive_monitor().clone();
     if let (Some(listen), None) = (&args.foxglove, station.foxglove_addr) {
         station.stop();
         return Err(CliError::bad(format!("--foxglove {listen}: cannot listen")));
@@ -308,7 +311,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     let mut progress = super::progress::Progress::new("rt-check");
     let mut shown_at = Instant::now();
     while started.elapsed() < total {
-        scan_events(&mut events, &mut circles, &mut faults);
+        scan_events(&mut events, &drive, &mut circles, &mut faults);
         if progress.is_on() && shown_at.elapsed() >= Duration::from_millis(250) {
             shown_at = Instant::now();
             let s = handle.stats();
@@ -360,7 +363,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     if let Some(work) = work {
         work.shutdown_timeout(Duration::from_secs(1));
     }
-    scan_events(&mut events, &mut circles, &mut faults);
+    scan_events(&mut events, &drive, &mut circles, &mut faults);
     let foxglove = foxglove_stats.zip(foxglove_addr).map(|(s, addr)| {
         let sent = s.cycles_sent.load(Ordering::Relaxed);
         FoxgloveReport {

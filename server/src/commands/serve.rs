@@ -226,6 +226,17 @@ fn tls_setup(args: &ServeArgs, config: &ServerConfig) -> Result<Option<Tls>, Cli
     }
 }
 
+/// Why `listen` cannot be listened on, in the operator's terms (bad input: exit 2).
+fn listen_error(listen: &str, e: &std::io::Error) -> CliError {
+    match e.kind() {
+        std::io::ErrorKind::AddrInUse => CliError::bad(format!(
+            "{listen} is in use: another program listens there ({e}); stop it, or give \
+             --listen another port (port 0 picks a free one)"
+        )),
+        _ => CliError::bad(format!("cannot listen on {listen}: {e}")),
+    }
+}
+
 /// The work runtime: handlers and their blocking jobs. Its threads are SCHED_BATCH, so the
 /// accept thread (which also answers stop and e-stop) wins every wake-up against them.
 fn work_runtime() -> std::io::Result<tokio::runtime::Runtime> {
@@ -246,7 +257,8 @@ fn work_runtime() -> std::io::Result<tokio::runtime::Runtime> {
         .build()
 }
 
-/// Run the command: configuration → [`Station::start`] → [`api::run`] → [`Station::stop`].
+/// Run the command: configuration → the listener (a port in use stops it here, before the loop
+/// starts) → [`Station::start`] → [`api::run`] → [`Station::stop`].
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     crate::logging::init(args.log_format);
     let mut config = resolve_config(args)?;
@@ -284,6 +296,10 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         }
     };
     let tokio_runtime = work_runtime()?;
+    // The address first: a port in use is said before the loop starts and the drive enables.
+    let listener = tokio_runtime
+        .block_on(tokio::net::TcpListener::bind(&config.listen))
+        .map_err(|e| listen_error(&config.listen, &e))?;
     let mut options = StationOptions::serve(tokio_runtime.handle().clone());
     options.recorded_configuration = serde_json::to_value(&config)
         .map(|mut v| {
@@ -295,9 +311,6 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let station = Arc::new(Station::start(config.clone(), options)?);
     let handle = station.runtime.clone();
     let served = tokio_runtime.block_on(async {
-        let listener = tokio::net::TcpListener::bind(&config.listen)
-            .await
-            .map_err(|e| CliError::bad(format!("cannot listen on {}: {e}", config.listen)))?;
         let addr = listener.local_addr()?;
         let (shutdown_tx, shutdown_rx) = tokio::sync::watch::channel(false);
         let scheme = if tls.is_some() { "https" } else { "http" };

@@ -13,7 +13,9 @@ use trident_control::{ControllerGains, PlantConfig, Trajectory};
 use super::{CliError, load_robot};
 use crate::figures::{self, PALETTE, Panel, Series};
 use crate::requests::{ControllerBody, TrajectoryBody};
-use crate::tuning::{Evaluator, Score, StepReport, TuneOptions, TuneResult, tune_with_progress};
+use crate::tuning::{
+    Evaluator, Score, StepReport, TuneOptions, TuneProgress, TuneResult, tune_reporting,
+};
 
 /// `trident tune`.
 #[derive(Debug, clap::Args)]
@@ -47,6 +49,11 @@ pub struct TuneArgs {
     /// Worker threads for the simulations, at least 1 (default: every core).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub threads: Option<u64>,
+    /// Objective evaluations the optimizer may spend, 1–500 (each is 1 + 4 runs; as the tuning
+    /// job's `max_evaluations`).
+    #[arg(long, default_value_t = TuneOptions::default().max_evaluations as u64,
+        value_parser = clap::value_parser!(u64).range(1..=500))]
+    pub max_evaluations: u64,
 }
 
 /// Laws `trident tune` tunes.
@@ -115,6 +122,28 @@ pub fn parse_trajectory(text: &str) -> Result<Trajectory, CliError> {
     };
     body.to_trajectory()
         .map_err(|e| CliError::bad(format!("--trajectory: {}", e.message)))
+}
+
+/// The progress line while the optimizer runs: `evaluation 12 of 60, ETA 8 s`.
+fn evaluation_text(progress: &TuneProgress<'_>) -> Option<String> {
+    let TuneProgress::Evaluation { done, budget, .. } = *progress else {
+        return None;
+    };
+    let eta = progress
+        .eta_s()
+        .map_or_else(String::new, |s| format!(", ETA {}", duration_text(s)));
+    // The last move may take the optimizer a few points past its budget.
+    Some(format!("evaluation {done} of {}{eta}", budget.max(done)))
+}
+
+/// `8 s`, `2 min 05 s`.
+fn duration_text(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    if s < 60 {
+        format!("{s} s")
+    } else {
+        format!("{} min {:02} s", s / 60, s % 60)
+    }
 }
 
 /// One step of the report, as printed when it finishes.
@@ -231,24 +260,36 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
     let options = TuneOptions {
         nct: args.controller == TuneController::Nct,
         optimize: !args.procedure_only,
-        ..TuneOptions::default()
+        max_evaluations: args.max_evaluations as usize,
     };
     // Each step prints as it finishes (the report, not extra output); on a terminal a live line
-    // says which step is running.
+    // says which step is running, and in the optimizer (the longest step) which evaluation of
+    // how many and the time left.
     let mut progress = super::progress::Progress::new("tune");
     let steps = if options.nct { 7 } else { 3 } + usize::from(options.optimize);
     progress.advance(0.0, "step 1 (raise kp until it rings)…");
     let json = args.json;
     let mut done = 0;
-    let result = tune_with_progress(&evaluator, &plant, &options, &mut |s| {
-        if !json {
-            progress.suspend(|| println!("{}", step_line(s)));
+    let result = tune_reporting(&evaluator, &plant, &options, &mut |p| match p {
+        TuneProgress::Step(s) => {
+            if !json {
+                progress.suspend(|| println!("{}", step_line(s)));
+            }
+            done += 1;
+            progress.advance(
+                done as f64 / steps as f64,
+                &format!("step {} done; next…", s.step),
+            );
         }
-        done += 1;
-        progress.advance(
-            done as f64 / steps as f64,
-            &format!("step {} done; next…", s.step),
-        );
+        TuneProgress::Evaluation {
+            done: k, budget, ..
+        } => {
+            let within = (k as f64 / budget as f64).min(1.0);
+            progress.advance(
+                (done as f64 + within) / steps as f64,
+                &evaluation_text(&p).unwrap_or_default(),
+            );
+        }
     });
     progress.finish();
     std::fs::create_dir_all(&args.out)
@@ -308,4 +349,40 @@ pub fn run(args: &TuneArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_optimizers_progress_reads_evaluation_k_of_n_with_an_eta() {
+        let p = TuneProgress::Evaluation {
+            done: 12,
+            budget: 60,
+            elapsed_s: 2.0,
+        };
+        assert_eq!(
+            evaluation_text(&p).as_deref(),
+            Some("evaluation 12 of 60, ETA 8 s")
+        );
+        let slow = TuneProgress::Evaluation {
+            done: 10,
+            budget: 60,
+            elapsed_s: 25.0,
+        };
+        assert_eq!(
+            evaluation_text(&slow).as_deref(),
+            Some("evaluation 10 of 60, ETA 2 min 05 s")
+        );
+        let past = TuneProgress::Evaluation {
+            done: 63,
+            budget: 60,
+            elapsed_s: 3.0,
+        };
+        assert_eq!(
+            evaluation_text(&past).as_deref(),
+            Some("evaluation 63 of 63, ETA 0 s")
+        );
+    }
 }

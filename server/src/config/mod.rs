@@ -339,7 +339,9 @@ impl ServerConfig {
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigFileError> {
         toml::from_str(text).map_err(|e| ConfigFileError::Parse {
             path: path.into(),
-            message: e.to_string().trim().replace('\n', " "),
+            // toml's message is several lines (the line at fault, a caret under the spot):
+            // kept as they are, never flattened into one.
+            message: e.to_string().trim_end().to_string(),
         })
     }
 
@@ -522,6 +524,48 @@ mod tests {
         let c = ServerConfig::from_toml_str(text, Path::new("trident.toml")).unwrap();
         c.validate().unwrap();
         assert_eq!(c, ServerConfig::default());
+    }
+
+    /// Issue 33: the simulated drive's watchdog defaults to 125 periods (250 ms at the default
+    /// 2 ms), in the code and in the shipped file, so that a shared host's stalls (up to about
+    /// 100 ms) do not fault the simulated robot; 3 (a real drive's) is still accepted.
+    #[test]
+    fn the_simulated_drives_default_watchdog_is_250_ms_of_periods() {
+        let c = ServerConfig::default();
+        assert_eq!(c.drive.sim_watchdog_periods, 125);
+        let watchdog_s = f64::from(c.drive.sim_watchdog_periods) * c.runtime.period_s;
+        assert!((watchdog_s - 0.25).abs() < 1e-12, "{watchdog_s}");
+        let text = include_str!("../../../assets/trident.toml");
+        assert!(text.contains("\nsim_watchdog_periods = 125\n"));
+        let strict =
+            ServerConfig::from_toml_str("[drive]\nsim_watchdog_periods = 3\n", Path::new("x.toml"))
+                .unwrap();
+        strict.validate().unwrap();
+        assert_eq!(strict.drive.sim_watchdog_periods, 3);
+    }
+
+    /// Issue 33: a file that is not TOML keeps toml's lines: where, the line at fault with a
+    /// caret under the spot, what is wrong.
+    #[test]
+    fn regression_toml_errors_kept_their_line_breaks() {
+        let e = ServerConfig::from_toml_str("[http]\nrate_limit_per_s = \n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("configuration x.toml: TOML parse error at line 2"),
+            "{e}"
+        );
+        assert!(e.lines().count() >= 4, "{e}");
+        assert!(
+            e.lines().any(|l| l.starts_with("2 | rate_limit_per_s =")),
+            "{e}"
+        );
+        assert!(
+            e.lines()
+                .any(|l| l.trim_start().starts_with('|') && l.trim_end().ends_with('^')),
+            "{e}"
+        );
+        assert!(!e.ends_with('\n'), "{e:?}");
     }
 
     #[test]

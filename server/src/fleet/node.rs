@@ -279,6 +279,9 @@ pub fn authenticate(
     }
 }
 
+/// Who a command from the fleet bus is in the event log.
+const FLEET_CALLER: &str = "the fleet (signed bus command)";
+
 /// Check a command request and, when it is genuine, raise the stop or e-stop now: what to
 /// answer at once (a refusal), or the raised command to wait for.
 pub fn take_command(
@@ -304,7 +307,17 @@ pub fn take_command(
     let request = authenticate(key, replays, robot, key_expr, payload, now_ms)
         .map_err(|(code, message, nonce)| refuse(code, &message, &nonce))?;
     let received_cycle = station.runtime.latest().map(|s| s.seq);
-    let ticket = station.raise_stop(command == BusCommand::Estop);
+    let estop = command == BusCommand::Estop;
+    let kind = if estop { "estop" } else { "stop" };
+    // Who ended a run it ends: noted before the command (memory only), logged after it.
+    station.event_log.note(kind, Some(FLEET_CALLER));
+    let ticket = station.raise_stop(estop);
+    station.log_command(
+        kind,
+        FLEET_CALLER,
+        station.runtime.latest().map(|s| s.mode),
+        serde_json::json!({"via": "fleet bus", "received_cycle": received_cycle}),
+    );
     Ok(Raised {
         query: None,
         request,

@@ -10,7 +10,7 @@ use super::error::{ApiError, ErrorBody};
 
 /// (path, content type, bytes). The scripts are ES modules (`app.js` the entry, importing the
 /// others), served as JavaScript so the browser runs them under the CSP's `'self'`.
-pub const FILES: [(&str, &str, &[u8]); 24] = [
+pub const FILES: [(&str, &str, &[u8]); 29] = [
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -115,6 +115,31 @@ pub const FILES: [(&str, &str, &[u8]); 24] = [
         "style.css",
         "text/css; charset=utf-8",
         include_bytes!("../../../web/style.css"),
+    ),
+    (
+        "connect.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/connect.js"),
+    ),
+    (
+        "events.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/events.js"),
+    ),
+    (
+        "tabs.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/tabs.js"),
+    ),
+    (
+        "toast.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/toast.js"),
+    ),
+    (
+        "trident-layout.json",
+        "application/json",
+        include_bytes!("../../../assets/foxglove/trident-layout.json"),
     ),
     (
         "vendor/uPlot.iife.min.js",

@@ -26,6 +26,64 @@ pub struct RunSummary {
     pub duration_s: f64,
 }
 
+/// How a run ended, in one word a program can rely on (`end_kind`); `end_reason` says it in
+/// words.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum EndKind {
+    /// Still being recorded.
+    Running,
+    /// The trajectory ran to its end.
+    Completed,
+    /// Stopped under control before its end (an operator's stop, a cancelled job, the
+    /// server's shutdown); `end_by` names who when known.
+    Stopped,
+    /// Torque taken off mid-run by a disable.
+    Disabled,
+    /// An e-stop.
+    Estop,
+    /// A fault latched; `end_fault` names its kind.
+    Fault,
+    /// The recorder closed it as the server stopped (the robot had not stopped yet).
+    Shutdown,
+    /// The server stopped without closing it (closed at the next start-up).
+    Interrupted,
+    /// Not known: a manifest from before `end_kind` whose `end_reason` does not say.
+    #[default]
+    Unknown,
+}
+
+impl EndKind {
+    /// Its name in the API and the manifests.
+    pub fn name(self) -> &'static str {
+        match self {
+            EndKind::Running => "running",
+            EndKind::Completed => "completed",
+            EndKind::Stopped => "stopped",
+            EndKind::Disabled => "disabled",
+            EndKind::Estop => "estop",
+            EndKind::Fault => "fault",
+            EndKind::Shutdown => "shutdown",
+            EndKind::Interrupted => "interrupted",
+            EndKind::Unknown => "unknown",
+        }
+    }
+
+    /// The kind an older manifest's header implies (its status and its `end_reason`, which
+    /// named the mode the run ended in).
+    pub fn implied_by(status: &str, end_reason: Option<&str>) -> Self {
+        match (status, end_reason) {
+            ("recording", _) => EndKind::Running,
+            ("interrupted", _) => EndKind::Interrupted,
+            (_, Some("disabled")) => EndKind::Disabled,
+            (_, Some("estop")) => EndKind::Estop,
+            (_, Some("shutdown")) => EndKind::Shutdown,
+            (_, Some(r)) if r.starts_with("fault") => EndKind::Fault,
+            _ => EndKind::Unknown,
+        }
+    }
+}
+
 /// What says which run it is and how it went: the first fields of its manifest, of its
 /// [`super::RunEntry`] in the index, and of its item in the API's run list (embedded in each
 /// with `#[serde(flatten)]`, so each one's JSON has these fields at its top level).
@@ -41,8 +99,22 @@ pub struct RunHeader {
     pub started_unix_ms: u64,
     /// Wall-clock end, once closed.
     pub ended_unix_ms: Option<u64>,
-    /// Why it ended: the mode it went to, and the fault if one.
+    /// How it ended: `running` while it records, then `completed`, `stopped`, `disabled`,
+    /// `estop`, `fault`, `shutdown` or `interrupted` (`unknown` for an old manifest that does
+    /// not say).
+    #[serde(default)]
+    pub end_kind: EndKind,
+    /// How it ended, in words ("completed", "stopped by Ada", "disabled mid-run", "e-stop by
+    /// Ada", "fault: following-error (following error 4.8 mm > 3 mm limit for 20 ms, on NCT
+    /// gains v3)"); null while it records.
     pub end_reason: Option<String>,
+    /// Who ended it, when known (the stop's, disable's or e-stop's caller: a lease holder's
+    /// name, or a role and address).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_by: Option<String>,
+    /// The fault's kind (`following-error`, `joint-speed`, …) when it ended in a fault.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_fault: Option<String>,
     /// Why it is not whole (`failed`: e.g. "disk full"; `interrupted`: the server stopped
     /// without closing it); the rows before it are intact.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -57,7 +129,10 @@ impl RunHeader {
             status: "recording".into(),
             started_unix_ms,
             ended_unix_ms: None,
+            end_kind: EndKind::Running,
             end_reason: None,
+            end_by: None,
+            end_fault: None,
             failure: None,
         }
     }

@@ -5,6 +5,9 @@
 //!
 //! A run starts when the loop enters `running` and ends when it leaves running and stopping
 //! (completion, stop, fault, e-stop, disable); the sample that ends it is the run's last row.
+//! How it ended is the manifest's `end_kind` (`completed`, `stopped`, `disabled`, `estop`,
+//! `fault`, …), with `end_reason` in words, `end_by` (who stopped, disabled or e-stopped it,
+//! from the event log) and `end_fault` (the fault's kind).
 //! The recorder is a thread of its own reading the sample ring; if it falls behind, the ring
 //! overwrites and the manifest counts the dropped samples.
 //!
@@ -43,10 +46,13 @@
 //! - `run_writer`: the run under way: opened, written, synced, failed, closed; pruning.
 //! - `writer`: the recorder thread ([`Recorder`]) and its [`RecorderSettings`].
 //! - `run_index`: [`RunIndex`] and its [`RunEntry`] per run.
+//! - `event_log`: [`EventLog`], what happened and who did it, as JSON lines beside the runs
+//!   (`events.jsonl`), kept across restarts and bounded.
 //! - `retention`: [`Retention`], the runs and bytes the directory keeps (oldest deleted first).
 
 mod accumulator;
 mod disk;
+mod event_log;
 mod hashing_file;
 mod health;
 mod manifest;
@@ -61,8 +67,9 @@ mod writer;
 
 pub use accumulator::Accumulator;
 pub use disk::free_bytes;
+pub use event_log::{EVENTS_FILE, EventFilter, EventLog, EventPage, LoggedEvent};
 pub use health::RecorderHealth;
-pub use manifest::{Fnv1a, Manifest, RunHeader, RunSummary};
+pub use manifest::{EndKind, Fnv1a, Manifest, RunHeader, RunSummary};
 pub use mcap_writer::McapContext;
 pub use registry::{
     REMEMBERED_VERSIONS, RegisteredTrajectory, Registry, motion_points, request_points,

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use super::disk::{close_from_disk, release_room};
-use super::manifest::{Manifest, RunHeader, RunSummary, write_manifest};
+use super::manifest::{EndKind, Manifest, RunHeader, RunSummary, write_manifest};
 use super::mcap_recover::recover;
 use super::mcap_writer::manifest_metadata;
 use super::retention::{Retention, RunSize, folder_bytes, runs_to_delete};
@@ -257,9 +257,18 @@ fn read_manifest(runs_dir: &Path, id: &str) -> Option<Manifest> {
     let dir = runs_dir.join(id);
     let mut manifest: Manifest =
         serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).ok()?).ok()?;
+    if manifest.header.end_kind == EndKind::Unknown {
+        // A manifest from before `end_kind`: what its status and reason say.
+        manifest.header.end_kind = EndKind::implied_by(
+            &manifest.header.status,
+            manifest.header.end_reason.as_deref(),
+        );
+    }
     if manifest.header.status == "recording" {
         manifest.header.status = "interrupted".into();
         manifest.header.failure = Some("the server stopped without closing the run".into());
+        manifest.header.end_kind = EndKind::Interrupted;
+        manifest.header.end_reason = Some("interrupted: the server stopped mid-run".into());
         if close_from_disk(&dir, &mut manifest).is_err() {
             manifest.samples = 0;
         }

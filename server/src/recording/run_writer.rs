@@ -9,18 +9,19 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use trident_runtime::{Event, Mode, Sample};
+use trident_runtime::{DriveMonitor, Event, EventKind, Mode, Sample};
 
 use super::accumulator::Accumulator;
 use super::disk::{close_from_disk, free_bytes, reason, release_room, reserve_room};
+use super::event_log::EventLog;
 use super::hashing_file::HashingFile;
 use super::health::RecorderHealth;
-use super::manifest::{Manifest, RunHeader, write_manifest};
+use super::manifest::{EndKind, Manifest, RunHeader, write_manifest};
 use super::mcap_writer::{McapContext, OpenMcap};
 use super::registry::Registry;
 use super::run_index::RunIndex;
 use crate::run_row::{COLUMNS, RunRow};
-use crate::telemetry;
+use crate::telemetry::{self, FaultFacts};
 
 /// What the recorder needs to know.
 #[derive(Debug, Clone)]
@@ -35,6 +36,33 @@ pub struct RecorderSettings {
     pub min_free_bytes: u64,
     /// What each run's `run.mcap` carries besides its cycles; `None`: no MCAP files.
     pub mcap: Option<McapContext>,
+    /// Where runs starting and ending are logged, and who stopped one is looked up, if
+    /// anywhere.
+    pub event_log: Option<Arc<EventLog>>,
+    /// The drive's monitor, whose words explain a drive fault that ends a run (the simulated
+    /// drive's watchdog is a host stall), if known.
+    pub drive: Option<Arc<DriveMonitor>>,
+}
+
+/// How a run ended: its [`EndKind`], the words, who and which fault.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Ending {
+    kind: EndKind,
+    reason: String,
+    by: Option<String>,
+    fault: Option<String>,
+}
+
+impl Ending {
+    /// The recorder closed the run as the server stopped.
+    pub(super) fn shutdown() -> Self {
+        Self {
+            kind: EndKind::Shutdown,
+            reason: "shutdown: the server stopped while the robot ran".into(),
+            by: None,
+            fault: None,
+        }
+    }
 }
 
 /// A run being written.
@@ -51,6 +79,8 @@ struct OpenRun {
     failure: Option<String>,
     /// Tells the file under the CSV writer to write nothing more.
     abandoned: Arc<AtomicBool>,
+    /// The loop went through `stopping` during the run (a stop, not the path's end).
+    stopped: bool,
     /// `run.mcap`, while it is being written.
     mcap: Option<OpenMcap>,
 }
@@ -104,6 +134,9 @@ fn write_mcap(
 /// How often the recorder thread reads the ring.
 pub(super) const POLL: Duration = Duration::from_millis(20);
 
+/// Fault events kept for the end of a run.
+const FAULTS_KEPT: usize = 8;
+
 /// Events kept while waiting for their cycle's sample.
 const EVENTS_QUEUED: usize = 1024;
 
@@ -119,6 +152,12 @@ pub(super) struct RunWriter {
     counter: u64,
     /// The loop's events not yet matched with their cycle's sample.
     events: VecDeque<Event>,
+    /// The newest fault events seen, oldest first (what a run that ends in a fault says about
+    /// it: the one of its closing cycle, not an escalation read in the same round).
+    faults: VecDeque<Event>,
+    /// The cycle of the loop's newest change into `stopping` (0: none): a stop the ring
+    /// overwrote before the recorder read its samples still counts.
+    stopping_seq: u64,
 }
 
 impl RunWriter {
@@ -138,6 +177,8 @@ impl RunWriter {
             pending: Vec::new(),
             counter: 0,
             events: VecDeque::with_capacity(EVENTS_QUEUED),
+            faults: VecDeque::with_capacity(FAULTS_KEPT),
+            stopping_seq: 0,
         }
     }
 
@@ -191,6 +232,7 @@ impl RunWriter {
                 seen: 0,
                 failure: None,
                 abandoned,
+                stopped: false,
                 mcap: None,
             })
         })();
@@ -222,6 +264,7 @@ impl RunWriter {
                     }
                     self.index.put(&run.manifest);
                     self.announce(serde_json::json!({"type": "event", "event": "run-started", "id": run.manifest.header.id, "seq": s.seq, "t": s.time_s}));
+                    self.log_run_started(&run.manifest.header.id, s);
                     Recording::Open(Box::new(run))
                 }
                 Err(why) => {
@@ -252,6 +295,7 @@ impl RunWriter {
             }
             Recording::Open(run) => {
                 run.seen += 1;
+                run.stopped |= s.mode == Mode::Stopping;
                 let row = RunRow::from_sample(s);
                 let cpu_before = telemetry::thread_cpu_ns();
                 let failed = write_mcap(run, &mut self.events, &self.registry, &row);
@@ -305,12 +349,8 @@ impl RunWriter {
                         .or_insert_with(|| registered.request.clone());
                 }
                 if !recording {
-                    let reason = if s.fault == trident_runtime::FaultKind::None {
-                        s.mode.name().to_string()
-                    } else {
-                        format!("{}: {}", s.mode.name(), s.fault.name())
-                    };
-                    self.close(&reason);
+                    let ending = self.ending(s);
+                    self.close(ending);
                 }
             }
         }
@@ -326,8 +366,158 @@ impl RunWriter {
         self.announce(serde_json::json!({"type": "event", "event": "alarm", "level": "error", "message": message}));
     }
 
+    /// How the open run ends with sample `s`, the first out of running and stopping: the mode
+    /// it went to, whether it went through stopping, the fault event, and who stopped,
+    /// disabled or e-stopped it (the event log's, since the run started).
+    fn ending(&self, s: &Sample) -> Ending {
+        let Recording::Open(run) = &self.recording else {
+            return Ending::shutdown();
+        };
+        let since = run.manifest.header.started_unix_ms;
+        let by = |kind: &str| {
+            self.settings
+                .event_log
+                .as_ref()
+                .and_then(|log| log.who_last(kind, since))
+                .flatten()
+        };
+        let with_by = |words: &str, by: &Option<String>| match by {
+            Some(who) => format!("{words} by {who}"),
+            None => words.to_string(),
+        };
+        let ending = |kind, reason: String, by| Ending {
+            kind,
+            reason,
+            by,
+            fault: None,
+        };
+        match s.mode {
+            Mode::Fault => {
+                let facts = self
+                    .faults
+                    .iter()
+                    .rev()
+                    .filter(|e| (run.manifest.first_seq..=s.seq).contains(&e.seq))
+                    .filter_map(|e| FaultFacts::of(&e.kind))
+                    .find(|f| f.kind == s.fault);
+                let text = facts.map(|f| match &self.settings.drive {
+                    Some(drive) => f.text_with(|k, d| drive.describe_fault(k, d)),
+                    None => f.text(),
+                });
+                let reason = match text {
+                    Some(t) => format!("fault: {} ({t})", s.fault.name()),
+                    None => format!("fault: {}", s.fault.name()),
+                };
+                Ending {
+                    fault: Some(s.fault.name().to_string()),
+                    ..ending(EndKind::Fault, reason, None)
+                }
+            }
+            Mode::EStop => {
+                let by = by("estop");
+                ending(EndKind::Estop, with_by("e-stop", &by), by)
+            }
+            Mode::Disabled => {
+                let by = by("disable");
+                ending(EndKind::Disabled, with_by("disabled mid-run", &by), by)
+            }
+            Mode::Enabled
+                if run.stopped || (run.manifest.first_seq..=s.seq).contains(&self.stopping_seq) =>
+            {
+                let by = by("stop");
+                ending(EndKind::Stopped, with_by("stopped", &by), by)
+            }
+            Mode::Enabled => ending(
+                EndKind::Completed,
+                format!(
+                    "completed: trajectory v{} ran to its end",
+                    s.trajectory_version
+                ),
+                None,
+            ),
+            other => ending(EndKind::Unknown, other.name().to_string(), None),
+        }
+    }
+
+    /// A run began: the event log says so.
+    fn log_run_started(&self, id: &str, s: &Sample) {
+        let Some(log) = &self.settings.event_log else {
+            return;
+        };
+        let trajectory = self
+            .registry
+            .trajectories
+            .lock()
+            .ok()
+            .and_then(|t| t.get(&s.trajectory_version).map(|r| r.request.name()));
+        log.record(
+            "run-started",
+            None,
+            format!(
+                "run {id} started: {} v{} on {} gains v{}",
+                trajectory.unwrap_or("trajectory"),
+                s.trajectory_version,
+                s.controller.name().to_uppercase(),
+                s.gains_version
+            ),
+            serde_json::json!({
+                "id": id,
+                "trajectory_version": s.trajectory_version,
+                "trajectory": trajectory,
+                "controller": s.controller.name(),
+                "gains_version": s.gains_version,
+            }),
+        );
+    }
+
+    /// A run ended: the event log says how, with its metrics.
+    fn log_run_ended(&self, manifest: &Manifest) {
+        let Some(log) = &self.settings.event_log else {
+            return;
+        };
+        let h = &manifest.header;
+        let reason = h.end_reason.as_deref().unwrap_or("ended");
+        let metrics = manifest.summary.as_ref().map_or_else(String::new, |m| {
+            format!(
+                "; RMS error {:.0}/{:.0} µm, peak torque {:.2} N·m, {:.2} s",
+                m.rms_error_m[0] * 1e6,
+                m.rms_error_m[1] * 1e6,
+                m.peak_torque_nm.iter().fold(0.0_f64, |a, t| a.max(t.abs())),
+                m.duration_s
+            )
+        });
+        log.record(
+            "run-ended",
+            h.end_by.as_deref(),
+            format!("run {} ended ({}): {reason}{metrics}", h.id, h.status),
+            serde_json::json!({
+                "id": h.id,
+                "status": h.status,
+                "end_kind": h.end_kind,
+                "end_reason": h.end_reason,
+                "end_by": h.end_by,
+                "end_fault": h.end_fault,
+                "samples": manifest.samples,
+                "dropped_samples": manifest.dropped_samples,
+                "summary": manifest.summary,
+            }),
+        );
+    }
+
     /// An event of the loop, kept until its cycle's sample is written.
     pub(super) fn queue_event(&mut self, e: &Event) {
+        if let EventKind::ModeChanged {
+            to: Mode::Stopping, ..
+        } = e.kind
+        {
+            self.stopping_seq = e.seq;
+        }
+        if matches!(e.kind, EventKind::Fault { .. }) {
+            if self.faults.len() == FAULTS_KEPT {
+                self.faults.pop_front();
+            }
+            self.faults.push_back(*e);
+        }
         if self.events.len() == EVENTS_QUEUED {
             self.events.pop_front();
         }
@@ -411,8 +601,9 @@ impl RunWriter {
         }
     }
 
-    /// Close the open run, ended for `reason`.
-    pub(super) fn close(&mut self, reason: &str) {
+    /// Close the open run, ended as `ending` says.
+    pub(super) fn close(&mut self, ending: Ending) {
+        let reason = ending.reason.as_str();
         let Recording::Open(run) = std::mem::replace(&mut self.recording, Recording::Idle) else {
             return;
         };
@@ -433,7 +624,10 @@ impl RunWriter {
             }
         }
         run.manifest.header.ended_unix_ms = Some(telemetry::unix_now_ms());
+        run.manifest.header.end_kind = ending.kind;
         run.manifest.header.end_reason = Some(reason.to_string());
+        run.manifest.header.end_by = ending.by.clone();
+        run.manifest.header.end_fault = ending.fault.clone();
         match run.failure.clone() {
             None => {
                 run.manifest.header.status = "complete".into();
@@ -478,10 +672,14 @@ impl RunWriter {
             "id": run.manifest.header.id,
             "status": run.manifest.header.status,
             "reason": reason,
+            "end_kind": ending.kind,
+            "end_by": ending.by,
+            "end_fault": ending.fault,
             "samples": run.manifest.samples,
             "dropped_samples": run.manifest.dropped_samples,
             "summary": run.manifest.summary,
         }));
+        self.log_run_ended(&run.manifest);
         self.prune();
     }
 

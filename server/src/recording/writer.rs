@@ -48,7 +48,7 @@ impl Recorder {
                 }
                 writer.sync_if_due(last_round);
                 if last_round {
-                    writer.close("shutdown");
+                    writer.close(super::run_writer::Ending::shutdown());
                     writer.retry_pending();
                     return;
                 }

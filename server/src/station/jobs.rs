@@ -169,9 +169,14 @@ impl Entry {
     }
 }
 
+/// Who is told when a job ends (the station's event log): called on the job's own thread with
+/// its final view.
+pub type JobObserver = Arc<dyn Fn(&JobView) + Send + Sync>;
+
 /// What a job's body is given: its progress to report and its cancel flag to poll.
 pub struct JobContext {
     entry: Arc<Entry>,
+    observer: Option<JobObserver>,
 }
 
 impl JobContext {
@@ -230,6 +235,7 @@ pub struct JobBook {
     book: Mutex<Book>,
     next_id: AtomicU64,
     turns: Arc<(Mutex<Turns>, Condvar)>,
+    observer: Option<JobObserver>,
 }
 
 impl std::fmt::Debug for JobBook {
@@ -245,6 +251,14 @@ impl JobBook {
     pub const KEPT_FINISHED: usize = 32;
     /// Computing jobs that may wait behind the running one.
     pub const MAX_WAITING: usize = 4;
+
+    /// An empty book that tells `observer` of every job that ends.
+    pub fn observed(observer: JobObserver) -> Self {
+        Self {
+            observer: Some(observer),
+            ..Self::default()
+        }
+    }
 
     /// Start `body` as a job of `kind` on a thread of its own. A job that moves the robot is
     /// refused while another one moves it; a computing job waits for its turn.
@@ -285,6 +299,7 @@ impl JobBook {
         });
         let context = JobContext {
             entry: entry.clone(),
+            observer: self.observer.clone(),
         };
         let turns = (!moves_robot).then(|| self.turns.clone());
         let spawned = std::thread::Builder::new()
@@ -458,6 +473,9 @@ fn finish(context: &JobContext, outcome: JobOutcome) {
             }
         }
     });
+    if let Some(observer) = &context.observer {
+        observer(&context.entry.view());
+    }
 }
 
 #[cfg(test)]

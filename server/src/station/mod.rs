@@ -16,6 +16,8 @@
 //! - [`drive`]: the drive the loop runs (simulated or EtherCAT).
 //! - [`jobs`]: long work — one shape for identification, tuning and what comes after.
 //! - [`alarms`]: every fault and e-stop latched since start, and who cleared it.
+//! - [`history`]: what goes into the event log (the loop's events, what callers did and who,
+//!   the server starting and stopping) and how it reads.
 //! - [`views`]: the robot, the controller, the drive, the runs and events as the API and the
 //!   fleet show them; command errors in the station's own terms.
 //! - [`work`]: the bodies of the station's jobs (live identification, tuning).
@@ -34,6 +36,7 @@
 
 pub mod alarms;
 pub mod drive;
+pub mod history;
 pub mod jobs;
 pub mod views;
 pub mod work;
@@ -54,7 +57,8 @@ use crate::fleet::FleetStats;
 use crate::fleet::node::{FleetAccess, FleetNode};
 use crate::foxglove::{FoxgloveFeed, FoxgloveStats};
 use crate::recording::{
-    McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, Retention, RunIndex,
+    EventLog, McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, Retention,
+    RunIndex,
 };
 use crate::telemetry::FeedReaders;
 use crate::viewer::sink::RerunSink;
@@ -146,6 +150,9 @@ pub struct Station {
     pub events: broadcast::Sender<String>,
     /// Every fault latched since start, and who cleared it.
     pub alarms: Arc<AlarmLog>,
+    /// What happened and who did it, kept with the runs across restarts (in memory only when
+    /// nothing is recorded).
+    pub event_log: Arc<EventLog>,
     /// Faults latched since start, by kind name (for `/metrics`).
     pub fault_counts: Arc<Mutex<std::collections::HashMap<&'static str, u64>>>,
     /// Long work: identification, tuning.
@@ -213,6 +220,12 @@ impl Station {
             },
         ));
         let events = broadcast::channel(1024).0;
+        let event_log = Arc::new(if options.record {
+            EventLog::open(&config.runs_dir, EventLog::CAPACITY)
+        } else {
+            EventLog::in_memory(EventLog::CAPACITY)
+        });
+        history::server_started(&event_log, &robot.name, handle.drive_info().kind, &gains);
         let mut services = Services::default();
         // Every reader of the rings before the loop starts, so each sees its first cycle.
         let mut recorder = Arc::new(RecorderHealth::default());
@@ -230,6 +243,8 @@ impl Station {
                         period_s: handle.config().period_s,
                         outline_m: handle.workspace_outline().to_vec(),
                     }),
+                    event_log: Some(event_log.clone()),
+                    drive: Some(handle.drive_monitor().clone()),
                 },
                 registry.clone(),
                 runs.clone(),
@@ -257,9 +272,13 @@ impl Station {
         services.event_follower = Some(
             follow_loop(
                 handle.clone(),
-                alarms.clone(),
-                fault_counts.clone(),
-                events.clone(),
+                Followers {
+                    alarms: alarms.clone(),
+                    fault_counts: fault_counts.clone(),
+                    events: events.clone(),
+                    event_log: event_log.clone(),
+                    registry: registry.clone(),
+                },
             )
             .map_err(|e| StationError::Failure(format!("the loop's event follower: {e}")))?,
         );
@@ -303,7 +322,14 @@ impl Station {
             events,
             alarms,
             fault_counts,
-            jobs: JobBook::default(),
+            jobs: JobBook::observed({
+                let log = event_log.clone();
+                Arc::new(move |job| {
+                    let (text, details) = history::job_ended(job);
+                    log.record("job-ended", None, text, details);
+                })
+            }),
+            event_log,
             recorder,
             fleet,
             services: Mutex::new(services),
@@ -365,7 +391,10 @@ impl Station {
     }
 
     /// Stop the robot under control, then take torque off; waits at most the stop time limit.
+    /// A run it ends says the server stopped it.
     pub fn stop_robot(&self) {
+        self.event_log
+            .note("stop", Some("the server (shutting down)"));
         self.jobs.cancel_moving();
         if self.runtime.loop_failure().is_some() {
             // The loop stopped the drive as it died; nothing would answer.
@@ -391,6 +420,14 @@ impl Station {
     /// time it is called.
     pub fn stop(&self) -> Option<StatsSnapshot> {
         self.stop_robot();
+        if self.services().runtime.is_some() {
+            self.event_log.record(
+                "server-stopping",
+                None,
+                "the server is stopping: the robot was stopped and disabled".into(),
+                serde_json::json!({}),
+            );
+        }
         let mut services = std::mem::take(&mut *self.services());
         if let Some(follower) = services.event_follower.take() {
             follower.finish();
@@ -415,18 +452,30 @@ impl Station {
     }
 }
 
-/// Follow the loop (the `trident-events` thread, its reader made before the loop starts):
-/// every fault and e-stop into the alarm list and the fault counts, every event to the
-/// stream's clients as JSON; and the loop's death, the moment it is reported (a panic; the
-/// drive already stopped), said once — the log, the alarm list, the stream — after which the
-/// thread ends. Polling every 10 ms costs nothing and keeps the loop free of notification work.
-fn follow_loop(
-    handle: RuntimeHandle,
+/// Where the event follower puts what it reads.
+struct Followers {
     alarms: Arc<AlarmLog>,
     fault_counts: Arc<Mutex<std::collections::HashMap<&'static str, u64>>>,
     events: broadcast::Sender<String>,
-) -> std::io::Result<StoppableThread> {
+    event_log: Arc<EventLog>,
+    registry: Arc<Registry>,
+}
+
+/// Follow the loop (the `trident-events` thread, its reader made before the loop starts):
+/// every fault and e-stop into the alarm list and the fault counts, mode changes, faults and
+/// finished trajectories into the event log, every event to the stream's clients as JSON; and
+/// the loop's death, the moment it is reported (a panic; the
+/// drive already stopped), said once — the log, the alarm list, the stream — after which the
+/// thread ends. Polling every 10 ms costs nothing and keeps the loop free of notification work.
+fn follow_loop(handle: RuntimeHandle, to: Followers) -> std::io::Result<StoppableThread> {
     use trident_runtime::{Event, EventKind, ReadOutcome};
+    let Followers {
+        alarms,
+        fault_counts,
+        events,
+        event_log,
+        registry,
+    } = to;
     let mut reader = handle.subscribe_events();
     StoppableThread::spawn("trident-events", move |stop| {
         let mut e = Event::default();
@@ -434,12 +483,10 @@ fn follow_loop(
             let last_round = stop.is_set();
             while reader.next(&mut e) == ReadOutcome::Record {
                 match e.kind {
-                    EventKind::Fault {
-                        kind,
-                        controlled_stop,
-                        detail,
-                    } => {
-                        alarms.raise(kind, controlled_stop, detail, e.time_s);
+                    EventKind::Fault { kind, .. } => {
+                        if let Some(fault) = crate::telemetry::FaultFacts::of(&e.kind) {
+                            alarms.raise_fault(&fault, e.time_s, handle.drive_monitor());
+                        }
                         if let Ok(mut counts) = fault_counts.lock() {
                             *counts.entry(kind.name()).or_insert(0) += 1;
                         }
@@ -449,12 +496,23 @@ fn follow_loop(
                     } => alarms.raise_estop(e.time_s),
                     _ => {}
                 }
+                if let Some((kind, text, details)) =
+                    history::loop_entry(&e, &registry, handle.drive_monitor())
+                {
+                    event_log.record(kind, None, text, details);
+                }
                 let _ = events.send(views::event_json(&e).to_string());
             }
             if let Some(why) = handle.loop_failure() {
                 tracing::error!(target: "trident::loop", "{why}; the drive was stopped (torque off)");
                 let loop_time_s = handle.latest().map_or(0.0, |s| s.time_s);
                 alarms.raise_loop_died(why, loop_time_s);
+                event_log.record(
+                    "loop-died",
+                    None,
+                    format!("the control loop died: {why}; the drive was stopped (torque off)"),
+                    serde_json::json!({"reason": why, "loop_time_s": loop_time_s}),
+                );
                 let _ = events.send(
                     serde_json::json!({"type": "event", "event": "loop-died", "reason": why})
                         .to_string(),

@@ -62,6 +62,110 @@ pub struct RobotResponse {
     pub period_s: f64,
 }
 
+/// The safety limits in effect (`GET /api/alarms`' `limits`): what the supervisor trips on,
+/// the stop it makes, and the reaction to each fault — `[runtime.limits]`, `[runtime.stop]`
+/// and `[runtime.reactions]` as the loop runs them, with the torque limit and the margins
+/// resolved against the robot and the drive.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ActiveLimits {
+    /// The control period [s].
+    pub period_s: f64,
+    /// Following-error window: |error| above it for `following_error_timeout_s` faults [m].
+    pub following_error_m: f64,
+    /// How long the error may stay outside its window [s].
+    pub following_error_timeout_s: f64,
+    /// Highest active joint speed [rad/s].
+    pub max_joint_speed_rad_s: f64,
+    /// The torque the controllers clamp at: the smallest of the configured limit, the robot's
+    /// and the drive's [N·m].
+    pub torque_limit_nm: f64,
+    /// The robot description's torque limit [N·m].
+    pub robot_torque_limit_nm: f64,
+    /// How long the torque may stay saturated at its limit [s].
+    pub torque_saturation_timeout_s: f64,
+    /// Oldest drive feedback accepted [s].
+    pub feedback_watchdog_s: f64,
+    /// The serial-singularity margin the supervisor trips on: min |sin θb| over the chains
+    /// (the robot's path margin × `margin_fraction`) [-].
+    pub min_sin_passive: f64,
+    /// The parallel-singularity margin the supervisor trips on: σmin(U) (the robot's path
+    /// margin × `margin_fraction`) [-].
+    pub min_sigma_u: f64,
+    /// The serial-singularity margin paths are planned and checked with [-].
+    pub path_min_sin_passive: f64,
+    /// The parallel-singularity margin paths are planned and checked with [-].
+    pub path_min_sigma_u: f64,
+    /// The supervisor's margins as a fraction of the path margins [-].
+    pub margin_fraction: f64,
+    /// Consecutive overruns tolerated before the overrun fault.
+    pub max_consecutive_overruns: u32,
+    /// Failed drive exchanges in a row before the communication fault.
+    pub max_consecutive_drive_errors: u32,
+    /// How long the drive may take to report enabled [s].
+    pub enable_timeout_s: f64,
+    /// A controlled stop must reach standstill within this [s].
+    pub stop_time_limit_s: f64,
+    /// Peak deceleration of a controlled stop along the path [m/s²].
+    pub stop_deceleration_m_s2: f64,
+    /// Peak jerk of a controlled stop [m/s³].
+    pub stop_jerk_m_s3: f64,
+    /// Below this speed the robot counts as standing still [m/s].
+    pub standstill_speed_m_s: f64,
+    /// The fastest jog [m/s].
+    pub jog_max_speed_m_s: f64,
+    /// How the robot goes down on each configurable fault, by fault kind
+    /// (`following-error`: `stop-then-torque-off` or `torque-off`, …); the others (drive,
+    /// non-finite, stale feedback, communication) always take torque off at once.
+    pub reactions: BTreeMap<String, String>,
+}
+
+/// The limits `runtime` runs with (see [`ActiveLimits`]).
+pub fn limits_view(runtime: &RuntimeHandle, robot: &RobotDescription) -> ActiveLimits {
+    let config = runtime.config();
+    let (limits, stop) = (config.limits, config.stop);
+    let margins = runtime.model().margins;
+    let reaction = |r| {
+        serde_json::to_value(r)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default()
+    };
+    let reactions = [
+        (FaultKind::FollowingError, config.reactions.following_error),
+        (FaultKind::JointSpeed, config.reactions.joint_speed),
+        (FaultKind::TorqueLimit, config.reactions.torque_limit),
+        (FaultKind::Workspace, config.reactions.workspace),
+        (FaultKind::Overruns, config.reactions.overruns),
+    ]
+    .into_iter()
+    .map(|(k, r)| (k.name().to_string(), reaction(r)))
+    .collect();
+    ActiveLimits {
+        period_s: config.period_s,
+        following_error_m: limits.following_error_m,
+        following_error_timeout_s: limits.following_error_timeout_s,
+        max_joint_speed_rad_s: limits.max_joint_speed_rad_s,
+        torque_limit_nm: runtime.torque_limit_nm(),
+        robot_torque_limit_nm: robot.limits.torque_nm,
+        torque_saturation_timeout_s: limits.torque_saturation_timeout_s,
+        feedback_watchdog_s: limits.feedback_watchdog_s,
+        min_sin_passive: margins.min_sin_passive * limits.margin_fraction,
+        min_sigma_u: margins.sigma_min_u * limits.margin_fraction,
+        path_min_sin_passive: margins.min_sin_passive,
+        path_min_sigma_u: margins.sigma_min_u,
+        margin_fraction: limits.margin_fraction,
+        max_consecutive_overruns: limits.max_consecutive_overruns,
+        max_consecutive_drive_errors: limits.max_consecutive_drive_errors,
+        enable_timeout_s: limits.enable_timeout_s,
+        stop_time_limit_s: stop.time_limit_s,
+        stop_deceleration_m_s2: stop.deceleration_m_s2,
+        stop_jerk_m_s3: stop.jerk_m_s3,
+        standstill_speed_m_s: stop.standstill_speed_m_s,
+        jog_max_speed_m_s: config.jog.max_speed_m_s,
+        reactions,
+    }
+}
+
 /// A gain's allowed range.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, ToSchema)]
 pub struct GainBound {
@@ -402,6 +506,11 @@ impl super::Station {
         runs_page(&self.runs, offset, limit)
     }
 
+    /// [`limits_view`] of this station's loop.
+    pub fn limits_view(&self) -> ActiveLimits {
+        limits_view(&self.runtime, &self.robot)
+    }
+
     /// [`drive_view`] of this station's drive, explaining `fault`.
     pub fn drive_view(&self, fault: FaultKind) -> DriveView {
         drive_view(&self.runtime, fault)
@@ -419,14 +528,27 @@ pub fn event_json(e: &Event) -> Value {
             kind,
             controlled_stop,
             detail,
-        } => json!({
-            "event": "fault",
-            "kind": kind.name(),
-            "controlled_stop": controlled_stop,
-            "detail": if detail.is_finite() { json!(detail) } else { Value::Null },
-            "detail_meaning": kind.detail_meaning(),
-            "detail_text": kind.describe_detail(detail),
-        }),
+            limit,
+            duration_s,
+            which,
+            controller,
+            gains_version,
+        } => {
+            let finite = |x: f64| if x.is_finite() { json!(x) } else { Value::Null };
+            json!({
+                "event": "fault",
+                "kind": kind.name(),
+                "controlled_stop": controlled_stop,
+                "detail": finite(detail),
+                "detail_meaning": kind.detail_meaning(),
+                "detail_text": crate::telemetry::FaultFacts::of(&e.kind).map(|f| f.text()),
+                "limit": finite(limit),
+                "held_s": duration_s,
+                "which": which,
+                "controller": controller.name(),
+                "gains_version": gains_version,
+            })
+        }
         EventKind::GainsChanged { version, kind } => {
             json!({"event": "gains-changed", "version": version, "kind": kind.name()})
         }
@@ -457,6 +579,11 @@ mod tests {
                 kind: trident_runtime::FaultKind::Drive,
                 controlled_stop: false,
                 detail: 65281.0,
+                limit: f64::NAN,
+                duration_s: 0.0,
+                which: 0,
+                controller: ControllerKind::Nct,
+                gains_version: 0,
             },
             ..Event::default()
         };

@@ -10,6 +10,8 @@
 //! - `scene`: the mechanism as scene entities (per cycle: chains and reference; when they
 //!   change: bases, workspace outline, desired path).
 //! - [`event_text`]: what an event of the loop says, at which level (also the rerun sink's).
+//! - `faults`: [`FaultFacts`], a fault event in engineering terms (the value against its limit,
+//!   for how long, the controller and gains in effect).
 //! - `mcap_run`: a run as an MCAP file, written chunk by chunk (crash-tolerant) and read back.
 //!
 //! # Example
@@ -26,12 +28,15 @@
 //! assert_eq!(telemetry::STATE_TOPIC, "/trident/state");
 //! ```
 
+pub mod faults;
 pub mod mcap_run;
 pub mod scene;
 pub mod state;
 
 use trident_control::ControllerGains;
 use trident_runtime::{Event, EventKind, FaultKind, Mode};
+
+pub use faults::FaultFacts;
 
 /// Every cycle: the sample (JSON, schema [`state::SCHEMA_NAME`]).
 pub const STATE_TOPIC: &str = "/trident/state";
@@ -102,13 +107,13 @@ pub fn event_text(
         EventKind::Fault {
             kind,
             controlled_stop,
-            detail,
+            ..
         } => (
             Level::Error,
             format!(
                 "fault {}: {}; {}",
                 kind.name(),
-                kind.describe_detail(detail),
+                FaultFacts::of(&e.kind).map_or_else(String::new, |f| f.text()),
                 FaultKind::reaction_text(controlled_stop)
             ),
         ),
@@ -261,6 +266,11 @@ mod tests {
                 kind: FaultKind::Drive,
                 controlled_stop: false,
                 detail: 0x8130 as f64,
+                limit: f64::NAN,
+                duration_s: 0.0,
+                which: 1,
+                controller: trident_control::ControllerKind::Nct,
+                gains_version: 1,
             }),
             |_| None,
         )

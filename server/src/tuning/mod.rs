@@ -18,4 +18,6 @@ pub mod optimizer;
 pub mod procedure;
 
 pub use evaluate::{Evaluator, Score};
-pub use procedure::{StepReport, TuneOptions, TuneResult, tune, tune_with_progress};
+pub use procedure::{
+    StepReport, TuneOptions, TuneProgress, TuneResult, tune, tune_reporting, tune_with_progress,
+};

@@ -66,6 +66,40 @@ impl StepReport {
     }
 }
 
+/// How far a tuning is, as it goes: each step as it finishes, and inside the optimizer each
+/// evaluation (a point of the simplex on the nominal and the perturbed plants).
+#[derive(Debug, Clone, Copy)]
+pub enum TuneProgress<'a> {
+    /// A step finished.
+    Step(&'a StepReport),
+    /// The optimizer has evaluated `done` points of at most `budget`
+    /// ([`TuneOptions::max_evaluations`]; it may stop sooner, when the simplex has converged,
+    /// or pass it by the few points of its last move).
+    Evaluation {
+        /// Points evaluated so far.
+        done: usize,
+        /// The most it evaluates.
+        budget: usize,
+        /// Since the optimizer started [s].
+        elapsed_s: f64,
+    },
+}
+
+impl TuneProgress<'_> {
+    /// For an evaluation: the optimizer's time left at its rate so far, if it spends its whole
+    /// budget [s].
+    pub fn eta_s(&self) -> Option<f64> {
+        match *self {
+            TuneProgress::Evaluation {
+                done,
+                budget,
+                elapsed_s,
+            } if done > 0 => Some(elapsed_s / done as f64 * budget.saturating_sub(done) as f64),
+            _ => None,
+        }
+    }
+}
+
 /// Everything the tuning found.
 #[derive(Debug, Clone)]
 pub struct TuneResult {
@@ -131,7 +165,7 @@ struct Tuner<'a> {
     nct: bool,
     steps: Vec<StepReport>,
     runs_at_step_start: usize,
-    on_step: &'a mut dyn FnMut(&StepReport),
+    on_progress: &'a mut dyn FnMut(TuneProgress<'_>),
 }
 
 impl Tuner<'_> {
@@ -193,7 +227,7 @@ impl Tuner<'_> {
         });
         self.runs_at_step_start = runs;
         if let Some(last) = self.steps.last() {
-            (self.on_step)(last);
+            (self.on_progress)(TuneProgress::Step(last));
         }
     }
 }
@@ -214,6 +248,21 @@ pub fn tune_with_progress(
     options: &TuneOptions,
     on_step: &mut dyn FnMut(&StepReport),
 ) -> TuneResult {
+    tune_reporting(evaluator, plant, options, &mut |p| {
+        if let TuneProgress::Step(s) = p {
+            on_step(s);
+        }
+    })
+}
+
+/// [`tune`], calling `on_progress` as each step finishes and after each of the optimizer's
+/// evaluations (on the calling thread, between batches of runs).
+pub fn tune_reporting(
+    evaluator: &Evaluator,
+    plant: &PlantConfig,
+    options: &TuneOptions,
+    on_progress: &mut dyn FnMut(TuneProgress<'_>),
+) -> TuneResult {
     let started = Instant::now();
     let mut t = Tuner {
         evaluator,
@@ -221,7 +270,7 @@ pub fn tune_with_progress(
         nct: options.nct,
         steps: Vec::new(),
         runs_at_step_start: evaluator.runs(),
-        on_step,
+        on_progress,
     };
 
     // Step 1: a1 = a2 = 1 (the linear law), light damping; raise kp until it rings slightly.
@@ -361,6 +410,9 @@ pub fn tune_with_progress(
         };
         let limit = TORQUE_MARGIN * evaluator.torque_limit_nm();
         let nct = options.nct;
+        let optimizer_started = Instant::now();
+        let mut evaluated = 0;
+        let on_progress = &mut t.on_progress;
         let objective = |xs: &[Vec<f64>]| -> Vec<f64> {
             let cands: Vec<Nct> = xs.iter().map(|x| candidate(x)).collect();
             let mut jobs: Vec<(ControllerGains, &PlantConfig)> = Vec::new();
@@ -371,6 +423,12 @@ pub fn tune_with_progress(
                 }
             }
             let scores = evaluator.score_all(&jobs);
+            evaluated += xs.len();
+            on_progress(TuneProgress::Evaluation {
+                done: evaluated,
+                budget: options.max_evaluations,
+                elapsed_s: optimizer_started.elapsed().as_secs_f64(),
+            });
             scores
                 .chunks(1 + perturbed.len())
                 .map(|group| {

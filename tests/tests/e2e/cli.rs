@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use trident_tests::{
-    Table, trident_bad_input, trident_json, trident_line, trident_line_ok, trident_ok,
+    Table, trident, trident_bad_input, trident_json, trident_line, trident_line_ok, trident_ok,
 };
 
 use crate::rerun::PER_CYCLE;
@@ -405,6 +405,96 @@ fn serve_refuses_a_bad_configuration_naming_the_key() {
     trident_bad_input(dir.path(), "serve --listen nowhere", "listen");
 }
 
+/// Issue 33: `serve --listen` on a port in use started the loop and the simulated drive (the
+/// runs directory made, the loop's statistics printed on the way out) before it found the port
+/// taken. The address is bound first: the message names it as in use, the exit is bad input
+/// (2), and nothing of the robot came up.
+#[test]
+fn regression_a_port_in_use_was_found_after_the_loop_had_started() {
+    let dir = tempfile::tempdir().unwrap();
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let o = trident(
+        dir.path(),
+        &[
+            "serve",
+            "--listen",
+            &addr,
+            "--runs-dir",
+            "runs",
+            "--operator-token",
+            "e2e-operator-token",
+            "--viewer-token",
+            "e2e-viewer-token",
+            "--foxglove",
+            "off",
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(
+        o.stderr.contains(&format!("trident: {addr} is in use: ")),
+        "{}",
+        o.stderr
+    );
+    assert!(o.stderr.contains("--listen"), "{}", o.stderr);
+    for started in ["Trident on", "loop thread", "stopped after", "cycles"] {
+        assert!(!o.stdout.contains(started), "{started:?} in {o:?}");
+    }
+    assert!(
+        !dir.path().join("runs").exists(),
+        "the station started (it makes the runs directory)"
+    );
+    drop(taken);
+}
+
+/// Issue 33: a configuration, robot or plant file that is not TOML was reported on one line,
+/// toml's snippet flattened into it ("| 2 | x = | ^ …"). Its lines are kept: where, the line
+/// at fault, a caret under the spot, what is wrong.
+#[test]
+fn regression_toml_errors_were_flattened_into_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("broken.toml"),
+        "[http]\nrate_limit_per_s = \n",
+    )
+    .unwrap();
+    std::fs::write(dir.path().join("plant.toml"), "name = \"p\"\n[inertia\n").unwrap();
+    std::fs::write(dir.path().join("robot.toml"), "[limits]\ntorque_nm = = 3\n").unwrap();
+    for (command_line, at_fault) in [
+        ("serve --config broken.toml", "2 | rate_limit_per_s ="),
+        (
+            "experiment paper --plant plant.toml --out o --no-figures",
+            "2 | [inertia",
+        ),
+        (
+            "experiment paper --robot robot.toml --out o --no-figures",
+            "2 | torque_nm = = 3",
+        ),
+    ] {
+        let o = trident_line(dir.path(), command_line);
+        assert_eq!(o.code, 2, "{command_line}: {o:?}");
+        let lines: Vec<&str> = o.stderr.lines().collect();
+        assert!(lines.len() >= 4, "{command_line}: {}", o.stderr);
+        assert!(
+            lines[0].starts_with("trident: ") && lines[0].contains("TOML parse error at line 2"),
+            "{command_line}: {}",
+            o.stderr
+        );
+        assert!(
+            lines.iter().any(|l| l.starts_with(at_fault)),
+            "{command_line}: {}",
+            o.stderr
+        );
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.trim_start().starts_with('|') && l.trim_end().ends_with('^')),
+            "{command_line}: no caret line in {}",
+            o.stderr
+        );
+    }
+}
+
 #[test]
 fn rt_check_refuses_a_period_out_of_range() {
     let dir = tempfile::tempdir().unwrap();
@@ -447,7 +537,7 @@ fn cli_messages_name_the_problem_in_the_users_terms() {
         "[default: runs",
         "[default: paper",
         "[default: 0.002",
-        "[default: 3",
+        "[default: 125 (250 ms at 2 ms)",
         "at least 8 characters",
     ] {
         assert!(help.contains(default), "serve --help lacks {default:?}");

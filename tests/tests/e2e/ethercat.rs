@@ -287,7 +287,7 @@ fn circle_on_the_bus() -> Result<Vec<(i64, f64, bool)>, String> {
     assert!(s["drive"]["axes"][0]["statusword"].as_u64().unwrap() & 0x6F == 0x27);
     let ecat = wait_for_complete_run(&server, Duration::from_secs(30));
     let cycles = run_cycles(&server, &ecat);
-    if ecat["end_reason"] != "enabled" {
+    if ecat["end_kind"] != "completed" {
         assert!(
             stalled_near_the_end(&cycles),
             "the run ended in a fault with no stall before it: {ecat}"
@@ -857,4 +857,21 @@ fn coarse_encoders_on_the_bus_are_filtered_and_the_robot_runs() {
     });
     assert_eq!(done["mode"], "enabled", "{}", done);
     assert!(done["fault"].is_null(), "{}", done);
+}
+
+/// Issue 32, §3: the SI units were never read. A drive that reports position in tenths of a
+/// degree (0x60A8 = 0xFF410000) is refused at start-up, naming the axis and the value to set.
+#[test]
+fn serve_refuses_a_drive_whose_position_unit_is_not_increments() {
+    let _turn = bus_turn();
+    let mut segment = segment_config();
+    segment.servos[2].si_unit_position = 0xFF41_0000;
+    let rig = rig_of(segment, |interface| drive_table(interface, 0.02));
+    let refusal = serve_refusal(&rig);
+    assert!(
+        refusal.contains("axis ")
+            && refusal.contains("0x60A8 is 0xff410000")
+            && refusal.contains("set SI unit position 0x60A8 to 0x00b50000"),
+        "{refusal}"
+    );
 }

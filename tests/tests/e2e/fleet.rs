@@ -649,3 +649,29 @@ fn a_robot_whose_loop_dies_says_loop_died_on_the_fleet_before_it_goes() {
         "{last}"
     );
 }
+
+/// Issue 33: the README's fleet commands did not work when followed literally: `--token-file`
+/// had to exist. A missing token file is written (mode 0600) with a new token, which the banner
+/// prints, and the page's API takes it.
+#[test]
+fn the_fleet_writes_a_missing_token_file_and_prints_the_token() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let token_file = dir.path().join("fleet.token");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let fleet = FleetProcess::start(dir.path(), &endpoint, &token_file);
+    let token = std::fs::read_to_string(&token_file).expect("the token file was written");
+    let token = token.trim();
+    assert!(token.len() >= 16, "token {token:?}");
+    assert!(
+        fleet.banner_token.starts_with(token) && fleet.banner_token.contains("fleet.token"),
+        "the banner: {}",
+        fleet.banner_token
+    );
+    let mode = std::fs::metadata(&token_file).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o600);
+    let (status, _) = fleet.http(token, "GET", "/api/robots");
+    assert_eq!(status, 200, "the written token is refused");
+    let (status, _) = fleet.http("not-the-token-0123456789", "GET", "/api/robots");
+    assert_eq!(status, 401);
+}

@@ -685,7 +685,7 @@ fn regression_runs_are_paged_and_pruned() {
         assert!(started.elapsed() < Duration::from_secs(20), "{listed}");
         std::thread::sleep(Duration::from_millis(100));
     }
-    let on_disk = std::fs::read_dir(&runs).unwrap().count();
+    let on_disk = trident_tests::serve::run_folders(&runs).len();
     assert_eq!(on_disk, 6);
     assert!(!runs.join("run-1-000").exists(), "the oldest went");
     assert_eq!(metric(&server, "trident_recorder_runs_pruned_total"), 1.0);
@@ -740,21 +740,32 @@ fn regression_the_runs_directory_is_bounded_by_size_at_start_up() {
     assert_eq!(listed["retention"]["max_runs"], 1000, "the default");
     assert_eq!(listed["retention"]["max_total_bytes"], budget);
     assert!(listed["retention"]["total_bytes"].as_u64().unwrap() <= budget);
-    assert_eq!(std::fs::read_dir(&runs).unwrap().count(), 2);
+    assert_eq!(trident_tests::serve::run_folders(&runs).len(), 2);
 }
 
 /// Issue 16: `SimDrive` integrated the plant over a host stall under the last torque (50
-/// cycles of open-loop torque for 100 ms). Its watchdog (3 periods by default) now faults the
-/// drive with torque off, as a CiA 402 drive's sync-manager watchdog does. The loop is stalled
-/// from outside: the whole server is stopped with SIGSTOP for 200 ms mid-circle.
+/// cycles of open-loop torque for 100 ms). Its watchdog (strict here: 3 periods, a real
+/// drive's) now faults the drive with torque off, as a CiA 402 drive's sync-manager watchdog
+/// does. The loop is stalled from outside: the whole server is stopped with SIGSTOP for 200 ms
+/// mid-circle. Issue 33: the alarm says the host stalled and names `--sim-watchdog-periods`
+/// (not "remove the cause at the drive"), and the server's log has one line for the fault and
+/// one for an e-stop after it.
 #[test]
 fn regression_a_stalled_loop_ran_the_simulated_robot_on_under_held_torque() {
+    use std::io::BufRead as _;
     let dir = tempfile::tempdir().unwrap();
-    let server = ServerProcess::start_with(
+    let mut server = ServerProcess::start_with(
         dir.path(),
         &["--sim-watchdog-periods", "3"],
-        std::process::Stdio::inherit(),
+        std::process::Stdio::piped(),
     );
+    let stderr = server.child.stderr.take().expect("stderr");
+    let log = std::thread::spawn(move || {
+        std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+            .collect::<Vec<String>>()
+    });
     let lease = start_circle(&server, LONG_CIRCLE);
     std::thread::sleep(Duration::from_millis(600));
     server.signal("STOP");
@@ -779,24 +790,48 @@ fn regression_a_stalled_loop_ran_the_simulated_robot_on_under_held_torque() {
     // The alarm list has it (written by the event pump, so shortly after the state shows the
     // fault: a clean clone once read the list in between), and Reset clears it.
     let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
+    let alarm = loop {
         let (_, body) = server.http("GET", "/api/alarms", None, None);
         let alarms = json(&body);
         let listed = alarms["alarms"]
             .as_array()
             .unwrap()
             .iter()
-            .any(|a| a["detail"].as_str().unwrap_or_default().contains("0x8130"));
-        if listed {
-            break;
+            .find(|a| a["detail"].as_str().unwrap_or_default().contains("0x8130"))
+            .cloned();
+        if let Some(alarm) = listed {
+            break alarm;
         }
         assert!(Instant::now() < deadline, "{alarms}");
         std::thread::sleep(Duration::from_millis(20));
-    }
+    };
+    let detail = alarm["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("the simulated drive's watchdog: the loop wrote no torque for ")
+            && detail.contains("(watchdog 6.0 ms = 3 periods)")
+            && detail.contains("the host stalled")
+            && detail.contains("--sim-watchdog-periods"),
+        "{alarm}"
+    );
+    let remedy = alarm["remedy"].as_str().unwrap();
+    assert!(
+        remedy.contains("--sim-watchdog-periods") && !remedy.contains("at the drive"),
+        "{alarm}"
+    );
     let (status, body) = server.http("POST", "/api/motion/reset", Some(&lease), None);
     assert_eq!(status, 200, "{body}");
     let (_, body) = server.http("GET", "/api/state", None, None);
     assert_ne!(json(&body)["mode"], "fault", "{body}");
+    let (status, body) = server.http("POST", "/api/motion/estop", None, None);
+    assert_eq!(status, 200, "{body}");
+    // Past the event pump's next round (10 ms), then the log as the server leaves it.
+    std::thread::sleep(Duration::from_millis(300));
+    server.terminate();
+    let log = log.join().unwrap();
+    let count = |needle: &str| log.iter().filter(|l| l.contains(needle)).count();
+    assert_eq!(count("fault drive at "), 1, "{log:#?}");
+    assert_eq!(count("the host stalled"), 1, "{log:#?}");
+    assert_eq!(count("e-stop at "), 1, "{log:#?}");
 }
 
 /// Write a keep-alive request with `token` on `stream` and read its answer; its status.

@@ -238,3 +238,36 @@ fn long_commands_show_progress_on_a_terminal_and_nothing_when_piped() {
     assert!(!piped.stderr.contains("rt-check: "), "{}", piped.stderr);
     serde_json::from_str::<serde_json::Value>(&piped.stdout).expect("only the JSON report");
 }
+
+/// Issue 33: `trident tune`'s optimizer (the longest step) showed no progress of its own. On a
+/// terminal the bar now says which evaluation of how many and the time left; piped, nothing.
+#[test]
+fn tune_shows_the_optimizers_evaluations_on_a_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = "tune --plant paper --trajectory paper-line --max-evaluations 20 --threads 1";
+    let command = format!(
+        "{} {args} --out tty",
+        trident_tests::trident_bin().display()
+    );
+    let tty = std::process::Command::new("script")
+        .args(["-qec", &command, "/dev/null"])
+        .current_dir(dir.path())
+        .output()
+        .expect("script (util-linux) runs a command on a pseudo-terminal; install util-linux");
+    let text = String::from_utf8_lossy(&tty.stdout);
+    assert!(tty.status.success(), "{text}");
+    let shown: Vec<&str> = text
+        .split(['\r', '\n'])
+        .filter_map(|l| l.find("evaluation ").map(|at| &l[at..]))
+        .collect();
+    assert!(
+        shown
+            .iter()
+            .any(|l| l.contains(" of 20, ETA ") && l.contains(" s")),
+        "{text}"
+    );
+    assert!(text.contains("step optimizer"), "{text}");
+    let piped = trident_line(dir.path(), &format!("{args} --out piped"));
+    assert_eq!(piped.code, 0, "{}", piped.stderr);
+    assert!(!piped.stderr.contains("evaluation"), "{}", piped.stderr);
+}

@@ -133,7 +133,7 @@ fn schemathesis_finds_no_server_error_and_no_undocumented_response() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
     assert!(generated >= 1000, "only {generated} cases:\n{report}");
-    assert!(report.contains("32 selected / 32 total"), "{report}");
+    assert!(report.contains("36 selected / 36 total"), "{report}");
     // The server survived and the loop never faulted.
     let (status, _) = server.http("GET", "/healthz", None, None);
     assert_eq!(status, 200);
@@ -337,9 +337,9 @@ fn a_live_identification_and_its_recorded_runs_give_the_same_friction() {
     };
     // The same from the recorder's CSVs of the segments, offline.
     let mut args: Vec<String> = vec!["identify".into(), "--json".into()];
-    for run in std::fs::read_dir(&server.runs_dir).unwrap().flatten() {
+    for run in trident_tests::serve::run_folders(&server.runs_dir) {
         args.push("--run".into());
-        args.push(run.path().display().to_string());
+        args.push(run.display().to_string());
     }
     assert_eq!(args.len(), 2 + 2 * 2, "two segments recorded: {args:?}");
     let args: Vec<&str> = args.iter().map(String::as_str).collect();

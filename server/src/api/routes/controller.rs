@@ -46,9 +46,20 @@ pub(super) async fn put_controller(
 ) -> Result<Json<ControllerResponse>, ApiError> {
     caller.commanding(&state)?;
     let gains = body.to_gains()?;
+    let who = caller.name(&state);
+    // What is in effect now, for the event log's from → to.
+    let before = state.station.runtime.latest().map(|s| s.gains_version);
+    let from = before.and_then(|v| {
+        let registered = state.station.registry.gains.lock().ok()?;
+        registered.get(&v).copied().map(|g| (v, g))
+    });
     let handle = state.station.runtime.clone();
     let version = blocking(move || handle.set_controller(ControllerConfig::new(gains))).await?;
     state.station.registry.remember_gains(version, gains);
-    // The loop announces the change itself (a gains-changed event with the version).
+    // The loop announces the change itself (a gains-changed event with the version); the
+    // event log has who made it and what changed.
+    state
+        .station
+        .log_gains_changed(&who, from.as_ref().map(|(v, g)| (*v, g)), version, &gains);
     Ok(Json(ControllerResponse::new(&gains, version)))
 }

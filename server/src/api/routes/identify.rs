@@ -38,6 +38,7 @@ pub(super) async fn post_identify(
 ) -> Result<Response, ApiError> {
     caller.commanding(&state)?;
     let (job, segments) = identify(&state, request).await?;
+    super::jobs::log_started(&state, &caller, &job);
     Ok((
         [(header::LOCATION, location(&job))],
         Json(IdentifyStarted {

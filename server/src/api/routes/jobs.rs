@@ -132,7 +132,19 @@ pub(super) async fn start_identify(
 ) -> Result<Response, ApiError> {
     caller.commanding(&state)?;
     let (job, _segments) = identify(&state, request).await?;
+    log_started(&state, &caller, &job);
     Ok(accepted(job))
+}
+
+/// The event log's entry of a job `caller` started.
+pub(super) fn log_started(state: &SharedState, caller: &Caller, job: &JobView) {
+    let who = caller.name(state);
+    state.station.log_event(
+        "job-started",
+        Some(&who),
+        format!("{who} started job {} ({})", job.id, job.kind.name()),
+        serde_json::json!({"id": job.id, "job": job.kind.name(), "moves_robot": job.moves_robot}),
+    );
 }
 
 /// Start the identification: planning every segment is CPU work, off the async workers.
@@ -173,5 +185,6 @@ pub(super) async fn start_tune(
         .run(move || station.start_tuning(request))
         .await?
         .map_err(start_refusal)?;
+    log_started(&state, &caller, &job);
     Ok(accepted(job))
 }

@@ -78,13 +78,39 @@ pub(super) async fn acquire_lease(
         return Err(ApiError::unprocessable("invalid_body", problem).with_field("holder"));
     }
     let ttl = Duration::from_secs_f64(state.station.config.lease.ttl_s);
-    let lease = state.lease.lock().map_err(ApiError::internal)?.acquire(
-        caller.lease_id.as_deref(),
-        &holder,
-        body.take_over,
-        ttl,
-        Instant::now(),
-    )?;
+    let (lease, renewed, previous) = {
+        let mut book = state.lease.lock().map_err(ApiError::internal)?;
+        let now = Instant::now();
+        let renewed = book.holder_of(caller.lease_id.as_deref(), now).is_some();
+        let previous = book.view(now).map(|v| v.holder);
+        let lease = book.acquire(
+            caller.lease_id.as_deref(),
+            &holder,
+            body.take_over,
+            ttl,
+            now,
+        )?;
+        (lease, renewed, previous)
+    };
+    // Renewals (every 10 s from the dashboard) are not events; taking it and taking it over are.
+    if !renewed {
+        let (kind, text) = match &previous {
+            Some(from) => (
+                "lease-taken-over",
+                format!("{} took the control lease over from {from:?}", lease.holder),
+            ),
+            None => (
+                "lease-taken",
+                format!("{} took the control lease", lease.holder),
+            ),
+        };
+        state.station.log_event(
+            kind,
+            Some(&lease.holder),
+            text,
+            serde_json::json!({"holder": lease.holder, "from": previous, "ttl_s": ttl.as_secs_f64()}),
+        );
+    }
     let _ = state.station.events.send(
         serde_json::json!({"type": "event", "event": "lease-changed", "holder": lease.holder})
             .to_string(),
@@ -110,11 +136,21 @@ pub(super) async fn release_lease(
     caller: Caller,
 ) -> Result<Json<Ack>, ApiError> {
     require(caller.role, Role::Operator)?;
-    state
-        .lease
-        .lock()
-        .map_err(ApiError::internal)?
-        .release(caller.lease_id.as_deref(), Instant::now())?;
+    let released = {
+        let mut book = state.lease.lock().map_err(ApiError::internal)?;
+        let now = Instant::now();
+        let holder = book.holder_of(caller.lease_id.as_deref(), now);
+        book.release(caller.lease_id.as_deref(), now)?;
+        holder
+    };
+    if let Some(holder) = released {
+        state.station.log_event(
+            "lease-released",
+            Some(&holder),
+            format!("{holder} gave the control lease back"),
+            serde_json::json!({"holder": holder}),
+        );
+    }
     let _ = state.station.events.send(
         serde_json::json!({"type": "event", "event": "lease-changed", "holder": null}).to_string(),
     );

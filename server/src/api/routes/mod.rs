@@ -5,7 +5,9 @@
 //! types, with the error responses many share written once in [`super::error_sets`].
 //!
 //! - `health`: liveness, readiness, metrics and the OpenAPI document.
-//! - `state`, `alarms`, `robot`: what the robot is doing and what it is.
+//! - `state`, `alarms`, `robot`: what the robot is doing and what it is; `connect`: where
+//!   other tools (Foxglove, rerun) reach it.
+//! - `events`: the event log (what happened and who did it), filtered and exported.
 //! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands.
 //! - `jobs`: long work (identification, tuning), started, followed and cancelled.
 //! - `lease`: the control lease.
@@ -15,7 +17,9 @@
 //! translates them.
 
 mod alarms;
+mod connect;
 mod controller;
+mod events;
 mod health;
 mod identify;
 mod jobs;
@@ -54,7 +58,11 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(health::openapi))
         .routes(routes!(state::state))
         .routes(routes!(alarms::alarms))
+        .routes(routes!(events::events))
+        .routes(routes!(events::events_csv))
+        .routes(routes!(events::events_jsonl))
         .routes(routes!(robot::robot))
+        .routes(routes!(connect::connect))
         .routes(routes!(
             controller::get_controller,
             controller::put_controller

@@ -4,6 +4,7 @@
 use axum::Json;
 use axum::extract::{Path, State};
 use serde::Deserialize;
+use serde_json::json;
 use trident_runtime::Command;
 use utoipa::ToSchema;
 
@@ -56,19 +57,40 @@ pub(super) async fn motion(
     };
     let handle = state.station.runtime.clone();
     let timeout = trident_runtime::ANSWER_TIMEOUT;
+    let mode_before = state.station.runtime.latest().map(|s| s.mode);
+    let log = state.station.event_log.clone();
     match parsed {
         // Through the station: a stop or an e-stop also cancels any job that moves the robot.
+        // Who is noted first (memory only: a run the command ends knows who ended it), the
+        // event written once the loop has it.
         MotionAction::Stop => {
+            let who = caller.name(&state);
+            log.note("stop", Some(&who));
             let station = state.station.clone();
-            blocking(move || station.stop_motion(timeout)).await?
+            blocking(move || station.stop_motion(timeout)).await?;
+            state
+                .station
+                .log_command("stop", &who, mode_before, json!({}));
         }
         MotionAction::Estop => {
+            let who = caller.name(&state);
+            log.note("estop", Some(&who));
             let station = state.station.clone();
-            blocking(move || station.estop(timeout)).await?
+            blocking(move || station.estop(timeout)).await?;
+            state
+                .station
+                .log_command("estop", &who, mode_before, json!({}));
         }
         MotionAction::Reset => {
             caller.commanding(&state)?;
+            let who = caller.name(&state);
             if let Some(kind) = blocking(move || handle.reset_confirmed(timeout)).await? {
+                state.station.log_command(
+                    "reset",
+                    &who,
+                    mode_before,
+                    json!({"cleared": false, "fault_not_cleared": kind.name()}),
+                );
                 return Err(ApiError::conflict(
                     "fault_not_cleared",
                     format!(
@@ -79,11 +101,17 @@ pub(super) async fn motion(
                     ),
                 ));
             }
-            state.station.alarms.clear(&format!(
-                "{} (lease {})",
-                caller.role.name(),
-                caller.lease_id.as_deref().unwrap_or("none")
-            ));
+            let alarms = state.station.alarms.snapshot().active;
+            state
+                .station
+                .alarms
+                .clear(&format!("{who} ({})", caller.role.name()));
+            state.station.log_command(
+                "reset",
+                &who,
+                mode_before,
+                json!({"cleared": true, "alarms_cleared": alarms}),
+            );
         }
         other => {
             caller.commanding(&state)?;
@@ -93,12 +121,17 @@ pub(super) async fn motion(
                     .room_to_record()
                     .map_err(super::jobs::start_refusal)?;
             }
-            let command = match other {
-                MotionAction::Enable => Command::Enable,
-                MotionAction::Disable => Command::Disable,
-                _ => Command::Start,
+            let (command, name) = match other {
+                MotionAction::Enable => (Command::Enable, "enable"),
+                MotionAction::Disable => (Command::Disable, "disable"),
+                _ => (Command::Start, "start"),
             };
+            let who = caller.name(&state);
+            log.note(name, Some(&who));
             blocking(move || handle.command(command, timeout).map(|_| ())).await?;
+            state
+                .station
+                .log_command(name, &who, mode_before, json!({}));
         }
     }
     Ok(Json(MotionResponse {

@@ -114,7 +114,12 @@ pub(super) async fn run_csv(
 const OCTET_STREAM: &str = "application/octet-stream";
 
 /// `body` as a download named `filename`, of `length` bytes where known.
-fn attachment(content_type: &str, filename: &str, length: Option<u64>, body: Body) -> Response {
+pub(super) fn attachment(
+    content_type: &str,
+    filename: &str,
+    length: Option<u64>,
+    body: Body,
+) -> Response {
     let mut response = (
         [
             (header::CONTENT_TYPE, content_type.to_string()),

@@ -75,15 +75,24 @@ pub(super) async fn post_trajectory(
         return Ok(Json(out));
     }
     let handle = state.station.runtime.clone();
+    let request = body.clone();
     let registered = RegisteredTrajectory {
         request: body,
         planned: planned.loaded.clone(),
     };
+    let who = caller.name(&state);
     let report = blocking(move || handle.load_planned(planned)).await?;
     state
         .station
         .registry
         .remember_trajectory(report.version, registered);
     out.version = Some(report.version);
+    state.station.log_trajectory_loaded(
+        &who,
+        report.version,
+        &request,
+        &out.preview,
+        out.approach_m,
+    );
     Ok(Json(out))
 }
