@@ -66,13 +66,35 @@ export async function loadAlarms() {
   if (limits) showLimits(limits);
 }
 
-// The safety limits in effect, one line each ("following error: 3 mm for 20 ms").
-export function showLimits(limits) {
-  const dl = $('limits');
-  const entries = Array.isArray(limits)
-    ? limits.map((l) => [l.name, l.text || `${l.value}${l.unit ? ` ${l.unit}` : ''}`])
-    : Object.entries(limits).map(([k, v]) => [k.replace(/_/g, ' '), typeof v === 'object' ? JSON.stringify(v) : String(v)]);
-  dl.replaceChildren(...entries.flatMap(([k, v]) => [
+// The safety limits in effect, one line each in engineering units ("following error: 3 mm for
+// 20 ms"); keys this page does not know are shown as they come.
+export function showLimits(l) {
+  const ms = (s) => `${+(s * 1e3).toPrecision(3)} ms`;
+  const known = [
+    ['loop period', ['period_s'], () => ms(l.period_s)],
+    ['following error', ['following_error_m', 'following_error_timeout_s'], () => `${+(l.following_error_m * 1e3).toPrecision(3)} mm for ${ms(l.following_error_timeout_s)}`],
+    ['joint speed', ['max_joint_speed_rad_s'], () => `${l.max_joint_speed_rad_s} rad/s`],
+    ['torque', ['torque_limit_nm', 'robot_torque_limit_nm', 'torque_saturation_timeout_s'], () => `${l.torque_limit_nm} N·m (the robot's ${l.robot_torque_limit_nm} N·m), at it for at most ${ms(l.torque_saturation_timeout_s)}`],
+    ['feedback age', ['feedback_watchdog_s'], () => `at most ${ms(l.feedback_watchdog_s)}`],
+    ['singularity margins', ['min_sin_passive', 'min_sigma_u'], () => `|sin θb| ≥ ${l.min_sin_passive}, σmin(U) ≥ ${l.min_sigma_u}`],
+    ['margins on a path', ['path_min_sin_passive', 'path_min_sigma_u', 'margin_fraction'], () => `|sin θb| ≥ ${l.path_min_sin_passive}, σmin(U) ≥ ${l.path_min_sigma_u}`],
+    ['overruns in a row', ['max_consecutive_overruns'], () => String(l.max_consecutive_overruns)],
+    ['drive errors in a row', ['max_consecutive_drive_errors'], () => String(l.max_consecutive_drive_errors)],
+    ['enabling', ['enable_timeout_s'], () => `within ${l.enable_timeout_s} s`],
+    ['a stop', ['stop_time_limit_s', 'stop_deceleration_m_s2', 'stop_jerk_m_s3', 'standstill_speed_m_s'],
+      () => `at ${l.stop_deceleration_m_s2} m/s² (jerk ${l.stop_jerk_m_s3} m/s³), standstill below ${l.standstill_speed_m_s} m/s within ${l.stop_time_limit_s} s`],
+    ['jog speed', ['jog_max_speed_m_s'], () => `at most ${l.jog_max_speed_m_s} m/s`],
+    ['reactions', ['reactions'], () => Object.entries(l.reactions || {}).map(([k, v]) => `${k}: ${v}`).join('; ')],
+  ];
+  const rows = [];
+  const used = new Set();
+  for (const [label, keys, text] of known) {
+    if (!keys.every((k) => k in l)) continue;
+    keys.forEach((k) => used.add(k));
+    rows.push([label, text()]);
+  }
+  for (const [k, v] of Object.entries(l)) if (!used.has(k)) rows.push([k.replace(/_/g, ' '), typeof v === 'object' ? JSON.stringify(v) : String(v)]);
+  $('limits').replaceChildren(...rows.flatMap(([k, v]) => [
     Object.assign(document.createElement('dt'), { textContent: k }),
     Object.assign(document.createElement('dd'), { textContent: v }),
   ]));

@@ -87,10 +87,15 @@ export function setupLease() {
     try { await releaseLease(); pollState(); }
     catch (e) { showError('session-error', e); }
   });
+  // The renewal keeps whatever id the server answers with: a renewal that arrives when the
+  // lease has lapsed takes it afresh, and a tab that ignored that new id would hold a lease it
+  // could not use (every command refused as held by its own name).
   setInterval(async () => {
     if (!state.lease || !isOperator()) return;
-    try { await api('POST', '/api/lease', { holder: holderName() }); }
-    catch (e) { if (e.status === 409) forgetLease(); }
+    try {
+      const r = await api('POST', '/api/lease', { holder: holderName() });
+      if (r && r.lease_id) keepLease(r.lease_id);
+    } catch (e) { if (e.status === 409) forgetLease(); }
   }, 10000);
   // Closing the tab gives the lease back (a keepalive request outlives the page). Both events:
   // browsers do not all fire pagehide when a tab is closed; the first one releases.

@@ -416,6 +416,9 @@ try {
       assert.equal(cells[5], '—', row);
     }
     assert.match(await page.locator('#drive-name').innerText(), /simulated/i);
+    // The safety limits in effect, beside the axes.
+    const limits = await page.locator('#limits dt').allInnerTexts();
+    assert.ok(limits.length >= 8 && limits.some((l) => /following error/.test(l)), `limits: ${limits}`);
     await page.locator('#drive-panel').screenshot({ path: join(shots, '02b-drive-panel.png') });
   });
 
@@ -685,6 +688,9 @@ try {
     await page.getByRole('combobox', { name: 'Trajectory' }).selectOption('paper-circle');
     await button('Start').click();
     await status.filter({ hasText: 'fault' }).waitFor({ timeout: 10000 });
+    // The run's end in a note: how, its RMS error and peak torque.
+    await page.locator('.toast.bad', { hasText: /Run ended — fault: following-error: RMS error x\/y \d+\/\d+ µm, peak torque [\d.]+ N·m/ })
+      .waitFor({ timeout: 3000 });
     await panel('Alarms');
     const row = page.locator('#alarms tr.active', { hasText: 'following' }).first();
     await row.waitFor({ timeout: 5000 });
@@ -786,10 +792,16 @@ try {
     await tab.close({ runBeforeUnload: true });
     await page.locator('#lease-holder', { hasText: 'free' }).waitFor({ timeout: 10000 });
     await context2.close();
-    // The first tab takes it back.
-    await page.evaluate(() => { app.lease = ''; });
-    await button('Take control').click();
+    // The first tab takes it back (its lease renewal may have done so already: then Take
+    // control is hidden, and the page holds the id the server gave it).
+    await page.locator('#lease-take:visible, #lease-release:visible').first().waitFor({ timeout: 5000 });
+    if (await page.locator('#lease-take').isVisible()) await button('Take control').click();
     await page.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
+    const disabled = await page.evaluate(async ({ token, lease }) => (await fetch('/api/motion/disable',
+      { method: 'POST', headers: { Authorization: `Bearer ${token}`, 'X-Lease-Id': lease } })).status, { token: OPERATOR, lease: await page.evaluate(() => app.lease) });
+    assert.equal(disabled, 200, 'the lease the page holds does not work');
+    await button('Enable').click();
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
   });
 
   await check('recorded runs are listed and two compare side by side', async () => {
