@@ -76,12 +76,21 @@ export async function command(fn, errorId) {
 // closes.
 export function setupLease() {
   $('lease-takeover').addEventListener('click', () => takeOver().catch((e) => showError('session-error', e)));
-  // Take control while this tab holds the lease does nothing (it is hidden then): the tab's
-  // lease id is never thrown away, or every later command (Disable too) would be refused as
-  // held by this very name (issue 33).
+  // Take control asks the server with whatever id this tab has: held, that is a renewal (the
+  // same id back: the tab's lease id is never thrown away, or every later command, Disable too,
+  // would be refused as held by this very name — issue 33); an id that went stale (the lease
+  // was taken over, or ran out) gets a fresh lease when it is free.
   $('lease-take').addEventListener('click', async () => {
     showError('session-error', null);
-    try { await ensureLease(); pollState(); } catch (e) { showError('session-error', e); }
+    if (!isOperator()) return;
+    try {
+      const r = await api('POST', '/api/lease', { holder: holderName() });
+      keepLease(r.lease_id);
+      pollState();
+    } catch (e) {
+      if (e.code === 'lease_held' && state.leaseHolder === holderName()) $('lease-takeover').hidden = false;
+      showError('session-error', e);
+    }
   });
   $('lease-release').addEventListener('click', async () => {
     try { await releaseLease(); pollState(); }

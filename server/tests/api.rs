@@ -1030,6 +1030,71 @@ mod socket {
                 .contains("trident_stream_dropped_frames_total 0\n")
         );
     }
+
+    /// Issue 33: a lease that ran out (a tab closed without giving it back) left no trace in
+    /// the event log; the server now logs who held it.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_lease_that_ran_out_is_in_the_event_log() {
+        let mut config = ServerConfig::default();
+        config.lease.ttl_s = 0.5;
+        let s = server_with(config);
+        let _addr = serve(&s).await;
+        let _id = lease(&s).await;
+        let start = std::time::Instant::now();
+        loop {
+            let (st, page) = view(&s, "/api/events?kind=lease-expired").await;
+            assert_eq!(st, 200, "{page}");
+            let events = page["events"].as_array().unwrap();
+            if let Some(e) = events.first() {
+                assert_eq!(e["who"], "test", "{e}");
+                assert!(e["text"].as_str().unwrap().contains("ran out"), "{e}");
+                break;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "not logged: {page}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// Issue 33: the stream's fault event read the simulated watchdog like a real drive's
+    /// 0x8130; its text is the drive's own now, as in the alarm list: the host stalled, and
+    /// --sim-watchdog-periods. (A write that blocks past the watchdog — 500 periods here —
+    /// stands in for the host's stall.)
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn regression_the_streams_watchdog_fault_read_like_a_real_drives() {
+        let s = server();
+        let addr = serve(&s).await;
+        let _id = enabled_with_lease(&s).await;
+        let url = format!("ws://{addr}/api/stream?token={VIEWER}");
+        let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+        let faults = s
+            .station
+            .faults
+            .clone()
+            .expect("the simulated drive's fault injector");
+        faults.set_stalled_write(1.2);
+        let start = std::time::Instant::now();
+        let event = loop {
+            assert!(start.elapsed() < Duration::from_secs(30), "no fault event");
+            let Some(Ok(m)) = ws.next().await else {
+                panic!("the stream ended")
+            };
+            let v: Value = serde_json::from_str(m.to_text().unwrap()).unwrap();
+            if v["type"] == "event" && v["event"] == "fault" {
+                break v;
+            }
+        };
+        faults.set_stalled_write(0.0);
+        let text = event["detail_text"].as_str().unwrap_or_default();
+        assert!(
+            text.contains("the simulated drive's watchdog")
+                && text.contains("the host stalled")
+                && text.contains("--sim-watchdog-periods"),
+            "{event}"
+        );
+    }
 }
 
 /// Start the identification with `request` under lease `id`; its answer (200 asserted).

@@ -792,10 +792,12 @@ try {
     await tab.close({ runBeforeUnload: true });
     await page.locator('#lease-holder', { hasText: 'free' }).waitFor({ timeout: 10000 });
     await context2.close();
-    // The first tab takes it back (its lease renewal may have done so already: then Take
-    // control is hidden, and the page holds the id the server gave it).
-    await page.locator('#lease-take:visible, #lease-release:visible').first().waitFor({ timeout: 5000 });
-    if (await page.locator('#lease-take').isVisible()) await button('Take control').click();
+    // The first tab takes it back. Its lease id is the one taken over (stale) — unless its
+    // renewal already found out: set it so, as it is on most runs. Take control then gets a
+    // fresh lease (a press that did nothing with a stale id failed on a clean clone).
+    await page.evaluate(() => { app.lease = 'a-lease-id-that-was-taken-over'; });
+    await page.locator('#lease-take').waitFor({ timeout: 5000 });
+    await button('Take control').click();
     await page.locator('#lease-holder', { hasText: 'Ada (you)' }).waitFor({ timeout: 5000 });
     const disabled = await page.evaluate(async ({ token, lease }) => (await fetch('/api/motion/disable',
       { method: 'POST', headers: { Authorization: `Bearer ${token}`, 'X-Lease-Id': lease } })).status, { token: OPERATOR, lease: await page.evaluate(() => app.lease) });

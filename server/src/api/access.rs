@@ -40,6 +40,8 @@ pub struct LeaseView {
 #[derive(Debug, Default)]
 pub struct LeaseBook {
     current: Option<Lease>,
+    /// The last lease that ran out without being renewed or given back, until it is told.
+    lapsed: Option<Lease>,
 }
 
 /// The header that carries the lease id.
@@ -48,9 +50,16 @@ pub const LEASE_HEADER: &str = "x-lease-id";
 impl LeaseBook {
     fn live(&mut self, now: Instant) -> Option<&Lease> {
         if self.current.as_ref().is_some_and(|l| l.expires <= now) {
-            self.current = None;
+            self.lapsed = self.current.take();
         }
         self.current.as_ref()
+    }
+
+    /// The lease that ran out (nobody renewed it: a tab closed without giving it back, a
+    /// client gone) since the last call, once.
+    pub fn take_lapsed(&mut self, now: Instant) -> Option<Lease> {
+        self.live(now);
+        self.lapsed.take()
     }
 
     /// The holder's name when `id` is the live lease (`None` otherwise).
@@ -197,6 +206,34 @@ impl RateLimiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_lease_that_ran_out_is_told_once_and_one_given_back_never() {
+        let mut book = LeaseBook::default();
+        let t0 = Instant::now();
+        let ttl = Duration::from_secs(10);
+        book.acquire(None, "ada", false, ttl, t0).unwrap();
+        assert_eq!(book.take_lapsed(t0 + Duration::from_secs(9)), None);
+        let lapsed = book
+            .take_lapsed(t0 + Duration::from_secs(11))
+            .expect("it ran out");
+        assert_eq!(lapsed.holder, "ada");
+        assert_eq!(
+            book.take_lapsed(t0 + Duration::from_secs(12)),
+            None,
+            "told twice"
+        );
+        let given = book
+            .acquire(None, "bob", false, ttl, t0 + Duration::from_secs(12))
+            .unwrap();
+        book.release(Some(&given.id), t0 + Duration::from_secs(13))
+            .unwrap();
+        assert_eq!(
+            book.take_lapsed(t0 + Duration::from_secs(30)),
+            None,
+            "a release is no lapse"
+        );
+    }
 
     #[test]
     fn the_same_holder_may_take_the_lease_over_and_no_one_else() {

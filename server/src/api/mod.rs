@@ -145,6 +145,7 @@ pub async fn run(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let trail = tokio::spawn(snapshot::follow_trail(state.clone()));
+    let lapses = tokio::spawn(log_lapsed_leases(state.clone()));
     let limits = connections::Limits::new(&state.station.config.http, connections::fd_limit());
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let (done_tx, done_rx) = tokio::sync::oneshot::channel();
@@ -161,7 +162,33 @@ pub async fn run(
     let _ = stop_tx.send(true);
     let result = done_rx.await.unwrap_or(Ok(()));
     trail.abort();
+    lapses.abort();
     result
+}
+
+/// Every second: a control lease that ran out without being renewed or given back goes into
+/// the event log (who held it), so the log says why the lease became free.
+async fn log_lapsed_leases(state: SharedState) {
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+    loop {
+        tick.tick().await;
+        let lapsed = state
+            .lease
+            .lock()
+            .ok()
+            .and_then(|mut book| book.take_lapsed(std::time::Instant::now()));
+        if let Some(lease) = lapsed {
+            state.station.log_event(
+                "lease-expired",
+                Some(&lease.holder),
+                format!(
+                    "{}'s control lease ran out (not renewed or given back)",
+                    lease.holder
+                ),
+                serde_json::json!({"holder": lease.holder}),
+            );
+        }
+    }
 }
 
 /// Record a request for `/metrics`.
