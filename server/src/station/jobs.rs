@@ -340,6 +340,12 @@ impl JobBook {
         });
     }
 
+    /// The kind of the job moving the robot now (running or queued), if one is.
+    pub fn moving(&self) -> Option<JobKind> {
+        let book = self.book.lock().unwrap_or_else(|p| p.into_inner());
+        moving_job(&book).map(|e| e.kind)
+    }
+
     /// Every job kept, newest first.
     pub fn list(&self) -> Vec<JobView> {
         let book = self.book.lock().unwrap_or_else(|p| p.into_inner());
@@ -382,13 +388,6 @@ impl JobBook {
             }
         }
         going
-    }
-
-    /// Whether any job that moves the robot is queued or running (for the tests: the book
-    /// itself asks [`moving_job`] under its lock).
-    #[cfg(test)]
-    fn moving(&self) -> bool {
-        moving_job(&self.book.lock().unwrap_or_else(|p| p.into_inner())).is_some()
     }
 }
 
@@ -534,7 +533,7 @@ mod tests {
                 Ok(serde_json::Value::Null)
             })
             .unwrap();
-        assert!(book.moving());
+        assert!(book.moving().is_some());
         assert!(book.cancel(&job.id).is_some());
         let v = wait_for(&book, &job.id, JobState::Cancelled);
         assert_eq!(v.state, JobState::Cancelled);
@@ -578,7 +577,7 @@ mod tests {
             JobState::Done
         );
         assert_eq!(book.cancel_moving(), 0);
-        assert!(!book.moving());
+        assert!(book.moving().is_none());
     }
 
     #[test]

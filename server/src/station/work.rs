@@ -50,6 +50,11 @@ impl Station {
         &self,
         request: IdentifyRequest,
     ) -> Result<(JobView, usize), StartRefusal> {
+        // Another job moving the robot first: it is why the robot is not standing enabled
+        // (the second of two requests otherwise read not_enabled once the first had started).
+        if let Some(kind) = self.jobs.moving() {
+            return Err(JobRefusal::RobotBusy(kind.name()).into());
+        }
         if self.runtime.latest().map(|s| s.mode) != Some(Mode::Enabled) {
             return Err(StartRefusal::NotEnabled);
         }
