@@ -579,7 +579,7 @@ impl Publishing {
     }
 
     fn event(&mut self, e: &Event) {
-        let mut v = event_json(e);
+        let mut v = event_json(e, self.station.runtime.drive_monitor());
         v["robot"] = json!(self.robot);
         self.publish_message(
             |b| &b.events,

@@ -501,15 +501,7 @@ fn follow_loop(handle: RuntimeHandle, to: Followers) -> std::io::Result<Stoppabl
                 {
                     event_log.record(kind, None, text, details);
                 }
-                let mut message = views::event_json(&e);
-                // A fault's words as the drive knows them (the simulated watchdog's: the host
-                // stalled), as the alarm list and the event log have them.
-                if let Some(fault) = crate::telemetry::FaultFacts::of(&e.kind) {
-                    let monitor = handle.drive_monitor();
-                    message["detail_text"] =
-                        fault.text_with(|k, d| monitor.describe_fault(k, d)).into();
-                }
-                let _ = events.send(message.to_string());
+                let _ = events.send(views::event_json(&e, handle.drive_monitor()).to_string());
             }
             if let Some(why) = handle.loop_failure() {
                 tracing::error!(target: "trident::loop", "{why}; the drive was stopped (torque off)");

@@ -14,7 +14,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 use trident_control::{ControllerGains, ControllerKind, RobotDescription};
 use trident_runtime::{
-    AxisStatus, CommandError, Event, EventKind, FaultKind, Refusal, RuntimeHandle,
+    AxisStatus, CommandError, DriveMonitor, Event, EventKind, FaultKind, Refusal, RuntimeHandle,
 };
 use utoipa::ToSchema;
 
@@ -517,46 +517,40 @@ impl super::Station {
     }
 }
 
-/// An event as a stream message.
-pub fn event_json(e: &Event) -> Value {
-    let mut v = match e.kind {
-        EventKind::None => json!({"event": "none"}),
-        EventKind::ModeChanged { from, to } => {
+/// An event as a stream message; a fault in the words of the drive behind it (`monitor`: the
+/// simulated watchdog's expiry reads as the host's stall, not a drive's 0x8130), as the alarm
+/// list and the event log have them.
+pub fn event_json(e: &Event, monitor: &DriveMonitor) -> Value {
+    let finite = |x: f64| if x.is_finite() { json!(x) } else { Value::Null };
+    let mut v = match (crate::telemetry::FaultFacts::of(&e.kind), e.kind) {
+        (Some(f), _) => json!({
+            "event": "fault",
+            "kind": f.kind.name(),
+            "controlled_stop": f.controlled_stop,
+            "detail": finite(f.detail),
+            "detail_meaning": f.kind.detail_meaning(),
+            "detail_text": f.text_with(|k, d| monitor.describe_fault(k, d)),
+            "limit": finite(f.limit),
+            "held_s": f.duration_s,
+            "which": f.which,
+            "controller": f.controller.name(),
+            "gains_version": f.gains_version,
+        }),
+        (None, EventKind::None | EventKind::Fault { .. }) => json!({"event": "none"}),
+        (None, EventKind::ModeChanged { from, to }) => {
             json!({"event": "mode-changed", "from": from.name(), "to": to.name()})
         }
-        EventKind::Fault {
-            kind,
-            controlled_stop,
-            detail,
-            limit,
-            duration_s,
-            which,
-            controller,
-            gains_version,
-        } => {
-            let finite = |x: f64| if x.is_finite() { json!(x) } else { Value::Null };
-            json!({
-                "event": "fault",
-                "kind": kind.name(),
-                "controlled_stop": controlled_stop,
-                "detail": finite(detail),
-                "detail_meaning": kind.detail_meaning(),
-                "detail_text": crate::telemetry::FaultFacts::of(&e.kind).map(|f| f.text()),
-                "limit": finite(limit),
-                "held_s": duration_s,
-                "which": which,
-                "controller": controller.name(),
-                "gains_version": gains_version,
-            })
-        }
-        EventKind::GainsChanged { version, kind } => {
+        (None, EventKind::GainsChanged { version, kind }) => {
             json!({"event": "gains-changed", "version": version, "kind": kind.name()})
         }
-        EventKind::TrajectoryLoaded {
-            version,
-            duration_s,
-        } => json!({"event": "trajectory-loaded", "version": version, "duration_s": duration_s}),
-        EventKind::TrajectoryDone { version } => {
+        (
+            None,
+            EventKind::TrajectoryLoaded {
+                version,
+                duration_s,
+            },
+        ) => json!({"event": "trajectory-loaded", "version": version, "duration_s": duration_s}),
+        (None, EventKind::TrajectoryDone { version }) => {
             json!({"event": "trajectory-done", "version": version})
         }
     };
@@ -587,7 +581,7 @@ mod tests {
             },
             ..Event::default()
         };
-        let v = event_json(&e);
+        let v = event_json(&e, &DriveMonitor::default());
         assert_eq!(v["event"], "fault");
         assert_eq!(
             v["detail_text"],

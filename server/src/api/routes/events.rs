@@ -110,15 +110,13 @@ pub(super) async fn events_csv(
     _caller: Caller,
     query: QueryResult,
 ) -> Result<Response, ApiError> {
-    let filter = parsed(query, EventLog::CAPACITY)?;
-    let page = state.station.event_log.query(&filter);
-    let bytes = csv_of(&page.events).map_err(ApiError::internal)?;
-    Ok(attachment(
+    export(
+        &state,
+        query,
         "text/csv; charset=utf-8",
         "trident-events.csv",
-        Some(bytes.len() as u64),
-        Body::from(bytes),
-    ))
+        |events| csv_of(events).map_err(ApiError::internal),
+    )
 }
 
 /// The event log as JSON lines (the same filters; every event kept by default): one event
@@ -134,16 +132,36 @@ pub(super) async fn events_jsonl(
     _caller: Caller,
     query: QueryResult,
 ) -> Result<Response, ApiError> {
-    let filter = parsed(query, EventLog::CAPACITY)?;
-    let page = state.station.event_log.query(&filter);
-    let mut bytes = Vec::with_capacity(page.events.len() * 256);
-    for e in &page.events {
-        serde_json::to_writer(&mut bytes, e).map_err(ApiError::internal)?;
-        bytes.push(b'\n');
-    }
-    Ok(attachment(
+    export(
+        &state,
+        query,
         "application/jsonl",
         "trident-events.jsonl",
+        |events| {
+            let mut bytes = Vec::with_capacity(events.len() * 256);
+            for e in events {
+                serde_json::to_writer(&mut bytes, e).map_err(ApiError::internal)?;
+                bytes.push(b'\n');
+            }
+            Ok(bytes)
+        },
+    )
+}
+
+/// The events the query selects (every one kept by default), written by `write` as a download
+/// named `filename`.
+fn export(
+    state: &SharedState,
+    query: QueryResult,
+    content_type: &'static str,
+    filename: &'static str,
+    write: impl FnOnce(&[LoggedEvent]) -> Result<Vec<u8>, ApiError>,
+) -> Result<Response, ApiError> {
+    let filter = parsed(query, EventLog::CAPACITY)?;
+    let bytes = write(&state.station.event_log.query(&filter).events)?;
+    Ok(attachment(
+        content_type,
+        filename,
         Some(bytes.len() as u64),
         Body::from(bytes),
     ))
