@@ -65,7 +65,8 @@ function fill(card, robot) {
   // A robot alive on the bus whose status stopped (a hung process) is not shown as fine.
   const stale = robot.status_age_s !== null && robot.status_age_s > 1.5;
   badge.textContent = s ? (stale ? `${s.mode}?` : s.mode) : 'no status yet';
-  badge.className = `badge ${s && !stale ? s.mode : ''}`;
+  // The mode's class is prefixed: a bare `estop` would take the E-STOP button's red block.
+  badge.className = `badge ${s && !stale ? `mode-${s.mode}` : ''}`;
   set('age', robot.status_age_s === null ? 'none yet' : stale ? `none for ${robot.status_age_s.toFixed(1)} s` : 'live');
   // What stopped it: the latched fault with its detail, or the e-stop (which latches no fault
   // of its own), so the card says why the robot stands.

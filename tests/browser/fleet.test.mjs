@@ -57,9 +57,12 @@ async function robotApi(port, method, path, body, lease) {
   assert.ok(r.ok, `${method} ${path}: ${r.status} ${JSON.stringify(json)}`);
   return json;
 }
-// Lease, enable, load a five-turn circle and start it.
+// Lease (renewing this test's lease on that robot when it holds one), enable, load a five-turn
+// circle and start it.
+const leases = new Map();
 async function startCircle(port) {
-  const { lease_id: lease } = await robotApi(port, 'POST', '/api/lease', {});
+  const { lease_id: lease } = await robotApi(port, 'POST', '/api/lease', {}, leases.get(port));
+  leases.set(port, lease);
   await robotApi(port, 'POST', '/api/motion/enable', null, lease);
   await sleep(100);
   await robotApi(port, 'POST', '/api/trajectory', { kind: 'circle', center: [0.29, 0.25], start: [0.29, 0.31], speed: 0.5, turns: 5 }, lease);
@@ -167,7 +170,7 @@ try {
     // The e-stop badge is an outline, not a red block like the card's E-STOP button.
     const looks = await page.evaluate(() => {
       const b = document.querySelector('#robot-cell-1 .badge');
-      const e = document.querySelector('#robot-cell-1 .estop');
+      const e = document.querySelector('#robot-cell-1 button.estop');
       return { badge: getComputedStyle(b).backgroundColor, estop: getComputedStyle(e).backgroundColor };
     });
     assert.notEqual(looks.badge, looks.estop, JSON.stringify(looks));
