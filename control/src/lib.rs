@@ -51,6 +51,7 @@ pub mod estimation;
 pub mod experiment;
 pub mod friction;
 pub mod identification;
+pub mod inertial;
 pub mod kinematics;
 pub mod npd;
 pub mod plant;

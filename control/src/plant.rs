@@ -45,6 +45,28 @@ impl Default for PlantInertia {
     }
 }
 
+/// One chain's differences, on top of [`PlantInertia`]'s (the factors multiply).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantChain {
+    /// Factor on this chain's rotor inertia [-].
+    pub rotor_inertia_scale: f64,
+    /// Factor on this chain's active link's mass and inertia [-].
+    pub active_link_scale: f64,
+    /// Factor on this chain's passive link's mass and inertia [-].
+    pub passive_link_scale: f64,
+}
+
+impl Default for PlantChain {
+    fn default() -> Self {
+        Self {
+            rotor_inertia_scale: 1.0,
+            active_link_scale: 1.0,
+            passive_link_scale: 1.0,
+        }
+    }
+}
+
 /// The plant's friction.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
@@ -104,6 +126,9 @@ pub struct PlantConfig {
     /// Inertia differences.
     #[serde(default)]
     pub inertia: PlantInertia,
+    /// Per-chain differences (`[[chain]]` tables: none, or one per chain).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub chain: Vec<PlantChain>,
     /// Friction.
     #[serde(default)]
     pub friction: PlantFriction,
@@ -126,13 +151,17 @@ fn default_substep() -> f64 {
 }
 
 /// The presets shipped in `assets/plants/`, embedded at build time.
-pub const PRESETS: [(&str, &str); 3] = [
+pub const PRESETS: [(&str, &str); 4] = [
     ("ideal", include_str!("../../assets/plants/ideal.toml")),
     (
         "frictionless",
         include_str!("../../assets/plants/frictionless.toml"),
     ),
     ("paper", include_str!("../../assets/plants/paper.toml")),
+    (
+        "asymmetric",
+        include_str!("../../assets/plants/asymmetric.toml"),
+    ),
 ];
 
 /// Why a plant could not be built or stepped.
@@ -150,7 +179,7 @@ pub enum PlantError {
     #[error("plant description: {0}")]
     Parse(String),
     /// No preset of that name and no such file.
-    #[error("unknown plant `{0}`: give a file or one of ideal, frictionless, paper")]
+    #[error("unknown plant `{0}`: give a file or one of ideal, frictionless, paper, asymmetric")]
     Unknown(String),
     /// A value out of range.
     #[error("plant description: `{field}` {reason}")]
@@ -191,7 +220,7 @@ impl PlantConfig {
         Ok(config)
     }
 
-    /// A shipped preset by name (`ideal`, `frictionless`, `paper`).
+    /// A shipped preset by name (`ideal`, `frictionless`, `paper`, `asymmetric`).
     pub fn preset(name: &str) -> Result<Self, PlantError> {
         let (_, text) = PRESETS
             .iter()
@@ -214,7 +243,7 @@ impl PlantConfig {
             Err(PlantError::Io {
                 path: name_or_path.to_string(),
                 reason: "no such file (a plant is a TOML file or one of ideal, frictionless, \
-                         paper)"
+                         paper, asymmetric)"
                     .into(),
             })
         } else {
@@ -254,6 +283,29 @@ impl PlantConfig {
             self.inertia.passive_link_scale,
         )?;
         non_negative("inertia.payload_kg", self.inertia.payload_kg)?;
+        if !self.chain.is_empty() && self.chain.len() != 3 {
+            return Err(invalid(
+                "chain",
+                format!(
+                    "must list no chain or all 3 chains, got {}",
+                    self.chain.len()
+                ),
+            ));
+        }
+        for (i, c) in self.chain.iter().enumerate() {
+            positive(
+                &format!("chain[{i}].rotor_inertia_scale"),
+                c.rotor_inertia_scale,
+            )?;
+            positive(
+                &format!("chain[{i}].active_link_scale"),
+                c.active_link_scale,
+            )?;
+            positive(
+                &format!("chain[{i}].passive_link_scale"),
+                c.passive_link_scale,
+            )?;
+        }
         match &self.friction {
             PlantFriction::Nominal | PlantFriction::None => {}
             PlantFriction::CoulombViscous(f) => {
@@ -289,6 +341,63 @@ impl PlantConfig {
         non_negative("encoder.noise_counts", self.encoder.noise_counts)?;
         positive("substep_s", self.substep_s)?;
         Ok(())
+    }
+}
+
+impl PlantConfig {
+    /// The factors on chain `i`'s rotor, active link and passive link: the plant-wide ones
+    /// times the chain's own.
+    pub fn chain_scales(&self, i: usize) -> PlantChain {
+        let own = self.chain.get(i).copied().unwrap_or_default();
+        PlantChain {
+            rotor_inertia_scale: self.inertia.rotor_inertia_scale * own.rotor_inertia_scale,
+            active_link_scale: self.inertia.active_link_scale * own.active_link_scale,
+            passive_link_scale: self.inertia.passive_link_scale * own.passive_link_scale,
+        }
+    }
+
+    /// The plant's own rigid-body dynamics on `robot`: built on the description's physical
+    /// `[inertia]` table (the robot as designed, so a description whose chains carry identified
+    /// base parameters still simulates the same robot), each chain scaled, the payload added to
+    /// the end-effector. A description without `[inertia]` gives the chains' base parameters,
+    /// which only a plant without inertia factors can use.
+    pub fn true_dynamics(&self, robot: &RobotDescription) -> Result<Dynamics, PlantError> {
+        let mechanism = robot.mechanism();
+        let (chains, end_effector_mass_kg) = match robot.inertial_parameters() {
+            Some(nominal) => {
+                let chains = [0, 1, 2].map(|i| {
+                    let k = self.chain_scales(i);
+                    let mut p = nominal;
+                    p.reflected_rotor_inertia_kg_m2 *= k.rotor_inertia_scale;
+                    p.active_link_mass_kg *= k.active_link_scale;
+                    p.active_link_inertia_kg_m2 *= k.active_link_scale;
+                    p.passive_link_mass_kg *= k.passive_link_scale;
+                    p.passive_link_inertia_kg_m2 *= k.passive_link_scale;
+                    BaseParameters::from_physical(&p, mechanism.active_link_m[i])
+                });
+                let me = robot
+                    .inertia
+                    .as_ref()
+                    .map_or(0.0, |i| i.end_effector_mass_kg);
+                (chains, me)
+            }
+            None => {
+                if (0..3).any(|i| self.chain_scales(i) != PlantChain::default()) {
+                    return Err(invalid(
+                        "inertia",
+                        "rotor and link factors need the robot description's [inertia] table \
+                         (this description gives only base parameters)"
+                            .into(),
+                    ));
+                }
+                (robot.base_parameters(), robot.end_effector_mass_kg())
+            }
+        };
+        Ok(Dynamics::new(
+            mechanism,
+            chains,
+            end_effector_mass_kg + self.inertia.payload_kg,
+        ))
     }
 }
 
@@ -357,20 +466,7 @@ impl Plant {
                 format!("must be finite and positive, got {period_s}"),
             ));
         }
-        let mechanism = robot.mechanism();
-        let mut physical = robot.inertial_parameters();
-        physical.reflected_rotor_inertia_kg_m2 *= config.inertia.rotor_inertia_scale;
-        physical.active_link_mass_kg *= config.inertia.active_link_scale;
-        physical.active_link_inertia_kg_m2 *= config.inertia.active_link_scale;
-        physical.passive_link_mass_kg *= config.inertia.passive_link_scale;
-        physical.passive_link_inertia_kg_m2 *= config.inertia.passive_link_scale;
-        let chains =
-            [0, 1, 2].map(|i| BaseParameters::from_physical(&physical, mechanism.active_link_m[i]));
-        let dynamics = Dynamics::new(
-            mechanism,
-            chains,
-            robot.inertia.end_effector_mass_kg + config.inertia.payload_kg,
-        );
+        let dynamics = config.true_dynamics(robot)?;
         let friction = match config.friction {
             PlantFriction::Nominal => FrictionModel::CoulombViscous(robot.joint_friction()),
             PlantFriction::None => FrictionModel::None,
@@ -634,6 +730,33 @@ mod tests {
         let text = PRESETS[2].1.replace("payload_kg", "payload_kgs");
         let e = PlantConfig::from_toml_str(&text).unwrap_err();
         assert!(e.to_string().contains("payload_kgs"), "{e}");
+    }
+
+    /// The asymmetric plant's chains differ as its file says: chain 1's rotor +30 %, chain 2's
+    /// −20 %, chain 3's passive link +25 %, 0.5 kg of payload.
+    #[test]
+    fn the_asymmetric_plant_differs_per_chain() {
+        let robot = RobotDescription::default_robot();
+        let nominal = crate::RobotModel::new(&robot).dynamics;
+        let plant = PlantConfig::preset("asymmetric").unwrap();
+        let truth = plant.true_dynamics(&robot).unwrap();
+        let inertia = robot.inertia.unwrap();
+        let jr = inertia.gear_ratio.powi(2) * inertia.rotor_inertia_kg_m2;
+        let (n, t) = (nominal.chains, truth.chains);
+        assert!((t[0].a1 - n[0].a1 - 0.3 * jr).abs() < 1e-12);
+        assert!((t[1].a1 - n[1].a1 + 0.2 * jr).abs() < 1e-12);
+        assert_eq!((t[0].a2, t[0].a3), (n[0].a2, n[0].a3));
+        assert!((t[2].a2 - 1.25 * n[2].a2).abs() < 1e-12);
+        assert!((t[2].a3 - 1.25 * n[2].a3).abs() < 1e-12);
+        assert!((truth.end_effector_mass_kg - 0.9).abs() < 1e-12);
+        let built = plant_at_centre(&plant);
+        assert_eq!(built.dynamics().chains, truth.chains);
+        // One [[chain]] table is neither none nor all three.
+        let text = PRESETS[3]
+            .1
+            .replacen("[[chain]]\nrotor_inertia_scale = 0.8", "", 1);
+        let e = PlantConfig::from_toml_str(&text).unwrap_err();
+        assert!(e.to_string().contains("`chain`"), "{e}");
     }
 
     #[test]

@@ -33,7 +33,9 @@ impl PerJoint {
     }
 }
 
-/// One RR chain: actuated joint at the base, passive joint, common end-effector joint.
+/// One RR chain: actuated joint at the base, passive joint, common end-effector joint, and
+/// optionally its own base parameters (nct.md section 2), which the controllers' model then uses
+/// instead of the shared `[inertia]` table (an identified robot whose chains differ).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ChainDescription {
@@ -45,9 +47,32 @@ pub struct ChainDescription {
     pub passive_link_m: f64,
     /// Working mode σ (elbow sign) of the inverse kinematics: +1 or −1.
     pub working_mode: i8,
+    /// a1 = I1 + m1·r1² + Jr + m2·l1² of this chain [kg·m²]; with `a2_kg_m2` and `a3_kg_m2`
+    /// (all three or none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub a1_kg_m2: Option<f64>,
+    /// a2 = I2 + m2·r2² [kg·m²].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub a2_kg_m2: Option<f64>,
+    /// a3 = m2·l1·r2 [kg·m²].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub a3_kg_m2: Option<f64>,
 }
 
-/// Physical inertial parameters, the same for every chain (the robot has identical chains).
+impl ChainDescription {
+    /// This chain's own base parameters, where the description gives them.
+    pub fn base_parameters(&self) -> Option<BaseParameters> {
+        Some(BaseParameters {
+            a1: self.a1_kg_m2?,
+            a2: self.a2_kg_m2?,
+            a3: self.a3_kg_m2?,
+        })
+    }
+}
+
+/// Physical inertial parameters, the same for every chain (the robot as designed). The model uses
+/// them for every chain without base parameters of its own; simulated plants always start from
+/// them (a plant's differences are physical: rotor, links, payload).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct InertiaDescription {
@@ -105,8 +130,14 @@ pub struct RobotDescription {
     pub home_m: [f64; 2],
     /// The three chains.
     pub chain: Vec<ChainDescription>,
-    /// Inertial parameters.
-    pub inertia: InertiaDescription,
+    /// Point mass at the end-effector as the controllers' model has it [kg]; absent: the
+    /// `[inertia]` table's. An identified description gives it with the chains' base parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_effector_mass_kg: Option<f64>,
+    /// Physical inertial parameters; may be left out where every chain gives its own base
+    /// parameters and `end_effector_mass_kg` is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inertia: Option<InertiaDescription>,
     /// Friction model used for compensation.
     pub friction: FrictionDescription,
     /// Limits and margins.
@@ -214,7 +245,64 @@ impl RobotDescription {
                 ));
             }
         }
-        let inertia = &self.inertia;
+        for (i, chain) in self.chain.iter().enumerate() {
+            let given = [chain.a1_kg_m2, chain.a2_kg_m2, chain.a3_kg_m2];
+            let count = given.iter().filter(|v| v.is_some()).count();
+            if count == 0 {
+                if self.inertia.is_none() {
+                    return Err(invalid(
+                        format!("chain[{i}]"),
+                        "has no base parameters (a1_kg_m2, a2_kg_m2, a3_kg_m2) and there is no \
+                         [inertia] table to take them from",
+                    ));
+                }
+                continue;
+            }
+            if count < 3 {
+                let missing = ["a1_kg_m2", "a2_kg_m2", "a3_kg_m2"]
+                    .iter()
+                    .zip(given)
+                    .find(|(_, v)| v.is_none())
+                    .map_or("", |(name, _)| name);
+                return Err(invalid(
+                    format!("chain[{i}].{missing}"),
+                    "is missing: give a1_kg_m2, a2_kg_m2 and a3_kg_m2 together",
+                ));
+            }
+            let p = chain.base_parameters().expect("all three given");
+            positive(&format!("chain[{i}].a1_kg_m2"), p.a1)?;
+            positive(&format!("chain[{i}].a2_kg_m2"), p.a2)?;
+            non_negative(&format!("chain[{i}].a3_kg_m2"), p.a3)?;
+            if p.a1 * p.a2 <= p.a3 * p.a3 {
+                return Err(invalid(
+                    format!("chain[{i}].a3_kg_m2"),
+                    format!(
+                        "{} leaves no real link: a1·a2 = {:.6} must exceed a3² = {:.6} (the chain's \
+                         mass matrix must be positive definite)",
+                        p.a3,
+                        p.a1 * p.a2,
+                        p.a3 * p.a3
+                    ),
+                ));
+            }
+        }
+        match (self.end_effector_mass_kg, &self.inertia) {
+            (Some(m), _) => non_negative("end_effector_mass_kg", m)?,
+            (None, Some(_)) => {}
+            (None, None) => {
+                return Err(invalid(
+                    "end_effector_mass_kg",
+                    "is missing: without an [inertia] table the description must give it",
+                ));
+            }
+        }
+        if let Some(inertia) = &self.inertia {
+            Self::validate_inertia(inertia)?;
+        }
+        self.validate_rest()
+    }
+
+    fn validate_inertia(inertia: &InertiaDescription) -> Result<(), RobotError> {
         positive("inertia.active_link_mass_kg", inertia.active_link_mass_kg)?;
         non_negative("inertia.active_link_com_m", inertia.active_link_com_m)?;
         non_negative(
@@ -230,6 +318,10 @@ impl RobotDescription {
         positive("inertia.gear_ratio", inertia.gear_ratio)?;
         non_negative("inertia.rotor_inertia_kg_m2", inertia.rotor_inertia_kg_m2)?;
         non_negative("inertia.end_effector_mass_kg", inertia.end_effector_mass_kg)?;
+        Ok(())
+    }
+
+    fn validate_rest(&self) -> Result<(), RobotError> {
         for (j, v) in self.friction.coulomb_nm.values().iter().enumerate() {
             non_negative(&format!("friction.coulomb_nm[{j}]"), *v)?;
         }
@@ -305,10 +397,10 @@ impl RobotDescription {
         }
     }
 
-    /// Physical inertial parameters of the chains.
-    pub fn inertial_parameters(&self) -> InertialParameters {
-        let i = &self.inertia;
-        InertialParameters {
+    /// Physical inertial parameters of the chains (`None`: the description has no `[inertia]`).
+    pub fn inertial_parameters(&self) -> Option<InertialParameters> {
+        let i = self.inertia.as_ref()?;
+        Some(InertialParameters {
             active_link_mass_kg: i.active_link_mass_kg,
             active_link_com_m: i.active_link_com_m,
             active_link_inertia_kg_m2: i.active_link_inertia_kg_m2,
@@ -316,7 +408,36 @@ impl RobotDescription {
             passive_link_com_m: i.passive_link_com_m,
             passive_link_inertia_kg_m2: i.passive_link_inertia_kg_m2,
             reflected_rotor_inertia_kg_m2: i.gear_ratio * i.gear_ratio * i.rotor_inertia_kg_m2,
-        }
+        })
+    }
+
+    /// The base parameters the controllers' model uses per chain: the chain's own, else those of
+    /// the `[inertia]` table (validation guarantees one of the two).
+    pub fn base_parameters(&self) -> [BaseParameters; 3] {
+        let physical = self.inertial_parameters();
+        [0, 1, 2].map(|i| {
+            let chain = &self.chain[i];
+            chain.base_parameters().unwrap_or_else(|| {
+                BaseParameters::from_physical(
+                    &physical.expect("validated: a chain without base parameters has [inertia]"),
+                    chain.active_link_m,
+                )
+            })
+        })
+    }
+
+    /// The end-effector point mass of the controllers' model [kg].
+    pub fn end_effector_mass_kg(&self) -> f64 {
+        self.end_effector_mass_kg.unwrap_or_else(|| {
+            self.inertia
+                .as_ref()
+                .map_or(0.0, |i| i.end_effector_mass_kg)
+        })
+    }
+
+    /// Whether any chain gives its own base parameters (the model differs from `[inertia]`).
+    pub fn has_chain_parameters(&self) -> bool {
+        self.chain.iter().any(|c| c.base_parameters().is_some())
     }
 
     /// The friction model of `[friction]`.
@@ -348,12 +469,12 @@ impl RobotModel {
     /// Build the model from a validated description.
     pub fn new(description: &RobotDescription) -> Self {
         let mechanism = description.mechanism();
-        let physical = description.inertial_parameters();
-        let chains = mechanism
-            .active_link_m
-            .map(|l1| BaseParameters::from_physical(&physical, l1));
         Self {
-            dynamics: Dynamics::new(mechanism, chains, description.inertia.end_effector_mass_kg),
+            dynamics: Dynamics::new(
+                mechanism,
+                description.base_parameters(),
+                description.end_effector_mass_kg(),
+            ),
             friction: description.joint_friction(),
             torque_limit_nm: description.limits.torque_nm,
             margins: description.margins(),
@@ -447,6 +568,95 @@ mod tests {
             &SHIPPED.replace("end_effector_mass_kg = 0.4", ""),
             "end_effector_mass_kg",
         );
+    }
+
+    /// The shipped description with its own base parameters on each chain.
+    fn with_chain_parameters(a: [[f64; 3]; 3], tail: &str) -> String {
+        let mut text = String::new();
+        let mut k = 0;
+        for line in SHIPPED.lines() {
+            text.push_str(line);
+            text.push('\n');
+            if line.starts_with("working_mode") {
+                let [a1, a2, a3] = a[k];
+                text.push_str(&format!(
+                    "a1_kg_m2 = {a1}\na2_kg_m2 = {a2}\na3_kg_m2 = {a3}\n"
+                ));
+                k += 1;
+            }
+        }
+        format!("{tail}\n{text}")
+    }
+
+    #[test]
+    fn chains_with_their_own_base_parameters_drive_the_model() {
+        let a = [
+            [0.15, 0.009, 0.013],
+            [0.10, 0.008, 0.012],
+            [0.13, 0.011, 0.016],
+        ];
+        let text = with_chain_parameters(a, "end_effector_mass_kg = 0.9");
+        let d = RobotDescription::from_toml_str(&text).unwrap();
+        let model = RobotModel::new(&d);
+        for (i, [a1, a2, a3]) in a.iter().enumerate() {
+            let c = model.dynamics.chains[i];
+            assert_eq!((c.a1, c.a2, c.a3), (*a1, *a2, *a3));
+        }
+        assert_eq!(model.dynamics.end_effector_mass_kg, 0.9);
+        // The [inertia] table stays the physical prior (what plants are built on).
+        assert_eq!(d.inertia.unwrap().end_effector_mass_kg, 0.4);
+        // Written back and read again, the same description.
+        let again = RobotDescription::from_toml_str(&toml::to_string(&d).unwrap()).unwrap();
+        assert_eq!(again, d);
+    }
+
+    #[test]
+    fn without_an_inertia_table_every_chain_and_the_mass_must_be_given() {
+        let a = [[0.15, 0.009, 0.013]; 3];
+        let full = with_chain_parameters(a, "end_effector_mass_kg = 0.9");
+        let start = full.find("[inertia]").unwrap();
+        let end = full.find("[friction]").unwrap();
+        let no_inertia = format!("{}{}", &full[..start], &full[end..]);
+        let d = RobotDescription::from_toml_str(&no_inertia).unwrap();
+        assert!(d.inertia.is_none());
+        assert_eq!(RobotModel::new(&d).dynamics.chains[2].a1, 0.15);
+        expect_invalid(
+            &no_inertia.replace("end_effector_mass_kg = 0.9", ""),
+            "end_effector_mass_kg",
+        );
+        expect_invalid(
+            &no_inertia.replacen("a2_kg_m2 = 0.009\n", "", 1),
+            "chain[0].a2_kg_m2",
+        );
+        let without_chain_1 = no_inertia.replacen(
+            "a1_kg_m2 = 0.15\na2_kg_m2 = 0.009\na3_kg_m2 = 0.013\n",
+            "",
+            1,
+        );
+        expect_invalid(&without_chain_1, "chain[0]");
+    }
+
+    #[test]
+    fn base_parameters_that_leave_no_real_link_are_refused() {
+        // a1·a2 < a3²: no link has that mass matrix.
+        let text = with_chain_parameters(
+            [
+                [0.15, 0.009, 0.013],
+                [0.10, 0.001, 0.02],
+                [0.13, 0.011, 0.016],
+            ],
+            "",
+        );
+        expect_invalid(&text, "chain[1].a3_kg_m2");
+        let text = with_chain_parameters(
+            [
+                [0.15, 0.009, 0.013],
+                [0.10, 0.008, 0.012],
+                [-0.1, 0.011, 0.016],
+            ],
+            "",
+        );
+        expect_invalid(&text, "chain[2].a1_kg_m2");
     }
 
     #[test]

@@ -341,11 +341,16 @@ pub fn metric(server: &ServerProcess, name: &str) -> f64 {
 
 /// Wait up to 20 s until the metric `name` is `value`.
 pub fn wait_for_metric(server: &ServerProcess, name: &str, value: f64) {
+    wait_for_metric_within(server, name, value, Duration::from_secs(20));
+}
+
+/// Wait up to `limit` until the metric `name` is `value`.
+pub fn wait_for_metric_within(server: &ServerProcess, name: &str, value: f64, limit: Duration) {
     let started = Instant::now();
     while metric(server, name) != value {
         assert!(
-            started.elapsed() < Duration::from_secs(20),
-            "{name} never became {value}"
+            started.elapsed() < limit,
+            "{name} never became {value} in {limit:?}"
         );
         std::thread::sleep(Duration::from_millis(50));
     }

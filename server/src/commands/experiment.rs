@@ -31,7 +31,7 @@ pub enum ExperimentName {
 pub struct ExperimentArgs {
     /// The experiment.
     pub name: ExperimentName,
-    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or a plant TOML file.
     #[arg(long, default_value = "paper")]
     pub plant: String,
     /// Output folder.

@@ -21,7 +21,7 @@ use trident_runtime::Mode;
 /// `trident identify`.
 #[derive(Debug, clap::Args)]
 pub struct IdentifyArgs {
-    /// Plant preset (ideal, frictionless, paper) or plant TOML file to run the excitation on.
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or plant TOML file to run the excitation on.
     #[arg(long, default_value = "paper")]
     pub plant: String,
     /// Fit recorded runs instead: a run's folder, its samples.csv or its run.mcap; repeat

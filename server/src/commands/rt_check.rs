@@ -27,7 +27,7 @@ pub struct RtCheckArgs {
     /// How long to run [s].
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
-    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or a plant TOML file.
     #[arg(long, default_value = "paper")]
     pub plant: String,
     /// SCHED_FIFO at this priority (1–99; default 80, asked for whenever the process runs).

@@ -44,7 +44,7 @@ pub struct ServeArgs {
     /// generated).
     #[arg(long)]
     pub viewer_token: Option<String>,
-    /// Plant preset (ideal, frictionless, paper) or plant TOML file for the simulated robot
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or plant TOML file for the simulated robot
     /// [default: paper, `plant`].
     #[arg(long)]
     pub plant: Option<String>,

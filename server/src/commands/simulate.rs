@@ -10,7 +10,7 @@ use crate::csv::{TorqueRow, parse_point, parse_torques, write_table};
 /// `trident simulate`.
 #[derive(Debug, clap::Args)]
 pub struct SimulateArgs {
-    /// Plant preset (ideal, frictionless, paper) or a plant TOML file.
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or a plant TOML file.
     #[arg(long, default_value = "paper")]
     pub plant: String,
     /// Start position X,Y [m], at rest.

@@ -20,7 +20,7 @@ use crate::tuning::{
 /// `trident tune`.
 #[derive(Debug, clap::Args)]
 pub struct TuneArgs {
-    /// Plant preset (ideal, frictionless, paper) or plant TOML file.
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or plant TOML file.
     #[arg(long, default_value = "paper")]
     pub plant: String,
     /// `paper-line`, `paper-circle`, or a trajectory request JSON file (as the API takes, e.g.

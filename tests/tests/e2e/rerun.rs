@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use trident_tests::http::free_port;
 use trident_tests::serve::{
     PAPER_CIRCLE, ServerProcess, metric, run_id, start_circle, wait_for_complete_run,
-    wait_for_metric,
+    wait_for_metric, wait_for_metric_within,
 };
 
 /// The entities every source logs once per cycle (the sink's `entities::PER_CYCLE`).
@@ -267,7 +267,14 @@ fn a_live_viewer_gets_every_cycle_and_one_that_comes_back_gets_the_scene_again()
     std::thread::sleep(Duration::from_millis(300));
     // The viewer goes away; the server carries on; a new one on the same port is found.
     stop_receiver(viewer);
-    wait_for_metric(&server, "trident_rerun_connected", 0.0);
+    // The SDK notices a viewer gone on its next write; on a loaded machine that took over 20 s
+    // once (a full clean-clone run beside two builds), so allow a minute.
+    wait_for_metric_within(
+        &server,
+        "trident_rerun_connected",
+        0.0,
+        Duration::from_secs(60),
+    );
     let second_file = dir.path().join("viewer-2.rrd");
     let viewer = receiver(port, &second_file);
     wait_for_metric(&server, "trident_rerun_connected", 1.0);
