@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 use trident_control::controller::{ApdGains, CtGains, JointPdGains};
 use trident_control::npd::{NPD_BOUNDS, NpdAxis};
 use trident_control::trajectory::{
-    CirclePath, CircleStart, Direction, LinePath, MotionLimits, Trajectory, WaypointPath,
+    CirclePath, CircleStart, Direction, FourierParameters, FourierPath, LinePath, MotionLimits,
+    Trajectory, TrajectoryError, WaypointPath,
 };
 use trident_control::{ControllerGains, ControllerKind};
 use utoipa::{PartialSchema, ToSchema};
@@ -395,6 +396,27 @@ pub enum TrajectoryBody {
         #[serde(default)]
         approach: Option<bool>,
     },
+    /// A rest-to-rest Fourier series around a centre (the identification excitation): per axis
+    /// x = c + Σₖ (aₖ/(ωk))(1 − cos ωkt) + (bₖ/(ωk)) sin ωkt, ω = 2π/period_s.
+    Fourier {
+        /// Centre [m]: where the motion starts and ends, at rest.
+        centre: [f64; 2],
+        /// Period of the fundamental [s].
+        period_s: f64,
+        /// Repetitions of the period (1 to 10000).
+        periods: usize,
+        /// Velocity amplitudes aₖ = [ax, ay] of harmonics k = 1..K [m/s], 1 to 8 of them, with
+        /// Σ k·aₖ = 0 per axis (zero acceleration at the start).
+        #[schema(min_items = 1, max_items = 8)]
+        a: Vec<[f64; 2]>,
+        /// Velocity amplitudes bₖ = [bx, by] [m/s], as many as `a`, with Σ bₖ = 0 per axis
+        /// (zero velocity at the start).
+        #[schema(min_items = 1, max_items = 8)]
+        b: Vec<[f64; 2]>,
+        /// Prepend a move from the current position (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
 }
 
 fn trajectory_error(e: trident_control::trajectory::TrajectoryError) -> RequestError {
@@ -418,7 +440,8 @@ impl TrajectoryBody {
             | TrajectoryBody::PaperCircle { approach }
             | TrajectoryBody::Line { approach, .. }
             | TrajectoryBody::Circle { approach, .. }
-            | TrajectoryBody::Waypoints { approach, .. } => approach.unwrap_or(true),
+            | TrajectoryBody::Waypoints { approach, .. }
+            | TrajectoryBody::Fourier { approach, .. } => approach.unwrap_or(true),
         }
     }
 
@@ -430,6 +453,7 @@ impl TrajectoryBody {
             TrajectoryBody::Line { .. } => "line",
             TrajectoryBody::Circle { .. } => "circle",
             TrajectoryBody::Waypoints { .. } => "waypoints",
+            TrajectoryBody::Fourier { .. } => "fourier",
         }
     }
 
@@ -532,6 +556,41 @@ impl TrajectoryBody {
                     .map(Trajectory::Waypoints)
                     .map_err(trajectory_error)
             }
+            TrajectoryBody::Fourier {
+                centre,
+                period_s,
+                periods,
+                a,
+                b,
+                ..
+            } => {
+                let parameters = FourierParameters {
+                    centre_m: point("centre", *centre)?.into(),
+                    period_s: *period_s,
+                    periods: *periods,
+                    a_m_s: a.clone(),
+                    b_m_s: b.clone(),
+                };
+                // The control core names its own fields (`a_m_s[2]`); the request's are `a[2]`.
+                let rename = |field: String| {
+                    [("a_m_s", "a"), ("b_m_s", "b"), ("centre_m", "centre")]
+                        .iter()
+                        .find_map(|(core, body)| {
+                            field.strip_prefix(core).map(|rest| format!("{body}{rest}"))
+                        })
+                        .unwrap_or(field)
+                };
+                FourierPath::new(&parameters)
+                    .map(Trajectory::Fourier)
+                    .map_err(|e| match e {
+                        TrajectoryError::Invalid { field, reason } => TrajectoryError::Invalid {
+                            field: rename(field),
+                            reason: reason.replace("`a_m_s`", "`a`"),
+                        },
+                        other => other,
+                    })
+                    .map_err(trajectory_error)
+            }
         }
     }
 }
@@ -626,5 +685,34 @@ mod tests {
         assert_eq!(e.code, "invalid_trajectory");
         assert!(e.field.is_some(), "{e:?}");
         assert!(serde_json::from_str::<TrajectoryBody>(r#"{"kind":"spiral"}"#).is_err());
+    }
+
+    #[test]
+    fn a_fourier_trajectory_parses_and_names_a_bad_field() {
+        let t: TrajectoryBody = serde_json::from_str(
+            r#"{"kind":"fourier","centre":[0.29,0.25],"period_s":2,"periods":3,"a":[[0.02,0.04],[-0.01,-0.02]],"b":[[0.03,0.01],[-0.03,-0.01]]}"#,
+        )
+        .unwrap();
+        assert!(t.approach());
+        assert_eq!(t.name(), "fourier");
+        let trajectory = t.to_trajectory().unwrap();
+        assert!(matches!(trajectory, Trajectory::Fourier(_)));
+        assert!((trajectory.duration_s() - 6.0).abs() < 1e-12);
+        assert!((trajectory.end_m() - Vector2::new(0.29, 0.25)).norm() < 1e-12);
+        // Σ b ≠ 0 on y: the velocity would jump at the start.
+        let t: TrajectoryBody = serde_json::from_str(
+            r#"{"kind":"fourier","centre":[0.29,0.25],"period_s":2,"periods":3,"a":[[0.02,0.04],[-0.01,-0.02]],"b":[[0.03,0.01],[-0.03,0.0]],"approach":false}"#,
+        )
+        .unwrap();
+        assert!(!t.approach());
+        let e = t.to_trajectory().unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("b"), "{e:?}");
+        assert_eq!(e.code, "invalid_trajectory");
+        assert!(
+            serde_json::from_str::<TrajectoryBody>(
+                r#"{"kind":"fourier","centre":[0.29,0.25],"period_s":2,"a":[[0,0]],"b":[[0,0]]}"#
+            )
+            .is_err()
+        );
     }
 }

@@ -28,8 +28,22 @@ pub const BASE: usize = 13;
 
 /// Names of the full parameters, in column order.
 pub const FULL_NAMES: [&str; FULL] = [
-    "a1_1", "a2_1", "a3_1", "a1_2", "a2_2", "a3_2", "a1_3", "a2_3", "a3_3", "end_effector_mass",
-    "coulomb_1", "coulomb_2", "coulomb_3", "viscous_1", "viscous_2", "viscous_3",
+    "a1_1",
+    "a2_1",
+    "a3_1",
+    "a1_2",
+    "a2_2",
+    "a3_2",
+    "a1_3",
+    "a2_3",
+    "a3_3",
+    "end_effector_mass",
+    "coulomb_1",
+    "coulomb_2",
+    "coulomb_3",
+    "viscous_1",
+    "viscous_2",
+    "viscous_3",
 ];
 
 /// Names of the base parameters, in column order: [α1, α2, α3, β1, β2, β3, μ, fc1..3, fv1..3].
@@ -122,10 +136,8 @@ pub fn regressor(
         );
         let chain_rates = g * qd;
         let (ta_dot, phi_dot) = (chain_rates.x, chain_rates.y);
-        let j_dot = Matrix2::from_columns(&[
-            -l1 * ta_dot * pose.u_active,
-            -l2 * phi_dot * pose.u_passive,
-        ]);
+        let j_dot =
+            Matrix2::from_columns(&[-l1 * ta_dot * pose.u_active, -l2 * phi_dot * pose.u_passive]);
         let g_dot = -g * j_dot * g;
         let chain_acc = g * qdd + g_dot * qd;
         let (ta_ddot, phi_ddot) = (chain_acc.x, chain_acc.y);
@@ -233,9 +245,8 @@ mod tests {
             d.evaluate(&q, &qd, &mut eval).unwrap();
             let rates = eval.velocity_map * qd;
             let friction = Vector3::from_fn(|i, _| fc[i] * rates[i].signum() + fv[i] * rates[i]);
-            let expected = eval.mass * qdd
-                + eval.coriolis * qd
-                + eval.velocity_map.transpose() * friction;
+            let expected =
+                eval.mass * qdd + eval.coriolis * qd + eval.velocity_map.transpose() * friction;
             let scale = 1.0 + expected.norm();
             assert!((row.full * theta - expected).norm() < 1e-9 * scale, "{q:?}");
             assert!((row.base * base - expected).norm() < 1e-9 * scale, "{q:?}");
@@ -256,8 +267,13 @@ mod tests {
             ata += row.full.transpose() * row.full;
         }
         let scale = SVector::<f64, FULL>::from_fn(|i, _| ata[(i, i)].sqrt());
-        let scaled = SMatrix::<f64, FULL, FULL>::from_fn(|i, j| ata[(i, j)] / (scale[i] * scale[j]));
-        let mut sv: Vec<f64> = scaled.symmetric_eigenvalues().iter().map(|v| v.abs().sqrt()).collect();
+        let scaled =
+            SMatrix::<f64, FULL, FULL>::from_fn(|i, j| ata[(i, j)] / (scale[i] * scale[j]));
+        let mut sv: Vec<f64> = scaled
+            .symmetric_eigenvalues()
+            .iter()
+            .map(|v| v.abs().sqrt())
+            .collect();
         sv.sort_by(f64::total_cmp);
         assert!(sv[2] < 1e-6 * sv[15], "{sv:?}");
         assert!(sv[3] > 1e-3 * sv[15], "{sv:?}");

@@ -1,17 +1,21 @@
 //! Reference trajectories sampled by time: position, velocity and acceleration.
 //!
 //! [`Trajectory`] is one of a line ([`LinePath`]), a circle ([`CirclePath`]), a waypoint path
-//! ([`WaypointPath`]) or a hold. Construction checks the parameters; [`validate`] then checks the
-//! whole motion against the robot (reachability, singularity margins, speed and acceleration
-//! limits, the start near the current position) before anything moves. Sampling is allocation-free.
+//! ([`WaypointPath`]), a rest-to-rest Fourier series ([`FourierPath`], the excitation for
+//! dynamic identification) or a hold. Construction checks the parameters; [`validate`] then
+//! checks the whole motion against the robot (reachability, singularity margins, speed and
+//! acceleration limits, the start near the current position) before anything moves. Sampling is
+//! allocation-free.
 
 mod circle;
+mod fourier;
 mod line;
 mod scurve;
 mod validation;
 mod waypoints;
 
 pub use circle::{CirclePath, CircleStart, Direction};
+pub use fourier::{FourierParameters, FourierPath, MAX_HARMONICS, MAX_PERIODS};
 pub use line::LinePath;
 pub use scurve::{MotionLimits, ProfileState, ScurveProfile};
 pub use validation::{PathLimits, PathSummary, validate};
@@ -166,6 +170,8 @@ pub enum Trajectory {
     Circle(CirclePath),
     /// Straight segments through waypoints.
     Waypoints(WaypointPath),
+    /// A rest-to-rest Fourier series around a centre (identification excitation).
+    Fourier(FourierPath),
 }
 
 impl Trajectory {
@@ -177,6 +183,7 @@ impl Trajectory {
             Self::Line(l) => l.sample(t_s),
             Self::Circle(c) => c.sample(t_s),
             Self::Waypoints(w) => w.sample(t_s),
+            Self::Fourier(f) => f.sample(t_s),
         }
     }
 
@@ -187,6 +194,7 @@ impl Trajectory {
             Self::Line(l) => l.duration_s(),
             Self::Circle(c) => c.duration_s(),
             Self::Waypoints(w) => w.duration_s(),
+            Self::Fourier(f) => f.duration_s(),
         }
     }
 

@@ -1,5 +1,7 @@
 //! `trident identify`: Coulomb and viscous friction per joint, by least squares, from an
-//! excitation run on a plant or from a recorded run of the robot.
+//! excitation run on a plant or from a recorded run of the robot; with `--dynamics`, every
+//! chain's inertial base parameters, the end-effector mass and the friction, physically
+//! consistent and with confidence, written as a complete robot description.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -21,14 +23,36 @@ use trident_runtime::Mode;
 /// `trident identify`.
 #[derive(Debug, clap::Args)]
 pub struct IdentifyArgs {
-    /// Plant preset (ideal, frictionless, paper, asymmetric) or plant TOML file to run the excitation on.
-    #[arg(long, default_value = "paper")]
-    pub plant: String,
+    /// Plant preset (ideal, frictionless, paper, asymmetric) or plant TOML file to run the
+    /// excitation on [default: paper].
+    #[arg(long)]
+    pub plant: Option<String>,
+    /// Identify the dynamics: per-chain inertial base parameters, the end-effector mass and
+    /// friction (an optimized Fourier excitation on a plant, or recorded runs); `--out` then
+    /// writes a complete robot description.
+    #[arg(long)]
+    pub dynamics: bool,
+    /// With --dynamics: write the optimized excitation to this file (JSON: a trajectory body for
+    /// POST /api/trajectory; .csv: t,x,y,vx,vy,ax,ay every 2 ms) to run on a rig and fit its
+    /// recording. Without --plant and --run it only designs and writes it.
+    #[arg(long)]
+    pub excitation_out: Option<PathBuf>,
+    /// With --dynamics and --run: write the equations the fit solved (13 base regressor
+    /// columns, then y = Sᵀτ̄; one row per equation) as CSV, for an independent check.
+    #[arg(long)]
+    pub regressor_out: Option<PathBuf>,
+    /// With --dynamics: the share of the torque limit the excitation's nominal torque may use.
+    #[arg(long, default_value_t = 0.5)]
+    pub torque_share: f64,
+    /// With --dynamics: the share of the largest speed (2 m/s) the excitation may reach.
+    #[arg(long, default_value_t = 0.5)]
+    pub speed_share: f64,
     /// Fit recorded runs instead: a run's folder, its samples.csv or its run.mcap; repeat
     /// for several runs (e.g. the segments of a live identification).
     #[arg(long)]
     pub run: Vec<PathBuf>,
-    /// Write the result as a robot-description fragment (`[friction]`) to this file.
+    /// Write the result to this file: a robot-description fragment (`[friction]`), or with
+    /// --dynamics a complete robot description that `serve --robot FILE` loads.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print one JSON object instead of a report.
@@ -199,6 +223,12 @@ breakaway excess does not read as Coulomb friction)",
 /// Run the command.
 pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
     let robot = load_robot(args.robot.as_ref())?;
+    if args.dynamics {
+        return super::identify_dynamics::run(args, &robot);
+    }
+    if args.excitation_out.is_some() {
+        return Err(CliError::bad("--excitation-out needs --dynamics"));
+    }
     let report = if !args.run.is_empty() {
         let recordings = args
             .run
@@ -223,7 +253,8 @@ pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
             .join(" + ");
         report(&fit, delay, duration, source, [None; 3])
     } else {
-        let plant = PlantConfig::load(&args.plant).map_err(CliError::bad)?;
+        let plant =
+            PlantConfig::load(args.plant.as_deref().unwrap_or("paper")).map_err(CliError::bad)?;
         let mut progress = super::progress::Progress::new("identify");
         progress.update(&format!(
             "exciting each joint on the simulated plant `{}` and fitting the friction…",

@@ -9,6 +9,7 @@ pub mod drive;
 pub mod experiment;
 pub mod fleet;
 pub mod identify;
+pub mod identify_dynamics;
 pub mod progress;
 pub mod rt_check;
 pub mod serve;

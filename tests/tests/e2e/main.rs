@@ -7,6 +7,7 @@ mod ethercat;
 mod fleet;
 mod foxglove;
 mod hardening;
+mod identify;
 mod realtime;
 mod rerun;
 mod serve;

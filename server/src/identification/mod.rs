@@ -6,6 +6,9 @@
 //! ends it, and none starts the next segment; `GET /api/identify` reports where the newest one
 //! is in this route's own shape, `GET /api/jobs/{id}` in every job's.
 
+pub mod dynamics;
+pub mod recordings;
+
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
