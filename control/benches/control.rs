@@ -1,4 +1,5 @@
-//! Per-cycle costs: `cargo bench -p trident-control --bench control`.
+//! Per-cycle costs, and the dynamic identification's fit of 20 s at 500 Hz (target: under
+//! 2 s): `cargo bench -p trident-control --bench control`.
 
 use std::hint::black_box;
 
@@ -60,5 +61,42 @@ fn benches(c: &mut Criterion) {
     });
 }
 
-criterion_group!(control, benches);
+/// The fit of a 20 s excitation recorded at 500 Hz on the asymmetric plant (10 000 cycles, four
+/// torque delays tried), and the excitation's design.
+fn identification(c: &mut Criterion) {
+    use trident_control::identification::Recording;
+    use trident_control::inertial::excitation::{ExcitationConfig, design_excitation};
+    use trident_control::inertial::fit::{DynamicFitConfig, fit_dynamics};
+    let robot = RobotDescription::default_robot();
+    let model = RobotModel::new(&robot);
+    let designed = design_excitation(&model, &ExcitationConfig::default()).unwrap();
+    let run = experiment::run(
+        &robot,
+        &PlantConfig::preset("asymmetric").unwrap(),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+        &Trajectory::Fourier(designed.path),
+        &ExperimentConfig::default(),
+    )
+    .unwrap();
+    let recording = [Recording::of_run(&run.samples)];
+    let mut group = c.benchmark_group("identification");
+    group.sample_size(10);
+    group.bench_function("fit_dynamics_20s_500hz", |b| {
+        b.iter(|| {
+            fit_dynamics(
+                &model.dynamics.mechanism,
+                black_box(&recording),
+                &model.dynamics,
+                &DynamicFitConfig::default(),
+            )
+            .unwrap()
+        })
+    });
+    group.bench_function("design_excitation", |b| {
+        b.iter(|| design_excitation(&model, black_box(&ExcitationConfig::default())).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(control, benches, identification);
 criterion_main!(control);

@@ -63,6 +63,16 @@ fn closed_loop_cycles_do_not_allocate() {
             )
             .unwrap(),
         ),
+        // The identification's excitation, a rest-to-rest Fourier series.
+        trident_control::inertial::excitation::excitation_trajectory(
+            &trident_control::RobotModel::new(&robot),
+            &trident_control::inertial::excitation::ExcitationConfig {
+                evaluations: 50,
+                periods: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap(),
     ];
     for kind in ControllerKind::ALL {
         for (t, trajectory) in trajectories.iter().enumerate() {
