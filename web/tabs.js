@@ -1,4 +1,4 @@
-// The station's panels: one tab list beside the robot (Trajectory, Gains, Drive, Jobs, Runs,
+// The station's panels: one tab list beside the robot (Trajectory, Gains, Drive, Model, Jobs, Runs,
 // Alarms, Events, Connect — and the panels still to come), the ARIA tabs pattern (arrow keys,
 // Home and End move between tabs), the open tab remembered on this browser, and the Wide
 // toggle that gives a table more room while the robot stays in view. The bar's height is

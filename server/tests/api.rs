@@ -353,7 +353,7 @@ const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
 
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
-const ROUTES: [(&str, &str, Option<&str>, u8); 24] = [
+const ROUTES: [(&str, &str, Option<&str>, u8); 26] = [
     ("GET", "/metrics", None, 0),
     ("GET", "/api/openapi.json", None, 0),
     ("GET", "/api/state", None, 0),
@@ -364,6 +364,7 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 24] = [
     ("GET", "/api/robot", None, 0),
     ("GET", "/api/connect", None, 0),
     ("GET", "/api/controller", None, 0),
+    ("GET", "/api/model", None, 0),
     ("GET", "/api/runs", None, 0),
     // Runs that do not exist: 404 for a viewer, 401 without a token.
     ("GET", "/api/runs/run-0-000", None, 3),
@@ -379,6 +380,7 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 24] = [
     ("POST", "/api/motion/start", None, 2),
     ("POST", "/api/motion/reset", None, 2),
     ("POST", "/api/jog", Some(r#"{"velocity":[0,0]}"#), 2),
+    ("POST", "/api/model", Some(r#"{"version":1}"#), 2),
 ];
 
 async fn get_png(s: &Server, uri: &str) -> (StatusCode, Vec<u8>, Option<String>) {
@@ -1451,7 +1453,7 @@ async fn regression_the_alarm_list_missed_faults_from_before_the_api_started() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 36] = [
+const OPERATIONS: [(&str, &str); 38] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1478,6 +1480,8 @@ const OPERATIONS: [(&str, &str); 36] = [
     ("delete", "/api/jobs/{id}"),
     ("post", "/api/jobs/identify"),
     ("post", "/api/jobs/tune"),
+    ("get", "/api/model"),
+    ("post", "/api/model"),
     ("post", "/api/lease"),
     ("delete", "/api/lease"),
     ("get", "/api/runs"),

@@ -741,6 +741,50 @@ try {
     await jobsPanelCheck(page);
   });
 
+  await check('the model panel: Identify dynamics shows its progress, the result as a table with units, Apply asks first and makes v2, Revert goes back to v1', async () => {
+    await panel('Model');
+    const model = page.locator('#model-panel');
+    await page.locator('#model-version').filter({ hasText: 'v1' }).waitFor({ timeout: 3000 });
+    assert.match(await model.textContent(), /about 20 s/);
+    await model.getByRole('button', { name: 'Identify dynamics', exact: true }).click();
+    const bar = model.getByRole('progressbar', { name: /^dynamics identification j\d+: .+, \d+ %$/ });
+    await bar.waitFor({ timeout: 10000 }).catch(async (e) => {
+      throw new Error(`${e.message}; the panel says: ${await page.locator('#model-error').textContent()} ${await page.locator('#model-job-outcome').textContent()}; mode ${await page.locator('#mode').textContent()}`);
+    });
+    await axeCheck(page, 'a dynamics identification running');
+    const table = page.getByRole('table', { name: 'Identified parameters' });
+    await table.waitFor({ timeout: 60000 });
+    await bar.waitFor({ state: 'detached', timeout: 3000 });
+    const rows = table.locator('tbody tr');
+    assert.equal(await rows.count(), 13);
+    const alpha = await rows.first().textContent();
+    assert.match(alpha, /α chain 1.*±.*kg·m²/, alpha);
+    assert.match(await table.locator('tbody').textContent(), /N·m·s\/rad/);
+    await axeCheck(page, 'a dynamics identification done');
+    await page.locator('#model-panel').screenshot({ path: join(shots, '05d-model-identified.png') });
+    // Apply asks first; Cancel applies nothing.
+    await model.getByRole('button', { name: 'Apply', exact: true }).click();
+    const dialog = page.getByRole('dialog', { name: 'Apply the identified model' });
+    await dialog.waitFor({ timeout: 2000 });
+    await dialog.getByRole('button', { name: 'Cancel' }).click();
+    await sleep(300);
+    assert.equal(await page.locator('#model-version').textContent(), 'v1', 'applied without confirmation');
+    await model.getByRole('button', { name: 'Apply', exact: true }).click();
+    await dialog.getByRole('button', { name: 'Apply the model' }).click();
+    await page.locator('#model-version').filter({ hasText: 'v2' }).waitFor({ timeout: 5000 });
+    const history = page.getByRole('table', { name: 'Model history' });
+    await history.locator('tbody tr').nth(1).waitFor({ timeout: 3000 });
+    const revert = history.getByRole('button', { name: 'Revert to model v1', exact: true });
+    await revert.click();
+    const back = page.getByRole('dialog', { name: 'Revert to model v1' });
+    await back.getByRole('button', { name: 'Revert', exact: true }).click();
+    await page.locator('#model-version').filter({ hasText: 'v1' }).waitFor({ timeout: 5000 });
+    assert.equal(await history.locator('tbody tr').count(), 3);
+    await axeCheck(page, 'the model reverted');
+    await page.locator('#model-panel').screenshot({ path: join(shots, '05e-model-history.png') });
+    await page.getByRole('status').filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+  });
+
   await check('a second tab of the same operator can take the lease over (confirmed) and teleoperate with a gamepad; closing it frees the lease', async () => {
     const context2 = await browser.newContext({ viewport: { width: 1440, height: 900 } });
     // A synthetic gamepad (standard mapping): the test sets its buttons and axes.

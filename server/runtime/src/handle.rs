@@ -49,9 +49,21 @@ impl PlannedMotion {
     }
 }
 
+/// What the controllers are built from: the model they cancel and the configuration last
+/// applied. Held on the handle's side only (the loop thread never locks it); held across
+/// building a controller and sending it, so a gains change and a model change never race.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ControlBasis {
+    pub model: RobotModel,
+    pub config: ControllerConfig,
+}
+
 pub(crate) struct Shared {
     pub config: RuntimeConfig,
+    /// The model the runtime was built with: geometry, limits, margins, home.
     pub model: RobotModel,
+    /// The model the controllers use now and the last configuration applied.
+    pub control: std::sync::Mutex<ControlBasis>,
     pub mechanism: Mechanism,
     pub queue: Arc<ArrayQueue<Envelope>>,
     pub garbage: Arc<ArrayQueue<Garbage>>,
@@ -95,9 +107,29 @@ impl RuntimeHandle {
         &self.shared.config
     }
 
-    /// The robot model the loop controls with.
+    /// The robot model the runtime was built with: the geometry, limits, margins and home every
+    /// motion is planned against. The inertia and friction the controllers cancel may have
+    /// been replaced since ([`apply_model`](Self::apply_model)); [`control_model`](Self::control_model)
+    /// has them.
     pub fn model(&self) -> &RobotModel {
         &self.shared.model
+    }
+
+    fn basis(&self) -> std::sync::MutexGuard<'_, ControlBasis> {
+        self.shared
+            .control
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A copy of the model the controllers use now: the boot model until a model was applied.
+    pub fn control_model(&self) -> RobotModel {
+        self.basis().model
+    }
+
+    /// The controller configuration last applied (the boot one until gains were changed).
+    pub fn controller_config(&self) -> ControllerConfig {
+        self.basis().config
     }
 
     /// The outline of the region that keeps the model's margins, seen from its home [m]
@@ -318,10 +350,42 @@ impl RuntimeHandle {
         self.load_planned(self.plan(trajectory, approach)?)
     }
 
-    /// Validate `config`, then switch to it; returns the new gains version.
+    /// Validate `config`, then switch to it (built on the [control model](Self::control_model));
+    /// returns the new gains version.
     pub fn set_controller(&self, config: ControllerConfig) -> Result<u64, CommandError> {
-        let controller = Controller::new(&self.shared.model, config)?;
-        self.command(Command::SetController(Box::new(controller)), ANSWER_TIMEOUT)
+        let mut basis = self.basis();
+        let controller = Controller::new(&basis.model, config)?;
+        let version = self.command(Command::SetController(Box::new(controller)), ANSWER_TIMEOUT)?;
+        basis.config = config;
+        Ok(version)
+    }
+
+    /// Make `model` the one the controllers cancel: a controller of the configuration in
+    /// effect built on it replaces the running one (bumpless, a new gains version, returned).
+    /// Only the inertia and friction may differ from the boot [`model`](Self::model): a model
+    /// of another geometry, other limits, margins or home is refused
+    /// ([`CommandError::ModelMismatch`]) and nothing changes.
+    pub fn apply_model(&self, model: RobotModel) -> Result<u64, CommandError> {
+        let boot = &self.shared.model;
+        let differs = if model.dynamics.mechanism != boot.dynamics.mechanism {
+            Some("geometry (the mechanism)")
+        } else if model.torque_limit_nm != boot.torque_limit_nm {
+            Some("torque limit")
+        } else if model.margins != boot.margins {
+            Some("singularity margins")
+        } else if model.home_m != boot.home_m {
+            Some("home position")
+        } else {
+            None
+        };
+        if let Some(what) = differs {
+            return Err(CommandError::ModelMismatch(what));
+        }
+        let mut basis = self.basis();
+        let controller = Controller::new(&model, basis.config)?;
+        let version = self.command(Command::SetController(Box::new(controller)), ANSWER_TIMEOUT)?;
+        basis.model = model;
+        Ok(version)
     }
 
     /// A jog velocity (and heartbeat) [m/s].
@@ -390,5 +454,80 @@ mod tests {
         rig.stepper.run(1);
         assert!(rig.handle.wait_applied(estop, true, Duration::ZERO).is_ok());
         assert_eq!(rig.handle.latest().unwrap().mode, Mode::EStop);
+    }
+
+    /// A model applied stays through a later gains change (the controller a gains change
+    /// builds cancels the applied model, not the boot one), and a model of another geometry,
+    /// torque limit, margins or home is refused with nothing changed.
+    #[test]
+    fn an_applied_model_survives_a_gains_change_and_another_geometry_is_refused() {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, Ordering};
+
+        use trident_control::ControllerConfig;
+
+        use crate::CommandError;
+
+        let SimRig {
+            handle,
+            mut stepper,
+            ..
+        } = SimRig::paper(ControllerGains::NCT_PAPER_1);
+        let done = Arc::new(AtomicBool::new(false));
+        let looping = {
+            let done = done.clone();
+            std::thread::spawn(move || {
+                while !done.load(Ordering::Relaxed) {
+                    stepper.run(1);
+                    std::thread::sleep(Duration::from_micros(100));
+                }
+            })
+        };
+        let boot = *handle.model();
+        let mut heavier = boot;
+        heavier.dynamics.end_effector_mass_kg *= 1.5;
+        heavier.dynamics.chains[1].a1 *= 1.2;
+        heavier.friction.coulomb_nm[0] += 0.01;
+        let applied = handle
+            .apply_model(heavier)
+            .expect("the same geometry applies");
+        assert_eq!(handle.control_model(), heavier);
+        assert_eq!(*handle.model(), boot, "the boot model stays the geometry's");
+        let gains = handle
+            .set_controller(ControllerConfig::new(ControllerGains::NCT_PAPER_2))
+            .expect("valid gains");
+        assert!(gains > applied);
+        assert_eq!(
+            handle.control_model(),
+            heavier,
+            "a gains change dropped the model"
+        );
+        assert_eq!(
+            handle.controller_config(),
+            ControllerConfig::new(ControllerGains::NCT_PAPER_2)
+        );
+        let mut longer = heavier;
+        longer.dynamics.mechanism.active_link_m[0] *= 1.1;
+        let mut stronger = heavier;
+        stronger.torque_limit_nm *= 2.0;
+        let mut narrower = heavier;
+        narrower.margins.min_sin_passive += 0.05;
+        let mut elsewhere = heavier;
+        elsewhere.home_m.x += 0.01;
+        for model in [longer, stronger, narrower, elsewhere] {
+            assert!(
+                matches!(
+                    handle.apply_model(model),
+                    Err(CommandError::ModelMismatch(_))
+                ),
+                "{model:?}"
+            );
+        }
+        assert_eq!(handle.control_model(), heavier);
+        // Back to the boot model: allowed, a new version.
+        assert!(handle.apply_model(boot).expect("the boot model") > gains);
+        assert_eq!(handle.control_model(), boot);
+        done.store(true, Ordering::Relaxed);
+        looping.join().unwrap();
     }
 }

@@ -147,6 +147,10 @@ pub enum CommandError {
     /// The loop refused it; nothing changed.
     #[error("{0}")]
     Refused(Refusal),
+    /// A model to apply differs from the boot model in more than inertia and friction (the
+    /// part named); nothing was sent.
+    #[error("the model differs from the robot's in its {0}; only inertia and friction may change")]
+    ModelMismatch(&'static str),
     /// The command queue is full.
     #[error("the command queue is full")]
     QueueFull,
@@ -166,6 +170,7 @@ pub fn build(
     config.validate()?;
     robot.validate()?;
     let model = RobotModel::new(robot);
+    let controller_config = controller;
     let controller = Box::new(Controller::new(&model, controller)?);
     let mut info = drive.start()?;
     let drive_monitor = drive.monitor();
@@ -213,6 +218,10 @@ pub fn build(
         shared: Arc::new(Shared {
             config,
             model,
+            control: std::sync::Mutex::new(handle::ControlBasis {
+                model,
+                config: controller_config,
+            }),
             mechanism,
             queue,
             garbage,

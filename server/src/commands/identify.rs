@@ -224,7 +224,19 @@ breakaway excess does not read as Coulomb friction)",
 pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
     let robot = load_robot(args.robot.as_ref())?;
     if args.dynamics {
-        return super::identify_dynamics::run(args, &robot);
+        return super::identify_dynamics::run(
+            &super::identify_dynamics::DynamicsOptions {
+                plant: args.plant.clone(),
+                run: args.run.clone(),
+                out: args.out.clone(),
+                json: args.json,
+                excitation_out: args.excitation_out.clone(),
+                regressor_out: args.regressor_out.clone(),
+                torque_share: args.torque_share,
+                speed_share: args.speed_share,
+            },
+            &robot,
+        );
     }
     if args.excitation_out.is_some() {
         return Err(CliError::bad("--excitation-out needs --dynamics"));

@@ -10,17 +10,18 @@ use trident_control::trajectory::FourierPath;
 use trident_control::{PlantConfig, RobotDescription, RobotModel};
 
 use super::CliError;
-use super::identify::IdentifyArgs;
 use crate::identification::dynamics::{
-    DynamicsReport, fit_report_keeping_rows, identified_description, identify_on_plant,
-    write_whole,
+    DynamicsReport, fit_report_keeping_rows, identified_description, identify_on_plant, write_whole,
 };
 use crate::identification::recordings::read_recording;
 
 /// The excitation as a file: a `POST /api/trajectory` body (`{"kind":"fourier", …}`), or for a
 /// `.csv` path the sampled reference every 2 ms.
 pub fn excitation_file(path: &std::path::Path, fourier: &FourierPath) -> Result<String, CliError> {
-    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+    {
         let mut out = String::from("t,x,y,vx,vy,ax,ay\n");
         let steps = (fourier.duration_s() / 0.002).round() as usize;
         for k in 0..=steps {
@@ -39,8 +40,8 @@ pub fn excitation_file(path: &std::path::Path, fourier: &FourierPath) -> Result<
         }
         Ok(out)
     } else {
-        let mut body = serde_json::to_value(fourier.parameters())
-            .map_err(|e| CliError::Failure(e.into()))?;
+        let mut body =
+            serde_json::to_value(fourier.parameters()).map_err(|e| CliError::Failure(e.into()))?;
         body["kind"] = "fourier".into();
         serde_json::to_string_pretty(&body).map_err(|e| CliError::Failure(e.into()))
     }
@@ -88,9 +89,11 @@ pub fn print_report(r: &DynamicsReport) -> String {
         .chain((0..3).map(|i| r.identified.chains[i].beta_stderr_kg_m2.unwrap_or(0.0)))
         .chain([r.identified.mu_stderr_kg.unwrap_or(0.0)])
         .chain((0..3).map(|i| r.identified.joints[i].coulomb_stderr_nm.unwrap_or(0.0)))
-        .chain(
-            (0..3).map(|i| r.identified.joints[i].viscous_stderr_nm_s_per_rad.unwrap_or(0.0)),
-        )
+        .chain((0..3).map(|i| {
+            r.identified.joints[i]
+                .viscous_stderr_nm_s_per_rad
+                .unwrap_or(0.0)
+        }))
         .collect();
     let units = [
         "kg·m²", "kg·m²", "kg·m²", "kg·m²", "kg·m²", "kg·m²", "kg", "N·m", "N·m", "N·m", "N·m·s",
@@ -139,8 +142,29 @@ pub fn print_report(r: &DynamicsReport) -> String {
     out
 }
 
+/// What `trident identify --dynamics` was asked (the `identify` arguments it uses).
+#[derive(Debug, Clone)]
+pub struct DynamicsOptions {
+    /// Plant preset or file (`None` with no runs and an excitation file: design only).
+    pub plant: Option<String>,
+    /// Recorded runs to fit instead.
+    pub run: Vec<std::path::PathBuf>,
+    /// Where to write the identified description.
+    pub out: Option<std::path::PathBuf>,
+    /// Print JSON.
+    pub json: bool,
+    /// Where to write the excitation.
+    pub excitation_out: Option<std::path::PathBuf>,
+    /// Where to write the fit's equations.
+    pub regressor_out: Option<std::path::PathBuf>,
+    /// Share of the torque limit [-].
+    pub torque_share: f64,
+    /// Share of the speed limit [-].
+    pub speed_share: f64,
+}
+
 /// `trident identify --dynamics`.
-pub fn run(args: &IdentifyArgs, robot: &RobotDescription) -> Result<(), CliError> {
+pub fn run(args: &DynamicsOptions, robot: &RobotDescription) -> Result<(), CliError> {
     let excitation = ExcitationConfig {
         torque_share: args.torque_share,
         speed_share: args.speed_share,
@@ -171,7 +195,11 @@ pub fn run(args: &IdentifyArgs, robot: &RobotDescription) -> Result<(), CliError
         let mut recordings = Vec::with_capacity(args.run.len());
         for path in &args.run {
             progress.update(&format!("reading {}…", path.display()));
-            recordings.push(read_recording(path, &mechanism).map_err(CliError::bad)?.recording);
+            recordings.push(
+                read_recording(path, &mechanism)
+                    .map_err(CliError::bad)?
+                    .recording,
+            );
         }
         progress.update("fitting the base parameters…");
         let source = args
@@ -224,7 +252,11 @@ pub fn run(args: &IdentifyArgs, robot: &RobotDescription) -> Result<(), CliError
     } else {
         print!("{}", print_report(&report));
         if let Some(out) = &args.out {
-            println!("wrote {} (serve --robot {} loads it)", out.display(), out.display());
+            println!(
+                "wrote {} (serve --robot {} loads it)",
+                out.display(),
+                out.display()
+            );
         }
     }
     Ok(())

@@ -10,7 +10,7 @@ use super::error::{ApiError, ErrorBody};
 
 /// (path, content type, bytes). The scripts are ES modules (`app.js` the entry, importing the
 /// others), served as JavaScript so the browser runs them under the CSP's `'self'`.
-pub const FILES: [(&str, &str, &[u8]); 29] = [
+pub const FILES: [(&str, &str, &[u8]); 30] = [
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -55,6 +55,11 @@ pub const FILES: [(&str, &str, &[u8]); 29] = [
         "jobs.js",
         "text/javascript; charset=utf-8",
         include_bytes!("../../../web/jobs.js"),
+    ),
+    (
+        "model.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/model.js"),
     ),
     (
         "jog.js",

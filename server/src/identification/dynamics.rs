@@ -245,9 +245,10 @@ pub fn fit_report_keeping_rows(
     keep_rows: bool,
 ) -> Result<(DynamicsReport, Vec<[f64; 14]>), DynamicsError> {
     let model = RobotModel::new(robot);
+    let pieces: Vec<Recording> = recordings.iter().flat_map(split_at_gaps).collect();
     let mut fit = fit_dynamics(
         &model.dynamics.mechanism,
-        recordings,
+        &pieces,
         &model.dynamics,
         &DynamicFitConfig {
             keep_rows,
@@ -289,6 +290,49 @@ impl DynamicsReport {
     }
 }
 
+/// The shortest stretch between two gaps worth fitting [cycles]: the filter's edges (about
+/// 40 cycles at each end) would leave too little of a shorter one.
+pub const MIN_STRETCH_CYCLES: usize = 250;
+
+/// `recording` cut where a cycle is missing (a step more than 1.5 times the median step: a
+/// sample the recorder lost, a cycle the loop skipped), so that no filter or difference crosses
+/// a gap; stretches shorter than [`MIN_STRETCH_CYCLES`] are left out.
+pub fn split_at_gaps(recording: &Recording) -> Vec<Recording> {
+    let t = &recording.time_s;
+    if t.len() < 3 {
+        return vec![recording.clone()];
+    }
+    let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    steps.sort_by(f64::total_cmp);
+    let median = steps[steps.len() / 2];
+    let mut pieces = Vec::new();
+    let mut start = 0;
+    for k in 1..=t.len() {
+        // The end, a long step or a non-finite time (a NaN step is not within) ends a stretch.
+        let within = k < t.len() && t[k] - t[k - 1] <= 1.5 * median;
+        if !within {
+            if k - start >= MIN_STRETCH_CYCLES {
+                let mut piece = Recording::default();
+                for j in start..k {
+                    piece.push(
+                        recording.time_s[j],
+                        recording.position_m[j],
+                        recording.velocity_m_s[j],
+                        recording.torque_nm[j],
+                    );
+                }
+                pieces.push(piece);
+            }
+            start = k;
+        }
+    }
+    if pieces.is_empty() {
+        // Nothing long enough: let the fit say why.
+        pieces.push(recording.clone());
+    }
+    pieces
+}
+
 /// The plant's true parameters on `robot` (friction: its Coulomb and viscous parts; a Stribeck
 /// plant's breakaway excess has no place in the model).
 pub fn plant_truth(plant: &PlantConfig, robot: &RobotDescription) -> Option<ParameterSet> {
@@ -322,7 +366,7 @@ pub fn identify_on_plant(
     let model = RobotModel::new(robot);
     let designed =
         design_excitation(&model, excitation).map_err(|e| DynamicsError::Run(e.to_string()))?;
-    let trajectory = Trajectory::Fourier(designed.path.clone());
+    let trajectory = Trajectory::Fourier(designed.path);
     let run = trident_control::experiment::run(
         robot,
         plant,
@@ -419,4 +463,37 @@ pub fn write_whole(path: &std::path::Path, text: &str) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     written
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Vector2, Vector3};
+
+    /// A live excitation lost one sample (a 4 ms step at cycle 7677) and the fit refused the
+    /// whole recording; now it is cut there and both stretches are fitted.
+    #[test]
+    fn regression_a_lost_sample_failed_the_live_dynamics_fit() {
+        let mut r = Recording::default();
+        for k in 0..1000 {
+            if k == 600 {
+                continue;
+            }
+            let t = k as f64 * 0.002;
+            r.push(t, Vector2::new(t, 0.0), Vector2::zeros(), Vector3::zeros());
+        }
+        let pieces = split_at_gaps(&r);
+        assert_eq!(
+            pieces.iter().map(Recording::len).collect::<Vec<_>>(),
+            [600, 399]
+        );
+        // A short stretch is left out.
+        let mut short = Recording::default();
+        for k in (0..1000).filter(|k| *k != 100) {
+            let t = k as f64 * 0.002;
+            short.push(t, Vector2::zeros(), Vector2::zeros(), Vector3::zeros());
+        }
+        assert_eq!(split_at_gaps(&short).len(), 1);
+        assert_eq!(split_at_gaps(&short)[0].len(), 899);
+    }
 }

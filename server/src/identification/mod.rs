@@ -1,5 +1,7 @@
-//! Friction identification on the live robot, started by an operator (`POST /api/identify`):
-//! the excitation's segments run one after the other like any other motion (loaded with an
+//! Identification on the live robot, started by an operator (`POST /api/identify`): friction
+//! (`"kind": "friction"`, the default) or the whole dynamics (`"kind": "dynamics"`: the
+//! optimized Fourier excitation of [`dynamics`], one segment, fitted by
+//! [`dynamics::fit_report`]). The excitation's segments run one after the other like any other motion (loaded with an
 //! approach move, started, supervised, recorded), a thread of its own collects their cycles
 //! from the sample ring, and the fit runs when the last one completes. It is a station job
 //! ([`crate::station::jobs`]): a stop, e-stop, fault or disable during a segment, or a cancel,
@@ -13,6 +15,8 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 use trident_control::identification::{FitConfig, Recording, excitation, fit_recordings};
+use trident_control::inertial::excitation::{ExcitationConfig, design_excitation};
+use trident_control::{RobotDescription, Trajectory};
 
 use trident_control::identification::FrictionFit;
 use trident_runtime::sample::flags;
@@ -20,31 +24,69 @@ use trident_runtime::{Command, Mode, ReadOutcome, RuntimeHandle, Sample};
 
 use crate::station::jobs::{JobContext, JobError, JobOutcome, JobState, JobStep, JobView};
 
-/// What an operator may choose (`POST /api/identify` body; every field optional).
+/// What an identification identifies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum IdentifyKind {
+    /// The joints' friction from out-and-back sweeps (what this route always did).
+    #[default]
+    Friction,
+    /// Per-chain inertial base parameters, the end-effector mass and the friction from one
+    /// optimized excitation (its result a [`dynamics::DynamicsReport`]).
+    Dynamics,
+}
+
+/// What an operator may choose (`POST /api/identify` body; every field optional). `radius_m`,
+/// `speeds_m_s` and `max_acceleration_m_s2` are the friction sweeps'; `torque_share`,
+/// `speed_share`, `max_excursion_m` and `periods` the dynamics excitation's; `centre_m` both.
 #[derive(Debug, Clone, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct IdentifyRequest {
-    /// Centre of the sweeps (default: the robot's home) [m].
+    /// What to identify (default `friction`).
+    pub kind: IdentifyKind,
+    /// Centre of the sweeps or of the excitation (default: the robot's home) [m].
     pub centre_m: Option<[f64; 2]>,
-    /// Reach of the sweeps from the centre [m].
+    /// Reach of the sweeps from the centre [m] (friction).
     pub radius_m: f64,
-    /// One sweep pattern per speed [m/s].
+    /// One sweep pattern per speed [m/s] (friction).
     pub speeds_m_s: Vec<f64>,
-    /// Acceleration limit [m/s²].
+    /// Acceleration limit [m/s²] (friction).
     pub max_acceleration_m_s2: f64,
+    /// Share of the torque limit the excitation's feed-forward may use, in (0, 1] (dynamics;
+    /// default 0.5).
+    pub torque_share: Option<f64>,
+    /// Share of the path speed limit the excitation may reach, in (0, 1] (dynamics; default
+    /// 0.5).
+    pub speed_share: Option<f64>,
+    /// Largest distance of the excitation from its centre [m], at most 0.25 (dynamics; default
+    /// 0.07).
+    pub max_excursion_m: Option<f64>,
+    /// Periods of 2 s the excitation repeats, 1 to 20 (dynamics; default 4).
+    pub periods: Option<usize>,
 }
 
 impl Default for IdentifyRequest {
     fn default() -> Self {
         let d = trident_control::identification::IdentifyConfig::default();
         Self {
+            kind: IdentifyKind::Friction,
             centre_m: None,
             radius_m: d.radius_m,
             speeds_m_s: d.speeds_m_s,
             max_acceleration_m_s2: d.max_acceleration_m_s2,
+            torque_share: None,
+            speed_share: None,
+            max_excursion_m: None,
+            periods: None,
         }
     }
 }
+
+/// The dynamics excitation's default periods on the live robot (10 × 2 s, as `trident identify
+/// --dynamics` runs it: fewer leave β poorly determined).
+pub const DEFAULT_DYNAMICS_PERIODS: usize = 10;
+/// The most periods a live dynamics excitation may repeat.
+pub const MAX_DYNAMICS_PERIODS: usize = 20;
 
 /// The fastest sweep an identification may ask for [m/s]: well above what the excitation's
 /// short sweeps reach on this robot, far below a value that only a typo gives.
@@ -59,6 +101,84 @@ impl IdentifyRequest {
     /// negative radius or a speed of 1e308 m/s used to be planned). Whether the sweeps fit the
     /// robot is planning's to say.
     pub fn check(&self) -> Result<(), String> {
+        if let Some(c) = self.centre_m
+            && !c.iter().all(|v| v.is_finite())
+        {
+            return Err("centre_m must be finite".into());
+        }
+        match self.kind {
+            IdentifyKind::Friction => self.check_friction(),
+            IdentifyKind::Dynamics => self.excitation().map(|_| ()),
+        }
+    }
+
+    /// The dynamics excitation's design limits of this request (checked: each value finite and
+    /// in range, and no friction sweep field given).
+    pub fn excitation(&self) -> Result<ExcitationConfig, String> {
+        let d = Self::default();
+        for (name, given) in [
+            ("radius_m", self.radius_m != d.radius_m),
+            ("speeds_m_s", self.speeds_m_s != d.speeds_m_s),
+            (
+                "max_acceleration_m_s2",
+                self.max_acceleration_m_s2 != d.max_acceleration_m_s2,
+            ),
+        ] {
+            if given {
+                return Err(format!(
+                    "{name} is a friction sweep's; a dynamics identification does not take it"
+                ));
+            }
+        }
+        let share = |name: &str, v: Option<f64>, default: f64| match v {
+            None => Ok(default),
+            Some(v) if v.is_finite() && v > 0.0 && v <= 1.0 => Ok(v),
+            Some(v) => Err(format!("{name} must be above 0 and at most 1, got {v}")),
+        };
+        let defaults = ExcitationConfig::default();
+        let torque_share = share("torque_share", self.torque_share, defaults.torque_share)?;
+        let speed_share = share("speed_share", self.speed_share, defaults.speed_share)?;
+        let max_excursion_m = match self.max_excursion_m {
+            None => defaults.max_excursion_m,
+            Some(v) if v.is_finite() && v > 0.0 && v <= MAX_SWEEP_RADIUS_M => v,
+            Some(v) => {
+                return Err(format!(
+                    "max_excursion_m must be above 0 and at most {MAX_SWEEP_RADIUS_M} m, got {v}"
+                ));
+            }
+        };
+        let periods = match self.periods {
+            None => DEFAULT_DYNAMICS_PERIODS,
+            Some(n) if (1..=MAX_DYNAMICS_PERIODS).contains(&n) => n,
+            Some(n) => {
+                return Err(format!(
+                    "periods must be between 1 and {MAX_DYNAMICS_PERIODS}, got {n}"
+                ));
+            }
+        };
+        Ok(ExcitationConfig {
+            centre_m: self.centre_m,
+            torque_share,
+            speed_share,
+            max_excursion_m,
+            periods,
+            ..defaults
+        })
+    }
+
+    fn check_friction(&self) -> Result<(), String> {
+        for (name, given) in [
+            ("torque_share", self.torque_share.is_some()),
+            ("speed_share", self.speed_share.is_some()),
+            ("max_excursion_m", self.max_excursion_m.is_some()),
+            ("periods", self.periods.is_some()),
+        ] {
+            if given {
+                return Err(format!(
+                    "{name} is a dynamics excitation's; set \"kind\": \"dynamics\" to use it"
+                ));
+            }
+        }
         let within = |name: &str, v: f64, max: f64, unit: &str| {
             if v.is_finite() && v > 0.0 && v <= max {
                 Ok(())
@@ -81,11 +201,6 @@ impl IdentifyRequest {
             MAX_SWEEP_ACCELERATION_M_S2,
             "m/s²",
         )?;
-        if let Some(c) = self.centre_m
-            && !c.iter().all(|v| v.is_finite())
-        {
-            return Err("centre_m must be finite".into());
-        }
         Ok(())
     }
 }
@@ -204,71 +319,12 @@ pub fn run(
             )));
         }
         job.step(k + 1, n, format!("segment {} of {n}", k + 1));
-        let duration = trajectory.duration_s();
-        let mut reader = handle.subscribe();
-        if let Err(e) = handle.load(trajectory, true) {
-            return Err(failed(format!("segment {}: {e}", k + 1)));
-        }
-        if let Err(e) = handle.command(Command::Start, trident_runtime::ANSWER_TIMEOUT) {
-            return Err(failed(format!("segment {}: {e}", k + 1)));
-        }
-        let mut recording = Recording::default();
-        let mut sample = Sample::default();
-        let mut running = false;
-        let mut stop_sent = false;
-        let deadline = Instant::now() + Duration::from_secs_f64(duration + 30.0);
-        loop {
-            while reader.next(&mut sample) == ReadOutcome::Record {
-                match sample.mode {
-                    Mode::Running => {
-                        running = true;
-                        // The approach move is not part of the excitation.
-                        if sample.flags & flags::APPROACH == 0 {
-                            recording.push(
-                                sample.time_s,
-                                sample.position_m,
-                                sample.velocity_m_s,
-                                sample.torque_nm,
-                            );
-                        }
-                    }
-                    Mode::Enabled if running => break,
-                    Mode::Stopping | Mode::EStop | Mode::Fault | Mode::Disabled if running => {
-                        return Err(cancelled(format!(
-                            "segment {} ended in {}{}",
-                            k + 1,
-                            sample.mode.name(),
-                            if sample.fault == trident_runtime::FaultKind::None {
-                                String::new()
-                            } else {
-                                format!(" ({})", sample.fault.name())
-                            }
-                        )));
-                    }
-                    _ => {}
-                }
-            }
-            if running && sample.mode == Mode::Enabled {
-                break;
-            }
-            // Cancelled by a request while it moves: a controlled stop, which the loop's
-            // mode then reports above.
-            if job.cancelled() && !stop_sent {
-                stop_sent = true;
-                let _ = handle.stop(trident_runtime::ANSWER_TIMEOUT);
-            }
-            if reader.lost() > 0 {
-                return Err(failed("fell behind the sample ring".into()));
-            }
-            if Instant::now() > deadline {
-                return Err(failed(format!("segment {} did not finish", k + 1)));
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        recordings.push(recording);
+        let label = format!("segment {}", k + 1);
+        recordings.push(run_segment(handle, trajectory, job, &label, |_| {})?);
     }
     job.progress(1.0, "fitting");
-    let model = handle.model();
+    // The inertial torques the fit takes away are the model's the controllers cancel now.
+    let model = handle.control_model();
     let (fit, delay) = fit_recordings(&model.dynamics, &recordings, 3, &FitConfig::default())
         .map_err(|e| JobError::new("fit", e.to_string()))?;
     let result = report(
@@ -279,6 +335,137 @@ pub fn run(
         [None; 3],
     );
     serde_json::to_value(result).map_err(|e| JobError::new("internal", e.to_string()))
+}
+
+/// Load `trajectory` (with its approach move), start it and record its cycles (the approach
+/// left out) until the robot holds again; `moved(s)` is told how far into the path it is [s].
+/// A stop, e-stop, fault or disable ends it as cancelled; a cancel of the job stops the robot
+/// under control (which then ends it the same way).
+fn run_segment(
+    handle: &RuntimeHandle,
+    trajectory: Trajectory,
+    job: &JobContext,
+    label: &str,
+    mut moved: impl FnMut(f64),
+) -> Result<Recording, JobError> {
+    let duration = trajectory.duration_s();
+    let mut reader = handle.subscribe();
+    if let Err(e) = handle.load(trajectory, true) {
+        return Err(failed(format!("{label}: {e}")));
+    }
+    if let Err(e) = handle.command(Command::Start, trident_runtime::ANSWER_TIMEOUT) {
+        return Err(failed(format!("{label}: {e}")));
+    }
+    let mut recording = Recording::default();
+    let mut sample = Sample::default();
+    let mut running = false;
+    let mut stop_sent = false;
+    let mut first_s: Option<f64> = None;
+    let deadline = Instant::now() + Duration::from_secs_f64(duration + 30.0);
+    loop {
+        while reader.next(&mut sample) == ReadOutcome::Record {
+            match sample.mode {
+                Mode::Running => {
+                    running = true;
+                    // The approach move is not part of the excitation.
+                    if sample.flags & flags::APPROACH == 0 {
+                        first_s.get_or_insert(sample.time_s);
+                        recording.push(
+                            sample.time_s,
+                            sample.position_m,
+                            sample.velocity_m_s,
+                            sample.torque_nm,
+                        );
+                    }
+                }
+                Mode::Enabled if running => break,
+                Mode::Stopping | Mode::EStop | Mode::Fault | Mode::Disabled if running => {
+                    return Err(cancelled(format!(
+                        "{label} ended in {}{}",
+                        sample.mode.name(),
+                        if sample.fault == trident_runtime::FaultKind::None {
+                            String::new()
+                        } else {
+                            format!(" ({})", sample.fault.name())
+                        }
+                    )));
+                }
+                _ => {}
+            }
+        }
+        if let Some(t0) = first_s {
+            moved(sample.time_s - t0);
+        }
+        if running && sample.mode == Mode::Enabled {
+            return Ok(recording);
+        }
+        // Cancelled by a request while it moves: a controlled stop, which the loop's
+        // mode then reports above.
+        if job.cancelled() && !stop_sent {
+            stop_sent = true;
+            let _ = handle.stop(trident_runtime::ANSWER_TIMEOUT);
+        }
+        if reader.lost() > 0 {
+            return Err(failed("fell behind the sample ring".into()));
+        }
+        if Instant::now() > deadline {
+            return Err(failed(format!("{label} did not finish")));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The dynamics excitation of `request` (its kind `dynamics`), designed on the model the
+/// controllers use now and planned (so checked against the robot's limits, with its approach
+/// move) from where the robot holds: a bad request is refused before anything moves.
+pub fn prepare_dynamics(
+    handle: &RuntimeHandle,
+    request: &IdentifyRequest,
+) -> Result<Trajectory, String> {
+    request.check()?;
+    let config = request.excitation()?;
+    let designed =
+        design_excitation(&handle.control_model(), &config).map_err(|e| e.to_string())?;
+    let trajectory = Trajectory::Fourier(designed.path);
+    handle
+        .plan(trajectory.clone(), true)
+        .map_err(|e| e.to_string())?;
+    Ok(trajectory)
+}
+
+/// The dynamics job's body: run the excitation (progress by the time it has moved), then fit
+/// it for `description` (the description of the model in effect: its values are the prior and
+/// the report's nominal).
+pub fn run_dynamics(
+    handle: &RuntimeHandle,
+    description: &RobotDescription,
+    trajectory: Trajectory,
+    job: &JobContext,
+) -> Result<dynamics::DynamicsReport, JobError> {
+    if job.cancelled() {
+        return Err(cancelled("cancelled before the excitation".into()));
+    }
+    let duration = trajectory.duration_s().max(1e-9);
+    job.step(1, 1, "approaching the excitation's start");
+    let mut last = -1.0;
+    let recording = run_segment(handle, trajectory, job, "the excitation", |t| {
+        // Reported every tenth of a second of motion, not every poll.
+        if t - last >= 0.1 {
+            last = t;
+            job.progress(
+                0.95 * (t / duration),
+                format!("exciting: {t:.1} of {duration:.1} s"),
+            );
+        }
+    })?;
+    job.progress(0.95, "fitting");
+    dynamics::fit_report(
+        description,
+        std::slice::from_ref(&recording),
+        "the robot (live)".into(),
+        None,
+    )
+    .map_err(|e| JobError::new("fit", e.to_string()))
 }
 
 /// The plant's own friction, where it has Coulomb + viscous parts.
@@ -402,5 +589,78 @@ mod tests {
         for request in bad {
             assert!(request.check().is_err(), "{request:?}");
         }
+    }
+
+    /// The dynamics kind: its own fields checked (finite, in range, the field named), the
+    /// friction sweep's refused on it and its own refused on a friction request; a body without
+    /// `kind` is the friction request it always was.
+    #[test]
+    fn a_dynamics_request_is_checked_field_by_field() {
+        let plain: IdentifyRequest = serde_json::from_str("{}").unwrap();
+        assert_eq!(plain, IdentifyRequest::default());
+        assert_eq!(plain.kind, IdentifyKind::Friction);
+        let dynamics: IdentifyRequest = serde_json::from_str(r#"{"kind": "dynamics"}"#).unwrap();
+        assert_eq!(dynamics.check(), Ok(()));
+        let config = dynamics.excitation().unwrap();
+        assert_eq!(config.torque_share, 0.5);
+        assert_eq!(config.speed_share, 0.5);
+        assert_eq!(config.max_excursion_m, 0.07);
+        assert_eq!(config.periods, DEFAULT_DYNAMICS_PERIODS);
+        let chosen: IdentifyRequest = serde_json::from_str(
+            r#"{"kind": "dynamics", "torque_share": 0.3, "speed_share": 1.0,
+                "max_excursion_m": 0.05, "periods": 2, "centre_m": [0.0, 0.01]}"#,
+        )
+        .unwrap();
+        let config = chosen.excitation().unwrap();
+        assert_eq!(
+            (
+                config.torque_share,
+                config.speed_share,
+                config.max_excursion_m
+            ),
+            (0.3, 1.0, 0.05)
+        );
+        assert_eq!((config.periods, config.centre_m), (2, Some([0.0, 0.01])));
+        assert!(serde_json::from_str::<IdentifyRequest>(r#"{"kind": "inertia"}"#).is_err());
+        let bad = |json: &str, field: &str| {
+            let request: IdentifyRequest = serde_json::from_str(json).unwrap();
+            let error = request.check().expect_err(json);
+            assert!(error.contains(field), "{json}: {error}");
+        };
+        bad(r#"{"kind": "dynamics", "torque_share": 0}"#, "torque_share");
+        bad(
+            r#"{"kind": "dynamics", "torque_share": 1.5}"#,
+            "torque_share",
+        );
+        bad(
+            r#"{"kind": "dynamics", "speed_share": -0.1}"#,
+            "speed_share",
+        );
+        bad(
+            r#"{"kind": "dynamics", "max_excursion_m": 0.5}"#,
+            "max_excursion_m",
+        );
+        bad(
+            r#"{"kind": "dynamics", "max_excursion_m": 0}"#,
+            "max_excursion_m",
+        );
+        bad(r#"{"kind": "dynamics", "periods": 0}"#, "periods");
+        bad(r#"{"kind": "dynamics", "periods": 21}"#, "periods");
+        bad(r#"{"kind": "dynamics", "radius_m": 0.05}"#, "radius_m");
+        bad(r#"{"kind": "dynamics", "speeds_m_s": [0.1]}"#, "speeds_m_s");
+        bad(r#"{"torque_share": 0.5}"#, "torque_share");
+        bad(r#"{"kind": "friction", "periods": 4}"#, "periods");
+        let nan = IdentifyRequest {
+            kind: IdentifyKind::Dynamics,
+            speed_share: Some(f64::NAN),
+            ..IdentifyRequest::default()
+        };
+        assert!(nan.check().unwrap_err().contains("speed_share"));
+        let centre = IdentifyRequest {
+            kind: IdentifyKind::Dynamics,
+            centre_m: Some([f64::INFINITY, 0.0]),
+            ..IdentifyRequest::default()
+        };
+        assert!(centre.check().unwrap_err().contains("centre_m"));
     }
 }

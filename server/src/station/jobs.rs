@@ -30,6 +30,9 @@ use crate::telemetry::unix_now_ms;
 pub enum JobKind {
     /// Friction identification on the live robot (moves it).
     Identify,
+    /// Dynamic identification (inertia and friction) on the live robot (moves it).
+    #[serde(rename = "identify-dynamics")]
+    IdentifyDynamics,
     /// The paper's gain tuning, then the robust refinement, on the simulated plant.
     Tune,
 }
@@ -39,6 +42,7 @@ impl JobKind {
     pub fn name(self) -> &'static str {
         match self {
             JobKind::Identify => "identify",
+            JobKind::IdentifyDynamics => "identify-dynamics",
             JobKind::Tune => "tune",
         }
     }
@@ -201,6 +205,11 @@ impl JobContext {
         self.progress((current - 1) as f64 / total as f64, message);
         self.entry
             .update(|v| v.step = Some(JobStep { current, total }));
+    }
+
+    /// The job's id (`j1`, …).
+    pub fn id(&self) -> String {
+        self.entry.view().id
     }
 
     /// Whether it was asked to stop; the body returns soon after it reads `true`.

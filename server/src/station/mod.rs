@@ -18,6 +18,7 @@
 //! - [`alarms`]: every fault and e-stop latched since start, and who cleared it.
 //! - [`history`]: what goes into the event log (the loop's events, what callers did and who,
 //!   the server starting and stopping) and how it reads.
+//! - [`model`]: the model the controllers cancel, by version (identified, applied, reverted).
 //! - [`views`]: the robot, the controller, the drive, the runs and events as the API and the
 //!   fleet show them; command errors in the station's own terms.
 //! - [`work`]: the bodies of the station's jobs (live identification, tuning).
@@ -38,6 +39,7 @@ pub mod alarms;
 pub mod drive;
 pub mod history;
 pub mod jobs;
+pub mod model;
 pub mod views;
 pub mod work;
 
@@ -157,6 +159,8 @@ pub struct Station {
     pub fault_counts: Arc<Mutex<std::collections::HashMap<&'static str, u64>>>,
     /// Long work: identification, tuning.
     pub jobs: JobBook,
+    /// The model the controllers cancel, by version.
+    pub models: Arc<model::ModelBook>,
     /// The recorder's counters and alarm (all zero when nothing is recorded).
     pub recorder: Arc<RecorderHealth>,
     /// The rerun sink's counters, when one runs.
@@ -313,7 +317,6 @@ impl Station {
             foxglove: services.foxglove.as_ref().map(|f| f.stats()),
             foxglove_addr: services.foxglove.as_ref().map(|f| f.local_addr()),
             config,
-            robot,
             runtime: handle,
             registry,
             runs,
@@ -329,6 +332,8 @@ impl Station {
                     log.record("job-ended", None, text, details);
                 })
             }),
+            models: Arc::new(model::ModelBook::new(&robot)),
+            robot,
             event_log,
             recorder,
             fleet,

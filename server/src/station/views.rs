@@ -477,6 +477,9 @@ pub fn command_refusal(e: CommandError) -> CommandRefusal {
             refusal(RefusalClass::Unavailable, "drive_error", r.to_string())
         }
         CommandError::Refused(r) => refusal(RefusalClass::Conflict, "refused", r.to_string()),
+        e @ CommandError::ModelMismatch(_) => {
+            refusal(RefusalClass::Invalid, "model_mismatch", e.to_string())
+        }
         CommandError::QueueFull => refusal(
             RefusalClass::Unavailable,
             "busy",

@@ -3,8 +3,8 @@
 use trident_runtime::Mode;
 
 use super::Station;
-use super::jobs::{JobKind, JobRefusal, JobView};
-use crate::identification::{self, IdentifyRequest};
+use super::jobs::{JobError, JobKind, JobRefusal, JobView};
+use crate::identification::{self, IdentifyKind, IdentifyRequest};
 
 /// Why a job was not started.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -59,6 +59,9 @@ impl Station {
             return Err(StartRefusal::NotEnabled);
         }
         self.room_to_record()?;
+        if request.kind == IdentifyKind::Dynamics {
+            return self.start_dynamics_identification(&request);
+        }
         let segments = identification::prepare(&self.runtime, &request).map_err(|message| {
             StartRefusal::Invalid {
                 code: "invalid_identification",
@@ -75,6 +78,41 @@ impl Station {
                 .to_string(),
         );
         Ok((job, n))
+    }
+
+    /// The dynamics identification: the excitation designed on the model in effect and
+    /// planned from where the robot holds, then run and fitted as a job; what it identifies is
+    /// kept for `POST /api/model`.
+    fn start_dynamics_identification(
+        &self,
+        request: &IdentifyRequest,
+    ) -> Result<(JobView, usize), StartRefusal> {
+        let trajectory =
+            identification::prepare_dynamics(&self.runtime, request).map_err(|message| {
+                StartRefusal::Invalid {
+                    code: "invalid_identification",
+                    message,
+                }
+            })?;
+        let description = self
+            .models
+            .current_description()
+            .unwrap_or_else(|| self.robot.clone());
+        let handle = self.runtime.clone();
+        let duration_s = trajectory.duration_s();
+        let models = self.models.clone();
+        let job = self
+            .jobs
+            .start(JobKind::IdentifyDynamics, true, move |job| {
+                let report = identification::run_dynamics(&handle, &description, trajectory, job)?;
+                models.remember_identified(job.id(), &description, &report);
+                serde_json::to_value(&report).map_err(|e| JobError::new("internal", e.to_string()))
+            })?;
+        let _ = self.events.send(
+            serde_json::json!({"type": "event", "event": "identify-started", "kind": "dynamics", "duration_s": duration_s, "job": job.id})
+                .to_string(),
+        );
+        Ok((job, 1))
     }
 }
 

@@ -133,7 +133,7 @@ fn schemathesis_finds_no_server_error_and_no_undocumented_response() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
     assert!(generated >= 1000, "only {generated} cases:\n{report}");
-    assert!(report.contains("36 selected / 36 total"), "{report}");
+    assert!(report.contains("38 selected / 38 total"), "{report}");
     // The server survived and the loop never faulted.
     let (status, _) = server.http("GET", "/healthz", None, None);
     assert_eq!(status, 200);
@@ -368,4 +368,196 @@ fn a_live_identification_and_its_recorded_runs_give_the_same_friction() {
         offline["joints"][0].get("true").is_none(),
         "no truth for a recorded run"
     );
+}
+
+/// The dynamic identification live (issue 27): on the asymmetric plant the job designs the
+/// excitation on the model in effect, runs it and fits it; its α per chain lie within 5 % of
+/// the plant's truth (what `trident identify --dynamics --plant asymmetric --json` reports as
+/// `true`). Applied, it is model version 2 and stays through a gains change; reverted, version 1
+/// is back; a stop during a second identification ends that job as cancelled, and a cancelled
+/// job cannot be applied.
+#[test]
+fn a_live_dynamics_identification_applies_survives_a_gains_change_and_reverts() {
+    let dir = tempfile::tempdir().unwrap();
+    let offline: serde_json::Value = serde_json::from_str(
+        trident_tests::trident_ok(
+            dir.path(),
+            &["identify", "--dynamics", "--plant", "asymmetric", "--json"],
+        )
+        .trim(),
+    )
+    .unwrap();
+    let truth = offline["true"].clone();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--plant", "asymmetric"],
+        std::process::Stdio::inherit(),
+    );
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    let (status, _) = server.http("POST", "/api/motion/enable", Some(&lease), None);
+    assert_eq!(status, 200);
+    std::thread::sleep(Duration::from_millis(200));
+    let (status, body) = server.http("GET", "/api/model", None, None);
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(json(&body)["version"], 1, "{body}");
+    // A bad value is refused, naming the field, before anything moves.
+    let (status, body) = server.http(
+        "POST",
+        "/api/identify",
+        Some(&lease),
+        Some(r#"{"kind":"dynamics","torque_share":1.5}"#),
+    );
+    assert_eq!(status, 422, "{body}");
+    assert!(body.contains("torque_share"), "{body}");
+    let start = |server: &ServerProcess| {
+        let (status, body) = server.http(
+            "POST",
+            "/api/identify",
+            Some(&lease),
+            Some(r#"{"kind":"dynamics"}"#),
+        );
+        assert_eq!(status, 200, "{body}");
+        json(&body)["job"].as_str().unwrap().to_string()
+    };
+    let job = start(&server);
+    let started = Instant::now();
+    let mut saw_progress = false;
+    let report = loop {
+        let (_, body) = server.http("GET", &format!("/api/jobs/{job}"), None, None);
+        let view = json(&body);
+        assert_eq!(view["kind"], "identify-dynamics", "{view}");
+        match view["state"].as_str().unwrap() {
+            "queued" | "running" => {
+                let p = view["progress"].as_f64().unwrap();
+                saw_progress |= p > 0.05 && p < 0.95;
+            }
+            "done" => break view["result"].clone(),
+            other => panic!("{other}: {view}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "{view}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(saw_progress, "no progress while it moved");
+    assert_eq!(
+        report["identifiable"].as_array().unwrap().len(),
+        13,
+        "{report}"
+    );
+    assert_eq!(report["source"], "the robot (live)");
+    for i in 0..3 {
+        let (got, want) = (
+            report["chains"][i]["alpha_kg_m2"].as_f64().unwrap(),
+            truth["chains"][i]["alpha_kg_m2"].as_f64().unwrap(),
+        );
+        assert!(
+            (got / want - 1.0).abs() < 0.05,
+            "chain {}: α {got} vs the plant's {want}",
+            i + 1
+        );
+    }
+    let (got, want) = (
+        report["mu_kg"].as_f64().unwrap(),
+        truth["mu_kg"].as_f64().unwrap(),
+    );
+    assert!((got / want - 1.0).abs() < 0.05, "μ {got} vs {want}");
+    // Applied: version 2, its parameters the identified ones.
+    let apply = format!(r#"{{"job":"{job}"}}"#);
+    let (status, body) = server.http("POST", "/api/model", Some(&lease), Some(&apply));
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(json(&body)["version"], 2, "{body}");
+    let model = |server: &ServerProcess| {
+        let (status, body) = server.http("GET", "/api/model", None, None);
+        assert_eq!(status, 200, "{body}");
+        json(&body)
+    };
+    let applied = model(&server);
+    assert_eq!(applied["version"], 2, "{applied}");
+    assert!(
+        applied["source"].as_str().unwrap().contains(&job),
+        "{applied}"
+    );
+    for i in 0..3 {
+        let (shown, fitted) = (
+            applied["parameters"]["chains"][i]["alpha_kg_m2"]
+                .as_f64()
+                .unwrap(),
+            report["chains"][i]["alpha_kg_m2"].as_f64().unwrap(),
+        );
+        assert!((shown - fitted).abs() < 1e-9, "{shown} vs {fitted}");
+    }
+    assert!(
+        applied["description_toml"]
+            .as_str()
+            .unwrap()
+            .contains("a1_kg_m2"),
+        "{applied}"
+    );
+    // A gains change keeps the model.
+    let (status, body) = server.http(
+        "PUT",
+        "/api/controller",
+        Some(&lease),
+        Some(r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#),
+    );
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(model(&server)["version"], 2);
+    // Reverted: version 1 again, every application in the history.
+    let (status, body) = server.http("POST", "/api/model", Some(&lease), Some(r#"{"version":1}"#));
+    assert_eq!(status, 200, "{body}");
+    let reverted = model(&server);
+    assert_eq!(reverted["version"], 1, "{reverted}");
+    let history: Vec<u64> = reverted["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h["version"].as_u64().unwrap())
+        .collect();
+    assert_eq!(history, [1, 2, 1], "{reverted}");
+    let (_, events) = server.http("GET", "/api/events", None, None);
+    assert!(
+        events.contains("model-applied") && events.contains("model-reverted"),
+        "{events}"
+    );
+    let (status, body) = server.http("POST", "/api/model", Some(&lease), Some(r#"{"version":9}"#));
+    assert_eq!(status, 404, "{body}");
+    // A stop while it moves ends the job as cancelled.
+    let second = start(&server);
+    let started = Instant::now();
+    loop {
+        let (_, body) = server.http("GET", &format!("/api/jobs/{second}"), None, None);
+        let view = json(&body);
+        if view["progress"].as_f64().unwrap() > 0.1 {
+            break;
+        }
+        assert!(
+            ["queued", "running"].contains(&view["state"].as_str().unwrap()),
+            "{view}"
+        );
+        assert!(started.elapsed() < Duration::from_secs(30), "{view}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let (status, body) = server.http("POST", "/api/motion/stop", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    let started = Instant::now();
+    loop {
+        let (_, body) = server.http("GET", &format!("/api/jobs/{second}"), None, None);
+        let view = json(&body);
+        match view["state"].as_str().unwrap() {
+            "running" => {}
+            "cancelled" => {
+                let reason = &view["error"]["message"];
+                assert!(reason.as_str().unwrap().contains("stopping"), "{view}");
+                break;
+            }
+            other => panic!("{other}: {view}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(10), "{view}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let apply = format!(r#"{{"job":"{second}"}}"#);
+    let (status, body) = server.http("POST", "/api/model", Some(&lease), Some(&apply));
+    assert_eq!(status, 409, "{body}");
+    assert!(body.contains("job_not_done"), "{body}");
 }

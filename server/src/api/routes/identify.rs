@@ -1,5 +1,6 @@
-//! `POST` and `GET /api/identify`: the friction identification on the live robot in the shape
-//! these routes have always had. It runs as a station job (`/api/jobs/{id}`, which
+//! `POST` and `GET /api/identify`: the identification on the live robot (friction, in the shape
+//! these routes have always had; or with `"kind": "dynamics"` the whole dynamics, whose job's
+//! result is a `DynamicsReport`). It runs as a station job (`/api/jobs/{id}`, which
 //! `POST /api/jobs/identify` starts with a `202`); this `POST` answers `200` with the job's id
 //! and its `Location`, and `GET` shows the newest identification job.
 
@@ -17,7 +18,10 @@ use crate::api::responses::IdentifyStarted;
 use crate::identification::{IdentifyRequest, IdentifyState};
 use crate::station::jobs::JobKind;
 
-/// Start the friction identification (operator + lease, robot enabled).
+/// Start the friction identification, or with `"kind": "dynamics"` the dynamic identification
+/// (operator + lease, robot enabled). The dynamics job (`identify-dynamics`) designs the
+/// optimized excitation on the model in effect, runs it (about 8 s with its default 4
+/// periods, after the approach move) and fits it; its result is for `POST /api/model`.
 ///
 /// A robot that is not enabled answers 409 `not_enabled`; another job moving it, 409
 /// `robot_busy`.
@@ -50,7 +54,8 @@ pub(super) async fn post_identify(
         .into_response())
 }
 
-/// The newest identification's state and, once done, its result.
+/// The newest friction identification's state and, once done, its result (a dynamics
+/// identification is followed at `/api/jobs/{id}`).
 #[utoipa::path(get, path = "/api/identify", tag = "identification",
     responses(
         (status = 200, description = "where it is", body = IdentifyState),

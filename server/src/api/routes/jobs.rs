@@ -110,8 +110,8 @@ pub(super) async fn cancel_job(
     Ok((StatusCode::ACCEPTED, Json(job)).into_response())
 }
 
-/// Start the friction identification on the live robot as a job (operator + lease, the robot
-/// enabled and standing still).
+/// Start the friction identification (or, with `"kind": "dynamics"`, the dynamic one) on the
+/// live robot as a job (operator + lease, the robot enabled and standing still).
 ///
 /// A robot that is not enabled answers 409 `not_enabled`; another job moving it, 409
 /// `robot_busy`.

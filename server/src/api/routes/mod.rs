@@ -10,6 +10,8 @@
 //! - `events`: the event log (what happened and who did it), filtered and exported.
 //! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands.
 //! - `jobs`: long work (identification, tuning), started, followed and cancelled.
+//! - `model`: the model the controllers cancel, by version (identified values applied,
+//!   reverted).
 //! - `lease`: the control lease.
 //! - `runs`: the recorded runs and their files.
 //!
@@ -25,6 +27,7 @@ mod identify;
 mod jobs;
 mod jog;
 mod lease;
+mod model;
 mod motion;
 mod robot;
 mod runs;
@@ -75,6 +78,7 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(jobs::get_job, jobs::cancel_job))
         .routes(routes!(jobs::start_identify))
         .routes(routes!(jobs::start_tune))
+        .routes(routes!(model::get_model, model::post_model))
         .routes(routes!(lease::acquire_lease, lease::release_lease))
         .routes(routes!(runs::runs))
         .routes(routes!(runs::run))

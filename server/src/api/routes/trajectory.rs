@@ -54,8 +54,9 @@ pub(super) async fn post_trajectory(
         .pool
         .run(move || {
             let planned = handle.plan(trajectory, approach)?;
+            // The feed-forward torque is the model's the controllers cancel now.
             let shown = preview(
-                handle.model(),
+                &handle.control_model(),
                 &planned.loaded.trajectory,
                 planned.loaded.approach.as_ref(),
             );
