@@ -211,9 +211,13 @@ fn rerun_cli() -> std::path::PathBuf {
     }
 }
 
-/// A headless rerun receiver on `port` that saves what it gets to `file`.
+/// A headless rerun receiver on `port` that saves what it gets to `file`, in a process group of
+/// its own: the `rerun` command is a Python wrapper around the viewer binary, and the binary
+/// must go with it.
 fn receiver(port: u16, file: &std::path::Path) -> std::process::Child {
+    use std::os::unix::process::CommandExt as _;
     let child = std::process::Command::new(rerun_cli())
+        .process_group(0)
         .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
         .arg(file)
         .stdout(std::process::Stdio::null())
@@ -236,14 +240,35 @@ fn receiver(port: u16, file: &std::path::Path) -> std::process::Child {
     child
 }
 
+/// Stop the receiver's whole process group: SIGINT (it saves its file), then after the wrapper
+/// exits SIGKILL to whatever of the group is left. Regression: signalling the Python wrapper
+/// alone sometimes left the viewer binary running, still connected, and the server never saw
+/// the viewer go (`trident_rerun_connected never became 0`).
 fn stop_receiver(mut child: std::process::Child) {
+    let group = format!("-{}", child.id());
     let _ = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args(["-INT", "--", &group])
         .status();
     let started = Instant::now();
     while child.try_wait().unwrap().is_none() {
         if started.elapsed() > Duration::from_secs(10) {
             let _ = child.kill();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Give the binary a moment to finish its file after the wrapper, then end the group.
+    let started = Instant::now();
+    while std::process::Command::new("kill")
+        .args(["-0", "--", &group])
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        if started.elapsed() > Duration::from_secs(10) {
+            let _ = std::process::Command::new("kill")
+                .args(["-KILL", "--", &group])
+                .status();
+            break;
         }
         std::thread::sleep(Duration::from_millis(50));
     }
