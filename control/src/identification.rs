@@ -254,6 +254,14 @@ impl Recording {
         self.time_s.is_empty()
     }
 
+    /// From its first cycle to its last [s] (0 when empty).
+    pub fn duration_s(&self) -> f64 {
+        match (self.time_s.first(), self.time_s.last()) {
+            (Some(first), Some(last)) => last - first,
+            _ => 0.0,
+        }
+    }
+
     /// From an offline run (estimated position and velocity, commanded torque).
     pub fn of_run(samples: &[RunSample]) -> Self {
         let mut r = Self::default();

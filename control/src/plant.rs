@@ -356,6 +356,21 @@ impl PlantConfig {
         }
     }
 
+    /// The plant's own Coulomb and viscous friction per joint on `robot` [N·m], [N·m·s/rad]
+    /// (a Stribeck plant's: its Coulomb level and viscous part, the breakaway excess having no
+    /// place in a Coulomb + viscous model).
+    pub fn true_friction(&self, robot: &RobotDescription) -> ([f64; 3], [f64; 3]) {
+        match self.friction {
+            PlantFriction::Nominal => {
+                let f = robot.joint_friction();
+                (f.coulomb_nm, f.viscous_nm_s_per_rad)
+            }
+            PlantFriction::None => ([0.0; 3], [0.0; 3]),
+            PlantFriction::CoulombViscous(f) => (f.coulomb_nm, f.viscous_nm_s_per_rad),
+            PlantFriction::Stribeck(f) => ([f.coulomb_nm; 3], [f.viscous_nm_s_per_rad; 3]),
+        }
+    }
+
     /// The plant's own rigid-body dynamics on `robot`: built on the description's physical
     /// `[inertia]` table (the robot as designed, so a description whose chains carry identified
     /// base parameters still simulates the same robot), each chain scaled, the payload added to

@@ -9,7 +9,6 @@ use trident_control::identification::Recording;
 use trident_control::inertial::excitation::{ExcitationConfig, design_excitation};
 use trident_control::inertial::fit::{DynamicFit, DynamicFitConfig, fit_dynamics};
 use trident_control::inertial::regressor::{BASE_NAMES, base_of_full, full_parameters};
-use trident_control::plant::PlantFriction;
 use trident_control::robot::PerJoint;
 use trident_control::trajectory::{CirclePath, LinePath};
 use trident_control::{
@@ -20,13 +19,6 @@ fn asymmetric(noise_counts: f64) -> PlantConfig {
     let mut plant = PlantConfig::preset("asymmetric").unwrap();
     plant.encoder.noise_counts = noise_counts;
     plant
-}
-
-fn true_friction(plant: &PlantConfig) -> ([f64; 3], [f64; 3]) {
-    match plant.friction {
-        PlantFriction::CoulombViscous(f) => (f.coulomb_nm, f.viscous_nm_s_per_rad),
-        _ => unreachable!("the asymmetric plant has Coulomb + viscous friction"),
-    }
 }
 
 /// The excitation on `plant` under NCT with the shipped model, and the fit.
@@ -70,7 +62,7 @@ fn check(
     within_sigmas: Option<f64>,
 ) {
     let truth_dynamics = plant.true_dynamics(robot).unwrap();
-    let (fc, fv) = true_friction(plant);
+    let (fc, fv) = plant.true_friction(robot);
     let truth = base_of_full(
         &truth_dynamics.mechanism,
         &full_parameters(&truth_dynamics, &fc, &fv),
@@ -188,7 +180,7 @@ fn nct_on_the_identified_description_recovers_nine_tenths_of_what_the_truth_give
         std::array::from_fn(|i| fit.base[10 + i].max(0.0)),
     );
     let truth = plant.true_dynamics(&robot).unwrap();
-    let (fc, fv) = true_friction(&plant);
+    let (fc, fv) = plant.true_friction(&robot);
     let true_description = with_values(&robot, truth.chains, truth.end_effector_mass_kg, fc, fv);
     for (name, trajectory) in [
         ("circle", Trajectory::Circle(CirclePath::paper())),

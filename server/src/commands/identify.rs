@@ -11,7 +11,6 @@ use anyhow::Context;
 use trident_control::identification::{
     FitConfig, IdentifyConfig, Recording, fit_recordings, identify_on_plant,
 };
-use trident_control::plant::PlantFriction;
 use trident_control::{
     ControllerConfig, ControllerGains, PlantConfig, RobotDescription, RobotModel,
 };
@@ -65,24 +64,12 @@ pub struct IdentifyArgs {
 
 /// The true Coulomb and viscous values of a simulated plant.
 pub fn plant_truth(plant: &PlantConfig, robot: &RobotDescription) -> [Option<TrueFriction>; 3] {
-    let nominal = robot.joint_friction();
-    [0, 1, 2].map(|i| match plant.friction {
-        PlantFriction::Nominal => Some(TrueFriction {
-            coulomb_nm: nominal.coulomb_nm[i],
-            viscous_nm_s_per_rad: nominal.viscous_nm_s_per_rad[i],
-        }),
-        PlantFriction::None => Some(TrueFriction {
-            coulomb_nm: 0.0,
-            viscous_nm_s_per_rad: 0.0,
-        }),
-        PlantFriction::CoulombViscous(f) => Some(TrueFriction {
-            coulomb_nm: f.coulomb_nm[i],
-            viscous_nm_s_per_rad: f.viscous_nm_s_per_rad[i],
-        }),
-        PlantFriction::Stribeck(f) => Some(TrueFriction {
-            coulomb_nm: f.coulomb_nm,
-            viscous_nm_s_per_rad: f.viscous_nm_s_per_rad,
-        }),
+    let (coulomb, viscous) = plant.true_friction(robot);
+    [0, 1, 2].map(|i| {
+        Some(TrueFriction {
+            coulomb_nm: coulomb[i],
+            viscous_nm_s_per_rad: viscous[i],
+        })
     })
 }
 
@@ -139,16 +126,7 @@ pub fn with_friction(description_toml: &str, fragment: &str) -> Result<String, S
 /// cycles under control count (with torque off the torques say nothing about friction). A
 /// folder is read from its CSV, or from its MCAP file where it has no CSV.
 pub fn read_run_csv(path: &Path) -> Result<Recording, CliError> {
-    let file = if path.is_dir() {
-        let csv = path.join("samples.csv");
-        if csv.exists() {
-            csv
-        } else {
-            path.join("run.mcap")
-        }
-    } else {
-        path.to_path_buf()
-    };
+    let file = crate::identification::recordings::run_file(path);
     let bad = |e: &dyn std::fmt::Display| CliError::bad(format!("{}: {e}", file.display()));
     let bytes = std::fs::read(&file).map_err(|e| bad(&e))?;
     let rows = if crate::telemetry::mcap_run::is_mcap(&bytes) {
@@ -250,13 +228,7 @@ pub fn run(args: &IdentifyArgs) -> Result<(), CliError> {
         let model = RobotModel::new(&robot);
         let (fit, delay) = fit_recordings(&model.dynamics, &recordings, 3, &FitConfig::default())
             .map_err(CliError::bad)?;
-        let duration = recordings
-            .iter()
-            .map(|r| {
-                let t = &r.time_s;
-                t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0)
-            })
-            .sum();
+        let duration = recordings.iter().map(Recording::duration_s).sum();
         let source = args
             .run
             .iter()

@@ -16,7 +16,6 @@ use trident_control::identification::Recording;
 use trident_control::inertial::excitation::{Excitation, ExcitationConfig, design_excitation};
 use trident_control::inertial::fit::{DynamicFit, DynamicFitConfig, fit_dynamics};
 use trident_control::inertial::regressor::{BASE_NAMES, MU, alpha, beta, coulomb, viscous};
-use trident_control::plant::PlantFriction;
 use trident_control::{
     ControllerConfig, ControllerGains, PlantConfig, RobotDescription, RobotModel, Trajectory,
 };
@@ -257,14 +256,8 @@ pub fn fit_report_keeping_rows(
     )
     .map_err(|e| DynamicsError::Input(e.to_string()))?;
     let rows = std::mem::take(&mut fit.rows);
-    let duration_s = recordings
-        .iter()
-        .map(|r| {
-            let t = &r.time_s;
-            t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0)
-        })
-        .sum();
-    Ok(DynamicsReport {
+    let duration_s = recordings.iter().map(Recording::duration_s).sum();
+    let report = DynamicsReport {
         identified: ParameterSet::of_fit(&fit),
         identifiable: BASE_NAMES.iter().map(|s| s.to_string()).collect(),
         active_constraints: fit.active_constraints.clone(),
@@ -280,14 +273,8 @@ pub fn fit_report_keeping_rows(
         split_note: fit.split_note.clone(),
         nominal: ParameterSet::of_description(robot),
         truth,
-    }
-    .with_rows(rows))
-}
-
-impl DynamicsReport {
-    fn with_rows(self, rows: Vec<[f64; 14]>) -> (Self, Vec<[f64; 14]>) {
-        (self, rows)
-    }
+    };
+    Ok((report, rows))
 }
 
 /// The shortest stretch between two gaps worth fitting [cycles]: the filter's edges (about
@@ -337,13 +324,7 @@ pub fn split_at_gaps(recording: &Recording) -> Vec<Recording> {
 /// plant's breakaway excess has no place in the model).
 pub fn plant_truth(plant: &PlantConfig, robot: &RobotDescription) -> Option<ParameterSet> {
     let dynamics = plant.true_dynamics(robot).ok()?;
-    let nominal = robot.joint_friction();
-    let (coulomb, viscous) = match plant.friction {
-        PlantFriction::Nominal => (nominal.coulomb_nm, nominal.viscous_nm_s_per_rad),
-        PlantFriction::None => ([0.0; 3], [0.0; 3]),
-        PlantFriction::CoulombViscous(f) => (f.coulomb_nm, f.viscous_nm_s_per_rad),
-        PlantFriction::Stribeck(f) => ([f.coulomb_nm; 3], [f.viscous_nm_s_per_rad; 3]),
-    };
+    let (coulomb, viscous) = plant.true_friction(robot);
     Some(ParameterSet::of_dynamics(&dynamics, coulomb, viscous))
 }
 
