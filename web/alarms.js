@@ -1,19 +1,47 @@
 // The alarms panel: what was raised and when, in engineering terms (the value, the limit, for
 // how long, on which gains), and in a row's details drawer what the loop did, what to do and
-// who cleared it; the count of active alarms on the panel's tab; the safety limits in effect
-// (GET /api/alarms's `limits`) in the Drive panel.
+// who cleared it; a Scope link on an alarm the flight recorder captured (its `capture`: the
+// Scope tab opens with it); the count of active alarms on the panel's tab; the safety limits in
+// effect (GET /api/alarms's `limits`) in the Drive panel.
 
 import { api } from './api.js';
 import { $ } from './dom.js';
+import { openCapture } from './scope.js';
 import { state } from './state.js';
 
 // Which alarm rows have their details open (by alarm id), kept across reloads of the list.
 const open = new Set();
+// The list drawn last (drawn again only when it changed: a focused button keeps its focus).
+let shownKey = '';
+// The flight recorder's capture of an alarm is named once its window is recorded (the seconds
+// after the fault too): the list is read again until the newest alarm has it, a few times.
+const captureWait = { id: null, tries: 0, timer: null };
+const CAPTURE_TRIES = 8;
+
+function awaitCapture(alarms) {
+  const newest = alarms[alarms.length - 1];
+  // A server without the flight recorder has no `capture` field: nothing to wait for.
+  if (!newest || !('capture' in newest) || newest.capture || captureWait.timer) return;
+  if (captureWait.id !== newest.id) Object.assign(captureWait, { id: newest.id, tries: 0 });
+  if (captureWait.tries >= CAPTURE_TRIES) return;
+  captureWait.tries += 1;
+  captureWait.timer = setTimeout(() => { captureWait.timer = null; loadAlarms().catch(() => {}); }, 1000);
+}
 
 // GET /api/alarms: the last 50, newest first, and how many are active.
 export async function loadAlarms() {
   if (!state.role) return;
   const { alarms, raised, active, limits } = await api('GET', '/api/alarms');
+  awaitCapture(alarms);
+  $('alarms-summary').textContent = raised === 0 ? 'none since start' : `${active} active of ${raised}`;
+  const badge = $('alarms-badge');
+  badge.hidden = !active;
+  badge.textContent = active ? String(active) : '';
+  badge.setAttribute('aria-label', `${active} active`);
+  if (limits) showLimits(limits);
+  const key = JSON.stringify(alarms.slice(-50));
+  if (key === shownKey) return;
+  shownKey = key;
   const body = $('alarms');
   body.innerHTML = '';
   const time = (ms) => new Date(ms).toLocaleTimeString();
@@ -33,6 +61,13 @@ export async function loadAlarms() {
     toggle.setAttribute('aria-controls', detailsId);
     toggle.setAttribute('aria-label', `Details of alarm ${a.id}`);
     td.append(toggle);
+    if (a.capture) {
+      const scope = Object.assign(document.createElement('button'), { type: 'button', className: 'link', textContent: 'Scope' });
+      scope.setAttribute('aria-label', `Scope capture ${a.capture} of alarm ${a.id}`);
+      scope.title = 'the flight recorder\'s capture of the seconds around it, in the Scope tab';
+      scope.addEventListener('click', () => openCapture(a.capture));
+      td.append(scope);
+    }
     tr.append(td);
     body.appendChild(tr);
     // The drawer: the whole width of the table, text that wraps.
@@ -58,12 +93,6 @@ export async function loadAlarms() {
       if (show) open.add(a.id); else open.delete(a.id);
     });
   }
-  $('alarms-summary').textContent = raised === 0 ? 'none since start' : `${active} active of ${raised}`;
-  const badge = $('alarms-badge');
-  badge.hidden = !active;
-  badge.textContent = active ? String(active) : '';
-  badge.setAttribute('aria-label', `${active} active`);
-  if (limits) showLimits(limits);
 }
 
 // The safety limits in effect, one line each in engineering units ("following error: 3 mm for

@@ -8,10 +8,13 @@
 // stream frame, the series and the jobs. Loaders (loadRobot, loadController, loadRuns,
 // loadAlarms, loadJobs, pollState) and the stream (stream.js) write it and mark it `dirty`; the
 // animation frame (view.js) redraws the canvas and plots from it; the panels read it when they
-// draw. Every HTTP call goes through api.js, which takes the token and lease from `state`.
+// draw (the Bode and Scope panels keep their measurements and captures in their own modules,
+// polled while their tab is open). Every HTTP call goes through api.js, which takes the token
+// and lease from `state`.
 
 import { setupTextSummaries } from './a11y.js';
 import { useCredentials } from './api.js';
+import { setupBode } from './bode.js';
 import { setupController } from './controller.js';
 import { $ } from './dom.js';
 import { setupEvents } from './events.js';
@@ -22,6 +25,7 @@ import { setupModel } from './model.js';
 import { setupMotion } from './motion.js';
 import { setupPlots } from './plots.js';
 import { setupRuns } from './runs.js';
+import { setupScope } from './scope.js';
 import { applyRole, login, setupSession } from './session.js';
 import { state } from './state.js';
 import { setupStatus, showLoopHealth } from './status.js';
@@ -50,6 +54,8 @@ setupController();
 setupRuns();
 setupJobs();
 setupModel();
+setupBode();
+setupScope();
 setupEvents();
 setupPlots();
 applyRole();

@@ -34,11 +34,13 @@ export function clearFieldErrors(box) {
   }
 }
 
-// Show the server's error next to its field (`points[2]` → points, `gains.a1` → a1).
+// Show the server's error next to its field (`points[2]` → points, `gains.a1` → a1; a dotted
+// name not in the box by its last part: `trigger.level` → level).
 export function showFieldError(box, generalId, e) {
   clearFieldErrors(box);
   const name = (e.field || '').replace(/^gains\./, '').replace(/\[.*$/, '');
-  const field = name && box.querySelector(`.field[data-field="${name}"]`);
+  const find = (n) => n && box.querySelector(`.field[data-field="${CSS.escape(n)}"]`);
+  const field = find(name) || find(name.split('.').pop());
   if (field) {
     field.classList.add('invalid');
     field.querySelector('.error').textContent = e.message;

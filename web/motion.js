@@ -42,21 +42,27 @@ export function setupMotion() {
   // motion it validated at load time; if the robot has moved since (a jog, a stop), Start is
   // refused with start_away, and the loaded trajectory is planned again from here (its new
   // approach validated and previewed) and started.
+  // A job that moved the robot (an identification, a frequency response) loaded a path of its
+  // own: the server's trajectory version is then not the one this page loaded, and Start loads
+  // the selected trajectory again (it started the job's path before).
   $('start').addEventListener('click', () => command(async () => {
     const selected = formTrajectory();
     if (!selected) throw new Error('fix the trajectory fields marked first');
-    if (!state.loadedBody || JSON.stringify(selected) !== JSON.stringify(state.loadedBody)) {
+    const now = await api('GET', '/api/state');
+    const replaced = state.loadedVersion != null && now.trajectory_version != null && now.trajectory_version !== state.loadedVersion;
+    if (!state.loadedBody || replaced || JSON.stringify(selected) !== JSON.stringify(state.loadedBody)) {
       showError('trajectory-error', null);
       try {
         const p = await api('POST', '/api/trajectory', selected);
         state.loadedBody = selected;
+        state.loadedVersion = p.version;
         showPreview(p, ' — loaded by Start');
       } catch (e) {
         showFieldError($('trajectory-fields'), 'trajectory-error', e);
         throw new ApiError(e.status, e.code, `not started: the trajectory was refused (${e.message})`, e.field);
       }
     }
-    const mode = state.latest ? state.latest.mode : (await api('GET', '/api/state')).mode;
+    const mode = state.latest ? state.latest.mode : now.mode;
     if (mode === 'disabled') { await motion('enable'); await waitForMode('enabled', 1500); }
     state.trail = [];
     try {
@@ -64,6 +70,7 @@ export function setupMotion() {
     } catch (e) {
       if (e.code !== 'start_away' || !state.loadedBody) throw e;
       const p = await api('POST', '/api/trajectory', state.loadedBody);
+      state.loadedVersion = p.version;
       showPreview(p, ' — planned again from here');
       return motion('start');
     }

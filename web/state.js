@@ -25,10 +25,12 @@ export const state = {
   // The fault's detail from its event, shown with the mode.
   faultDetail: '',
   // The mechanism view: the desired path, the actual trail; the last trajectory request loaded
-  // (planned again when the robot has moved).
+  // (planned again when the robot has moved) and the version the server gave it (a job that
+  // moves the robot — identification, frequency response — loads its own path over it).
   path: [],
   trail: [],
   loadedBody: null,
+  loadedVersion: null,
   // The plots: their uPlot objects, the series they show, paused, zoomed or panned by hand (no
   // longer following), and the run time origin (null: none yet) with whether the robot ran.
   plots: {},

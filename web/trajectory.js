@@ -109,7 +109,7 @@ async function sendTrajectory(dryRun) {
     const p = dryRun
       ? await api('POST', '/api/trajectory?dry_run=true', body)
       : await command(() => api('POST', '/api/trajectory', body), 'trajectory-error');
-    if (!dryRun) state.loadedBody = body;
+    if (!dryRun) { state.loadedBody = body; state.loadedVersion = p.version; }
     showPreview(p, '');
   } catch (e) {
     showFieldError(box, 'trajectory-error', e);

@@ -20,6 +20,9 @@
 //! - [`trajectory`]: S-curve line, circle, waypoints, hold; validation against the robot.
 //! - [`plant`]: the simulated robot; [`estimation`]: encoders → position and velocity.
 //! - [`experiment`]: closed-loop runs and metrics; the paper's comparison.
+//! - [`frequency`]: frequency-response measurement: the excitation (chirp, multisine), H1 with
+//!   Welch averaging and coherence, the loop's linear model, margins and bandwidth, the check
+//!   of a request against the limits.
 //! - [`identification`]: friction by least squares from recorded motion, and its excitation.
 //! - [`workspace`]: the outline of the region that keeps the margins; [`preview`]: a motion's
 //!   points, duration and feed-forward torque before it is loaded.
@@ -49,6 +52,7 @@ pub mod controller;
 pub mod dynamics;
 pub mod estimation;
 pub mod experiment;
+pub mod frequency;
 pub mod friction;
 pub mod identification;
 pub mod inertial;

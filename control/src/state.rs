@@ -2,7 +2,9 @@
 
 use nalgebra::Vector2;
 
-/// A reference sample: where the end-effector should be, how fast, with what acceleration.
+/// A reference sample: where the end-effector should be, how fast, with what acceleration, and
+/// a task-space force to inject on top of the controller's (zero except during a
+/// frequency-response measurement with force injection).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Reference {
     /// Desired position qde [m].
@@ -11,6 +13,9 @@ pub struct Reference {
     pub velocity_m_s: Vector2<f64>,
     /// Desired acceleration q̈de [m/s²].
     pub acceleration_m_s2: Vector2<f64>,
+    /// A task-space force added to the controller's task force before it is distributed to the
+    /// actuators [N] (every law: `τ += (Sᵀ)⁺ d`); zero by default.
+    pub disturbance_n: Vector2<f64>,
 }
 
 impl Reference {
@@ -28,6 +33,7 @@ impl Reference {
             .iter()
             .chain(self.velocity_m_s.iter())
             .chain(self.acceleration_m_s2.iter())
+            .chain(self.disturbance_n.iter())
             .all(|v| v.is_finite())
     }
 }

@@ -27,6 +27,7 @@ fn nct_torques_on_the_shipped_description_are_bit_identical_to_before_per_chain_
                 position_m: q + Vector2::new(rng.range(-2e-4, 2e-4), rng.range(-2e-4, 2e-4)),
                 velocity_m_s: v,
                 acceleration_m_s2: Vector2::new(rng.range(-3.0, 3.0), rng.range(-3.0, 3.0)),
+                disturbance_n: Vector2::zeros(),
             },
             measured: MeasuredState {
                 position_m: q,

@@ -12,6 +12,7 @@ pub use crate::commands::CliError;
 use crate::commands::drive::DriveArgs;
 use crate::commands::experiment::ExperimentArgs;
 use crate::commands::fleet::FleetArgs;
+use crate::commands::frf::FrfArgs;
 use crate::commands::identify::IdentifyArgs;
 use crate::commands::rt_check::RtCheckArgs;
 use crate::commands::serve::ServeArgs;
@@ -52,6 +53,8 @@ pub enum Command {
     Identify(IdentifyArgs),
     /// Tune the controller's gains by the paper's procedure (and an optimizer).
     Tune(TuneArgs),
+    /// Measure the loop's frequency response (Bode plot, bandwidth, margins) on the simulator.
+    Frf(FrfArgs),
     /// The fleet page: finds every robot on the Zenoh bus, watches them, stops them.
     Fleet(FleetArgs),
 }
@@ -68,6 +71,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Snapshot(args) => commands::snapshot::run(&args),
         Command::Identify(args) => commands::identify::run(&args),
         Command::Tune(args) => commands::tune::run(&args),
+        Command::Frf(args) => commands::frf::run(&args),
         Command::Fleet(args) => commands::fleet::run(&args),
     }
 }

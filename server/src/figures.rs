@@ -11,7 +11,8 @@ use plotters::prelude::*;
 
 static FONT: Once = Once::new();
 
-fn register_font() {
+/// Register the embedded font once (every figure calls it first).
+pub(crate) fn register_font() {
     FONT.call_once(|| {
         let bytes: &'static [u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
         // Registration only fails for an unparsable font, which a build-time asset is not.

@@ -46,6 +46,7 @@
 #![forbid(unsafe_code)]
 
 pub mod api;
+pub mod capture;
 pub mod cli;
 pub mod commands;
 pub mod config;
@@ -53,8 +54,10 @@ pub mod csv;
 pub mod figures;
 pub mod fleet;
 pub mod foxglove;
+pub mod frf;
 pub mod http;
 pub mod identification;
+pub mod job_motion;
 pub mod logging;
 pub mod recording;
 pub mod render;

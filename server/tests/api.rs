@@ -353,7 +353,7 @@ const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
 
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
-const ROUTES: [(&str, &str, Option<&str>, u8); 26] = [
+const ROUTES: [(&str, &str, Option<&str>, u8); 32] = [
     ("GET", "/metrics", None, 0),
     ("GET", "/api/openapi.json", None, 0),
     ("GET", "/api/state", None, 0),
@@ -381,6 +381,22 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 26] = [
     ("POST", "/api/motion/reset", None, 2),
     ("POST", "/api/jog", Some(r#"{"velocity":[0,0]}"#), 2),
     ("POST", "/api/model", Some(r#"{"version":1}"#), 2),
+    ("GET", "/api/frf", None, 0),
+    (
+        "POST",
+        "/api/frf",
+        Some(r#"{"input":"reference","axis":"x"}"#),
+        2,
+    ),
+    ("GET", "/api/captures", None, 0),
+    (
+        "POST",
+        "/api/captures",
+        Some(r#"{"signals":["x"],"trigger":{"on":"manual"},"duration_s":0.1}"#),
+        1,
+    ),
+    ("GET", "/api/captures/c999", None, 3),
+    ("DELETE", "/api/captures/c999", None, 1),
 ];
 
 async fn get_png(s: &Server, uri: &str) -> (StatusCode, Vec<u8>, Option<String>) {
@@ -1453,7 +1469,7 @@ async fn regression_the_alarm_list_missed_faults_from_before_the_api_started() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 38] = [
+const OPERATIONS: [(&str, &str); 46] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1482,6 +1498,14 @@ const OPERATIONS: [(&str, &str); 38] = [
     ("post", "/api/jobs/tune"),
     ("get", "/api/model"),
     ("post", "/api/model"),
+    ("get", "/api/frf"),
+    ("post", "/api/frf"),
+    ("get", "/api/captures"),
+    ("post", "/api/captures"),
+    ("get", "/api/captures/{id}"),
+    ("delete", "/api/captures/{id}"),
+    ("post", "/api/captures/{id}/trigger"),
+    ("post", "/api/captures/{id}/arm"),
     ("post", "/api/lease"),
     ("delete", "/api/lease"),
     ("get", "/api/runs"),

@@ -20,6 +20,9 @@ const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
 const shots = join(root, 'out', 'browser');
 const OPERATOR = 'browser-operator-token';
 const VIEWER = 'browser-viewer-token';
+// One average of each frequency response the Bode check measures [s] (two are measured): more
+// than the 4 s (four periods of its 1 Hz) of one Welch segment, which a cycle short would fail.
+const FRF_DURATION_S = 5;
 
 for (const [what, path] of [['the trident binary', bin], ['Chromium', chromiumPath]]) {
   if (!existsSync(path)) {
@@ -699,6 +702,32 @@ try {
     await page.locator('#alarms tr.details:not([hidden])', { hasText: 'what to do' }).waitFor({ timeout: 2000 });
     await axeCheck(page, 'following-error fault');
     await shot(page, '04b-following-error.png');
+    // The flight recorder kept the seconds around the fault: the alarm's Scope link opens them in
+    // the Scope tab (the link comes once the window after the fault is recorded).
+    const scopeLink = row.getByRole('button', { name: /^Scope capture \S+ of alarm \d+$/ });
+    await scopeLink.waitFor({ timeout: 10000 });
+    const flight = (await scopeLink.getAttribute('aria-label')).split(' ')[2];
+    await scopeLink.click();
+    assert.equal(await page.getByRole('tab', { name: /^Scope/ }).getAttribute('aria-selected'), 'true');
+    await page.locator('#scope-title', { hasText: `${flight} · flight recorder` }).waitFor({ timeout: 3000 });
+    await page.locator('#scope-state', { hasText: /^done/ }).waitFor({ timeout: 10000 });
+    await page.waitForFunction((id) => window.tridentScope && window.tridentScope.id === id && window.tridentScope.rows > 0
+      && window.tridentScope.drawn.position && window.tridentScope.drawn.position.instant != null, flight, { timeout: 5000 });
+    assert.match(await page.locator('#scope-about').innerText(), /^Trigger .*fault/);
+    assert.equal(await page.getByRole('button', { name: 'Re-arm', exact: true }).isDisabled(), true, 'a flight recorder capture offers Re-arm');
+    await axeCheck(page, 'the flight recorder\'s capture of the fault');
+    // The fault is a moment of a long window: the wheel zooms every plot's time around it.
+    await page.setViewportSize({ width: 1600, height: 2400 });
+    const flightOver = page.locator('#scope-plots .u-over').first();
+    const [from, to] = await page.evaluate(() => window.tridentScope.span);
+    const overBox = await flightOver.boundingBox();
+    await page.mouse.move(overBox.x + overBox.width * (0 - from) / (to - from), overBox.y + overBox.height / 2);
+    for (let i = 0; i < 8; i += 1) await page.mouse.wheel(0, -100);
+    await page.waitForFunction(() => window.tridentScope.zoom && window.tridentScope.zoom[1] - window.tridentScope.zoom[0] < 4000, null, { timeout: 3000 });
+    await page.locator('#scope-panel').screenshot({ path: join(shots, '04c-flight-recorder.png') });
+    await button('Whole window').click();
+    await page.waitForFunction(() => window.tridentScope.zoom === null, null, { timeout: 2000 });
+    await page.setViewportSize({ width: 1600, height: 1000 });
     await button('Reset').click();
     await status.filter({ hasText: 'disabled' }).waitFor({ timeout: 5000 });
     await panel('Gains');
@@ -783,6 +812,190 @@ try {
     await axeCheck(page, 'the model reverted');
     await page.locator('#model-panel').screenshot({ path: join(shots, '05e-model-history.png') });
     await page.getByRole('status').filter({ hasText: 'enabled' }).waitFor({ timeout: 3000 });
+  });
+
+  await check('the Bode panel: a frequency response with its progress, the plot (model dashed, coherence, low-coherence points marked) and the margins; a second one after a gain change overlaid; light, dark', async () => {
+    await panel('Bode');
+    const bode = page.locator('#bode-panel');
+    const startMeasurement = bode.getByRole('button', { name: 'Start measurement', exact: true });
+    // Checked at the field before anything is asked or sent.
+    await bode.getByLabel('f min').fill('1');
+    await bode.getByLabel('f max').fill('0.5');
+    await startMeasurement.click();
+    await page.locator('#bode-fmax-error', { hasText: 'f max must be above f min (1 Hz)' }).waitFor({ timeout: 2000 });
+    assert.equal(await bode.getByLabel('f max').getAttribute('aria-invalid'), 'true');
+    assert.equal(await page.getByRole('dialog', { name: 'Measure the frequency response' }).count(), 0, 'asked with a bad field');
+    await bode.getByLabel('input', { exact: true }).selectOption('reference');
+    await bode.getByLabel('axis', { exact: true }).selectOption('x');
+    await bode.getByLabel('f min').fill('1');
+    await bode.getByLabel('f max').fill('20');
+    await bode.getByLabel('duration').fill(String(FRF_DURATION_S));
+    await bode.getByLabel('averages').fill('1');
+    // The server checks the request on the model first: one that would cross a limit is refused,
+    // saying which, next to the field it names.
+    await bode.getByLabel('amplitude').fill('0.05');
+    await startMeasurement.click();
+    await page.getByRole('dialog', { name: 'Measure the frequency response' }).getByRole('button', { name: 'Start the measurement', exact: true }).click();
+    await page.locator('#bode-amplitude-error', { hasText: /limit/ }).waitFor({ timeout: 5000 });
+    await bode.getByLabel('amplitude').fill('0.0003');
+    // One measurement: asked first (the robot moves), its progress, then the plot and margins.
+    const measure = async () => {
+      await startMeasurement.click();
+      const dialog = page.getByRole('dialog', { name: 'Measure the frequency response' });
+      await dialog.waitFor({ timeout: 2000 });
+      assert.match(await dialog.innerText(), /robot moves/);
+      await dialog.getByRole('button', { name: 'Start the measurement', exact: true }).click();
+      const bar = bode.getByRole('progressbar', { name: /^frequency response j\d+: .+, \d+ %$/ });
+      await bar.waitFor({ timeout: 10000 }).catch(async (e) => {
+        throw new Error(`${e.message}; the panel says: ${await page.locator('#bode-error').textContent()} ${await page.locator('#bode-job-outcome').textContent()}`);
+      });
+      const id = (await bar.getAttribute('aria-label')).match(/j\d+/)[0];
+      await page.waitForFunction((id) => window.tridentBode && window.tridentBode.plotted && window.tridentBode.shown[0] === id, id,
+        { timeout: (FRF_DURATION_S + 30) * 1000 }).catch(async (e) => {
+        throw new Error(`${e.message}; the panel says: ${await page.locator('#bode-error').textContent()} ${await page.locator('#bode-job-outcome').textContent()}`);
+      });
+      await bar.waitFor({ state: 'hidden', timeout: 3000 });
+      return id;
+    };
+    const first = await measure();
+    const plotted = await page.evaluate(() => window.tridentBode);
+    assert.equal(plotted.xDistr, 3, 'the frequency axis is not logarithmic');
+    assert.deepEqual(plotted.series, [`${first} measured`, `${first} model`, `${first} low coherence`]);
+    for (const id of ['#bode-mag', '#bode-phase', '#bode-coherence']) await page.locator(`${id} canvas`).waitFor({ timeout: 2000 });
+    const legend = await page.locator('#bode-legend').innerText();
+    assert.match(legend, new RegExp(`${first}[\\s\\S]*measured[\\s\\S]*model[\\s\\S]*coherence < 0.95`), legend);
+    // The margins, measured beside the model: five quantities, a number or a dash each.
+    const margins = page.getByRole('table', { name: 'Margins', exact: true });
+    assert.match(await margins.locator('thead').innerText(), new RegExp(`${first}[\\s\\S]*measured[\\s\\S]*model`));
+    const rows = await margins.locator('tbody tr').allInnerTexts();
+    assert.deepEqual(rows.map((r) => r.split('\t')[0]), ['bandwidth [Hz]', 'peak [dB]', 'gain margin [dB]', 'phase margin [°]', 'crossover [Hz]', 'phase crossover [Hz]']);
+    for (const r of rows) assert.match(r, /^[a-z ]+ \[(dB|°|Hz)\](\t(-?[\d.]+|—)){2}$/, r);
+    assert.ok(rows.some((r) => /\t-?[\d.]+\t/.test(`${r}\t`)), `no margin measured: ${rows.join(' / ')}`);
+    // NCT (the law in effect) answers differently at another amplitude: the panel says so.
+    await page.locator('#bode-amplitude-note', { hasText: /depends on the amplitude.*0\.3 mm/ }).waitFor({ timeout: 2000 });
+    await axeCheck(page, 'a frequency response plotted');
+    // A gain change, then a second measurement, overlaid on the first.
+    await panel('Gains');
+    const version = Number(await page.locator('#gains-version').textContent());
+    await page.getByLabel(/^kp /).fill('3000');
+    await button('Apply').click();
+    await page.locator('#gains-version', { hasText: String(version + 1) }).waitFor({ timeout: 5000 });
+    await panel('Bode');
+    const second = await measure();
+    assert.notEqual(second, first);
+    await bode.getByRole('checkbox', { name: `plot ${first}`, exact: true }).check();
+    await page.waitForFunction(() => window.tridentBode.shown.length === 2, null, { timeout: 3000 });
+    assert.deepEqual((await page.evaluate(() => window.tridentBode)).shown, [second, first]);
+    assert.match(await page.locator('#bode-legend').innerText(), new RegExp(`${second}[\\s\\S]*v${version + 1}[\\s\\S]*${first}[\\s\\S]*v${version}`));
+    assert.equal(await margins.locator('tbody tr').first().locator('td').count(), 4, 'two measurements, measured and model each');
+    // The whole panel, tall enough to show it all (it scrolls inside itself otherwise).
+    await page.setViewportSize({ width: 1600, height: 2300 });
+    await page.locator('#bode-mag .u-over').hover();
+    await page.locator('#bode-hover', { hasText: /Hz: j\d+ -?[\d.]+ dB/ }).waitFor({ timeout: 2000 });
+    await page.locator('#bode-panel').screenshot({ path: join(shots, '10a-bode.png') });
+    await page.setViewportSize({ width: 1600, height: 1000 });
+    await axeCheck(page, 'two frequency responses overlaid');
+    // Dark mode, a viewer: Start disabled, the same plot readable.
+    const dark = await (await browser.newContext({ viewport: { width: 1440, height: 2000 }, colorScheme: 'dark' })).newPage();
+    await dark.goto(url);
+    await dark.getByLabel('Token').fill(VIEWER);
+    await dark.getByRole('button', { name: 'Log in', exact: true }).click();
+    await dark.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    await panel('Bode', dark);
+    await dark.getByRole('checkbox', { name: `plot ${first}`, exact: true }).check();
+    await dark.waitForFunction(() => window.tridentBode && window.tridentBode.plotted && window.tridentBode.shown.length === 2, null, { timeout: 5000 });
+    assert.equal(await dark.getByRole('button', { name: 'Start measurement', exact: true }).isDisabled(), true, 'a viewer may start a measurement');
+    await axeCheck(dark, 'two frequency responses, dark mode, viewer');
+    await dark.locator('#bode-panel').screenshot({ path: join(shots, '10b-bode-dark.png') });
+    await dark.close();
+    // The gains back to their defaults for the checks after.
+    await panel('Gains');
+    await button('Defaults').click();
+    await button('Apply').click();
+    await page.locator('#gains-version', { hasText: String(version + 2) }).waitFor({ timeout: 5000 });
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 5000 });
+  });
+
+  await check('the Scope panel: a level trigger on xd armed, the motion crosses it, the window drawn with the trigger level and instant, cursors read Δt; CSV and MCAP download; a phone shows it', async () => {
+    await panel('Scope');
+    const scope = page.locator('#scope-panel');
+    for (const s of ['xd', 'x', 'ex']) assert.equal(await scope.getByRole('checkbox', { name: s, exact: true }).isChecked(), true, s);
+    await scope.getByLabel('trigger', { exact: true }).selectOption('level');
+    await scope.getByLabel('trigger signal').selectOption('xd');
+    await scope.getByLabel(/^level/).fill('0.3');
+    await scope.getByLabel('edge').selectOption('rising');
+    await scope.getByLabel(/^pre-trigger/).fill('25');
+    await scope.getByLabel(/^repeat/).selectOption('single');
+    // Checked at the field first; the server's own refusal lands at its field too.
+    await scope.getByLabel(/^window/).fill('0');
+    await button('Arm').click();
+    await page.locator('#scope-duration-error', { hasText: 'above 0 s' }).waitFor({ timeout: 2000 });
+    await scope.getByLabel(/^window/).fill('61');
+    await button('Arm').click();
+    await page.locator('#scope-duration-error', { hasText: /duration_s must be .* at most 60/ }).waitFor({ timeout: 3000 });
+    await scope.getByLabel(/^window/).fill('0.4');
+    await button('Arm').click();
+    await page.locator('#scope-state', { hasText: /^armed/ }).waitFor({ timeout: 3000 });
+    assert.equal(await page.locator('[aria-invalid="true"]').count(), 0);
+    const id = await page.evaluate(() => window.tridentScope.id);
+    await page.locator('#scope-badge', { hasText: '1' }).waitFor({ timeout: 5000 });
+    // The paper circle (loaded before) crosses x = 0.3 m rising on each turn.
+    await button('Start').click();
+    await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    await page.locator('#scope-state', { hasText: /^done/ }).waitFor({ timeout: 10000 });
+    await page.waitForFunction(() => { const s = window.tridentScope; return s && s.drawn.position && s.drawn.position.level != null && s.drawn.position.instant != null; },
+      null, { timeout: 3000 });
+    const drawn = await page.evaluate(() => window.tridentScope);
+    assert.equal(drawn.rows, 200, JSON.stringify(drawn));
+    assert.deepEqual(drawn.groups, ['position', 'error']);
+    // Two cursors by click; Δt between them, each on a cycle.
+    const over = page.locator('#scope-plots .u-over').first();
+    const box = await over.boundingBox();
+    await over.click({ position: { x: box.width * 0.3, y: box.height / 2 } });
+    await page.locator('#scope-dt', { hasText: 'place cursor B' }).waitFor({ timeout: 2000 });
+    await over.click({ position: { x: box.width * 0.8, y: box.height / 2 } });
+    await page.locator('#scope-dt', { hasText: /^Δt = [\d.]+ ms/ }).waitFor({ timeout: 2000 });
+    const { dt_ms: dt } = await page.evaluate(() => window.tridentScope);
+    assert.ok(dt > 100 && dt < 300 && Math.abs(dt / 2 - Math.round(dt / 2)) < 1e-6, `Δt ${dt} ms (cycles of 2 ms)`);
+    // Typed: A at the trigger, where xd has just reached the level.
+    await scope.getByLabel('cursor A').fill('0');
+    await scope.getByLabel('cursor A').press('Enter');
+    await page.waitForFunction(() => window.tridentScope.cursors.a === 0, null, { timeout: 2000 });
+    const xdRow = await page.getByRole('table', { name: 'Cursor readout' }).locator('tbody tr', { hasText: 'xd' }).innerText();
+    const [, atA] = xdRow.split('\t');
+    assert.ok(Number(atA) >= 0.3 && Number(atA) < 0.302, `xd at the trigger: ${xdRow}`);
+    await axeCheck(page, 'a scope capture with cursors');
+    await page.setViewportSize({ width: 1600, height: 2000 });
+    await page.locator('#scope-panel').screenshot({ path: join(shots, '10c-scope.png') });
+    await page.setViewportSize({ width: 1600, height: 1000 });
+    // The window as CSV (seq, t, the signals) and as MCAP, with the token.
+    const [csv] = await Promise.all([page.waitForEvent('download'), scope.getByRole('button', { name: 'CSV', exact: true }).click()]);
+    const csvPath = join(shots, 'capture-from-dashboard.csv');
+    await csv.saveAs(csvPath);
+    const lines = readFileSync(csvPath, 'utf8').trim().split('\n');
+    assert.equal(lines[0], 'seq,t,xd,x,ex');
+    assert.equal(lines.length, 201);
+    const [mcap] = await Promise.all([page.waitForEvent('download'), scope.getByRole('button', { name: 'MCAP', exact: true }).click()]);
+    const mcapPath = join(shots, 'capture-from-dashboard.mcap');
+    await mcap.saveAs(mcapPath);
+    assert.deepEqual([...readFileSync(mcapPath).subarray(0, 8)], [0x89, 0x4d, 0x43, 0x41, 0x50, 0x30, 0x0d, 0x0a]);
+    await button('Stop').click();
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 5000 });
+    // A phone opens it from the list (the flight recorder's are listed too).
+    const phone = await (await browser.newContext({ viewport: { width: 390, height: 844 } })).newPage();
+    await phone.goto(url);
+    await phone.getByLabel('Token').fill(VIEWER);
+    await phone.getByRole('button', { name: 'Log in', exact: true }).click();
+    await phone.locator('#connection', { hasText: 'live' }).waitFor({ timeout: 5000 });
+    await panel('Scope', phone);
+    await phone.locator('#scope-list tr', { hasText: 'flight recorder' }).first().waitFor({ timeout: 5000 });
+    await phone.getByRole('button', { name: `Open capture ${id}`, exact: true }).click();
+    await phone.waitForFunction((id) => window.tridentScope && window.tridentScope.id === id && window.tridentScope.groups.length === 2, id, { timeout: 5000 });
+    assert.ok(await phone.evaluate(() => document.documentElement.scrollWidth <= 390), 'the phone page scrolls sideways');
+    assert.equal(await phone.getByRole('button', { name: 'Arm', exact: true }).isDisabled(), true, 'a viewer may arm');
+    await axeCheck(phone, 'a scope capture, viewer on a phone');
+    await shot(phone, '10d-scope-phone.png');
+    await phone.close();
   });
 
   await check('a second tab of the same operator can take the lease over (confirmed) and teleoperate with a gamepad; closing it frees the lease', async () => {

@@ -110,6 +110,9 @@ def main():
                         st["first"] = s["seq"]
                     st["last"] = s["seq"]
                     st["count"] += 1
+                    if st.get("first_fault_seq") is None and s.get("fault") not in (None, "none"):
+                        st["first_fault_seq"], st["first_fault_t"] = s["seq"], s["t"]
+                        st["first_t"] = states[0]["t"] if states else s["t"]
                     states.append(s)
                 elif channel.message_encoding == "protobuf":
                     decode = decoder_for.get(schema.id)

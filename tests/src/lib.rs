@@ -291,6 +291,36 @@ pub fn read_mcap(path: &Path, csv: Option<&Path>) -> serde_json::Value {
     .read(&args)
 }
 
+/// The Python interpreter that has python-control: `$TRIDENT_CONTROL_PYTHON`, else `python3`.
+pub fn control_python() -> String {
+    std::env::var("TRIDENT_CONTROL_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// The python-control version `tests/frf/reference.py` is pinned to (with what it requires).
+pub const CONTROL_VERSION: &str = "0.10.2";
+const CONTROL_PACKAGES: &str =
+    "control==0.10.2, numpy==2.3.5, scipy==1.16.3 and matplotlib==3.10.8";
+
+/// Run `tests/frf/reference.py ARGS…` (python-control's discrete closed loop, an independent
+/// reference for `trident frf`): a report's path, or `--self-test`. Fails, saying how to get
+/// it, when python-control is missing or of another version.
+pub fn frf_reference(args: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let out = PythonReader {
+        python: control_python(),
+        script: "frf/reference.py",
+        missing: "No module named",
+        cannot_run: format!("the frequency response's reference needs Python with {CONTROL_PACKAGES}; ./scripts/test installs them (or set TRIDENT_CONTROL_PYTHON)"),
+        lacks: format!("python-control: ./scripts/test installs {CONTROL_PACKAGES} into a venv beside the build (or set TRIDENT_CONTROL_PYTHON)"),
+    }
+    .read(args);
+    assert_eq!(
+        out["control_version"], CONTROL_VERSION,
+        "the reference ran with python-control {} but is pinned to {CONTROL_VERSION} (./scripts/test installs it)",
+        out["control_version"]
+    );
+    out
+}
+
 /// Start `tests/foxglove/watch.mjs` (the protocol's own client, @foxglove/ws-protocol) against
 /// `addr`: `clients` clients for at most `seconds`, the last one stalled with `stall_last`. End
 /// it and read what it saw with [`foxglove_watch_result`]. Fails, saying how to get them, when Node or the packages are

@@ -9,7 +9,13 @@
 //! | NCT (eq. 9) | (Sᵀ)⁺(Me q̈d + Ce q̇e + Sᵀfa + Me(Kp(e) e + Kd(ė) ė)) | the measured state |
 //!
 //! CT is NCT with unit exponents (then Kp(e) = Klp exactly), so both run the same code; only the
-//! friction placement differs by default, as in the paper. All of it is fixed-size: an update
+//! friction placement differs by default, as in the paper.
+//!
+//! Every law adds the reference's injected task-space force d ([`Reference::disturbance_n`],
+//! zero unless a frequency-response measurement injects a force) to its task force before the
+//! distribution: τa += (Sᵀ)⁺d with S at the measured state, the same minimum-norm distribution
+//! the task-space laws use (for the joint-space PD and NPD too, which otherwise use no model), so
+//! that Sᵀτa gains exactly d on the robot as it stands ([`TorqueParts::disturbance_nm`]). All of it is fixed-size: an update
 //! allocates nothing, takes no lock and never returns a non-finite torque (it returns zero torque
 //! and [`Status::Fault`] instead).
 
@@ -108,6 +114,8 @@ pub struct TorqueParts {
     pub feedback_nm: Vector3<f64>,
     /// Null-space preload.
     pub preload_nm: Vector3<f64>,
+    /// The injected task-space force (Sᵀ)⁺d ([`Reference::disturbance_n`]).
+    pub disturbance_nm: Vector3<f64>,
 }
 
 /// One cycle's output, owned by the caller and overwritten by each update.
@@ -276,10 +284,17 @@ impl Controller {
         } else {
             null_space_preload(&self.measured_eval, &preload)
         };
+        let disturbance = input.reference.disturbance_n;
+        output.parts.disturbance_nm = if disturbance == Vector2::zeros() {
+            Vector3::zeros()
+        } else {
+            self.measured_eval.distribute(&disturbance)
+        };
         output.torque_nm = output.parts.dynamics_nm
             + output.parts.friction_nm
             + output.parts.feedback_nm
-            + output.parts.preload_nm;
+            + output.parts.preload_nm
+            + output.parts.disturbance_nm;
         if !output.torque_nm.iter().all(|t| t.is_finite()) || !output.lyapunov.is_finite() {
             return fault(output, ControlFault::NonFiniteTorque);
         }
@@ -318,4 +333,120 @@ fn evaluate_desired_and_measured(
     model
         .dynamics
         .evaluate(&measured.position_m, &measured.velocity_m_s, measured_eval)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::RobotDescription;
+
+    /// The torque of `gains` at a state near the centre with and without an injected force `d`:
+    /// the change is exactly (Sᵀ)⁺d at the measured state, and Sᵀ maps it back to d.
+    fn disturbance_adds_exactly_the_distributed_force(gains: ControllerGains) {
+        let model = RobotModel::new(&RobotDescription::default_robot());
+        let mut controller = Controller::new(&model, ControllerConfig::new(gains)).unwrap();
+        let measured = MeasuredState {
+            position_m: Vector2::new(0.291, 0.249),
+            velocity_m_s: Vector2::new(0.01, -0.02),
+        };
+        let reference = Reference {
+            position_m: Vector2::new(0.2912, 0.2491),
+            velocity_m_s: Vector2::new(0.011, -0.019),
+            acceleration_m_s2: Vector2::new(0.3, -0.2),
+            disturbance_n: Vector2::zeros(),
+        };
+        let d = Vector2::new(3.0, -2.0);
+        let mut without = ControlOutput::default();
+        let status = controller.update(
+            &ControlInput {
+                reference,
+                measured,
+            },
+            &mut without,
+        );
+        assert_eq!(status, Status::Ok, "{gains:?}");
+        assert_eq!(without.parts.disturbance_nm, Vector3::zeros());
+        let mut with = ControlOutput::default();
+        let disturbed = Reference {
+            disturbance_n: d,
+            ..reference
+        };
+        let status = controller.update(
+            &ControlInput {
+                reference: disturbed,
+                measured,
+            },
+            &mut with,
+        );
+        assert_eq!(status, Status::Ok, "{gains:?}");
+        let mut eval = Evaluation::default();
+        model
+            .dynamics
+            .evaluate(&measured.position_m, &measured.velocity_m_s, &mut eval)
+            .unwrap();
+        let expected = eval.distribute(&d);
+        let change = with.torque_nm - without.torque_nm;
+        assert!(
+            (change - expected).norm() < 1e-12,
+            "{gains:?}: {change} vs {expected}"
+        );
+        assert!((with.parts.disturbance_nm - expected).norm() < 1e-12);
+        assert!((eval.velocity_map.transpose() * change - d).norm() < 1e-9);
+        // Nothing else moved.
+        assert_eq!(with.parts.feedback_nm, without.parts.feedback_nm);
+        assert_eq!(with.parts.dynamics_nm, without.parts.dynamics_nm);
+    }
+
+    #[test]
+    fn pd_adds_the_distributed_disturbance() {
+        disturbance_adds_exactly_the_distributed_force(ControllerGains::default_for(
+            ControllerKind::Pd,
+        ));
+    }
+
+    #[test]
+    fn npd_adds_the_distributed_disturbance() {
+        disturbance_adds_exactly_the_distributed_force(ControllerGains::default_for(
+            ControllerKind::Npd,
+        ));
+    }
+
+    #[test]
+    fn apd_adds_the_distributed_disturbance() {
+        disturbance_adds_exactly_the_distributed_force(ControllerGains::default_for(
+            ControllerKind::Apd,
+        ));
+    }
+
+    #[test]
+    fn ct_adds_the_distributed_disturbance() {
+        disturbance_adds_exactly_the_distributed_force(ControllerGains::CT_PAPER);
+    }
+
+    #[test]
+    fn nct_adds_the_distributed_disturbance() {
+        disturbance_adds_exactly_the_distributed_force(ControllerGains::NCT_PAPER_1);
+    }
+
+    #[test]
+    fn a_non_finite_disturbance_is_a_fault() {
+        let model = RobotModel::new(&RobotDescription::default_robot());
+        let mut controller =
+            Controller::new(&model, ControllerConfig::new(ControllerGains::CT_PAPER)).unwrap();
+        let mut reference = Reference::hold(Vector2::new(0.29, 0.25));
+        reference.disturbance_n.x = f64::NAN;
+        let input = ControlInput {
+            reference,
+            measured: MeasuredState {
+                position_m: Vector2::new(0.29, 0.25),
+                velocity_m_s: Vector2::zeros(),
+            },
+        };
+        let mut out = ControlOutput::default();
+        assert_eq!(
+            controller.update(&input, &mut out),
+            Status::Fault(ControlFault::NonFiniteInput)
+        );
+        assert_eq!(out.torque_nm, Vector3::zeros());
+    }
 }

@@ -204,6 +204,7 @@ impl CirclePath {
             position_m: self.center_m + self.radius_m * radial,
             velocity_m_s: tangent * s_dot,
             acceleration_m_s2: tangent * s_ddot - radial * (s_dot * s_dot / self.radius_m),
+            disturbance_n: Vector2::zeros(),
         }
     }
 }

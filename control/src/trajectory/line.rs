@@ -76,6 +76,7 @@ impl LinePath {
             position_m: self.from_m + self.direction * s.position,
             velocity_m_s: self.direction * s.velocity,
             acceleration_m_s2: self.direction * s.acceleration,
+            disturbance_n: Vector2::zeros(),
         }
     }
 }

@@ -2,13 +2,15 @@
 //!
 //! [`Trajectory`] is one of a line ([`LinePath`]), a circle ([`CirclePath`]), a waypoint path
 //! ([`WaypointPath`]), a rest-to-rest Fourier series ([`FourierPath`], the excitation for
-//! dynamic identification) or a hold. Construction checks the parameters; [`validate`] then
+//! dynamic identification), a hold, or a frequency-response excitation around a hold
+//! ([`InjectionPath`]). Construction checks the parameters; [`validate`] then
 //! checks the whole motion against the robot (reachability, singularity margins, speed and
 //! acceleration limits, the start near the current position) before anything moves. Sampling is
 //! allocation-free.
 
 mod circle;
 mod fourier;
+mod injection;
 mod line;
 mod scurve;
 mod validation;
@@ -16,6 +18,7 @@ mod waypoints;
 
 pub use circle::{CirclePath, CircleStart, Direction};
 pub use fourier::{FourierParameters, FourierPath, MAX_HARMONICS, MAX_PERIODS};
+pub use injection::InjectionPath;
 pub use line::LinePath;
 pub use scurve::{MotionLimits, ProfileState, ScurveProfile};
 pub use validation::{PathLimits, PathSummary, validate};
@@ -172,6 +175,8 @@ pub enum Trajectory {
     Waypoints(WaypointPath),
     /// A rest-to-rest Fourier series around a centre (identification excitation).
     Fourier(FourierPath),
+    /// A frequency-response excitation on one axis around a hold point.
+    Injection(InjectionPath),
 }
 
 impl Trajectory {
@@ -184,6 +189,7 @@ impl Trajectory {
             Self::Circle(c) => c.sample(t_s),
             Self::Waypoints(w) => w.sample(t_s),
             Self::Fourier(f) => f.sample(t_s),
+            Self::Injection(i) => i.sample(t_s),
         }
     }
 
@@ -195,6 +201,7 @@ impl Trajectory {
             Self::Circle(c) => c.duration_s(),
             Self::Waypoints(w) => w.duration_s(),
             Self::Fourier(f) => f.duration_s(),
+            Self::Injection(i) => i.duration_s(),
         }
     }
 
@@ -207,6 +214,7 @@ impl Trajectory {
     pub fn end_m(&self) -> Vector2<f64> {
         match self {
             Self::Hold { position_m, .. } => *position_m,
+            Self::Injection(i) => i.hold_m,
             _ => self.sample(self.duration_s()).position_m,
         }
     }

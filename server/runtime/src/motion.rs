@@ -144,9 +144,11 @@ impl PathCursor {
     }
 
     /// The reference now: the path's, time-scaled by ṡ (velocity ·ṡ, acceleration ·ṡ² + v·s̈).
+    /// While braking, no force is injected: a stop ends a frequency-response injection's
+    /// disturbance at once (a reference injection's offset freezes as the path's time does).
     pub fn sample(&self, trajectory: &Trajectory) -> Reference {
         let r = self.unscaled(trajectory);
-        if self.rate == 1.0 && self.rate_dot == 0.0 {
+        if self.rate == 1.0 && self.rate_dot == 0.0 && self.brake.is_none() {
             return r;
         }
         Reference {
@@ -154,6 +156,11 @@ impl PathCursor {
             velocity_m_s: r.velocity_m_s * self.rate,
             acceleration_m_s2: r.acceleration_m_s2 * (self.rate * self.rate)
                 + r.velocity_m_s * self.rate_dot,
+            disturbance_n: if self.brake.is_some() {
+                Vector2::zeros()
+            } else {
+                r.disturbance_n
+            },
         }
     }
 }
@@ -187,6 +194,7 @@ pub fn blend(from: &Reference, to: &Reference, elapsed_s: f64, duration_s: f64) 
             + to.acceleration_m_s2 * w
             + dv * (2.0 * wd)
             + dp * wdd,
+        disturbance_n: from.disturbance_n * (1.0 - w) + to.disturbance_n * w,
     }
 }
 
@@ -332,6 +340,7 @@ impl Jog {
             position_m: self.position_m,
             velocity_m_s: self.velocity_m_s,
             acceleration_m_s2: self.acceleration_m_s2,
+            disturbance_n: Vector2::zeros(),
         }
     }
 }
@@ -385,11 +394,13 @@ mod tests {
             position_m: Vector2::new(0.3, 0.2),
             velocity_m_s: Vector2::new(0.1, 0.0),
             acceleration_m_s2: Vector2::new(0.0, 1.0),
+            disturbance_n: Vector2::zeros(),
         };
         let b = Reference {
             position_m: Vector2::new(0.31, 0.21),
             velocity_m_s: Vector2::new(0.0, -0.2),
             acceleration_m_s2: Vector2::zeros(),
+            disturbance_n: Vector2::zeros(),
         };
         assert_eq!(blend(&a, &b, 0.0, 0.2), a);
         assert_eq!(blend(&a, &b, 0.2, 0.2), b);
@@ -418,6 +429,57 @@ mod tests {
             assert!((fd - at(t).velocity_m_s).norm() < 1e-6);
             let fa = (at(t + h).velocity_m_s - at(t - h).velocity_m_s) / (2.0 * h);
             assert!((fa - at(t).acceleration_m_s2).norm() < 1e-4);
+        }
+    }
+
+    /// A stop ends a force injection at once: no disturbance from the first braking sample
+    /// on, while the reference itself stays continuous (a reference injection's offset freezes
+    /// with the path's time).
+    #[test]
+    fn braking_ends_an_injection_at_once() {
+        use trident_control::frequency::{ExcitationSignal, InjectionInput, TaskAxis};
+        use trident_control::trajectory::InjectionPath;
+        let stop = StopConfig::default();
+        let dt = 0.002;
+        for input in [InjectionInput::Force, InjectionInput::Reference] {
+            let path = Trajectory::Injection(
+                InjectionPath::new(
+                    Vector2::new(0.29, 0.25),
+                    input,
+                    TaskAxis::X,
+                    ExcitationSignal::default_for(input),
+                )
+                .unwrap(),
+            );
+            let mut c = PathCursor::new(None);
+            // Into the sweep, where the signal is at full amplitude.
+            let mut before = c.sample(&path);
+            while c.time_s() < 3.0
+                || (before.disturbance_n.x.abs() < 1.0 && input == InjectionInput::Force)
+            {
+                c.advance(dt);
+                before = c.sample(&path);
+            }
+            let offset = before.position_m - Vector2::new(0.29, 0.25);
+            c.brake(&path, &stop);
+            let mut prev = c.sample(&path);
+            assert_eq!(prev.disturbance_n, Vector2::zeros());
+            assert_eq!(prev.position_m, before.position_m);
+            while !c.is_done(&path) {
+                c.advance(dt);
+                let r = c.sample(&path);
+                assert_eq!(r.disturbance_n, Vector2::zeros());
+                assert_eq!(r.velocity_m_s, Vector2::zeros());
+                // The offset moves on by at most the brake's few cycles of signal.
+                assert!(
+                    (r.position_m - prev.position_m).norm() <= 0.02 * 5e-4,
+                    "{input:?}"
+                );
+                prev = r;
+            }
+            if input == InjectionInput::Reference {
+                assert!(offset.x.abs() > 0.0 && offset.y == 0.0);
+            }
         }
     }
 

@@ -839,6 +839,7 @@ fn torque_of(controller: &mut Controller, s: &Sample) -> Vector3<f64> {
             position_m: s.reference_m,
             velocity_m_s: s.reference_velocity_m_s,
             acceleration_m_s2: s.reference_acceleration_m_s2,
+            ..Reference::default()
         },
         measured: MeasuredState {
             position_m: s.position_m,

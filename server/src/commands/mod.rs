@@ -8,6 +8,7 @@ use trident_control::RobotDescription;
 pub mod drive;
 pub mod experiment;
 pub mod fleet;
+pub mod frf;
 pub mod identify;
 pub mod identify_dynamics;
 pub mod progress;

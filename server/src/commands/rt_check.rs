@@ -77,6 +77,10 @@ pub struct RtCheckArgs {
     /// Run the recorder beside the loop, every circle a run (CSV and MCAP) into DIR.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
+    /// Without the scope thread (the triggered scope and the flight recorder, on by default
+    /// as in `serve`), to see what it costs the loop.
+    #[arg(long)]
+    pub no_scope: bool,
 }
 
 /// What `--json` prints.
@@ -102,6 +106,8 @@ pub struct RtCheckReport {
     pub foxglove: Option<FoxgloveReport>,
     /// The recorder beside the loop, when `--record` asked for one.
     pub recorder: Option<RecorderReport>,
+    /// The scope thread beside the loop (none with `--no-scope`).
+    pub scope: Option<ScopeReport>,
     /// `sim` or `ethercat`.
     pub drive: String,
     /// The bus's frame counters and exchange times (EtherCAT only).
@@ -136,6 +142,19 @@ pub struct FoxgloveReport {
     pub connections: u64,
     /// Feed-thread CPU time per cycle sent: reading, encoding, handing to the SDK [µs].
     pub feed_us_per_cycle: f64,
+}
+
+/// What the scope thread (the triggered scope and the flight recorder) did during the check.
+#[derive(Debug, Serialize)]
+pub struct ScopeReport {
+    /// Cycles it processed (every cycle of the loop).
+    pub cycles: u64,
+    /// Its CPU time per cycle: reading the ring, the history, the triggers [µs].
+    pub scope_us_per_cycle: f64,
+    /// Windows it took (the flight recorder's on faults and e-stops).
+    pub windows: u64,
+    /// The history's memory bound [bytes].
+    pub history_bytes: usize,
 }
 
 /// What the recorder did during the check.
@@ -254,6 +273,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
     if let Some(dir) = &args.record {
         server.runs_dir = dir.clone();
     }
+    server.scope.off = args.no_scope;
     server.recorder.min_free_bytes = 0;
     server.recorder.max_runs = 0;
     server.recorder.max_total_bytes = 0;
@@ -351,6 +371,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         station.viewer.clone(),
     );
     let foxglove_addr = station.foxglove_addr;
+    let captures = station.captures.clone();
     // The measured window ends here: the station's stop (a controlled stop of the circling
     // robot, then torque off) is not part of it. The loop thread's OS usage is known only once
     // the thread has ended, so that one figure includes the stop.
@@ -385,6 +406,16 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
             write_errors: h.write_errors.load(Ordering::Relaxed),
         }
     });
+    let scope = captures.map(|book| {
+        let cycles = book.stats.cycles.load(Ordering::Relaxed);
+        ScopeReport {
+            cycles,
+            scope_us_per_cycle: book.stats.cpu_ns.load(Ordering::Relaxed) as f64 * 1e-3
+                / cycles.max(1) as f64,
+            windows: book.stats.windows.load(Ordering::Relaxed),
+            history_bytes: book.history_bytes(),
+        }
+    });
     let rerun = rerun_stats.map(|s| {
         let logged = s.cycles_logged.load(Ordering::Relaxed);
         SinkReport {
@@ -410,6 +441,7 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
         rerun,
         foxglove,
         recorder,
+        scope,
         drive: handle.drive_info().kind.to_string(),
         bus: handle
             .drive_monitor()
@@ -486,6 +518,12 @@ fn print_table(r: &RtCheckReport) {
         println!(
             "recorder: {} runs, {} MCAP cycles, {:.2} µs per cycle on the recorder thread (MCAP), {} write errors",
             r.runs, r.mcap_cycles, r.mcap_us_per_cycle, r.write_errors
+        );
+    }
+    if let Some(s) = &r.scope {
+        println!(
+            "scope: {} cycles, {:.2} µs per cycle on the scope thread, {} windows, history {} bytes",
+            s.cycles, s.scope_us_per_cycle, s.windows, s.history_bytes
         );
     }
     if matches!(r.realtime.fifo, Grant::Refused(_)) {

@@ -217,6 +217,34 @@ impl Default for FoxgloveConfig {
     }
 }
 
+/// The triggered scope and the flight recorder (`[scope]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScopeConfig {
+    /// The history kept in memory of every cycle [s]: what the flight recorder writes before
+    /// a fault or e-stop, and the longest pre-trigger part of a capture; 0 turns the flight
+    /// recorder off (captures then have no pre-trigger part). 10 s by default: at 2 ms, 5000
+    /// cycles of `size_of::<RunRow>()` bytes each (README: the memory bound).
+    pub flight_recorder_s: f64,
+    /// What the flight recorder keeps after the fault or e-stop [s].
+    pub flight_post_s: f64,
+    /// Captures kept, on disk and listed (the oldest finished go first).
+    pub max_captures: usize,
+    /// No scope thread at all: no captures, no flight recorder.
+    pub off: bool,
+}
+
+impl Default for ScopeConfig {
+    fn default() -> Self {
+        Self {
+            flight_recorder_s: 10.0,
+            flight_post_s: 1.0,
+            max_captures: 64,
+            off: false,
+        }
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -247,6 +275,8 @@ pub struct ServerConfig {
     pub rerun: RerunConfig,
     /// The live Foxglove view.
     pub foxglove: FoxgloveConfig,
+    /// The triggered scope and the flight recorder.
+    pub scope: ScopeConfig,
     /// The drive: the simulated robot or EtherCAT servo drives.
     pub drive: trident_ethercat::DriveConfig,
     /// This robot on a fleet's Zenoh bus.
@@ -269,6 +299,7 @@ impl Default for ServerConfig {
             recorder: RecorderConfig::default(),
             rerun: RerunConfig::default(),
             foxglove: FoxgloveConfig::default(),
+            scope: ScopeConfig::default(),
             drive: trident_ethercat::DriveConfig::default(),
             fleet: FleetConfig::default(),
         }
@@ -463,6 +494,31 @@ impl ServerConfig {
         }
         positive("lease.ttl_s", self.lease.ttl_s)?;
         positive("recorder.flush_interval_s", self.recorder.flush_interval_s)?;
+        if !(self.scope.flight_recorder_s.is_finite()
+            && (0.0..=120.0).contains(&self.scope.flight_recorder_s))
+        {
+            return Err(invalid(
+                "scope.flight_recorder_s",
+                format!(
+                    "must be between 0 and 120 s, got {}",
+                    self.scope.flight_recorder_s
+                ),
+            ));
+        }
+        if !(self.scope.flight_post_s.is_finite()
+            && (0.0..=60.0).contains(&self.scope.flight_post_s))
+        {
+            return Err(invalid(
+                "scope.flight_post_s",
+                format!(
+                    "must be between 0 and 60 s, got {}",
+                    self.scope.flight_post_s
+                ),
+            ));
+        }
+        if self.scope.max_captures == 0 {
+            return Err(invalid("scope.max_captures", "must be at least 1"));
+        }
         if !(self.rerun.batch_interval_s.is_finite()
             && (0.001..=1.0).contains(&self.rerun.batch_interval_s))
         {

@@ -10,7 +10,7 @@ use super::error::{ApiError, ErrorBody};
 
 /// (path, content type, bytes). The scripts are ES modules (`app.js` the entry, importing the
 /// others), served as JavaScript so the browser runs them under the CSP's `'self'`.
-pub const FILES: [(&str, &str, &[u8]); 30] = [
+pub const FILES: [(&str, &str, &[u8]); 32] = [
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -60,6 +60,16 @@ pub const FILES: [(&str, &str, &[u8]); 30] = [
         "model.js",
         "text/javascript; charset=utf-8",
         include_bytes!("../../../web/model.js"),
+    ),
+    (
+        "bode.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/bode.js"),
+    ),
+    (
+        "scope.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/scope.js"),
     ),
     (
         "jog.js",

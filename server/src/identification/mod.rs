@@ -11,7 +11,7 @@
 pub mod dynamics;
 pub mod recordings;
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use trident_control::identification::{FitConfig, Recording, excitation, fit_recordings};
@@ -19,8 +19,7 @@ use trident_control::inertial::excitation::{ExcitationConfig, design_excitation}
 use trident_control::{RobotDescription, Trajectory};
 
 use trident_control::identification::FrictionFit;
-use trident_runtime::sample::flags;
-use trident_runtime::{Command, Mode, ReadOutcome, RuntimeHandle, Sample};
+use trident_runtime::RuntimeHandle;
 
 use crate::station::jobs::{JobContext, JobError, JobOutcome, JobState, JobStep, JobView};
 
@@ -297,10 +296,6 @@ fn cancelled(reason: String) -> JobError {
     JobError::new("cancelled", reason)
 }
 
-fn failed(reason: String) -> JobError {
-    JobError::new("failed", reason)
-}
-
 /// The job's body: run every segment, then fit. A cancel between segments ends it before the
 /// next one moves; a cancel during one stops the robot under control.
 pub fn run(
@@ -337,10 +332,8 @@ pub fn run(
     serde_json::to_value(result).map_err(|e| JobError::new("internal", e.to_string()))
 }
 
-/// Load `trajectory` (with its approach move), start it and record its cycles (the approach
-/// left out) until the robot holds again; `moved(s)` is told how far into the path it is [s].
-/// A stop, e-stop, fault or disable ends it as cancelled; a cancel of the job stops the robot
-/// under control (which then ends it the same way).
+/// Run `trajectory` ([`crate::job_motion::follow`]) and record its cycles (the approach left
+/// out); `moved(s)` is told how far into the path it is [s].
 fn run_segment(
     handle: &RuntimeHandle,
     trajectory: Trajectory,
@@ -348,71 +341,19 @@ fn run_segment(
     label: &str,
     mut moved: impl FnMut(f64),
 ) -> Result<Recording, JobError> {
-    let duration = trajectory.duration_s();
-    let mut reader = handle.subscribe();
-    if let Err(e) = handle.load(trajectory, true) {
-        return Err(failed(format!("{label}: {e}")));
-    }
-    if let Err(e) = handle.command(Command::Start, trident_runtime::ANSWER_TIMEOUT) {
-        return Err(failed(format!("{label}: {e}")));
-    }
     let mut recording = Recording::default();
-    let mut sample = Sample::default();
-    let mut running = false;
-    let mut stop_sent = false;
     let mut first_s: Option<f64> = None;
-    let deadline = Instant::now() + Duration::from_secs_f64(duration + 30.0);
-    loop {
-        while reader.next(&mut sample) == ReadOutcome::Record {
-            match sample.mode {
-                Mode::Running => {
-                    running = true;
-                    // The approach move is not part of the excitation.
-                    if sample.flags & flags::APPROACH == 0 {
-                        first_s.get_or_insert(sample.time_s);
-                        recording.push(
-                            sample.time_s,
-                            sample.position_m,
-                            sample.velocity_m_s,
-                            sample.torque_nm,
-                        );
-                    }
-                }
-                Mode::Enabled if running => break,
-                Mode::Stopping | Mode::EStop | Mode::Fault | Mode::Disabled if running => {
-                    return Err(cancelled(format!(
-                        "{label} ended in {}{}",
-                        sample.mode.name(),
-                        if sample.fault == trident_runtime::FaultKind::None {
-                            String::new()
-                        } else {
-                            format!(" ({})", sample.fault.name())
-                        }
-                    )));
-                }
-                _ => {}
-            }
-        }
-        if let Some(t0) = first_s {
-            moved(sample.time_s - t0);
-        }
-        if running && sample.mode == Mode::Enabled {
-            return Ok(recording);
-        }
-        // Cancelled by a request while it moves: a controlled stop, which the loop's
-        // mode then reports above.
-        if job.cancelled() && !stop_sent {
-            stop_sent = true;
-            let _ = handle.stop(trident_runtime::ANSWER_TIMEOUT);
-        }
-        if reader.lost() > 0 {
-            return Err(failed("fell behind the sample ring".into()));
-        }
-        if Instant::now() > deadline {
-            return Err(failed(format!("{label} did not finish")));
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    crate::job_motion::follow(handle, trajectory, job, label, |sample| {
+        let t0 = *first_s.get_or_insert(sample.time_s);
+        recording.push(
+            sample.time_s,
+            sample.position_m,
+            sample.velocity_m_s,
+            sample.torque_nm,
+        );
+        moved(sample.time_s - t0);
+    })?;
+    Ok(recording)
 }
 
 /// The dynamics excitation of `request` (its kind `dynamics`), designed on the model the

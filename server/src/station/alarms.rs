@@ -48,6 +48,8 @@ pub struct Alarm {
     pub cleared_by: Option<String>,
     /// When it was cleared [ms since the Unix epoch].
     pub cleared_unix_ms: Option<u64>,
+    /// The flight recorder's capture of it (`GET /api/captures/{id}`), once it is taken.
+    pub capture: Option<String>,
 }
 
 /// `GET /api/alarms`.
@@ -173,6 +175,7 @@ impl AlarmLog {
             remedy: remedy.to_string(),
             cleared_by: None,
             cleared_unix_ms: None,
+            capture: None,
         };
         if log.alarms.len() == Self::CAPACITY {
             log.alarms.pop_front();

@@ -35,6 +35,8 @@ pub enum JobKind {
     IdentifyDynamics,
     /// The paper's gain tuning, then the robust refinement, on the simulated plant.
     Tune,
+    /// The loop's frequency response on the live robot (moves it).
+    Frf,
 }
 
 impl JobKind {
@@ -44,6 +46,7 @@ impl JobKind {
             JobKind::Identify => "identify",
             JobKind::IdentifyDynamics => "identify-dynamics",
             JobKind::Tune => "tune",
+            JobKind::Frf => "frf",
         }
     }
 }

@@ -54,6 +54,8 @@ use trident_runtime::{
     Runtime, RuntimeHandle, StatsSnapshot,
 };
 
+use crate::capture::store::{CaptureContext, CaptureStore};
+use crate::capture::{CaptureBook, CaptureService};
 use crate::config::ServerConfig;
 use crate::fleet::FleetStats;
 use crate::fleet::node::{FleetAccess, FleetNode};
@@ -127,6 +129,7 @@ struct Services {
     fleet: Option<FleetNode>,
     foxglove: Option<FoxgloveFeed>,
     recorder: Option<Recorder>,
+    capture: Option<CaptureService>,
     viewer: Option<RerunSink>,
     runtime: Option<Runtime>,
 }
@@ -146,6 +149,8 @@ pub struct Station {
     pub runs: Arc<RunIndex>,
     /// The simulated drive's fault injector, when the drive is simulated.
     pub faults: Option<Arc<FaultInjector>>,
+    /// The simulated drive's plant, when the drive is simulated.
+    pub plant: Option<PlantConfig>,
     /// What the OS granted the loop thread.
     pub realtime: RealtimeReport,
     /// The loop's events as the stream's JSON text, for whoever listens.
@@ -171,6 +176,8 @@ pub struct Station {
     pub foxglove_addr: Option<SocketAddr>,
     /// The fleet node's counters, when the robot is on a fleet.
     pub fleet: Option<Arc<FleetStats>>,
+    /// The triggered scope's and the flight recorder's captures (none with `scope.off`).
+    pub captures: Option<Arc<CaptureBook>>,
     services: Mutex<Services>,
 }
 
@@ -204,6 +211,7 @@ impl Station {
             None => PlantConfig::load(&config.plant).map_err(StationError::config)?,
         };
         let (drive, faults) = drive::open_drive(&config.drive, &robot, &plant, &config.runtime)?;
+        let plant = faults.is_some().then_some(plant);
         let gains = options
             .gains
             .unwrap_or_else(|| ControllerGains::default_for(config.controller));
@@ -264,6 +272,23 @@ impl Station {
                 .map_err(|e| StationError::Config(e.0))?;
             services.viewer = Some(sink);
         }
+        let captures = (!config.scope.off).then(|| {
+            Arc::new(CaptureBook::new(
+                &config.scope,
+                handle.config().period_s,
+                options.record.then(|| CaptureStore::new(&config.runs_dir)),
+                CaptureContext {
+                    robot: robot.clone(),
+                    outline_m: handle.workspace_outline().to_vec(),
+                },
+            ))
+        });
+        if let Some(book) = &captures {
+            services.capture = Some(
+                CaptureService::spawn(book.clone(), handle.subscribe())
+                    .map_err(|e| StationError::Failure(format!("the scope thread: {e}")))?,
+            );
+        }
         let foxglove_readers = (!config.foxglove.off).then(|| FeedReaders::new(&handle));
         let fleet = config.fleet.enabled().then(|| {
             services.fleet_readers = Some(FeedReaders::new(&handle));
@@ -321,6 +346,7 @@ impl Station {
             registry,
             runs,
             faults,
+            plant,
             realtime,
             events,
             alarms,
@@ -337,6 +363,7 @@ impl Station {
             event_log,
             recorder,
             fleet,
+            captures,
             services: Mutex::new(services),
         })
     }
@@ -443,9 +470,12 @@ impl Station {
         if let Some(feed) = services.foxglove.take() {
             feed.finish();
         }
-        if services.recorder.is_some() {
-            // Let the recorder see the last samples before it finishes.
+        if services.recorder.is_some() || services.capture.is_some() {
+            // Let the recorder and the scope see the last samples before they finish.
             std::thread::sleep(Duration::from_millis(50));
+        }
+        if let Some(capture) = services.capture.take() {
+            capture.finish();
         }
         if let Some(recorder) = services.recorder.take() {
             recorder.finish();

@@ -4,13 +4,14 @@ use trident_runtime::Mode;
 
 use super::Station;
 use super::jobs::{JobError, JobKind, JobRefusal, JobView};
+use crate::frf::{self, FrfRequest};
 use crate::identification::{self, IdentifyKind, IdentifyRequest};
 
 /// Why a job was not started.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum StartRefusal {
     /// The robot is not enabled and standing still (a job that moves it starts from there).
-    #[error("enable the robot (and let it stand still) before identifying")]
+    #[error("enable the robot (and let it stand still) before starting a job that moves it")]
     NotEnabled,
     /// The request does not fit the robot (`code` names what).
     #[error("{message}")]
@@ -113,6 +114,53 @@ impl Station {
                 .to_string(),
         );
         Ok((job, 1))
+    }
+}
+
+impl Station {
+    /// Start a frequency-response measurement on the live robot: the robot enabled, room to
+    /// record it, the request checked on the model in effect (the prediction against the
+    /// workspace, the margins, the torque and speed limits) and planned from where the robot
+    /// holds (CPU work: call it off the async workers). Any stop or e-stop cancels it.
+    pub fn start_frf(&self, request: FrfRequest) -> Result<JobView, StartRefusal> {
+        if let Some(kind) = self.jobs.moving() {
+            return Err(JobRefusal::RobotBusy(kind.name()).into());
+        }
+        if self.runtime.latest().map(|s| s.mode) != Some(Mode::Enabled) {
+            return Err(StartRefusal::NotEnabled);
+        }
+        self.room_to_record()?;
+        let prepared = frf::live::prepare(&self.runtime, &request, self.plant.as_ref()).map_err(
+            |message| StartRefusal::Invalid {
+                code: "invalid_frf",
+                message,
+            },
+        )?;
+        let handle = self.runtime.clone();
+        let gains = self.runtime.controller_config().gains;
+        let gains_version = self.runtime.latest().map(|s| s.gains_version);
+        let plant = match &self.plant {
+            Some(p) => format!("simulated: {}", p.name),
+            None => self.runtime.drive_info().name.clone(),
+        };
+        let duration_s = prepared.path.signal.total_duration_s();
+        let job = self.jobs.start(JobKind::Frf, true, move |job| {
+            let context = frf::Context {
+                controller: gains.kind().name().to_string(),
+                gains: serde_json::to_value(crate::requests::ControllerBody::from_gains(&gains))
+                    .unwrap_or_default(),
+                gains_version,
+                plant,
+                id: Some(job.id().to_string()),
+            };
+            let report = frf::live::run(&handle, &prepared, context, job)?;
+            serde_json::to_value(&report).map_err(|e| JobError::new("internal", e.to_string()))
+        })?;
+        let _ = self.events.send(
+            serde_json::json!({"type": "event", "event": "frf-started", "duration_s": duration_s, "job": job.id})
+                .to_string(),
+        );
+        Ok(job)
     }
 }
 

@@ -18,8 +18,15 @@ use crate::api::responses::AlarmsView;
         AuthErrors,
     ))]
 pub(super) async fn alarms(State(state): State<SharedState>, _caller: Caller) -> Json<AlarmsView> {
+    let mut list = state.station.alarms.snapshot();
+    // Each alarm links to the flight recorder's capture of its cycle.
+    if let Some(book) = &state.station.captures {
+        for alarm in &mut list.alarms {
+            alarm.capture = book.flight_capture_at(alarm.loop_time_s);
+        }
+    }
     Json(AlarmsView {
-        list: state.station.alarms.snapshot(),
+        list,
         limits: state.station.limits_view(),
     })
 }

@@ -9,19 +9,23 @@
 //!   other tools (Foxglove, rerun) reach it.
 //! - `events`: the event log (what happened and who did it), filtered and exported.
 //! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands.
-//! - `jobs`: long work (identification, tuning), started, followed and cancelled.
+//! - `jobs`: long work (identification, tuning), started, followed and cancelled; `frf`: the
+//!   loop's frequency response, measured as a job.
 //! - `model`: the model the controllers cancel, by version (identified values applied,
 //!   reverted).
 //! - `lease`: the control lease.
 //! - `runs`: the recorded runs and their files.
+//! - `captures`: the triggered scope and the flight recorder's captures.
 //!
 //! The robot's views and refusals are the station's ([`crate::station::views`]): a handler
 //! translates them.
 
 mod alarms;
+mod captures;
 mod connect;
 mod controller;
 mod events;
+mod frf;
 mod health;
 mod identify;
 mod jobs;
@@ -79,6 +83,11 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(jobs::start_identify))
         .routes(routes!(jobs::start_tune))
         .routes(routes!(model::get_model, model::post_model))
+        .routes(routes!(frf::list_frf, frf::start_frf))
+        .routes(routes!(captures::list_captures, captures::arm_capture))
+        .routes(routes!(captures::get_capture, captures::delete_capture))
+        .routes(routes!(captures::trigger_capture))
+        .routes(routes!(captures::rearm_capture))
         .routes(routes!(lease::acquire_lease, lease::release_lease))
         .routes(routes!(runs::runs))
         .routes(routes!(runs::run))

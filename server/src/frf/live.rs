@@ -1,0 +1,138 @@
+//! The frequency response on the live robot: `POST /api/frf`, a station job that moves it.
+//! The request is checked on the model the controllers use now (its prediction against the
+//! limits, the path and its approach planned from where the robot holds) before anything
+//! moves; the job runs the injection like any other motion (stop and e-stop end it at once;
+//! the supervisor's limits stay in force), records every cycle from the ring, and estimates.
+
+use trident_control::frequency::{InjectionInput, Measurement, VelocityModel};
+use trident_control::trajectory::PathLimits;
+use trident_control::{PlantConfig, Trajectory};
+use trident_runtime::RuntimeHandle;
+
+use super::{Context, FrfReport, FrfRequest, Prepared};
+use crate::station::jobs::{JobContext, JobError};
+
+/// The loop's delay and velocity as the model should take them: the simulated plant's
+/// actuation delay and encoders; for a real drive no delay beyond the zero-order hold and the
+/// estimator's velocity (its rates, or filtered differences).
+pub fn loop_of(handle: &RuntimeHandle, plant: Option<&PlantConfig>) -> (usize, VelocityModel) {
+    let info = handle.drive_info();
+    let filter = trident_runtime::velocity_filter::choose(
+        handle.config().velocity_cutoff_hz,
+        handle.config().period_s,
+        info,
+    );
+    let velocity = if info.rate_feedback {
+        VelocityModel::Exact
+    } else {
+        VelocityModel::Differenced {
+            cutoff_hz: filter.cutoff_hz,
+        }
+    };
+    let delay = plant.map_or(0, |p| p.actuation.delay_cycles);
+    (delay, velocity)
+}
+
+/// Check `request` on the live robot: the prediction against its limits, then the path and
+/// its approach planned from where it holds. The error says which limit.
+pub fn prepare(
+    handle: &RuntimeHandle,
+    request: &FrfRequest,
+    plant: Option<&PlantConfig>,
+) -> Result<Prepared, String> {
+    let model = handle.control_model();
+    let (delay, velocity) = loop_of(handle, plant);
+    let limits = PathLimits::with_margins(model.margins);
+    let prepared = super::prepare(
+        request,
+        &model,
+        &handle.controller_config(),
+        handle.config().period_s,
+        delay,
+        velocity,
+        &limits,
+        handle.config().limits.following_error_m,
+    )?;
+    handle
+        .plan(Trajectory::Injection(prepared.path), true)
+        .map_err(|e| e.to_string())?;
+    Ok(prepared)
+}
+
+/// The job's body: run the injection, then estimate. A cancel stops the robot under control.
+pub fn run(
+    handle: &RuntimeHandle,
+    prepared: &Prepared,
+    context: Context,
+    job: &JobContext,
+) -> Result<FrfReport, JobError> {
+    if job.cancelled() {
+        return Err(JobError::new(
+            "cancelled",
+            "cancelled before the excitation",
+        ));
+    }
+    let path = &prepared.path;
+    let axis = path.axis.index();
+    let hold = path.hold_m[axis];
+    let total = path.signal.total_duration_s().max(1e-9);
+    let capacity = (total / handle.config().period_s).ceil() as usize + 16;
+    let mut input = Vec::with_capacity(capacity);
+    let mut output = Vec::with_capacity(capacity);
+    let mut cross_output = Vec::with_capacity(capacity);
+    let mut path_time = Vec::with_capacity(capacity);
+    let mut peak_torque_nm = [0.0f64; 3];
+    let mut peak_excursion_m = [0.0f64; 2];
+    let mut saturated_cycles = 0;
+    let limit = handle.torque_limit_nm();
+    let mut last_report = -1.0;
+    job.step(1, 1, "approaching the hold point");
+    let approach_s = crate::job_motion::follow(
+        handle,
+        Trajectory::Injection(*path),
+        job,
+        "the excitation",
+        |s| {
+            input.push(s.reference_m[axis] - hold);
+            output.push(s.position_m[axis] - hold);
+            cross_output.push(s.position_m[1 - axis] - path.hold_m[1 - axis]);
+            path_time.push(s.trajectory_time_s);
+            for k in 0..3 {
+                peak_torque_nm[k] = peak_torque_nm[k].max(s.torque_nm[k].abs());
+            }
+            for k in 0..2 {
+                peak_excursion_m[k] =
+                    peak_excursion_m[k].max((s.position_m[k] - path.hold_m[k]).abs());
+            }
+            if s.torque_nm.iter().any(|t| t.abs() >= limit) {
+                saturated_cycles += 1;
+            }
+            let t = s.trajectory_time_s;
+            if t - last_report >= 0.2 {
+                last_report = t;
+                job.progress(
+                    0.95 * (t / total).min(1.0),
+                    format!("exciting: {t:.1} of {total:.1} s"),
+                );
+            }
+        },
+    )?;
+    if path.input == InjectionInput::Force {
+        // The force is not in the sample: the path's own signal at the cycle's path time
+        // (the time the loop sampled it at).
+        for (u, t) in input.iter_mut().zip(&path_time) {
+            *u = path.signal.value(t - approach_s);
+        }
+    }
+    job.progress(0.95, "estimating");
+    let measurement = Measurement {
+        input,
+        output,
+        cross_output,
+        period_s: handle.config().period_s,
+        peak_torque_nm,
+        peak_excursion_m,
+        saturated_cycles,
+    };
+    super::report(prepared, &measurement, context).map_err(|e| JobError::new("estimate", e))
+}
