@@ -227,6 +227,8 @@ export async function loadMeasurements(show) {
 
 function renderList() {
   const body = $('bode-list');
+  // The row focused (a checkbox ticked by keyboard) keeps the focus across the redraw.
+  const focused = body.contains(document.activeElement) ? document.activeElement.dataset.frf : null;
   $('bode-none').hidden = bode.measurements.length > 0;
   $('bode-summary').textContent = bode.measurements.length ? `${bode.measurements.length} kept` : '';
   body.replaceChildren(...bode.measurements.map((m) => {
@@ -247,6 +249,7 @@ function renderList() {
       el('td', '', hz(m.bandwidth_hz) ?? '—'), el('td', '', num(m.phase_margin_deg) ?? '—'));
     return tr;
   }));
+  if (focused) body.querySelector(`[data-frf="${CSS.escape(focused)}"]`)?.focus();
 }
 
 // Tick or untick a measurement: at most MAX_SHOWN, the oldest ticked dropped.
@@ -408,7 +411,7 @@ function showHover(u, reports) {
   const d = bode.data;
   if (i == null || !d) { line.innerHTML = '&nbsp;'; return; }
   const f = d.x[i];
-  const v = (x, digits, unit) => (x == null ? '—' : `${x.toFixed(digits)}${unit}`);
+  const v = (x, digits, unit) => (x == null ? '—' : `${num(x, digits)}${unit}`);
   const parts = reports.map((r, k) => {
     const at = (j) => columns(d, k, j)[i];
     return `${r.id} ${v(at(0), 1, ' dB')} ${v(at(3), 0, '°')} coh ${v(at(6), 2, '')} (model ${v(at(1), 1, ' dB')} ${v(at(4), 0, '°')})`;

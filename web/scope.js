@@ -7,7 +7,9 @@
 // type) reading Δt and Δvalue per signal, the wheel zooming the time, Force trigger, Re-arm, Delete, the CSV and MCAP
 // downloads, and the list of captures — the operator's and the flight recorder's (the seconds
 // around each fault and e-stop, linked from the Alarms panel). The capture open is polled every
-// 300 ms while it is armed or triggered and the tab is open; the list every 2 s.
+// 300 ms while it is armed or triggered and the tab is open (one that holds a window already —
+// normal and auto, armed again — through the list, its window fetched when a new one came); the
+// list every 2 s (10 s with the tab closed, for its badge).
 
 import { api, apiBlob } from './api.js';
 import { $, confirmDialog, css, showError } from './dom.js';
@@ -196,12 +198,15 @@ function renderList() {
   const body = $('scope-list');
   if (body.dataset.key === key) return;
   body.dataset.key = key;
+  // An Open button focused (pressed by keyboard) keeps the focus across the redraw.
+  const focused = body.contains(document.activeElement) ? document.activeElement.dataset.open : null;
   body.replaceChildren(...list.map((c) => {
     const tr = el('tr');
     if (scope.open && scope.open.id === c.id) tr.setAttribute('aria-current', 'true');
     const open = el('td');
     const b = Object.assign(el('button', 'link', 'Open'), { type: 'button' });
     b.setAttribute('aria-label', `Open capture ${c.id}`);
+    b.dataset.open = c.id;
     b.addEventListener('click', () => openCapture(c.id));
     open.append(b);
     tr.append(el('td', '', c.id), open, el('td', '', c.source === 'flight' ? 'flight recorder' : 'scope'),
@@ -209,6 +214,7 @@ function renderList() {
       el('td', '', clock(c.created_unix_ms)), signalsCell(c.signals || []));
     return tr;
   }));
+  if (focused) body.querySelector(`[data-open="${CSS.escape(focused)}"]`)?.focus();
 }
 
 // A few signals by name, many by their count (all named in the title).
@@ -265,6 +271,30 @@ async function pollOpen(force = false) {
   } finally {
     scope.pollBusy = false;
   }
+}
+
+// A normal or auto capture armed again still holds its last window: its state is read from
+// the list (no data), and the window fetched again only when a new one was taken.
+async function pollLight() {
+  const id = scope.openId;
+  if (!id || scope.pollBusy) return;
+  scope.pollBusy = true;
+  let list;
+  try {
+    ({ captures: list } = await api('GET', '/api/captures'));
+  } catch (e) {
+    showError('scope-action-error', e);
+    return;
+  } finally {
+    scope.pollBusy = false;
+  }
+  const c = list.find((x) => x.id === id);
+  if (scope.openId !== id || !scope.open) return;
+  scope.captures = list;
+  renderList();
+  const o = scope.open;
+  if (!c || c.windows !== o.windows || c.trigger_seq !== o.trigger_seq || c.rows !== o.rows) { await pollOpen(true); return; }
+  if (c.state !== o.state) { scope.open = { ...c, data: o.data }; renderOpen(); }
 }
 
 const STATES = {
@@ -485,7 +515,7 @@ function drawWindow(c) {
         scales: { x: { time: false }, y: { range: (self, a, b) => { if (a == null) return [0, 1]; const pad = Math.max((b - a) * 0.1, Math.abs(a) * 1e-3, 1e-9); return [a - pad, b + pad]; } } },
         axes: [
           { ...axis, label: last ? 'time from the trigger [ms]' : undefined, size: last ? 40 : 26, labelSize: 16 },
-          { ...axis, label: GROUP_TITLES[g] || g, size: 62, labelSize: 16, values: tidy },
+          { ...axis, label: GROUP_TITLES[g] || g, size: 62, labelSize: 16, labelFont: '600 11px system-ui, sans-serif', values: tidy },
         ],
         series: [{ label: 't [ms]', value: (self, x) => (x == null ? '—' : x.toFixed(1)) },
           ...names.map((n, i) => ({ label: n, stroke: colours[i % colours.length], width: 1.4, spanGaps: true,
@@ -622,7 +652,10 @@ export function setupScope() {
   window.matchMedia('(prefers-color-scheme: dark)').addEventListener('change', () => { scope.plotKey = ''; if (scope.open) renderOpen(); });
   const visible = () => !$('scope-panel').hidden && document.visibilityState === 'visible';
   // The capture open while it waits or records; the list (and the tab's badge) less often.
-  setInterval(() => { if (visible() && live(scope.open)) pollOpen(); }, 300);
+  setInterval(() => {
+    if (!visible() || !live(scope.open)) return;
+    if (scope.open.data) pollLight(); else pollOpen();
+  }, 300);
   let ticks = 0;
   setInterval(() => {
     ticks += 1;

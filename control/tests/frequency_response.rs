@@ -280,6 +280,36 @@ fn the_paper_plant_is_predicted_within_a_looser_tolerance() {
         high_heavy.deg < high_naive.deg,
         "{high_heavy:?} {high_naive:?}"
     );
+    // The default request passes the check on y too (the model, with its resonance near
+    // 30 Hz, predicts more torque than the heavier plant takes: on the safe side).
+    let plant = PlantConfig::preset("paper").unwrap();
+    let path = InjectionPath::new(
+        model.home_m,
+        InjectionInput::Reference,
+        TaskAxis::Y,
+        ExcitationSignal::default(),
+    )
+    .unwrap();
+    let loop_model = LoopModel::for_injection(
+        &model,
+        &ControllerConfig::new(ControllerGains::CT_PAPER),
+        &path,
+        PERIOD_S,
+        plant.actuation.delay_cycles,
+        VelocityModel::of(&plant, &ExperimentConfig::default().estimator),
+    )
+    .unwrap();
+    let p = frequency::check(
+        &model,
+        &path,
+        &loop_model,
+        &PathLimits::with_margins(robot.margins()),
+    )
+    .unwrap();
+    println!(
+        "paper, default on y: predicted peak torque {:.2?} N·m",
+        p.peak_torque_nm
+    );
 }
 
 /// Force injection on the ideal plant: x/d [m/N] against the model.
@@ -304,4 +334,33 @@ fn force_injection_matches_the_disturbance_model() {
         "{low} vs {}",
         k_inv[(1, 1)]
     );
+}
+
+/// Regression: one short sweep (1–20 Hz in 5 s) was cut into a single 4 s segment, so the last
+/// second of the sweep (about 11–20 Hz) lay outside every segment, and the estimate there was
+/// the ratio of two leaked powers — +40 dB — with γ² = 1 by construction. Now at least three
+/// overlapping segments cover the record and the whole band is measured.
+#[test]
+fn a_short_single_sweep_is_covered_by_its_segments_to_the_end_of_the_band() {
+    let signal = ExcitationSignal {
+        f_min_hz: 1.0,
+        f_max_hz: 20.0,
+        duration_s: 5.0,
+        averages: 1,
+        ..ExcitationSignal::default()
+    };
+    let o = measure("ideal", InjectionInput::Reference, TaskAxis::X, signal, 12);
+    assert!(o.response.segments >= 3, "{} segments", o.response.segments);
+    let g = gaps(&o.response, &o.predicted, 1.0, 20.0);
+    println!("one 5 s sweep: {g:?}");
+    // Short and with few segments: looser than the defaults' 1 dB / 5°, but no +40 dB.
+    for i in 0..o.response.frequencies_hz.len() {
+        let ratio = o.response.response[i] / o.predicted[i];
+        assert!(
+            (20.0 * ratio.norm().log10()).abs() < 3.0,
+            "{} Hz: {} dB off the model",
+            o.response.frequencies_hz[i],
+            20.0 * ratio.norm().log10()
+        );
+    }
 }

@@ -916,7 +916,7 @@ try {
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 5000 });
   });
 
-  await check('the Scope panel: a level trigger on xd armed, the motion crosses it, the window drawn with the trigger level and instant, cursors read Δt; CSV and MCAP download; a phone shows it', async () => {
+  await check('the Scope panel: a level trigger on xd armed, the motion crosses it, the window drawn with the trigger level and instant, cursors read Δt; CSV and MCAP download; normal mode, Force trigger, Delete; a phone shows it', async () => {
     await panel('Scope');
     const scope = page.locator('#scope-panel');
     for (const s of ['xd', 'x', 'ex']) assert.equal(await scope.getByRole('checkbox', { name: s, exact: true }).isChecked(), true, s);
@@ -979,6 +979,24 @@ try {
     const mcapPath = join(shots, 'capture-from-dashboard.mcap');
     await mcap.saveAs(mcapPath);
     assert.deepEqual([...readFileSync(mcapPath).subarray(0, 8)], [0x89, 0x4d, 0x43, 0x41, 0x50, 0x30, 0x0d, 0x0a]);
+    // Normal mode takes a window at every trigger and arms again; Force trigger is the manual
+    // one. Delete asks first.
+    await scope.getByLabel('trigger', { exact: true }).selectOption('manual');
+    await scope.getByLabel(/^window/).fill('0.1');
+    await scope.getByLabel(/^repeat/).selectOption('normal');
+    await button('Arm').click();
+    await page.waitForFunction((id) => window.tridentScope && window.tridentScope.id !== id && window.tridentScope.state === 'armed', id, { timeout: 3000 });
+    const normal = await page.evaluate(() => window.tridentScope.id);
+    for (const n of [1, 2]) {
+      await page.locator('#scope-state', { hasText: /^armed/ }).waitFor({ timeout: 3000 });
+      await button('Force trigger').click();
+      await page.locator('#scope-state', { hasText: `${n} window${n > 1 ? 's' : ''} so far` }).waitFor({ timeout: 5000 });
+    }
+    await page.waitForFunction(() => window.tridentScope.rows === 50, null, { timeout: 3000 });
+    await button('Delete').click();
+    await page.getByRole('dialog', { name: `Delete capture ${normal}` }).getByRole('button', { name: 'Delete', exact: true }).click();
+    await page.locator('#scope-open').waitFor({ state: 'hidden', timeout: 3000 });
+    await page.getByRole('button', { name: `Open capture ${normal}`, exact: true }).waitFor({ state: 'detached', timeout: 3000 });
     await button('Stop').click();
     await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 5000 });
     // A phone opens it from the list (the flight recorder's are listed too).

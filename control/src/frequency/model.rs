@@ -522,8 +522,8 @@ mod tests {
         let col = m.response_vector(InjectionInput::Force, TaskAxis::X, 0.01);
         assert!((col[0].re - k_inv[(0, 0)]).abs() < 1e-3 * k_inv[(0, 0)].abs());
         assert!((col[1].re - k_inv[(1, 0)]).abs() < 1e-3 * k_inv[(0, 0)].abs());
-        // The torques of a static force: the controller's feedback cancels it, the net is
-        // (Sᵀ)⁺·(K·x) − (Sᵀ)⁺·d → 0 at rest... the controller supplies −d, the injection +d.
+        // A static force: the feedback settles at −d, so the commanded torque, feedback plus
+        // injection, vanishes.
         let tau = m.torque_vector(InjectionInput::Force, TaskAxis::X, 0.01);
         assert!(tau.iter().all(|t| t.norm() < 1e-3), "{tau}");
     }

@@ -38,6 +38,9 @@ pub const DEFAULT_POINTS_PER_DECADE: usize = 20;
 /// Samples between re-anchoring the rotating phasor on an exact sin/cos.
 const REANCHOR: usize = 1024;
 
+/// A record at least this share of one segment is analysed as one shorter segment.
+pub const SHORT_RECORD_SHARE: f64 = 0.99;
+
 /// Welch's segmentation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WelchConfig {
@@ -64,13 +67,14 @@ impl WelchConfig {
     }
 
     /// The segmentation for a record of `signal`: a chirp as [`for_band`](Self::for_band) of its
-    /// lowest frequency (at most one average long); a multisine one period per segment, 50 %
-    /// overlap.
+    /// lowest frequency, but at most half the record (so that at least three overlapping
+    /// segments cover all of it: with one, the sweep's end lies outside every segment and γ²
+    /// is 1 by construction); a multisine one period per segment, 50 % overlap.
     pub fn for_signal(signal: &ExcitationSignal) -> Self {
         match signal.kind {
             SignalKind::Chirp => {
                 let mut c = Self::for_band(signal.f_min_hz);
-                c.segment_s = c.segment_s.min(signal.duration_s);
+                c.segment_s = c.segment_s.min(signal.total_duration_s() / 2.0);
                 c
             }
             SignalKind::Multisine => Self {
@@ -220,6 +224,13 @@ pub fn estimate_at(
             ),
         ));
     }
+    // A record a few cycles short of one segment (a live measurement loses the cycle the path
+    // ends in; a request of exactly 4/f_min is one segment long) is one shorter segment.
+    let n = if input.len() < n && input.len() as f64 >= SHORT_RECORD_SHARE * n as f64 {
+        input.len()
+    } else {
+        n
+    };
     if input.len() < n {
         return Err(FrequencyError::invalid(
             "input",
@@ -374,6 +385,24 @@ mod tests {
             );
             assert!(r.coherence[i] > 0.999, "{}", r.coherence[i]);
         }
+    }
+
+    /// Regression: a live measurement of exactly 4/f_min loses the cycle its path ends in, and
+    /// the estimate refused the 1999 samples left of a 2000-sample segment.
+    #[test]
+    fn a_record_one_cycle_short_of_a_segment_is_one_shorter_segment() {
+        let period = 0.002;
+        let x = white(1999, 9);
+        let y = filter(&x);
+        let config = WelchConfig {
+            segment_s: 4.0,
+            overlap: 0.5,
+        };
+        let r = estimate(&x, &y, period, 1.0, 100.0, 10, &config).unwrap();
+        assert_eq!(r.segments, 1);
+        let x = white(1900, 9);
+        let y = filter(&x);
+        assert!(estimate(&x, &y, period, 1.0, 100.0, 10, &config).is_err());
     }
 
     #[test]

@@ -250,6 +250,33 @@ pub fn render(state: &AppState) -> String {
             free,
         );
     }
+    if let Some(book) = &state.station.captures {
+        let c = &book.stats;
+        for (name, help, value) in [
+            (
+                "trident_scope_cycles_total",
+                "Cycles the scope thread read (every cycle of the loop).",
+                load(&c.cycles),
+            ),
+            (
+                "trident_scope_cpu_ns_total",
+                "The scope thread's CPU time [ns] (divide by the cycles: its cost per cycle).",
+                load(&c.cpu_ns),
+            ),
+            (
+                "trident_scope_windows_total",
+                "Capture windows completed (the flight recorder's on faults and e-stops too).",
+                load(&c.windows),
+            ),
+            (
+                "trident_scope_store_errors_total",
+                "Capture windows that could not be stored.",
+                load(&c.store_errors),
+            ),
+        ] {
+            scalar(&mut out, name, "counter", help, value);
+        }
+    }
     scalar(
         &mut out,
         "trident_recorder_alarm",

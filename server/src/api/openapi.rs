@@ -29,7 +29,8 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
         (name = "snapshots", description = "PNG pictures rendered on the GPU"),
         (name = "identification", description = "friction and dynamic identification on the live robot"),
         (name = "model", description = "the model the controllers cancel, by version: identified values applied, reverted"),
-        (name = "jobs", description = "long work (identification, tuning): started, followed, cancelled"),
+        (name = "jobs", description = "long work (identification, tuning, frequency response): started, followed, cancelled"),
+        (name = "scope", description = "the triggered scope and the flight recorder: every cycle around whatever happened"),
         (name = "stream", description = "the WebSocket of state frames and events"),
         (name = "dashboard", description = "the browser dashboard's files"),
     )

@@ -279,6 +279,10 @@ pub struct CaptureService {
     writer: Option<std::thread::JoinHandle<()>>,
 }
 
+/// How often the scope thread reads the ring: 10 cycles at 2 ms (the ring holds 32 s of them);
+/// waking more often costs more than the cycles themselves.
+const POLL: Duration = Duration::from_millis(20);
+
 /// Cycles without a new sample after which a flight window is closed with what it has (the
 /// loop died or stopped).
 const SILENCE: Duration = Duration::from_millis(500);
@@ -332,7 +336,7 @@ impl CaptureService {
                     break;
                 }
                 if rows.len() < rows.capacity() {
-                    std::thread::sleep(Duration::from_millis(5));
+                    std::thread::sleep(POLL);
                 }
             }
             book.scope().cancel_all();

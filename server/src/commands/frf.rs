@@ -185,15 +185,17 @@ pub fn run(args: &FrfArgs) -> Result<(), CliError> {
     let velocity = VelocityModel::of(&plant, &config.estimator);
     let prepared = frf::prepare(
         &request,
-        &model,
-        &controller,
-        config.period_s,
-        plant.actuation.delay_cycles,
-        velocity,
-        &PathLimits::with_margins(robot.margins()),
-        trident_runtime::RuntimeConfig::default()
-            .limits
-            .following_error_m,
+        &frf::LoopSetup {
+            model: &model,
+            controller: &controller,
+            period_s: config.period_s,
+            delay_cycles: plant.actuation.delay_cycles,
+            velocity,
+            limits: PathLimits::with_margins(robot.margins()),
+            following_error_m: trident_runtime::RuntimeConfig::default()
+                .limits
+                .following_error_m,
+        },
     )
     .map_err(CliError::bad)?;
     let mut progress = super::progress::Progress::new("frf");

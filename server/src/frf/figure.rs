@@ -81,11 +81,10 @@ pub fn write_png(report: &FrfReport, path: &Path) -> anyhow::Result<()> {
     let fmt = |v: Option<f64>, unit: &str| v.map_or("—".into(), |v| format!("{v:.1} {unit}"));
     let title = match report.input {
         InjectionInput::Reference => format!(
-            "{} on {}, {} {} — bandwidth {} (model {}), GM {} (model {}), PM {} (model {})",
+            "{} on {}, {} — bandwidth {} (model {}), GM {} (model {}), PM {} (model {})",
             report.controller.to_uppercase(),
             report.axis.name(),
-            report.amplitude,
-            report.amplitude_unit,
+            super::amplitude_text(report.amplitude, report.input),
             fmt(report.bandwidth_hz, "Hz"),
             fmt(report.model.bandwidth_hz, "Hz"),
             fmt(report.gain_margin_db, "dB"),
@@ -94,11 +93,10 @@ pub fn write_png(report: &FrfReport, path: &Path) -> anyhow::Result<()> {
             fmt(report.model.phase_margin_deg, "°"),
         ),
         InjectionInput::Force => format!(
-            "{} on {}, disturbance response at {} {}",
+            "{} on {}, disturbance response at {}",
             report.controller.to_uppercase(),
             report.axis.name(),
-            report.amplitude,
-            report.amplitude_unit
+            super::amplitude_text(report.amplitude, report.input)
         ),
     };
     let root = BitMapBackend::new(path, (1200, 1000)).into_drawing_area();

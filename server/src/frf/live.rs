@@ -43,15 +43,18 @@ pub fn prepare(
     let model = handle.control_model();
     let (delay, velocity) = loop_of(handle, plant);
     let limits = PathLimits::with_margins(model.margins);
+    let controller = handle.controller_config();
     let prepared = super::prepare(
         request,
-        &model,
-        &handle.controller_config(),
-        handle.config().period_s,
-        delay,
-        velocity,
-        &limits,
-        handle.config().limits.following_error_m,
+        &super::LoopSetup {
+            model: &model,
+            controller: &controller,
+            period_s: handle.config().period_s,
+            delay_cycles: delay,
+            velocity,
+            limits,
+            following_error_m: handle.config().limits.following_error_m,
+        },
     )?;
     handle
         .plan(Trajectory::Injection(prepared.path), true)

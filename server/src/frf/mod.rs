@@ -22,8 +22,8 @@ pub mod live;
 use nalgebra::{Complex, Vector2};
 use serde::{Deserialize, Serialize};
 use trident_control::frequency::{
-    self, COHERENCE_THRESHOLD, ExcitationSignal, FrequencyResponse, InjectionInput, LoopFigures,
-    LoopModel, Measurement, SignalKind, TaskAxis, VelocityModel,
+    self, COHERENCE_THRESHOLD, ExcitationSignal, FrequencyError, FrequencyResponse, InjectionInput,
+    LoopFigures, LoopModel, Measurement, SignalKind, TaskAxis, VelocityModel,
 };
 use trident_control::trajectory::{InjectionPath, PathLimits};
 use trident_control::{ControllerConfig, RobotModel};
@@ -96,50 +96,113 @@ pub struct Prepared {
     pub model: LoopModel,
     /// What the model predicts it will do (checked against the limits).
     pub prediction: frequency::Prediction,
+    /// What the check changed (a default amplitude lowered to fit the limits).
+    pub notes: Vec<String>,
 }
 
-/// Check `request` for `controller` on `model` every `period_s` with the plant's `delay_cycles`
-/// and `velocity`: the band against the period, then the predicted excursion, speed and torque
-/// against the workspace, the singularity margins and the limits, and the predicted tracking
-/// error against `following_error_m` (the supervisor's limit: an excitation that would trip it
-/// is refused before it moves). The error says which.
-#[allow(clippy::too_many_arguments)]
-pub fn prepare(
-    request: &FrfRequest,
-    model: &RobotModel,
-    controller: &ControllerConfig,
-    period_s: f64,
-    delay_cycles: usize,
-    velocity: VelocityModel,
-    limits: &PathLimits,
-    following_error_m: f64,
-) -> Result<Prepared, String> {
-    let path = request.path(model)?;
-    path.signal.validate(period_s).map_err(|e| e.to_string())?;
-    let loop_model =
-        LoopModel::for_injection(model, controller, &path, period_s, delay_cycles, velocity)
-            .map_err(|e| e.to_string())?;
+/// Where a measurement runs: what its check and its model need besides the request.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopSetup<'a> {
+    /// The model the controller uses.
+    pub model: &'a RobotModel,
+    /// The controller in effect.
+    pub controller: &'a ControllerConfig,
+    /// The loop's period [s].
+    pub period_s: f64,
+    /// The plant's actuation delay [cycles].
+    pub delay_cycles: usize,
+    /// Where the controller's velocity comes from.
+    pub velocity: VelocityModel,
+    /// The workspace margins and the speed limit.
+    pub limits: PathLimits,
+    /// The supervisor's following-error limit [m].
+    pub following_error_m: f64,
+}
+
+/// Why a request was refused: a limit it would cross (a smaller amplitude may fit), or
+/// anything else.
+enum Refused {
+    Limit(String),
+    Invalid(String),
+}
+
+/// Check `request` on `setup`: the band against the period, then the predicted excursion,
+/// speed and torque against the workspace, the singularity margins and the limits, and the
+/// predicted tracking error against [`FOLLOWING_ERROR_SHARE`] of the following-error limit
+/// (an excitation that would trip the supervisor is refused before it moves). The error says
+/// which. A request that leaves the amplitude to its default gets the largest of 0.75ᵏ times
+/// the default (k ≤ 12) that fits, and a note saying so: the defaults work for every law.
+pub fn prepare(request: &FrfRequest, setup: &LoopSetup<'_>) -> Result<Prepared, String> {
+    let first = match prepare_at(request, setup) {
+        Ok(p) => return Ok(p),
+        Err(Refused::Invalid(e)) => return Err(e),
+        Err(Refused::Limit(e)) if request.amplitude.is_some() => return Err(e),
+        Err(Refused::Limit(e)) => e,
+    };
+    let default = request.signal().amplitude;
+    let mut amplitude = default;
+    for _ in 0..12 {
+        amplitude *= 0.75;
+        let lowered = FrfRequest {
+            amplitude: Some(amplitude),
+            ..request.clone()
+        };
+        match prepare_at(&lowered, setup) {
+            Ok(mut p) => {
+                p.notes.push(format!(
+                    "the default amplitude {} would cross a limit ({first}); lowered to {}",
+                    amplitude_text(default, request.input),
+                    amplitude_text(amplitude, request.input)
+                ));
+                return Ok(p);
+            }
+            Err(Refused::Limit(_)) => continue,
+            Err(Refused::Invalid(e)) => return Err(e),
+        }
+    }
+    Err(first)
+}
+
+fn prepare_at(request: &FrfRequest, setup: &LoopSetup<'_>) -> Result<Prepared, Refused> {
+    let invalid = |e: String| Refused::Invalid(e);
+    let path = request.path(setup.model).map_err(invalid)?;
+    path.signal
+        .validate(setup.period_s)
+        .map_err(|e| invalid(e.to_string()))?;
+    let loop_model = LoopModel::for_injection(
+        setup.model,
+        setup.controller,
+        &path,
+        setup.period_s,
+        setup.delay_cycles,
+        setup.velocity,
+    )
+    .map_err(|e| invalid(e.to_string()))?;
     let prediction =
-        frequency::check(model, &path, &loop_model, limits).map_err(|e| e.to_string())?;
+        frequency::check(setup.model, &path, &loop_model, &setup.limits).map_err(|e| match e {
+            FrequencyError::Invalid { .. } => Refused::Invalid(e.to_string()),
+            _ => Refused::Limit(e.to_string()),
+        })?;
     let error_m = predicted_error_m(&path, &loop_model);
     // With room for what the linear model leaves out (friction, the plant's differences).
-    if error_m > FOLLOWING_ERROR_SHARE * following_error_m {
-        return Err(format!(
+    if error_m > FOLLOWING_ERROR_SHARE * setup.following_error_m {
+        return Err(Refused::Limit(format!(
             "the excitation would leave a tracking error of about {:.3} mm, above {:.0} % of the following-error limit {:.3} mm (limits.following_error_m): lower `amplitude` or `f_max_hz`",
             error_m * 1e3,
             FOLLOWING_ERROR_SHARE * 100.0,
-            following_error_m * 1e3
-        ));
+            setup.following_error_m * 1e3
+        )));
     }
     Ok(Prepared {
         path,
         model: loop_model,
         prediction,
+        notes: Vec::new(),
     })
 }
 
 /// Share of the following-error limit a predicted tracking error may use.
-pub const FOLLOWING_ERROR_SHARE: f64 = 0.5;
+pub const FOLLOWING_ERROR_SHARE: f64 = 0.7;
 
 /// The largest tracking error the model predicts over the band [m]: A·max|1 − T| for a
 /// reference injection (r − x), A·max|x/d| for a force (the hold is the reference).
@@ -154,6 +217,14 @@ pub fn predicted_error_m(path: &InjectionPath, model: &LoopModel) -> f64 {
         })
         .fold(0.0, f64::max);
     path.signal.peak() * peak
+}
+
+/// An amplitude as people read it: millimetres for a reference, newtons for a force.
+pub fn amplitude_text(amplitude: f64, input: InjectionInput) -> String {
+    match input {
+        InjectionInput::Reference => format!("{:.3} mm", amplitude * 1e3),
+        InjectionInput::Force => format!("{amplitude:.2} N"),
+    }
 }
 
 /// The model's figures, beside the measurement's.
@@ -301,7 +372,13 @@ pub fn report(
         frequency::analyse(measurement, &path.signal, POINTS_PER_DECADE)
             .map_err(|e| e.to_string())?;
     let f = &response.frequencies_hz;
-    let usable = response.usable(COHERENCE_THRESHOLD);
+    // With one segment γ² is 1 by construction: nothing tells noise from response.
+    let single = response.segments < 2;
+    let usable = if single {
+        vec![false; response.frequencies_hz.len()]
+    } else {
+        response.usable(COHERENCE_THRESHOLD)
+    };
     let model: Vec<Complex<f64>> = prepared.model.responses(path.input, path.axis, f);
     let db = |h: &[Complex<f64>]| {
         h.iter()
@@ -324,18 +401,21 @@ pub fn report(
         InjectionInput::Reference => prepared.model.figures(path.axis).into(),
         InjectionInput::Force => ModelFigures::default(),
     };
-    let mut notes = Vec::new();
+    let mut notes = prepared.notes.clone();
     if prepared.model.amplitude_dependent() {
         notes.push(format!(
-            "{}'s gains depend on the error: this is the response at an amplitude of {} {}; the model takes the gains at an error of {:.3} mm",
+            "{}'s gains depend on the error: this is the response at an amplitude of {}; the model takes the gains at an error of {:.3} mm",
             context.controller.to_uppercase(),
-            path.signal.amplitude,
-            path.input.unit(),
+            amplitude_text(path.signal.amplitude, path.input),
             prepared.model.error_amplitude_m() * 1e3
         ));
     }
     let low = usable.iter().filter(|u| !**u).count();
-    if low > 0 {
+    if single {
+        notes.push(
+            "one Welch segment: the coherence cannot be estimated (every point is marked); measure 2 averages or more".into(),
+        );
+    } else if low > 0 {
         notes.push(format!(
             "{low} of {} points have coherence below {COHERENCE_THRESHOLD} (marked): more averages or a larger amplitude raise it",
             usable.len()
@@ -417,12 +497,11 @@ impl FrfReport {
         let v =
             |x: Option<f64>, unit: &str| x.map_or("—".to_string(), |x| format!("{x:.2} {unit}"));
         let mut s = format!(
-            "{} injection on {}, {} at {} {}, {} × {} s, {}–{} Hz, {} cycles, {} segments\n",
+            "{} injection on {}, {} at {}, {} × {} s, {}–{} Hz, {} cycles, {} segments\n",
             self.input.name(),
             self.axis.name(),
             self.controller.to_uppercase(),
-            self.amplitude,
-            self.amplitude_unit,
+            amplitude_text(self.amplitude, self.input),
             self.averages,
             self.duration_s,
             self.f_min_hz,

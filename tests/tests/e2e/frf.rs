@@ -201,11 +201,17 @@ fn assert_margins_agree(reference: &serde_json::Value, what: &str) {
 }
 
 /// The phase crossover (about 63 Hz for the paper's gains at 2 ms) lies past the default 50 Hz:
-/// measured to 100 Hz.
+/// measured to 100 Hz, at 1 mm (the friction reversing inside the hold costs less there: at the
+/// default 0.5 mm the gain margin lands within about 0.4 dB, too near the 0.5 dB asked for).
 #[test]
 fn the_margins_of_ct_on_the_ideal_plant_are_python_controls() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, reference) = measure(dir.path(), "--f-max 100", "x", "margins.json");
+    let (_, reference) = measure(
+        dir.path(),
+        "--f-max 100 --amplitude 0.001",
+        "x",
+        "margins.json",
+    );
     assert_t_agrees(&reference, "x to 100 Hz");
     assert_margins_agree(&reference, "x to 100 Hz");
 }
@@ -326,5 +332,136 @@ fn a_request_past_the_torque_limit_is_refused() {
     );
     for name in ["frf.csv", "frf.png"] {
         assert!(!dir.path().join(name).exists(), "{name}: nothing written");
+    }
+}
+
+/// Poll `GET /api/jobs/{id}` until it has ended; the job.
+fn wait_for_job(
+    server: &trident_tests::serve::ServerProcess,
+    id: &str,
+    max: std::time::Duration,
+) -> serde_json::Value {
+    let started = std::time::Instant::now();
+    loop {
+        let (status, body) = server.http("GET", &format!("/api/jobs/{id}"), None, None);
+        assert_eq!(status, 200, "{body}");
+        let job = trident_tests::json(&body);
+        if !matches!(job["state"].as_str(), Some("queued" | "running")) {
+            return job;
+        }
+        assert!(
+            started.elapsed() < max,
+            "job {id} not done within {max:?}: {job}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}
+
+/// `POST /api/frf` on a live server (CT on the ideal plant): a job whose report python-control
+/// confirms, listed by `GET /api/frf`; a request past a limit refused before anything moves,
+/// saying which; a stop ends a running measurement at once, cancelled, the robot holding.
+#[test]
+fn a_live_frf_job_measures_python_controls_closed_loop_and_a_stop_ends_one() {
+    use trident_tests::json;
+    use trident_tests::serve::ServerProcess;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("ct.toml"),
+        "controller = \"ct\"\nplant = \"ideal\"\n",
+    )
+    .unwrap();
+    let server = ServerProcess::start_with(
+        dir.path(),
+        &["--config", "ct.toml"],
+        std::process::Stdio::inherit(),
+    );
+    let (status, body) = server.http("POST", "/api/lease", None, Some("{}"));
+    assert_eq!(status, 200, "{body}");
+    let lease = json(&body)["lease_id"].as_str().unwrap().to_string();
+    // Not enabled yet: refused.
+    let request = r#"{"input":"reference","axis":"x","f_min_hz":1,"f_max_hz":40,"duration_s":10,"averages":2}"#;
+    let (status, body) = server.http("POST", "/api/frf", Some(&lease), Some(request));
+    assert_eq!(status, 409, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "not_enabled", "{body}");
+    let (status, body) = server.http("POST", "/api/motion/enable", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    // Past the torque limit: refused, naming it, and nothing moves.
+    let (status, body) = server.http(
+        "POST",
+        "/api/frf",
+        Some(&lease),
+        Some(r#"{"input":"reference","axis":"x","amplitude":0.005}"#),
+    );
+    assert_eq!(status, 422, "{body}");
+    let refusal = json(&body);
+    assert_eq!(refusal["error"]["code"], "invalid_frf", "{body}");
+    assert!(
+        refusal["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("torque limit"),
+        "{body}"
+    );
+    assert_eq!(server.state()["mode"], "enabled");
+    // A 20 s measurement.
+    let (status, body) = server.http("POST", "/api/frf", Some(&lease), Some(request));
+    assert_eq!(status, 202, "{body}");
+    let id = json(&body)["id"].as_str().unwrap().to_string();
+    let job = wait_for_job(&server, &id, std::time::Duration::from_secs(90));
+    assert_eq!(job["state"], "done", "{job}");
+    let report = &job["result"];
+    assert_eq!(report["id"], id.as_str(), "{report}");
+    assert_eq!(report["controller"], "ct", "{report}");
+    assert_eq!(report["delay_cycles"], 0, "{report}");
+    assert!(report["gains_version"].as_u64().unwrap() >= 1, "{report}");
+    let cycles = report["cycles"].as_u64().unwrap();
+    assert!(
+        (9990..=10010).contains(&cycles),
+        "{cycles} cycles for 20 s at 2 ms"
+    );
+    let path = dir.path().join("live.json");
+    std::fs::write(&path, report.to_string()).unwrap();
+    let reference = frf_reference(&[path.as_os_str()]);
+    let points = reference["compared_points"].as_u64().unwrap();
+    assert!(points >= 15, "only {points} coherent points: {reference}");
+    assert!(
+        f(&reference, "max_magnitude_gap_db") <= MAX_DB
+            && f(&reference, "max_phase_gap_deg") <= MAX_DEG,
+        "the live measurement is off python-control's loop: {reference}"
+    );
+    let (status, body) = server.http("GET", "/api/frf", None, None);
+    assert_eq!(status, 200, "{body}");
+    let listed = json(&body);
+    assert_eq!(listed["measurements"][0]["id"], id.as_str(), "{listed}");
+    // A force injection, stopped a second in: cancelled at once, the robot holding.
+    let (status, body) = server.http(
+        "POST",
+        "/api/frf",
+        Some(&lease),
+        Some(r#"{"input":"force","axis":"y","duration_s":10,"averages":1,"f_min_hz":1}"#),
+    );
+    assert_eq!(status, 202, "{body}");
+    let id = json(&body)["id"].as_str().unwrap().to_string();
+    let started = std::time::Instant::now();
+    while server.state()["mode"] != "running" {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(10),
+            "never running"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let (status, body) = server.http("POST", "/api/motion/stop", Some(&lease), None);
+    assert_eq!(status, 200, "{body}");
+    let job = wait_for_job(&server, &id, std::time::Duration::from_secs(5));
+    assert_eq!(job["state"], "cancelled", "{job}");
+    let started = std::time::Instant::now();
+    while server.state()["mode"] != "enabled" {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(3),
+            "not holding"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
     }
 }
