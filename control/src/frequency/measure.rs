@@ -317,16 +317,21 @@ mod tests {
             },
         )
         .unwrap();
-        let loop_model = LoopModel::for_injection(
-            &model,
+        let loop_model = ct_loop(&model, &path);
+        (model, path, loop_model)
+    }
+
+    /// CT's loop around `path` at 2 ms, no delay, exact velocity.
+    fn ct_loop(model: &RobotModel, path: &InjectionPath) -> LoopModel {
+        LoopModel::for_injection(
+            model,
             &ControllerConfig::new(ControllerGains::CT_PAPER),
-            &path,
+            path,
             0.002,
             0,
             VelocityModel::Exact,
         )
-        .unwrap();
-        (model, path, loop_model)
+        .unwrap()
     }
 
     #[test]
@@ -395,32 +400,12 @@ mod tests {
     #[test]
     fn a_hold_near_the_workspace_edge_is_refused_by_the_margins() {
         let robot = RobotDescription::default_robot();
-        let model = RobotModel::new(&robot);
+        let (model, path, lm) = setup(InjectionInput::Reference, 1e-3);
         let mut limits = PathLimits::with_margins(robot.margins());
         // Move the required margin to just above what the hold point has.
-        let hold = model.home_m;
-        let poses = model.mechanism().poses(&hold).unwrap();
+        let poses = model.mechanism().poses(&path.hold_m).unwrap();
         let here = model.mechanism().margins(&poses);
         limits.margins.sigma_min_u = here.sigma_min_u - 1e-6;
-        let path = InjectionPath::new(
-            hold,
-            InjectionInput::Reference,
-            TaskAxis::X,
-            ExcitationSignal {
-                amplitude: 1e-3,
-                ..ExcitationSignal::default()
-            },
-        )
-        .unwrap();
-        let lm = LoopModel::for_injection(
-            &model,
-            &ControllerConfig::new(ControllerGains::CT_PAPER),
-            &path,
-            0.002,
-            0,
-            VelocityModel::Exact,
-        )
-        .unwrap();
         match check(&model, &path, &lm, &limits) {
             Err(e @ FrequencyError::Singularity { .. }) => {
                 assert!(e.to_string().contains("singularity"), "{e}");
@@ -440,15 +425,7 @@ mod tests {
         let robot = RobotDescription::default_robot();
         let (model, mut path, _) = setup(InjectionInput::Reference, 3e-4);
         path.signal.kind = SignalKind::Multisine;
-        let lm = LoopModel::for_injection(
-            &model,
-            &ControllerConfig::new(ControllerGains::CT_PAPER),
-            &path,
-            0.002,
-            0,
-            VelocityModel::Exact,
-        )
-        .unwrap();
+        let lm = ct_loop(&model, &path);
         let p = check(
             &model,
             &path,

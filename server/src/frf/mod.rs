@@ -227,36 +227,6 @@ pub fn amplitude_text(amplitude: f64, input: InjectionInput) -> String {
     }
 }
 
-/// The model's figures, beside the measurement's.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct ModelFigures {
-    /// −3 dB bandwidth of T [Hz].
-    pub bandwidth_hz: Option<f64>,
-    /// Peak of |T| above its low-frequency value [dB].
-    pub resonance_peak_db: Option<f64>,
-    /// Gain margin of L [dB].
-    pub gain_margin_db: Option<f64>,
-    /// Phase margin of L [°].
-    pub phase_margin_deg: Option<f64>,
-    /// Where |L| = 1 [Hz].
-    pub crossover_hz: Option<f64>,
-    /// Where ∠L = −180° [Hz].
-    pub phase_crossover_hz: Option<f64>,
-}
-
-impl From<LoopFigures> for ModelFigures {
-    fn from(f: LoopFigures) -> Self {
-        Self {
-            bandwidth_hz: f.bandwidth_hz,
-            resonance_peak_db: f.resonance_peak_db,
-            gain_margin_db: f.gain_margin_db,
-            phase_margin_deg: f.phase_margin_deg,
-            crossover_hz: f.crossover_hz,
-            phase_crossover_hz: f.phase_crossover_hz,
-        }
-    }
-}
-
 /// A measured frequency response with the model's beside it: `trident frf --json`, the job's
 /// result, `GET /api/frf`'s items. Magnitudes are of x/r (dB) or x/d (dB re 1 m/N); phases in
 /// degrees, lag negative, unwrapped from the lowest frequency.
@@ -329,20 +299,14 @@ pub struct FrfReport {
     pub model_magnitude_db: Vec<f64>,
     /// The model's ∠H [°].
     pub model_phase_deg: Vec<f64>,
-    /// Measured −3 dB bandwidth of T [Hz] (reference injection).
-    pub bandwidth_hz: Option<f64>,
-    /// Measured peak of |T| above its low-frequency value [dB].
-    pub resonance_peak_db: Option<f64>,
-    /// Measured gain margin of L = T/(1 − T) [dB] (null when ∠L does not reach −180° in the band).
-    pub gain_margin_db: Option<f64>,
-    /// Measured phase margin of L [°].
-    pub phase_margin_deg: Option<f64>,
-    /// Where the measured |L| = 1 [Hz].
-    pub crossover_hz: Option<f64>,
-    /// Where the measured ∠L = −180° [Hz].
-    pub phase_crossover_hz: Option<f64>,
+    /// The measurement's figures (reference injection; null where the crossing is outside the
+    /// band or has too little coherence): `bandwidth_hz` (−3 dB of T), `resonance_peak_db`,
+    /// `gain_margin_db`, `phase_margin_deg`, `crossover_hz`, `phase_crossover_hz` of
+    /// L = T/(1 − T), at the top level of the report.
+    #[serde(flatten)]
+    pub measured: LoopFigures,
     /// The model's figures (on a dense grid to the Nyquist band, so they always exist).
-    pub model: ModelFigures,
+    pub model: LoopFigures,
 }
 
 /// What the report says of where it was measured.
@@ -385,21 +349,13 @@ pub fn report(
             .map(|h| 20.0 * h.norm().log10())
             .collect::<Vec<_>>()
     };
-    let measured = match path.input {
-        InjectionInput::Reference => frequency::loop_figures(f, &response.response, &usable),
-        // Margins are the reference injection's: a disturbance response has none.
-        InjectionInput::Force => LoopFigures {
-            bandwidth_hz: None,
-            resonance_peak_db: None,
-            gain_margin_db: None,
-            phase_margin_deg: None,
-            crossover_hz: None,
-            phase_crossover_hz: None,
-        },
-    };
-    let model_figures = match path.input {
-        InjectionInput::Reference => prepared.model.figures(path.axis).into(),
-        InjectionInput::Force => ModelFigures::default(),
+    // Margins are the reference injection's: a disturbance response has none.
+    let (measured, model_figures) = match path.input {
+        InjectionInput::Reference => (
+            frequency::loop_figures(f, &response.response, &usable),
+            prepared.model.figures(path.axis),
+        ),
+        InjectionInput::Force => (LoopFigures::default(), LoopFigures::default()),
     };
     let mut notes = prepared.notes.clone();
     if prepared.model.amplitude_dependent() {
@@ -459,12 +415,7 @@ pub fn report(
         model_magnitude_db: db(&model),
         model_phase_deg: frequency::unwrapped_phase_deg(&model),
         frequencies_hz: response.frequencies_hz.clone(),
-        bandwidth_hz: measured.bandwidth_hz,
-        resonance_peak_db: measured.resonance_peak_db,
-        gain_margin_db: measured.gain_margin_db,
-        phase_margin_deg: measured.phase_margin_deg,
-        crossover_hz: measured.crossover_hz,
-        phase_crossover_hz: measured.phase_crossover_hz,
+        measured,
         model: model_figures,
     })
 }
@@ -514,37 +465,37 @@ impl FrfReport {
             for (name, m, p, unit) in [
                 (
                     "bandwidth (−3 dB)",
-                    self.bandwidth_hz,
+                    self.measured.bandwidth_hz,
                     self.model.bandwidth_hz,
                     "Hz",
                 ),
                 (
                     "resonance peak",
-                    self.resonance_peak_db,
+                    self.measured.resonance_peak_db,
                     self.model.resonance_peak_db,
                     "dB",
                 ),
                 (
                     "gain margin",
-                    self.gain_margin_db,
+                    self.measured.gain_margin_db,
                     self.model.gain_margin_db,
                     "dB",
                 ),
                 (
                     "phase margin",
-                    self.phase_margin_deg,
+                    self.measured.phase_margin_deg,
                     self.model.phase_margin_deg,
                     "°",
                 ),
                 (
                     "crossover",
-                    self.crossover_hz,
+                    self.measured.crossover_hz,
                     self.model.crossover_hz,
                     "Hz",
                 ),
                 (
                     "phase crossover",
-                    self.phase_crossover_hz,
+                    self.measured.phase_crossover_hz,
                     self.model.phase_crossover_hz,
                     "Hz",
                 ),
