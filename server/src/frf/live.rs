@@ -120,6 +120,14 @@ pub fn run(
             }
         },
     )?;
+    let period_s = handle.config().period_s;
+    // A stall of the host skips deadlines: the cycles the path's time jumped over are filled
+    // in, so that the record is uniform as the estimate assumes.
+    let skipped = fill_skipped(
+        &mut path_time,
+        [&mut input, &mut output, &mut cross_output],
+        period_s,
+    );
     if path.input == InjectionInput::Force {
         // The force is not in the sample: the path's own signal at the cycle's path time
         // (the time the loop sampled it at).
@@ -132,10 +140,75 @@ pub fn run(
         input,
         output,
         cross_output,
-        period_s: handle.config().period_s,
+        period_s,
         peak_torque_nm,
         peak_excursion_m,
         saturated_cycles,
     };
-    super::report(prepared, &measurement, context).map_err(|e| JobError::new("estimate", e))
+    let mut report =
+        super::report(prepared, &measurement, context).map_err(|e| JobError::new("estimate", e))?;
+    if skipped > 0 {
+        report.notes.push(format!(
+            "{skipped} cycles were skipped (deadlines the host missed) and are filled in by linear interpolation"
+        ));
+    }
+    Ok(report)
+}
+
+/// Fill in the cycles a record skipped: where `time_s` advances by k > 1 periods from one
+/// cycle to the next, k − 1 cycles are inserted, `time_s` and every series interpolated
+/// linearly. Returns how many were inserted.
+pub fn fill_skipped(time_s: &mut Vec<f64>, series: [&mut Vec<f64>; 3], period_s: f64) -> usize {
+    let steps: Vec<usize> = time_s
+        .windows(2)
+        .map(|w| ((w[1] - w[0]) / period_s).round().max(1.0) as usize)
+        .collect();
+    let inserted: usize = steps.iter().map(|k| k - 1).sum();
+    if inserted == 0 {
+        return 0;
+    }
+    let fill = |v: &[f64]| {
+        let mut out = Vec::with_capacity(v.len() + inserted);
+        for (i, k) in steps.iter().enumerate() {
+            for j in 0..*k {
+                let u = j as f64 / *k as f64;
+                out.push(v[i] + u * (v[i + 1] - v[i]));
+            }
+        }
+        out.extend(v.last());
+        out
+    };
+    *time_s = fill(time_s);
+    for s in series {
+        *s = fill(s);
+    }
+    inserted
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: a host stall skipped deadlines, and the cycles after it were estimated as if
+    /// they had come one period later each (a phase error growing with frequency).
+    #[test]
+    fn skipped_cycles_are_filled_in_on_the_periods_grid() {
+        let period = 0.002;
+        let mut t = vec![0.0, 0.002, 0.004, 0.010, 0.012];
+        let mut a = vec![0.0, 1.0, 2.0, 5.0, 6.0];
+        let mut b = vec![0.0; 5];
+        let mut c = vec![1.0; 5];
+        let n = fill_skipped(&mut t, [&mut a, &mut b, &mut c], period);
+        assert_eq!(n, 2);
+        assert_eq!(t.len(), 7);
+        for (k, tk) in t.iter().enumerate() {
+            assert!((tk - k as f64 * period).abs() < 1e-12, "{t:?}");
+        }
+        assert_eq!(a, vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(c, vec![1.0; 7]);
+        let mut t = vec![0.0, 0.002];
+        let mut a = vec![0.0, 1.0];
+        let (mut b, mut c) = (a.clone(), a.clone());
+        assert_eq!(fill_skipped(&mut t, [&mut a, &mut b, &mut c], period), 0);
+    }
 }

@@ -240,8 +240,9 @@ fn the_flight_recorder_keeps_the_seconds_before_a_fault_and_they_survive_a_resta
     assert_eq!(state["count"], capture["rows"], "{read}");
     assert_eq!(state["first_fault_seq"], capture["trigger_seq"], "{read}");
     let before_s = state["first_fault_t"].as_f64().unwrap() - state["first_t"].as_f64().unwrap();
+    // The history is counted in cycles: a host stall (skipped deadlines) only lengthens it.
     assert!(
-        (before_s - history_s).abs() < 0.01,
+        before_s >= history_s - 0.01,
         "{before_s} s before the fault, not {history_s}: {read}"
     );
     let trigger_row = capture["trigger_row"].as_u64().unwrap() as f64;
