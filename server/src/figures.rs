@@ -80,6 +80,41 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
     (x, y)
 }
 
+/// Draw one line series on `chart` with its legend entry: 2 px solid, or 1 px dashed.
+pub(crate) fn draw_line<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    points: &[(f64, f64)],
+    color: RGBColor,
+    dashed: bool,
+    label: &str,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    CT: CoordTranslate<From = (f64, f64)>,
+{
+    let style = ShapeStyle::from(&color).stroke_width(if dashed { 1 } else { 2 });
+    let legend = move |(x, y): (i32, i32)| {
+        PathElement::new(
+            vec![(x, y), (x + 18, y)],
+            ShapeStyle::from(&color).stroke_width(2),
+        )
+    };
+    if dashed {
+        chart
+            .draw_series(DashedLineSeries::new(points.iter().copied(), 6, 4, style))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(label)
+            .legend(legend);
+    } else {
+        chart
+            .draw_series(LineSeries::new(points.iter().copied(), style))
+            .map_err(|e| anyhow!("{e}"))?
+            .label(label)
+            .legend(legend);
+    }
+    Ok(())
+}
+
 /// Draw `panels` into a PNG of `size` pixels, in a grid of `rows` × `columns`, under `title`.
 pub fn draw(
     path: &Path,
@@ -117,27 +152,7 @@ pub fn draw(
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
         for s in &panel.series {
-            let color = s.color;
-            let style = ShapeStyle::from(&color).stroke_width(if s.dashed { 1 } else { 2 });
-            let legend = move |(x, y): (i32, i32)| {
-                PathElement::new(
-                    vec![(x, y), (x + 18, y)],
-                    ShapeStyle::from(&color).stroke_width(2),
-                )
-            };
-            if s.dashed {
-                chart
-                    .draw_series(DashedLineSeries::new(s.points.iter().copied(), 6, 4, style))
-                    .map_err(|e| anyhow!("{e}"))?
-                    .label(s.label.as_str())
-                    .legend(legend);
-            } else {
-                chart
-                    .draw_series(LineSeries::new(s.points.iter().copied(), style))
-                    .map_err(|e| anyhow!("{e}"))?
-                    .label(s.label.as_str())
-                    .legend(legend);
-            }
+            draw_line(&mut chart, &s.points, s.color, s.dashed, &s.label)?;
         }
         chart
             .configure_series_labels()

@@ -89,7 +89,13 @@ pub enum VelocityModel {
 impl VelocityModel {
     /// The velocity the estimator configured as `estimator` makes of `plant`'s encoders.
     pub fn of(plant: &PlantConfig, estimator: &EstimatorConfig) -> Self {
-        if plant.encoder.joint_rate_feedback && estimator.velocity == VelocitySource::Auto {
+        Self::of_drive(plant.encoder.joint_rate_feedback, estimator)
+    }
+
+    /// The velocity the estimator configured as `estimator` makes of a drive that reports
+    /// joint rates (`rate_feedback`) or not.
+    pub fn of_drive(rate_feedback: bool, estimator: &EstimatorConfig) -> Self {
+        if rate_feedback && estimator.velocity == VelocitySource::Auto {
             Self::Exact
         } else {
             Self::Differenced {

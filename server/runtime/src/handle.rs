@@ -77,6 +77,8 @@ pub(crate) struct Shared {
     pub drive_monitor: Arc<crate::DriveMonitor>,
     /// What the drive said at start-up.
     pub drive_info: crate::DriveInfo,
+    /// How the loop's estimator takes velocity (the filter chosen for the drive).
+    pub estimator: trident_control::estimation::EstimatorConfig,
     /// The torque limit the controllers clamp at: the smallest of the configured one, the
     /// robot's and the drive's [N·m].
     pub torque_limit_nm: f64,
@@ -146,6 +148,12 @@ impl RuntimeHandle {
     /// What the drive said at start-up (kind, name, details).
     pub fn drive_info(&self) -> &crate::DriveInfo {
         &self.shared.drive_info
+    }
+
+    /// How the loop's estimator takes velocity: the drive's rates or differences, and the
+    /// low-pass chosen for the drive's resolution ([`crate::velocity_filter`]).
+    pub fn estimator_config(&self) -> trident_control::estimation::EstimatorConfig {
+        self.shared.estimator
     }
 
     /// The torque limit the controllers clamp at: the smallest of `limits.torque_limit_nm`,

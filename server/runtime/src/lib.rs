@@ -177,14 +177,11 @@ pub fn build(
     let mechanism = robot.mechanism();
     let filter = velocity_filter::choose(config.velocity_cutoff_hz, config.period_s, &info);
     info.details.extend(filter.note.clone());
-    let estimator = Estimator::new(
-        mechanism,
-        config.period_s,
-        EstimatorConfig {
-            velocity: VelocitySource::Auto,
-            cutoff_hz: filter.cutoff_hz,
-        },
-    );
+    let estimator_config = EstimatorConfig {
+        velocity: VelocitySource::Auto,
+        cutoff_hz: filter.cutoff_hz,
+    };
+    let estimator = Estimator::new(mechanism, config.period_s, estimator_config);
     let queue = Arc::new(ArrayQueue::new(config.command_queue_capacity));
     // Room for every queued command plus the objects each can retire.
     let garbage = Arc::new(ArrayQueue::new(4 * config.command_queue_capacity + 16));
@@ -232,6 +229,7 @@ pub fn build(
             outline_m: model.workspace_outline(),
             drive_monitor,
             drive_info: info.clone(),
+            estimator: estimator_config,
             torque_limit_nm,
             loop_failure: std::sync::OnceLock::new(),
         }),

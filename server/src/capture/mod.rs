@@ -321,8 +321,7 @@ impl CaptureService {
                         .cycles
                         .fetch_add(rows.len() as u64, Ordering::Relaxed);
                 } else if last_new.elapsed() > SILENCE || stopping {
-                    book.scope()
-                        .close_flight(crate::telemetry::unix_now_ms(), &mut completed);
+                    book.scope().close_flight(&mut completed);
                 }
                 book.stats.cpu_ns.store(
                     crate::telemetry::thread_cpu_ns().saturating_sub(cpu_start),

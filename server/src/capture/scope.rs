@@ -145,6 +145,53 @@ struct Entry {
     window: Option<Arc<Window>>,
 }
 
+impl Entry {
+    /// Whether the window under way has all its rows: the pre-trigger part it got, the
+    /// trigger cycle and the rest of the window after it.
+    fn is_full(&self) -> bool {
+        match &self.live {
+            Live::Taking {
+                rows, trigger_row, ..
+            } => rows.len() >= trigger_row + (self.spec.rows - self.spec.pre_rows),
+            _ => false,
+        }
+    }
+
+    /// End the window under way (whole, or cut short) and re-arm as the mode says: the
+    /// window and the view for the writer.
+    fn finish_window(&mut self) -> Completed {
+        let Live::Taking {
+            rows,
+            trigger_row,
+            lost,
+            forced,
+        } = std::mem::replace(&mut self.live, Live::Idle)
+        else {
+            unreachable!("finish_window without a window under way")
+        };
+        let window = Arc::new(Window { rows, trigger_row });
+        self.view.rows = Some(window.rows.len());
+        self.view.lost_cycles = lost;
+        self.view.forced = forced;
+        self.view.windows += 1;
+        self.view.stored = false;
+        if self.spec.mode == CaptureMode::Single || self.view.source == Source::Flight {
+            self.view.state = CaptureState::Done;
+        } else {
+            self.view.state = CaptureState::Armed;
+            self.live = Live::Armed {
+                waited: 0,
+                force: false,
+            };
+        }
+        self.window = Some(window.clone());
+        Completed {
+            view: self.view.clone(),
+            window,
+        }
+    }
+}
+
 /// A capture the API asked about that is not there, or not in a state for it.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ScopeError {
@@ -456,46 +503,10 @@ impl Scope {
                 rows.push(*row);
             }
         }
-        let Live::Taking {
-            rows,
-            trigger_row,
-            lost,
-            forced,
-        } = &mut entry.live
-        else {
-            return;
-        };
-        // The rows after the trigger: the window less its pre-trigger part.
-        let wanted = *trigger_row + (entry.spec.rows - entry.spec.pre_rows);
-        if rows.len() < wanted {
-            return;
+        if entry.is_full() {
+            completed.push(entry.finish_window());
+            self.evict_windows();
         }
-        let window = Arc::new(Window {
-            rows: std::mem::take(rows),
-            trigger_row: *trigger_row,
-        });
-        entry.view.rows = Some(window.rows.len());
-        entry.view.lost_cycles = *lost;
-        entry.view.forced = *forced;
-        entry.view.windows += 1;
-        entry.view.stored = false;
-        let single = entry.spec.mode == CaptureMode::Single || entry.view.source == Source::Flight;
-        if single {
-            entry.view.state = CaptureState::Done;
-            entry.live = Live::Idle;
-        } else {
-            entry.view.state = CaptureState::Armed;
-            entry.live = Live::Armed {
-                waited: 0,
-                force: false,
-            };
-        }
-        entry.window = Some(window.clone());
-        completed.push(Completed {
-            view: entry.view.clone(),
-            window,
-        });
-        self.evict_windows();
     }
 
     fn start_flight(
@@ -557,52 +568,29 @@ impl Scope {
             },
             window: None,
         });
-        // A flight window of one cycle after the trigger completes at once.
-        let k = self.entries.len() - 1;
-        if post == 1 {
-            let entry = &mut self.entries[k];
-            if let Live::Taking { rows, .. } = &mut entry.live {
-                rows.pop();
-            }
-            let previous = self.last;
-            self.step_entry(k, previous.as_ref(), row, 0, now_unix_ms, completed);
+        // A flight window of one cycle after the trigger is complete already.
+        let entry = self.entries.last_mut().expect("just pushed");
+        if entry.is_full() {
+            completed.push(entry.finish_window());
         }
         self.prune();
     }
 
     /// Close every flight window under way with the cycles it has (the loop's cycles stopped:
     /// it died, or the server is stopping). Called when no cycle came for a while.
-    pub fn close_flight(&mut self, now_unix_ms: u64, completed: &mut Vec<Completed>) {
-        let _ = now_unix_ms;
+    pub fn close_flight(&mut self, completed: &mut Vec<Completed>) {
+        let period_s = self.settings.period_s;
         for entry in &mut self.entries {
-            if entry.view.source != Source::Flight {
-                continue;
+            if entry.view.source == Source::Flight && matches!(entry.live, Live::Taking { .. }) {
+                let done = entry.finish_window();
+                entry.view.duration_s = done.window.rows.len() as f64 * period_s;
+                completed.push(Completed {
+                    view: entry.view.clone(),
+                    window: done.window,
+                });
             }
-            let Live::Taking {
-                rows,
-                trigger_row,
-                lost,
-                ..
-            } = &mut entry.live
-            else {
-                continue;
-            };
-            let window = Arc::new(Window {
-                rows: std::mem::take(rows),
-                trigger_row: *trigger_row,
-            });
-            entry.view.rows = Some(window.rows.len());
-            entry.view.duration_s = window.rows.len() as f64 * self.settings.period_s;
-            entry.view.lost_cycles = *lost;
-            entry.view.windows += 1;
-            entry.view.state = CaptureState::Done;
-            entry.live = Live::Idle;
-            entry.window = Some(window.clone());
-            completed.push(Completed {
-                view: entry.view.clone(),
-                window,
-            });
         }
+        self.evict_windows();
     }
 
     /// At most `max_captures`: the oldest finished go first.

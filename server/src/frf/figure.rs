@@ -5,14 +5,11 @@
 use std::path::Path;
 
 use anyhow::{Context as _, anyhow};
-use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use super::FrfReport;
-use crate::figures::{PALETTE, register_font};
+use crate::figures::{PALETTE, draw_line, register_font};
 use trident_control::frequency::InjectionInput;
-
-type LogChart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<LogCoord<f64>, RangedCoordf64>>;
 
 /// A frequency tick as people write it: 0.5, 1, 10, 50.
 fn frequency_label(v: &f64) -> String {
@@ -34,36 +31,6 @@ fn bounds(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     }
     let span = (hi - lo).max(1e-6);
     (lo - pad * span, hi + pad * span)
-}
-
-fn line(
-    chart: &mut LogChart<'_>,
-    points: Vec<(f64, f64)>,
-    color: RGBColor,
-    dashed: bool,
-    label: &str,
-) -> anyhow::Result<()> {
-    let style = ShapeStyle::from(&color).stroke_width(if dashed { 1 } else { 2 });
-    let legend = move |(x, y): (i32, i32)| {
-        PathElement::new(
-            vec![(x, y), (x + 18, y)],
-            ShapeStyle::from(&color).stroke_width(2),
-        )
-    };
-    if dashed {
-        chart
-            .draw_series(DashedLineSeries::new(points, 6, 4, style))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(label)
-            .legend(legend);
-    } else {
-        chart
-            .draw_series(LineSeries::new(points, style))
-            .map_err(|e| anyhow!("{e}"))?
-            .label(label)
-            .legend(legend);
-    }
-    Ok(())
 }
 
 /// Write `report` as a Bode plot to `path` (PNG, 1200 × 1000).
@@ -143,8 +110,8 @@ pub fn write_png(report: &FrfReport, path: &Path) -> anyhow::Result<()> {
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
         let points = |v: &[f64]| f.iter().copied().zip(v.iter().copied()).collect::<Vec<_>>();
-        line(&mut chart, points(measured), PALETTE[2], false, "measured")?;
-        line(&mut chart, points(model), PALETTE[1], true, "model")?;
+        draw_line(&mut chart, &points(measured), PALETTE[2], false, "measured")?;
+        draw_line(&mut chart, &points(model), PALETTE[1], true, "model")?;
         let low: Vec<(f64, f64)> = f
             .iter()
             .zip(measured.iter())
@@ -188,19 +155,19 @@ pub fn write_png(report: &FrfReport, path: &Path) -> anyhow::Result<()> {
         .x_label_formatter(&frequency_label)
         .draw()
         .map_err(|e| anyhow!("{e}"))?;
-    line(
+    draw_line(
         &mut chart,
-        f.iter()
+        &f.iter()
             .copied()
             .zip(report.coherence.iter().copied())
-            .collect(),
+            .collect::<Vec<_>>(),
         PALETTE[3],
         false,
         "coherence",
     )?;
-    line(
+    draw_line(
         &mut chart,
-        vec![
+        &[
             (f0, report.coherence_threshold),
             (f1, report.coherence_threshold),
         ],

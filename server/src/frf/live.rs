@@ -16,19 +16,10 @@ use crate::station::jobs::{JobContext, JobError};
 /// actuation delay and encoders; for a real drive no delay beyond the zero-order hold and the
 /// estimator's velocity (its rates, or filtered differences).
 pub fn loop_of(handle: &RuntimeHandle, plant: Option<&PlantConfig>) -> (usize, VelocityModel) {
-    let info = handle.drive_info();
-    let filter = trident_runtime::velocity_filter::choose(
-        handle.config().velocity_cutoff_hz,
-        handle.config().period_s,
-        info,
+    let velocity = VelocityModel::of_drive(
+        handle.drive_info().rate_feedback,
+        &handle.estimator_config(),
     );
-    let velocity = if info.rate_feedback {
-        VelocityModel::Exact
-    } else {
-        VelocityModel::Differenced {
-            cutoff_hz: filter.cutoff_hz,
-        }
-    };
     let delay = plant.map_or(0, |p| p.actuation.delay_cycles);
     (delay, velocity)
 }

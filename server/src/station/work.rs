@@ -44,13 +44,9 @@ impl Station {
         }
     }
 
-    /// Start the friction identification on the live robot: the robot enabled, room to record
-    /// its segments, the excitation planned and checked (CPU work: call it off the async
-    /// workers). Any stop or e-stop cancels it.
-    pub fn start_identification(
-        &self,
-        request: IdentifyRequest,
-    ) -> Result<(JobView, usize), StartRefusal> {
+    /// What a job that moves the robot needs before it is accepted: no other such job, the
+    /// robot enabled and standing still, and room to record the motion.
+    fn ready_to_move(&self) -> Result<(), StartRefusal> {
         // Another job moving the robot first: it is why the robot is not standing enabled
         // (the second of two requests otherwise read not_enabled once the first had started).
         if let Some(kind) = self.jobs.moving() {
@@ -59,7 +55,17 @@ impl Station {
         if self.runtime.latest().map(|s| s.mode) != Some(Mode::Enabled) {
             return Err(StartRefusal::NotEnabled);
         }
-        self.room_to_record()?;
+        self.room_to_record()
+    }
+
+    /// Start the friction identification on the live robot: the robot enabled, room to record
+    /// its segments, the excitation planned and checked (CPU work: call it off the async
+    /// workers). Any stop or e-stop cancels it.
+    pub fn start_identification(
+        &self,
+        request: IdentifyRequest,
+    ) -> Result<(JobView, usize), StartRefusal> {
+        self.ready_to_move()?;
         if request.kind == IdentifyKind::Dynamics {
             return self.start_dynamics_identification(&request);
         }
@@ -123,13 +129,7 @@ impl Station {
     /// workspace, the margins, the torque and speed limits) and planned from where the robot
     /// holds (CPU work: call it off the async workers). Any stop or e-stop cancels it.
     pub fn start_frf(&self, request: FrfRequest) -> Result<JobView, StartRefusal> {
-        if let Some(kind) = self.jobs.moving() {
-            return Err(JobRefusal::RobotBusy(kind.name()).into());
-        }
-        if self.runtime.latest().map(|s| s.mode) != Some(Mode::Enabled) {
-            return Err(StartRefusal::NotEnabled);
-        }
-        self.room_to_record()?;
+        self.ready_to_move()?;
         let prepared = frf::live::prepare(&self.runtime, &request, self.plant.as_ref()).map_err(
             |message| StartRefusal::Invalid {
                 code: "invalid_frf",

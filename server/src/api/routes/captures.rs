@@ -3,6 +3,7 @@
 //! CSV and MCAP.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use axum::Json;
 use axum::body::Body;
@@ -43,8 +44,8 @@ pub struct CaptureData {
     pub data: Option<BTreeMap<String, serde_json::Value>>,
 }
 
-fn book(state: &SharedState) -> Result<&CaptureBook, ApiError> {
-    state.station.captures.as_deref().ok_or_else(|| {
+fn book(state: &SharedState) -> Result<Arc<CaptureBook>, ApiError> {
+    state.station.captures.clone().ok_or_else(|| {
         ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
             "scope_off",
@@ -137,11 +138,7 @@ pub(super) async fn get_capture(
     _caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let book = state
-        .station
-        .captures
-        .clone()
-        .ok_or_else(|| book(&state).unwrap_err())?;
+    let book = book(&state)?;
     tokio::task::spawn_blocking(move || {
         if let Some(id) = id.strip_suffix(".mcap") {
             let bytes = book.mcap(id).map_err(capture_error)?.ok_or_else(|| {
@@ -218,11 +215,7 @@ pub(super) async fn delete_capture(
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
     operator(&caller, &state)?;
-    let book = state
-        .station
-        .captures
-        .clone()
-        .ok_or_else(|| book(&state).unwrap_err())?;
+    let book = book(&state)?;
     tokio::task::spawn_blocking(move || book.remove(&id))
         .await
         .map_err(ApiError::internal)?
