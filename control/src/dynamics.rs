@@ -7,11 +7,12 @@
 //! and the joint rates together, into a caller-owned [`Evaluation`], with no allocation.
 
 use nalgebra::{Matrix2, Matrix3x2, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{ChainPose, KinematicsError, Mechanism};
 
 /// Physical inertial parameters of one chain.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct InertialParameters {
     /// m1 [kg].
     pub active_link_mass_kg: f64,
@@ -30,7 +31,7 @@ pub struct InertialParameters {
 }
 
 /// The base (identifiable) parameters of one chain [kg·m²].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BaseParameters {
     /// a1 = I1 + m1 r1² + Jr + m2 l1².
     pub a1: f64,
@@ -56,7 +57,7 @@ impl BaseParameters {
 }
 
 /// Everything the controllers and the simulator need at one state, evaluated together.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     /// Per-chain pose.
     pub poses: [ChainPose; 3],
@@ -122,7 +123,7 @@ impl Evaluation {
 }
 
 /// The task-space dynamics of a mechanism with given base parameters. Small and `Copy`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Dynamics {
     /// The kinematics.
     pub mechanism: Mechanism,

@@ -6,12 +6,13 @@
 //! backward differences of the (unwrapped) encoder angles, optionally low-pass filtered.
 
 use nalgebra::{Matrix2, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{KinematicsError, Mechanism, SingularityMargins, wrap_to_pi};
 use crate::plant::EncoderReading;
 
 /// Where joint rates come from.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum VelocitySource {
     /// The drive's rates when reported, else differences.
     Auto,
@@ -20,7 +21,7 @@ pub enum VelocitySource {
 }
 
 /// Estimator settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EstimatorConfig {
     /// Joint-rate source.
     pub velocity: VelocitySource,
@@ -38,7 +39,7 @@ impl Default for EstimatorConfig {
 }
 
 /// The estimate of one cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Estimate {
     /// Position [m].
     pub position_m: Vector2<f64>,
@@ -53,7 +54,7 @@ pub struct Estimate {
 }
 
 /// Encoders → position and velocity, one reading per control period.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Estimator {
     mechanism: Mechanism,
     config: EstimatorConfig,

@@ -6,6 +6,7 @@
 //! (dynamics evaluation, every RK4 stage of the simulator) needs one square root per chain and no
 //! trigonometric call. Angles are produced only when asked for ([`Mechanism::joint_angles`]).
 
+use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
 use nalgebra::{Matrix2, Matrix3x2, Vector2, Vector3};
@@ -27,7 +28,7 @@ pub fn cross(a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
 }
 
 /// Why a kinematic computation has no answer.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, Serialize, Deserialize)]
 pub enum KinematicsError {
     /// The point is out of reach of one chain.
     #[error("point ({x:.4}, {y:.4}) m is out of reach of chain {chain}: distance {distance_m:.4} m, reach [{min_m:.4}, {max_m:.4}] m", chain = chain + 1)]
@@ -65,7 +66,7 @@ pub enum KinematicsError {
 }
 
 /// The pose of one chain for a given end-effector position, as unit vectors.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ChainPose {
     /// u(θa): direction of the active link.
     pub u_active: Vector2<f64>,
@@ -91,7 +92,7 @@ impl ChainPose {
 }
 
 /// All joint angles of the mechanism [rad].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct JointAngles {
     /// Active angles θa,i (absolute from +x).
     pub active_rad: Vector3<f64>,
@@ -102,7 +103,7 @@ pub struct JointAngles {
 }
 
 /// Singularity margins a configuration must keep.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct SingularityMargins {
     /// min over chains of |sin θb| (serial singularities) [-].
     pub min_sin_passive: f64,
@@ -118,7 +119,7 @@ impl SingularityMargins {
 }
 
 /// A forward-kinematics solution.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ForwardSolution {
     /// End-effector position [m].
     pub position_m: Vector2<f64>,
@@ -132,7 +133,7 @@ pub struct ForwardSolution {
 const SINGULAR_EPS: f64 = 1e-9;
 
 /// The geometry of the three chains. Small and `Copy`: every part of the system may own one.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Mechanism {
     /// Actuated joints A1..A3 [m].
     pub base_m: [Vector2<f64>; 3],

@@ -427,7 +427,7 @@ pub struct EncoderReading {
     pub rates_rad_s: Option<Vector3<f64>>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 enum FrictionModel {
     None,
     CoulombViscous(JointFriction),
@@ -445,7 +445,7 @@ impl FrictionModel {
 }
 
 /// A simulated robot, stepped once per control period.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Plant {
     dynamics: Dynamics,
     friction: FrictionModel,

@@ -3,8 +3,10 @@
 //! Deterministic for a given seed on every platform, allocation-free, and independent of any
 //! external crate's stream guarantees, so a recorded simulation can be replayed bit for bit.
 
+use serde::{Deserialize, Serialize};
+
 /// SplitMix64: 64 bits of state, passes BigCrush, one multiply-xorshift per draw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SplitMix64 {
     state: u64,
 }

@@ -451,7 +451,7 @@ impl RobotDescription {
 }
 
 /// The evaluated model the controllers use: kinematics, dynamics, friction and limits.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RobotModel {
     /// Dynamics (which holds the kinematics).
     pub dynamics: Dynamics,

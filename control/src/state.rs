@@ -1,11 +1,12 @@
 //! The plain state types that flow between trajectory, estimator, controller and plant.
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
 /// A reference sample: where the end-effector should be, how fast, with what acceleration, and
 /// a task-space force to inject on top of the controller's (zero except during a
 /// frequency-response measurement with force injection).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Reference {
     /// Desired position qde [m].
     pub position_m: Vector2<f64>,
@@ -39,7 +40,7 @@ impl Reference {
 }
 
 /// The end-effector state as measured (estimated from the encoders).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct MeasuredState {
     /// Position qe [m].
     pub position_m: Vector2<f64>,

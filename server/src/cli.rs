@@ -14,6 +14,7 @@ use crate::commands::experiment::ExperimentArgs;
 use crate::commands::fleet::FleetArgs;
 use crate::commands::frf::FrfArgs;
 use crate::commands::identify::IdentifyArgs;
+use crate::commands::replay::ReplayArgs;
 use crate::commands::rt_check::RtCheckArgs;
 use crate::commands::serve::ServeArgs;
 use crate::commands::simulate::SimulateArgs;
@@ -57,6 +58,10 @@ pub enum Command {
     Frf(FrfArgs),
     /// The fleet page: finds every robot on the Zenoh bus, watches them, stops them.
     Fleet(FleetArgs),
+    /// Replay a recorded run through the same loop code, bit for bit (exit 1 on a mismatch,
+    /// 2 when it cannot be replayed); `--what-if` re-simulates it with other gains, another
+    /// controller, model or plant.
+    Replay(ReplayArgs),
 }
 
 /// Run a parsed command line.
@@ -73,6 +78,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Tune(args) => commands::tune::run(&args),
         Command::Frf(args) => commands::frf::run(&args),
         Command::Fleet(args) => commands::fleet::run(&args),
+        Command::Replay(args) => commands::replay::run(&args),
     }
 }
 

@@ -61,6 +61,7 @@ pub mod job_motion;
 pub mod logging;
 pub mod recording;
 pub mod render;
+pub mod replay;
 pub mod requests;
 pub mod run_row;
 pub mod station;

@@ -353,7 +353,7 @@ const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
 
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
-const ROUTES: [(&str, &str, Option<&str>, u8); 32] = [
+const ROUTES: [(&str, &str, Option<&str>, u8); 33] = [
     ("GET", "/metrics", None, 0),
     ("GET", "/api/openapi.json", None, 0),
     ("GET", "/api/state", None, 0),
@@ -369,6 +369,7 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 32] = [
     // Runs that do not exist: 404 for a viewer, 401 without a token.
     ("GET", "/api/runs/run-0-000", None, 3),
     ("GET", "/api/runs/run-0-000/samples.csv", None, 3),
+    ("POST", "/api/runs/run-0-000/replay", Some("{}"), 1),
     ("POST", "/api/trajectory?dry_run=true", Some(PAPER_LINE), 0),
     ("POST", "/api/motion/stop", None, 0),
     ("POST", "/api/motion/estop", None, 0),
@@ -1469,7 +1470,7 @@ async fn regression_the_alarm_list_missed_faults_from_before_the_api_started() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 46] = [
+const OPERATIONS: [(&str, &str); 47] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1514,6 +1515,7 @@ const OPERATIONS: [(&str, &str); 46] = [
     ("get", "/api/runs/{id}/snapshot.png"),
     ("get", "/api/runs/{id}/recording.rrd"),
     ("get", "/api/runs/{id}/recording.mcap"),
+    ("post", "/api/runs/{id}/replay"),
     ("get", "/api/snapshot.png"),
     ("get", "/api/stream"),
 ];

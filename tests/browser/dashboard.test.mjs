@@ -1097,6 +1097,96 @@ try {
     await button('Close').click();
   });
 
+  await check('Replay reproduces a recorded run bit for bit; What if… with CT compares the two runs (figures, errors and torques overlaid) and lists the new run', async () => {
+    await panel('Runs');
+    const get = (path) => page.evaluate(async ({ token, path }) =>
+      (await fetch(path, { headers: { Authorization: `Bearer ${token}` } })).json(), { token: OPERATOR, path });
+    // A whole run that ended by itself (the paper circle after the jog), else any whole one.
+    const { runs } = await get('/api/runs');
+    const run = runs.find((r) => r.status === 'complete' && r.end_kind === 'completed') || runs.find((r) => r.status === 'complete');
+    assert.ok(run, `no complete run: ${JSON.stringify(runs.map((r) => [r.id, r.status, r.end_kind]))}`);
+    await button(`Replay ${run.id}`).click();
+    await page.locator('#runs-status', { hasText: /0 mismatches over \d+ cycles/ }).waitFor({ timeout: 30000 }).catch(async (e) => {
+      throw new Error(`${e.message}; the panel says: ${await page.locator('#runs-status').textContent()} ${await page.locator('#runs-error').textContent()}`);
+    });
+    const replay = await page.evaluate(() => window.tridentRuns.replay);
+    assert.equal(replay.run, run.id);
+    assert.ok(replay.cycles > 100 && replay.mismatches === 0 && replay.build_matches, JSON.stringify(replay));
+    assert.equal(await page.locator('#runs-status.flag').count(), 0, 'a clean replay flagged');
+    await axeCheck(page, 'a run replayed');
+
+    // What if… at 1280×800: the law CT (its default gains) in place of the run's.
+    await page.setViewportSize({ width: 1280, height: 800 });
+    const rowsBefore = await page.locator('#runs tr').count();
+    await button(`What if… ${run.id}`).click();
+    const dialog = page.getByRole('dialog', { name: 'What if…' });
+    await dialog.waitFor({ timeout: 2000 });
+    const go = dialog.getByRole('button', { name: 'Run the what-if', exact: true });
+    const posts = [];
+    const onRequest = (r) => { if (r.method() === 'POST' && new URL(r.url()).pathname.endsWith('/replay')) posts.push(r.postData()); };
+    page.on('request', onRequest);
+    // Gains that are not JSON are refused at the field, and nothing is sent.
+    await dialog.getByLabel('law').selectOption('ct');
+    const gains = dialog.getByLabel(/^gains/);
+    await gains.fill('{"klp": 20000, kld}');
+    await go.click();
+    await page.locator('#whatif-gains-error', { hasText: /^not JSON/ }).waitFor({ timeout: 2000 });
+    assert.equal(await gains.getAttribute('aria-invalid'), 'true');
+    assert.match(await gains.getAttribute('aria-describedby'), /whatif-gains-error/);
+    // Gains of another law than the one chosen, too.
+    await gains.fill('{"kind": "pd", "gains": {"kp": [1, 1, 1], "kd": [1, 1, 1]}}');
+    await go.click();
+    await page.locator('#whatif-gains-error', { hasText: 'these are pd gains, and the law chosen is ct' }).waitFor({ timeout: 2000 });
+    await sleep(200);
+    assert.deepEqual(posts, [], 'a what-if with bad gains was sent');
+    // The server's refusal (a plant it does not know) is shown at its field.
+    await page.evaluate(() => document.getElementById('whatif-plant').add(new Option('nowhere', 'nowhere')));
+    await gains.fill('');
+    await dialog.getByLabel('plant').selectOption('nowhere');
+    await go.click();
+    await page.locator('#whatif-plant-error', { hasText: /plant/ }).waitFor({ timeout: 5000 });
+    assert.equal(await dialog.getByLabel('plant').getAttribute('aria-invalid'), 'true');
+    await page.evaluate(() => document.querySelector('#whatif-plant option[value="nowhere"]').remove());
+    await dialog.getByLabel('plant').selectOption('');
+    await go.click();
+    await page.waitForFunction(() => window.tridentRuns.whatIf && window.tridentRuns.whatIf.plotted, null, { timeout: 60000 }).catch(async (e) => {
+      throw new Error(`${e.message}; the dialog says: ${await page.locator('#whatif-status').textContent()} ${await page.locator('#whatif-error').textContent()}`);
+    });
+    page.off('request', onRequest);
+    assert.deepEqual(posts.map((p) => JSON.parse(p)), [{ what_if: { controller: 'ct', plant: 'nowhere' } }, { what_if: { controller: 'ct' } }]);
+    assert.equal(await page.locator('[aria-invalid="true"]').count(), 0, 'a field still marked');
+    const { result, series } = await page.evaluate(() => window.tridentRuns.whatIf);
+    assert.equal(result.kind, 'what-if');
+    assert.equal(result.derived_from, run.id);
+    assert.match(result.run, /^run-/);
+    assert.ok(result.changes.some((c) => /ct/i.test(c)), JSON.stringify(result.changes));
+    // The figures side by side: recorded and what-if, a row each.
+    const table = dialog.getByRole('table', { name: 'Recorded and what-if figures' });
+    assert.deepEqual(await table.locator('thead th').allInnerTexts(), ['figure', 'recorded', 'what-if', 'change']);
+    const figures = await table.locator('tbody tr').allInnerTexts();
+    assert.equal(figures.length, 9, figures.join(' / '));
+    assert.match(figures[0], /^RMS error x \[µm\]\t\d+\.\d\t\d+\.\d\t/, figures[0]);
+    assert.match(figures[4], /^peak τ1 \[N·m\]\t\d+\.\d\d\t\d+\.\d\d\t/, figures[4]);
+    assert.match(figures[7], /^final mode\t\w+/, figures[7]);
+    // Both runs' errors and torques overlaid, the legend naming each.
+    await page.locator('#whatif-plot-error canvas').first().waitFor({ timeout: 2000 });
+    await page.locator('#whatif-plot-torque canvas').first().waitFor({ timeout: 2000 });
+    for (const s of ['ex recorded', 'ey recorded', 'ex what-if', 'ey what-if', 'τ1 recorded', 'τ3 what-if']) assert.ok(series.includes(s), `no series ${s}: ${series}`);
+    assert.match(await page.locator('#whatif-plot-torque .u-legend').innerText(), /τ2 recorded[\s\S]*τ2 what-if/);
+    // Everything within the window: the dialog scrolls not.
+    assert.ok(await page.locator('#whatif-dialog').evaluate((d) => d.scrollHeight <= d.clientHeight + 1), 'the what-if dialog scrolls at 1280×800');
+    // The new run: its manifest says where it came from, and the list shows it.
+    assert.equal((await get(`/api/runs/${result.run}`)).derived_from, run.id);
+    await page.locator('#runs tr', { hasText: result.run }).waitFor({ state: 'attached', timeout: 5000 });
+    if (rowsBefore < 30) assert.equal(await page.locator('#runs tr').count(), rowsBefore + 1);
+    await axeCheck(page, 'the what-if dialog with its comparison');
+    await page.screenshot({ path: '/tmp/r29-whatif.png' });
+    await page.screenshot({ path: join(shots, '06a-what-if.png') });
+    await dialog.getByRole('button', { name: 'Close', exact: true }).click();
+    await dialog.waitFor({ state: 'hidden', timeout: 2000 });
+    await page.setViewportSize({ width: 1600, height: 1000 });
+  });
+
   await check('the runs list shows the full id, start, duration and a flagged end, and the retention; CSV downloads by keyboard', async () => {
     const rows = await page.locator('#runs tr').allInnerTexts();
     const cells = rows.map((r) => r.split('\t'));
@@ -1202,6 +1292,14 @@ try {
     assert.equal(code, 403);
     await axeCheck(viewer, 'viewer');
     await shot(viewer, '07-viewer.png');
+    // Replay and What if… are the operator's: a viewer sees them disabled, saying why.
+    await panel('Runs', viewer);
+    for (const name of [/^Replay run-/, /^What if… run-/]) {
+      const b = viewer.getByRole('button', { name }).first();
+      await b.waitFor({ timeout: 5000 });
+      assert.equal(await b.isDisabled(), true, `${name} enabled for a viewer`);
+      assert.match(await b.getAttribute('title'), /operator/);
+    }
   });
 
   await check('over HTTPS (a self-signed certificate, trusted by its key) the page and its WSS stream work', async () => {

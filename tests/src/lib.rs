@@ -291,6 +291,21 @@ pub fn read_mcap(path: &Path, csv: Option<&Path>) -> serde_json::Value {
     .read(&args)
 }
 
+/// Rewrite an MCAP file with the PyPI `mcap` library (`tests/mcap/rewrite.py`): `args` after
+/// the two paths (`flip CYCLE WORD BIT`, or `strip`); what it prints.
+pub fn rewrite_mcap(from: &Path, to: &Path, args: &[&str]) -> serde_json::Value {
+    let mut all = vec![from.as_os_str(), to.as_os_str()];
+    all.extend(args.iter().map(std::ffi::OsStr::new));
+    PythonReader {
+        python: mcap_python(),
+        script: "mcap/rewrite.py",
+        missing: "No module named",
+        cannot_run: format!("rewriting MCAP needs Python with {MCAP_PACKAGES}; ./scripts/test installs them (or set TRIDENT_MCAP_PYTHON)"),
+        lacks: format!("the mcap libraries: ./scripts/test installs {MCAP_PACKAGES} into a venv beside the build (or set TRIDENT_MCAP_PYTHON)"),
+    }
+    .read(&all)
+}
+
 /// The Python interpreter that has python-control: `$TRIDENT_CONTROL_PYTHON`, else `python3`.
 pub fn control_python() -> String {
     std::env::var("TRIDENT_CONTROL_PYTHON").unwrap_or_else(|_| "python3".into())

@@ -95,7 +95,7 @@ impl ControllerConfig {
 }
 
 /// One cycle's input.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ControlInput {
     /// The reference sample for this cycle.
     pub reference: Reference,
@@ -104,7 +104,7 @@ pub struct ControlInput {
 }
 
 /// The torque split into the paper's three parts (plus the preload), as actuator torques [N·m].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TorqueParts {
     /// Dynamics compensation (Sᵀ)⁺(Me q̈d + Ce q̇).
     pub dynamics_nm: Vector3<f64>,
@@ -119,7 +119,7 @@ pub struct TorqueParts {
 }
 
 /// One cycle's output, owned by the caller and overwritten by each update.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ControlOutput {
     /// Actuator torques to apply, after saturation [N·m].
     pub torque_nm: Vector3<f64>,
@@ -137,7 +137,7 @@ pub struct ControlOutput {
 }
 
 /// Why an update produced no torque.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error, Serialize, Deserialize)]
 pub enum ControlFault {
     /// The input holds NaN or infinity.
     #[error("non-finite controller input")]
@@ -151,7 +151,7 @@ pub enum ControlFault {
 }
 
 /// The outcome of one update.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Status {
     /// Torques computed within limits.
     Ok,
@@ -162,7 +162,7 @@ pub enum Status {
 }
 
 /// A controller ready to run: law, gains and scratch space, built once.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Controller {
     model: RobotModel,
     config: ControllerConfig,
@@ -172,7 +172,7 @@ pub struct Controller {
     desired_eval: Evaluation,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 enum Law {
     JointSpace([NpdAxis; 3]),
     Apd([NpdAxis; 2]),

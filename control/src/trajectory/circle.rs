@@ -51,14 +51,14 @@ impl CircleStart {
 
 // Both variants live inline: a trajectory is built once and sampled in place, never moved per cycle.
 #[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 enum Timing {
     Ramp(ScurveProfile),
     Step { speed_m_s: f64, duration_s: f64 },
 }
 
 /// A circular path.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CirclePath {
     center_m: Vector2<f64>,
     radius_m: f64,

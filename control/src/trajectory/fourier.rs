@@ -73,7 +73,7 @@ impl FourierParameters {
 
 /// A rest-to-rest Fourier-series path around a centre, repeated a whole number of periods.
 /// Fixed-size storage: `Copy`, and sampling allocates nothing.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FourierPath {
     centre_m: Vector2<f64>,
     period_s: f64,

@@ -8,6 +8,7 @@
 //! controller adds to its task force before distributing it.
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
 use super::{TrajectoryError, check_point};
 use crate::frequency::{ExcitationSignal, InjectionInput, TaskAxis};
@@ -15,7 +16,7 @@ use crate::state::Reference;
 
 /// An excitation on one axis around a hold point. Plain `Copy` data; sampling allocates
 /// nothing.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct InjectionPath {
     /// The hold point [m].
     pub hold_m: Vector2<f64>,

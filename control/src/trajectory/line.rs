@@ -1,13 +1,14 @@
 //! A straight line traversed with an S-curve velocity profile, rest to rest.
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
 use super::scurve::{MotionLimits, ScurveProfile};
 use super::{TrajectoryError, check_point};
 use crate::state::Reference;
 
 /// A straight move from `from` to `to`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LinePath {
     from_m: Vector2<f64>,
     to_m: Vector2<f64>,

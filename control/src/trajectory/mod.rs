@@ -25,6 +25,7 @@ pub use validation::{PathLimits, PathSummary, validate};
 pub use waypoints::{MAX_WAYPOINTS, WaypointPath};
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
 use crate::state::Reference;
 
@@ -158,7 +159,7 @@ pub(crate) fn check_point(field: &str, p: &Vector2<f64>) -> Result<(), Trajector
 }
 
 /// A reference trajectory.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Trajectory {
     /// Hold a point for a duration (possibly infinite).
     Hold {

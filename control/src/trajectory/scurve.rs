@@ -48,7 +48,7 @@ impl MotionLimits {
 }
 
 /// A state along the profile.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ProfileState {
     /// Position s.
     pub position: f64,
@@ -60,7 +60,7 @@ pub struct ProfileState {
     pub jerk: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 struct Segment {
     start_s: f64,
     duration_s: f64,
@@ -68,7 +68,7 @@ struct Segment {
 }
 
 /// A rest-to-rest S-curve over `distance`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScurveProfile {
     segments: [Segment; 7],
     distance: f64,

@@ -1,6 +1,7 @@
 //! A waypoint path: straight segments, each with its own S-curve, stopping at every waypoint.
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 
 use super::TrajectoryError;
 use super::line::LinePath;
@@ -11,7 +12,7 @@ use crate::state::Reference;
 pub const MAX_WAYPOINTS: usize = 1024;
 
 /// Straight segments through the given points, rest to rest on each.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WaypointPath {
     /// (start time [s], segment), in order. Built once; sampling does not allocate.
     segments: Vec<(f64, LinePath)>,

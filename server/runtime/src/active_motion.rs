@@ -3,6 +3,7 @@
 //! arrive boxed from the callers and leave through the [`Retirer`].
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 use trident_control::Reference;
 use trident_control::kinematics::{Mechanism, SingularityMargins};
 
@@ -13,7 +14,7 @@ use super::sample::{Mode, flags};
 
 // Fixed-size on purpose: boxing the path variant would allocate on the control thread.
 #[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 enum Motion {
     Hold,
     Path {
@@ -33,6 +34,7 @@ pub(crate) struct Tolerances {
 }
 
 /// The motion in progress and the trajectories it uses.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct ActiveMotion {
     motion: Motion,
     /// Set when a motion begins, so that its first cycle samples it at time 0.

@@ -2,6 +2,7 @@
 //! time, overruns and skipped deadlines, handed to each cycle as its [`CycleTiming`]. What it
 //! beats is a [`Beat`] (the control loop), so the cadence sits below the loop.
 
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
@@ -10,7 +11,7 @@ use crate::drive::CycleTime;
 use crate::timing::LoopStats;
 
 /// What the scheduler measured about the cycle that is starting.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct CycleTiming {
     /// This cycle's start minus its deadline [s].
     pub period_error_s: f64,

@@ -6,13 +6,13 @@
 //! of — envelopes, replaced trajectories and controllers — goes back through a second queue and
 //! is dropped on the caller's side, so no deallocation happens on the control thread either.
 
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam_queue::ArrayQueue;
 use nalgebra::Vector2;
-use serde::Serialize;
 use trident_control::Controller;
 use trident_control::trajectory::{LinePath, Trajectory};
 
@@ -22,7 +22,7 @@ use super::timing::LoopStats;
 /// A trajectory and the approach move to it, both validated on the caller's side against
 /// reach, singularity margins and limits (see [`RuntimeHandle::plan`](crate::RuntimeHandle::plan)).
 /// The loop runs exactly this motion, or refuses: it never plans a move of its own.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LoadedTrajectory {
     /// The path.
     pub trajectory: Trajectory,
@@ -268,6 +268,12 @@ pub struct StopRequests {
 }
 
 impl StopRequests {
+    /// Raise the newest stop and e-stop tickets to at least these (a replica's recorded ones).
+    pub(crate) fn raise_to(&self, stop: u64, estop: u64) {
+        self.stop.fetch_max(stop, Ordering::AcqRel);
+        self.estop.fetch_max(estop, Ordering::AcqRel);
+    }
+
     /// A ticket for a new request.
     pub fn ticket(&self) -> u64 {
         self.next_ticket.fetch_add(1, Ordering::AcqRel) + 1

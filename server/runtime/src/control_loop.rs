@@ -26,6 +26,8 @@ use super::command::{Answer, Command, Envelope, Garbage, Refusal, Retirer, StopR
 use super::config::{FaultReaction, RuntimeConfig};
 use super::controller_slot::ControllerSlot;
 use super::drive::{CycleTime, Drive, DriveError, DriveFeedback};
+use super::drive_monitor::DriveMonitor;
+use super::loop_input::{CommandInput, CommandKind, LoopInput, RequestKind, outcome};
 use super::publish::Publisher;
 use super::ring::RingWriter;
 use super::sample::{Event, EventKind, FaultKind, Mode, Sample, flags};
@@ -56,6 +58,78 @@ pub struct ControlLoop {
     applied_stop: u64,
     applied_estop: u64,
     out: Retirer,
+    /// What this cycle consumed, filled in as it goes and published at its end.
+    input: LoopInput,
+    inputs: RingWriter<LoopInput>,
+    monitor: Arc<DriveMonitor>,
+}
+
+/// The loop's whole state between two cycles: what [`ControlLoop::state`] copies out and
+/// [`ControlLoop::from_state`] builds a loop from, so that a recorded stretch of the loop's
+/// life replays on its own (see [`crate::replay`]). Everything but the wiring (drive, queues,
+/// rings, counters).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct LoopState {
+    pub(crate) config: RuntimeConfig,
+    pub(crate) mechanism: Mechanism,
+    pub(crate) path_margins: SingularityMargins,
+    pub(crate) estimator: Estimator,
+    pub(crate) feedback: DriveFeedback,
+    pub(crate) previous_timestamp_ns: u64,
+    pub(crate) estimate: Estimate,
+    pub(crate) supervisor: Supervisor,
+    pub(crate) motion: ActiveMotion,
+    pub(crate) controller: ControllerSlot,
+    pub(crate) time_s: f64,
+    pub(crate) applied_stop: u64,
+    pub(crate) applied_estop: u64,
+    /// The next cycle's sequence number.
+    pub(crate) next_cycle: u64,
+}
+
+impl LoopState {
+    /// The configuration the loop runs with.
+    pub fn config(&self) -> &RuntimeConfig {
+        &self.config
+    }
+
+    /// The next cycle's sequence number (the first cycle a loop built from this state runs).
+    pub fn next_cycle(&self) -> u64 {
+        self.next_cycle
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> Mode {
+        self.supervisor.mode
+    }
+
+    /// The estimated end-effector position [m] and velocity [m/s].
+    pub fn estimate(&self) -> (nalgebra::Vector2<f64>, nalgebra::Vector2<f64>) {
+        (self.estimate.position_m, self.estimate.velocity_m_s)
+    }
+
+    /// The active controller and its gains version.
+    pub fn controller(&self) -> (&Controller, u64) {
+        (self.controller.active(), self.controller.version())
+    }
+
+    /// Replace the active controller (a what-if's gains from the first cycle), keeping the
+    /// version; a transfer under way is dropped.
+    pub fn set_controller(&mut self, controller: Controller) {
+        self.controller.install(Box::new(controller));
+    }
+}
+
+/// What connects a loop to the rest: the drive, the queues, the rings and the counters.
+pub(crate) struct LoopWiring {
+    pub drive: Box<dyn Drive>,
+    pub queue: Arc<ArrayQueue<Envelope>>,
+    pub garbage: Arc<ArrayQueue<Garbage>>,
+    pub stops: Arc<StopRequests>,
+    pub samples: RingWriter<Sample>,
+    pub events: RingWriter<Event>,
+    pub inputs: RingWriter<LoopInput>,
+    pub stats: Arc<LoopStats>,
 }
 
 /// The parts [`ControlLoop::new`] takes.
@@ -73,20 +147,19 @@ pub(crate) struct LoopParts {
     pub stops: Arc<StopRequests>,
     pub samples: RingWriter<Sample>,
     pub events: RingWriter<Event>,
+    pub inputs: RingWriter<LoopInput>,
     pub stats: Arc<LoopStats>,
 }
 
 impl ControlLoop {
     pub(crate) fn new(p: LoopParts) -> Self {
-        Self {
+        let state = LoopState {
             supervisor: Supervisor::new(p.config.limits, p.config.reactions, p.path_margins),
             motion: ActiveMotion::new(p.home_m),
             controller: ControllerSlot::new(p.controller, p.torque_limit_nm, p.config.transfer_s),
-            publisher: Publisher::new(p.samples, p.events),
             path_margins: p.path_margins,
             config: p.config,
             mechanism: p.mechanism,
-            drive: p.drive,
             estimator: p.estimator,
             feedback: DriveFeedback::default(),
             previous_timestamp_ns: 0,
@@ -95,14 +168,74 @@ impl ControlLoop {
                 ..Estimate::default()
             },
             time_s: 0.0,
-            queue: p.queue,
-            stops: p.stops,
             applied_stop: 0,
             applied_estop: 0,
-            out: Retirer {
+            next_cycle: 0,
+        };
+        Self::from_state(
+            state,
+            LoopWiring {
+                drive: p.drive,
+                queue: p.queue,
                 garbage: p.garbage,
+                stops: p.stops,
+                samples: p.samples,
+                events: p.events,
+                inputs: p.inputs,
                 stats: p.stats,
             },
+        )
+    }
+
+    /// A loop in `state`, connected by `wiring`.
+    pub(crate) fn from_state(state: LoopState, w: LoopWiring) -> Self {
+        let monitor = w.drive.monitor();
+        Self {
+            supervisor: state.supervisor,
+            motion: state.motion,
+            controller: state.controller,
+            publisher: Publisher::new(w.samples, w.events, state.next_cycle),
+            path_margins: state.path_margins,
+            config: state.config,
+            mechanism: state.mechanism,
+            drive: w.drive,
+            estimator: state.estimator,
+            feedback: state.feedback,
+            previous_timestamp_ns: state.previous_timestamp_ns,
+            estimate: state.estimate,
+            time_s: state.time_s,
+            queue: w.queue,
+            stops: w.stops,
+            applied_stop: state.applied_stop,
+            applied_estop: state.applied_estop,
+            out: Retirer {
+                garbage: w.garbage,
+                stats: w.stats,
+            },
+            input: LoopInput::default(),
+            inputs: w.inputs,
+            monitor,
+        }
+    }
+
+    /// The loop's state now, between cycles (a copy: allocates, so never on the loop thread
+    /// while it runs; [`crate::build`] takes the first one before the thread starts).
+    pub fn state(&self) -> LoopState {
+        LoopState {
+            config: self.config,
+            mechanism: self.mechanism,
+            path_margins: self.path_margins,
+            estimator: self.estimator.clone(),
+            feedback: self.feedback,
+            previous_timestamp_ns: self.previous_timestamp_ns,
+            estimate: self.estimate,
+            supervisor: self.supervisor.clone(),
+            motion: self.motion.clone(),
+            controller: self.controller.clone(),
+            time_s: self.time_s,
+            applied_stop: self.applied_stop,
+            applied_estop: self.applied_estop,
+            next_cycle: self.publisher.next_seq(),
         }
     }
 
@@ -194,7 +327,9 @@ impl ControlLoop {
 
     fn torque_off(&mut self) {
         self.supervisor.fault_stop = false;
-        let disabled = self.drive.disable();
+        let disabled = self
+            .input
+            .request(RequestKind::Disable, self.drive.disable());
         self.motion.hold_at(self.estimate.position_m, &self.out);
         if let Err(e) = disabled {
             self.request_failed(e);
@@ -231,17 +366,19 @@ impl ControlLoop {
                 Answer::Refused(Refusal::Cancelled)
             }
             Command::Enable => match mode {
-                Mode::Disabled => match self.drive.enable() {
-                    Ok(()) => {
-                        self.supervisor.enable_started_s = self.time_s;
-                        self.set_mode(Mode::Enabling);
-                        Answer::Accepted(0)
+                Mode::Disabled => {
+                    match self.input.request(RequestKind::Enable, self.drive.enable()) {
+                        Ok(()) => {
+                            self.supervisor.enable_started_s = self.time_s;
+                            self.set_mode(Mode::Enabling);
+                            Answer::Accepted(0)
+                        }
+                        Err(e) => {
+                            self.request_failed(e);
+                            Answer::Refused(Refusal::Drive { code: e.code() })
+                        }
                     }
-                    Err(e) => {
-                        self.request_failed(e);
-                        Answer::Refused(Refusal::Drive { code: e.code() })
-                    }
-                },
+                }
                 Mode::Fault | Mode::EStop => Answer::Refused(Refusal::NotAllowed { mode }),
                 _ => Answer::Accepted(0),
             },
@@ -280,7 +417,10 @@ impl ControlLoop {
                     if self.supervisor.fault_stop {
                         self.torque_off();
                     }
-                    match self.drive.reset_fault() {
+                    match self
+                        .input
+                        .request(RequestKind::Reset, self.drive.reset_fault())
+                    {
                         Ok(()) => {
                             self.supervisor.fault = FaultKind::None;
                             self.set_mode(Mode::Disabled);
@@ -380,6 +520,8 @@ impl ControlLoop {
     /// Stop and e-stop requests that overtook the queue.
     fn take_stop_requests(&mut self) {
         let (stop, estop) = self.stops.latest();
+        self.input.stop_ticket = stop;
+        self.input.estop_ticket = estop;
         if estop > self.applied_estop {
             self.applied_estop = estop;
             self.apply_estop();
@@ -475,6 +617,8 @@ impl ControlLoop {
     ) -> (Result<(), DriveError>, u32, bool) {
         let mut sample_flags = 0;
         let read = self.drive.read(time, &mut self.feedback);
+        self.input.read = outcome(read);
+        self.input.feedback = self.feedback;
         laps.lap(self.stats(), Stage::DriveRead);
         if read.is_err() {
             self.stats()
@@ -542,11 +686,28 @@ impl ControlLoop {
     /// One control cycle at `time`.
     pub fn cycle(&mut self, time: &CycleTime, timing: &CycleTiming) {
         let mut laps = StageClock::start();
+        self.input = LoopInput {
+            cycle: self.publisher.next_seq(),
+            time: *time,
+            timing: *timing,
+            ..LoopInput::default()
+        };
         self.time_s += time.dt_s;
         self.take_stop_requests();
         for _ in 0..MAX_COMMANDS_PER_CYCLE {
             match self.queue.pop() {
-                Some(envelope) => self.handle(envelope),
+                Some(envelope) => {
+                    let velocity_m_s = match envelope.command {
+                        Command::Jog { velocity_m_s } => velocity_m_s,
+                        _ => nalgebra::Vector2::zeros(),
+                    };
+                    self.input.take_command(CommandInput {
+                        ticket: envelope.ticket,
+                        kind: CommandKind::of(&envelope.command),
+                        velocity_m_s,
+                    });
+                    self.handle(envelope)
+                }
                 None => break,
             }
         }
@@ -594,6 +755,7 @@ impl ControlLoop {
 
         // Write; a cycle whose read or write failed counts towards the communication fault.
         let written = self.drive.write(&torque);
+        self.input.write = outcome(written);
         if written.is_err() {
             self.stats()
                 .drive_write_errors
@@ -615,7 +777,9 @@ impl ControlLoop {
         }
         laps.lap(self.stats(), Stage::DriveWrite);
 
-        // Publish.
+        // Publish: what the cycle consumed first, so that a reader who sees the sample finds it.
+        self.input.statuswords = self.monitor.statuswords();
+        self.inputs.push(&self.input);
         self.publisher.publish(Sample {
             seq: 0,
             time_s: self.time_s,

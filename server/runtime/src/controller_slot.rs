@@ -2,6 +2,7 @@
 //! (the bumpless transfer).
 
 use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
 use trident_control::{ControlInput, ControlOutput, Controller, ControllerKind, Status};
 
 use super::command::{Garbage, Retirer};
@@ -23,6 +24,7 @@ pub(crate) struct SlotOutput {
 }
 
 /// The active controller, its version, and the transfer from the previous one.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct ControllerSlot {
     active: Box<Controller>,
     previous: Option<Box<Controller>>,
@@ -64,6 +66,19 @@ impl ControllerSlot {
     /// The active controller's last output.
     pub fn output(&self) -> &ControlOutput {
         &self.output
+    }
+
+    /// The active controller.
+    pub fn active(&self) -> &Controller {
+        &self.active
+    }
+
+    /// Put `controller` in place of the active one off the loop thread (a what-if's gains
+    /// from its first cycle): same version, no transfer.
+    pub fn install(&mut self, mut controller: Box<Controller>) {
+        controller.set_torque_limit(self.torque_limit_nm);
+        self.active = controller;
+        self.previous = None;
     }
 
     /// Replace the active controller; with torque on (and a transfer time), the old one keeps

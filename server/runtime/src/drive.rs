@@ -1,10 +1,10 @@
 //! The drive interface: what the loop needs from the actuators and encoders.
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The time of one cycle, as the loop sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct CycleTime {
     /// The loop clock now [ns].
     pub now_ns: u64,
@@ -17,7 +17,7 @@ pub struct CycleTime {
 }
 
 /// The drive's power state, as CiA 402's state machine reduces to for the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DriveState {
     /// Power stage off ("switch on disabled" / "ready to switch on" / "switched on").
@@ -32,7 +32,7 @@ pub enum DriveState {
 }
 
 /// One cycle's feedback from the drive.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct DriveFeedback {
     /// When the encoders were latched, on the loop clock [ns]. Feedback that stops advancing
     /// is stale.
@@ -88,6 +88,20 @@ impl DriveError {
             DriveError::Fault { code } => 3 + 16 * code as u32,
             DriveError::Timeout => 4,
             DriveError::NotStarted => 5,
+        }
+    }
+
+    /// The error of a [`code`](Self::code) (a recorded cycle's, for replay); `None` for 0 and
+    /// codes no error has.
+    pub fn from_code(code: u32) -> Option<Self> {
+        let drive = u16::try_from(code / 16).ok()?;
+        match (code % 16, drive) {
+            (1, 0) => Some(DriveError::Communication),
+            (2, code) => Some(DriveError::Refused { code }),
+            (3, code) => Some(DriveError::Fault { code }),
+            (4, 0) => Some(DriveError::Timeout),
+            (5, 0) => Some(DriveError::NotStarted),
+            _ => None,
         }
     }
 }

@@ -232,6 +232,11 @@ impl DriveMonitor {
             .store(torque_nm.to_bits(), Ordering::Relaxed);
     }
 
+    /// The three axes' statuswords now (atomics only: the loop records them each cycle).
+    pub fn statuswords(&self) -> [u16; 3] {
+        [0, 1, 2].map(|i| self.axes[i].statusword.load(Ordering::Relaxed) as u16)
+    }
+
     /// The three axes now.
     pub fn axes(&self) -> Vec<AxisStatus> {
         self.axes

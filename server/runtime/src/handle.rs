@@ -71,6 +71,12 @@ pub(crate) struct Shared {
     pub stats: Arc<LoopStats>,
     pub samples: RingReader<Sample>,
     pub events: RingReader<Event>,
+    /// What each cycle consumed, from cycle 0 (never advanced: readers are clones).
+    pub inputs: RingReader<crate::LoopInput>,
+    /// The payloads of the commands sent.
+    pub journal: Arc<crate::Journal>,
+    /// The loop's state before its first cycle.
+    pub initial_state: crate::LoopState,
     /// The workspace outline of the model, computed once at build.
     pub outline_m: Vec<[f64; 2]>,
     /// What the drive publishes per axis and per bus.
@@ -171,9 +177,13 @@ impl RuntimeHandle {
     pub fn send(&self, command: Command) -> Result<PendingAnswer, CommandError> {
         self.collect_garbage();
         let answer = Arc::new(AnswerSlot::default());
+        let ticket = self.shared.stops.ticket();
+        // Journaled before it is queued, so a reader of the loop's inputs finds the payload of
+        // every command the loop takes.
+        self.shared.journal.note(ticket, &command);
         let envelope = Envelope {
             command,
-            ticket: self.shared.stops.ticket(),
+            ticket,
             answer: answer.clone(),
         };
         if self.shared.queue.push(envelope).is_err() {
@@ -406,6 +416,17 @@ impl RuntimeHandle {
         let mut r = self.shared.samples.clone();
         r.skip_to_latest();
         r
+    }
+
+    /// What the recorder follows the loop with: its state before cycle 0, a reader of every
+    /// cycle's inputs from cycle 0, the payload journal (see [`crate::replay`]). Take it before
+    /// the loop runs, or the first cycles' inputs may be gone.
+    pub fn replay_feed(&self) -> crate::ReplayFeed {
+        crate::ReplayFeed {
+            initial: self.shared.initial_state.clone(),
+            inputs: self.shared.inputs.clone(),
+            journal: self.shared.journal.clone(),
+        }
     }
 
     /// An event reader that starts with the oldest event still kept.

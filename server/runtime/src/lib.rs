@@ -66,10 +66,12 @@ mod controller_slot;
 pub mod drive;
 pub mod drive_monitor;
 pub mod handle;
+pub mod loop_input;
 pub mod loop_thread;
 pub mod motion;
 mod publish;
 pub mod realtime;
+pub mod replay;
 pub mod ring;
 pub mod sample;
 pub mod sim_drive;
@@ -78,6 +80,7 @@ pub mod stepper;
 mod supervisor;
 pub mod timing;
 pub mod velocity_filter;
+pub mod words;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -93,17 +96,21 @@ pub use cia402::Cia402State;
 pub use clock::{Clock, MonotonicClock, VirtualClock};
 pub use command::{Answer, Command, LoadedTrajectory, PendingAnswer, Refusal, StartAwayReason};
 pub use config::{DEFAULT_FIFO_PRIORITY, FaultReaction, LoopCpu, RealtimeConfig, RuntimeConfig};
-pub use control_loop::ControlLoop;
+pub use control_loop::{ControlLoop, LoopState};
 pub use drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };
 pub use drive_monitor::{AxisStatus, BusSnapshot, DriveMonitor, SimWatchdogTrip};
 pub use handle::{ANSWER_TIMEOUT, LoadReport, PlannedMotion, RuntimeHandle};
+pub use loop_input::{LOOP_INPUT_VERSION, LoopInput};
 pub use loop_thread::Runtime;
 pub use realtime::RealtimeReport;
+pub use replay::{Journal, Payload, ReplayFeed, Replica};
 pub use ring::{ReadOutcome, RingReader};
 pub use sample::{Event, EventKind, FaultKind, Mode, Sample};
-pub use sim_drive::{FaultInjector, SIM_WATCHDOG, SimDrive, SimDriveConfig};
+pub use sim_drive::{
+    FaultInjector, SIM_WATCHDOG, SimDrive, SimDriveConfig, SimState, SimStateRecord,
+};
 pub use sim_rig::SimRig;
 pub use stepper::Stepper;
 pub use timing::{LoopStats, Stage, StageQuantiles, StatsSnapshot, ThreadUsage};
@@ -189,6 +196,7 @@ pub fn build(
     let stats = Arc::new(LoopStats::default());
     let (samples, sample_reader) = ring::broadcast_ring(config.sample_ring_capacity);
     let (events, event_reader) = ring::broadcast_ring(config.event_ring_capacity);
+    let (inputs, input_reader) = ring::broadcast_ring(config.sample_ring_capacity);
     let torque_limit_nm = config
         .limits
         .torque_limit_nm
@@ -209,8 +217,10 @@ pub fn build(
         stops: stops.clone(),
         samples,
         events,
+        inputs,
         stats: stats.clone(),
     });
+    let initial_state = control_loop.state();
     let handle = RuntimeHandle {
         shared: Arc::new(Shared {
             config,
@@ -226,6 +236,9 @@ pub fn build(
             stats,
             samples: sample_reader,
             events: event_reader,
+            inputs: input_reader,
+            journal: Arc::new(replay::Journal::default()),
+            initial_state,
             outline_m: model.workspace_outline(),
             drive_monitor,
             drive_info: info.clone(),

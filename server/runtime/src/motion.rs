@@ -3,6 +3,7 @@
 //! the trajectories themselves live in the loop's slots and are passed in by reference.
 
 use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
 use trident_control::Reference;
 use trident_control::kinematics::{Mechanism, SingularityMargins};
 use trident_control::trajectory::{LinePath, Trajectory};
@@ -14,7 +15,7 @@ const MIN_BRAKE_S: f64 = 0.005;
 
 /// A braking ramp of the path's time rate: ṡ falls from `rate0` to 0 as 1 − (3u² − 2u³), so
 /// ṡ̈ is 0 at both ends (no step in acceleration) and the jerk stays bounded.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct Brake {
     tau0_s: f64,
     rate0: f64,
@@ -23,7 +24,7 @@ struct Brake {
 }
 
 /// What a stop was planned to take.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BrakePlan {
     /// Time to standstill [s].
     pub duration_s: f64,
@@ -46,7 +47,7 @@ pub fn brake_plan(speed_m_s: f64, stop: &StopConfig) -> BrakePlan {
 
 /// Where the loop is along one loaded trajectory, with an optional approach move before it and
 /// a time rate ṡ (1 while running, falling to 0 while braking).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PathCursor {
     approach: Option<LinePath>,
     tau_s: f64,
@@ -199,7 +200,7 @@ pub fn blend(from: &Reference, to: &Reference, elapsed_s: f64, duration_s: f64) 
 }
 
 /// A blend from a replaced trajectory's cursor into the new one.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Blend {
     /// Cursor on the replaced trajectory (kept running until the blend ends).
     pub from: PathCursor,
@@ -231,7 +232,7 @@ fn follow_velocity(v: f64, a: f64, target: f64, a_max: f64, j_max: f64, dt: f64)
 }
 
 /// A jerk-limited task-space velocity follower for jogging.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Jog {
     position_m: Vector2<f64>,
     velocity_m_s: Vector2<f64>,

@@ -12,10 +12,10 @@ pub(crate) struct Publisher {
 }
 
 impl Publisher {
-    /// Numbering from cycle 0.
-    pub fn new(samples: RingWriter<Sample>, events: RingWriter<Event>) -> Self {
+    /// Numbering from cycle `seq`.
+    pub fn new(samples: RingWriter<Sample>, events: RingWriter<Event>, seq: u64) -> Self {
         Self {
-            seq: 0,
+            seq,
             samples,
             events,
         }
@@ -28,6 +28,11 @@ impl Publisher {
             time_s,
             kind,
         });
+    }
+
+    /// The next sample's sequence number.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
     }
 
     /// This cycle's sample (its `seq` is set here); the next cycle begins.

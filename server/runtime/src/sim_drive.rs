@@ -4,6 +4,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU32, AtomicU64, Ordering};
 
 use nalgebra::{Vector2, Vector3};
+use serde::{Deserialize, Serialize};
 use trident_control::RobotDescription;
 use trident_control::plant::{Plant, PlantConfig, PlantError};
 
@@ -13,6 +14,8 @@ use super::drive::{
     CycleTime, Drive, DriveError, DriveFeedback, DriveInfo, DriveStartError, DriveState,
 };
 use super::drive_monitor::DriveMonitor;
+use super::ring::{Record, RingReader, RingWriter, broadcast_ring};
+use super::words;
 
 /// Fault code the simulated drive reports when its plant cannot continue (the mechanism left
 /// its reachable workspace or the state became non-finite).
@@ -167,6 +170,73 @@ impl FaultInjector {
     }
 }
 
+/// The simulated drive's whole state between two cycles: the plant (its motion, delay line,
+/// noise generator) and the drive's own (power state, held torque, watchdog). What a what-if
+/// starts from ([`SimDrive::resume`]); published every cycle when asked
+/// ([`SimDrive::publish_states`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SimState {
+    /// The loop cycle this is the state before (the number of periods stepped between cycles).
+    pub before_cycle: u64,
+    plant: Plant,
+    state: DriveState,
+    fault_code: u16,
+    command_nm: Vector3<f64>,
+    last: DriveFeedback,
+    frozen_angles: Option<Vector3<f64>>,
+    stepped_ahead_s: f64,
+    plant_failed: bool,
+    since_write_s: f64,
+}
+
+impl SimState {
+    /// The plant.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+}
+
+/// Words a [`SimState`] takes at most in its ring.
+pub const SIM_STATE_WORDS: usize = 320;
+
+/// A [`SimState`] in the word format ([`crate::words`]), as its ring carries it.
+#[derive(Debug, Clone, Copy)]
+pub struct SimStateRecord {
+    words: [u64; SIM_STATE_WORDS],
+}
+
+impl Default for SimStateRecord {
+    fn default() -> Self {
+        Self {
+            words: [0; SIM_STATE_WORDS],
+        }
+    }
+}
+
+impl SimStateRecord {
+    /// The cycle the state it holds precedes (its first word), without decoding it.
+    pub fn before_cycle(&self) -> u64 {
+        self.words[0]
+    }
+
+    /// The state it holds; `None` for an empty record.
+    pub fn state(&self) -> Option<SimState> {
+        words::from_words(&self.words).ok().map(|(s, _)| s)
+    }
+}
+
+impl Record for SimStateRecord {
+    const WORDS: usize = SIM_STATE_WORDS;
+    fn encode(&self, out: &mut [u64]) {
+        out.copy_from_slice(&self.words);
+    }
+    fn decode(from: &[u64]) -> Self {
+        let mut r = Self::default();
+        r.words.copy_from_slice(from);
+        r
+    }
+}
+
 /// The plant of the control core as a drive, stepped in the loop thread: after each cycle
 /// ([`Drive::between_cycles`], outside the cycle's compute time) it moves on one period under
 /// the torque just written; a `read` that finds more scheduled time gone (missed deadlines)
@@ -200,6 +270,15 @@ pub struct SimDrive {
     watchdog_periods: u32,
     /// Plant time since the last write that reached the drive [s].
     since_write_s: f64,
+    /// Where each cycle's state goes, when asked for.
+    states: Option<Box<StatePublisher>>,
+}
+
+/// The ring of [`SimState`]s and the record being filled.
+struct StatePublisher {
+    ring: RingWriter<SimStateRecord>,
+    record: SimStateRecord,
+    cycles: u64,
 }
 
 impl SimDrive {
@@ -235,7 +314,93 @@ impl SimDrive {
             watchdog_s: SimDriveConfig::default().watchdog_s(period_s),
             watchdog_periods: SimDriveConfig::default().watchdog_periods,
             since_write_s: 0.0,
+            states: None,
         })
+    }
+
+    /// Publish the drive's state before every cycle into a ring of `capacity`; its reader
+    /// (made before the first cycle, so it sees them all).
+    pub fn publish_states(&mut self, capacity: usize) -> RingReader<SimStateRecord> {
+        let (ring, reader) = broadcast_ring(capacity);
+        self.states = Some(Box::new(StatePublisher {
+            ring,
+            record: SimStateRecord::default(),
+            cycles: 0,
+        }));
+        reader
+    }
+
+    /// The state before the next cycle.
+    pub fn state(&self, before_cycle: u64) -> SimState {
+        SimState {
+            before_cycle,
+            plant: self.plant.clone(),
+            state: self.state,
+            fault_code: self.fault_code,
+            command_nm: self.command_nm,
+            last: self.last,
+            frozen_angles: self.frozen_angles,
+            stepped_ahead_s: self.stepped_ahead_s,
+            plant_failed: self.plant_failed,
+            since_write_s: self.since_write_s,
+        }
+    }
+
+    /// Into the ring, if there is one (allocates nothing: the state is plain data and its
+    /// words go into the record kept for it).
+    fn publish_state(&mut self) {
+        let state = self.state(self.states.as_ref().map_or(0, |p| p.cycles));
+        if let Some(p) = &mut self.states {
+            if words::to_words(&state, &mut p.record.words).is_ok() {
+                p.ring.push(&p.record);
+            }
+            p.cycles += 1;
+        }
+    }
+
+    /// The drive of `robot` and `plant` (as [`new`](Self::new)) in a recorded `state`, started:
+    /// a what-if goes on from where the run began.
+    pub fn resume(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        period_s: f64,
+        state: SimState,
+    ) -> Result<Self, PlantError> {
+        let mut drive = Self::new(robot, plant, period_s)?;
+        drive.plant = state.plant;
+        drive.state = state.state;
+        drive.fault_code = state.fault_code;
+        drive.command_nm = state.command_nm;
+        drive.last = state.last;
+        drive.frozen_angles = state.frozen_angles;
+        drive.stepped_ahead_s = state.stepped_ahead_s;
+        drive.plant_failed = state.plant_failed;
+        drive.since_write_s = state.since_write_s;
+        drive.started = true;
+        Ok(drive)
+    }
+
+    /// The drive of `robot` and `plant`, started, enabled and holding `torque_nm`, its
+    /// end-effector at `position_m` moving at `velocity_m_s`: a what-if on another plant than
+    /// the run's (or a drive run's) starts where the run's estimate was.
+    pub fn resume_at(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        period_s: f64,
+        position_m: Vector2<f64>,
+        velocity_m_s: Vector2<f64>,
+        enabled: bool,
+    ) -> Result<Self, PlantError> {
+        let mut drive = Self::new(robot, plant, period_s)?;
+        drive.plant.place_at_rest(position_m)?;
+        drive.plant.set_velocity(velocity_m_s);
+        drive.state = if enabled {
+            DriveState::Enabled
+        } else {
+            DriveState::Disabled
+        };
+        drive.started = true;
+        Ok(drive)
     }
 
     /// The drive's own settings (its watchdog).
@@ -336,6 +501,10 @@ impl SimDrive {
 impl Drive for SimDrive {
     fn start(&mut self) -> Result<DriveInfo, DriveStartError> {
         self.started = true;
+        if self.states.is_some() {
+            // The state before cycle 0.
+            self.publish_state();
+        }
         Ok(DriveInfo {
             reset_settle_s: 0.0,
             joint_rad_per_count: (self.counts_per_rev > 0)
@@ -439,6 +608,9 @@ impl Drive for SimDrive {
         if self.started && period_s > 0.0 {
             self.step(period_s);
             self.stepped_ahead_s = period_s;
+        }
+        if self.states.is_some() {
+            self.publish_state();
         }
     }
 

@@ -10,7 +10,8 @@ use crate::clock::VirtualClock;
 use crate::command::{Answer, Command};
 use crate::config::RuntimeConfig;
 use crate::handle::RuntimeHandle;
-use crate::sim_drive::{FaultInjector, SimDrive, SimDriveConfig};
+use crate::ring::RingReader;
+use crate::sim_drive::{FaultInjector, SimDrive, SimDriveConfig, SimStateRecord};
 use crate::stepper::Stepper;
 use crate::{CommandError, RuntimeError};
 
@@ -25,6 +26,9 @@ pub struct SimRig {
     pub faults: Arc<FaultInjector>,
     /// The shared virtual clock.
     pub clock: VirtualClock,
+    /// The simulated drive's state before every cycle, when asked for
+    /// ([`with_sim_states`](Self::with_sim_states)).
+    pub sim_states: Option<RingReader<SimStateRecord>>,
 }
 
 impl SimRig {
@@ -46,10 +50,35 @@ impl SimRig {
         controller: ControllerConfig,
         sim: SimDriveConfig,
     ) -> Result<Self, RuntimeError> {
+        Self::build(robot, plant, config, controller, sim, None)
+    }
+
+    /// As [`new`](Self::new), the drive publishing its state before every cycle into a ring of
+    /// `capacity` ([`sim_states`](Self::sim_states)): what a what-if starts from.
+    pub fn with_sim_states(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        config: RuntimeConfig,
+        controller: ControllerConfig,
+        capacity: usize,
+    ) -> Result<Self, RuntimeError> {
+        let sim = SimDriveConfig::default();
+        Self::build(robot, plant, config, controller, sim, Some(capacity))
+    }
+
+    fn build(
+        robot: &RobotDescription,
+        plant: &PlantConfig,
+        config: RuntimeConfig,
+        controller: ControllerConfig,
+        sim: SimDriveConfig,
+        states: Option<usize>,
+    ) -> Result<Self, RuntimeError> {
         let clock = VirtualClock::new();
-        let drive = SimDrive::new(robot, plant, config.period_s)?
+        let mut drive = SimDrive::new(robot, plant, config.period_s)?
             .with_config(sim)
             .with_virtual_time(clock.clone());
+        let sim_states = states.map(|capacity| drive.publish_states(capacity));
         let faults = drive.faults();
         let (control_loop, handle) = crate::build(config, robot, Box::new(drive), controller)?;
         let stepper = Stepper::new(control_loop, &handle, clock.clone());
@@ -58,6 +87,7 @@ impl SimRig {
             stepper,
             faults,
             clock,
+            sim_states,
         })
     }
 

@@ -2,6 +2,7 @@
 //! the loop acts on its verdicts (torque off, controlled stop), so every check is a plain
 //! function of this cycle's data, without side effects beyond the supervisor's own timers.
 
+use serde::{Deserialize, Serialize};
 use trident_control::ControlOutput;
 use trident_control::estimation::Estimate;
 use trident_control::kinematics::SingularityMargins;
@@ -84,7 +85,7 @@ pub(crate) enum Verdict {
 }
 
 /// Mode, fault and the timers of the time-windowed checks.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct Supervisor {
     /// The mode now.
     pub mode: Mode,

@@ -76,3 +76,33 @@ fn control_cycles_neither_allocate_nor_free() {
     // What the loop handed back is dropped here, off the control thread.
     handle.collect_garbage();
 }
+
+#[test]
+fn the_simulated_drive_publishing_its_state_every_cycle_allocates_nothing() {
+    use trident_control::{PlantConfig, RobotDescription};
+    let mut rig = SimRig::with_sim_states(
+        &RobotDescription::default_robot(),
+        &PlantConfig::load("paper").unwrap(),
+        trident_runtime::RuntimeConfig::default(),
+        ControllerConfig::new(ControllerGains::NCT_PAPER_1),
+        64,
+    )
+    .unwrap();
+    let states = rig.sim_states.take().unwrap();
+    rig.handle.send(Command::Enable).unwrap();
+    assert_eq!(counted(&mut rig.stepper, 10), 0, "enable and hold");
+    let load = Command::Load(Box::new(
+        rig.handle
+            .plan(Trajectory::Circle(CirclePath::paper()), true)
+            .unwrap()
+            .loaded,
+    ));
+    rig.handle.send(load).unwrap();
+    rig.handle.send(Command::Start).unwrap();
+    assert_eq!(
+        counted(&mut rig.stepper, 600),
+        0,
+        "a circle, the state published"
+    );
+    assert!(states.published() >= 610, "{} states", states.published());
+}

@@ -238,6 +238,16 @@ pub fn render(state: &AppState) -> String {
             "Old runs deleted to keep recorder.max_runs and recorder.max_total_bytes.",
             load(&r.runs_pruned),
         ),
+        (
+            "trident_recorder_replay_cycles_total",
+            "Cycles the recorder's replica of the loop replayed and compared with the loop's.",
+            load(&r.replay_cycles),
+        ),
+        (
+            "trident_recorder_replay_mismatches_total",
+            "Replayed cycles whose sample differed from the loop's (0: every cycle replays).",
+            load(&r.replay_mismatches),
+        ),
     ] {
         scalar(&mut out, name, "counter", help, value);
     }

@@ -116,7 +116,8 @@ pub enum ControllerArg {
 }
 
 impl ControllerArg {
-    fn kind(self) -> ControllerKind {
+    /// The law.
+    pub fn kind(self) -> ControllerKind {
         match self {
             Self::Pd => ControllerKind::Pd,
             Self::Npd => ControllerKind::Npd,

@@ -12,6 +12,7 @@ pub mod frf;
 pub mod identify;
 pub mod identify_dynamics;
 pub mod progress;
+pub mod replay;
 pub mod rt_check;
 pub mod serve;
 pub mod simulate;

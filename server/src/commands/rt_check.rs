@@ -168,6 +168,12 @@ pub struct RecorderReport {
     pub mcap_us_per_cycle: f64,
     /// Write errors.
     pub write_errors: u64,
+    /// Cycles the recorder's replica of the loop replayed.
+    pub replay_cycles: u64,
+    /// Of them, whose sample differed from the loop's (0: every cycle replays).
+    pub replay_mismatches: u64,
+    /// Recorder-thread CPU time per cycle stepping the replica [µs].
+    pub replay_us_per_cycle: f64,
 }
 
 /// Follow the events; count completed circles and latched faults (in the words of `drive`,
@@ -404,6 +410,10 @@ pub fn run(args: &RtCheckArgs) -> Result<(), CliError> {
             mcap_us_per_cycle: h.mcap_write_ns.load(Ordering::Relaxed) as f64 * 1e-3
                 / cycles.max(1) as f64,
             write_errors: h.write_errors.load(Ordering::Relaxed),
+            replay_cycles: h.replay_cycles.load(Ordering::Relaxed),
+            replay_mismatches: h.replay_mismatches.load(Ordering::Relaxed),
+            replay_us_per_cycle: h.replay_ns.load(Ordering::Relaxed) as f64 * 1e-3
+                / h.replay_cycles.load(Ordering::Relaxed).max(1) as f64,
         }
     });
     let scope = captures.map(|book| {
@@ -518,6 +528,10 @@ fn print_table(r: &RtCheckReport) {
         println!(
             "recorder: {} runs, {} MCAP cycles, {:.2} µs per cycle on the recorder thread (MCAP), {} write errors",
             r.runs, r.mcap_cycles, r.mcap_us_per_cycle, r.write_errors
+        );
+        println!(
+            "recorder's replica of the loop: {} cycles replayed, {} mismatches, {:.2} µs per cycle",
+            r.replay_cycles, r.replay_mismatches, r.replay_us_per_cycle
         );
     }
     if let Some(s) = &r.scope {

@@ -20,6 +20,13 @@ pub struct RecorderHealth {
     /// The recorder thread's CPU time writing them: events, cycles, closing (compressing)
     /// and syncing chunks (waiting for the disk is not CPU time) [ns].
     pub mcap_write_ns: AtomicU64,
+    /// Cycles the recorder's replica of the loop replayed to another sample than the loop's
+    /// (0 while every cycle replays bit for bit).
+    pub replay_mismatches: AtomicU64,
+    /// Cycles the replica replayed (and compared).
+    pub replay_cycles: AtomicU64,
+    /// The recorder thread's CPU time stepping the replica [ns].
+    pub replay_ns: AtomicU64,
     alarm: Mutex<Option<String>>,
 }
 

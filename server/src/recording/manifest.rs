@@ -174,6 +174,9 @@ pub struct Manifest {
     /// its whole records and a summary), if it did.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mcap_recovered: Option<String>,
+    /// The run a what-if re-simulated to make this one (`trident replay --what-if`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub derived_from: Option<String>,
 }
 
 /// FNV-1a, 64 bit.

@@ -7,13 +7,15 @@ use std::fs::File;
 use std::io::Write;
 use std::path::Path;
 
-use trident_control::RobotDescription;
+use trident_control::{PlantConfig, RobotDescription};
 use trident_runtime::{Event, Sample};
 
+use super::loop_track::{Snapshot, TrackedCycle};
 use super::manifest::Manifest;
 use super::registry::Registry;
 use super::whole_records::WholeRecords;
 use crate::run_row::RunRow;
+use crate::telemetry::loop_record::{self, ReplayChannels, ReplayHeader};
 use crate::telemetry::{self, mcap_run};
 
 /// What a run's MCAP file carries besides its cycles and events.
@@ -25,6 +27,14 @@ pub struct McapContext {
     pub period_s: f64,
     /// The workspace outline [m] (the scene's layout).
     pub outline_m: Vec<[f64; 2]>,
+    /// The simulated plant, for a simulated drive (attached with the replay record).
+    pub plant: Option<PlantConfig>,
+}
+
+/// The replay record's start: the header and the snapshot (or why there is none).
+pub(super) struct ReplayStart {
+    pub header: ReplayHeader,
+    pub snapshot: Option<Snapshot>,
 }
 
 /// A run's MCAP file being written.
@@ -38,6 +48,8 @@ pub(super) struct OpenMcap {
     anchor_ns: u64,
     /// The trajectory whose path the scene shows (0: none yet).
     path_version: u64,
+    /// The replay record's channels, when the run has one.
+    replay: Option<ReplayChannels>,
 }
 
 impl OpenMcap {
@@ -48,6 +60,7 @@ impl OpenMcap {
         manifest: &Manifest,
         context: &McapContext,
         first: &Sample,
+        replay: Option<ReplayStart>,
     ) -> Result<Self, mcap_run::McapError> {
         let path = dir.join("run.mcap");
         let handle = File::create(&path)?;
@@ -76,6 +89,10 @@ impl OpenMcap {
         let robot = telemetry::robot_message(&context.robot, context.period_s, &context.outline_m);
         file.robot(&mut channels, &robot, now_ns)?;
         file.layout(&mut channels, &context.outline_m, now_ns)?;
+        let replay = match replay {
+            None => None,
+            Some(start) => Some(replay_record(&mut file, context, start, now_ns)?),
+        };
         // The header, metadata, attachments and the first chunk on the disk at once.
         file.flush()?;
         Ok(Self {
@@ -84,6 +101,7 @@ impl OpenMcap {
             channels,
             anchor_ns,
             path_version: 0,
+            replay,
         })
     }
 
@@ -92,8 +110,18 @@ impl OpenMcap {
         &mut self,
         row: &RunRow,
         registry: &Registry,
+        tracked: Option<(&TrackedCycle, &Sample)>,
     ) -> Result<(), mcap_run::McapError> {
         let log_time = telemetry::log_time_ns(self.anchor_ns, row.t);
+        if let (Some(channels), Some((cycle, sample))) = (&mut self.replay, tracked) {
+            channels.cycle(
+                &mut self.file,
+                &cycle.input,
+                sample,
+                &cycle.payloads,
+                log_time,
+            )?;
+        }
         if let Some(points) = registry.new_path(&mut self.path_version, row.trajectory_version) {
             let update = telemetry::scene::SceneBuilder::path(&points, log_time);
             self.file.scene(&mut self.channels, &update, log_time)?;
@@ -130,6 +158,38 @@ impl OpenMcap {
         self.sync.sync_all()?;
         Ok(())
     }
+}
+
+/// The replay record's header, attachments and channels into `file`.
+fn replay_record(
+    file: &mut mcap_run::McapFile<WholeRecords>,
+    context: &McapContext,
+    start: ReplayStart,
+    now_ns: u64,
+) -> Result<ReplayChannels, mcap_run::McapError> {
+    file.metadata(loop_record::HEADER_METADATA, start.header.to_metadata())?;
+    if let Some(snapshot) = &start.snapshot {
+        let cbor = "application/cbor";
+        file.attach(
+            loop_record::LOOP_STATE_ATTACHMENT,
+            cbor,
+            &snapshot.loop_state,
+            now_ns,
+        )?;
+        if let Some(sim) = &snapshot.sim_state {
+            file.attach(loop_record::SIM_STATE_ATTACHMENT, cbor, sim, now_ns)?;
+        }
+    }
+    if let Some(plant) = &context.plant {
+        let text = toml::to_string(plant).unwrap_or_default();
+        file.attach(
+            loop_record::PLANT_ATTACHMENT,
+            "application/toml",
+            text.as_bytes(),
+            now_ns,
+        )?;
+    }
+    ReplayChannels::add(file)
 }
 
 /// An MCAP chunk is closed at every sync, and also when it holds this much [bytes].

@@ -37,6 +37,8 @@
 //!   index and the API's run list), [`RunSummary`], the [`Fnv1a`] checksum.
 //! - `accumulator`: [`Accumulator`], a run's metrics as its cycles come.
 //! - `mcap_writer`: a run's `run.mcap` being written, and the [`McapContext`] it carries.
+//! - `loop_track`: the replica of the loop the recorder keeps one cycle behind it: each run's
+//!   snapshot and replay record ([`ReplaySource`]; see [`crate::telemetry::loop_record`]).
 //! - `whole_records`: the file under it, written at record boundaries only, one write each.
 //! - `mcap_recover`: a torn `run.mcap` rewritten complete at start-up (as `mcap recover`).
 //! - `health`: [`RecorderHealth`], the counters and the alarm.
@@ -55,6 +57,7 @@ mod disk;
 mod event_log;
 mod hashing_file;
 mod health;
+mod loop_track;
 mod manifest;
 mod mcap_recover;
 mod mcap_writer;
@@ -69,6 +72,7 @@ pub use accumulator::Accumulator;
 pub use disk::free_bytes;
 pub use event_log::{EVENTS_FILE, EventFilter, EventLog, EventPage, LoggedEvent};
 pub use health::RecorderHealth;
+pub use loop_track::{ReplaySource, same_words};
 pub use manifest::{EndKind, Fnv1a, Manifest, RunHeader, RunSummary};
 pub use mcap_writer::McapContext;
 pub use registry::{

@@ -16,11 +16,13 @@ use super::disk::{close_from_disk, free_bytes, reason, release_room, reserve_roo
 use super::event_log::EventLog;
 use super::hashing_file::HashingFile;
 use super::health::RecorderHealth;
+use super::loop_track::{LoopTrack, ReplaySource, TrackedCycle};
 use super::manifest::{EndKind, Manifest, RunHeader, write_manifest};
-use super::mcap_writer::{McapContext, OpenMcap};
+use super::mcap_writer::{McapContext, OpenMcap, ReplayStart};
 use super::registry::Registry;
 use super::run_index::RunIndex;
 use crate::run_row::{COLUMNS, RunRow};
+use crate::telemetry::loop_record::ReplayHeader;
 use crate::telemetry::{self, FaultFacts};
 
 /// What the recorder needs to know.
@@ -42,6 +44,8 @@ pub struct RecorderSettings {
     /// The drive's monitor, whose words explain a drive fault that ends a run (the simulated
     /// drive's watchdog is a host stall), if known.
     pub drive: Option<Arc<DriveMonitor>>,
+    /// The run these samples re-simulate (a what-if's), for its manifest.
+    pub derived_from: Option<String>,
 }
 
 /// How a run ended: its [`EndKind`], the words, who and which fault.
@@ -54,6 +58,17 @@ pub(super) struct Ending {
 }
 
 impl Ending {
+    /// A what-if's cycles ended (with the recorded run's) while it still ran.
+    pub(super) fn what_if_end() -> Self {
+        Self {
+            kind: EndKind::Shutdown,
+            reason: "the what-if ended with the recorded run's last cycle while it still ran"
+                .into(),
+            by: None,
+            fault: None,
+        }
+    }
+
     /// The recorder closed the run as the server stopped.
     pub(super) fn shutdown() -> Self {
         Self {
@@ -108,6 +123,7 @@ fn write_mcap(
     events: &mut VecDeque<Event>,
     registry: &Registry,
     row: &RunRow,
+    tracked: Option<(&TrackedCycle, &Sample)>,
 ) -> Option<String> {
     let mut written = Ok(());
     while events.front().is_some_and(|e| e.seq <= row.seq) {
@@ -123,7 +139,7 @@ fn write_mcap(
         && written.is_ok()
         && run.failure.is_none()
     {
-        written = m.cycle(row, registry);
+        written = m.cycle(row, registry, tracked);
     }
     let why = written.err()?.to_string();
     run.mcap = None;
@@ -158,6 +174,8 @@ pub(super) struct RunWriter {
     /// The cycle of the loop's newest change into `stopping` (0: none): a stop the ring
     /// overwrote before the recorder read its samples still counts.
     stopping_seq: u64,
+    /// The replica of the loop that gives each run its replay record, if the loop is followed.
+    track: Option<LoopTrack>,
 }
 
 impl RunWriter {
@@ -179,7 +197,24 @@ impl RunWriter {
             events: VecDeque::with_capacity(EVENTS_QUEUED),
             faults: VecDeque::with_capacity(FAULTS_KEPT),
             stopping_seq: 0,
+            track: None,
         }
+    }
+
+    /// Follow the loop with a replica, for each run's replay record.
+    pub(super) fn follow(&mut self, source: ReplaySource) {
+        self.track = Some(LoopTrack::new(source));
+    }
+
+    /// The replay record's start of a run opening at `s`.
+    fn replay_start(&mut self, s: &Sample) -> Option<ReplayStart> {
+        let track = self.track.as_mut()?;
+        let snapshot = track.snapshot(s.seq);
+        let why = snapshot.as_ref().err().cloned();
+        Some(ReplayStart {
+            header: ReplayHeader::new(s.seq, &track.drive, why),
+            snapshot: snapshot.ok(),
+        })
     }
 
     fn open_run(&mut self, s: &Sample, lost: u64) -> Result<OpenRun, String> {
@@ -220,6 +255,7 @@ impl RunWriter {
                 summary: None,
                 mcap_failure: None,
                 mcap_recovered: None,
+                derived_from: self.settings.derived_from.clone(),
             };
             write_manifest(&dir, &manifest)?;
             Ok(OpenRun {
@@ -246,6 +282,25 @@ impl RunWriter {
     /// Sample `s` (`lost`: samples the ring overwrote so far): opens, writes or closes a run.
     pub(super) fn write(&mut self, s: &Sample, lost: u64) {
         let recording = matches!(s.mode, Mode::Running | Mode::Stopping);
+        let opening = matches!(self.recording, Recording::Idle) && s.mode == Mode::Running;
+        // The snapshot before this cycle, then the replica through it.
+        let start = if opening { self.replay_start(s) } else { None };
+        let cpu_before = self.track.is_some().then(telemetry::thread_cpu_ns);
+        let tracked = self.track.as_mut().and_then(|t| t.cycle(s));
+        if let Some(before) = cpu_before {
+            RecorderHealth::count(
+                &self.health.replay_ns,
+                telemetry::thread_cpu_ns().saturating_sub(before),
+            );
+        }
+        if let Some(track) = &self.track {
+            self.health
+                .replay_mismatches
+                .store(track.mismatches, std::sync::atomic::Ordering::Relaxed);
+            if tracked.is_some() {
+                RecorderHealth::count(&self.health.replay_cycles, 1);
+            }
+        }
         if matches!(self.recording, Recording::Idle) {
             if s.mode != Mode::Running {
                 return;
@@ -253,7 +308,7 @@ impl RunWriter {
             self.recording = match self.open_run(s, lost) {
                 Ok(mut run) => {
                     if let Some(context) = &self.settings.mcap {
-                        match OpenMcap::create(&run.dir, &run.manifest, context, s) {
+                        match OpenMcap::create(&run.dir, &run.manifest, context, s, start) {
                             Ok(m) => run.mcap = Some(m),
                             Err(e) => {
                                 let why = e.to_string();
@@ -298,7 +353,13 @@ impl RunWriter {
                 run.stopped |= s.mode == Mode::Stopping;
                 let row = RunRow::from_sample(s);
                 let cpu_before = telemetry::thread_cpu_ns();
-                let failed = write_mcap(run, &mut self.events, &self.registry, &row);
+                let failed = write_mcap(
+                    run,
+                    &mut self.events,
+                    &self.registry,
+                    &row,
+                    tracked.as_ref().map(|t| (t, s)),
+                );
                 if run.mcap.is_some() {
                     RecorderHealth::count(&self.health.mcap_cycles, 1);
                     RecorderHealth::count(

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use trident_runtime::{Event, ReadOutcome, RingReader, Sample};
 
 use super::health::RecorderHealth;
+use super::loop_track::ReplaySource;
 use super::registry::Registry;
 use super::run_index::RunIndex;
 use super::run_writer::{POLL, RecorderSettings, RunWriter};
@@ -20,16 +21,22 @@ pub struct Recorder {
 impl Recorder {
     /// Start recording from `reader` (and the loop's events from `events`, for the MCAP
     /// files) into `index`'s directory, keeping `index` up to date.
+    /// With `replay`, each run also carries its replay record (the recorder follows the loop
+    /// with a replica of it).
     pub fn spawn(
         mut reader: RingReader<Sample>,
         mut events: Option<RingReader<Event>>,
         settings: RecorderSettings,
         registry: Arc<Registry>,
         index: Arc<RunIndex>,
+        replay: Option<ReplaySource>,
     ) -> std::io::Result<Self> {
         std::fs::create_dir_all(index.dir())?;
         let health = Arc::new(RecorderHealth::default());
         let mut writer = RunWriter::new(settings, registry, index, health.clone());
+        if let Some(source) = replay {
+            writer.follow(source);
+        }
         let thread = StoppableThread::spawn("trident-recorder", move |stop| {
             let mut s = Sample::default();
             let mut e = Event::default();
@@ -56,6 +63,38 @@ impl Recorder {
             }
         })?;
         Ok(Self { thread, health })
+    }
+
+    /// Record `samples` and `events` (a what-if's, computed off line) as the recorder thread
+    /// would, into `index`'s directory; the id of the first run they opened.
+    pub fn record_samples(
+        samples: &[Sample],
+        events: &[Event],
+        settings: RecorderSettings,
+        registry: Arc<Registry>,
+        index: Arc<RunIndex>,
+    ) -> std::io::Result<Option<String>> {
+        std::fs::create_dir_all(index.dir())?;
+        let before: std::collections::HashSet<String> =
+            index.list().into_iter().map(|e| e.header.id).collect();
+        let health = Arc::new(RecorderHealth::default());
+        let mut writer = RunWriter::new(settings, registry, index.clone(), health);
+        let mut next_event = 0;
+        for s in samples {
+            while let Some(e) = events.get(next_event).filter(|e| e.seq <= s.seq) {
+                writer.queue_event(e);
+                next_event += 1;
+            }
+            writer.write(s, 0);
+            writer.forget_events_up_to(s.seq);
+        }
+        writer.close(super::run_writer::Ending::what_if_end());
+        writer.retry_pending();
+        Ok(index
+            .list()
+            .into_iter()
+            .map(|e| e.header.id)
+            .find(|id| !before.contains(id)))
     }
 
     /// The recorder's counters and alarm.

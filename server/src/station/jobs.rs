@@ -37,6 +37,8 @@ pub enum JobKind {
     Tune,
     /// The loop's frequency response on the live robot (moves it).
     Frf,
+    /// A recorded run replayed through the loop, or re-simulated with changes (a what-if).
+    Replay,
 }
 
 impl JobKind {
@@ -47,6 +49,7 @@ impl JobKind {
             JobKind::IdentifyDynamics => "identify-dynamics",
             JobKind::Tune => "tune",
             JobKind::Frf => "frf",
+            JobKind::Replay => "replay",
         }
     }
 }

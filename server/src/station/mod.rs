@@ -61,8 +61,8 @@ use crate::fleet::FleetStats;
 use crate::fleet::node::{FleetAccess, FleetNode};
 use crate::foxglove::{FoxgloveFeed, FoxgloveStats};
 use crate::recording::{
-    EventLog, McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, Retention,
-    RunIndex,
+    EventLog, McapContext, Recorder, RecorderHealth, RecorderSettings, Registry, ReplaySource,
+    Retention, RunIndex,
 };
 use crate::telemetry::FeedReaders;
 use crate::viewer::sink::RerunSink;
@@ -70,6 +70,10 @@ use crate::viewer::{RerunTarget, SinkStats};
 use crate::worker::StoppableThread;
 use alarms::AlarmLog;
 use jobs::JobBook;
+
+/// The simulated drive's states kept for the recorder at most (it reads them every 20 ms:
+/// 4096 are 8 s at 2 ms, 1 s at 0.25 ms).
+const SIM_STATES_RING: usize = 4096;
 
 /// The station could not start.
 #[derive(Debug, thiserror::Error)]
@@ -210,7 +214,16 @@ impl Station {
             Some(p) => p,
             None => PlantConfig::load(&config.plant).map_err(StationError::config)?,
         };
-        let (drive, faults) = drive::open_drive(&config.drive, &robot, &plant, &config.runtime)?;
+        // The simulated drive's states for the replay record, as long as the loop's inputs are
+        // kept (the recorder reads both as often).
+        let states = options
+            .record
+            .then_some(SIM_STATES_RING.min(config.runtime.sample_ring_capacity));
+        let drive::OpenedDrive {
+            drive,
+            faults,
+            sim_states,
+        } = drive::open_drive(&config.drive, &robot, &plant, &config.runtime, states)?;
         let plant = faults.is_some().then_some(plant);
         let gains = options
             .gains
@@ -254,12 +267,19 @@ impl Station {
                         robot: robot.clone(),
                         period_s: handle.config().period_s,
                         outline_m: handle.workspace_outline().to_vec(),
+                        plant: plant.clone(),
                     }),
                     event_log: Some(event_log.clone()),
                     drive: Some(handle.drive_monitor().clone()),
+                    derived_from: None,
                 },
                 registry.clone(),
                 runs.clone(),
+                config.recorder.mcap.then(|| ReplaySource {
+                    feed: handle.replay_feed(),
+                    sim_states,
+                    drive: handle.drive_info().kind.to_string(),
+                }),
             )
             .map_err(|e| {
                 StationError::Config(format!("runs directory {}: {e}", config.runs_dir.display()))

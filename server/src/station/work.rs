@@ -6,6 +6,7 @@ use super::Station;
 use super::jobs::{JobError, JobKind, JobRefusal, JobView};
 use crate::frf::{self, FrfRequest};
 use crate::identification::{self, IdentifyKind, IdentifyRequest};
+use crate::replay::{ReplayOutcome, ReplayRequest};
 
 /// Why a job was not started.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -305,6 +306,60 @@ impl Station {
             };
             serde_json::to_value(outcome)
                 .map_err(|e| super::jobs::JobError::new("internal", e.to_string()))
+        })?;
+        Ok(job)
+    }
+
+    /// Replay run `id` through the loop, or re-simulate it with `request.what_if` (a new run
+    /// in the runs directory), as a computing job; it moves nothing. Refused (422
+    /// `not_replayable`) when the run has no MCAP file; a run recorded before the replay record
+    /// (or one the recorder could not follow) fails the job with that code and the reason.
+    pub fn start_replay(
+        &self,
+        id: String,
+        request: ReplayRequest,
+    ) -> Result<JobView, StartRefusal> {
+        let invalid = |code: &'static str, message: String| StartRefusal::Invalid { code, message };
+        let what_if = request
+            .what_if
+            .as_ref()
+            .map(|w| w.to_what_if())
+            .transpose()
+            .map_err(|m| invalid("invalid_what_if", m))?;
+        let mcap = self.runs.mcap_path(&id).ok_or_else(|| {
+            invalid(
+                "not_replayable",
+                format!("run {id} has no run.mcap (recorded with [recorder] mcap = false)"),
+            )
+        })?;
+        let manifest = self.runs.get(&id);
+        let index = self.runs.clone();
+        let job = self.jobs.start(JobKind::Replay, false, move |job| {
+            let failed = |e: String| JobError::new("not_replayable", e);
+            job.step(1, 2, "reading the run's record");
+            let record =
+                crate::replay::record::read(&mcap, &id).map_err(|e| failed(e.to_string()))?;
+            job.step(2, 2, "replaying");
+            let outcome = match what_if {
+                None => {
+                    let truncated = crate::replay::engine::cut_by_crash(manifest.as_ref());
+                    let report = crate::replay::replay(&record, &id, None, truncated, |_| {})
+                        .map_err(|e| failed(e.to_string()))?;
+                    ReplayOutcome::Replay(report)
+                }
+                Some(change) => {
+                    let (report, _) = crate::replay::what_if::what_if(
+                        &record,
+                        &id,
+                        &change,
+                        Some(crate::replay::what_if::WhatIfOutput { index, manifest }),
+                        &mut |f| job.progress(f, "re-simulating"),
+                    )
+                    .map_err(failed)?;
+                    ReplayOutcome::WhatIf(report)
+                }
+            };
+            serde_json::to_value(outcome).map_err(|e| JobError::new("internal", e.to_string()))
         })?;
         Ok(job)
     }

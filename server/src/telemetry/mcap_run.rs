@@ -213,6 +213,43 @@ impl<W: Write + Seek> McapFile<W> {
         self.write(ch, ROBOT, log_time_ns)
     }
 
+    /// A channel of its own (`topic`, with a schema of `schema_encoding` when named, messages
+    /// in `message_encoding`): the replay record's ([`super::loop_record`]). Its id.
+    pub fn raw_channel(
+        &mut self,
+        topic: &str,
+        schema: Option<(&str, &str, &[u8])>,
+        message_encoding: &str,
+    ) -> Result<u16, McapError> {
+        let schema_id = match schema {
+            Some((name, encoding, data)) => self.writer.add_schema(name, encoding, data)?,
+            None => 0,
+        };
+        Ok(self
+            .writer
+            .add_channel(schema_id, topic, message_encoding, &BTreeMap::new())?)
+    }
+
+    /// A message of `data` on channel `channel_id` (from [`raw_channel`](Self::raw_channel)).
+    pub fn raw_message(
+        &mut self,
+        channel_id: u16,
+        sequence: u32,
+        data: &[u8],
+        log_time_ns: u64,
+    ) -> Result<(), McapError> {
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            data,
+        )?;
+        Ok(())
+    }
+
     /// A metadata record (`name` with string values).
     pub fn metadata(
         &mut self,

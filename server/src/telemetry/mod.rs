@@ -29,6 +29,7 @@
 //! ```
 
 pub mod faults;
+pub mod loop_record;
 pub mod mcap_run;
 pub mod scene;
 pub mod state;

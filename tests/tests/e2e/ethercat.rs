@@ -312,6 +312,21 @@ fn circle_on_the_bus() -> Result<Vec<(i64, f64, bool)>, String> {
     ] {
         assert_eq!(metric(&server, counter), 0.0, "{counter}");
     }
+    // The post-mortem of a bus run: the drives' readings are the inputs, and the run replays
+    // bit for bit (the recorder's replica found every cycle the loop's too).
+    assert_eq!(
+        metric(&server, "trident_recorder_replay_mismatches_total"),
+        0.0
+    );
+    let folder = server.runs_dir.join(ecat["id"].as_str().unwrap());
+    let o = trident_tests::trident(
+        &server.runs_dir,
+        &["replay", folder.to_str().unwrap(), "--json"],
+    );
+    assert_eq!(o.code, 0, "{} {}", o.stdout, o.stderr);
+    let replayed = json(o.stdout.trim());
+    assert_eq!(replayed["mismatches"], 0, "{replayed}");
+    assert_eq!(replayed["cycles"].as_f64().unwrap(), samples, "{replayed}");
     Ok(cycles)
 }
 

@@ -215,7 +215,19 @@ fn foxglove_clients_get_every_cycle_and_the_run_reads_back_from_mcap() {
         .iter()
         .filter_map(|a| a["name"].as_str())
         .collect();
-    assert_eq!(names, ["robot.toml", "configuration.json"]);
+    // Then the replay record's: the loop's and the simulated drive's state at the first cycle,
+    // and the plant (see `trident replay`).
+    assert_eq!(
+        names,
+        [
+            "robot.toml",
+            "configuration.json",
+            "loop_state.cbor",
+            "sim_state.cbor",
+            "plant.toml"
+        ]
+    );
+    assert_eq!(read["metadata"]["replay"]["format_version"], "1", "{read}");
     assert!(
         attachments[0]["text"]
             .as_str()
@@ -293,7 +305,11 @@ fn a_run_killed_with_sigkill_leaves_a_readable_mcap_file_recovered_at_start_up()
     assert_eq!(recovered["state"]["last"], last);
     assert_eq!(recovered["csv"]["mismatches"], 0);
     assert_eq!(recovered["metadata"]["manifest"]["status"], "interrupted");
-    assert_eq!(recovered["attachments"].as_array().unwrap().len(), 2);
+    assert_eq!(recovered["attachments"].as_array().unwrap().len(), 5);
+    assert_eq!(
+        recovered["metadata"]["replay"]["first_cycle"],
+        read["metadata"]["replay"]["first_cycle"]
+    );
     let id = run.file_name().unwrap().to_string_lossy().to_string();
     let (status, body) = server.http("GET", &format!("/api/runs/{id}"), None, None);
     assert_eq!(status, 200, "{body}");

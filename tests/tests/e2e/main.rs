@@ -10,6 +10,7 @@ mod frf;
 mod hardening;
 mod identify;
 mod realtime;
+mod replay;
 mod rerun;
 mod scope;
 mod serve;

@@ -95,6 +95,7 @@ pub fn router() -> OpenApiRouter<SharedState> {
         .routes(routes!(super::snapshot::run))
         .routes(routes!(runs::run_rrd))
         .routes(routes!(runs::run_mcap))
+        .routes(routes!(runs::replay))
         .routes(routes!(super::snapshot::live))
         .routes(routes!(super::stream::upgrade))
         .fallback(not_found)

@@ -1,5 +1,6 @@
-//! The recorded runs: `GET /api/runs` (a page of them), `/api/runs/{id}` (a manifest), and a
-//! run's files — its samples as CSV, its MCAP recording, and a rerun recording made from it.
+//! The recorded runs: `GET /api/runs` (a page of them), `/api/runs/{id}` (a manifest), a
+//! run's files — its samples as CSV, its MCAP recording, and a rerun recording made from it —
+//! and `POST /api/runs/{id}/replay` (a job: the run replayed through the loop, or a what-if).
 //! Files are streamed, never read whole into memory.
 
 use axum::Json;
@@ -14,10 +15,13 @@ use utoipa::IntoParams;
 
 use crate::api::SharedState;
 use crate::api::error::{ApiError, ErrorBody};
-use crate::api::error_sets::{AuthErrors, BusyErrors, RunErrors};
-use crate::api::extract::{Caller, no_run};
+use crate::api::error_sets::{AuthErrors, BodyErrors, BusyErrors, RunErrors};
+use crate::api::extract::{Caller, JsonBody, no_run};
 use crate::api::responses::RunsResponse;
+use crate::http::auth::{Role, require};
 use crate::recording::Manifest;
+use crate::replay::ReplayRequest;
+use crate::station::jobs::JobView;
 
 /// `?offset=&limit=` of `/api/runs`.
 #[derive(Debug, Deserialize, IntoParams)]
@@ -278,4 +282,40 @@ async fn export_rrd(_state: SharedState, _manifest: Manifest) -> Result<Vec<u8>,
         "rerun_unavailable",
         crate::viewer::unavailable().0,
     ))
+}
+
+/// Replay run `id` through the loop — the same loop code fed the recorded inputs, every
+/// cycle's sample compared bit for bit — or, with `what_if`, re-simulate its commands with
+/// other gains, another controller, model or plant (a new run, `derived_from` this one), as a
+/// computing job (operator; it moves nothing). The job's result: `{kind: "replay", cycles,
+/// mismatches, first_mismatch, build_matches, truncated, …}` or `{kind: "what-if", run,
+/// recorded, what_if, …}`.
+#[utoipa::path(post, path = "/api/runs/{id}/replay", tag = "runs",
+    params(("id" = String, Path, description = "the run's id")),
+    request_body = ReplayRequest,
+    responses(
+        (status = 202, description = "accepted (it may wait for another computing job)", body = JobView,
+            headers(("location" = String, description = "the job"))),
+        (status = 422, description = "the run has no MCAP file, or the what-if's changes do not fit", body = ErrorBody),
+        RunErrors, AuthErrors, BodyErrors, BusyErrors,
+    ))]
+pub(super) async fn replay(
+    State(state): State<SharedState>,
+    caller: Caller,
+    Path(id): Path<String>,
+    JsonBody(request): JsonBody<ReplayRequest>,
+) -> Result<Response, ApiError> {
+    require(caller.role, Role::Operator)?;
+    caller.within_rate(&state)?;
+    if state.station.runs.get(&id).is_none() {
+        return Err(no_run(&id));
+    }
+    let station = state.station.clone();
+    let job = state
+        .pool
+        .run(move || station.start_replay(id, request))
+        .await?
+        .map_err(super::jobs::start_refusal)?;
+    super::jobs::log_started(&state, &caller, &job);
+    Ok(super::jobs::accepted(job))
 }
