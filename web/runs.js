@@ -50,9 +50,17 @@ export async function loadRuns() {
     downloads.innerHTML = `<button type="button" class="link" data-csv="${r.id}" aria-label="CSV of ${r.id}">CSV</button>` +
       `<button type="button" class="link" data-rrd="${r.id}" aria-label="rerun recording of ${r.id}" title="rerun recording: open with rerun FILE.rrd">rrd</button>` +
       `<button type="button" class="link" data-mcap="${r.id}" aria-label="MCAP recording of ${r.id}" title="MCAP recording: open in Foxglove">mcap</button>` +
-      // A run still recording has no whole record to replay yet.
-      (r.status === 'recording' ? '' : replayButtons(r.id));
-    tr.append(cell(r.id), downloads, check, cell(`${started.toLocaleDateString()} ${started.toLocaleTimeString()}`), cell(duration),
+      // A run still recording has no whole record to replay yet; a what-if's run is a
+      // re-simulation without a replay record of its own (its origin is named instead).
+      (r.status === 'recording' ? '' : r.derived_from ? '' : replayButtons(r.id));
+    const idCell = cell(r.id);
+    if (r.derived_from) {
+      const from = document.createElement('small');
+      from.className = 'derived';
+      from.textContent = ` what-if of ${r.derived_from}`;
+      idCell.appendChild(from);
+    }
+    tr.append(idCell, downloads, check, cell(`${started.toLocaleDateString()} ${started.toLocaleTimeString()}`), cell(duration),
       cell(ended, bad ? 'flag' : ''), cell([...new Set(r.controllers)].join('→')), cell(r.trajectories.join(', ')),
       cell(s ? `${um(s.rms_error_m[0])}/${um(s.rms_error_m[1])}` : '—'), cell(s ? um(Math.max(...s.max_error_m)) : '—'),
       cell(s ? Math.max(...s.peak_torque_nm).toFixed(1) : '—'));

@@ -1191,7 +1191,13 @@ try {
     const rows = await page.locator('#runs tr').allInnerTexts();
     const cells = rows.map((r) => r.split('\t'));
     for (const c of cells) {
-      assert.match(c[0], /^run-[\w-]+$/, `run id ${c[0]}`);
+      // A what-if's run names its origin under its id (and offers no Replay of its own).
+      const [id, origin] = c[0].split('\n');
+      assert.match(id, /^run-[\w-]+$/, `run id ${c[0]}`);
+      if (origin) {
+        assert.match(origin.trim(), /^what-if of run-[\w-]+$/, `origin ${c[0]}`);
+        assert.doesNotMatch(c[1], /Replay/, `no Replay on a what-if's run ${c[1]}`);
+      }
       assert.match(c[1], /CSV/, `downloads beside the id ${c[1]}`);
       assert.match(c[3], /\d/, `started ${c[3]}`);
       assert.match(c[4], /^\d+\.\d s$|^recording$/, `duration ${c[4]}`);

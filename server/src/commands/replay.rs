@@ -223,6 +223,9 @@ fn print_what_if(report: &WhatIfReport, json: bool) {
 pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
     let (dir, id) = locate(args)?;
     let manifest = manifest_of(&dir);
+    if let Some(origin) = manifest.as_ref().and_then(|m| m.derived_from.clone()) {
+        return Err(CliError::bad(replay::engine::derived_text(&id, &origin)));
+    }
     let mcap = dir.join("run.mcap");
     if !mcap.is_file() {
         return Err(CliError::bad(format!(

@@ -30,6 +30,8 @@ pub struct RunEntry {
     pub trajectories: Vec<&'static str>,
     /// The size of its folder's files, as of its closing (0 while it records) [bytes].
     pub bytes: u64,
+    /// The run a what-if re-simulated to make this one.
+    pub derived_from: Option<String>,
 }
 
 impl From<&Manifest> for RunEntry {
@@ -42,6 +44,7 @@ impl From<&Manifest> for RunEntry {
             controllers: m.gains.values().map(|g| g.kind().name()).collect(),
             trajectories: m.trajectories.values().map(TrajectoryBody::name).collect(),
             bytes: 0,
+            derived_from: m.derived_from.clone(),
         }
     }
 }

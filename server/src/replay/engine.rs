@@ -220,3 +220,11 @@ pub fn cut_by_crash(manifest: Option<&Manifest>) -> bool {
             || m.mcap_recovered.is_some()
     })
 }
+
+/// Why a what-if's run is not replayed: it is a re-simulation, recorded without a replay
+/// record of its own.
+pub fn derived_text(run: &str, origin: &str) -> String {
+    format!(
+        "run {run} is a what-if of run {origin}: a re-simulation, recorded without a replay record of its own; replay {origin}, or run the what-if again"
+    )
+}

@@ -125,14 +125,18 @@ pub fn what_if(
     let period_s = state.config().period_s;
     let (active, _) = state.controller();
     let old_config = *active.config();
-    let gains = what_if.gains.or_else(|| {
-        what_if
-            .controller
-            .map(|k| match old_config.gains.kind() == k {
-                true => old_config.gains,
-                false => ControllerGains::default_for(k),
-            })
-    });
+    if let (Some(g), Some(k)) = (&what_if.gains, what_if.controller)
+        && g.kind() != k
+    {
+        return Err(format!(
+            "controller {} and gains of {} disagree: give one, or gains of that law",
+            k.name(),
+            g.kind().name()
+        ));
+    }
+    let gains = what_if
+        .gains
+        .or_else(|| what_if.controller.map(ControllerGains::default_for));
     let replaces_gains = gains.is_some();
     if replaces_gains || what_if.robot.is_some() {
         let config = config_for(&old_config, gains.unwrap_or(old_config.gains));

@@ -228,6 +228,10 @@ pub struct RunListItem {
     pub trajectories: Vec<String>,
     /// The size of its files as of its closing (0 while it records) [bytes].
     pub bytes: u64,
+    /// The run a what-if re-simulated to make this one (a what-if's run has no replay record
+    /// of its own: replay the run it derives from).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub derived_from: Option<String>,
 }
 
 impl From<&RunEntry> for RunListItem {
@@ -240,6 +244,7 @@ impl From<&RunEntry> for RunListItem {
             controllers: m.controllers.iter().map(|c| c.to_string()).collect(),
             trajectories: m.trajectories.iter().map(|t| t.to_string()).collect(),
             bytes: m.bytes,
+            derived_from: m.derived_from.clone(),
         }
     }
 }

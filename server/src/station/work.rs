@@ -333,6 +333,12 @@ impl Station {
             )
         })?;
         let manifest = self.runs.get(&id);
+        if let Some(origin) = manifest.as_ref().and_then(|m| m.derived_from.clone()) {
+            return Err(invalid(
+                "not_replayable",
+                crate::replay::engine::derived_text(&id, &origin),
+            ));
+        }
         let index = self.runs.clone();
         let job = self.jobs.start(JobKind::Replay, false, move |job| {
             let failed = |e: String| JobError::new("not_replayable", e);

@@ -228,6 +228,34 @@ fn a_what_if_with_nothing_changed_reproduces_the_run_and_other_gains_change_it()
         &std::fs::read_to_string(server.runs_dir.join(&derived).join("manifest.json")).unwrap(),
     );
     assert_eq!(m["derived_from"], id.as_str(), "{m}");
+    // A what-if's run is a re-simulation: it has no replay record of its own, and says whose
+    // run to replay.
+    let o = trident(dir.path(), &["replay", &derived, "--runs-dir", &runs]);
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(
+        o.stderr.contains(&format!("what-if of run {id}")),
+        "{}",
+        o.stderr
+    );
+    // Gains of one law with another law named are refused, not silently taken.
+    let nct = dir.path().join("nct.json");
+    std::fs::write(&nct, NCT_P2).unwrap();
+    let o = trident(
+        dir.path(),
+        &[
+            "replay",
+            &id,
+            "--runs-dir",
+            &runs,
+            "--what-if",
+            "--controller",
+            "ct",
+            "--gains",
+            nct.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(o.stderr.contains("disagree"), "{}", o.stderr);
 
     let gains = dir.path().join("ct.json");
     std::fs::write(&gains, CT_GAINS).unwrap();
