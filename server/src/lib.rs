@@ -7,7 +7,8 @@
 //! # Layout
 //! - [`cli`]: argument parsing and dispatch, exit codes (0 success, 2 bad input, 1 failure).
 //! - [`commands`]: one module per subcommand: `serve` (the default), `experiment`, `simulate`,
-//!   `trajectory`, `rt-check`, `snapshot`, `identify`, `tune`.
+//!   `trajectory`, `rt-check`, `snapshot`, `identify`, `tune`, `frf`, `replay`, `drive`,
+//!   `fleet`.
 //! - The real-time loop itself is the [`trident_runtime`] crate (the `Drive` boundary, the
 //!   simulated drive, the supervisor, the lock-free command queue and sample ring).
 //! - [`station`]: the robot's services and their lifetimes (drive, loop, recorder, sinks,
@@ -15,8 +16,10 @@
 //!   commands that the API and the fleet translate.
 //! - [`api`]: the axum REST and WebSocket API (`app(state)`, `run(listener, state, shutdown)`).
 //! - [`http`]: what the API and the fleet page share (tokens, the error shape, embedded files).
-//! - [`recording`]: every run recorded every cycle, crash-tolerant; the run index and the
-//!   registry of gains and trajectories by version (one file per concept).
+//! - [`recording`]: every run recorded every cycle, crash-tolerant, with its replay record
+//!   (the recorder's replica of the loop); the run index and the registry of gains and
+//!   trajectories by version (one file per concept).
+//! - [`replay`]: a recorded run re-run through the loop bit for bit, and the what-if.
 //! - [`worker`]: a named thread with a stop flag, stopped and joined once (the recorder, the
 //!   rerun sink and the Foxglove feed run on one).
 //! - [`run_row`]: the one schema of a run's CSV ([`run_row::RunRow`]).

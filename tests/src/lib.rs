@@ -273,6 +273,21 @@ pub fn mcap_python() -> String {
 const MCAP_PACKAGES: &str =
     "mcap==1.6.0, mcap-protobuf-support==0.6.0 and foxglove-schemas-protobuf==0.4.0";
 
+/// A script of `tests/mcap/` on the interpreter with the `mcap` libraries.
+fn mcap_script(script: &str) -> PythonReader<'_> {
+    PythonReader {
+        python: mcap_python(),
+        script,
+        missing: "No module named",
+        cannot_run: format!(
+            "MCAP files need Python with {MCAP_PACKAGES}; ./scripts/test installs them (or set TRIDENT_MCAP_PYTHON)"
+        ),
+        lacks: format!(
+            "the mcap libraries: ./scripts/test installs {MCAP_PACKAGES} into a venv beside the build (or set TRIDENT_MCAP_PYTHON)"
+        ),
+    }
+}
+
 /// Read an MCAP file back with the PyPI `mcap` libraries (`tests/mcap/read_mcap.py`), comparing
 /// its state messages with `csv` row by row when given. Fails, saying how to get them, when
 /// they are missing.
@@ -281,14 +296,7 @@ pub fn read_mcap(path: &Path, csv: Option<&Path>) -> serde_json::Value {
     if let Some(csv) = csv {
         args.extend([std::ffi::OsStr::new("--csv"), csv.as_os_str()]);
     }
-    PythonReader {
-        python: mcap_python(),
-        script: "mcap/read_mcap.py",
-        missing: "No module named",
-        cannot_run: format!("reading MCAP needs Python with {MCAP_PACKAGES}; ./scripts/test installs them (or set TRIDENT_MCAP_PYTHON)"),
-        lacks: format!("the mcap libraries: ./scripts/test installs {MCAP_PACKAGES} into a venv beside the build (or set TRIDENT_MCAP_PYTHON)"),
-    }
-    .read(&args)
+    mcap_script("mcap/read_mcap.py").read(&args)
 }
 
 /// Rewrite an MCAP file with the PyPI `mcap` library (`tests/mcap/rewrite.py`): `args` after
@@ -296,14 +304,7 @@ pub fn read_mcap(path: &Path, csv: Option<&Path>) -> serde_json::Value {
 pub fn rewrite_mcap(from: &Path, to: &Path, args: &[&str]) -> serde_json::Value {
     let mut all = vec![from.as_os_str(), to.as_os_str()];
     all.extend(args.iter().map(std::ffi::OsStr::new));
-    PythonReader {
-        python: mcap_python(),
-        script: "mcap/rewrite.py",
-        missing: "No module named",
-        cannot_run: format!("rewriting MCAP needs Python with {MCAP_PACKAGES}; ./scripts/test installs them (or set TRIDENT_MCAP_PYTHON)"),
-        lacks: format!("the mcap libraries: ./scripts/test installs {MCAP_PACKAGES} into a venv beside the build (or set TRIDENT_MCAP_PYTHON)"),
-    }
-    .read(&all)
+    mcap_script("mcap/rewrite.py").read(&all)
 }
 
 /// The Python interpreter that has python-control: `$TRIDENT_CONTROL_PYTHON`, else `python3`.

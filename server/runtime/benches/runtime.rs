@@ -1,11 +1,14 @@
-//! The runtime's per-cycle costs: one whole loop cycle (drive simulation included) and one
-//! sample published into the ring.
+//! The runtime's per-cycle costs: one whole loop cycle (drive simulation included), one
+//! sample published into the ring, and what recording a cycle for replay adds: the loop's
+//! input record published (`ring_push_loop_input`) and the simulated drive's state written
+//! in the word format (`sim_state_to_words`, between cycles while recording).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use trident_control::ControllerGains;
+use trident_control::{PlantConfig, RobotDescription};
 use trident_runtime::ring::broadcast_ring;
-use trident_runtime::{Command, RuntimeConfig, Sample, SimRig, Stepper};
+use trident_runtime::{Command, LoopInput, RuntimeConfig, Sample, SimDrive, SimRig, Stepper};
 
 fn running_stepper(plant: &str) -> Stepper {
     let mut rig = SimRig::with_plant(
@@ -30,6 +33,21 @@ fn bench(c: &mut Criterion) {
     let (mut writer, _reader) = broadcast_ring::<Sample>(16_384);
     let sample = Sample::default();
     c.bench_function("ring_push", |b| b.iter(|| writer.push(black_box(&sample))));
+    let (mut inputs, _reader) = broadcast_ring::<LoopInput>(16_384);
+    let input = LoopInput::default();
+    c.bench_function("ring_push_loop_input", |b| {
+        b.iter(|| inputs.push(black_box(&input)))
+    });
+    let drive = SimDrive::new(
+        &RobotDescription::default_robot(),
+        &PlantConfig::load("paper").unwrap(),
+        0.002,
+    )
+    .unwrap();
+    let mut words = [0u64; trident_runtime::sim_drive::SIM_STATE_WORDS];
+    c.bench_function("sim_state_to_words", |b| {
+        b.iter(|| trident_runtime::words::to_words(&black_box(&drive).state(7), &mut words))
+    });
 }
 
 criterion_group!(benches, bench);

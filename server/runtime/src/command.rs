@@ -72,18 +72,7 @@ pub enum Command {
 impl Command {
     /// A short name for logs and errors.
     pub fn name(&self) -> &'static str {
-        match self {
-            Command::Enable => "enable",
-            Command::Disable => "disable",
-            Command::Start => "start",
-            Command::Stop => "stop",
-            Command::EStop => "estop",
-            Command::Reset => "reset",
-            Command::Load(_) => "load",
-            Command::SetController(_) => "set-controller",
-            Command::Jog { .. } => "jog",
-            Command::Taken => "taken",
-        }
+        crate::loop_input::CommandKind::of(self).name()
     }
 }
 

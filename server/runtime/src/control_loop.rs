@@ -29,7 +29,7 @@ use super::drive::{CycleTime, Drive, DriveError, DriveFeedback};
 use super::drive_monitor::DriveMonitor;
 use super::loop_input::{CommandInput, CommandKind, LoopInput, RequestKind, outcome};
 use super::publish::Publisher;
-use super::ring::RingWriter;
+use super::ring::{RingReader, RingWriter, broadcast_ring};
 use super::sample::{Event, EventKind, FaultKind, Mode, Sample, flags};
 use super::supervisor::{Supervisor, Trip, Verdict};
 use super::timing::{LoopStats, Stage};
@@ -132,23 +132,68 @@ pub(crate) struct LoopWiring {
     pub stats: Arc<LoopStats>,
 }
 
+/// The other side's ends of a [`LoopWiring`]: the queues to send on and collect from, the
+/// stop tickets, the counters, and a reader of each ring from its first record.
+pub(crate) struct LoopEnds {
+    pub queue: Arc<ArrayQueue<Envelope>>,
+    pub garbage: Arc<ArrayQueue<Garbage>>,
+    pub stops: Arc<StopRequests>,
+    pub stats: Arc<LoopStats>,
+    pub samples: RingReader<Sample>,
+    pub events: RingReader<Event>,
+    pub inputs: RingReader<LoopInput>,
+}
+
+impl LoopWiring {
+    /// New queues (commands: `queue_capacity`), rings (samples and inputs: `ring_capacity`,
+    /// events: `event_capacity`) and counters around `drive`; the loop's side and the other's.
+    pub(crate) fn new(
+        drive: Box<dyn Drive>,
+        queue_capacity: usize,
+        ring_capacity: usize,
+        event_capacity: usize,
+    ) -> (Self, LoopEnds) {
+        let queue = Arc::new(ArrayQueue::new(queue_capacity));
+        // Room for every queued command plus the objects each can retire.
+        let garbage = Arc::new(ArrayQueue::new(4 * queue_capacity + 16));
+        let stops = Arc::new(StopRequests::default());
+        let stats = Arc::new(LoopStats::default());
+        let (samples, sample_reader) = broadcast_ring(ring_capacity);
+        let (events, event_reader) = broadcast_ring(event_capacity);
+        let (inputs, input_reader) = broadcast_ring(ring_capacity);
+        let ends = LoopEnds {
+            queue: queue.clone(),
+            garbage: garbage.clone(),
+            stops: stops.clone(),
+            stats: stats.clone(),
+            samples: sample_reader,
+            events: event_reader,
+            inputs: input_reader,
+        };
+        let wiring = Self {
+            drive,
+            queue,
+            garbage,
+            stops,
+            samples,
+            events,
+            inputs,
+            stats,
+        };
+        (wiring, ends)
+    }
+}
+
 /// The parts [`ControlLoop::new`] takes.
 pub(crate) struct LoopParts {
     pub config: RuntimeConfig,
     pub mechanism: Mechanism,
     pub path_margins: SingularityMargins,
     pub torque_limit_nm: f64,
-    pub drive: Box<dyn Drive>,
     pub estimator: Estimator,
     pub controller: Box<Controller>,
     pub home_m: Vector2<f64>,
-    pub queue: Arc<ArrayQueue<Envelope>>,
-    pub garbage: Arc<ArrayQueue<Garbage>>,
-    pub stops: Arc<StopRequests>,
-    pub samples: RingWriter<Sample>,
-    pub events: RingWriter<Event>,
-    pub inputs: RingWriter<LoopInput>,
-    pub stats: Arc<LoopStats>,
+    pub wiring: LoopWiring,
 }
 
 impl ControlLoop {
@@ -172,19 +217,7 @@ impl ControlLoop {
             applied_estop: 0,
             next_cycle: 0,
         };
-        Self::from_state(
-            state,
-            LoopWiring {
-                drive: p.drive,
-                queue: p.queue,
-                garbage: p.garbage,
-                stops: p.stops,
-                samples: p.samples,
-                events: p.events,
-                inputs: p.inputs,
-                stats: p.stats,
-            },
-        )
+        Self::from_state(state, p.wiring)
     }
 
     /// A loop in `state`, connected by `wiring`.

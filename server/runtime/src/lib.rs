@@ -30,10 +30,17 @@
 //! - [`realtime`]: SCHED_FIFO, CPU pinning, mlockall, and the report of what was granted.
 //! - [`sim_rig`]: [`SimRig`], the simulated robot on a virtual clock in one call (tests,
 //!   benchmarks, offline runs).
+//! - [`loop_input`]: [`LoopInput`], what one cycle consumed (clock, tickets, commands, the
+//!   drive's reading and every call's outcome), published beside its sample.
+//! - [`replay`]: [`Replica`], the same [`ControlLoop`] built from a [`LoopState`] and fed a
+//!   record; the payload [`Journal`]; [`ReplayFeed`].
+//! - [`words`]: the bit-exact word format of the records.
 //!
 //! Data flow: callers push [`Command`]s through a [`RuntimeHandle`] (validation happens on the
 //! caller's side first); the loop drains them at the start of each cycle, answers each, and
-//! publishes one [`Sample`] per cycle into the ring that any number of readers follow.
+//! publishes one [`Sample`] per cycle into the ring that any number of readers follow, and
+//! beside it the cycle's [`LoopInput`]: fed back through a [`Replica`], the inputs give the
+//! same samples bit for bit.
 //!
 //! # Example
 //! ```
@@ -51,6 +58,29 @@
 //! rig.command(Command::Start).unwrap();
 //! rig.stepper.run_for(1.0);
 //! assert_eq!(rig.stepper.mode(), Mode::Running);
+//! ```
+//!
+//! Replay: what the loop consumed, fed back through the same loop code.
+//! ```
+//! use trident_control::ControllerGains;
+//! use trident_runtime::ring::Record;
+//! use trident_runtime::{Command, LoopInput, ReadOutcome, Replica, Sample, SimRig};
+//!
+//! let mut rig = SimRig::paper(ControllerGains::NCT_PAPER_1);
+//! let feed = rig.handle.replay_feed();
+//! let (mut inputs, mut samples) = (feed.inputs, rig.handle.subscribe());
+//! rig.command(Command::Enable).unwrap();
+//! rig.stepper.run(100);
+//! let mut replica = Replica::new(feed.initial);
+//! let (mut input, mut sample) = (LoopInput::default(), Sample::default());
+//! while inputs.next(&mut input) == ReadOutcome::Record {
+//!     assert_eq!(samples.next(&mut sample), ReadOutcome::Record);
+//!     let replayed = replica.step(&input, &mut |c| feed.journal.take(c.ticket), None).unwrap();
+//!     let (mut a, mut b) = ([0; Sample::WORDS], [0; Sample::WORDS]);
+//!     replayed.sample.encode(&mut a);
+//!     sample.encode(&mut b);
+//!     assert_eq!(a, b, "cycle {} replays bit for bit", input.cycle);
+//! }
 //! ```
 
 #![forbid(unsafe_code)]
@@ -85,7 +115,6 @@ pub mod words;
 use std::sync::Arc;
 use std::time::Duration;
 
-use crossbeam_queue::ArrayQueue;
 use trident_control::estimation::{Estimator, EstimatorConfig, VelocitySource};
 use trident_control::npd::GainError;
 use trident_control::trajectory::TrajectoryError;
@@ -115,8 +144,7 @@ pub use sim_rig::SimRig;
 pub use stepper::Stepper;
 pub use timing::{LoopStats, Stage, StageQuantiles, StatsSnapshot, ThreadUsage};
 
-use command::StopRequests;
-use control_loop::LoopParts;
+use control_loop::{LoopParts, LoopWiring};
 use handle::Shared;
 
 /// Why the runtime could not be built.
@@ -189,14 +217,12 @@ pub fn build(
         cutoff_hz: filter.cutoff_hz,
     };
     let estimator = Estimator::new(mechanism, config.period_s, estimator_config);
-    let queue = Arc::new(ArrayQueue::new(config.command_queue_capacity));
-    // Room for every queued command plus the objects each can retire.
-    let garbage = Arc::new(ArrayQueue::new(4 * config.command_queue_capacity + 16));
-    let stops = Arc::new(StopRequests::default());
-    let stats = Arc::new(LoopStats::default());
-    let (samples, sample_reader) = ring::broadcast_ring(config.sample_ring_capacity);
-    let (events, event_reader) = ring::broadcast_ring(config.event_ring_capacity);
-    let (inputs, input_reader) = ring::broadcast_ring(config.sample_ring_capacity);
+    let (wiring, ends) = LoopWiring::new(
+        drive,
+        config.command_queue_capacity,
+        config.sample_ring_capacity,
+        config.event_ring_capacity,
+    );
     let torque_limit_nm = config
         .limits
         .torque_limit_nm
@@ -208,17 +234,10 @@ pub fn build(
         mechanism,
         path_margins: model.margins,
         torque_limit_nm,
-        drive,
         estimator,
         controller,
         home_m: model.home_m,
-        queue: queue.clone(),
-        garbage: garbage.clone(),
-        stops: stops.clone(),
-        samples,
-        events,
-        inputs,
-        stats: stats.clone(),
+        wiring,
     });
     let initial_state = control_loop.state();
     let handle = RuntimeHandle {
@@ -230,13 +249,13 @@ pub fn build(
                 config: controller_config,
             }),
             mechanism,
-            queue,
-            garbage,
-            stops,
-            stats,
-            samples: sample_reader,
-            events: event_reader,
-            inputs: input_reader,
+            queue: ends.queue,
+            garbage: ends.garbage,
+            stops: ends.stops,
+            stats: ends.stats,
+            samples: ends.samples,
+            events: ends.events,
+            inputs: ends.inputs,
             journal: Arc::new(replay::Journal::default()),
             initial_state,
             outline_m: model.workspace_outline(),

@@ -76,7 +76,7 @@ impl CommandKind {
         }
     }
 
-    /// The command's name as [`Command::name`](crate::Command::name) gives it.
+    /// The command's name (what [`Command::name`](crate::Command::name) says).
     pub fn name(self) -> &'static str {
         match self {
             Self::None => "none",

@@ -262,36 +262,18 @@ impl Replica {
     /// A replica in `state` on a real `drive` (started already): the record gives only the
     /// commands and the clock; the drive's work between cycles runs after each (a what-if).
     pub fn with_drive(state: LoopState, drive: Box<dyn Drive>) -> Self {
-        let queue = Arc::new(ArrayQueue::new(QUEUE));
-        let garbage = Arc::new(ArrayQueue::new(4 * QUEUE + 16));
-        let stops = Arc::new(StopRequests::default());
-        let stats = Arc::new(LoopStats::default());
-        let (samples, sample_reader) = ring::broadcast_ring(4);
-        let (events, event_reader) = ring::broadcast_ring(64);
-        let (inputs, input_reader) = ring::broadcast_ring(4);
-        let control = ControlLoop::from_state(
-            state,
-            LoopWiring {
-                drive,
-                queue: queue.clone(),
-                garbage: garbage.clone(),
-                stops: stops.clone(),
-                samples,
-                events,
-                inputs,
-                stats: stats.clone(),
-            },
-        );
+        // One cycle's worth of each: the replica is read after every cycle.
+        let (wiring, ends) = LoopWiring::new(drive, QUEUE, 4, 64);
         Self {
-            control,
+            control: ControlLoop::from_state(state, wiring),
             feed: None,
-            queue,
-            garbage,
-            stops,
-            samples: sample_reader,
-            events: event_reader,
-            inputs: input_reader,
-            stats,
+            queue: ends.queue,
+            garbage: ends.garbage,
+            stops: ends.stops,
+            samples: ends.samples,
+            events: ends.events,
+            inputs: ends.inputs,
+            stats: ends.stats,
             between_cycles: true,
         }
     }

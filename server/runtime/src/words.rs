@@ -275,35 +275,27 @@ compound!(
     SerializeTupleVariant::serialize_field,
 );
 
-impl ser::SerializeStruct for &mut Writer<'_> {
-    type Ok = ();
-    type Error = WordsError;
-    fn serialize_field<T: Serialize + ?Sized>(
-        &mut self,
-        _key: &'static str,
-        value: &T,
-    ) -> Result<(), WordsError> {
-        value.serialize(&mut **self)
-    }
-    fn end(self) -> Result<(), WordsError> {
-        Ok(())
-    }
+macro_rules! keyed {
+    ($($trait:ident),* $(,)?) => {
+        $(impl ser::$trait for &mut Writer<'_> {
+            type Ok = ();
+            type Error = WordsError;
+            fn serialize_field<T: Serialize + ?Sized>(
+                &mut self,
+                _key: &'static str,
+                value: &T,
+            ) -> Result<(), WordsError> {
+                value.serialize(&mut **self)
+            }
+            fn end(self) -> Result<(), WordsError> {
+                Ok(())
+            }
+        })*
+    };
 }
 
-impl ser::SerializeStructVariant for &mut Writer<'_> {
-    type Ok = ();
-    type Error = WordsError;
-    fn serialize_field<T: Serialize + ?Sized>(
-        &mut self,
-        _key: &'static str,
-        value: &T,
-    ) -> Result<(), WordsError> {
-        value.serialize(&mut **self)
-    }
-    fn end(self) -> Result<(), WordsError> {
-        Ok(())
-    }
-}
+// Fields go in declaration order; their names are not written.
+keyed!(SerializeStruct, SerializeStructVariant);
 
 impl ser::SerializeMap for &mut Writer<'_> {
     type Ok = ();

@@ -446,10 +446,18 @@ fn regression_a_full_disk_never_loses_a_run_silently() {
     );
     let lease = start_circle(&server, LONG_CIRCLE);
     let started = Instant::now();
+    // The MCAP file (the larger, with its replay record) may meet the full disk first: it is
+    // given up with an alarm of its own and the CSV goes on, until it meets it too.
     let alarm = loop {
         let (_, state) = server.http("GET", "/api/state", None, None);
         let state = json(&state);
-        if let Some(a) = state["alarms"].as_array().and_then(|a| a.first()) {
+        if let Some(a) = state["alarms"].as_array().and_then(|a| {
+            a.iter().find(|a| {
+                a["message"]
+                    .as_str()
+                    .is_some_and(|m| m.contains("disk full"))
+            })
+        }) {
             break a.clone();
         }
         assert!(
