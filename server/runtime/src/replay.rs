@@ -13,7 +13,6 @@
 //! the clock come from the record.
 
 use std::collections::VecDeque;
-use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 
 use crossbeam_queue::ArrayQueue;
@@ -29,7 +28,6 @@ use super::drive_monitor::DriveMonitor;
 use super::loop_input::{CommandInput, CommandKind, LoopInput, RequestKind, result_of};
 use super::ring::{self, ReadOutcome, RingReader};
 use super::sample::{Event, Sample};
-use super::timing::LoopStats;
 
 /// A command's payload, as the loop received it.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -228,6 +226,36 @@ pub struct Stepped {
 /// to drop it.
 pub type CommandHook<'a> = &'a mut dyn FnMut(&CommandInput, Command) -> Option<Command>;
 
+impl Stepped {
+    /// Where the loop's calls differed from the record's, though its sample may not show it
+    /// yet: a drive request the record lacks, the requests made (kind and outcome, in order),
+    /// the commands taken. The field and both sides in words; `None` when they agree.
+    pub fn calls_differ(&self, recorded: &LoopInput) -> Option<(&'static str, String, String)> {
+        if let Some(kind) = self.unrecorded_request {
+            return Some((
+                "drive_requests",
+                format!("{:?}", recorded.requests()),
+                format!("one more: {kind:?}"),
+            ));
+        }
+        if self.input.requests() != recorded.requests() {
+            return Some((
+                "drive_requests",
+                format!("{:?}", recorded.requests()),
+                format!("{:?}", self.input.requests()),
+            ));
+        }
+        if self.input.command_count != recorded.command_count {
+            return Some((
+                "commands",
+                recorded.command_count.to_string(),
+                self.input.command_count.to_string(),
+            ));
+        }
+        None
+    }
+}
+
 /// A [`ControlLoop`] fed from a record.
 pub struct Replica {
     control: ControlLoop,
@@ -238,7 +266,6 @@ pub struct Replica {
     samples: RingReader<Sample>,
     events: RingReader<Event>,
     inputs: RingReader<LoopInput>,
-    stats: Arc<LoopStats>,
     between_cycles: bool,
 }
 
@@ -273,7 +300,6 @@ impl Replica {
             samples: ends.samples,
             events: ends.events,
             inputs: ends.inputs,
-            stats: ends.stats,
             between_cycles: true,
         }
     }
@@ -281,16 +307,6 @@ impl Replica {
     /// The loop's state now (between cycles).
     pub fn state(&self) -> LoopState {
         self.control.state()
-    }
-
-    /// The loop's counters (drive errors, garbage).
-    pub fn stats(&self) -> &LoopStats {
-        &self.stats
-    }
-
-    /// The drive (a what-if's simulated one, to read its plant).
-    pub fn drive_mut(&mut self) -> &mut dyn Drive {
-        self.control.drive_mut()
     }
 
     /// Replay one cycle: `input`'s commands (their payloads from `payload`), tickets, clock,
@@ -375,11 +391,6 @@ impl Replica {
     pub fn drain_events(&mut self, out: &mut Vec<Event>) {
         self.events.drain_into(out, usize::MAX);
     }
-
-    /// Garbage the loop dropped itself (its queue was full): never in a replica.
-    pub fn garbage_overflow(&self) -> u64 {
-        self.stats.garbage_overflow.load(Ordering::Relaxed)
-    }
 }
 
 fn newest<T: ring::Record>(reader: &mut RingReader<T>) -> Option<T> {
@@ -389,13 +400,6 @@ fn newest<T: ring::Record>(reader: &mut RingReader<T>) -> Option<T> {
         last = Some(record);
     }
     last
-}
-
-/// Build a replica's state from `state` with `controller` in place of the active one, keeping
-/// the version (a what-if's gains from its first cycle).
-pub fn with_controller(mut state: LoopState, controller: Controller) -> LoopState {
-    state.set_controller(controller);
-    state
 }
 
 #[cfg(test)]

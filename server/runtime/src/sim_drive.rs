@@ -189,13 +189,6 @@ pub struct SimState {
     since_write_s: f64,
 }
 
-impl SimState {
-    /// The plant.
-    pub fn plant(&self) -> &Plant {
-        &self.plant
-    }
-}
-
 /// Words a [`SimState`] takes at most in its ring.
 pub const SIM_STATE_WORDS: usize = 320;
 

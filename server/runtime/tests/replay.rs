@@ -241,3 +241,26 @@ fn the_simulated_drive_state_fits_its_ring_slot() {
         assert!(n <= SimStateRecord::WORDS, "{n} words");
     }
 }
+
+#[test]
+fn a_drive_request_the_record_lacks_is_reported_at_its_cycle() {
+    let s = session();
+    let k = s
+        .inputs
+        .iter()
+        .position(|i| i.request_count > 0)
+        .expect("the session enables the drive");
+    let mut inputs = s.inputs.clone();
+    inputs[k].request_count = 0;
+    let mut replica = Replica::new(s.initial.clone());
+    let mut first = None;
+    for input in &inputs {
+        let stepped = replica
+            .step(input, &mut |c| s.payloads.get(&c.ticket).cloned(), None)
+            .unwrap();
+        if first.is_none() && stepped.calls_differ(input).is_some() {
+            first = Some(input.cycle);
+        }
+    }
+    assert_eq!(first, Some(inputs[k].cycle));
+}

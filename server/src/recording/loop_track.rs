@@ -183,7 +183,7 @@ impl LoopTrack {
             Err(e) => self.lose(e.to_string()),
             Ok(stepped) => {
                 if let Some(live) = live
-                    && !same_words(&stepped.sample, live)
+                    && (!same_words(&stepped.sample, live) || stepped.calls_differ(input).is_some())
                 {
                     self.mismatches += 1;
                     if self.mismatches == 1 {

@@ -184,7 +184,17 @@ pub fn replay(
             )
             .map_err(|e| RecordError::Format(format!("run {run}: {e}")))?;
         report.cycles += 1;
-        if let Some(m) = first_difference(&cycle.sample, &stepped.sample) {
+        let calls = || {
+            stepped
+                .calls_differ(&cycle.input)
+                .map(|(field, recorded, replayed)| Mismatch {
+                    cycle: cycle.input.cycle,
+                    field: field.into(),
+                    recorded: recorded.into(),
+                    replayed: replayed.into(),
+                })
+        };
+        if let Some(m) = first_difference(&cycle.sample, &stepped.sample).or_else(calls) {
             report.mismatches += 1;
             report.first_mismatch.get_or_insert(m);
         }
