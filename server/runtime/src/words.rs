@@ -496,9 +496,9 @@ struct Elements<'r, 'a> {
     left: usize,
 }
 
-impl<'de> de::SeqAccess<'de> for Elements<'_, '_> {
-    type Error = WordsError;
-    fn next_element_seed<T: DeserializeSeed<'de>>(
+impl Elements<'_, '_> {
+    /// The next of the elements (a sequence's, or a map's key), `None` after the last.
+    fn next_of<'de, T: DeserializeSeed<'de>>(
         &mut self,
         seed: T,
     ) -> Result<Option<T::Value>, WordsError> {
@@ -507,6 +507,16 @@ impl<'de> de::SeqAccess<'de> for Elements<'_, '_> {
         }
         self.left -= 1;
         seed.deserialize(&mut *self.r).map(Some)
+    }
+}
+
+impl<'de> de::SeqAccess<'de> for Elements<'_, '_> {
+    type Error = WordsError;
+    fn next_element_seed<T: DeserializeSeed<'de>>(
+        &mut self,
+        seed: T,
+    ) -> Result<Option<T::Value>, WordsError> {
+        self.next_of(seed)
     }
     fn size_hint(&self) -> Option<usize> {
         Some(self.left)
@@ -519,11 +529,7 @@ impl<'de> de::MapAccess<'de> for Elements<'_, '_> {
         &mut self,
         seed: K,
     ) -> Result<Option<K::Value>, WordsError> {
-        if self.left == 0 {
-            return Ok(None);
-        }
-        self.left -= 1;
-        seed.deserialize(&mut *self.r).map(Some)
+        self.next_of(seed)
     }
     fn next_value_seed<V: DeserializeSeed<'de>>(
         &mut self,
