@@ -306,13 +306,19 @@ pub fn record_one_run(dir: &Path, trajectory: &str) -> String {
     run_id(&wait_for_complete_run(&server, Duration::from_secs(20)))
 }
 
-/// The run folders in `runs_dir`, as the directory lists them (not the event log beside them).
+/// The run folders in `runs_dir`, as the directory lists them (not the event log beside them,
+/// nor the scope's `captures/` folder, which a fault or an e-stop creates there).
 pub fn run_folders(runs_dir: &Path) -> Vec<PathBuf> {
     std::fs::read_dir(runs_dir)
         .unwrap()
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.is_dir())
+        .filter(|p| {
+            p.is_dir()
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("run-"))
+        })
         .collect()
 }
 
