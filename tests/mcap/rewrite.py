@@ -5,6 +5,8 @@ order, with one change.
     python rewrite.py IN.mcap OUT.mcap flip CYCLE WORD BIT
         flips bit BIT of 64-bit word WORD of the /trident/loop_input message of cycle CYCLE
         (its first word); prints {"flipped": true, "cycle": CYCLE} as JSON
+    python rewrite.py IN.mcap OUT.mcap build COMMIT
+        the replay record as if another build (git commit COMMIT) had written it
     python rewrite.py IN.mcap OUT.mcap strip
         leaves out the replay record (the `replay` metadata, the loop_state/sim_state/plant
         attachments and the /trident/loop_* channels): a run as recorded before replay
@@ -28,6 +30,7 @@ REPLAY_ATTACHMENTS = {"loop_state.cbor", "sim_state.cbor", "plant.toml"}
 def main():
     src, dst, mode = sys.argv[1], sys.argv[2], sys.argv[3]
     strip = mode == "strip"
+    other_build = sys.argv[4] if mode == "build" else None
     cycle = word = bit = None
     if mode == "flip":
         cycle, word, bit = (int(a) for a in sys.argv[4:7])
@@ -80,7 +83,10 @@ def main():
                 elif isinstance(record, Metadata):
                     if strip and record.name == "replay":
                         continue
-                    w.add_metadata(record.name, record.metadata)
+                    metadata = dict(record.metadata)
+                    if other_build and record.name == "replay":
+                        metadata["build_commit"] = other_build
+                    w.add_metadata(record.name, metadata)
         except (McapError, EOFError, struct.error):
             pass  # a torn file: what was whole is copied
         w.finish()

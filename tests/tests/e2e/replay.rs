@@ -158,6 +158,23 @@ fn a_run_with_gain_and_trajectory_changes_and_an_estop_replays_bit_for_bit_and_a
     assert_eq!(report["first_mismatch"]["cycle"], cycle, "{report}");
     assert!(report["mismatches"].as_u64().unwrap() >= 1);
 
+    // A recording of another build replays, with a warning.
+    let other = dir.path().join("other").join(&id);
+    std::fs::create_dir_all(&other).unwrap();
+    rewrite_mcap(
+        &run.join("run.mcap"),
+        &other.join("run.mcap"),
+        &["build", "0123abc"],
+    );
+    let (code, report, stderr) = replay(dir.path(), &[other.to_str().unwrap()]);
+    assert_eq!(code, 0, "{report} {stderr}");
+    assert_eq!(report["build_matches"], false, "{report}");
+    assert_eq!(report["mismatches"], 0, "{report}");
+    assert!(
+        stderr.contains("0123abc"),
+        "the warning names the build: {stderr}"
+    );
+
     // A run without a replay record (as recorded before it existed) is refused by name.
     let old = dir.path().join("old").join(&id);
     std::fs::create_dir_all(&old).unwrap();
