@@ -63,7 +63,6 @@
 //! Replay: what the loop consumed, fed back through the same loop code.
 //! ```
 //! use trident_control::ControllerGains;
-//! use trident_runtime::ring::Record;
 //! use trident_runtime::{Command, LoopInput, ReadOutcome, Replica, Sample, SimRig};
 //!
 //! let mut rig = SimRig::paper(ControllerGains::NCT_PAPER_1);
@@ -76,10 +75,8 @@
 //! while inputs.next(&mut input) == ReadOutcome::Record {
 //!     assert_eq!(samples.next(&mut sample), ReadOutcome::Record);
 //!     let replayed = replica.step(&input, &mut |c| feed.journal.take(c.ticket), None).unwrap();
-//!     let (mut a, mut b) = ([0; Sample::WORDS], [0; Sample::WORDS]);
-//!     replayed.sample.encode(&mut a);
-//!     sample.encode(&mut b);
-//!     assert_eq!(a, b, "cycle {} replays bit for bit", input.cycle);
+//!     let same = replayed.sample.to_words() == sample.to_words();
+//!     assert!(same, "cycle {} replays bit for bit", input.cycle);
 //! }
 //! ```
 

@@ -384,6 +384,16 @@ impl Fields<'_> {
     }
 }
 
+impl Sample {
+    /// The sample as its ring carries it: equal words are the same sample bit for bit (what
+    /// a replay compares).
+    pub fn to_words(&self) -> [u64; Sample::WORDS] {
+        let mut words = [0; Sample::WORDS];
+        self.encode(&mut words);
+        words
+    }
+}
+
 impl Record for Sample {
     const WORDS: usize = 33;
 

@@ -81,11 +81,6 @@ pub fn from_words<'de, T: Deserialize<'de>>(words: &[u64]) -> Result<(T, usize),
     Ok((value, d.at))
 }
 
-/// Words as little-endian bytes (the form files carry).
-pub fn to_le_bytes(words: &[u64]) -> Vec<u8> {
-    words.iter().flat_map(|w| w.to_le_bytes()).collect()
-}
-
 /// Little-endian bytes back to words; `None` when the length is not a multiple of 8.
 pub fn from_le_bytes(bytes: &[u8]) -> Option<Vec<u64>> {
     (bytes.len().is_multiple_of(8)).then(|| {
@@ -656,7 +651,7 @@ mod tests {
     #[test]
     fn bytes_round_trip_little_endian() {
         let words = [1u64, u64::MAX, 0x0102_0304_0506_0708];
-        let bytes = to_le_bytes(&words);
+        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
         assert_eq!(bytes[0], 1);
         assert_eq!(from_le_bytes(&bytes).unwrap(), words);
         assert!(from_le_bytes(&bytes[..7]).is_none());

@@ -133,12 +133,6 @@ fn session() -> Session {
     }
 }
 
-fn words(sample: &Sample) -> Vec<u64> {
-    let mut w = vec![0; Sample::WORDS];
-    sample.encode(&mut w);
-    w
-}
-
 /// Replay `inputs` from `state` through a replica; the first cycle whose sample differs from
 /// `samples`' (matched by cycle), and how many cycles ran.
 fn replay(
@@ -153,7 +147,7 @@ fn replay(
         let stepped = replica
             .step(input, &mut |c| payloads.get(&c.ticket).cloned(), None)
             .unwrap();
-        if first.is_none() && words(&stepped.sample) != words(recorded) {
+        if first.is_none() && stepped.sample.to_words() != recorded.to_words() {
             first = Some(input.cycle);
         }
     }

@@ -129,15 +129,10 @@ impl ControllerArg {
 }
 
 fn gains_of(args: &FrfArgs) -> Result<ControllerGains, CliError> {
-    let Some(path) = &args.gains else {
-        return Ok(ControllerGains::default_for(args.controller.kind()));
-    };
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
-    let body: ControllerBody = serde_json::from_str(&text)
-        .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
-    body.to_gains()
-        .map_err(|e| CliError::bad(format!("{}: {}", path.display(), e.message)))
+    match &args.gains {
+        Some(path) => super::gains_file(path),
+        None => Ok(ControllerGains::default_for(args.controller.kind())),
+    }
 }
 
 /// Run it.

@@ -57,6 +57,17 @@ impl From<std::io::Error> for CliError {
     }
 }
 
+/// The gains in a JSON file of the body `PUT /api/controller` takes (e.g. `trident tune`'s
+/// gains.json), validated; errors name the file.
+pub fn gains_file(path: &std::path::Path) -> Result<trident_control::ControllerGains, CliError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
+    let body: crate::requests::ControllerBody = serde_json::from_str(&text)
+        .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
+    body.to_gains()
+        .map_err(|e| CliError::bad(format!("{}: {}", path.display(), e.message)))
+}
+
 /// The robot of `--robot`, or the shipped one.
 pub fn load_robot(path: Option<&PathBuf>) -> Result<RobotDescription, CliError> {
     match path {

@@ -15,7 +15,6 @@ use crate::config::ServerConfig;
 use crate::recording::{Manifest, Retention, RunIndex, valid_run_id};
 use crate::replay::what_if::{self, WhatIfOutput};
 use crate::replay::{self, RecordError, ReplayReport, WhatIf, WhatIfReport, record};
-use crate::requests::ControllerBody;
 
 /// `trident replay`.
 #[derive(Debug, Args)]
@@ -105,19 +104,7 @@ fn manifest_of(dir: &Path) -> Option<Manifest> {
 }
 
 fn what_if_of(args: &ReplayArgs) -> Result<WhatIf, CliError> {
-    let gains = match &args.gains {
-        None => None,
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
-            let body: ControllerBody = serde_json::from_str(&text)
-                .map_err(|e| CliError::bad(format!("{}: {e}", path.display())))?;
-            Some(
-                body.to_gains()
-                    .map_err(|e| CliError::bad(format!("{}: {}", path.display(), e.message)))?,
-            )
-        }
-    };
+    let gains = args.gains.as_deref().map(super::gains_file).transpose()?;
     let robot = args
         .robot
         .as_ref()

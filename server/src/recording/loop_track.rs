@@ -12,7 +12,6 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-use trident_runtime::ring::Record;
 use trident_runtime::{
     Journal, LoopInput, ReadOutcome, ReplayFeed, Replica, RingReader, Sample, SimStateRecord,
 };
@@ -183,7 +182,8 @@ impl LoopTrack {
             Err(e) => self.lose(e.to_string()),
             Ok(stepped) => {
                 if let Some(live) = live
-                    && (!same_words(&stepped.sample, live) || stepped.calls_differ(input).is_some())
+                    && (stepped.sample.to_words() != live.to_words()
+                        || stepped.calls_differ(input).is_some())
                 {
                     self.mismatches += 1;
                     if self.mismatches == 1 {
@@ -208,13 +208,4 @@ impl LoopTrack {
         self.replica.as_ref()?;
         Some(TrackedCycle { input, payloads })
     }
-}
-
-/// Whether two samples are the same bit for bit.
-pub fn same_words(a: &Sample, b: &Sample) -> bool {
-    let mut wa = [0u64; Sample::WORDS];
-    let mut wb = [0u64; Sample::WORDS];
-    a.encode(&mut wa);
-    b.encode(&mut wb);
-    wa == wb
 }

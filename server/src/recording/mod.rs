@@ -72,7 +72,7 @@ pub use accumulator::Accumulator;
 pub use disk::free_bytes;
 pub use event_log::{EVENTS_FILE, EventFilter, EventLog, EventPage, LoggedEvent};
 pub use health::RecorderHealth;
-pub use loop_track::{ReplaySource, same_words};
+pub use loop_track::ReplaySource;
 pub use manifest::{EndKind, Fnv1a, Manifest, RunHeader, RunSummary};
 pub use mcap_writer::McapContext;
 pub use registry::{

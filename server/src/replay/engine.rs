@@ -92,9 +92,7 @@ fn number(x: f64) -> serde_json::Value {
 
 /// The first field where `replayed` differs from `recorded`, bit for bit.
 pub fn first_difference(recorded: &Sample, replayed: &Sample) -> Option<Mismatch> {
-    let (mut a, mut b) = ([0u64; Sample::WORDS], [0u64; Sample::WORDS]);
-    recorded.encode(&mut a);
-    replayed.encode(&mut b);
+    let (a, b) = (recorded.to_words(), replayed.to_words());
     let k = (0..Sample::WORDS).find(|&k| a[k] != b[k])?;
     let (field, ra, rb) = match k {
         3 => {
