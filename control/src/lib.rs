@@ -24,6 +24,8 @@
 //!   Welch averaging and coherence, the loop's linear model, margins and bandwidth, the check
 //!   of a request against the limits.
 //! - [`identification`]: friction by least squares from recorded motion, and its excitation.
+//! - [`program`]: G-code and waypoint programs: parsed, timed (profile or time-optimal under the
+//!   torque limits) and checked whole.
 //! - [`workspace`]: the outline of the region that keeps the margins; [`preview`]: a motion's
 //!   points, duration and feed-forward torque before it is loaded.
 //!
@@ -60,6 +62,7 @@ pub mod kinematics;
 pub mod npd;
 pub mod plant;
 pub mod preview;
+pub mod program;
 pub mod rng;
 pub mod robot;
 pub mod state;

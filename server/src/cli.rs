@@ -14,6 +14,7 @@ use crate::commands::experiment::ExperimentArgs;
 use crate::commands::fleet::FleetArgs;
 use crate::commands::frf::FrfArgs;
 use crate::commands::identify::IdentifyArgs;
+use crate::commands::program::ProgramArgs;
 use crate::commands::replay::ReplayArgs;
 use crate::commands::rt_check::RtCheckArgs;
 use crate::commands::serve::ServeArgs;
@@ -62,6 +63,9 @@ pub enum Command {
     /// 2 when it cannot be replayed); `--what-if` re-simulates it with other gains, another
     /// controller, model or plant.
     Replay(ReplayArgs),
+    /// Motion programs (G-code, waypoint CSV): `check` one whole against the robot, `time`
+    /// it (profile or time-optimal under the torque limits), `model` the torques of states.
+    Program(ProgramArgs),
 }
 
 /// Run a parsed command line.
@@ -79,6 +83,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Frf(args) => commands::frf::run(&args),
         Command::Fleet(args) => commands::fleet::run(&args),
         Command::Replay(args) => commands::replay::run(&args),
+        Command::Program(args) => commands::program::run(&args),
     }
 }
 

@@ -417,6 +417,35 @@ pub enum TrajectoryBody {
         #[serde(default)]
         approach: Option<bool>,
     },
+    /// A motion program kept by `POST /api/programs`, by id; `{"program": id}` without a
+    /// `kind` says the same.
+    Program {
+        /// The program's id.
+        program: String,
+        /// Prepend a move from the current position to its first point (default true).
+        #[serde(default)]
+        approach: Option<bool>,
+    },
+}
+
+/// `POST /api/trajectory`'s body as read: a [`TrajectoryBody`], where `{"program": id}`
+/// without a `kind` is the `program` kind.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrajectoryRequest(pub TrajectoryBody);
+
+impl<'de> Deserialize<'de> for TrajectoryRequest {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let mut value = serde_json::Value::deserialize(d)?;
+        if let Some(object) = value.as_object_mut()
+            && !object.contains_key("kind")
+            && object.contains_key("program")
+        {
+            object.insert("kind".into(), "program".into());
+        }
+        TrajectoryBody::deserialize(value)
+            .map(Self)
+            .map_err(serde::de::Error::custom)
+    }
 }
 
 fn trajectory_error(e: trident_control::trajectory::TrajectoryError) -> RequestError {
@@ -441,7 +470,8 @@ impl TrajectoryBody {
             | TrajectoryBody::Line { approach, .. }
             | TrajectoryBody::Circle { approach, .. }
             | TrajectoryBody::Waypoints { approach, .. }
-            | TrajectoryBody::Fourier { approach, .. } => approach.unwrap_or(true),
+            | TrajectoryBody::Fourier { approach, .. }
+            | TrajectoryBody::Program { approach, .. } => approach.unwrap_or(true),
         }
     }
 
@@ -454,6 +484,7 @@ impl TrajectoryBody {
             TrajectoryBody::Circle { .. } => "circle",
             TrajectoryBody::Waypoints { .. } => "waypoints",
             TrajectoryBody::Fourier { .. } => "fourier",
+            TrajectoryBody::Program { .. } => "program",
         }
     }
 
@@ -591,6 +622,12 @@ impl TrajectoryBody {
                     })
                     .map_err(trajectory_error)
             }
+            // The station holds programs: the trajectory route looks them up by id.
+            TrajectoryBody::Program { program, .. } => Err(RequestError::new(
+                "invalid_trajectory",
+                format!("program {program:?} is loaded through the station's programs"),
+            )
+            .with_field("program")),
         }
     }
 }

@@ -353,7 +353,7 @@ const CT_GAINS: &str = r#"{"kind":"ct","gains":{"klp":20000,"kld":150}}"#;
 
 /// (method, path, body, needs): 0 = any token, 1 = operator, 2 = operator with the lease,
 /// 3 = any token, but the thing does not exist.
-const ROUTES: [(&str, &str, Option<&str>, u8); 33] = [
+const ROUTES: [(&str, &str, Option<&str>, u8); 37] = [
     ("GET", "/metrics", None, 0),
     ("GET", "/api/openapi.json", None, 0),
     ("GET", "/api/state", None, 0),
@@ -398,6 +398,15 @@ const ROUTES: [(&str, &str, Option<&str>, u8); 33] = [
     ),
     ("GET", "/api/captures/c999", None, 3),
     ("DELETE", "/api/captures/c999", None, 1),
+    ("GET", "/api/programs", None, 0),
+    (
+        "POST",
+        "/api/programs",
+        Some(r#"{"name":"p","format":"waypoints","text":"x_m,y_m\n0.28,0.25\n0.3,0.25\n"}"#),
+        1,
+    ),
+    ("GET", "/api/programs/prog-999", None, 3),
+    ("DELETE", "/api/programs/prog-999", None, 1),
 ];
 
 async fn get_png(s: &Server, uri: &str) -> (StatusCode, Vec<u8>, Option<String>) {
@@ -1470,7 +1479,7 @@ async fn regression_the_alarm_list_missed_faults_from_before_the_api_started() {
 }
 
 /// Every operation of the API, as a client sees it.
-const OPERATIONS: [(&str, &str); 47] = [
+const OPERATIONS: [(&str, &str); 51] = [
     ("get", "/"),
     ("get", "/{file}"),
     ("get", "/vendor/{file}"),
@@ -1488,6 +1497,10 @@ const OPERATIONS: [(&str, &str); 47] = [
     ("get", "/api/controller"),
     ("put", "/api/controller"),
     ("post", "/api/trajectory"),
+    ("get", "/api/programs"),
+    ("post", "/api/programs"),
+    ("get", "/api/programs/{id}"),
+    ("delete", "/api/programs/{id}"),
     ("post", "/api/motion/{action}"),
     ("post", "/api/jog"),
     ("get", "/api/identify"),

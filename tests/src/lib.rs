@@ -427,3 +427,36 @@ pub fn assert_estop_recorded(rows: &[(u64, String, [f64; 3])], received: u64) {
         "torque stays off"
     );
 }
+
+/// The Python interpreter that has toppra: `$TRIDENT_TOPPRA_PYTHON`, else `python3`.
+pub fn toppra_python() -> String {
+    std::env::var("TRIDENT_TOPPRA_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// The toppra version `tests/program/reference.py` is pinned to (with what it requires).
+pub const TOPPRA_VERSION: &str = "0.6.10";
+const TOPPRA_PACKAGES: &str = "toppra==0.6.10, numpy==2.4.6, scipy==1.17.1 and matplotlib==3.11.2";
+
+/// Run `tests/program/reference.py ARGS… --json` (PyPI toppra's time-optimal parametrization
+/// through a Python copy of Trident's model, an independent reference for `trident program
+/// time`): `check-model …`, `compare …` or `self-test`. Fails, saying how to get it, when
+/// toppra is missing or of another version; fails with the reference's message when it finds a
+/// disagreement.
+pub fn toppra_reference(args: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let mut all = args.to_vec();
+    all.push(std::ffi::OsStr::new("--json"));
+    let out = PythonReader {
+        python: toppra_python(),
+        script: "program/reference.py",
+        missing: "No module named",
+        cannot_run: format!("the time-optimal timing's reference needs Python with {TOPPRA_PACKAGES}; ./scripts/test installs them (or set TRIDENT_TOPPRA_PYTHON)"),
+        lacks: format!("toppra: ./scripts/test installs {TOPPRA_PACKAGES} into a venv beside the build (or set TRIDENT_TOPPRA_PYTHON)"),
+    }
+    .read(&all);
+    assert_eq!(
+        out["toppra_version"], TOPPRA_VERSION,
+        "the reference ran with toppra {} but is pinned to {TOPPRA_VERSION} (./scripts/test installs it)",
+        out["toppra_version"]
+    );
+    out
+}

@@ -3,7 +3,7 @@
 //! [`Trajectory`] is one of a line ([`LinePath`]), a circle ([`CirclePath`]), a waypoint path
 //! ([`WaypointPath`]), a rest-to-rest Fourier series ([`FourierPath`], the excitation for
 //! dynamic identification), a hold, or a frequency-response excitation around a hold
-//! ([`InjectionPath`]). Construction checks the parameters; [`validate`] then
+//! ([`InjectionPath`]), or a timed motion program ([`ProgramPath`]). Construction checks the parameters; [`validate`] then
 //! checks the whole motion against the robot (reachability, singularity margins, speed and
 //! acceleration limits, the start near the current position) before anything moves. Sampling is
 //! allocation-free.
@@ -12,6 +12,7 @@ mod circle;
 mod fourier;
 mod injection;
 mod line;
+mod program;
 mod scurve;
 mod validation;
 mod waypoints;
@@ -20,6 +21,10 @@ pub use circle::{CirclePath, CircleStart, Direction};
 pub use fourier::{FourierParameters, FourierPath, MAX_HARMONICS, MAX_PERIODS};
 pub use injection::InjectionPath;
 pub use line::LinePath;
+pub use program::{
+    GridTiming, MoveTiming, PathPoint, PathState, Piece, PlacedPiece, ProgramMove, ProgramPath,
+    Span,
+};
 pub use scurve::{MotionLimits, ProfileState, ScurveProfile};
 pub use validation::{PathLimits, PathSummary, validate};
 pub use waypoints::{MAX_WAYPOINTS, WaypointPath};
@@ -178,6 +183,8 @@ pub enum Trajectory {
     Fourier(FourierPath),
     /// A frequency-response excitation on one axis around a hold point.
     Injection(InjectionPath),
+    /// A motion program (G-code or waypoints), timed (see [`crate::program`]).
+    Program(ProgramPath),
 }
 
 impl Trajectory {
@@ -191,6 +198,7 @@ impl Trajectory {
             Self::Waypoints(w) => w.sample(t_s),
             Self::Fourier(f) => f.sample(t_s),
             Self::Injection(i) => i.sample(t_s),
+            Self::Program(p) => p.sample(t_s),
         }
     }
 
@@ -203,6 +211,7 @@ impl Trajectory {
             Self::Waypoints(w) => w.duration_s(),
             Self::Fourier(f) => f.duration_s(),
             Self::Injection(i) => i.duration_s(),
+            Self::Program(p) => p.duration_s(),
         }
     }
 

@@ -110,8 +110,19 @@ impl ActiveMotion {
             if b.is_some() {
                 f |= flags::BLEND;
             }
+            if cursor.is_paused() {
+                f |= flags::PAUSED;
+            }
         }
         f
+    }
+
+    /// Go on past the M0 pause the path holds at; false when it holds at none.
+    pub fn resume(&mut self) -> bool {
+        match &mut self.motion {
+            Motion::Path { cursor, .. } => cursor.resume(),
+            _ => false,
+        }
     }
 
     /// Hold at `position_m` from now on (the loaded trajectory stays loaded).
@@ -253,7 +264,11 @@ impl ActiveMotion {
         match &mut self.motion {
             Motion::Hold => {}
             Motion::Path { cursor, blend: b } => {
+                let before_s = cursor.time_s();
                 cursor.advance(dt_s);
+                if let Some(loaded) = &self.loaded {
+                    cursor.hold_at_pauses(before_s, &loaded.trajectory);
+                }
                 if let Some(b) = b {
                     b.from.advance(dt_s);
                     b.elapsed_s += dt_s;

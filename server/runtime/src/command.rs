@@ -65,6 +65,8 @@ pub enum Command {
         /// Velocity [m/s].
         velocity_m_s: Vector2<f64>,
     },
+    /// Go on past the M0 pause the running program holds at.
+    Resume,
     /// Placeholder left behind once the loop took a command's payload.
     Taken,
 }
@@ -117,6 +119,9 @@ pub enum Refusal {
     /// A stop or e-stop requested after this command was queued cancelled it.
     #[error("cancelled by a stop requested after it")]
     Cancelled,
+    /// Resume with no program holding at an M0 pause.
+    #[error("no program is paused at an M0")]
+    NotPaused,
     /// The drive refused or failed the request (a fault is latched where it must be).
     #[error("the drive failed the request (drive error {code})")]
     Drive {
@@ -195,6 +200,7 @@ impl AnswerSlot {
             Refusal::Blending => (5, 0, 0.0),
             Refusal::Cancelled => (6, 0, 0.0),
             Refusal::Drive { code } => (7, 0, code as f64),
+            Refusal::NotPaused => (8, 0, 0.0),
         };
         self.code.store(code, Ordering::Relaxed);
         self.mode.store(mode, Ordering::Relaxed);
@@ -227,6 +233,7 @@ impl AnswerSlot {
                     },
                     5 => Refusal::Blending,
                     7 => Refusal::Drive { code: value as u32 },
+                    8 => Refusal::NotPaused,
                     _ => Refusal::Cancelled,
                 }))
             }
@@ -389,6 +396,7 @@ mod tests {
             },
             Refusal::Blending,
             Refusal::Cancelled,
+            Refusal::NotPaused,
             Refusal::Drive {
                 code: 2 + 16 * 0x8130,
             },

@@ -441,6 +441,13 @@ impl ControlLoop {
                 self.apply_stop();
                 Answer::Accepted(0)
             }
+            Command::Resume => {
+                if mode == Mode::Running && self.motion.resume() {
+                    Answer::Accepted(0)
+                } else {
+                    Answer::Refused(Refusal::NotPaused)
+                }
+            }
             Command::EStop => {
                 self.apply_estop();
                 Answer::Accepted(0)

@@ -406,6 +406,11 @@ impl RuntimeHandle {
         Ok(version)
     }
 
+    /// Go on past the M0 pause the running program holds at (refused when none is).
+    pub fn resume(&self) -> Result<u64, CommandError> {
+        self.command(Command::Resume, ANSWER_TIMEOUT)
+    }
+
     /// A jog velocity (and heartbeat) [m/s].
     pub fn jog(&self, velocity_m_s: Vector2<f64>) -> Result<u64, CommandError> {
         self.command(Command::Jog { velocity_m_s }, ANSWER_TIMEOUT)

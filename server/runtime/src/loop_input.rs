@@ -56,6 +56,9 @@ pub enum CommandKind {
     Jog,
     /// [`Command::Taken`](crate::Command::Taken).
     Taken,
+    /// [`Command::Resume`](crate::Command::Resume) (added after layout 1's other kinds, so
+    /// earlier records read the same).
+    Resume,
 }
 
 impl CommandKind {
@@ -73,6 +76,7 @@ impl CommandKind {
             C::SetController(_) => Self::SetController,
             C::Jog { .. } => Self::Jog,
             C::Taken => Self::Taken,
+            C::Resume => Self::Resume,
         }
     }
 
@@ -90,6 +94,7 @@ impl CommandKind {
             Self::SetController => "set-controller",
             Self::Jog => "jog",
             Self::Taken => "taken",
+            Self::Resume => "resume",
         }
     }
 }

@@ -54,6 +54,10 @@ pub struct PathCursor {
     rate: f64,
     rate_dot: f64,
     brake: Option<Brake>,
+    /// Holding at a program's M0 pause.
+    paused: bool,
+    /// The path time of the last pause resumed past [s] (−1: none yet).
+    resumed_s: f64,
 }
 
 impl PathCursor {
@@ -65,6 +69,41 @@ impl PathCursor {
             rate: 1.0,
             rate_dot: 0.0,
             brake: None,
+            paused: false,
+            resumed_s: -1.0,
+        }
+    }
+
+    /// Whether the cursor holds at an M0 pause.
+    pub fn is_paused(&self) -> bool {
+        self.paused
+    }
+
+    /// Go on past the pause held at; false when not paused.
+    pub fn resume(&mut self) -> bool {
+        if !self.paused {
+            return false;
+        }
+        self.paused = false;
+        self.resumed_s = self.tau_s - self.approach_s();
+        true
+    }
+
+    /// After an advance from `before_s`: stop at a program's first pause crossed on the way
+    /// (the path is at rest there), unless braking.
+    pub fn hold_at_pauses(&mut self, before_s: f64, trajectory: &Trajectory) {
+        let Trajectory::Program(program) = trajectory else {
+            return;
+        };
+        if self.paused || self.brake.is_some() {
+            return;
+        }
+        let approach_s = self.approach_s();
+        let from = before_s - approach_s;
+        let to = self.tau_s - approach_s;
+        if let Some(pause) = program.pause_within(from, to, self.resumed_s) {
+            self.tau_s = approach_s + pause;
+            self.paused = true;
         }
     }
 
@@ -100,6 +139,7 @@ impl PathCursor {
     /// Move on by `dt_s` of control time.
     pub fn advance(&mut self, dt_s: f64) {
         match &mut self.brake {
+            None if self.paused => {}
             None => self.tau_s += dt_s * self.rate,
             Some(b) => {
                 b.elapsed_s += dt_s;
@@ -130,7 +170,8 @@ impl PathCursor {
         let plan = brake_plan(speed, stop);
         self.brake = Some(Brake {
             tau0_s: self.tau_s,
-            rate0: self.rate,
+            // Held at a pause, the path is at rest: braking keeps it there.
+            rate0: if self.paused { 0.0 } else { self.rate },
             elapsed_s: 0.0,
             duration_s: plan.duration_s,
         });

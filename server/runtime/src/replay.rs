@@ -333,6 +333,7 @@ impl Replica {
                     velocity_m_s: c.velocity_m_s,
                 },
                 CommandKind::Taken => Command::Taken,
+                CommandKind::Resume => Command::Resume,
                 CommandKind::Load | CommandKind::SetController => match payload(c) {
                     Some(p) if p.kind() == c.kind => p.into_command(),
                     _ => {

@@ -270,6 +270,8 @@ pub mod flags {
     pub const TORQUE_ON: u32 = 1 << 8;
     /// The drive's feedback was stale this cycle.
     pub const STALE: u32 = 1 << 9;
+    /// The running program holds at an M0 pause until resumed.
+    pub const PAUSED: u32 = 1 << 10;
 }
 
 /// Everything about one control cycle.

@@ -1638,3 +1638,130 @@ fn a_fault_event_carries_its_limit_how_long_and_the_gains_in_effect() {
         .joint_rates_rad_s;
     assert_eq!(rates.iamax() + 1, which as usize, "{rates:?}");
 }
+
+/// A G-code program timed by `timing` on the shipped robot (origin 0,0: robot frame in mm).
+fn program(text: &str, timing: trident_control::program::Timing) -> Trajectory {
+    let model = RobotModel::new(&RobotDescription::default_robot());
+    let options = trident_control::program::PlanOptions {
+        timing,
+        ..Default::default()
+    };
+    let planned = trident_control::program::plan_text(
+        text,
+        trident_control::program::ProgramFormat::Gcode,
+        [0.0, 0.0],
+        &model,
+        &options,
+    )
+    .unwrap_or_else(|e| panic!("{:?}", e.errors));
+    Trajectory::Program(planned.path)
+}
+
+#[test]
+fn an_m0_pause_holds_the_program_until_resumed_and_resume_is_refused_elsewhere() {
+    let text = "G21 G90\nG0 X260 Y250\nG1 X300 F30000\nM0\nG1 Y280\nM2\n";
+    let trajectory = program(text, trident_control::program::Timing::Profile);
+    let Trajectory::Program(path) = &trajectory else {
+        unreachable!()
+    };
+    let first_move_s = path.pauses_s()[0];
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.enable();
+    assert_eq!(
+        rig.cmd(Command::Resume),
+        Answer::Refused(Refusal::NotPaused),
+        "nothing runs"
+    );
+    rig.start_on_path(trajectory.clone());
+    rig.run_until(2.0, |s| s.flags & flags::PAUSED != 0);
+    let paused = rig.last();
+    assert!((paused.reference_m - Vector2::new(0.30, 0.25)).norm() < 1e-9);
+    assert_eq!(paused.mode, Mode::Running);
+    // It holds there: the path time does not move on, whatever the wait.
+    rig.run(500);
+    let still = rig.last();
+    assert!(still.flags & flags::PAUSED != 0);
+    assert_eq!(still.trajectory_time_s, paused.trajectory_time_s);
+    assert!((still.reference_m - paused.reference_m).norm() == 0.0);
+    assert!(still.position_m.x > 0.2995, "{:?}", still.position_m);
+    let approach_s = paused.trajectory_time_s - first_move_s;
+    assert!(approach_s >= 0.0);
+    assert!(matches!(rig.cmd(Command::Resume), Answer::Accepted(_)));
+    rig.run_until(2.0, |s| s.mode == Mode::Enabled);
+    assert!((rig.last().reference_m - Vector2::new(0.30, 0.28)).norm() < 1e-9);
+    assert_eq!(
+        rig.cmd(Command::Resume),
+        Answer::Refused(Refusal::NotPaused),
+        "done"
+    );
+}
+
+#[test]
+fn a_stop_at_an_m0_pause_ends_the_program_there() {
+    let text = "G21 G90\nG0 X260 Y250\nG1 X300 F30000\nM0\nG1 Y280\nM2\n";
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    rig.start_on_path(program(text, trident_control::program::Timing::Profile));
+    rig.run_until(2.0, |s| s.flags & flags::PAUSED != 0);
+    assert_eq!(rig.cmd(Command::Stop), Answer::Accepted(0));
+    rig.run_until(1.0, |s| s.mode == Mode::Enabled);
+    assert!((rig.last().reference_m - Vector2::new(0.30, 0.25)).norm() < 1e-9);
+}
+
+/// Run `trajectory` under NCT on the paper plant: (duration of the path [s], max tracking
+/// error [m], peak torque [N·m], saturated cycles, longest saturated streak [cycles]).
+fn run_on_paper_plant(trajectory: Trajectory) -> (f64, f64, f64, usize, usize) {
+    let mut rig = Rig::paper(ControllerGains::NCT_PAPER_1);
+    let duration_s = trajectory.duration_s();
+    rig.start_on_path(trajectory);
+    let from = rig.samples.len();
+    rig.run_until(10.0, |s| s.mode != Mode::Running);
+    let last = rig.last();
+    assert_eq!(last.mode, Mode::Enabled, "no fault: {:?}", last.fault);
+    let on_path = &rig.samples[from..];
+    let (mut saturated, mut streak, mut longest) = (0, 0, 0);
+    for s in on_path {
+        if s.flags & 7 != 0 {
+            saturated += 1;
+            streak += 1;
+            longest = longest.max(streak);
+        } else {
+            streak = 0;
+        }
+    }
+    let error = max_abs(on_path, |s| s.error_m.norm());
+    let peak = max_abs(on_path, |s| s.torque_nm.amax());
+    (duration_s, error, peak, saturated, longest)
+}
+
+#[test]
+fn a_time_optimal_program_runs_under_nct_on_the_paper_plant_without_a_saturation_fault() {
+    // The paper's circle: at the paper's speed by the profile, and time-optimal with the feed
+    // at the path speed limit (the timing decides) within the default torque margin 0.8. The
+    // paper plant is 20 % heavier with a 0.3 kg payload than the model NCT cancels, so the
+    // feedback's share is spent in places; the supervisor's saturation window is not.
+    let circle = |f: u32| format!("G21 G90\nG0 X290 Y310\nG3 X290 Y310 I0 J-60 F{f}\nM2\n");
+    let timing = trident_control::program::Timing::Profile;
+    let profile = run_on_paper_plant(program(&circle(30000), timing));
+    let timing = trident_control::program::Timing::TimeOptimal;
+    let optimal = run_on_paper_plant(program(&circle(120000), timing));
+    for (name, (d, e, p, n, longest)) in [("profile", profile), ("time-optimal", optimal)] {
+        println!(
+            "{name:>12}: {d:.4} s, max tracking error {:.3} mm, peak torque {p:.2} N·m, {n} saturated cycles (longest {longest})",
+            e * 1e3
+        );
+    }
+    assert!(
+        optimal.0 < 0.5 * profile.0,
+        "{} vs {}",
+        optimal.0,
+        profile.0
+    );
+    let window_cycles =
+        (RuntimeConfig::default().limits.torque_saturation_timeout_s / 0.002) as usize;
+    assert!(
+        optimal.4 < window_cycles,
+        "longest saturation {} cycles",
+        optimal.4
+    );
+    assert_eq!(profile.3, 0, "the paper's speed never saturates");
+}

@@ -99,6 +99,19 @@ impl From<&Sample> for SampleView {
     }
 }
 
+/// The loaded program's progress (`/api/state`).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ProgramProgress {
+    /// The program's id.
+    pub id: String,
+    /// The line being run (the first point's line before it moves, on the approach too).
+    pub line: u32,
+    /// Whether it holds at an M0 pause (`POST /api/motion/resume` goes on).
+    pub paused: bool,
+    /// Whether it is running (or stopping).
+    pub running: bool,
+}
+
 /// Stream clients and what they lost.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct StreamCounters {
@@ -136,6 +149,8 @@ pub struct StateResponse {
     /// The drive: per axis its CiA 402 state, statusword, actual torque and error code; the
     /// bus counters for EtherCAT.
     pub drive: DriveView,
+    /// The loaded program's progress; null when the loaded trajectory is not a program.
+    pub program: Option<ProgramProgress>,
 }
 
 /// A condition an operator must see.

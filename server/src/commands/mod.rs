@@ -11,6 +11,7 @@ pub mod fleet;
 pub mod frf;
 pub mod identify;
 pub mod identify_dynamics;
+pub mod program;
 pub mod progress;
 pub mod replay;
 pub mod rt_check;

@@ -40,6 +40,7 @@ pub mod drive;
 pub mod history;
 pub mod jobs;
 pub mod model;
+pub mod programs;
 pub mod views;
 pub mod work;
 
@@ -149,6 +150,8 @@ pub struct Station {
     pub runtime: RuntimeHandle,
     /// Gains and trajectories by version (shared with the recorder and the views).
     pub registry: Arc<Registry>,
+    /// The motion programs kept, checked, by id.
+    pub programs: programs::ProgramStore,
     /// The recorded runs (kept up to date by the recorder).
     pub runs: Arc<RunIndex>,
     /// The simulated drive's fault injector, when the drive is simulated.
@@ -364,6 +367,7 @@ impl Station {
             config,
             runtime: handle,
             registry,
+            programs: programs::ProgramStore::default(),
             runs,
             faults,
             plant,

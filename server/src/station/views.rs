@@ -481,6 +481,9 @@ pub fn command_refusal(e: CommandError) -> CommandRefusal {
         CommandError::Refused(r @ Refusal::Drive { .. }) => {
             refusal(RefusalClass::Unavailable, "drive_error", r.to_string())
         }
+        CommandError::Refused(r @ Refusal::NotPaused) => {
+            refusal(RefusalClass::Conflict, "not_paused", r.to_string())
+        }
         CommandError::Refused(r) => refusal(RefusalClass::Conflict, "refused", r.to_string()),
         e @ CommandError::ModelMismatch(_) => {
             refusal(RefusalClass::Invalid, "model_mismatch", e.to_string())

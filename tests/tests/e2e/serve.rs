@@ -133,7 +133,7 @@ fn schemathesis_finds_no_server_error_and_no_undocumented_response() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no test case count in:\n{report}"));
     assert!(generated >= 1000, "only {generated} cases:\n{report}");
-    assert!(report.contains("47 selected / 47 total"), "{report}");
+    assert!(report.contains("51 selected / 51 total"), "{report}");
     // The server survived and the loop never faulted.
     let (status, _) = server.http("GET", "/healthz", None, None);
     assert_eq!(status, 200);

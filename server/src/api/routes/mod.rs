@@ -8,7 +8,8 @@
 //! - `state`, `alarms`, `robot`: what the robot is doing and what it is; `connect`: where
 //!   other tools (Foxglove, rerun) reach it.
 //! - `events`: the event log (what happened and who did it), filtered and exported.
-//! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands.
+//! - `controller`, `trajectory`, `motion`, `jog`, `identify`: commands; `programs`: motion
+//!   programs (G-code, waypoints) checked, timed and kept, loaded through `trajectory`.
 //! - `jobs`: long work (identification, tuning), started, followed and cancelled; `frf`: the
 //!   loop's frequency response, measured as a job.
 //! - `model`: the model the controllers cancel, by version (identified values applied,
@@ -33,6 +34,7 @@ mod jog;
 mod lease;
 mod model;
 mod motion;
+mod programs;
 mod robot;
 mod runs;
 mod state;
@@ -41,7 +43,7 @@ mod trajectory;
 use std::sync::OnceLock;
 use std::time::Instant;
 
-use axum::extract::{MatchedPath, Request, State};
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::StatusCode;
 use axum::middleware::Next;
 use axum::response::Response;
@@ -75,6 +77,13 @@ pub fn router() -> OpenApiRouter<SharedState> {
             controller::put_controller
         ))
         .routes(routes!(trajectory::post_trajectory))
+        // A program's text may be larger than other bodies (its own bound, with JSON escapes).
+        .merge(
+            OpenApiRouter::new()
+                .routes(routes!(programs::list_programs, programs::post_program))
+                .layer(DefaultBodyLimit::max(programs::PROGRAM_BODY_LIMIT_BYTES)),
+        )
+        .routes(routes!(programs::get_program, programs::delete_program))
         .routes(routes!(motion::motion))
         .routes(routes!(jog::jog))
         .routes(routes!(identify::get_identify, identify::post_identify))

@@ -1,5 +1,5 @@
 //! `POST /api/motion/{action}`: the supervisor's commands (enable, disable, start, stop,
-//! e-stop, reset).
+//! e-stop, reset), and resume past a program's M0 pause.
 
 use axum::Json;
 use axum::extract::{Path, State};
@@ -25,19 +25,22 @@ enum MotionAction {
     Stop,
     Estop,
     Reset,
+    Resume,
 }
 
 /// Enable, disable, start, reset (operator + lease); stop and e-stop (any token, never
 /// rate-limited: they overtake the command queue and cancel motion queued before them).
 ///
 /// A reset whose fault latches again at once, because its cause is still there, answers 409
-/// `fault_not_cleared` with what to do.
+/// `fault_not_cleared` with what to do. Resume (operator + lease) goes on past the M0 pause a
+/// running program holds at; 409 `not_paused` when none holds.
 #[utoipa::path(post, path = "/api/motion/{action}", tag = "motion",
     params(("action" = inline(MotionAction), Path, description = "what to do"),
         ("x-lease-id" = Option<String>, Header, description = "the control lease (not for stop and estop)")),
     responses(
         (status = 200, description = "applied", body = MotionResponse),
         (status = 404, description = "no such action", body = ErrorBody),
+        (status = 409, description = "resume: no program holds at an M0 pause (`not_paused`)", body = ErrorBody),
         (status = 422, description = "start: the robot is not where the loaded motion begins", body = ErrorBody),
         (status = 507, description = "start: too little free space to record the run", body = ErrorBody),
         AuthErrors, LeaseErrors, BusyErrors,
@@ -52,7 +55,7 @@ pub(super) async fn motion(
         serde_json::from_value::<MotionAction>(serde_json::Value::String(action.clone()))
     else {
         return Err(ApiError::not_found(format!(
-            "no motion command {action:?}: enable, disable, start, stop, estop, reset"
+            "no motion command {action:?}: enable, disable, start, stop, estop, reset, resume"
         )));
     };
     let handle = state.station.runtime.clone();
@@ -124,6 +127,7 @@ pub(super) async fn motion(
             let (command, name) = match other {
                 MotionAction::Enable => (Command::Enable, "enable"),
                 MotionAction::Disable => (Command::Disable, "disable"),
+                MotionAction::Resume => (Command::Resume, "resume"),
                 _ => (Command::Start, "start"),
             };
             let who = caller.name(&state);

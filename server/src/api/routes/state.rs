@@ -10,7 +10,11 @@ use crate::api::SharedState;
 use crate::api::error::ApiError;
 use crate::api::error_sets::AuthErrors;
 use crate::api::extract::Caller;
-use crate::api::responses::{Alarm, SampleView, StateResponse, StreamCounters};
+use crate::api::responses::{Alarm, ProgramProgress, SampleView, StateResponse, StreamCounters};
+use crate::requests::TrajectoryBody;
+use trident_control::Trajectory;
+use trident_runtime::sample::flags;
+use trident_runtime::{Mode, Sample};
 
 /// The latest cycle, the lease, the loop's statistics and what the OS granted it.
 #[utoipa::path(get, path = "/api/state", tag = "state",
@@ -66,5 +70,30 @@ pub(super) async fn state(
             .collect(),
         drive: state.station.drive_view(latest.fault),
         loop_failure: state.station.runtime.loop_failure().map(str::to_string),
+        program: program_progress(&state, &latest),
     }))
+}
+
+/// Which line of the loaded program the sample is on: its path time less the approach.
+fn program_progress(state: &SharedState, latest: &Sample) -> Option<ProgramProgress> {
+    let trajectories = state.station.registry.trajectories.lock().ok()?;
+    let registered = trajectories.get(&latest.trajectory_version)?;
+    let (TrajectoryBody::Program { program, .. }, Trajectory::Program(path)) =
+        (&registered.request, &registered.planned.trajectory)
+    else {
+        return None;
+    };
+    let approach_s = registered.planned.approach.map_or(0.0, |a| a.duration_s());
+    let running = matches!(latest.mode, Mode::Running | Mode::Stopping);
+    let path_s = if running {
+        latest.trajectory_time_s - approach_s
+    } else {
+        0.0
+    };
+    Some(ProgramProgress {
+        id: program.clone(),
+        line: path.line_at(path_s),
+        paused: latest.flags & flags::PAUSED != 0,
+        running,
+    })
 }

@@ -4,6 +4,7 @@
 use axum::Json;
 use axum::extract::{Query, State};
 use serde::Deserialize;
+use trident_control::Trajectory;
 use trident_control::preview::preview;
 use utoipa::IntoParams;
 
@@ -14,7 +15,7 @@ use crate::api::error_sets::{AuthErrors, BodyErrors, BusyErrors, LeaseErrors};
 use crate::api::extract::{Caller, JsonBody};
 use crate::api::responses::TrajectoryResponse;
 use crate::recording::RegisteredTrajectory;
-use crate::requests::TrajectoryBody;
+use crate::requests::{MAX_TRAJECTORY_DURATION_S, TrajectoryBody, TrajectoryRequest};
 
 /// `?dry_run=true`.
 #[derive(Debug, Deserialize, IntoParams)]
@@ -25,8 +26,41 @@ pub(super) struct TrajectoryQuery {
     dry_run: bool,
 }
 
+/// A kept program's timed path, if it is valid and not too long.
+fn program_trajectory(state: &SharedState, id: &str) -> Result<Trajectory, ApiError> {
+    let program = state.station.programs.get(id).ok_or_else(|| {
+        ApiError::unprocessable("invalid_trajectory", format!("no program {id:?}"))
+            .with_field("program")
+    })?;
+    let Some(path) = &program.path else {
+        let first = program
+            .errors
+            .first()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        return Err(ApiError::unprocessable(
+            "invalid_program",
+            format!(
+                "program {id:?} is not valid ({} errors; the first: {first}); nothing moves until it is",
+                program.errors.len()
+            ),
+        )
+        .with_field("program"));
+    };
+    if path.duration_s() > MAX_TRAJECTORY_DURATION_S {
+        return Err(ApiError::unprocessable(
+            "invalid_program",
+            format!(
+                "program {id:?} takes {:.1} s; a trajectory takes at most {MAX_TRAJECTORY_DURATION_S} s",
+                path.duration_s()
+            ),
+        ));
+    }
+    Ok(Trajectory::Program(path.as_ref().clone()))
+}
+
 /// Validate a trajectory (with its approach move from where the robot is), preview it, and
-/// load exactly that motion.
+/// load exactly that motion. A kept program loads by `{"program": id}`.
 #[utoipa::path(post, path = "/api/trajectory", tag = "motion",
     request_body = TrajectoryBody, params(TrajectoryQuery,
         ("x-lease-id" = Option<String>, Header, description = "the control lease (not for a dry run)")),
@@ -39,14 +73,17 @@ pub(super) async fn post_trajectory(
     State(state): State<SharedState>,
     caller: Caller,
     Query(query): Query<TrajectoryQuery>,
-    JsonBody(body): JsonBody<TrajectoryBody>,
+    JsonBody(TrajectoryRequest(body)): JsonBody<TrajectoryRequest>,
 ) -> Result<Json<TrajectoryResponse>, ApiError> {
     if query.dry_run {
         caller.within_rate(&state)?;
     } else {
         caller.commanding(&state)?;
     }
-    let trajectory = body.to_trajectory()?;
+    let trajectory = match &body {
+        TrajectoryBody::Program { program, .. } => program_trajectory(&state, program)?,
+        shape => shape.to_trajectory()?,
+    };
     let approach = body.approach();
     // Planning, validation and the preview are CPU work: off the async workers.
     let handle = state.station.runtime.clone();
