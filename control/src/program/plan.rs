@@ -658,6 +658,27 @@ mod tests {
     }
 
     #[test]
+    fn regression_a_speed_a_hair_outside_its_limits_took_the_full_reach_and_a_tiny_scale() {
+        // The rounded square bang-bang at 6 N·m: the forward pass once took the next point's
+        // whole reach where rounding left x a hair outside the set, a torque spike the
+        // re-timing answered by scaling every limit down to an eighth (2.0 s, toppra 0.684 s).
+        let mut m = model();
+        m.friction = crate::friction::JointFriction::NONE;
+        m.torque_limit_nm = 6.0;
+        let text = "G21 G90\nG0 X290 Y210\nG1 X320 Y210 F120000\nG3 X330 Y220 I0 J10\nG1 X330 Y280\nG3 X320 Y290 I-10 J0\nG1 X260 Y290\nG3 X250 Y280 I0 J-10\nG1 X250 Y220\nG3 X260 Y210 I10 J0\nG1 X290 Y210\nM2\n";
+        let mut o = options(Timing::TimeOptimal);
+        o.smoothing = Smoothing::None;
+        o.limits.torque_margin = 1.0;
+        let p = plan_text(text, ProgramFormat::Gcode, [0.0; 2], &m, &o).unwrap();
+        assert!(p.summary.duration_s < 0.684 * 1.02, "{:?}", p.summary);
+        assert!(
+            p.summary.peak_torque_nm.iter().any(|t| *t > 0.95 * 6.0),
+            "{:?}",
+            p.summary
+        );
+    }
+
+    #[test]
     fn blending_with_g64_is_faster_than_exact_stops() {
         let m = model();
         let exact = plan_text(

@@ -206,20 +206,12 @@ fn x_bound(k: &Coefficients, limits: &ConstraintLimits, cap: Option<f64>) -> f64
     x
 }
 
-/// The interval of u the rows allow at `x`, if any.
-fn u_range(rows: &[Row], x: f64) -> Option<(f64, f64)> {
-    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
-    for r in rows {
-        let rhs = r.c - r.b * x;
-        if r.a > 1e-12 {
-            hi = hi.min(rhs / r.a);
-        } else if r.a < -1e-12 {
-            lo = lo.max(rhs / r.a);
-        } else if rhs < -1e-9 * (1.0 + r.c.abs()) {
-            return None;
-        }
-    }
-    (lo <= hi).then_some((lo, hi))
+/// The smallest upper bound the rows put on u at `x`.
+fn upper_u(rows: &[Row], x: f64) -> f64 {
+    rows.iter()
+        .filter(|r| r.a > 1e-12)
+        .map(|r| (r.c - r.b * x) / r.a)
+        .fold(f64::INFINITY, f64::min)
 }
 
 struct Grid {
@@ -421,10 +413,9 @@ fn one_pass(grid: &Grid) -> Result<Vec<f64>, usize> {
         let p = &grid.points[i];
         let ds = grid.points[i + 1].s_m - p.s_m;
         let reach = (hi[i + 1] - x[i]) / (2.0 * ds);
-        let u = match u_range(&grid.rows[p.rows.clone()], x[i]) {
-            Some((_, u_hi)) => u_hi.min(reach),
-            None => reach,
-        };
+        // The rows' upper bound on u even where rounding leaves x a hair outside the set (a
+        // lower bound a hair above it): never more acceleration than the limits allow.
+        let u = upper_u(&grid.rows[p.rows.clone()], x[i]).min(reach);
         x[i + 1] = (x[i] + 2.0 * ds * u).clamp(0.0, hi[i + 1]);
     }
     Ok(x)
