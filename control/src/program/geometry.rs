@@ -11,7 +11,7 @@
 use nalgebra::Vector2;
 
 use super::source::{Corner, Diagnostic, MoveKind, ParsedProgram};
-use crate::trajectory::{Piece, PlacedPiece};
+use crate::trajectory::{Piece, PlacedPiece, Span};
 
 /// Junctions whose tangents differ by at most this are continuous [rad].
 pub const TANGENT_RAD: f64 = 1e-3;
@@ -30,6 +30,8 @@ pub struct CappedPiece {
 }
 
 /// What happens between two points in time, before timing.
+// A stop is a whole `Span` (whose move variant is large); drafts are built once per program.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Draft {
     /// Pieces traversed from rest to rest.
@@ -39,22 +41,8 @@ pub enum Draft {
         /// Length [m].
         length_m: f64,
     },
-    /// G4.
-    Dwell {
-        /// Where [m].
-        position_m: Vector2<f64>,
-        /// How long [s].
-        duration_s: f64,
-        /// Program line and column.
-        source: (u32, u32),
-    },
-    /// M0.
-    Pause {
-        /// Where [m].
-        position_m: Vector2<f64>,
-        /// Program line and column.
-        source: (u32, u32),
-    },
+    /// A dwell or an M0 pause: a span as it will run.
+    Stop(Span),
 }
 
 fn turn_rad(from: &Vector2<f64>, to: &Vector2<f64>) -> f64 {
@@ -221,20 +209,20 @@ pub fn build(program: &ParsedProgram) -> (Vec<Draft>, Vec<Diagnostic>) {
             MoveKind::Dwell { duration_s } => {
                 b.close_move();
                 if duration_s > 0.0 {
-                    b.drafts.push(Draft::Dwell {
+                    b.drafts.push(Draft::Stop(Span::Dwell {
                         position_m: b.here,
                         duration_s,
                         source: (m.line, m.column),
-                    });
+                    }));
                 }
                 continue;
             }
             MoveKind::Pause => {
                 b.close_move();
-                b.drafts.push(Draft::Pause {
+                b.drafts.push(Draft::Stop(Span::Pause {
                     position_m: b.here,
                     source: (m.line, m.column),
-                });
+                }));
                 continue;
             }
             MoveKind::SetCorner(corner) => {
@@ -367,9 +355,12 @@ mod tests {
         ];
         let (drafts, warnings) = build(&program(&moves));
         assert!(
-            matches!(drafts[1], Draft::Dwell { duration_s, source: (3, 1), .. } if duration_s == 0.5)
+            matches!(drafts[1], Draft::Stop(Span::Dwell { duration_s, source: (3, 1), .. }) if duration_s == 0.5)
         );
-        assert!(matches!(drafts[2], Draft::Pause { source: (5, 1), .. }));
+        assert!(matches!(
+            drafts[2],
+            Draft::Stop(Span::Pause { source: (5, 1), .. })
+        ));
         assert_eq!(drafts.len(), 4);
         assert_eq!(warnings.len(), 1);
         assert_eq!(warnings[0].line, 4);

@@ -312,16 +312,7 @@ pub fn plan(
                     },
                 }
             }
-            Draft::Dwell {
-                position_m,
-                duration_s,
-                source,
-            } => spans.push(Span::Dwell {
-                position_m,
-                duration_s,
-                source,
-            }),
-            Draft::Pause { position_m, source } => spans.push(Span::Pause { position_m, source }),
+            Draft::Stop(span) => spans.push(span),
         }
     }
     if !errors.is_empty() {
