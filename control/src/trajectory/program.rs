@@ -463,15 +463,13 @@ impl ProgramPath {
     /// The program line and column being run at `t_s` (the start's before the first span; an
     /// M0's own while the path holds at it).
     pub fn source_at(&self, t_s: f64) -> (u32, u32) {
-        if self
-            .pauses_s
-            .binary_search_by(|p| p.total_cmp(&t_s))
-            .is_ok()
-        {
-            let first = self.spans.partition_point(|(start, _)| *start < t_s);
+        // A path time read back as τ less the approach may be a rounding off the pause's own.
+        let near = 1e-9 * (1.0 + t_s.abs());
+        if let Some(pause) = self.pause_within(t_s - near, t_s + near, f64::NEG_INFINITY) {
+            let first = self.spans.partition_point(|(start, _)| *start < pause);
             if let Some((_, Span::Pause { source, .. })) = self.spans[first..]
                 .iter()
-                .take_while(|(start, _)| *start == t_s)
+                .take_while(|(start, _)| *start == pause)
                 .find(|(_, s)| matches!(s, Span::Pause { .. }))
             {
                 return *source;
@@ -515,6 +513,32 @@ mod tests {
             assert!(((b.position_m - a.position_m) / (2.0 * h) - m.tangent).norm() < 1e-8);
             assert!(((b.tangent - a.tangent) / (2.0 * h) - m.curvature_per_m).norm() < 1e-6);
         }
+    }
+
+    #[test]
+    fn regression_a_pause_read_back_a_rounding_off_named_the_move_before_it() {
+        let hold = |source| Span::Dwell {
+            position_m: Vector2::new(0.3, 0.25),
+            duration_s: 0.1 + 0.2,
+            source,
+        };
+        let pause = Span::Pause {
+            position_m: Vector2::new(0.3, 0.25),
+            source: (5, 1),
+        };
+        let p = ProgramPath::new(
+            Vector2::new(0.3, 0.25),
+            2,
+            vec![hold((4, 1)), pause, hold((6, 1))],
+        );
+        let at = p.pauses_s()[0];
+        // τ = approach + pause, read back less the approach: not always the pause's own time.
+        let approach = 0.7123;
+        let read_back = (approach + at) - approach;
+        assert_ne!(read_back, at, "the rounding this test is about");
+        assert_eq!(p.source_at(read_back), (5, 1));
+        assert_eq!(p.source_at(at), (5, 1));
+        assert_eq!(p.source_at(at + 0.01), (6, 1));
     }
 
     #[test]

@@ -56,6 +56,8 @@ pub struct PathCursor {
     brake: Option<Brake>,
     /// Holding at a program's M0 pause.
     paused: bool,
+    /// The path time of the pause held at [s], exactly as the program has it.
+    held_s: f64,
     /// The path time of the last pause resumed past [s] (−1: none yet).
     resumed_s: f64,
 }
@@ -70,6 +72,7 @@ impl PathCursor {
             rate_dot: 0.0,
             brake: None,
             paused: false,
+            held_s: -1.0,
             resumed_s: -1.0,
         }
     }
@@ -85,7 +88,9 @@ impl PathCursor {
             return false;
         }
         self.paused = false;
-        self.resumed_s = self.tau_s - self.approach_s();
+        // The program's own time of the pause, not τ less the approach: (a + p) − a may round
+        // below p, and the pause would be found again.
+        self.resumed_s = self.held_s;
         true
     }
 
@@ -103,6 +108,7 @@ impl PathCursor {
         let to = self.tau_s - approach_s;
         if let Some(pause) = program.pause_within(from, to, self.resumed_s) {
             self.tau_s = approach_s + pause;
+            self.held_s = pause;
             self.paused = true;
         }
     }
@@ -392,6 +398,55 @@ mod tests {
     use super::*;
     use trident_control::RobotDescription;
     use trident_control::trajectory::CirclePath;
+
+    #[test]
+    fn regression_resume_found_the_same_pause_again_when_tau_less_the_approach_rounded_below_it() {
+        use trident_control::trajectory::{MotionLimits, ProgramPath, Span};
+        let at = Vector2::new(0.30, 0.25);
+        let dwell = |line| Span::Dwell {
+            position_m: at,
+            duration_s: 0.1 + 0.2,
+            source: (line, 1),
+        };
+        let pause = Span::Pause {
+            position_m: at,
+            source: (5, 1),
+        };
+        let program = Trajectory::Program(ProgramPath::new(at, 2, vec![dwell(4), pause, dwell(6)]));
+        let Trajectory::Program(p) = &program else {
+            unreachable!()
+        };
+        let pause_s = p.pauses_s()[0];
+        // An approach whose duration makes (a + p) − a round below p.
+        let approach = (1..200)
+            .map(|k| {
+                LinePath::new(
+                    at - Vector2::new(0.0005 * k as f64, 0.0),
+                    at,
+                    &MotionLimits::PAPER,
+                )
+                .unwrap()
+            })
+            .find(|l| (l.duration_s() + pause_s) - l.duration_s() < pause_s)
+            .expect("some approach rounds below the pause");
+        let mut cursor = PathCursor::new(Some(approach));
+        let dt = 0.002;
+        while !cursor.is_paused() {
+            let before = cursor.time_s();
+            cursor.advance(dt);
+            cursor.hold_at_pauses(before, &program);
+            assert!(cursor.time_s() < 10.0, "never paused");
+        }
+        assert!(cursor.resume());
+        let before = cursor.time_s();
+        cursor.advance(dt);
+        cursor.hold_at_pauses(before, &program);
+        assert!(
+            !cursor.is_paused(),
+            "it paused again at the pause it was resumed from"
+        );
+        assert!(cursor.time_s() > before);
+    }
 
     #[test]
     fn braking_is_smooth_and_ends_at_rest_within_plan() {
