@@ -46,7 +46,9 @@ export function setupMotion() {
   // own: the server's trajectory version is then not the one this page loaded, and Start loads
   // the selected trajectory again (it started the job's path before).
   $('start').addEventListener('click', () => command(async () => {
-    const selected = formTrajectory();
+    // A program loaded by the Program panel stays the selection until the trajectory form is
+    // touched again (program.js).
+    const selected = state.loadedBody && state.loadedBody.program != null ? state.loadedBody : formTrajectory();
     if (!selected) throw new Error('fix the trajectory fields marked first');
     const now = await api('GET', '/api/state');
     const replaced = state.loadedVersion != null && now.trajectory_version != null && now.trajectory_version !== state.loadedVersion;

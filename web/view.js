@@ -1,6 +1,7 @@
-// The mechanism view: the robot drawn to scale on a canvas (grid, workspace, desired path,
-// actual trail, the chains, the reference, an inset magnifying the error) once per animation
-// frame with something new, and the Snapshot button (the server's PNG of the robot now).
+// The mechanism view: the robot drawn to scale on a canvas (grid, workspace, desired path, the
+// panels' overlays, actual trail, the chains, the reference, an inset magnifying the error) once
+// per animation frame with something new, and the Snapshot button (the server's PNG of the
+// robot now).
 
 import { api, apiBlob } from './api.js';
 import { $, css, showError } from './dom.js';
@@ -10,6 +11,17 @@ import { state } from './state.js';
 // GET /api/robot: the geometry drawn.
 export async function loadRobot() {
   state.robot = await api('GET', '/api/robot');
+  state.dirty = true;
+}
+
+// Drawings that panels put over the desired path (the Program panel's torque-coloured preview):
+// name → draw(ctx, P), where P maps a point [m] to the canvas [px].
+const overlays = new Map();
+
+// Add (or replace) the overlay `name`; `draw` null removes it. The view redraws.
+export function setOverlay(name, draw) {
+  if (draw) overlays.set(name, draw);
+  else overlays.delete(name);
   state.dirty = true;
 }
 
@@ -93,6 +105,7 @@ function drawMechanism() {
     ctx.stroke();
     ctx.setLineDash([]);
   }
+  for (const draw of overlays.values()) draw(ctx, P);
   // Actual trail.
   if (state.trail.length > 1) {
     ctx.beginPath();

@@ -1343,6 +1343,79 @@ try {
     }
   });
 
+  await check('the Program panel: an error named on its line and marked in the gutter; fixed, valid with its duration and the path on the view by torque; loaded and started, the running line highlighted, the M0 pause shown, Resume finishes it', async () => {
+    await panel('Program');
+    const text = page.getByLabel('program text');
+    // Line 3 asks for cutter compensation, which the robot cannot do; line 5 pauses (M0).
+    const program = (line3) => `G21 G90\nG0 X260 Y250\n${line3}\nG1 X320 Y250 F6000\nM0\nG3 X320 Y250 I-30 J0 F6000\nM2\n`;
+    await text.fill(program('G41'));
+    await button('Check').click();
+    const error = page.locator('#program-errors li', { hasText: /^line 3, column 1: G41 is not supported/ });
+    await error.waitFor({ timeout: 5000 });
+    assert.match(await page.locator('#program-verdict').textContent(), /^prog-\d+ invalid: 1 error$/);
+    assert.deepEqual(await page.locator('#program-gutter div.err').allInnerTexts(), ['3'], 'the gutter marks line 3');
+    assert.equal(await page.locator('#program-bands .band.err').count(), 1);
+    assert.equal(await button('Load').isDisabled(), true, 'Load enabled for an invalid program');
+    // The error moves the caret to its line.
+    await error.getByRole('button').click();
+    assert.equal(await text.evaluate((t) => t.value.slice(0, t.selectionStart).split('\n').length), 3);
+    // Fixed (the line kept, so that M0 stays on line 5): valid, with its figures; the re-check
+    // replaced the invalid one in the kept list; the path drawn on the view in the torque bands'
+    // colours, and gone with "path on the view" unticked.
+    await text.fill(program('G17'));
+    await button('Check').click();
+    await page.locator('#program-verdict', { hasText: /^prog-\d+ valid$/ }).waitFor({ timeout: 5000 });
+    assert.equal(await page.locator('#program-gutter div.err').count(), 0, 'a fixed line still marked');
+    const figures = await page.locator('#program-figures').innerText();
+    assert.match(figures, /duration\s+\d+\.\d\d s/);
+    assert.match(figures, /peak torque\s+[\d.]+ \/ [\d.]+ \/ [\d.]+ N·m of [\d.]+/);
+    await page.locator('#program-list tr').nth(0).waitFor({ timeout: 3000 });
+    assert.equal(await page.locator('#program-list tr').count(), 1, 'the re-check kept the invalid program too');
+    await page.waitForFunction(() => window.tridentProgram.drawn && window.tridentProgram.drawn.samples.length > 0, null, { timeout: 3000 });
+    const drawn = await page.evaluate(() => window.tridentProgram.drawn);
+    // Pixels of the colours of the bands drawn (red, ≥ 80 %, is the reference's too: not counted).
+    const bandPixels = () => page.evaluate((bands) => {
+      const c = document.getElementById('mechanism');
+      const rgb = bands.map((b) => { const x = document.createElement('canvas').getContext('2d'); x.fillStyle = b; x.fillRect(0, 0, 1, 1); return [...x.getImageData(0, 0, 1, 1).data]; });
+      const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+      let n = 0;
+      for (let i = 0; i < d.length; i += 4) {
+        if (d[i + 3] > 200 && rgb.some(([r, g, b]) => Math.abs(d[i] - r) + Math.abs(d[i + 1] - g) + Math.abs(d[i + 2] - b) < 24)) n += 1;
+      }
+      return n;
+    }, [...new Set(drawn.samples.filter((x) => x.band < 2).map((x) => x.colour))]);
+    assert.ok(drawn.samples.some((x) => x.band < 2), `only red drawn: ${JSON.stringify(drawn.samples)}`);
+    const on = await bandPixels();
+    await page.getByLabel('path on the view').uncheck();
+    await page.waitForFunction(() => !window.tridentProgram.drawn, null, { timeout: 2000 });
+    await sleep(100);
+    const off = await bandPixels();
+    assert.ok(on > 200 && off < on / 20, `torque-coloured pixels: ${on} drawn, ${off} without`);
+    await page.getByLabel('path on the view').check();
+    await page.waitForFunction(() => !!window.tridentProgram.drawn, null, { timeout: 2000 });
+    // Load and Start: it holds at the M0 on line 5, highlighted, and says so; Resume finishes it.
+    await button('Load').click();
+    await page.locator('#program-progress', { hasText: /loaded as v\d+: Start runs it/ }).waitFor({ timeout: 5000 });
+    assert.equal(await button('Resume').isDisabled(), true, 'Resume enabled before a pause');
+    await button('Start').click();
+    await status.filter({ hasText: 'running' }).waitFor({ timeout: 5000 });
+    await page.locator('#program-progress.paused', { hasText: 'paused at M0 (line 5)' }).waitFor({ timeout: 10000 });
+    assert.deepEqual(await page.locator('#program-gutter div.run').allInnerTexts(), ['5'], 'the running line in the gutter');
+    assert.equal(await page.locator('#program-bands .band.run').evaluate((b) => b.style.top), `${4 + 4 * 18}px`);
+    assert.equal(await page.evaluate(() => app.latest.mode), 'running', 'a pause is not a stop');
+    await page.waitForFunction(() => (app.latest.flags & 1024) !== 0, null, { timeout: 2000 });
+    assert.equal(await button('Resume').isDisabled(), false, 'Resume disabled at a pause');
+    await axeCheck(page, 'a program paused at M0');
+    await page.locator('#program-verdict').evaluate((e) => e.scrollIntoView({ block: 'nearest' }));
+    await shot(page, 'program-panel.png');
+    await button('Resume').click();
+    await page.locator('#program-gutter div.run', { hasText: /^6$/ }).waitFor({ timeout: 3000 });
+    await status.filter({ hasText: 'enabled' }).waitFor({ timeout: 10000 });
+    await page.locator('#program-progress', { hasText: /ended after line \d/ }).waitFor({ timeout: 3000 });
+    assert.equal(await page.locator('#program-gutter div.run').count(), 0, 'a line still highlighted');
+    assert.equal(await button('Resume').isDisabled(), true, 'Resume enabled after the end');
+  });
+
   assert.deepEqual(pageErrors, [], 'the page threw errors');
   console.log(`browser tests: all ${step} passed; screenshots in ${shots}`);
 } catch (e) {

@@ -10,7 +10,7 @@ use super::error::{ApiError, ErrorBody};
 
 /// (path, content type, bytes). The scripts are ES modules (`app.js` the entry, importing the
 /// others), served as JavaScript so the browser runs them under the CSP's `'self'`.
-pub const FILES: [(&str, &str, &[u8]); 32] = [
+pub const FILES: [(&str, &str, &[u8]); 33] = [
     (
         "index.html",
         "text/html; charset=utf-8",
@@ -120,6 +120,11 @@ pub const FILES: [(&str, &str, &[u8]); 32] = [
         "trajectory.js",
         "text/javascript; charset=utf-8",
         include_bytes!("../../../web/trajectory.js"),
+    ),
+    (
+        "program.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../../web/program.js"),
     ),
     (
         "view.js",
