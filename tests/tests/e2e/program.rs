@@ -296,6 +296,6 @@ fn program_storage_is_bounded_in_count_and_size() {
         assert_eq!(status, 201, "program {k}: {p}");
     }
     let (status, error) = post_program(&server, &small);
-    assert_eq!(status, 507, "{error}");
+    assert_eq!(status, 409, "{error}");
     assert_eq!(error["error"]["code"], "programs_full");
 }

@@ -136,11 +136,8 @@ fn detail(p: &StoredProgram) -> ProgramDetail {
 
 fn refusal(e: StoreRefusal) -> ApiError {
     match e {
-        StoreRefusal::Full => ApiError::new(
-            StatusCode::INSUFFICIENT_STORAGE,
-            "programs_full",
-            e.to_string(),
-        ),
+        // The caller's to resolve (delete one), not the server's fault: a 4xx.
+        StoreRefusal::Full => ApiError::conflict("programs_full", e.to_string()),
         StoreRefusal::TooLarge(m) => {
             ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, "program_too_large", m)
         }
@@ -205,7 +202,7 @@ pub(super) async fn list_programs(
 /// Submit a program (operator; no lease: it moves nothing): it is parsed, timed and checked
 /// whole against the model the controllers cancel, and kept under a new id whether or not it
 /// is valid — the errors name line and column, so the editor can mark them. 413
-/// `program_too_large` above 512 KiB (naming the line that passes the bound), 507
+/// `program_too_large` above 512 KiB (naming the line that passes the bound), 409
 /// `programs_full` beyond 32 kept.
 #[utoipa::path(post, path = "/api/programs", tag = "programs",
     request_body = ProgramBody,
@@ -215,7 +212,7 @@ pub(super) async fn list_programs(
         (status = 413, description = "the program is too large (`program_too_large`)", body = ErrorBody),
         (status = 422, description = "a bad field (`invalid_program`)", body = ErrorBody),
         (status = 429, description = "rate limit (`rate_limited`)", body = ErrorBody),
-        (status = 507, description = "the store is full (`programs_full`)", body = ErrorBody),
+        (status = 409, description = "the store is full (`programs_full`): delete one", body = ErrorBody),
         AuthErrors, BodyErrors,
     ))]
 pub(super) async fn post_program(
