@@ -430,12 +430,6 @@ impl ProgramPath {
         &self.pauses_s
     }
 
-    /// The first pause at or after `t_s`, if any [s].
-    pub fn next_pause_s(&self, t_s: f64) -> Option<f64> {
-        let k = self.pauses_s.partition_point(|p| *p < t_s);
-        self.pauses_s.get(k).copied()
-    }
-
     /// The first pause in [`from_s`, `to_s`] later than `resumed_s` [s], if any.
     pub fn pause_within(&self, from_s: f64, to_s: f64, resumed_s: f64) -> Option<f64> {
         let k = self

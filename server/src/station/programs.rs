@@ -73,20 +73,25 @@ pub struct StoredProgram {
     pub id: String,
     /// As submitted.
     pub source: ProgramText,
-    /// Whether it may run.
-    pub valid: bool,
     /// Every error, each on its line.
     pub errors: Vec<Diagnostic>,
     /// Warnings.
     pub warnings: Vec<Diagnostic>,
     /// The figures of a valid program.
     pub summary: Option<ProgramSummary>,
-    /// The timed path of a valid program.
+    /// The timed path of a valid program (none: it may not run).
     pub path: Option<Arc<ProgramPath>>,
     /// The preview of a valid program.
     pub preview: Vec<PreviewPoint>,
     /// How long checking took [ms].
     pub compute_ms: f64,
+}
+
+impl StoredProgram {
+    /// Whether it may run: checking gave it a path.
+    pub fn valid(&self) -> bool {
+        self.path.is_some()
+    }
 }
 
 /// Parse, time and check `source` on `model` within `limits`, as the store keeps it (no id yet).
@@ -111,7 +116,6 @@ pub fn check(source: ProgramText, model: &RobotModel, config: &RuntimeConfig) ->
             StoredProgram {
                 id: String::new(),
                 source,
-                valid: true,
                 errors: Vec::new(),
                 warnings: p.warnings,
                 summary: Some(p.summary),
@@ -123,7 +127,6 @@ pub fn check(source: ProgramText, model: &RobotModel, config: &RuntimeConfig) ->
         Err(rejection) => StoredProgram {
             id: String::new(),
             source,
-            valid: false,
             errors: rejection.errors,
             warnings: rejection.warnings,
             summary: None,
@@ -253,7 +256,7 @@ mod tests {
             &model,
             &config,
         );
-        assert!(p.valid, "{:?}", p.errors);
+        assert!(p.valid(), "{:?}", p.errors);
         assert!(p.preview.len() > 10 && p.preview.iter().all(|q| q.torque_ratio < 0.8));
         let first = store.insert(p.clone()).unwrap();
         assert_eq!(first.id, "prog-1");

@@ -114,7 +114,7 @@ fn view(p: &StoredProgram) -> ProgramView {
         timing: p.source.timing,
         smoothing: p.source.smoothing,
         torque_margin: p.source.torque_margin,
-        valid: p.valid,
+        valid: p.valid(),
         errors: p.errors.clone(),
         warnings: p.warnings.clone(),
         duration_s: p.summary.map(|s| s.duration_s),
